@@ -1,0 +1,153 @@
+"""The SMPL humanoid's structure, checked against MuJoCo's C engine."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from alas.envs.humanoid import (
+    ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, JOINT_NAMES, ActionMap, HumanoidCfg,
+    add_floor_and_options, build_humanoid_spec, load_humanoid_spec, stand_pose,
+)
+
+
+def _compile(**kw):
+    return add_floor_and_options(build_humanoid_spec(HumanoidCfg(**kw))).compile()
+
+
+def test_topology_and_names(humanoid_model):
+    m = humanoid_model
+    assert m.nbody == 25  # world + 24 SMPL bodies
+    assert [m.body(i).name for i in range(1, 25)] == list(BODY_NAMES)
+    assert (m.nq, m.nv, m.nu) == (76, 75, 69)
+    assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
+    assert [m.joint(i).name for i in range(1, m.njnt)] == list(JOINT_NAMES)
+    assert [m.actuator(i).name for i in range(m.nu)] == list(JOINT_NAMES)
+    # each hinge is about its body's local x, y, z in that order, at the body origin
+    for i, body in enumerate(ACTUATED_BODIES):
+        for k in range(3):
+            j = m.joint(f"{body}_{'xyz'[k]}")
+            assert m.body(j.bodyid[0]).name == body
+            np.testing.assert_allclose(j.axis, np.eye(3)[k])
+            np.testing.assert_allclose(j.pos, 0.0)
+    # actuators drive their own joint with a position servo and a torque limit
+    for a in range(m.nu):
+        assert m.actuator_trnid[a, 0] == a + 1
+        assert m.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+        assert m.actuator_forcelimited[a]
+    body_groups = {m.geom_group[g] for g in range(m.ngeom) if m.geom_bodyid[g] > 0}
+    assert body_groups == {HUMANOID_GEOM_GROUP}
+    assert set(m.geom_condim[m.geom_bodyid > 0]) == {3}
+
+
+def test_pd_gains_follow_groups(humanoid_model):
+    m = humanoid_model
+    kp = {m.actuator(a).name: m.actuator_gainprm[a, 0] for a in range(m.nu)}
+    kd = {m.actuator(a).name: -m.actuator_biasprm[a, 2] for a in range(m.nu)}
+    assert kp["L_Knee_y"] == 800 and kd["L_Knee_y"] == 80
+    assert kp["Chest_x"] == 1000 and kp["R_Toe_z"] == 500 and kp["L_Wrist_y"] == 300
+    assert m.actuator_forcerange[m.actuator("L_Hip_x").id, 1] == 1000
+    assert m.actuator_forcerange[m.actuator("Head_z").id, 1] == 250
+    np.testing.assert_allclose(m.dof_armature[6:], 0.02)
+
+
+@pytest.mark.parametrize("height,mass", [(1.72, 70.0), (1.55, 55.0), (1.90, 90.0)])
+def test_dimensions_scale_with_parameters(height, mass):
+    m = _compile(height=height, mass=mass)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert m.body_subtreemass[1] == pytest.approx(mass, rel=1e-6)
+    pelvis_z = d.xpos[m.body("Pelvis").id, 2]
+    assert pelvis_z == pytest.approx(0.94 * height / 1.72, abs=1e-6)
+    if height == 1.72:
+        assert 0.93 <= pelvis_z <= 0.95
+    # head top at the body height, feet on the floor
+    head = m.geom("Head_geom").id
+    assert d.geom_xpos[head, 2] + m.geom_size[head, 0] == pytest.approx(height, abs=0.01)
+    lowest = min(_geom_bottom(m, d, g) for g in range(m.ngeom) if m.geom_bodyid[g] > 0)
+    assert lowest == pytest.approx(0.0, abs=1e-9)
+
+
+def _geom_bottom(m, d, g):
+    """Lowest world z of geom g (boxes: exact corner, capsules/spheres: sphere-swept)."""
+    c, rot, s = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3), m.geom_size[g]
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+        return c[2] - np.abs(rot[2]) @ s
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return c[2] - abs(rot[2, 2]) * s[1] - s[0]
+    return c[2] - s[0]
+
+
+@pytest.mark.parametrize("pose", ["rest", "stand"])
+def test_no_self_contacts_in_rest_and_stand_pose(humanoid_model, pose):
+    m = humanoid_model
+    d = mujoco.MjData(m)
+    if pose == "stand":
+        mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_forward(m, d)
+    self_contacts = [(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[:d.ncon]
+                     if m.geom_bodyid[c.geom1] > 0 and m.geom_bodyid[c.geom2] > 0]
+    assert self_contacts == []
+
+
+def test_stands_under_pd_for_two_seconds(humanoid_model):
+    m = humanoid_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    amap = ActionMap(m, HumanoidCfg(), scale=0.3)
+    d.ctrl[:] = amap(np.zeros(69))
+    for _ in range(240):
+        mujoco.mj_step(m, d)
+    assert d.qpos[2] == pytest.approx(0.94, abs=0.02)
+    assert np.all(np.isfinite(d.qpos))
+
+
+def test_action_map_zero_is_stand_and_clips_to_ranges(humanoid_model):
+    import torch
+
+    m = humanoid_model
+    amap = ActionMap(m, HumanoidCfg(), scale=0.3)
+    np.testing.assert_allclose(amap(np.zeros(69)), stand_pose(HumanoidCfg()))
+    big = amap(np.full(69, 100.0))
+    np.testing.assert_allclose(big, amap.hi)
+    t = amap(torch.full((5, 69), -100.0, dtype=torch.float64))
+    np.testing.assert_allclose(t.numpy(), np.broadcast_to(amap.lo, (5, 69)))
+    with pytest.raises(ValueError, match="action_scale"):
+        ActionMap(m, HumanoidCfg(), scale=4.0)
+
+
+def test_right_side_mirrors_left(humanoid_model):
+    m = humanoid_model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    for body in BODY_NAMES:
+        if body.startswith("L_"):
+            left, right = d.xpos[m.body(body).id], d.xpos[m.body("R_" + body[2:]).id]
+            np.testing.assert_allclose(right, left * [1, -1, 1], atol=1e-12)
+            lr = m.jnt_range[m.joint(body + "_x").id]
+            rr = m.jnt_range[m.joint("R_" + body[2:] + "_x").id]
+            np.testing.assert_allclose(rr, -lr[::-1])
+
+
+def test_external_mjcf_round_trip_and_missing_joint_error(tmp_path):
+    xml = build_humanoid_spec().to_xml()
+    good = tmp_path / "good.xml"
+    good.write_text(xml)
+    m = load_humanoid_spec(good).compile()
+    assert m.nu == 69
+    bad = tmp_path / "bad.xml"
+    bad.write_text(xml.replace('name="L_Knee_y"', 'name="knee_renamed"'))
+    with pytest.raises(ValueError, match=r"missing 0 SMPL bodies \[\] and 1 hinge joints \['L_Knee_y'\]") as e:
+        load_humanoid_spec(bad)
+    assert str(bad) in str(e.value)
+    with pytest.raises(FileNotFoundError, match="mjcf_path"):
+        load_humanoid_spec(tmp_path / "nope.xml")
+
+
+def test_cli_writes_viewer_mjcf(tmp_path):
+    from alas.envs import humanoid
+
+    out = tmp_path / "h.xml"
+    humanoid.main(["--out", str(out), "--height", "1.8", "--mass", "80"])
+    m = mujoco.MjModel.from_xml_path(str(out))
+    assert m.nu == 69 and m.body_subtreemass[1] == pytest.approx(80.0)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
