@@ -1,0 +1,109 @@
+"""Compressed, atomic training checkpoints.
+
+File layout: the 8-byte magic ``ALASCKP1`` followed by the zlib-compressed bytes
+of ``torch.save(state)``. zlib's Adler-32 trailer detects truncation and bit
+flips, so a damaged file fails in :func:`load_checkpoint` with the file named
+instead of surfacing as an unpickling error deep inside torch.
+
+Invariants:
+    - a checkpoint on disk is always complete: it is written to a temporary file
+      in the destination directory, fsynced, then renamed over the target
+      (``os.replace`` is atomic on POSIX), and the directory is fsynced;
+    - ``state["format_version"] == FORMAT_VERSION`` for every file written here;
+      older or newer versions are refused with a clear error.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import random
+import tempfile
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+MAGIC = b"ALASCKP1"
+FORMAT_VERSION = 1
+_ZLIB_LEVEL = 6  # float weights barely compress; level 6 is ~0.5 s per 15 MiB, higher levels gain < 1 %
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is unreadable or does not match the current run."""
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> int:
+    """Atomically write ``state`` (plus the format version) to ``path``; return the file size in bytes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save({**state, "format_version": FORMAT_VERSION}, buf)
+    payload = MAGIC + zlib.compress(buf.getvalue(), _ZLIB_LEVEL)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o644)  # mkstemp creates 0600; a checkpoint is an ordinary file
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return len(payload)
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint`.
+
+    Raises:
+        CheckpointError: naming ``path`` if it is missing, not an ALAS checkpoint, corrupt or of another version.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"cannot read checkpoint {path}: {e}") from e
+    if not raw.startswith(MAGIC):
+        raise CheckpointError(
+            f"{path} is not an ALAS checkpoint (expected magic {MAGIC!r}, got {raw[:8]!r}); "
+            "it may be corrupt or a plain torch.save file"
+        )
+    try:
+        data = zlib.decompress(raw[len(MAGIC):])
+        state = torch.load(io.BytesIO(data), map_location=map_location, weights_only=False)
+    except Exception as e:  # zlib.error on truncation / bit flips, pickle errors on a forged payload
+        raise CheckpointError(f"checkpoint {path} is corrupt ({type(e).__name__}: {e})") from e
+    version = state.get("format_version") if isinstance(state, dict) else None
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has format version {version}, this code reads {FORMAT_VERSION}")
+    return state
+
+
+def rng_state() -> dict[str, Any]:
+    """Every global RNG a training step draws from: torch CPU and CUDA, numpy, python ``random``."""
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restore :func:`rng_state`; CUDA states are restored only for the devices that exist now."""
+    torch.set_rng_state(state["torch"].cpu())
+    cuda = state["cuda"]
+    if cuda and torch.cuda.is_available():
+        n = min(len(cuda), torch.cuda.device_count())
+        torch.cuda.set_rng_state_all([s.cpu() for s in cuda[:n]])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])

@@ -1,0 +1,136 @@
+"""PPO with an extension point for extra loss terms.
+
+:class:`PPO` is rsl_rl 5.5.1's PPO whose ``update`` is split so that subclasses
+add loss terms without copying the optimisation loop: override
+:meth:`PPO.extra_losses` to return named scalar tensors; each is added to the
+PPO loss (already weighted) and its mini-batch mean is reported in the loss
+dict as ``Loss/<name>``.
+
+Invariant: with ``extra_losses`` returning ``{}``, ``update`` performs exactly
+the floating-point operations of ``rsl_rl.algorithms.PPO.update`` in the same
+order (tested in ``tests/test_train.py``), so adaptive learning rate, symmetry
+augmentation / mirror loss, RND, mixed precision and multi-GPU gradient
+reduction behave as upstream.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from rsl_rl.algorithms import PPO as RslPPO
+from rsl_rl.storage import RolloutStorage
+
+
+class PPO(RslPPO):
+    """rsl_rl PPO plus :meth:`extra_losses`."""
+
+    def extra_losses(self, batch: RolloutStorage.Batch, original_batch_size: int) -> dict[str, torch.Tensor]:
+        """Additional weighted loss terms for one mini-batch (after symmetry augmentation); none by default."""
+        return {}
+
+    def _adapt_learning_rate(self, batch: RolloutStorage.Batch, distribution_params: tuple[torch.Tensor, ...]) -> None:
+        """rsl_rl's KL-adaptive learning rate, averaged over GPUs and decided on rank 0."""
+        with torch.inference_mode():
+            kl = self.actor.get_kl_divergence(batch.old_distribution_params, distribution_params)  # type: ignore
+            kl_mean = torch.mean(kl)
+            if self.is_multi_gpu:
+                torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+                kl_mean /= self.gpu_world_size
+            if self.gpu_global_rank == 0:
+                if kl_mean > self.desired_kl * 2.0:
+                    self.learning_rate = max(1e-5, self.learning_rate / 1.5)
+                elif kl_mean < self.desired_kl / 2.0 and kl_mean > 0.0:
+                    self.learning_rate = min(1e-2, self.learning_rate * 1.5)
+            if self.is_multi_gpu:
+                lr_tensor = torch.tensor(self.learning_rate, device=self.device)
+                torch.distributed.broadcast(lr_tensor, src=0)
+                self.learning_rate = lr_tensor.item()
+            for param_group in self.optimizer.param_groups:
+                param_group["lr"] = self.learning_rate
+
+    def _minibatch_loss(self, batch: RolloutStorage.Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Total loss of one mini-batch and its named terms (PPO's, RND, symmetry, then :meth:`extra_losses`)."""
+        original_batch_size = batch.observations.batch_size[0]
+        if self.normalize_advantage_per_mini_batch:
+            with torch.no_grad():
+                batch.advantages = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)  # type: ignore
+        if self.symmetry:
+            self.symmetry.augment_batch(batch, original_batch_size)
+
+        with torch.amp.autocast(  # type: ignore
+            device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
+        ):
+            self.actor(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0],
+                       stochastic_output=True)
+            actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
+            values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
+            distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
+            entropy = self.actor.output_entropy[:original_batch_size]
+
+            if self.desired_kl is not None and self.schedule == "adaptive":
+                self._adapt_learning_rate(batch, distribution_params)
+
+            ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
+            surrogate = -torch.squeeze(batch.advantages) * ratio  # type: ignore
+            surrogate_clipped = -torch.squeeze(batch.advantages) * torch.clamp(  # type: ignore
+                ratio, 1.0 - self.clip_param, 1.0 + self.clip_param
+            )
+            surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+
+            if self.use_clipped_value_loss:
+                value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
+                value_losses = (values - batch.returns).pow(2)
+                value_losses_clipped = (value_clipped - batch.returns).pow(2)
+                value_loss = torch.max(value_losses, value_losses_clipped).mean()
+            else:
+                value_loss = (batch.returns - values).pow(2).mean()
+
+            loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
+            terms = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy.mean()}
+
+            if self.rnd:
+                terms["rnd"] = self.rnd.compute_loss(batch.observations[:original_batch_size])  # type: ignore
+            if self.symmetry:
+                terms["symmetry"] = self.symmetry.compute_loss(self.actor, batch, original_batch_size)
+                if self.symmetry.use_mirror_loss:
+                    loss = loss + self.symmetry.mirror_loss_coeff * terms["symmetry"]
+            for name, term in self.extra_losses(batch, original_batch_size).items():
+                loss = loss + term
+                terms[name] = term
+        return loss, terms
+
+    def update(self) -> dict[str, float]:
+        """Optimisation epochs over the rollout; returns the mean of every loss term."""
+        if self.actor.is_recurrent or self.critic.is_recurrent:
+            generator = self.storage.recurrent_mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+        else:
+            generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+
+        sums: dict[str, float] = {}
+        for batch in generator:
+            loss, terms = self._minibatch_loss(batch)
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.rnd:
+                self.rnd.optimizer.zero_grad()
+                terms["rnd"].backward()
+            if self.is_multi_gpu:
+                self.reduce_parameters()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+            if self.rnd:
+                self.rnd.optimizer.step()
+            for name, term in terms.items():
+                sums[name] = sums.get(name, 0.0) + term.item()
+
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)  # type: ignore
+        self.critic.update_normalization(obs)  # type: ignore
+        if self.rnd:
+            self.rnd.update_normalization(obs)  # type: ignore
+
+        num_updates = self.num_learning_epochs * self.num_mini_batches
+        self.storage.clear()
+        return {name: total / num_updates for name, total in sums.items()}

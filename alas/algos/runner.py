@@ -1,0 +1,258 @@
+"""On-policy runner: rsl_rl 5.5.1's ``OnPolicyRunner`` with ALAS checkpoints, logging and a wall-clock stop.
+
+``learn`` keeps rsl_rl's loop (rollout under ``torch.inference_mode`` with
+``alg.act`` / ``env.step`` / ``alg.process_env_step``, then ``compute_returns``
+and ``alg.update``). Differences, all deliberate:
+
+- ``current_learning_iteration`` counts *completed* iterations, so a
+  checkpoint saved after iteration ``k`` (0-based) resumes at ``k + 1`` and the
+  TensorBoard curve continues at the next step (rsl_rl re-runs index ``k``);
+- :meth:`before_update` is called every iteration between ``compute_returns``
+  and ``update`` (stage logic of subclasses goes there);
+- ``time_limit_s``: after the iteration during which the limit is reached the
+  runner checkpoints and returns (``stop_reason == "time_limit"``); on several
+  GPUs rank 0 decides and broadcasts, so all ranks stop together;
+- checkpoints use :mod:`alas.algos.checkpoint` (atomic, compressed, with RNG
+  and env state) and are validated against the current model on load.
+
+Only the main process (rank 0 with a log dir) writes files.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import torch
+
+from rsl_rl.env import VecEnv
+from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import check_nan
+
+from alas.algos.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from alas.algos.export import export_inference as export_generic
+from alas.algos.export import rsl_rl_constructor
+from alas.algos.logger import RunLogger
+
+
+def _class_name(cfg: dict) -> dict:
+    """``cfg`` with a class object in ``class_name`` replaced by its ``module:qualname`` string."""
+    cls = cfg.get("class_name")
+    if cls is None or isinstance(cls, str):
+        return dict(cfg)
+    return {**cfg, "class_name": f"{cls.__module__}:{cls.__qualname__}"}
+
+
+class Runner(OnPolicyRunner):
+    """ALAS PPO runner (see module docstring for the differences to rsl_rl)."""
+
+    def __init__(
+        self,
+        env: VecEnv,
+        train_cfg: dict,
+        log_dir: str | None = None,
+        device: str = "cpu",
+        *,
+        run_cfg: dict | None = None,
+        log_interval: int = 1,
+    ) -> None:
+        """``run_cfg`` is the resolved Hydra config, stored in every checkpoint."""
+        super().__init__(env, train_cfg, log_dir, device)
+        self.logger = RunLogger(
+            log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank, device=self.device, log_interval=log_interval,
+        )
+        self.log_dir = log_dir
+        self.is_main = log_dir is not None and self.gpu_global_rank == 0
+        self.run_cfg = run_cfg or {}
+        self.stop_reason: str | None = None
+        self.last_checkpoint: str | None = None
+        self.signature = self._signature()
+
+    # ------------------------------------------------------------------ hooks for subclasses
+    def before_update(self, it: int) -> None:
+        """Called every iteration after ``compute_returns`` and before ``alg.update`` (no-op here)."""
+
+    def extra_state(self) -> dict[str, Any]:
+        """Subclass state to store in checkpoints (e.g. the current training stage)."""
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`extra_state`."""
+
+    # ------------------------------------------------------------------ training loop
+    def learn(
+        self,
+        num_learning_iterations: int,
+        init_at_random_ep_len: bool = False,
+        time_limit_s: float | None = None,
+        start_time: float | None = None,
+    ) -> None:
+        """Run ``num_learning_iterations`` more iterations, or fewer if ``time_limit_s`` (from ``start_time``) passes."""
+        start_time = time.time() if start_time is None else start_time
+        if init_at_random_ep_len:
+            self.env.episode_length_buf = torch.randint_like(
+                self.env.episode_length_buf, high=int(self.env.max_episode_length)
+            )
+        obs = self.env.get_observations().to(self.device)
+        self.alg.train_mode()
+        if self.is_distributed:
+            print(f"Synchronizing parameters for rank {self.gpu_global_rank}...")
+            self.alg.broadcast_parameters()
+
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        self.logger.purge_step = start_it if start_it > 0 else None
+        self.logger.init_logging_writer()
+        self.stop_reason = "iterations"
+        saved_at = None
+        for it in range(start_it, total_it):
+            start = time.time()
+            with torch.inference_mode():
+                for _ in range(self.cfg["num_steps_per_env"]):
+                    actions = self.alg.act(obs)
+                    obs, rewards, dones, extras = self.env.step(actions.to(self.env.device))
+                    if self.cfg.get("check_for_nan", True):
+                        check_nan(obs, rewards, dones)
+                    obs, rewards, dones = (obs.to(self.device), rewards.to(self.device), dones.to(self.device))
+                    self.alg.process_env_step(obs, rewards, dones, extras)
+                    intrinsic_rewards = self.alg.intrinsic_rewards if self.cfg["algorithm"].get("rnd_cfg") else None
+                    self.logger.process_env_step(rewards, dones, extras, intrinsic_rewards)
+                stop = time.time()
+                collect_time = stop - start
+                start = stop
+                self.alg.compute_returns(obs)
+
+            self.before_update(it)
+            loss_dict = self.alg.update()
+            learn_time = time.time() - start
+            self.current_learning_iteration = it + 1
+
+            self.logger.log(
+                it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
+                loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
+                action_std=self.alg.get_policy().output_std,
+                rnd_weight=self.alg.rnd.weight if self.cfg["algorithm"].get("rnd_cfg") else None,
+            )
+            if self._time_is_up(start_time, time_limit_s):
+                self.stop_reason = "time_limit"
+                break
+            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
+                self.save(self.checkpoint_path())
+                saved_at = self.current_learning_iteration
+
+        if saved_at != self.current_learning_iteration:
+            self.save(self.checkpoint_path())
+        self.logger.close()
+
+    def _time_is_up(self, start_time: float, time_limit_s: float | None) -> bool:
+        """Rank 0's verdict on the wall-clock limit, shared with every rank."""
+        if time_limit_s is None:
+            return False
+        up = torch.tensor(float(time.time() - start_time >= time_limit_s), device=self.device)
+        if self.is_distributed:
+            torch.distributed.broadcast(up, src=0)
+        return bool(up.item())
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint_path(self, iteration: int | None = None) -> str:
+        """``<log_dir>/model_<iteration>.pt`` (completed iterations; default: now)."""
+        it = self.current_learning_iteration if iteration is None else iteration
+        return os.path.join(self.log_dir or ".", f"model_{it}.pt")
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """Write a resume checkpoint (main process only; other ranks return)."""
+        if not self.is_main:
+            return
+        env_state: dict[str, Any] = {"episode_length_buf": self.env.episode_length_buf.detach().clone()}
+        if hasattr(self.env, "state_dict"):
+            env_state["state"] = self.env.state_dict()
+        state = {
+            **self.alg.save(),
+            "iteration": self.current_learning_iteration,
+            "rng": rng_state(),
+            "env": env_state,
+            "logger": self.logger.state_dict(),
+            "signature": self.signature,
+            "config": self.run_cfg,
+            "extra": self.extra_state(),
+            "infos": infos,
+        }
+        save_checkpoint(path, state)
+        self.last_checkpoint = path
+
+    def load(
+        self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
+    ) -> dict | None:
+        """Resume from ``path``: weights, optimizer, normalisers, iteration, RNG, env and logger state.
+
+        Raises:
+            CheckpointError: naming ``path`` when it is corrupt or was written for another model / obs layout.
+        """
+        state = load_checkpoint(path, map_location=map_location or self.device)
+        self._check_signature(path, state["signature"])
+        try:
+            load_iteration = self.alg.load(state, load_cfg, strict)
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise CheckpointError(f"checkpoint {path} does not fit the current model: {e}") from e
+        if not load_iteration:
+            return state["infos"]
+        self.current_learning_iteration = state["iteration"]
+        if self.gpu_global_rank == 0:  # other ranks keep their own seeds, or they would draw rank 0's noise
+            set_rng_state(state["rng"])
+        env_state = state["env"]
+        if env_state["episode_length_buf"].shape == self.env.episode_length_buf.shape:
+            self.env.episode_length_buf.copy_(env_state["episode_length_buf"].to(self.env.episode_length_buf.device))
+            if "state" in env_state and hasattr(self.env, "load_state_dict"):
+                self.env.load_state_dict(env_state["state"])
+        else:
+            print(f"[alas] {path}: saved for {env_state['episode_length_buf'].shape[0]} worlds, running "
+                  f"{self.env.num_envs}; env state not restored")
+        self.logger.load_state_dict(state["logger"])
+        self.load_extra_state(state["extra"])
+        return state["infos"]
+
+    def _signature(self) -> dict[str, Any]:
+        """What a checkpoint must match: per-env obs shapes, action count, model configs, obs groups."""
+        obs = self.env.get_observations()
+        return {
+            "obs_shapes": {k: list(obs[k].shape[1:]) for k in obs.keys()},
+            "num_actions": int(self.env.num_actions),
+            "obs_groups": {k: list(v) for k, v in self.cfg["obs_groups"].items()},
+            "actor": _class_name(self.cfg["actor"]),
+            "critic": _class_name(self.cfg["critic"]),
+        }
+
+    def _check_signature(self, path: str, saved: dict[str, Any]) -> None:
+        """Raise :class:`CheckpointError` listing every difference between ``saved`` and :attr:`signature`."""
+        diffs = []
+        for key, now in self.signature.items():
+            was = saved.get(key)
+            if isinstance(now, dict) and isinstance(was, dict):
+                for k in sorted(set(now) | set(was), key=str):
+                    if now.get(k) != was.get(k):
+                        diffs.append(f"{key}.{k}: checkpoint {was.get(k, '<absent>')!r}, now {now.get(k, '<absent>')!r}")
+            elif now != was:
+                diffs.append(f"{key}: checkpoint {was!r}, now {now!r}")
+        if diffs:
+            raise CheckpointError(f"checkpoint {path} was written for another model or observation layout:\n  "
+                                  + "\n  ".join(diffs))
+
+    # ------------------------------------------------------------------ export
+    def export_inference(self, path: str) -> None:
+        """Write the deterministic actor for inference (fp16 weights, fp32 normalisers).
+
+        ALAS window policies (actors with ``init_kwargs``) go through ``alas.models.export.export_inference``;
+        any other rsl_rl-style actor through the generic :func:`alas.algos.export.export_inference`.
+        """
+        actor = self.alg.get_policy()
+        if hasattr(actor, "init_kwargs"):
+            from alas.models.export import export_inference
+
+            export_inference(actor, path)
+            return
+        obs = self.env.get_observations()
+        export_generic(actor, path, rsl_rl_constructor(self.cfg["actor"], obs, self.cfg["obs_groups"],
+                                                      self.env.num_actions))

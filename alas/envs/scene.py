@@ -1,0 +1,170 @@
+"""The procedural room: floor, walls and fixed object slots compiled once into the model.
+
+Every model holds every slot; a task's layout moves the slots it does not use
+to a parking spot outside the room (``PARK_XY``), where nothing collides with them.
+
+Slot frames: each furniture slot is a mocap body whose origin is the centre of
+its footprint on the floor it stands on (z = its support height), +x = the
+direction a seated person faces (``facing``), yaw about +z. Its geoms are boxes
+whose sizes and offsets are set per world from the slot's ``dims`` (metres):
+
+| slot      | dims (3,)                          | geoms                                      |
+|-----------|------------------------------------|--------------------------------------------|
+| box       | full side lengths (x, y, z)        | one free box (group 2), 100 kg/m^3         |
+| pedestal  | (depth, width, height)             | one block (carry curriculum support)       |
+| platform  | (depth, width, height)             | one block (climb target, stool/cabinet)    |
+| chair     | (depth, width, seat height)        | seat block, backrest                       |
+| armchair  | (depth, width, seat height)        | seat block, backrest, two armrests         |
+| sofa      | (depth, length, seat height)       | seat block, backrest, two arms             |
+| bed       | (length, width, mattress height)   | mattress block, headboard                  |
+
+Geom groups: 0 = static scene (floor, walls, furniture), 1 = humanoid, 2 = the
+movable box. Height-map rays see groups 0 and 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec
+
+SCENE_GROUP, BOX_GROUP = 0, 2
+ROOM_HALF = 6.0  # m: the room is a 12 x 12 m square centred at the origin
+WALL_THICK, WALL_HEIGHT = 0.1, 2.5
+PARK_XY = (30.0, 30.0)  # unused slots wait here, 3 m apart
+BOX_DENSITY = 100.0  # kg/m^3, light cardboard-like boxes (hsi_facts section 4)
+BACKREST_THICK, BACKREST_HEIGHT = 0.08, 0.45  # above the seat
+ARM_THICK, ARM_HEIGHT = 0.10, 0.20  # armrest width / height above the seat
+HEADBOARD_THICK, HEADBOARD_HEIGHT = 0.08, 0.45  # above the mattress
+
+FURNITURE = ("pedestal", "platform", "chair", "armchair", "sofa", "bed")
+SLOTS = ("box",) + FURNITURE
+SLOT_ID = {s: i for i, s in enumerate(SLOTS)}
+CATEGORY = {"box": "box", "pedestal": "pedestal", "platform": "platform", "chair": "chair",
+            "armchair": "armchair", "sofa": "sofa", "bed": "bed"}
+# geom names of each slot, in the order ``slot_geoms`` lays them out
+SLOT_GEOMS = {
+    "box": ("box",),
+    "pedestal": ("pedestal_block",),
+    "platform": ("platform_block",),
+    "chair": ("chair_seat", "chair_back"),
+    "armchair": ("armchair_seat", "armchair_back", "armchair_arm_l", "armchair_arm_r"),
+    "sofa": ("sofa_seat", "sofa_back", "sofa_arm_l", "sofa_arm_r"),
+    "bed": ("bed_mattress", "bed_head"),
+}
+
+
+def park_position(slot: str) -> np.ndarray:
+    """(3,) world position where an unused slot waits (outside the room, on the floor)."""
+    i = SLOT_ID[slot]
+    return np.array([PARK_XY[0] + 3.0 * i, PARK_XY[1], 0.0])
+
+
+def slot_geoms(slot: str, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Geom centres (..., G, 3) in the slot frame and half sizes (..., G, 3) for ``dims`` (..., 3).
+
+    Works batched over any leading shape. For the free box the centre is the body origin.
+    """
+    d = np.asarray(dims, dtype=np.float64)
+    a, b, h = d[..., 0], d[..., 1], d[..., 2]
+    z = np.zeros_like(a)
+
+    def v(*c):
+        return np.stack(np.broadcast_arrays(*c), axis=-1)
+
+    if slot == "box":
+        return v(z, z, z)[..., None, :], (d / 2)[..., None, :]
+    if slot in ("pedestal", "platform"):
+        return v(z, z, h / 2)[..., None, :], v(a / 2, b / 2, h / 2)[..., None, :]
+    if slot == "bed":  # a = length along x (head at -x), b = width
+        pos = np.stack([v(z, z, h / 2), v(-a / 2 - HEADBOARD_THICK / 2, z, (h + HEADBOARD_HEIGHT) / 2)], -2)
+        size = np.stack([v(a / 2, b / 2, h / 2), v(HEADBOARD_THICK / 2 + z, b / 2, (h + HEADBOARD_HEIGHT) / 2)], -2)
+        return pos, size
+    # seats: a = depth along x (back at -x), b = width along y, h = seat height
+    back_h = h + BACKREST_HEIGHT
+    pos = [v(z, z, h / 2), v(-a / 2 + BACKREST_THICK / 2, z, back_h / 2)]
+    size = [v(a / 2, b / 2, h / 2), v(BACKREST_THICK / 2 + z, b / 2, back_h / 2)]
+    if slot in ("armchair", "sofa"):
+        arm_h = h + ARM_HEIGHT
+        for side in (1.0, -1.0):
+            pos.append(v(z, side * (b / 2 + ARM_THICK / 2), arm_h / 2))
+            size.append(v(a / 2, ARM_THICK / 2 + z, arm_h / 2))
+    return np.stack(pos, -2), np.stack(size, -2)
+
+
+def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
+    """Height (...,) of the sitting / standing surface above the slot origin."""
+    return np.asarray(dims, dtype=np.float64)[..., 2]
+
+
+# Reference dims (hsi_facts section 5 medians) used to compile the model; worlds override them.
+DEFAULT_DIMS = {
+    "box": (0.4, 0.4, 0.4), "pedestal": (0.5, 0.5, 0.4), "platform": (1.2, 1.2, 0.3),
+    "chair": (0.5, 0.5, 0.46), "armchair": (0.6, 0.6, 0.45), "sofa": (0.9, 2.1, 0.42),
+    "bed": (2.05, 1.4, 0.5),
+}
+
+
+@dataclass
+class SceneIds:
+    """Ids into the compiled model that envs need (all numpy int arrays)."""
+
+    slot_body: np.ndarray  # (S,) body id of each slot
+    slot_mocap: np.ndarray  # (S,) mocap id of each slot (-1 for the free box)
+    slot_geom_start: np.ndarray  # (S,) first geom id of each slot (geoms are contiguous)
+    slot_ngeom: np.ndarray  # (S,) geoms per slot
+    box_qpos: int  # qpos address of the box's free joint
+    box_qvel: int
+    floor_geom: int
+    wall_geoms: np.ndarray  # (4,)
+
+
+def build_scene_spec(humanoid: HumanoidCfg | None = None) -> mujoco.MjSpec:
+    """Humanoid + room + every slot, with ALAS's physics options."""
+    spec = add_floor_and_options(build_humanoid_spec(humanoid))
+    wb = spec.worldbody
+    for i, (x, y, sx, sy) in enumerate([(ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
+                                        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]):
+        wb.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(x, y, WALL_HEIGHT / 2),
+                    size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP, rgba=(0.85, 0.82, 0.75, 1))
+    colors = {"pedestal": (0.5, 0.5, 0.55, 1), "platform": (0.45, 0.35, 0.25, 1), "chair": (0.6, 0.3, 0.2, 1),
+              "armchair": (0.3, 0.45, 0.6, 1), "sofa": (0.35, 0.5, 0.35, 1), "bed": (0.7, 0.7, 0.85, 1)}
+    for slot in SLOTS:
+        pos, size = slot_geoms(slot, np.asarray(DEFAULT_DIMS[slot]))
+        if slot == "box":
+            body = wb.add_body(name="box", pos=park_position("box") + (0, 0, DEFAULT_DIMS["box"][2] / 2))
+            body.add_freejoint(name="box_root")
+            body.add_geom(name="box", type=mujoco.mjtGeom.mjGEOM_BOX, size=size[0], group=BOX_GROUP,
+                          density=BOX_DENSITY, condim=3, friction=(1.0, 0.005, 0.0001), rgba=(0.8, 0.6, 0.3, 1))
+            continue
+        body = wb.add_body(name=slot, pos=park_position(slot), mocap=True)
+        for name, p, s in zip(SLOT_GEOMS[slot], pos, size):
+            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=p, size=s, group=SCENE_GROUP,
+                          condim=3, friction=(1.0, 0.005, 0.0001), rgba=colors[slot])
+    return spec
+
+
+def scene_ids(m: mujoco.MjModel) -> SceneIds:
+    """Look up every id ``SceneIds`` holds; raises if the model lacks a slot."""
+    body = np.array([m.body(s).id for s in SLOTS])
+    start = np.array([m.geom(SLOT_GEOMS[s][0]).id for s in SLOTS])
+    n = np.array([len(SLOT_GEOMS[s]) for s in SLOTS])
+    for s, g0, k in zip(SLOTS, start, n):
+        assert [m.geom(g0 + j).name for j in range(k)] == list(SLOT_GEOMS[s]), f"slot {s} geoms not contiguous"
+    jnt = m.joint("box_root").id
+    return SceneIds(slot_body=body, slot_mocap=m.body_mocapid[body].copy(), slot_geom_start=start, slot_ngeom=n,
+                    box_qpos=int(m.jnt_qposadr[jnt]), box_qvel=int(m.jnt_dofadr[jnt]),
+                    floor_geom=m.geom("floor").id, wall_geoms=np.array([m.geom(f"wall{i}").id for i in range(4)]))
+
+
+def box_mass_inertia(dims: np.ndarray, density: float = BOX_DENSITY) -> tuple[np.ndarray, np.ndarray]:
+    """Mass (...,) and principal inertia (..., 3) of solid boxes with full sides ``dims`` (..., 3)."""
+    d = np.asarray(dims, dtype=np.float64)
+    mass = density * d.prod(-1)
+    sq = d ** 2
+    inertia = mass[..., None] / 12.0 * np.stack([sq[..., 1] + sq[..., 2], sq[..., 0] + sq[..., 2],
+                                                 sq[..., 0] + sq[..., 1]], -1)
+    return mass, inertia

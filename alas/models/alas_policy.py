@@ -1,0 +1,245 @@
+"""The ALAS actor (dual encoder -> projections -> adaptive fusion -> shared transformer -> Gaussian head) and its
+shared-trunk critic (paper Sec. 3).
+
+Token layout of the shared transformer: ``[CLS, f_fused_0, ..., f_fused_{T-1}]`` + a learned positional embedding
+(T + 1, d_model). The read-out is the CLS output (N, d_model): it attends to every time step with learned weights
+instead of privileging the current frame as a last-token read-out would (the current frame is still identifiable
+through its positional embedding).
+
+Shared critic mechanism: rsl_rl builds actor and critic separately and optimises
+``chain(actor.parameters(), critic.parameters())``. :attr:`ALASActor.cnns` returns a :class:`TrunkRef`, a plain
+(non-``nn.Module``) handle on the actor. With ``algorithm.share_cnn_encoders=True`` (set by
+:func:`alas.models.build_model_cfg`), rsl_rl's ``PPO.construct_algorithm`` passes ``actor.cnns`` to the critic
+constructor as ``cnns=``; :class:`ALASSharedCritic` keeps it without registering it, so the trunk parameters are
+owned (saved, moved, optimised) by the actor only and appear once in the optimizer. The value loss still trains the
+trunk through the critic's forward.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from rsl_rl.modules import MLP, HiddenState
+from rsl_rl.utils import unpad_trajectories
+from tensordict import TensorDict
+
+from alas.models.base import WindowPolicy, transformer_encoder
+from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
+from alas.models.fusion import AdaptiveFusion, ConcatFusion
+from alas.models.normalization import GroupNormalizer
+
+BRANCHES = ("dual", "self", "env")
+"""dual: full ALAS; self: ablation A1 (env obs routed through the self stream); env: ablation A2 (the reverse)."""
+
+
+class ALASActor(WindowPolicy):
+    """ALAS policy over the ``self`` (N, T, d_self) and ``env`` (N, T, d_env) windows; T >= 2.
+
+    Attributes (present depending on ``branches``): ``env_encoder`` (Phi_env), ``env_decoder``, ``self_encoder``
+    (Phi_self), ``self_predictor`` (f_pred), ``env_proj`` (P_env), ``self_proj`` (P_self), ``fusion``; always
+    ``cls_token``, ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
+    """
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        self_group: str = "self",
+        env_group: str = "env",
+        branches: str = "dual",
+        fusion: str = "adaptive",
+        d_model: int = 128,
+        conv_channels: int = 32,
+        conv_kernel_sizes: tuple[int, ...] | list[int] = (1, 3, 5),
+        env_attn_heads: int = 4,
+        decoder_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        rnn_type: str = "gru",
+        rnn_hidden_size: int = 64,
+        predictor_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        cross_heads: int = 4,
+        gate_hidden_dims: tuple[int, ...] | list[int] = (192,),
+        num_experts: int = 4,
+        expert_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        transformer_layers: int = 2,
+        transformer_heads: int = 4,
+        transformer_ff_dim: int = 256,
+        dropout: float = 0.0,
+        head_hidden_dims: tuple[int, ...] | list[int] = (256, 128),
+        activation: str = "elu",
+        obs_normalization: bool = True,
+        distribution_cfg: dict | None = None,
+    ) -> None:
+        """Args: see ``cfg/model/alas.yaml`` for every width. ``fusion`` is "adaptive" or "concat" (A3) for
+        ``branches="dual"`` and must be "none" for the single-stream ablations."""
+        init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "obs", "__class__")}
+        super().__init__(obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization,
+                         distribution_cfg)
+        self.init_kwargs = init_kwargs
+        if branches not in BRANCHES:
+            raise ValueError(f"branches must be one of {BRANCHES}, got '{branches}'.")
+        if (branches == "dual") != (fusion in ("adaptive", "concat")) or fusion not in ("adaptive", "concat", "none"):
+            raise ValueError(f"fusion '{fusion}' does not fit branches '{branches}'.")
+        if self.window < 2:
+            raise ValueError(f"ALAS needs per-time tokens (T >= 2) for attention over time, got T={self.window}.")
+        self.self_group, self.env_group, self.branches, self.d_model = self_group, env_group, branches, d_model
+        d_self, d_env = self.obs_shapes[self_group][-1], self.obs_shapes[env_group][-1]
+
+        if branches in ("dual", "env"):
+            env_in = d_env + (d_self if branches == "env" else 0)
+            self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation)
+            self.env_decoder = EnvDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
+            self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
+        if branches in ("dual", "self"):
+            self_in = d_self + (d_env if branches == "self" else 0)
+            self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type)
+            self.self_predictor = SelfPredictor(self.self_encoder.latent_dim, predictor_hidden_dims, activation)
+            self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
+        if fusion == "adaptive":
+            self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dims,
+                                         activation)
+        elif fusion == "concat":
+            self.fusion = ConcatFusion(d_model)
+
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
+        self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 1, d_model))
+        self.transformer = transformer_encoder(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
+                                               dropout)
+        self._build_head(d_model, head_hidden_dims, activation)
+
+    @property
+    def cnns(self) -> TrunkRef:
+        """Handle passed by rsl_rl to the critic when ``share_cnn_encoders`` is set (see module docstring)."""
+        return TrunkRef(self)
+
+    def encoders(self) -> dict[str, nn.Module]:
+        """The pre-trained encoders present in this variant: {"env": Phi_env, "self": Phi_self} (subset)."""
+        return {k: getattr(self, f"{k}_encoder") for k in ("env", "self") if hasattr(self, f"{k}_encoder")}
+
+    def encode(self, x_self: torch.Tensor, x_env: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Raw windows (N, T, d_self), (N, T, d_env) -> intermediate features.
+
+        Keys (present per variant): ``env_input`` / ``self_input`` (normalised encoder inputs, (N, T, ·); for A1/A2
+        the concatenation routed into the single stream), ``z_env`` (N, T, C*K), ``z_self`` (N, T, 2h), ``f_env``,
+        ``f_self``, ``f_fused`` (N, T, d_model), for adaptive fusion ``f_cross``, ``f_gate``, ``f_moe``
+        (N, T, d_model) and ``router`` (N, T, num_experts); always ``h`` (N, d_model), the CLS read-out.
+        """
+        n_self = self.normalizer(self.self_group, x_self)
+        n_env = self.normalizer(self.env_group, x_env)
+        out: dict[str, torch.Tensor] = {}
+        if self.branches == "dual":
+            out["env_input"], out["self_input"] = n_env, n_self
+        elif self.branches == "self":
+            out["self_input"] = torch.cat([n_self, n_env], dim=-1)
+        else:
+            out["env_input"] = torch.cat([n_env, n_self], dim=-1)
+        if "env_input" in out:
+            out["z_env"] = self.env_encoder(out["env_input"])
+            out["f_env"] = self.env_proj(out["z_env"])
+        if "self_input" in out:
+            out["z_self"] = self.self_encoder(out["self_input"])
+            out["f_self"] = self.self_proj(out["z_self"])
+        if self.branches == "dual":
+            out.update(self.fusion(out["f_env"], out["f_self"]))
+        else:
+            out["f_fused"] = out["f_env"] if self.branches == "env" else out["f_self"]
+        fused = out["f_fused"]
+        tokens = torch.cat([self.cls_token.expand(fused.shape[0], -1, -1), fused], dim=1) + self.pos_embedding
+        out["h"] = self.transformer(tokens)[:, 0]
+        return out
+
+    def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:
+        """(N, T, d_self), (N, T, d_env) -> CLS read-out (N, d_model)."""
+        return self.encode(x_self, x_env)["h"]
+
+    def features(self, obs: TensorDict) -> dict[str, torch.Tensor]:
+        """:meth:`encode` plus the pre-training heads: ``env_recon`` = Decoder_env(z_env) (N, T, d of env_input),
+        target ``env_input``; ``self_pred`` = f_pred(z_self) (N, T, 2h), the predicted latent of the NEXT step."""
+        out = self.encode(obs[self.self_group], obs[self.env_group])
+        if "z_env" in out:
+            out["env_recon"] = self.env_decoder(out["z_env"])
+        if "z_self" in out:
+            out["self_pred"] = self.self_predictor(out["z_self"])
+        return out
+
+
+class TrunkRef:
+    """Plain-object handle on an :class:`ALASActor`: holding it does not register the actor's parameters."""
+
+    def __init__(self, actor: ALASActor) -> None:
+        self.actor = actor
+
+
+class ALASSharedCritic(nn.Module):
+    """Value head on the actor's shared transformer read-out: V = MLP([h; normalised extra critic groups]).
+
+    Extra groups are the groups of the critic set the actor does not read (e.g. ``critic`` (N, d_critic)); they must
+    be 1D. Gets the trunk through ``cnns`` (a :class:`TrunkRef`, see the module docstring); owns only the value head
+    and the extra groups' normaliser.
+    """
+
+    is_recurrent: bool = False
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        cnns: TrunkRef | None = None,
+        hidden_dims: tuple[int, ...] | list[int] = (256, 128),
+        activation: str = "elu",
+        obs_normalization: bool = True,
+    ) -> None:
+        super().__init__()
+        if not isinstance(cnns, TrunkRef):
+            raise ValueError(
+                "ALASSharedCritic needs the actor's trunk: set algorithm.share_cnn_encoders=True (build_model_cfg "
+                "does) so that PPO.construct_algorithm passes cnns=actor.cnns."
+            )
+        self._trunk = cnns
+        actor = cnns.actor
+        missing = [g for g in actor.input_groups if g not in obs_groups[obs_set]]
+        if missing:
+            raise ValueError(f"The shared critic's set '{obs_set}' lacks the actor groups {missing}.")
+        self.extra_groups = [g for g in obs_groups[obs_set] if g not in actor.input_groups]
+        for g in self.extra_groups:
+            if obs[g].dim() != 2:
+                raise ValueError(f"Extra critic group '{g}' must be (N, d), got {tuple(obs[g].shape)}.")
+        self.normalizer = GroupNormalizer({g: obs[g].shape[-1] for g in self.extra_groups}, obs_normalization)
+        extra_dim = sum(obs[g].shape[-1] for g in self.extra_groups)
+        self.value_head = MLP(actor.d_model + extra_dim, output_dim, hidden_dims, activation)
+
+    @property
+    def actor(self) -> ALASActor:
+        """The actor whose trunk this critic reads (not a registered submodule)."""
+        return self._trunk.actor
+
+    def forward(
+        self,
+        obs: TensorDict,
+        masks: torch.Tensor | None = None,
+        hidden_state: HiddenState = None,
+        stochastic_output: bool = False,
+    ) -> torch.Tensor:
+        """-> value (N, output_dim)."""
+        obs = unpad_trajectories(obs, masks) if masks is not None else obs
+        h = self.actor.latent(*self.actor.windows(obs))
+        return self.value_head(torch.cat([h] + [self.normalizer(g, obs[g]) for g in self.extra_groups], dim=-1))
+
+    def update_normalization(self, obs: TensorDict) -> None:
+        """Update the extra groups' statistics only (the actor updates its own normalisers)."""
+        self.normalizer.update(obs)
+
+    def freeze_normalizers(self, frozen: bool = True) -> None:
+        self.normalizer.freeze(frozen)
+
+    def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
+        """No recurrent state (no-op)."""
+
+    def get_hidden_state(self) -> HiddenState:
+        return None
+
+    def detach_hidden_state(self, dones: torch.Tensor | None = None) -> None:
+        """No recurrent state (no-op)."""

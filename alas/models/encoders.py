@@ -1,0 +1,89 @@
+"""The two ALAS encoders and their pre-training heads (paper Sec. 3.2).
+
+Shapes: N batch, T window length, d_env / d_self observation widths (after normalisation).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from rsl_rl.modules import MLP
+from rsl_rl.utils import resolve_nn_activation
+
+
+class EnvEncoder(nn.Module):
+    """Phi_env: parallel Conv1D over time, then multi-head self-attention with residual and LayerNorm.
+
+    ``S_env = concat_k Conv1D_k(obs_env)`` (N, T, C * K) with 'same' padding, so every time step keeps its own
+    token; ``z_env = LayerNorm(MHA(S_env, S_env, S_env) + S_env)`` (N, T, C * K).
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        conv_channels: int = 32,
+        kernel_sizes: tuple[int, ...] | list[int] = (1, 3, 5),
+        num_heads: int = 4,
+        activation: str = "elu",
+    ) -> None:
+        super().__init__()
+        if any(k % 2 == 0 for k in kernel_sizes):
+            raise ValueError(f"Kernel sizes must be odd for symmetric 'same' padding, got {kernel_sizes}.")
+        self.convs = nn.ModuleList(nn.Conv1d(input_dim, conv_channels, k, padding=k // 2) for k in kernel_sizes)
+        self.activation = resolve_nn_activation(activation)
+        self.latent_dim = conv_channels * len(kernel_sizes)
+        self.attention = nn.MultiheadAttention(self.latent_dim, num_heads, batch_first=True)
+        self.norm = nn.LayerNorm(self.latent_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, T, d_env) -> z_env (N, T, latent_dim)."""
+        x = x.transpose(1, 2)  # (N, d_env, T): Conv1d convolves over the last axis
+        s = self.activation(torch.cat([conv(x) for conv in self.convs], dim=1)).transpose(1, 2)  # (N, T, C*K)
+        a, _ = self.attention(s, s, s, need_weights=False)
+        return self.norm(a + s)
+
+
+class EnvDecoder(nn.Module):
+    """Decoder_env: per-token MLP reconstructing the (normalised) env window from z_env, for L_env."""
+
+    def __init__(self, latent_dim: int, output_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
+                 activation: str = "elu") -> None:
+        super().__init__()
+        self.mlp = MLP(latent_dim, output_dim, hidden_dims, activation)
+
+    def forward(self, z_env: torch.Tensor) -> torch.Tensor:
+        """z_env (N, T, latent_dim) -> reconstruction (N, T, output_dim)."""
+        return self.mlp(z_env)
+
+
+class SelfEncoder(nn.Module):
+    """Phi_self: bidirectional recurrent net over the window, then the kinematic soft gate.
+
+    ``h_t = [h_t^fwd; h_t^bwd]`` (N, T, 2h); ``z_self = h * sigmoid(W_k h + b_k)`` (N, T, 2h). The recurrence runs
+    inside the window only (no state across env steps), so the model stays non-recurrent for rsl_rl.
+    """
+
+    def __init__(self, input_dim: int, hidden_size: int = 64, rnn_type: str = "gru", num_layers: int = 1) -> None:
+        super().__init__()
+        rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_type.lower()]
+        self.rnn = rnn_cls(input_dim, hidden_size, num_layers=num_layers, batch_first=True, bidirectional=True)
+        self.latent_dim = 2 * hidden_size
+        self.gate = nn.Linear(self.latent_dim, self.latent_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, T, d_self) -> z_self (N, T, 2h)."""
+        h, _ = self.rnn(x)
+        return h * torch.sigmoid(self.gate(h))
+
+
+class SelfPredictor(nn.Module):
+    """f_pred: MLP predicting the next-step self latent from the current one, for L_self."""
+
+    def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
+                 activation: str = "elu") -> None:
+        super().__init__()
+        self.mlp = MLP(latent_dim, latent_dim, hidden_dims, activation)
+
+    def forward(self, z_self: torch.Tensor) -> torch.Tensor:
+        """z_self (N, ..., 2h) -> predicted next latent (N, ..., 2h)."""
+        return self.mlp(z_self)

@@ -1,0 +1,252 @@
+"""Train a policy with PPO: ``python -m alas.train task=follow model=mlp [key=value ...]``.
+
+Configs live in ``cfg/`` (Hydra): ``config.yaml`` composes ``task/``, ``model/``,
+``algo/`` and ``sim/``. The top level and ``algo`` are typed by the dataclasses
+below (values live in the YAML files), so an unknown key or a wrong type stops
+the run before anything starts, with Hydra's message.
+
+A run directory holds ``config.yaml`` (resolved), ``git.json``,
+``pip_freeze.txt``, ``device.txt``, TensorBoard events, ``model_<it>.pt``
+checkpoints, ``policy_inference.pt`` and ``summary.json``.
+
+Collaborators (imported lazily so tests can replace them):
+    ``alas.envs.make_env(cfg, num_envs, device, seed) -> rsl_rl VecEnv``
+    ``alas.models.build_model_cfg(name, model_cfg) -> {"actor": {...}, "critic": {...}[, "algorithm": {...}]}``
+"""
+
+from __future__ import annotations
+
+import time
+
+_PROCESS_START = time.time()  # time_limit_s counts from here when run from the command line
+
+import importlib.metadata
+import json
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import hydra
+import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+CFG_DIR = str(Path(__file__).resolve().parents[1] / "cfg")
+REPO_DIR = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class SymmetryConfig:
+    use_data_augmentation: bool = MISSING
+    use_mirror_loss: bool = MISSING
+    mirror_loss_coeff: float = MISSING
+
+
+@dataclass
+class PpoConfig:
+    """``cfg/algo/ppo.yaml``. Runner keys: class_name, num_steps_per_env, init_at_random_ep_len, check_for_nan,
+    symmetry; everything else is a keyword argument of the PPO class."""
+
+    class_name: str = MISSING
+    num_steps_per_env: int = MISSING
+    init_at_random_ep_len: bool = MISSING
+    check_for_nan: bool = MISSING
+    num_learning_epochs: int = MISSING
+    num_mini_batches: int = MISSING
+    learning_rate: float = MISSING
+    schedule: str = MISSING
+    desired_kl: Optional[float] = MISSING
+    gamma: float = MISSING
+    lam: float = MISSING
+    clip_param: float = MISSING
+    use_clipped_value_loss: bool = MISSING
+    entropy_coef: float = MISSING
+    value_loss_coef: float = MISSING
+    max_grad_norm: float = MISSING
+    normalize_advantage_per_mini_batch: bool = MISSING
+    symmetry: SymmetryConfig = MISSING
+
+
+_RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
+
+
+@dataclass
+class TrainConfig:
+    """``cfg/config.yaml`` (see the comments there for what each key does)."""
+
+    task: Any = MISSING
+    model: Any = MISSING
+    algo: PpoConfig = MISSING
+    sim: Any = MISSING
+    seed: int = MISSING
+    num_envs: Optional[int] = MISSING
+    device: str = MISSING
+    max_iterations: Optional[int] = MISSING
+    time_limit_s: Optional[float] = MISSING
+    run_dir: Optional[str] = MISSING
+    resume: Optional[str] = MISSING
+    save_interval: int = MISSING
+    log_interval: int = MISSING
+    symmetry: bool = MISSING
+
+
+ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+ConfigStore.instance().store(group="algo", name="ppo_schema", node=PpoConfig)
+
+
+def resolve_device(device: str) -> str:
+    """``auto`` -> ``cuda:0`` if torch sees a GPU else ``cpu``; ``cuda`` -> ``cuda:0``; under torchrun ``cuda:LOCAL_RANK``."""
+    if int(os.getenv("WORLD_SIZE", "1")) > 1:
+        return f"cuda:{int(os.getenv('LOCAL_RANK', '0'))}"
+    if device == "auto":
+        return "cuda:0" if torch.cuda.is_available() else "cpu"
+    if device == "cuda":
+        device = "cuda:0"
+    if device != "cpu" and not (device.startswith("cuda:") and device[5:].isdigit()):
+        raise ValueError(f"device={device!r}: expected auto, cpu, cuda or cuda:K")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} requested but torch sees no CUDA device; use device=cpu or auto")
+    return device
+
+
+def total_iterations(cfg: DictConfig) -> int:
+    """The run's total PPO iteration count: ``task.iterations`` capped by ``max_iterations``."""
+    n = int(cfg.task.iterations)
+    return n if cfg.max_iterations is None else min(n, int(cfg.max_iterations))
+
+
+def build_train_cfg(cfg: DictConfig, env) -> dict:
+    """rsl_rl runner config (``OnPolicyRunner`` ``train_cfg``) from the Hydra config."""
+    import alas.models
+
+    algo = OmegaConf.to_container(cfg.algo, resolve=True)
+    algorithm = {"class_name": algo["class_name"], **{k: v for k, v in algo.items() if k not in _RUNNER_KEYS}}
+    if cfg.symmetry:
+        missing = [m for m in ("mirror_obs", "mirror_actions") if not callable(getattr(env, m, None))]
+        if missing:
+            raise ValueError(f"symmetry=true but the env {type(env).__name__} has no {', '.join(missing)}")
+        algorithm["symmetry_cfg"] = {**algo["symmetry"],
+                                     "data_augmentation_func": "alas.algos.symmetry:mirror_augmentation"}
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    name, obs_groups = model.pop("name"), model.pop("obs_groups")
+    nets = alas.models.build_model_cfg(name, model)
+    algorithm.update(nets.get("algorithm", {}))
+    return {
+        "num_steps_per_env": algo["num_steps_per_env"],
+        "check_for_nan": algo["check_for_nan"],
+        "save_interval": cfg.save_interval,
+        "obs_groups": obs_groups,
+        "algorithm": algorithm,
+        "actor": nets["actor"],
+        "critic": nets["critic"],
+        "logger": "tensorboard",
+        "run_name": f"{cfg.task.name}_{name}",
+    }
+
+
+def default_run_dir(cfg: DictConfig) -> str:
+    """``run_dir`` if set, else the resumed checkpoint's directory, else ``runs/<task>_<model>_<timestamp>``."""
+    if cfg.run_dir is not None:
+        return str(cfg.run_dir)
+    if cfg.resume is not None:
+        return str(Path(cfg.resume).resolve().parent)
+    return os.path.join("runs", f"{cfg.task.name}_{cfg.model.name}_{time.strftime('%Y-%m-%d_%H-%M-%S')}")
+
+
+def git_state() -> dict:
+    """Commit and dirty flag of the repository holding this file (``None`` outside a git checkout)."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(REPO_DIR), *args], capture_output=True, text=True,
+                              check=True, timeout=30).stdout.strip()
+    try:
+        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError) as e:
+        return {"commit": None, "dirty": None, "error": str(e).strip()[:200]}
+
+
+def device_name(device: str) -> str:
+    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+
+
+def write_run_metadata(run_dir: Path, cfg: DictConfig, device: str) -> None:
+    """config.yaml, git.json, pip_freeze.txt (installed distributions), device.txt."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    (run_dir / "git.json").write_text(json.dumps(git_state(), indent=2) + "\n")
+    dists = sorted({f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions()
+                    if d.metadata["Name"]}, key=str.lower)
+    (run_dir / "pip_freeze.txt").write_text("\n".join(dists) + "\n")
+    (run_dir / "device.txt").write_text(device_name(device) + "\n")
+
+
+def train(cfg: DictConfig, start_time: float | None = None) -> dict:
+    """Build env and runner, optionally resume, train, export; return the summary (also in summary.json)."""
+    import random
+
+    import numpy as np
+
+    from alas.algos.runner import Runner
+    from alas.envs import make_env
+
+    start_time = time.time() if start_time is None else start_time
+    device = resolve_device(cfg.device)
+    rank = int(os.getenv("RANK", "0"))
+    num_envs = cfg.num_envs
+    if num_envs is None:
+        num_envs = cfg.sim.num_envs_gpu if device.startswith("cuda") else cfg.sim.num_envs_cpu
+    seed = int(cfg.seed) + rank
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+    run_dir = Path(default_run_dir(cfg))
+    main_process = rank == 0
+    if main_process:
+        write_run_metadata(run_dir, cfg, device)
+
+    env = make_env(cfg, int(num_envs), device, seed)
+    runner = Runner(env, build_train_cfg(cfg, env), log_dir=str(run_dir) if main_process else None, device=device,
+                    run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval))
+    runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
+    if cfg.resume is not None:
+        runner.load(str(cfg.resume))
+        print(f"[alas] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
+    remaining = max(0, total_iterations(cfg) - runner.current_learning_iteration)
+    init_random = bool(cfg.algo.init_at_random_ep_len) and cfg.resume is None
+    runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time)
+
+    summary = {
+        "iteration": runner.current_learning_iteration,
+        "total_iterations": total_iterations(cfg),
+        "stop_reason": runner.stop_reason,
+        "wall_s": round(time.time() - start_time, 1),
+        "env_steps": runner.logger.tot_timesteps,
+        "num_envs": int(num_envs),
+        "device": device_name(device),
+        "checkpoint": runner.last_checkpoint,
+        "mean_reward": float(np.mean(runner.logger.rewbuffer)) if runner.logger.rewbuffer else None,
+        "mean_episode_length": float(np.mean(runner.logger.lenbuffer)) if runner.logger.lenbuffer else None,
+    }
+    if main_process:
+        runner.export_inference(str(run_dir / "policy_inference.pt"))
+        summary["inference_export"] = str(run_dir / "policy_inference.pt")
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"[alas] {summary['stop_reason']}: {summary['iteration']}/{summary['total_iterations']} iterations, "
+          f"run dir {run_dir}")
+    return summary
+
+
+@hydra.main(config_path=CFG_DIR, config_name="config", version_base="1.3")
+def _hydra_main(cfg: DictConfig) -> None:
+    train(cfg, start_time=_PROCESS_START)
+
+
+def main() -> None:
+    """Console entry point (``alas-train``)."""
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

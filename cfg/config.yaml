@@ -1,0 +1,28 @@
+# ALAS training entry point: python -m alas.train task=follow model=mlp [key=value ...]
+# Top-level keys are typed by alas.train.TrainConfig: unknown keys and wrong types fail at parse time.
+defaults:
+  - train_schema
+  - task: lh1
+  - model: mlp
+  - algo: ppo
+  - sim: default
+  - _self_
+  - override hydra/job_logging: stdout  # console only: no <job>.log file in the working directory
+
+seed: 0                # base seed; rank r of a multi-GPU run uses seed + r
+num_envs: null         # null: sim.num_envs_gpu on cuda, sim.num_envs_cpu on cpu
+device: auto           # auto | cpu | cuda | cuda:K (auto = cuda:0 when a GPU is visible)
+max_iterations: null   # caps the total PPO iteration count (task.iterations), for smoke runs
+time_limit_s: null     # wall-clock budget from process start: checkpoint and exit 0 after the iteration that crosses it
+run_dir: null          # null: runs/<task>_<model>_<timestamp>, or the checkpoint's directory when resuming
+resume: null           # path of a checkpoint (model_<it>.pt) to continue from
+save_interval: 50      # iterations between checkpoints (a final one is always written)
+log_interval: 1        # iterations between console tables (TensorBoard gets every iteration)
+symmetry: false        # left-right mirror augmentation through rsl_rl's symmetry extension (algo.symmetry)
+
+hydra:
+  run:
+    dir: .             # the run directory is ours (run_dir); Hydra must not create outputs/
+  output_subdir: null  # no .hydra/ folder; the resolved config goes to <run_dir>/config.yaml
+  job:
+    chdir: false

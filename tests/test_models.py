@@ -1,0 +1,296 @@
+"""Model-side tests: shapes, the rsl_rl PPO interface, shared critic, fusion, MI estimator, budget, export."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import math
+import os
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from rsl_rl.algorithms import PPO
+from rsl_rl.utils import resolve_class
+from tensordict import TensorDict
+
+from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
+from alas.models.export import export_inference, export_onnx, export_torchscript, load_inference
+from alas.models.fusion import AdaptiveFusion
+from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
+
+N, T, D_SELF, D_ENV, D_CRITIC, N_ACT = 6, 8, 100, 40, 10, 69
+OBS_GROUPS = {"actor": ["self", "env"], "critic": ["self", "env", "critic"]}
+CFG_DIR = Path(__file__).resolve().parents[1] / "cfg" / "model"
+ALAS_NAMES = ["alas", "alas_a1", "alas_a2", "alas_a3"]
+
+
+def make_obs(n: int = N, t: int = T, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "self": torch.randn(n, t, D_SELF, generator=g),
+            "env": torch.randn(n, t, D_ENV, generator=g),
+            "critic": torch.randn(n, D_CRITIC, generator=g),
+        },
+        batch_size=[n],
+    )
+
+
+def build(model: str, obs: TensorDict | None = None, **cfg):
+    obs = make_obs() if obs is None else obs
+    model_cfg = build_model_cfg(model, cfg)
+    actor_class, actor_kw = resolve_class(model_cfg["actor"])
+    critic_class, critic_kw = resolve_class(model_cfg["critic"])
+    actor = actor_class(obs, OBS_GROUPS, "actor", N_ACT, **actor_kw)
+    if model_cfg["algorithm"]["share_cnn_encoders"]:
+        critic_kw["cnns"] = actor.cnns  # what PPO.construct_algorithm does
+    critic = critic_class(obs, OBS_GROUPS, "critic", 1, **critic_kw)
+    return actor, critic
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_shapes(name):
+    obs = make_obs()
+    actor, critic = build(name, obs)
+    mean = actor(obs)
+    sample = actor(obs, stochastic_output=True)
+    assert mean.shape == sample.shape == (N, N_ACT)
+    assert actor.get_output_log_prob(sample).shape == (N,)
+    assert actor.output_entropy.shape == (N,)
+    assert torch.allclose(actor.output_mean, mean)
+    assert critic(obs).shape == (N, 1)
+    assert not actor.is_recurrent and actor.get_hidden_state() is None
+
+
+@pytest.mark.parametrize("name", ALAS_NAMES)
+def test_alas_features(name):
+    obs = make_obs()
+    actor, _ = build(name, obs)
+    f = actor.features(obs)
+    assert f["h"].shape == (N, 128)
+    assert f["f_fused"].shape == (N, T, 128)
+    if "z_env" in f:
+        assert f["z_env"].shape == (N, T, 96) and f["f_env"].shape == (N, T, 128)
+        assert f["env_recon"].shape == f["env_input"].shape
+    if "z_self" in f:
+        assert f["z_self"].shape == (N, T, 128) and f["self_pred"].shape == (N, T, 128)
+    expected = {"alas": {"z_env", "z_self", "f_cross", "f_gate", "f_moe"}, "alas_a1": {"z_self"},
+                "alas_a2": {"z_env"}, "alas_a3": {"z_env", "z_self"}}[name]
+    assert expected <= set(f)
+    assert not ({"f_cross", "f_gate", "f_moe"} & set(f)) or name == "alas"
+    if name == "alas_a1":
+        assert "z_env" not in f and f["self_input"].shape == (N, T, D_SELF + D_ENV)
+    if name == "alas_a2":
+        assert "z_self" not in f and f["env_input"].shape == (N, T, D_ENV + D_SELF)
+
+
+class _Env:
+    num_envs, num_actions = N, N_ACT
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_ppo_update(name):
+    """Builds through PPO.construct_algorithm, rolls out random data and runs one update."""
+    torch.manual_seed(0)
+    model_cfg = build_model_cfg(name, {})
+    cfg = {
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2,
+                      **model_cfg["algorithm"]},
+        "actor": model_cfg["actor"],
+        "critic": model_cfg["critic"],
+        "obs_groups": copy.deepcopy(OBS_GROUPS),
+        "num_steps_per_env": 4,
+        "multi_gpu": None,
+    }
+    obs = make_obs()
+    alg = PPO.construct_algorithm(obs, _Env(), cfg, "cpu")
+    before = [p.detach().clone() for p in alg.actor.parameters()]
+    for step in range(4):
+        alg.act(obs)
+        obs = make_obs(seed=step + 1)
+        alg.process_env_step(obs, torch.randn(N), torch.zeros(N, dtype=torch.long), {})
+    alg.compute_returns(obs)
+    losses = alg.update()
+    assert all(math.isfinite(v) for v in losses.values())
+    assert any(not torch.equal(b, p) for b, p in zip(before, alg.actor.parameters()))
+
+
+def test_shared_critic_parameters_once():
+    actor, critic = build("alas")
+    ids = [id(p) for g in PPO_optimizer(actor, critic).param_groups for p in g["params"]]
+    assert len(ids) == len(set(ids))
+    assert set(ids) == {id(p) for p in actor.parameters()} | {id(p) for p in critic.parameters()}
+    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+    assert all(k.startswith(("value_head.", "normalizer.")) for k in critic.state_dict())
+    # the value loss reaches the shared transformer (and the encoders) through the critic
+    critic(make_obs()).sum().backward()
+    assert actor.transformer.layers[0].self_attn.in_proj_weight.grad is not None
+    assert actor.env_encoder.convs[0].weight.grad is not None
+
+
+def PPO_optimizer(actor, critic):
+    from itertools import chain
+
+    return torch.optim.Adam(chain(actor.parameters(), critic.parameters()))
+
+
+def test_shared_critic_needs_trunk():
+    with pytest.raises(ValueError, match="share_cnn_encoders"):
+        ALASSharedCritic(make_obs(), OBS_GROUPS, "critic", 1)
+
+
+def test_privileged_critic_uses_current_frame():
+    obs = make_obs()
+    actor, critic = build("alas", obs, critic="privileged")
+    assert isinstance(critic, WindowMLPModel) and critic.obs_dim == D_SELF + D_ENV + D_CRITIC
+    obs2 = obs.clone()
+    obs2["self"][:, 0] += 1.0  # an old frame: the current-frame critic ignores it
+    assert torch.allclose(critic(obs), critic(obs2))
+
+
+def test_cross_attention_depends_on_query_and_each_env_token():
+    torch.manual_seed(0)
+    fusion = AdaptiveFusion(128).eval()
+    f_env, f_self = torch.randn(N, T, 128), torch.randn(N, T, 128)
+    base = fusion(f_env, f_self)["f_cross"]
+    f_self2 = f_self.clone()
+    f_self2[:, 3] += 1.0
+    changed = fusion(f_env, f_self2)["f_cross"]
+    assert not torch.allclose(changed[:, 3], base[:, 3], atol=1e-4)  # query changed -> its output changes
+    assert torch.allclose(changed[:, 0], base[:, 0])  # other queries untouched (same keys/values)
+    f_env2 = f_env.clone()
+    f_env2[:, 5] += 1.0
+    changed = fusion(f_env2, f_self)["f_cross"]
+    assert all(not torch.allclose(changed[:, t], base[:, t], atol=1e-4) for t in range(T))  # every query sees it
+
+
+def test_alas_rejects_single_frame_window():
+    with pytest.raises(ValueError, match="T >= 2"):
+        build("alas", make_obs(t=1))
+
+
+def test_mutual_information_independent_is_zero():
+    g = torch.Generator().manual_seed(0)
+    x, y = torch.randn(4096, 8, generator=g), torch.randn(4096, 6, generator=g)
+    assert abs(gaussian_mutual_information(x, y, shrinkage=0.0).item()) < 0.02
+    assert abs(paired_mutual_information(x[:, :6], y).item()) < 0.02
+
+
+def test_mutual_information_matches_closed_form():
+    g = torch.Generator().manual_seed(1)
+    rho = torch.tensor([0.9, 0.6, 0.3, 0.0])
+    x = torch.randn(200_000, 4, generator=g)
+    y = rho * x + torch.sqrt(1 - rho**2) * torch.randn(200_000, 4, generator=g)
+    # mix y's dimensions: canonical correlations (and the MI) are invariant to invertible linear maps of y
+    mix = torch.tensor([[1.0, 0.5, 0.0, 0.0], [0.0, 1.0, 0.3, 0.0], [0.2, 0.0, 1.0, 0.0], [0.0, 0.0, 0.1, 2.0]])
+    closed = -0.5 * torch.log(1 - rho**2).sum().item()
+    assert gaussian_mutual_information(x, y @ mix, shrinkage=0.0).item() == pytest.approx(closed, rel=0.02)
+    assert paired_mutual_information(x, y).item() == pytest.approx(closed, rel=0.02)
+    assert gaussian_mutual_information(x, y, shrinkage=0.2).item() < closed  # shrinkage biases toward 0
+    x.requires_grad_(True)
+    gaussian_mutual_information(x[:4096], y[:4096], shrinkage=0.1).backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+
+
+def test_alas_parameter_budget():
+    actor, _ = build("alas")
+    assert sum(p.numel() for p in actor.parameters()) <= 1_500_000
+
+
+def test_freeze_normalizers():
+    obs = make_obs()
+    actor, critic = build("alas", obs)
+    actor.train()
+    actor.update_normalization(obs)
+    assert actor.normalizer.norms["env"].count == N * T
+    actor.freeze_normalizers()
+    actor.update_normalization(make_obs(seed=3))
+    assert actor.normalizer.norms["env"].count == N * T
+    mlp_actor, _ = build("mlp", obs, obs_normalization=True)
+    mlp_actor.freeze_normalizers()
+    mlp_actor.update_normalization(obs)
+    assert mlp_actor.obs_normalizer.count == 0
+
+
+def _trained_normalizers(actor):
+    actor.train()
+    for seed in range(3):
+        o = make_obs(seed=seed)
+        actor.update_normalization(TensorDict({k: 3.0 * v + 1.0 for k, v in o.items()}, batch_size=[N]))
+    return actor.eval()
+
+
+@pytest.mark.parametrize("name", ["alas", "tokenhsi"])
+def test_torchscript_parity(name, tmp_path):
+    obs = make_obs(seed=7)
+    actor = _trained_normalizers(build(name, obs)[0])
+    with torch.no_grad():
+        ref = actor(obs)
+        export_torchscript(actor, str(tmp_path / "policy.pt"))
+        loaded = torch.jit.load(str(tmp_path / "policy.pt"))
+        assert torch.allclose(loaded(obs["self"], obs["env"]), ref, atol=1e-5)
+        assert torch.jit.script(actor.as_jit())(obs["self"], obs["env"]).shape == (N, N_ACT)  # runner path
+
+
+@pytest.mark.skipif(importlib.util.find_spec("onnx") is None or importlib.util.find_spec("onnxruntime") is None,
+                    reason="onnx / onnxruntime not installed")
+def test_onnx_parity(tmp_path):
+    import onnxruntime
+
+    obs = make_obs(seed=7)
+    actor = _trained_normalizers(build("alas", obs)[0])
+    path = str(tmp_path / "policy.onnx")
+    export_onnx(actor, path)
+    session = onnxruntime.InferenceSession(path)
+    out = session.run(None, {"self": obs["self"].numpy(), "env": obs["env"].numpy()})[0]
+    with torch.no_grad():
+        assert torch.allclose(torch.from_numpy(out), actor(obs), atol=1e-5)
+
+
+def test_inference_export_round_trip(tmp_path):
+    obs = make_obs(seed=7)
+    actor = _trained_normalizers(build("alas", obs)[0])
+    path = str(tmp_path / "policy_inference.pt")
+    export_inference(actor, path)
+    assert os.path.getsize(path) <= 2 * 1024 * 1024
+    loaded = load_inference(path)
+    assert isinstance(loaded, ALASActor)
+    assert torch.equal(loaded.normalizer.norms["env"]._mean, actor.normalizer.norms["env"]._mean)
+    rounded = copy.deepcopy(actor)
+    with torch.no_grad():
+        for p in rounded.parameters():
+            p.copy_(p.half().float())
+        assert torch.allclose(loaded(obs), rounded(obs), atol=1e-5)  # exactly the fp16-rounded model
+        assert torch.allclose(loaded(obs), actor(obs), atol=1e-2)
+
+
+def test_build_model_cfg_mlp_keys():
+    cfg = build_model_cfg("mlp", {"hidden_dims": [64, 32], "activation": "elu", "obs_normalization": True,
+                                  "init_std": 0.5})
+    assert cfg["actor"]["class_name"] == "alas.models.mlp:WindowMLPModel"
+    assert cfg["critic"]["hidden_dims"] == [64, 32] and cfg["critic"]["window"] == "flatten"
+    assert cfg["actor"]["distribution_cfg"]["init_std"] == 0.5
+    actor, critic = build("mlp", hidden_dims=[64, 32], init_std=0.5)
+    assert actor.obs_dim == T * (D_SELF + D_ENV) and critic.obs_dim == T * (D_SELF + D_ENV) + D_CRITIC
+    with pytest.raises(ValueError, match="Unknown actor keys"):
+        build_model_cfg("alas", {"d_modle": 64})
+    with pytest.raises(ValueError, match="not available"):
+        build_model_cfg("tokenhsi", {"critic": "shared"})
+
+
+@pytest.mark.parametrize("name", ["mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"])
+def test_config_files(name):
+    text = (CFG_DIR / f"{name}.yaml").read_text()
+    cfg = yaml.safe_load(text)
+    assert cfg["name"] == name and cfg.pop("obs_groups") == OBS_GROUPS  # the trainer pops obs_groups
+    for line in text.splitlines():  # every value carries its reason
+        if line and not line.startswith("#") and not line.startswith("name:"):
+            assert "#" in line, line
+    build(name, **cfg)
+    if name.startswith("alas_"):
+        base = yaml.safe_load((CFG_DIR / "alas.yaml").read_text())
+        base.pop("obs_groups")
+        diff = {k for k in set(base) | set(cfg) if base.get(k) != cfg.get(k)}
+        assert diff <= {"name", "branches", "fusion"}

@@ -1,0 +1,125 @@
+"""Benchmark: end-to-end PPO training throughput per model (env steps/s incl. policy inference and update).
+
+One env (``alas.envs.make_env``) is built for the task and shared by every model; for each ``--model`` a fresh
+runner (``alas.algos.runner.Runner``, no log dir) runs ``--warmup`` iterations, then ``--iterations`` timed ones.
+Each timed iteration is ``Runner.learn``'s body without logging, with CUDA synchronisation at the phase
+boundaries: rollout = ``num_steps_per_env`` x (act + env.step + process_env_step) + compute_returns;
+update = ``alg.update()``.
+
+    python tools/bench_train.py --task follow --model mlp alas tokenhsi --num-envs 4096 --out bench_train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
+
+import alas.train
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def timed_iterations(runner, n: int) -> tuple[float, float]:
+    """Run ``n`` training iterations; return total (rollout_s, update_s)."""
+    alg, env, device = runner.alg, runner.env, runner.device
+    obs = env.get_observations().to(device)
+    rollout = update = 0.0
+    for it in range(n):
+        _sync(device)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(runner.cfg["num_steps_per_env"]):
+                obs, rewards, dones, extras = env.step(alg.act(obs).to(env.device))
+                obs, rewards, dones = obs.to(device), rewards.to(device), dones.to(device)
+                alg.process_env_step(obs, rewards, dones, extras)
+            alg.compute_returns(obs)
+        _sync(device)
+        t1 = time.perf_counter()
+        runner.before_update(it)
+        alg.update()
+        _sync(device)
+        rollout += t1 - t0
+        update += time.perf_counter() - t1
+    return rollout, update
+
+
+def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int) -> dict:
+    from alas.algos.runner import Runner
+
+    runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
+    runner.alg.train_mode()
+    timed_iterations(runner, warmup)
+    rollout, update = timed_iterations(runner, iterations)
+    steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    return {
+        "model": cfg.model.name,
+        "env_steps_per_s": steps / (rollout + update),
+        "rollout_steps_per_s": steps / rollout,
+        "rollout_s_per_it": rollout / iterations,
+        "update_s_per_it": update / iterations,
+        "update_fraction": update / (rollout + update),
+        "actor_params": count(runner.alg.actor),
+        "critic_params": count(runner.alg.critic),
+        "peak_gpu_mem_gib": torch.cuda.max_memory_allocated() / 2**30 if device.startswith("cuda") else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="follow")
+    p.add_argument("--model", nargs="+", default=["mlp"], help="one or more cfg/model names")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--warmup", type=int, default=3, help="untimed iterations per model (compilation, allocator)")
+    p.add_argument("--iterations", type=int, default=10, help="timed iterations per model")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. algo.num_mini_batches=8")
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    a = p.parse_args(argv)
+
+    device = alas.train.resolve_device(a.device)
+    torch.manual_seed(a.seed)
+    results, env = [], None
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        for model in a.model:
+            cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", f"device={device}",
+                                               f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override])
+            if env is None:
+                from alas.envs import make_env
+
+                env = make_env(cfg, a.num_envs, device, a.seed)
+            if device.startswith("cuda"):
+                torch.cuda.reset_peak_memory_stats()
+            results.append(bench_model(cfg, env, device, a.warmup, a.iterations))
+
+    report = {
+        "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
+        "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
+        "overrides": a.override, "results": results,
+    }
+    print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
+          f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}")
+    print(f"{'model':<12}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
+          f"{'update %':>10}{'actor params':>14}{'peak GiB':>10}")
+    for r in results:
+        mem = f"{r['peak_gpu_mem_gib']:.1f}" if r["peak_gpu_mem_gib"] is not None else "-"
+        print(f"{r['model']:<12}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
+              f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
+              f"{r['actor_params']:>14,}{mem:>10}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(report, f, indent=2)
+            f.write("\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# One time-boxed training job on the GPU machine; results land in $OUT for the next job to resume from.
+#
+#   bash tools/gpu_job.sh task=follow model=mlp [more Hydra overrides]
+#
+# Preconditions: the wheel bundle is installed (/tmp/alas_gpu_env exists; sourced here if the caller did not),
+# the repository is the working directory, $OUT is the folder whose files come back (<= 8 files, 16 MiB each).
+# Carried inputs (git-ignored, so name them in the run's `carry`), both optional:
+#   .gpu/warpcache.tgz   Warp kernel cache (archive of warp/ under ~/.cache), restored unless ~/.cache/warp exists
+#   .gpu/resume.pt       checkpoint to resume from (a previous job's $OUT/resume.pt)
+# Outputs in $OUT:
+#   resume.pt            the latest checkpoint (copy it to .gpu/resume.pt to continue)
+#   events.tgz           TensorBoard events of this job (global steps continue across jobs)
+#   config.yaml, summary.json, policy_inference.pt, train.log
+#   warpcache.tgz        the Warp kernel cache after this job (copy it to .gpu/warpcache.tgz)
+# Environment knobs:
+#   ALAS_JOB_BUDGET_S    seconds from this script's start at which training checkpoints and stops (default 530,
+#                        ~60 s before the 10-minute command limit, for the last iteration, save and packing)
+#   ALAS_RUN_DIR         run directory (default runs/gpu_job)
+#   PYTHON               interpreter (default python3)
+# Exit status: that of the training process (0 also when it stopped at the time budget).
+set -uo pipefail
+start=$(date +%s)
+budget=${ALAS_JOB_BUDGET_S:-530}
+run_dir=${ALAS_RUN_DIR:-runs/gpu_job}
+py=${PYTHON:-python3}
+: "${OUT:?set OUT to the output folder}"
+[ -f /tmp/alas_gpu_env ] && . /tmp/alas_gpu_env
+export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$HOME/.cache/warp}
+limit=16777216  # 16 MiB per returned file
+
+if [ -f .gpu/warpcache.tgz ] && [ ! -d "$HOME/.cache/warp" ]; then
+  mkdir -p "$HOME/.cache" && tar -xzf .gpu/warpcache.tgz -C "$HOME/.cache" && echo "gpu_job: warp kernel cache restored"
+fi
+resume=()
+if [ -f .gpu/resume.pt ]; then resume=("resume=.gpu/resume.pt"); echo "gpu_job: resuming from .gpu/resume.pt"; fi
+
+time_limit=$(( start + budget - $(date +%s) ))
+echo "gpu_job: time_limit_s=$time_limit run_dir=$run_dir overrides: $*"
+$py -m alas.train "run_dir=$run_dir" "time_limit_s=$time_limit" "${resume[@]}" "$@" 2>&1 | tee "$OUT/train.log"
+rc=${PIPESTATUS[0]}
+
+latest=$(ls -1 "$run_dir"/model_*.pt 2>/dev/null | awk -F'model_' '{print $NF+0, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
+[ -n "$latest" ] && cp "$latest" "$OUT/resume.pt" && echo "gpu_job: $latest -> \$OUT/resume.pt"
+for f in config.yaml summary.json policy_inference.pt; do [ -f "$run_dir/$f" ] && cp "$run_dir/$f" "$OUT/"; done
+events=$(cd "$run_dir" 2>/dev/null && ls events.out.tfevents.* 2>/dev/null)
+[ -n "$events" ] && tar -czf "$OUT/events.tgz" -C "$run_dir" $events
+[ -d "$HOME/.cache/warp" ] && tar -czf "$OUT/warpcache.tgz" -C "$HOME/.cache" warp
+for f in "$OUT"/*; do
+  size=$(stat -c %s "$f")
+  if [ "$size" -gt "$limit" ]; then echo "gpu_job: WARNING $f is $size bytes (> 16 MiB), it will not come back"; fi
+done
+echo "gpu_job: rc=$rc after $(( $(date +%s) - start )) s"
+exit "$rc"
