@@ -1,9 +1,10 @@
 """Train a policy with PPO: ``python -m alas.train task=follow model=mlp [key=value ...]``.
 
 Configs live in ``cfg/`` (Hydra): ``config.yaml`` composes ``task/``, ``model/``,
-``algo/`` and ``sim/``. The top level and ``algo`` are typed by the dataclasses
-below (values live in the YAML files), so an unknown key or a wrong type stops
-the run before anything starts, with Hydra's message.
+``algo/``, ``stages/`` (the three-stage protocol of the ALAS models, see
+:mod:`alas.algos.stages`) and ``sim/``. The top level, ``algo`` and ``stages`` are
+typed by the dataclasses below (values live in the YAML files), so an unknown key
+or a wrong type stops the run before anything starts, with Hydra's message.
 
 A run directory holds ``config.yaml`` (resolved), ``git.json``,
 ``pip_freeze.txt``, ``device.txt``, TensorBoard events, ``model_<it>.pt``
@@ -69,6 +70,41 @@ class PpoConfig:
     symmetry: SymmetryConfig = MISSING
 
 
+@dataclass
+class PretrainConfig:
+    """``stages.pretrain``: stage-1 losses and data source (see ``cfg/stages/default.yaml``)."""
+
+    data: str = MISSING
+    env_recon: float = MISSING
+    self_pred: float = MISSING
+    target: str = MISSING
+    ema_decay: float = MISSING
+    variance: float = MISSING
+    variance_target: float = MISSING
+    covariance: float = MISSING
+    offline_rollouts: int = MISSING
+    offline_epochs: int = MISSING
+    offline_mini_batches: int = MISSING
+    offline_learning_rate: float = MISSING
+
+
+@dataclass
+class StagesConfig:
+    """``cfg/stages/default.yaml``: the three-stage protocol of ALAS models (see :mod:`alas.algos.stages`)."""
+
+    enabled: bool = MISSING
+    iterations: list[int] = MISSING
+    freeze_normalizers: list[int] = MISSING
+    pretrain: PretrainConfig = MISSING
+    mutual_info: float = MISSING
+    mi_shrinkage: float = MISSING
+    fusion_quality: float = MISSING
+    preserve_env: float = MISSING
+    preserve_self: float = MISSING
+    diversity: str = MISSING
+    diversity_weight: float = MISSING
+
+
 _RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
 
 
@@ -79,6 +115,7 @@ class TrainConfig:
     task: Any = MISSING
     model: Any = MISSING
     algo: PpoConfig = MISSING
+    stages: StagesConfig = MISSING
     sim: Any = MISSING
     seed: int = MISSING
     num_envs: Optional[int] = MISSING
@@ -94,6 +131,7 @@ class TrainConfig:
 
 ConfigStore.instance().store(name="train_schema", node=TrainConfig)
 ConfigStore.instance().store(group="algo", name="ppo_schema", node=PpoConfig)
+ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesConfig)
 
 
 def resolve_device(device: str) -> str:
@@ -111,9 +149,17 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def uses_stages(cfg: DictConfig) -> bool:
+    """Whether the run follows the three-stage protocol: ``stages.enabled`` and an ALAS model (not mlp / tokenhsi)."""
+    import alas.models
+
+    return bool(cfg.stages.enabled) and alas.models.MODELS[cfg.model.name].actor_class is alas.models.ALASActor
+
+
 def total_iterations(cfg: DictConfig) -> int:
-    """The run's total PPO iteration count: ``task.iterations`` capped by ``max_iterations``."""
-    n = int(cfg.task.iterations)
+    """The run's total PPO iteration count: ``task.iterations`` (staged runs: ``sum(stages.iterations)``) capped by
+    ``max_iterations``."""
+    n = sum(int(i) for i in cfg.stages.iterations) if uses_stages(cfg) else int(cfg.task.iterations)
     return n if cfg.max_iterations is None else min(n, int(cfg.max_iterations))
 
 
@@ -133,6 +179,9 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
     name, obs_groups = model.pop("name"), model.pop("obs_groups")
     nets = alas.models.build_model_cfg(name, model)
     algorithm.update(nets.get("algorithm", {}))
+    if uses_stages(cfg):
+        algorithm["class_name"] = "alas.algos.stages:StagePPO"
+        algorithm["stage_cfg"] = OmegaConf.to_container(cfg.stages, resolve=True)
     return {
         "num_steps_per_env": algo["num_steps_per_env"],
         "check_for_nan": algo["check_for_nan"],
@@ -188,6 +237,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     import numpy as np
 
     from alas.algos.runner import Runner
+    from alas.algos.stages import StageRunner
     from alas.envs import make_env
 
     start_time = time.time() if start_time is None else start_time
@@ -207,8 +257,10 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
         write_run_metadata(run_dir, cfg, device)
 
     env = make_env(cfg, int(num_envs), device, seed)
-    runner = Runner(env, build_train_cfg(cfg, env), log_dir=str(run_dir) if main_process else None, device=device,
-                    run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval))
+    runner_class = StageRunner if uses_stages(cfg) else Runner
+    runner = runner_class(env, build_train_cfg(cfg, env), log_dir=str(run_dir) if main_process else None,
+                          device=device, run_cfg=OmegaConf.to_container(cfg, resolve=True),
+                          log_interval=int(cfg.log_interval))
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
     if cfg.resume is not None:
         runner.load(str(cfg.resume))

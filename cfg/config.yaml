@@ -5,6 +5,7 @@ defaults:
   - task: lh1
   - model: mlp
   - algo: ppo
+  - stages: default    # three-stage protocol of the ALAS models (cfg/stages/default.yaml); others ignore it
   - sim: default
   - _self_
   - override hydra/job_logging: stdout  # console only: no <job>.log file in the working directory

@@ -10,9 +10,16 @@ the 4 m box (terminal) or after ``max_episode_length`` steps (time-out).
 Randomness comes from the env's own ``torch.Generator``, so a run is a pure
 function of the seed, and ``state_dict`` captures everything for exact resume.
 ``mirror_obs`` / ``mirror_actions`` reflect y -> -y.
+
+``EpisodeFakeEnv`` / ``make_eval_env``: the same env plus the evaluation contract of
+``alas.envs.make_env(..., held_out=True)`` (``extras["records"]``, trial indices, the play attributes),
+with attempts whose results are known in advance (``scheduled_trial``).
 """
 
 from __future__ import annotations
+
+import functools
+import types
 
 import torch
 from tensordict import TensorDict
@@ -116,3 +123,110 @@ class FakeEnv(VecEnv):
 def make_env(cfg, num_envs: int, device: str, seed: int) -> FakeEnv:
     """Stand-in for ``alas.envs.make_env``."""
     return FakeEnv(num_envs, device=device, seed=seed)
+
+
+# ----------------------------------------------------------------------------- evaluation contract
+
+PLANS = {
+    "lh1": ("follow", "carry", "climb", "sit"),
+    "lh2": ("follow", "carry", "follow", "sit"),
+    "lh3": ("follow", "carry", "follow", "climb", "sit"),
+    "follow": ("follow",), "carry": ("carry",), "climb": ("climb",), "sit": ("sit",),
+}
+TRAIN_TRIAL_OFFSET = 1_000_000  # non-held-out trial indices start here (never the evaluated ones)
+
+
+def scheduled_trial(trial: int, plan: tuple[str, ...]) -> dict:
+    """The known result of ``trial``: it lasts 2 + trial % 3 steps and succeeds in its first trial % (K + 1)
+    subtasks; the next one scores 0.5 if it is a carry and the trial is odd; unfinished trials fall when even,
+    time out when odd; success i happens at (i + 1) / K of the attempt; the layout is 100 + trial % 7."""
+    k_plan = len(plan)
+    steps = 2 + trial % 3
+    total = steps * _DT
+    k = trial % (k_plan + 1)
+    outcome = [1.0] * k + [0.0] * (k_plan - k)
+    if k < k_plan and plan[k] == "carry" and trial % 2:
+        outcome[k] = 0.5
+    times = [total * (i + 1) / k_plan if i < k else None for i in range(k_plan)]
+    return {"steps": steps, "outcome": outcome, "success_time_s": times, "fall": k < k_plan and trial % 2 == 0,
+            "timeout": k < k_plan and trial % 2 == 1, "total_time_s": total, "layout": 100 + trial % 7}
+
+
+@functools.cache
+def _humanoid_xml() -> str:
+    from alas.envs.humanoid import add_floor_and_options, build_humanoid_spec
+
+    return add_floor_and_options(build_humanoid_spec()).to_xml()
+
+
+class EpisodeFakeEnv(FakeEnv):
+    """``FakeEnv`` dynamics and observations plus the evaluation contract of ``alas.envs.make_env``.
+
+    Attempts follow ``scheduled_trial`` (independent of the actions): world w's j-th attempt is trial
+    ``w + j * N`` when ``held_out`` (else offset by ``TRAIN_TRIAL_OFFSET``); ``extras["records"]`` reports the
+    finished ones. ``extra_env_dims`` > 0 pads the ``env`` group (an observation layout another checkpoint
+    does not fit). For ``alas.play``: ``mj_model`` is the humanoid (loaded from XML, so ``mj_saveLastXML``
+    works), ``sim.qpos`` its standing pose with the pelvis moving 1 cm in x per step, ``current_subtask`` the
+    scheduled subtask and ``per_world_fields`` a per-world geom colour.
+    """
+
+    def __init__(self, num_envs: int, task: str, device: str = "cpu", seed: int = 0, held_out: bool = False,
+                 num_actions: int = 69, extra_env_dims: int = 0) -> None:
+        super().__init__(num_envs, device=device, seed=seed, num_actions=num_actions)
+        import mujoco
+
+        self.task_name, self.plan, self.seed, self.dt = task, PLANS[task], seed, _DT
+        self.extra_env_dims = extra_env_dims
+        self.trial = torch.arange(num_envs, device=device) + (0 if held_out else TRAIN_TRIAL_OFFSET)
+        self.attempt = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.t_in = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.mj_model = mujoco.MjModel.from_xml_string(_humanoid_xml())
+        stand = torch.as_tensor(self.mj_model.key_qpos[0], dtype=torch.float32, device=device)
+        self.sim = types.SimpleNamespace(qpos=stand.repeat(num_envs, 1),
+                                         mocap_pos=torch.zeros(num_envs, 0, 3, device=device),
+                                         mocap_quat=torch.zeros(num_envs, 0, 4, device=device))
+        self.current_subtask = torch.zeros(num_envs, dtype=torch.long, device=device)
+
+    def get_observations(self) -> TensorDict:
+        obs = super().get_observations()
+        if self.extra_env_dims:
+            obs["env"] = torch.cat([obs["env"], obs["env"].new_zeros(self.num_envs, T, self.extra_env_dims)], -1)
+        return obs
+
+    def per_world_fields(self, w: int) -> dict:
+        rgba = self.mj_model.geom_rgba.copy()
+        rgba[:, 0] = (w % 4) / 4
+        return {"geom_rgba": rgba}
+
+    def step(self, actions: torch.Tensor):
+        _, reward, dones, extras = super().step(actions)
+        k_plan = len(self.plan)
+        self.t_in += 1
+        sched = [scheduled_trial(int(t), self.plan) for t in self.trial.tolist()]
+        done = torch.tensor([self.t_in[w] >= s["steps"] for w, s in enumerate(sched)], device=self.device)
+        f = lambda key, dtype: torch.tensor([s[key] for s in sched], dtype=dtype, device=self.device)  # noqa: E731
+        nan = float("nan")
+        extras["records"] = {
+            "done": done, "outcome": f("outcome", torch.float32),
+            "success_time": torch.tensor([[nan if t is None else t for t in s["success_time_s"]] for s in sched],
+                                         device=self.device),
+            "fall": f("fall", torch.bool), "timeout": f("timeout", torch.bool),
+            "total_time": f("total_time_s", torch.float32), "layout": f("layout", torch.long),
+            "trial": self.trial.clone(), "episode": self.attempt.clone(),
+        }
+        self._reset(done)
+        self.sim.qpos[:, 0] = torch.where(done, 0.0, self.sim.qpos[:, 0] + 0.01)
+        self.trial = torch.where(done, self.trial + self.num_envs, self.trial)
+        self.attempt += done.long()
+        self.t_in = torch.where(done, 0, self.t_in)
+        steps = f("steps", torch.long)
+        self.current_subtask = torch.clamp(self.t_in * k_plan // steps, max=k_plan - 1)
+        return self.get_observations(), reward, dones | done.long(), extras
+
+
+def make_eval_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False) -> EpisodeFakeEnv:
+    """Stand-in for ``alas.envs.make_env`` with the evaluation contract; ``cfg.task.name`` picks the plan,
+    ``cfg.fake_num_actions`` / ``cfg.fake_extra_env_dims`` (optional) change the action / observation layout."""
+    return EpisodeFakeEnv(num_envs, str(cfg.task.name), device=device, seed=seed, held_out=held_out,
+                          num_actions=int(cfg.get("fake_num_actions", 69)),
+                          extra_env_dims=int(cfg.get("fake_extra_env_dims", 0)))

@@ -1,0 +1,13 @@
+"""Environments: the humanoid, the batched simulator, the room, the skills and the plans."""
+
+from __future__ import annotations
+
+
+def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False):
+    """The ``HSIEnv`` of a composed Hydra config (``cfg.task``, ``cfg.sim``) on ``device``."""
+    from alas.envs.hsi_env import HSIEnv
+    from alas.envs.sim import SimCfg
+
+    fields = set(SimCfg.__dataclass_fields__) - {"num_envs", "device", "per_world_fields"}
+    sim = SimCfg(num_envs=num_envs, device=device, **{k: cfg.sim[k] for k in fields if k in cfg.sim})
+    return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out)

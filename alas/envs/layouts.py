@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from alas.envs.scene import BACKREST_THICK, HEADBOARD_THICK, ROOM_HALF, SLOT_ID, SLOTS, park_position
+from alas.envs.scene import BACKREST_THICK, DEFAULT_DIMS, HEADBOARD_THICK, ROOM_HALF, SLOT_ID, SLOTS, park_position
 
 PLANS: dict[str, tuple[str, ...]] = {
     "follow": ("follow",), "carry": ("carry",), "climb": ("climb",), "sit": ("sit",),
@@ -107,14 +107,17 @@ def rects_overlap(a: np.ndarray, b: np.ndarray, gap: float = 0.0) -> bool:
 def point_rect_dist(p: np.ndarray, rect: np.ndarray) -> np.ndarray:
     """Distance (M,) of points (M, 2) to a convex quad (4, 2) (0 inside)."""
     d = np.full(len(p), np.inf)
-    inside = np.ones(len(p), dtype=bool)
+    left = np.ones(len(p), dtype=bool)  # inside = on the same side of every edge, for either winding
+    right = np.ones(len(p), dtype=bool)  # (``_rect`` winds clockwise)
     for i in range(4):
         a, b = rect[i], rect[(i + 1) % 4]
         e = b - a
         t = np.clip(((p - a) @ e) / (e @ e), 0.0, 1.0)
         d = np.minimum(d, np.linalg.norm(p - (a + t[:, None] * e), axis=1))
-        inside &= (e[0] * (p[:, 1] - a[1]) - e[1] * (p[:, 0] - a[0])) >= 0
-    return np.where(inside, 0.0, d)
+        cross = e[0] * (p[:, 1] - a[1]) - e[1] * (p[:, 0] - a[0])
+        left &= cross >= 0
+        right &= cross <= 0
+    return np.where(left | right, 0.0, d)
 
 
 def footprint(slot: str, pos, yaw, dims) -> np.ndarray:
@@ -263,11 +266,12 @@ class _Layout:
 
     def __init__(self, k: int, cfg: LayoutCfg):
         s = len(SLOTS)
+        self.dims = np.array([DEFAULT_DIMS[x] for x in SLOTS], dtype=np.float64)  # parked slots keep these
         self.pos = np.stack([park_position(x) for x in SLOTS])
+        self.pos[SLOT_ID["box"], 2] = self.dims[SLOT_ID["box"], 2] / 2
         self.yaw = np.zeros(s)
-        self.dims = np.zeros((s, 3))
         self.start_xy, self.start_yaw, self.start_z = np.zeros((k, 2)), np.zeros(k), np.zeros(k)
-        self.box_pos = np.zeros((k, 3))
+        self.box_pos = np.repeat(self.pos[SLOT_ID["box"]][None], k, axis=0)  # parked unless the plan moves it
         self.target_slot = np.full(k, -1)
         self.target_pos = np.zeros((k, 3))
         self.path = np.zeros((k, cfg.path_points, 2))

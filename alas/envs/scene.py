@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import torch
 
 from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec
 
@@ -63,36 +64,38 @@ def park_position(slot: str) -> np.ndarray:
     return np.array([PARK_XY[0] + 3.0 * i, PARK_XY[1], 0.0])
 
 
-def slot_geoms(slot: str, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Geom centres (..., G, 3) in the slot frame and half sizes (..., G, 3) for ``dims`` (..., 3).
+def slot_geoms(slot: str, dims):
+    """Geom centres (N, G, 3) in the slot frame and half sizes (N, G, 3) for ``dims`` (N, 3).
 
-    Works batched over any leading shape. For the free box the centre is the body origin.
+    Accepts a torch tensor (any device) or a numpy array (returned as numpy).
+    For the free box the centre is the body origin.
     """
-    d = np.asarray(dims, dtype=np.float64)
-    a, b, h = d[..., 0], d[..., 1], d[..., 2]
-    z = np.zeros_like(a)
+    as_numpy = not isinstance(dims, torch.Tensor)
+    d = torch.as_tensor(np.asarray(dims, dtype=np.float64)) if as_numpy else dims
+    a, b, h = d[:, 0], d[:, 1], d[:, 2]
+    z = torch.zeros_like(a)
 
     def v(*c):
-        return np.stack(np.broadcast_arrays(*c), axis=-1)
+        return torch.stack(torch.broadcast_tensors(*[torch.as_tensor(x, dtype=d.dtype, device=d.device) for x in c]), -1)
 
     if slot == "box":
-        return v(z, z, z)[..., None, :], (d / 2)[..., None, :]
-    if slot in ("pedestal", "platform"):
-        return v(z, z, h / 2)[..., None, :], v(a / 2, b / 2, h / 2)[..., None, :]
-    if slot == "bed":  # a = length along x (head at -x), b = width
-        pos = np.stack([v(z, z, h / 2), v(-a / 2 - HEADBOARD_THICK / 2, z, (h + HEADBOARD_HEIGHT) / 2)], -2)
-        size = np.stack([v(a / 2, b / 2, h / 2), v(HEADBOARD_THICK / 2 + z, b / 2, (h + HEADBOARD_HEIGHT) / 2)], -2)
-        return pos, size
-    # seats: a = depth along x (back at -x), b = width along y, h = seat height
-    back_h = h + BACKREST_HEIGHT
-    pos = [v(z, z, h / 2), v(-a / 2 + BACKREST_THICK / 2, z, back_h / 2)]
-    size = [v(a / 2, b / 2, h / 2), v(BACKREST_THICK / 2 + z, b / 2, back_h / 2)]
-    if slot in ("armchair", "sofa"):
-        arm_h = h + ARM_HEIGHT
-        for side in (1.0, -1.0):
-            pos.append(v(z, side * (b / 2 + ARM_THICK / 2), arm_h / 2))
-            size.append(v(a / 2, ARM_THICK / 2 + z, arm_h / 2))
-    return np.stack(pos, -2), np.stack(size, -2)
+        pos, size = v(z, z, z)[:, None], (d / 2)[:, None]
+    elif slot in ("pedestal", "platform"):
+        pos, size = v(z, z, h / 2)[:, None], v(a / 2, b / 2, h / 2)[:, None]
+    elif slot == "bed":  # a = length along x (head at -x), b = width
+        pos = torch.stack([v(z, z, h / 2), v(-a / 2 - HEADBOARD_THICK / 2, z, (h + HEADBOARD_HEIGHT) / 2)], 1)
+        size = torch.stack([v(a / 2, b / 2, h / 2), v(z + HEADBOARD_THICK / 2, b / 2, (h + HEADBOARD_HEIGHT) / 2)], 1)
+    else:  # seats: a = depth along x (back at -x), b = width along y, h = seat height
+        back_h = h + BACKREST_HEIGHT
+        pos = [v(z, z, h / 2), v(-a / 2 + BACKREST_THICK / 2, z, back_h / 2)]
+        size = [v(a / 2, b / 2, h / 2), v(z + BACKREST_THICK / 2, b / 2, back_h / 2)]
+        if slot in ("armchair", "sofa"):
+            arm_h = h + ARM_HEIGHT
+            for side in (1.0, -1.0):
+                pos.append(v(z, side * (b / 2 + ARM_THICK / 2), arm_h / 2))
+                size.append(v(a / 2, z + ARM_THICK / 2, arm_h / 2))
+        pos, size = torch.stack(pos, 1), torch.stack(size, 1)
+    return (pos.numpy(), size.numpy()) if as_numpy else (pos, size)
 
 
 def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
@@ -133,7 +136,8 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None) -> mujoco.MjSpec:
     colors = {"pedestal": (0.5, 0.5, 0.55, 1), "platform": (0.45, 0.35, 0.25, 1), "chair": (0.6, 0.3, 0.2, 1),
               "armchair": (0.3, 0.45, 0.6, 1), "sofa": (0.35, 0.5, 0.35, 1), "bed": (0.7, 0.7, 0.85, 1)}
     for slot in SLOTS:
-        pos, size = slot_geoms(slot, np.asarray(DEFAULT_DIMS[slot]))
+        pos, size = slot_geoms(slot, np.asarray([DEFAULT_DIMS[slot]]))
+        pos, size = pos[0], size[0]
         if slot == "box":
             body = wb.add_body(name="box", pos=park_position("box") + (0, 0, DEFAULT_DIMS["box"][2] / 2))
             body.add_freejoint(name="box_root")
@@ -160,11 +164,9 @@ def scene_ids(m: mujoco.MjModel) -> SceneIds:
                     floor_geom=m.geom("floor").id, wall_geoms=np.array([m.geom(f"wall{i}").id for i in range(4)]))
 
 
-def box_mass_inertia(dims: np.ndarray, density: float = BOX_DENSITY) -> tuple[np.ndarray, np.ndarray]:
-    """Mass (...,) and principal inertia (..., 3) of solid boxes with full sides ``dims`` (..., 3)."""
-    d = np.asarray(dims, dtype=np.float64)
-    mass = density * d.prod(-1)
-    sq = d ** 2
-    inertia = mass[..., None] / 12.0 * np.stack([sq[..., 1] + sq[..., 2], sq[..., 0] + sq[..., 2],
-                                                 sq[..., 0] + sq[..., 1]], -1)
+def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mass (N,) and principal inertia (N, 3) of solid boxes with full sides ``dims`` (N, 3), kg/m^3 ``density`` (N,)."""
+    mass = density * dims.prod(-1)
+    sq = dims ** 2
+    inertia = mass[:, None] / 12.0 * torch.stack([sq[:, 1] + sq[:, 2], sq[:, 0] + sq[:, 2], sq[:, 0] + sq[:, 1]], -1)
     return mass, inertia

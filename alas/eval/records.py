@@ -56,6 +56,7 @@ class EpisodeRecord:
     episode: int
     method: str = ""
     train_seed: int = -1
+    trial: int = -1  # held-out trial index (layout and rotation derive from it); -1: unknown
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -101,7 +102,7 @@ def _check_types(r: EpisodeRecord) -> None:
             raise RecordError(name, f"expected str, got {getattr(r, name)!r}")
     if not r.task:
         raise RecordError("task", "empty task name")
-    for name in ("seed", "scene_id", "world", "episode", "train_seed"):
+    for name in ("seed", "scene_id", "world", "episode", "train_seed", "trial"):
         if not _is_int(getattr(r, name)):
             raise RecordError(name, f"expected int, got {getattr(r, name)!r}")
     for name in ("fall", "timeout"):

@@ -1,0 +1,29 @@
+"""The four skills. Each module has ``reset(ctx, mask)``, ``step(ctx, cfg) -> SkillStep``
+(dense reward in [0, 1], its terms, success and failure this step) and
+``observe(ctx) -> (N, 3)`` the skill's target point in world frame.
+
+Every skill is evaluated for every world (batched); the env keeps the one that
+is active in each world. Thresholds and weights come from ``cfg.task.skills.<name>``.
+"""
+
+from dataclasses import dataclass
+
+import torch
+
+SKILLS = ("follow", "carry", "climb", "sit")
+SKILL_ID = {s: i for i, s in enumerate(SKILLS)}
+
+
+@dataclass
+class SkillStep:
+    reward: torch.Tensor  # (N,) in [0, 1]
+    terms: dict  # name -> (N,) weighted reward terms (sum = reward)
+    success: torch.Tensor  # (N,) bool: the skill's success test holds this step
+    fail: torch.Tensor  # (N,) bool: the skill failed (terminal)
+
+
+def weighted(terms: dict, weights: dict) -> tuple[torch.Tensor, dict]:
+    """Sum of ``weights[k] * terms[k]`` normalised by the weight total, and the weighted terms."""
+    total = sum(weights.values())
+    out = {k: weights[k] / total * v for k, v in terms.items()}
+    return sum(out.values()), out

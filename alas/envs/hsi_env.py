@@ -1,0 +1,513 @@
+"""The ALAS environment: N worlds of the humanoid in a furnished room running a task plan.
+
+An rsl_rl 5.5.1 ``VecEnv``. Per control step (1 / 30 s): actions (N, 69) ->
+PD targets -> ``decimation`` physics steps -> contact flags -> every skill's
+reward / success for every world -> the plan's state machine (``longhorizon``)
+-> auto-reset of finished worlds -> observation windows. Everything is batched
+torch on the simulator's device; nothing loops over worlds or syncs with the host.
+
+Returns of ``step``: observations (TensorDict ``self`` (N, T, 220), ``env``
+(N, T, d_env), ``critic`` (N, 7)), rewards (N,), dones (N,), extras with
+``time_outs`` (N,), ``log`` (scalar tensors: reward terms, per-skill success,
+tracking error, falls, unstable resets) and ``episode`` (the episode-record
+tensors of the worlds that finished an attempt, see ``longhorizon.EPISODE_KEYS``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+
+from alas.envs import rng
+from alas.envs.contacts import ContactClassifier
+from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, ActionMap, HumanoidCfg, stand_pose
+from alas.envs.layouts import LayoutCfg, build_pool
+from alas.envs.longhorizon import Plan
+from alas.envs.mirror import Mirror
+from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, History, env_fields
+from alas.envs.rotations import heading, rotate_z, yaw_quat
+from alas.envs.scene import SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, scene_ids, slot_geoms
+from alas.envs.sim import BatchedSim, SimCfg
+from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
+from alas.envs.tasks.context import SkillContext
+
+# random streams (rng.uniform's ``stream``) of one episode
+_S_LAYOUT, _S_ROT, _S_START, _S_POSE = 1, 2, 3, 4
+_SKILL_MODULES = {"follow": follow, "carry": carry, "climb": climb, "sit": sit}
+_HELD_OUT_SEED_OFFSET = 7_919_000  # eval layout pools use seed + this: training never samples them
+
+
+def _field(cfg, key, default=None):
+    return cfg[key] if key in cfg else default
+
+
+class HSIEnv(VecEnv):
+    """See module docstring. ``cfg`` is the task config (``cfg.task`` of the Hydra tree)."""
+
+    def __init__(self, task_cfg, sim_cfg: SimCfg, seed: int = 0, held_out: bool = False,
+                 humanoid: HumanoidCfg | None = None):
+        self.cfg = task_cfg
+        self.task_name = str(task_cfg.name)
+        self.seed = int(seed)
+        self.held_out = held_out
+        self.plan = Plan(tuple(task_cfg.plan))
+        humanoid = humanoid or HumanoidCfg()
+        spec = build_scene_spec(humanoid)
+        mjm = spec.compile()
+        self._scene_xml = spec.to_xml()
+        self.ids = scene_ids(mjm)
+        self.mj_model = mjm
+        per_world = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia")
+        sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
+        self.sim = BatchedSim(mjm, sim_cfg)
+        self.device = self.sim.device
+        self.num_envs = n = sim_cfg.num_envs
+        self.num_actions = len(ACTUATED_BODIES) * 3
+        self.dt = sim_cfg.timestep * sim_cfg.decimation
+        self.max_episode_length = int(math.ceil(float(task_cfg.episode_s) / self.dt))
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
+        dev = self.device
+
+        # layouts: CPU pools -> device tensors
+        lcfg = LayoutCfg(**dict(task_cfg.layout))
+        pool_seed = self.seed + (_HELD_OUT_SEED_OFFSET if held_out else 0)
+        self.pool = build_pool(self.task_name, lcfg, pool_seed)
+        if self.pool.plan != self.plan.skills:
+            raise ValueError(f"task {self.task_name}: plan {self.plan.skills} does not match the layout's {self.pool.plan}")
+        t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=dev)  # noqa: E731
+        p = self.pool
+        self.p_slot_pos, self.p_slot_yaw, self.p_slot_dims = t(p.slot_pos), t(p.slot_yaw), t(p.slot_dims)
+        self.p_start_xy, self.p_start_yaw, self.p_start_z = t(p.start_xy), t(p.start_yaw), t(p.start_z)
+        self.p_box_pos, self.p_target_pos = t(p.box_pos), t(p.target_pos)
+        self.p_target_slot = t(p.target_slot, torch.long)
+        self.p_path, self.p_path_duration = t(p.path), t(p.path_duration)
+        self.p_density = t(p.box_density)
+        self.path_dt = lcfg.path_dt
+
+        # humanoid constants
+        self.action_map = ActionMap(mjm, humanoid, scale=float(task_cfg.action_scale))
+        self._amap = {k: t(getattr(self.action_map, k)) for k in ("default", "lo", "hi")}
+        self.stand_q = t(stand_pose(humanoid))
+        self.standing_pelvis_height = float(mjm.body("Pelvis").pos[2])
+        self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
+        self.feet_ids = t([mjm.body("L_Ankle").id, mjm.body("R_Ankle").id], torch.long)
+        self.hand_ids = t([mjm.body("L_Hand").id, mjm.body("R_Hand").id], torch.long)
+        self.contacts = ContactClassifier(mjm, self.ids, dev)
+        self._geom0 = {f: self.sim.model_field(f).clone() for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound")}
+
+        # observation settings and buffers
+        o = task_cfg.obs
+        self.obs_T, self.num_wp, self.wp_spacing = int(o.history), int(o.waypoints), float(o.waypoint_spacing)
+        self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
+        self.history = History(n, self.obs_T, self.num_wp, self.grid, dev)
+        self.env_fields = env_fields(self.num_wp, self.grid)
+        self._init_rays()
+        self.mirror = Mirror(self.env_fields, self.grid, dev)
+
+        # per-world episode state
+        self.episode = torch.zeros(n, dtype=torch.long, device=dev)
+        self.trial = torch.arange(n, device=dev)
+        self.layout = torch.zeros(n, dtype=torch.long, device=dev)
+        self.rot = torch.zeros(n, device=dev)
+        self.w_slot_pos = torch.zeros(n, len(SLOTS), 3, device=dev)
+        self.w_slot_yaw = torch.zeros(n, len(SLOTS), device=dev)
+        self.w_slot_dims = torch.zeros(n, len(SLOTS), 3, device=dev)
+        self.box_half = torch.zeros(n, 3, device=dev)
+        self.box_mass = torch.zeros(n, device=dev)
+        self.state = self.plan.new_state(n, dev)
+        self.trackers = self._new_trackers(n)
+        self.prev_action = torch.zeros(n, self.num_actions, device=dev)
+        self.curriculum = torch.tensor(float(_field(task_cfg, "curriculum_start", 1.0)), device=dev)
+        self._success_ema = torch.zeros(len(SKILLS), device=dev)
+        self.log_buf: dict[str, torch.Tensor] = {}
+        everyone = torch.ones(n, dtype=torch.bool, device=dev)
+        self._reset_worlds(everyone)
+        self._obs = self._observe(everyone)
+
+    # ------------------------------------------------------------------ VecEnv API
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor):
+        clip = float(self.cfg.action_clip)
+        a = actions.clamp(-clip, clip)
+        sim = self.sim
+        sim.ctrl.copy_(torch.clamp(self._amap["default"] + self.action_map.scale * a, self._amap["lo"], self._amap["hi"]))
+        sim.step()
+        self.episode_length_buf += 1
+        flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
+        ctx = self._context(flags)
+        results = {name: _SKILL_MODULES[name].step(ctx, self.cfg.skills[name]) for name in SKILLS}
+        self.trackers.update(follow_ok=ctx.follow_ok, grasped=ctx.grasped, pushed=ctx.pushed,
+                             hold_climb=ctx.hold_climb, hold_sit=ctx.hold_sit)
+        skill = self.plan.current_skill(self.state)  # (N,) skill id
+        stack = lambda key: torch.stack([getattr(results[s], key) for s in SKILLS], 1)  # noqa: E731
+        pick = lambda x: x.gather(1, skill[:, None]).squeeze(1)  # noqa: E731
+        r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
+        fall = flags.fall | sim.unstable
+        ep_time = self.episode_length_buf.float() * self.dt
+        idx = torch.arange(self.num_envs, device=self.device)
+        limit = self._subtask_limit()[idx, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
+        out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
+                                ctx.sub_t, limit, float(self.cfg.episode_s))
+        rew_cfg = self.cfg.reward
+        reward = float(rew_cfg.task) * out.progress_reward(r_skill) + float(rew_cfg.subtask_bonus) * out.advanced.float() \
+            + float(rew_cfg.completion_bonus) * out.completed.float()
+        reg = self._regularisers(a)
+        reward = reward + sum(reg.values())
+        self.prev_action = a
+        # subtask switch: reset trackers and load the new subtask's path / target
+        self._start_subtask(out.advanced & ~out.done)
+        dones = out.done | (self.episode_length_buf >= self.max_episode_length)
+        time_outs = out.time_out | ((self.episode_length_buf >= self.max_episode_length) & ~out.done)
+        extras = {"time_outs": time_outs, "records": self.plan.episode_extras(self.state, out, dones, fall, self.layout,
+                                                                               self.trial, self.episode, ep_time)}
+        self._log(results, skill, reg, out, flags, sim.unstable, dones, ctx)
+        extras["log"] = self.log_buf
+        self._reset_worlds(dones)
+        self._obs = self._observe(dones)
+        return self._obs, reward, dones, extras
+
+    def mirror_obs(self, obs: TensorDict) -> TensorDict:
+        """Left/right mirror image of an observation batch (rsl_rl symmetry extension)."""
+        return self.mirror.obs(obs)
+
+    def mirror_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        return self.mirror.actions(actions)
+
+    # ------------------------------------------------------------------ helpers
+    def scene_xml(self) -> str:
+        """MJCF of the scene (parked slots at their reference size) for rendering."""
+        return self._scene_xml
+
+    def per_world_fields(self, w: int) -> dict[str, np.ndarray]:
+        """Model-field overrides of world ``w`` (host copies), e.g. for rendering its furniture sizes."""
+        return {f: self.sim.model_field(f)[w].cpu().numpy() for f in ("geom_size", "geom_pos")}
+
+    @property
+    def current_subtask(self) -> torch.Tensor:
+        return self.state.k
+
+    def _new_trackers(self, n):
+        z = torch.zeros(n, device=self.device)
+        return {"follow_ok": torch.ones(n, dtype=torch.bool, device=self.device),
+                "grasped": torch.zeros(n, dtype=torch.bool, device=self.device),
+                "pushed": z.clone(), "hold_climb": z.clone(), "hold_sit": z.clone(), "box_start_z": z.clone(),
+                "sub_t0": z.clone()}
+
+    def _context(self, flags) -> SkillContext:
+        s = self.sim
+        idx = torch.arange(self.num_envs, device=self.device)
+        k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
+        box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
+        box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
+        ep_time = self.episode_length_buf.float() * self.dt
+        tr = self.trackers
+        return SkillContext(
+            dt=self.dt, pelvis=s.qpos[:, :3], pelvis_vel=s.qvel[:, :3], feet=s.xpos[:, self.feet_ids],
+            hands=s.xpos[:, self.hand_ids], box=box_q, box_vel=box_v, box_half=self.box_half, contacts=flags,
+            target_slot=self.w_target_slot[idx, k], target_pos=self.w_target_pos[idx, k],
+            slot_pos=self.w_slot_pos, slot_yaw=self.w_slot_yaw, slot_dims=self.w_slot_dims,
+            sub_t=ep_time - tr["sub_t0"], path=self.w_path[idx, k], path_dt=self.path_dt,
+            path_duration=self.w_path_duration[idx, k], standing_pelvis_height=self.standing_pelvis_height,
+            follow_ok=tr["follow_ok"], grasped=tr["grasped"], pushed=tr["pushed"], hold_climb=tr["hold_climb"],
+            hold_sit=tr["hold_sit"], box_start_z=tr["box_start_z"])
+
+    def _start_subtask(self, mask: torch.Tensor) -> None:
+        """Reset the subtask trackers of worlds in ``mask`` (a new subtask starts now)."""
+        tr = self.trackers
+        ep_time = self.episode_length_buf.float() * self.dt
+        tr["follow_ok"] = tr["follow_ok"] | mask
+        for key in ("grasped",):
+            tr[key] = tr[key] & ~mask
+        for key in ("pushed", "hold_climb", "hold_sit"):
+            tr[key] = torch.where(mask, torch.zeros_like(tr[key]), tr[key])
+        tr["sub_t0"] = torch.where(mask, ep_time, tr["sub_t0"])
+        box_z = self.sim.qpos[:, self.ids.box_qpos + 2]
+        tr["box_start_z"] = torch.where(mask, box_z, tr["box_start_z"])
+
+    def _regularisers(self, a: torch.Tensor) -> dict[str, torch.Tensor]:
+        c = self.cfg.reward
+        s = self.sim
+        qd = s.qvel[:, 6:6 + self.num_actions]
+        q = s.qpos[:, 7:7 + self.num_actions]
+        tau = self.kp * (s.ctrl - q) - self.kd * qd
+        lo, hi = self._amap["lo"], self._amap["hi"]
+        mid, half = (lo + hi) / 2, (hi - lo) / 2
+        excess = ((q - mid).abs() / half - float(c.joint_limit_frac)).clamp_min(0)
+        up = 1 - 2 * (s.xquat[:, 1, 1] ** 2 + s.xquat[:, 1, 2] ** 2)  # pelvis z-axis . world z
+        return {"energy": -float(c.energy) * (tau * qd).abs().sum(-1),
+                "action_rate": -float(c.action_rate) * (a - self.prev_action).pow(2).sum(-1),
+                "joint_limit": -float(c.joint_limit) * excess.sum(-1),
+                "upright": float(c.upright) * (up - 1.0)}
+
+    @property
+    def kp(self):
+        if not hasattr(self, "_kp"):
+            m = self.mj_model
+            self._kp = torch.as_tensor(m.actuator_gainprm[:, 0], dtype=torch.float32, device=self.device)
+            self._kd = torch.as_tensor(-m.actuator_biasprm[:, 2], dtype=torch.float32, device=self.device)
+        return self._kp
+
+    @property
+    def kd(self):
+        self.kp  # noqa: B018 (fills both)
+        return self._kd
+
+    # ------------------------------------------------------------------ resets
+    def _sample_reset(self, mask: torch.Tensor):
+        """Layout index (N,), rotation (N,) in quarter turns, start subtask (N,) for every world."""
+        n, L = self.num_envs, len(self.pool)
+        w = torch.arange(n, device=self.device)
+        if self.held_out:
+            trial = self.trial
+            return trial % L, (trial // L) % 4, torch.zeros_like(trial)
+        u = rng.uniform(self.seed, w, self.episode, _S_LAYOUT, 3)
+        hi = (self.curriculum.clamp(0.05, 1.0) * L).ceil()
+        layout = (u[:, 0] * hi).long().clamp(max=L - 1)
+        rot = (u[:, 1] * 4).long().clamp(max=3)
+        start = self.plan.sample_start(u[:, 2], self._start_weights())
+        return layout, rot, start
+
+    def _start_weights(self) -> torch.Tensor:
+        """(K,) probabilities of starting inside subtask k: more where success is low (LH plans)."""
+        k = self.plan.num_subtasks
+        if k == 1 or not bool(_field(self.cfg, "mid_plan_resets", True)):
+            return torch.nn.functional.one_hot(torch.tensor(0), k).float().to(self.device)
+        ema = self._success_ema[self.plan.skill_ids.to(self.device)]
+        w = 1.0 - ema + float(self.cfg.reset.start_weight_floor)
+        w[0] = w[0] + float(self.cfg.reset.first_subtask_bonus)
+        return w / w.sum()
+
+    def _reset_worlds(self, mask: torch.Tensor) -> None:
+        n, dev = self.num_envs, self.device
+        self.episode = torch.where(mask, self.episode + 1, self.episode)
+        if self.held_out:
+            self.trial = torch.where(mask & (self.episode > 1), self.trial + n, self.trial)
+        layout, rot, start = self._sample_reset(mask)
+        self.layout = torch.where(mask, layout, self.layout)
+        yaw_r = rot.float() * (math.pi / 2)
+        self.rot = torch.where(mask, yaw_r, self.rot)
+        L = self.layout
+        # world-rotated layout of every world (recomputed for all: cheap, keeps the rest untouched)
+        sp = self.p_slot_pos[L]
+        parked = sp[..., 0] > 20.0
+        sp_rot = torch.where(parked[..., None], sp, rotate_z(sp, self.rot[:, None]))
+        m3 = mask[:, None, None]
+        self.w_slot_pos = torch.where(m3, sp_rot, self.w_slot_pos)
+        self.w_slot_yaw = torch.where(mask[:, None], self.p_slot_yaw[L] + self.rot[:, None], self.w_slot_yaw)
+        self.w_slot_dims = torch.where(m3, self.p_slot_dims[L], self.w_slot_dims)
+        rz = self.rot[:, None]
+        if not hasattr(self, "w_target_pos"):
+            self.w_target_pos = torch.zeros_like(self.p_target_pos[L])
+            self.w_target_slot = torch.zeros_like(self.p_target_slot[L])
+            self.w_path = torch.zeros_like(self.p_path[L])
+            self.w_path_duration = torch.zeros_like(self.p_path_duration[L])
+        self.w_target_pos = torch.where(m3, rotate_z(self.p_target_pos[L], rz), self.w_target_pos)
+        self.w_target_slot = torch.where(mask[:, None], self.p_target_slot[L], self.w_target_slot)
+        self.w_path = torch.where(mask[:, None, None, None], rotate_z(self.p_path[L], rz[..., None]), self.w_path)
+        self.w_path_duration = torch.where(mask[:, None], self.p_path_duration[L], self.w_path_duration)
+        # plan state at the start subtask
+        self.plan.reset(self.state, mask, start)
+        # model fields: furniture sizes and the box's size / mass / inertia
+        self._apply_sizes(mask)
+        qpos, qvel = self._initial_state(mask, start)
+        mocap_pos = self.w_slot_pos[:, 1:].clone()  # slots 1.. are the mocap furniture, in mocap id order
+        mocap_quat = yaw_quat(self.w_slot_yaw[:, 1:])
+        self.sim.reset_worlds(mask, qpos, qvel, mocap_pos, mocap_quat)
+        self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
+        self.trackers = {k: torch.where(mask, torch.zeros_like(v), v) for k, v in self.trackers.items()}
+        self.trackers["follow_ok"] |= mask
+        self.trackers["box_start_z"] = torch.where(mask, qpos[:, self.ids.box_qpos + 2], self.trackers["box_start_z"])
+        self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
+
+    def _apply_sizes(self, mask: torch.Tensor) -> None:
+        sim = self.sim
+        gsize, gpos = sim.model_field("geom_size"), sim.model_field("geom_pos")
+        aabb, rbound = sim.model_field("geom_aabb"), sim.model_field("geom_rbound")
+        for s, slot in enumerate(SLOTS):
+            g0, k = int(self.ids.slot_geom_start[s]), int(self.ids.slot_ngeom[s])
+            pos, size = slot_geoms(slot, self.w_slot_dims[:, s])
+            m = mask[:, None, None]
+            gsize[:, g0:g0 + k] = torch.where(m, size, gsize[:, g0:g0 + k])
+            gpos[:, g0:g0 + k] = torch.where(m, pos, gpos[:, g0:g0 + k])
+            aabb[:, g0:g0 + k, 0] = torch.where(m, torch.zeros_like(size), aabb[:, g0:g0 + k, 0])
+            aabb[:, g0:g0 + k, 1] = torch.where(m, size, aabb[:, g0:g0 + k, 1])
+            rbound[:, g0:g0 + k] = torch.where(mask[:, None], torch.linalg.norm(size, dim=-1), rbound[:, g0:g0 + k])
+        dims = self.w_slot_dims[:, SLOT_ID["box"]]
+        self.box_half = torch.where(mask[:, None], dims / 2, self.box_half)
+        mass, inertia = box_mass_inertia(dims, self.p_density[self.layout])
+        b = int(self.ids.slot_body[SLOT_ID["box"]])
+        bm, bi = sim.model_field("body_mass"), sim.model_field("body_inertia")
+        bm[:, b] = torch.where(mask, mass, bm[:, b])
+        bi[:, b] = torch.where(mask[:, None], inertia, bi[:, b])
+        self.box_mass = torch.where(mask, mass, self.box_mass)
+
+    def _initial_state(self, mask: torch.Tensor, start: torch.Tensor):
+        n, dev = self.num_envs, self.device
+        idx = torch.arange(n, device=dev)
+        L, rz = self.layout, self.rot
+        rc = self.cfg.reset
+        u = rng.normal(self.seed, idx, self.episode, _S_POSE, self.num_actions + 8)
+        xy = rotate_z(self.p_start_xy[L, start], rz)
+        yaw = self.p_start_yaw[L, start] + rz + float(rc.yaw_noise) * u[:, 0]
+        z = self.p_start_z[L, start] + self.standing_pelvis_height + float(rc.lift)
+        qpos = torch.zeros(n, self.sim.qpos.shape[1], device=dev)
+        qpos[:, 0:2], qpos[:, 2] = xy, z
+        qpos[:, 3:7] = yaw_quat(yaw)
+        q = self.stand_q + float(rc.joint_noise) * u[:, 8:]
+        qpos[:, 7:7 + self.num_actions] = torch.clamp(q, self._amap["lo"], self._amap["hi"])
+        bq = self.ids.box_qpos
+        box = rotate_z(self.p_box_pos[L, start], rz)
+        qpos[:, bq:bq + 3] = box
+        qpos[:, bq + 3:bq + 7] = yaw_quat(self.w_slot_yaw[:, SLOT_ID["box"]])
+        qvel = torch.zeros(n, self.sim.qvel.shape[1], device=dev)
+        qvel[:, 0:3] = float(rc.vel_noise) * u[:, 1:4]
+        return qpos, qvel
+
+    # ------------------------------------------------------------------ observations
+    def _init_rays(self) -> None:
+        g = self.grid
+        n = self.num_envs
+        c = (torch.arange(g, device=self.device, dtype=torch.float32) - (g - 1) / 2) * self.grid_spacing
+        gx, gy = torch.meshgrid(c, c, indexing="ij")
+        self._grid_l = torch.stack([gx.flatten(), gy.flatten()], -1)  # (G^2, 2) heading frame
+        with wp.ScopedDevice(self.sim.wp_device):
+            self._ray_pnt = wp.zeros((n, g * g), dtype=wp.vec3)
+            down = np.zeros((n, g * g, 3), dtype=np.float32)
+            down[..., 2] = -1.0
+            self._ray_vec = wp.array(down, dtype=wp.vec3)
+            self._ray_dist = wp.zeros((n, g * g), dtype=float)
+            self._ray_geom = wp.zeros((n, g * g), dtype=int)
+            self._ray_normal = wp.zeros((n, g * g), dtype=wp.vec3)
+            self._ray_exclude = wp.full(g * g, -1, dtype=int)
+        mask = [1, 1, 1, 1, 1, 1]
+        mask[HUMANOID_GEOM_GROUP] = 0
+        self._ray_groups = wp.types.vector(6, wp.uint8)(*mask)
+        self._ray_pnt_t = wp.to_torch(self._ray_pnt)
+        self._ray_dist_t = wp.to_torch(self._ray_dist)
+        self._ray_top = 3.0  # m, rays start above everything in the room
+
+    def height_map(self) -> torch.Tensor:
+        """(N, G^2) surface height minus pelvis z on the heading-aligned grid around the pelvis."""
+        s = self.sim
+        yaw = heading(s.xquat[:, 1])
+        pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
+        self._ray_pnt_t[..., :2] = pts
+        self._ray_pnt_t[..., 2] = self._ray_top
+        with wp.ScopedDevice(s.wp_device):
+            mjw.rays(s.m, s.d, self._ray_pnt, self._ray_vec, self._ray_groups, True, self._ray_exclude,
+                     self._ray_dist, self._ray_geom, self._ray_normal)
+        dist = self._ray_dist_t
+        surface = torch.where(dist >= 0, self._ray_top - dist, torch.zeros_like(dist))
+        return surface - s.qpos[:, 2:3]
+
+    def _observe(self, refill: torch.Tensor) -> TensorDict:
+        s = self.sim
+        n, dev = self.num_envs, self.device
+        idx = torch.arange(n, device=dev)
+        root = s.qpos[:, :3]
+        body_rel = (s.xpos[:, self.body_ids[1:]] - root[:, None]).flatten(1)
+        self_frame = torch.cat([root[:, 2:3], s.qpos[:, 3:7], s.qvel[:, 0:3], s.qvel[:, 3:6],
+                                s.qpos[:, 7:7 + self.num_actions], s.qvel[:, 6:6 + self.num_actions], body_rel], -1)
+        k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
+        skill = self.plan.current_skill(self.state)
+        one_hot = torch.nn.functional.one_hot(skill, len(SKILLS)).float()
+        ep_time = self.episode_length_buf.float() * self.dt
+        ctx_sub_t = ep_time - self.trackers["sub_t0"]
+        path = self.w_path[idx, k]
+        is_follow = (skill == SKILL_ID["follow"])[:, None, None]
+        wp_w = torch.stack([_interp(path, (ctx_sub_t + self.wp_spacing * (j + 1)) / self.path_dt)
+                            for j in range(self.num_wp)], 1)  # (N, W, 2)
+        wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w)).flatten(1)
+        tslot = self.w_target_slot[idx, k]
+        is_box = tslot == SLOT_ID["box"]
+        box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 7]
+        box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
+        tsc = tslot.clamp_min(0)
+        furn_pos = self.w_slot_pos[idx, tsc] + torch.stack(
+            [torch.zeros_like(ep_time), torch.zeros_like(ep_time), self.w_slot_dims[idx, tsc, 2] / 2], -1)
+        obj_pos = torch.where(is_box[:, None], box_q[:, :3], furn_pos)
+        obj_quat = torch.where(is_box[:, None], box_q[:, 3:7], yaw_quat(self.w_slot_yaw[idx, tsc]))
+        obj_half = torch.where(is_box[:, None], self.box_half, self.w_slot_dims[idx, tsc] / 2)
+        obj_vel = torch.where(is_box[:, None], box_v, torch.zeros_like(box_v))
+        has_obj = (tslot >= 0)[:, None]
+        obj_rel = torch.where(has_obj, obj_pos - root, torch.zeros_like(root))
+        obj_quat = torch.where(has_obj, obj_quat, torch.tensor([1.0, 0, 0, 0], device=dev).expand_as(obj_quat))
+        obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
+        tgt_rel = self.w_target_pos[idx, k] - root
+        env_frame = torch.cat([one_hot, wp_rel, obj_rel, obj_quat, obj_half, obj_vel, tgt_rel, self.height_map()], -1)
+        self.history.push(self_frame, env_frame, refill)
+        flags = self._last_flags if hasattr(self, "_last_flags") else None
+        hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)
+        sub_left = self._subtask_limit()[idx, k] - ctx_sub_t
+        critic = torch.cat([self.box_mass[:, None], torch.full((n, 1), 1.0, device=dev), hand, sub_left[:, None],
+                            (float(self.cfg.episode_s) - ep_time)[:, None],
+                            (ctx_sub_t / self.w_path_duration[idx, k].clamp_min(1e-3)).clamp(0, 1)[:, None]], -1)
+        return TensorDict({"self": self.history.self_obs(), "env": self.history.env_obs(), "critic": critic},
+                          batch_size=[n], device=dev)
+
+    def _subtask_limit(self) -> torch.Tensor:
+        """(N, K) time limit of each subtask of each world (Follow: path duration + slack)."""
+        lim = torch.tensor([float(self.cfg.subtask_time_s[s]) for s in self.plan.skills], device=self.device)
+        is_follow = (self.plan.skill_ids.to(self.device) == SKILL_ID["follow"])
+        slack = float(self.cfg.skills.follow.slack_s)
+        return torch.where(is_follow[None], self.w_path_duration + slack, lim[None].expand_as(self.w_path_duration))
+
+    # ------------------------------------------------------------------ logging
+    def _log(self, results, skill, reg, out, flags, unstable, dones, ctx) -> None:
+        self._last_flags = flags
+        log = {}
+        for name in SKILLS:
+            active = (skill == SKILL_ID[name]).float()
+            cnt = active.sum().clamp_min(1)
+            for term, v in results[name].terms.items():
+                log[f"/reward/{name}_{term}"] = (v * active).sum() / cnt
+        for term, v in reg.items():
+            log[f"/reward/{term}"] = v.mean()
+        # per-skill success among finished subtasks (EMA also drives mid-plan reset weights)
+        ended = out.subtask_ended
+        for name in SKILLS:
+            sel = ended & (out.ended_skill == SKILL_ID[name])
+            rate = (out.subtask_succeeded & sel).float().sum() / sel.float().sum().clamp_min(1)
+            has = sel.any()
+            i = SKILL_ID[name]
+            self._success_ema[i] = torch.where(has, 0.95 * self._success_ema[i] + 0.05 * rate, self._success_ema[i])
+            log[f"/success/{name}"] = self._success_ema[i]
+        log["/success/plan"] = (out.completed.float().sum() / dones.float().sum().clamp_min(1))
+        active_f = (skill == SKILL_ID["follow"]).float()
+        log["/follow/tracking_error"] = (follow.tracking_error(ctx) * active_f).sum() / active_f.sum().clamp_min(1)
+        log["/termination/fall"] = flags.fall.float().mean()
+        log["/termination/unstable"] = unstable.float().mean()
+        log["/curriculum"] = self.curriculum
+        self.log_buf = log
+        self._update_curriculum()
+
+    def _update_curriculum(self) -> None:
+        """Raise the layout difficulty cap while the plan's first skill succeeds often enough."""
+        c = _field(self.cfg, "curriculum", None)
+        if c is None:
+            return
+        first = int(self.plan.skill_ids[0])
+        up = self._success_ema[first] > float(c.success_up)
+        self.curriculum = torch.where(up, (self.curriculum + float(c.step)).clamp(max=1.0), self.curriculum)
+
+
+def _interp(path: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """(N, 2) path point at fractional index ``f`` (N,) of ``path`` (N, P, 2), held at the ends."""
+    p = path.shape[1]
+    f = f.clamp(0, p - 1)
+    i0 = f.floor().long().clamp(max=p - 2)
+    a = (f - i0)[:, None]
+    idx = torch.arange(path.shape[0], device=path.device)
+    return (1 - a) * path[idx, i0] + a * path[idx, i0 + 1]
+
+

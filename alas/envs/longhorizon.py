@@ -1,0 +1,111 @@
+"""Task plans as data, and the batched state machine that runs them.
+
+A plan is a tuple of skills (``layouts.PLANS``); each subtask's object comes
+from the world's layout. LH1 "Sit on chair": follow, carry, climb, sit; LH2
+"Sit on sofa": follow, carry, follow, sit; LH3 "Go to bed": follow, carry,
+follow, climb, sit. A single skill is a plan of one.
+
+Rules (per world): subtasks run in order; the next starts at the step the
+current one succeeds. A fall, a skill failure or a subtask time-out ends the
+attempt as a failure (terminal); a carry that grasped but did not transport
+scores 0.5 and also ends the sequence. Reaching the episode limit (120 s for
+LH plans) is a time-out, bootstrapped by PPO. Progress reward
+``(k + r_k) / K`` grows with the plan, so idling in an early subtask never pays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from alas.envs.tasks import SKILL_ID
+
+EPISODE_KEYS = ("done", "outcome", "success_time", "fall", "timeout", "total_time", "layout", "trial", "episode")
+
+
+@dataclass
+class PlanState:
+    k: torch.Tensor  # (N,) long, index of the current subtask (K once the plan is complete)
+    outcome: torch.Tensor  # (N, K) float in {0, 0.5, 1}
+    success_time: torch.Tensor  # (N, K) s since the episode start (NaN: not succeeded)
+
+
+@dataclass
+class StepOutcome:
+    advanced: torch.Tensor  # (N,) the current subtask succeeded this step
+    completed: torch.Tensor  # (N,) the last subtask succeeded this step
+    failed: torch.Tensor  # (N,) fall / skill failure / subtask time-out this step
+    time_out: torch.Tensor  # (N,) the episode time limit was reached (not a failure)
+    done: torch.Tensor  # (N,) the attempt ended (completed, failed or timed out)
+    subtask_ended: torch.Tensor  # (N,) a subtask ended this step (success or failure)
+    subtask_succeeded: torch.Tensor  # (N,) ... and it succeeded
+    ended_skill: torch.Tensor  # (N,) skill id of that subtask
+    k_before: torch.Tensor  # (N,) subtask index at the start of the step
+    num_subtasks: int
+
+    def progress_reward(self, r_skill: torch.Tensor) -> torch.Tensor:
+        """(k + r_k) / K with the subtask index before this step's advance."""
+        return (self.k_before.float() + r_skill) / self.num_subtasks
+
+
+class Plan:
+    def __init__(self, skills: tuple[str, ...]):
+        bad = [s for s in skills if s not in SKILL_ID]
+        if not skills or bad:
+            raise ValueError(f"task.plan={list(skills)}: unknown skills {bad}; expected a list of {list(SKILL_ID)}")
+        self.skills = tuple(skills)
+        self.num_subtasks = len(skills)
+        self.skill_ids = torch.tensor([SKILL_ID[s] for s in skills], dtype=torch.long)
+
+    def new_state(self, n: int, device) -> PlanState:
+        k = self.num_subtasks
+        return PlanState(torch.zeros(n, dtype=torch.long, device=device), torch.zeros(n, k, device=device),
+                         torch.full((n, k), float("nan"), device=device))
+
+    def current_skill(self, st: PlanState) -> torch.Tensor:
+        """(N,) skill id of the current subtask (the last one once complete)."""
+        ids = self.skill_ids.to(st.k.device)
+        return ids[st.k.clamp(max=self.num_subtasks - 1)]
+
+    def reset(self, st: PlanState, mask: torch.Tensor, start: torch.Tensor) -> None:
+        """Worlds in ``mask`` restart at subtask ``start`` (N,); earlier subtasks count as done."""
+        k = torch.arange(self.num_subtasks, device=st.k.device)
+        st.k.copy_(torch.where(mask, start, st.k))
+        before = (k[None] < start[:, None]).float()
+        st.outcome.copy_(torch.where(mask[:, None], before, st.outcome))
+        st.success_time.copy_(torch.where(mask[:, None], torch.where(before > 0, 0.0, float("nan")), st.success_time))
+
+    def sample_start(self, u: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """(N,) start subtask from uniforms ``u`` (N,) and probabilities ``weights`` (K,)."""
+        cdf = weights.cumsum(0)
+        return torch.searchsorted(cdf, (u * cdf[-1]).contiguous()[:, None]).squeeze(1).clamp(max=self.num_subtasks - 1)
+
+    def advance(self, st: PlanState, success, fail, grasped, ep_time, sub_t, limit, episode_s: float) -> StepOutcome:
+        """Apply one step's success / failure (N,) bools to the plan state (in place)."""
+        k0 = st.k.clone()
+        n = k0.shape[0]
+        idx = torch.arange(n, device=k0.device)
+        kc = k0.clamp(max=self.num_subtasks - 1)
+        skill = self.skill_ids.to(k0.device)[kc]
+        active = k0 < self.num_subtasks
+        succ = success & active
+        timeout_sub = (sub_t > limit) & active & ~succ
+        failed = (fail | timeout_sub) & active & ~succ
+        half = failed & grasped & (skill == SKILL_ID["carry"])
+        out_k = torch.where(succ, 1.0, torch.where(half, 0.5, st.outcome[idx, kc]))
+        st.outcome[idx, kc] = out_k
+        st.success_time[idx, kc] = torch.where(succ, ep_time, st.success_time[idx, kc])
+        st.k.copy_(k0 + succ.long())
+        completed = succ & (st.k == self.num_subtasks)
+        time_out = (ep_time >= episode_s) & ~completed & ~failed
+        done = completed | failed | time_out
+        return StepOutcome(advanced=succ, completed=completed, failed=failed, time_out=time_out, done=done,
+                           subtask_ended=succ | failed, subtask_succeeded=succ, ended_skill=skill, k_before=k0,
+                           num_subtasks=self.num_subtasks)
+
+    def episode_extras(self, st: PlanState, out: StepOutcome, done, fall, layout, trial, episode, ep_time) -> dict:
+        """Episode-record tensors for all worlds; rows where ``done`` is false are not finished attempts."""
+        return {"done": done.clone(), "outcome": st.outcome.clone(), "success_time": st.success_time.clone(),
+                "fall": fall & done & ~out.completed, "timeout": out.time_out & done, "total_time": ep_time.clone(),
+                "layout": layout.clone(), "trial": trial.clone(), "episode": episode.clone()}

@@ -1,0 +1,54 @@
+"""Batched rotation helpers (torch). Quaternions are MuJoCo's (w, x, y, z)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
+    """(..., 4) unit quaternions -> (..., 3, 3) rotation matrices."""
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(q.shape[:-1] + (3, 3))
+
+
+def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
+    """(...,) yaw about +z -> (..., 4) quaternion."""
+    h = 0.5 * yaw
+    z = torch.zeros_like(h)
+    return torch.stack([torch.cos(h), z, z, torch.sin(h)], -1)
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product a * b of (..., 4) quaternions."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def heading(q: torch.Tensor) -> torch.Tensor:
+    """(...,) yaw of the body's local x axis projected on the ground plane, for (..., 4) quats."""
+    w, x, y, z = q.unbind(-1)
+    return torch.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+
+def rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Rotate (..., 3) or (..., 2) vectors by ``yaw`` (broadcast over the leading dims) about +z."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    x, y = v[..., 0], v[..., 1]
+    xy = torch.stack([c * x - s * y, s * x + c * y], -1)
+    return torch.cat([xy, v[..., 2:]], -1) if v.shape[-1] == 3 else xy
+
+
+def mat_to_6d(m: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> (..., 6): the first two columns (tangent-normal 6D representation)."""
+    return torch.cat([m[..., :, 0], m[..., :, 1]], -1)
+
+
+def wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi)."""
+    return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi

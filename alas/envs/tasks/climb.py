@@ -1,0 +1,38 @@
+"""Climb: get both feet on top of the target object and stand up there.
+
+Success: both feet (ankle or toe) touch the target slot, the pelvis is over its
+top block's footprint and at or above top + ``height_frac`` x standing pelvis
+height, held for ``hold_s``. Reward terms: ``approach`` (pelvis XY to the climb
+target), ``feet`` exp(-50 (mean foot z - top)^2), ``height`` (pelvis height to
+top + standing pelvis height).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from alas.envs.tasks import SkillStep, weighted
+from alas.envs.tasks.context import SkillContext
+
+
+def over_top(ctx: SkillContext, p: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """(N,) point ``p`` (N, 3) is inside the target's top block footprint (shrunk by ``margin``)."""
+    rel = ctx.slot_frame(p)
+    dims = ctx.target_dims()
+    return (rel[:, 0].abs() <= dims[:, 0] / 2 - margin) & (rel[:, 1].abs() <= dims[:, 1] / 2 - margin)
+
+
+def step(ctx: SkillContext, cfg) -> SkillStep:
+    n = ctx.pelvis.shape[0]
+    idx = torch.arange(n, device=ctx.pelvis.device)
+    top = ctx.target_pos[:, 2]
+    feet_on = ctx.contacts.foot_slot[idx, :, ctx.target_slot.clamp_min(0)].all(-1)
+    high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
+    ok = feet_on & over_top(ctx, ctx.pelvis) & high
+    ctx.hold_climb = torch.where(ok, ctx.hold_climb + ctx.dt, torch.zeros_like(ctx.hold_climb))
+    d_xy = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.target_pos[:, :2], dim=-1)
+    foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
+    dz = ctx.pelvis[:, 2] - (top + ctx.standing_pelvis_height)
+    reward, terms = weighted({"approach": torch.exp(-0.5 * d_xy ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2),
+                              "height": torch.exp(-10.0 * dz ** 2)}, dict(cfg.weights))
+    return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))

@@ -1,0 +1,60 @@
+"""State that the skills read, gathered once per control step (all world frame, metres, seconds)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from alas.envs.contacts import ContactFlags
+from alas.envs.rotations import rotate_z
+
+
+@dataclass
+class SkillContext:
+    dt: float  # s per control step
+    pelvis: torch.Tensor  # (N, 3)
+    pelvis_vel: torch.Tensor  # (N, 3)
+    feet: torch.Tensor  # (N, 2, 3) ankle bodies, left/right
+    hands: torch.Tensor  # (N, 2, 3) hand bodies, left/right
+    box: torch.Tensor  # (N, 3) box centre
+    box_vel: torch.Tensor  # (N, 3)
+    box_half: torch.Tensor  # (N, 3) half side lengths
+    contacts: ContactFlags
+    target_slot: torch.Tensor  # (N,) long, slot the current subtask acts on (-1: none)
+    target_pos: torch.Tensor  # (N, 3) goal point of the current subtask
+    slot_pos: torch.Tensor  # (N, S, 3)
+    slot_yaw: torch.Tensor  # (N, S)
+    slot_dims: torch.Tensor  # (N, S, 3)
+    sub_t: torch.Tensor  # (N,) s since the current subtask started
+    path: torch.Tensor  # (N, P, 2) current follow path (time-indexed)
+    path_dt: float
+    path_duration: torch.Tensor  # (N,) s
+    standing_pelvis_height: float  # m, pelvis z of the standing pose on flat ground
+    # trackers owned by the env, reset when a subtask starts, updated by their skill only
+    follow_ok: torch.Tensor  # (N,) bool, never left the 0.30 m tube
+    grasped: torch.Tensor  # (N,) bool, latched once the box was held clear of its support
+    pushed: torch.Tensor  # (N,) m the box moved while resting on a support after the grasp
+    hold_climb: torch.Tensor  # (N,) s the climb success test has held
+    hold_sit: torch.Tensor  # (N,) s the sit success test has held
+    box_start_z: torch.Tensor  # (N,) box centre z when the subtask started
+
+    def slot_frame(self, p: torch.Tensor) -> torch.Tensor:
+        """(N, 3) point ``p`` in the frame of the target slot (origin on its floor, +x facing)."""
+        s = self.target_slot.clamp_min(0)
+        idx = torch.arange(p.shape[0], device=p.device)
+        return rotate_z(p - self.slot_pos[idx, s], -self.slot_yaw[idx, s])
+
+    def target_dims(self) -> torch.Tensor:
+        """(N, 3) dims of the target slot."""
+        idx = torch.arange(self.pelvis.shape[0], device=self.pelvis.device)
+        return self.slot_dims[idx, self.target_slot.clamp_min(0)]
+
+    def path_point(self, t: torch.Tensor) -> torch.Tensor:
+        """(N, 2) linearly interpolated path position at times ``t`` (N,) s (held at the end)."""
+        p = self.path.shape[1]
+        f = (t / self.path_dt).clamp(0, p - 1)
+        i0 = f.floor().long().clamp(max=p - 2)
+        a = (f - i0)[:, None]
+        idx = torch.arange(self.path.shape[0], device=t.device)
+        return (1 - a) * self.path[idx, i0] + a * self.path[idx, i0 + 1]

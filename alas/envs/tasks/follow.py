@@ -1,0 +1,39 @@
+"""Follow: track a time-indexed path with the pelvis.
+
+Success: the pelvis stayed within ``tube`` m (XY) of the path's time-indexed
+target for the whole segment and is within ``tube`` of the end once the path's
+duration has elapsed (the subtask's time limit is duration + ``slack_s``).
+Failure: deviation above ``max_dev`` m (early termination).
+Reward: ``pos`` exp(-k_pos |d|^2) on the XY error to the target point, ``vel``
+exp(-k_vel |v - v_path|^2) on the planar velocity error.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from alas.envs.tasks import SkillStep, weighted
+from alas.envs.tasks.context import SkillContext
+
+
+def tracking_error(ctx: SkillContext) -> torch.Tensor:
+    """(N,) XY distance of the pelvis to the path's current target point."""
+    return torch.linalg.norm(ctx.pelvis[:, :2] - ctx.path_point(ctx.sub_t), dim=-1)
+
+
+def step(ctx: SkillContext, cfg) -> SkillStep:
+    d = tracking_error(ctx)
+    ctx.follow_ok &= d <= cfg.tube
+    v_path = (ctx.path_point(ctx.sub_t + ctx.dt) - ctx.path_point(ctx.sub_t)) / ctx.dt
+    dv = torch.linalg.norm(ctx.pelvis_vel[:, :2] - v_path, dim=-1)
+    reward, terms = weighted({"pos": torch.exp(-cfg.k_pos * d ** 2), "vel": torch.exp(-cfg.k_vel * dv ** 2)},
+                             {"pos": cfg.w_pos, "vel": cfg.w_vel})
+    end = ctx.path_point(ctx.path_duration)
+    at_end = torch.linalg.norm(ctx.pelvis[:, :2] - end, dim=-1) <= cfg.tube
+    success = ctx.follow_ok & (ctx.sub_t >= ctx.path_duration) & at_end
+    return SkillStep(reward, terms, success, d > cfg.max_dev)
+
+
+def observe(ctx: SkillContext, num: int, spacing: float) -> torch.Tensor:
+    """(N, num, 2) future path points at ``spacing`` s intervals from now, world XY."""
+    return torch.stack([ctx.path_point(ctx.sub_t + spacing * (j + 1)) for j in range(num)], 1)

@@ -1,0 +1,31 @@
+"""Sit: rest the pelvis on the target seat.
+
+Success: the pelvis is inside the seat block's footprint and between
+``band[0]`` and ``band[1]`` m above the seat surface, held for ``hold_s``.
+Reward terms: ``reach`` exp(-10 |p_target - p_pelvis|^2) (target = sit target
+raised by ``band`` mid-point), ``approach`` (planar speed towards the target
+while far, 1 within 0.5 m).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from alas.envs.tasks import SkillStep, weighted
+from alas.envs.tasks.climb import over_top
+from alas.envs.tasks.context import SkillContext
+
+
+def step(ctx: SkillContext, cfg) -> SkillStep:
+    seat = ctx.target_pos[:, 2]
+    dz = ctx.pelvis[:, 2] - seat
+    ok = over_top(ctx, ctx.pelvis, cfg.margin) & (dz >= cfg.band[0]) & (dz <= cfg.band[1])
+    ctx.hold_sit = torch.where(ok, ctx.hold_sit + ctx.dt, torch.zeros_like(ctx.hold_sit))
+    goal = ctx.target_pos + torch.tensor([0.0, 0.0, 0.5 * (cfg.band[0] + cfg.band[1])], device=seat.device)
+    d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
+    to = ctx.target_pos[:, :2] - ctx.pelvis[:, :2]
+    dist_xy = torch.linalg.norm(to, dim=-1)
+    v_to = (ctx.pelvis_vel[:, :2] * to).sum(-1) / dist_xy.clamp_min(1e-6)
+    approach = torch.where(dist_xy < 0.5, torch.ones_like(d), torch.exp(-2.0 * (cfg.approach_speed - v_to).clamp_min(0) ** 2))
+    reward, terms = weighted({"reach": torch.exp(-10.0 * d ** 2), "approach": approach}, dict(cfg.weights))
+    return SkillStep(reward, terms, ctx.hold_sit >= cfg.hold_s, torch.zeros_like(ok))

@@ -1,0 +1,14 @@
+# Physics of the batched simulator (alas.envs.sim.SimCfg); num_envs comes from the top level.
+num_envs_gpu: 4096     # worlds per GPU: the paper's 4,096 parallel envs
+num_envs_cpu: 4        # worlds on a CPU-only machine: the quick start finishes in minutes
+timestep: 0.008333333333333333  # s, 120 Hz physics (hsi_facts section 3)
+decimation: 4          # physics steps per control step: 30 Hz policy
+nconmax: 48            # contacts per world (pooled): humanoid + box + furniture stay well below
+njmax: 256             # constraint rows per world (elliptic condim-3 contacts use 3 rows each)
+cone: elliptic         # elliptic friction cones: two-handed box grasps hold
+impratio: 10.0         # friction/normal impedance ratio: stops boxes slipping out of the hands
+iterations: 10         # Newton iterations (early exit at tolerance); 10 suffice for PD humanoids
+ls_iterations: 20      # line-search iterations per Newton step
+contact_forces: true   # cfrc_ext holds contact wrenches (rne_postconstraint)
+unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
+use_cuda_graph: true   # one CUDA graph per control step on GPU

@@ -1,0 +1,68 @@
+# Shared by every task (each task file lists `_base` in its defaults and overrides what differs).
+episode_s: 120.0         # s, the paper's overall limit; reaching it is a time-out (bootstrapped)
+iterations: 3000         # PPO iterations of a run (max_iterations caps it)
+action_scale: 0.3        # rad per unit action around the standing pose: zero action stands, exploration stays sane
+action_clip: 5.0         # |action| clip before scaling (Gaussian samples are unbounded)
+mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
+obs:
+  history: 8             # T frames per window: 0.27 s of context at 30 Hz
+  waypoints: 10          # future path points in the env stream (TokenHSI uses 10)
+  waypoint_spacing: 0.5  # s between them: 5 s look-ahead
+  height_grid: 7         # G: a G x G height map around the pelvis
+  height_spacing: 0.25   # m between rays: covers 1.5 m x 1.5 m
+layout:
+  pool_size: 512         # layouts generated at start-up per pool (picked by index at reset)
+  path_dt: 0.1           # s between stored path points
+  path_points: 160       # 16 s of path per Follow subtask
+  follow_speed: [0.5, 1.5]   # m/s (issue: 0.5-1.5 m/s)
+  follow_duration: 8.0   # s, single-skill Follow paths
+  max_turn_rate: 2.0     # rad/s, path heading-rate bound (TokenHSI: <= 2 rad/s)
+  clearance: 0.45        # m, paths keep this far from furniture
+  wall_margin: 0.6       # m, paths keep this far from the walls
+subtask_time_s:          # s, time limit per subtask (Follow: path duration + skills.follow.slack_s)
+  follow: 20.0
+  carry: 20.0            # TokenHSI's carry episode length
+  climb: 10.0
+  sit: 10.0
+skills:
+  follow:
+    tube: 0.30           # m, the paper's Follow success radius (XY)
+    max_dev: 1.0         # m, early termination beyond this deviation
+    slack_s: 2.0         # s after the path's end to arrive
+    k_pos: 2.0           # exp(-k |d|^2) position kernel (TokenHSI)
+    k_vel: 1.0           # velocity-match kernel
+    w_pos: 0.7           # position tracking dominates
+    w_vel: 0.3           # velocity matching shapes a walking gait
+  carry:
+    lift: 0.05           # m the box centre must rise (off its support, both hands on it) to count as grasped
+    lift_target: 0.25    # m of lift that earns the full lift reward
+    rest_speed: 0.1      # m/s, the box counts as resting below this speed
+    tol: 0.20            # m, transport success radius (TokenHSI: 0.2 m)
+    max_push: 0.3        # m of box travel on a support without a grasp after lifting = pushed/kicked
+    weights: {walk: 0.15, hands: 0.2, lift: 0.2, carry: 0.25, place: 0.2}
+  climb:
+    height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height (issue's success test)
+    hold_s: 0.5          # s the climb test must hold
+    weights: {approach: 0.2, feet: 0.3, height: 0.5}
+  sit:
+    band: [0.0, 0.25]    # m above the seat surface the pelvis must be (its capsule radius is 0.09)
+    margin: 0.02         # m, the pelvis must be this far inside the seat footprint
+    hold_s: 0.5          # s the sit test must hold
+    approach_speed: 1.0  # m/s, approach-speed kernel target while far from the seat
+    weights: {reach: 0.7, approach: 0.3}   # TokenHSI's sit weights
+reward:
+  task: 1.0              # weight of the plan-progress reward (k + r_k) / K
+  subtask_bonus: 2.0     # one-off reward when a subtask succeeds
+  completion_bonus: 5.0  # one-off reward when the whole plan succeeds
+  energy: 1.0e-6         # x sum |tau * qdot| (W): ~10 % of the task reward under random actions, negligible when walking
+  action_rate: 0.005     # x |a_t - a_{t-1}|^2: smooth targets without freezing exploration
+  joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
+  joint_limit_frac: 0.9  # start penalising at 90 % of the range
+  upright: 0.2           # x (pelvis up . world up - 1): keep the trunk upright
+reset:
+  joint_noise: 0.05      # rad std of joint-angle noise around the standing pose
+  yaw_noise: 0.3         # rad std of heading noise
+  vel_noise: 0.1         # m/s std of the root's initial velocity
+  lift: 0.02             # m the root starts above its standing height: nothing starts inside the floor
+  start_weight_floor: 0.1     # every subtask keeps some probability of being the start
+  first_subtask_bonus: 0.5    # extra weight on starting at the beginning of the plan

@@ -1,0 +1,8 @@
+defaults:
+  - _base
+  - _self_
+name: climb
+plan: [climb]
+episode_s: 10.0
+curriculum_start: 0.2    # low platforms (0.1 m) first, up to 0.5 m
+curriculum: {success_up: 0.6, step: 0.002}

@@ -1,0 +1,6 @@
+# Sit on chair (paper Table 1/2); layouts in alas/envs/layouts.py
+defaults:
+  - _base
+  - _self_
+name: lh1
+plan: [follow, carry, climb, sit]

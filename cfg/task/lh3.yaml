@@ -1,0 +1,6 @@
+# Go to bed (paper Table 1/2); layouts in alas/envs/layouts.py
+defaults:
+  - _base
+  - _self_
+name: lh3
+plan: [follow, carry, follow, climb, sit]

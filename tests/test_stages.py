@@ -1,0 +1,295 @@
+"""Three-stage ALAS protocol (alas.algos.stages) on CPU with the fake env (tests/fake_env.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from rsl_rl.storage import RolloutStorage
+
+import alas.envs
+import alas.train
+import fake_env
+from alas.algos import stage_losses as L
+from alas.algos.checkpoint import load_checkpoint
+from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
+
+TASK_YAML = "name: follow\niterations: 100\n"
+SIM_YAML = "num_envs_gpu: 4096\nnum_envs_cpu: 8\n"
+
+
+@pytest.fixture(scope="module")
+def cfg_dir(tmp_path_factory) -> Path:
+    """Stand-ins for the lead's task/ and sim/ groups (searched after cfg/)."""
+    d = tmp_path_factory.mktemp("cfg")
+    for group, name, text in (("task", "follow", TASK_YAML), ("task", "lh1", TASK_YAML), ("sim", "default", SIM_YAML)):
+        (d / group).mkdir(exist_ok=True)
+        (d / group / f"{name}.yaml").write_text(text)
+    return d
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(autouse=True)
+def fakes(monkeypatch):
+    monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
+
+
+def make_cfg(cfg_dir: Path, run_dir: Path, *overrides: str):
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        return compose("config", overrides=[
+            f"hydra.searchpath=[file://{cfg_dir}]", "task=follow", "model=alas", "device=cpu", "num_envs=16",
+            f"run_dir={run_dir}", "log_interval=1000", "stages.iterations=[2,2,2]", *overrides,
+        ])
+
+
+def make_runner(cfg_dir: Path, *overrides: str) -> StageRunner:
+    """A StageRunner without a log dir (nothing written) on a fresh fake env."""
+    torch.manual_seed(0)
+    cfg = make_cfg(cfg_dir, Path("unused"), *overrides)
+    env = fake_env.FakeEnv(16)
+    return StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
+
+
+def pretrained_state(alg: StagePPO) -> dict[str, torch.Tensor]:
+    return {f"{m}.{k}": v.detach().clone() for m, mod in pretrained_modules(alg.actor).items()
+            for k, v in mod.state_dict().items()}
+
+
+def normalizer_state(alg: StagePPO) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in alg.actor.normalizer.state_dict().items()}
+
+
+def same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def optimizer_ids(alg: StagePPO) -> set[int]:
+    return {id(p) for g in alg.optimizer.param_groups for p in g["params"]}
+
+
+def scalars(run_dir: Path) -> dict[str, list[float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+# ---------------------------------------------------------------------------------------------- selection
+def test_stage_schedule_and_model_selection(cfg_dir, tmp_path):
+    assert [stage_of(i, [2, 1, 3]) for i in range(7)] == [1, 1, 2, 3, 3, 3, 3]
+    assert [stage_of(i, [0, 2, 1]) for i in range(3)] == [2, 2, 3]
+    for model, staged in (("alas", True), ("alas_a1", True), ("alas_a3", True), ("mlp", False), ("tokenhsi", False)):
+        cfg = make_cfg(cfg_dir, tmp_path, f"model={model}")
+        assert alas.train.uses_stages(cfg) is staged
+        assert alas.train.total_iterations(cfg) == (6 if staged else cfg.task.iterations)
+    assert not alas.train.uses_stages(make_cfg(cfg_dir, tmp_path, "stages.enabled=false"))
+    assert alas.train.total_iterations(make_cfg(cfg_dir, tmp_path, "max_iterations=4")) == 4
+
+
+@pytest.mark.parametrize("model", ["alas", "alas_a1", "alas_a2"])
+def test_stream_inputs_match_the_actor(cfg_dir, model):
+    alg = make_runner(cfg_dir, f"model={model}").alg
+    obs = fake_env.FakeEnv(4, seed=1).get_observations()
+    obs["self"] += torch.randn_like(obs["self"])
+    ours, theirs = stream_inputs(alg.actor, obs), alg.actor.features(obs)
+    assert ours.keys() == {k for k in theirs if k.endswith("_input")}
+    for k in ours:
+        assert torch.equal(ours[k], theirs[k]), k
+
+
+# ---------------------------------------------------------------------------------------------- stage 1
+def test_stage1_encoders_learn_only_from_the_pretraining_losses(cfg_dir):
+    off = ("stages.pretrain.env_recon=0", "stages.pretrain.self_pred=0", "stages.pretrain.variance=0",
+           "stages.pretrain.covariance=0")
+    runner = make_runner(cfg_dir, "stages.iterations=[5,0,0]", *off)
+    enc, fusion = pretrained_state(runner.alg), runner.alg.actor.fusion.weights.detach().clone()
+    runner.learn(1)
+    assert same(enc, pretrained_state(runner.alg))  # no PPO gradient reaches the encoders
+    assert not torch.equal(fusion, runner.alg.actor.fusion.weights)  # while PPO trains the fusion
+
+    runner = make_runner(cfg_dir, "stages.iterations=[5,0,0]")
+    enc = pretrained_state(runner.alg)
+    runner.learn(1)
+    after = pretrained_state(runner.alg)
+    for m in ("env_encoder", "env_decoder", "self_encoder", "self_predictor"):
+        assert any(not torch.equal(enc[k], after[k]) for k in enc if k.startswith(m)), m
+
+
+def test_self_prediction_targets_are_the_next_window(cfg_dir):
+    alg = make_runner(cfg_dir).alg
+    env = fake_env.FakeEnv(16, seed=2)
+    obs = torch.stack([env.get_observations() for _ in range(3)])  # (S=3, N)
+    for s in range(3):
+        obs[s]["self"] += s
+    last = env.get_observations()
+    dones = torch.zeros(3, 16, 1, dtype=torch.uint8)
+    dones[1, :4] = 1
+    aux = alg._self_targets(obs, last, dones)
+    with torch.no_grad():
+        expect = alg.actor.self_encoder(stream_inputs(alg.actor, obs[2])["self_input"])[:, -1]
+        expect_last = alg.actor.self_encoder(stream_inputs(alg.actor, last)["self_input"])[:, -1]
+    assert torch.allclose(aux["target"][1], expect) and torch.allclose(aux["target"][2], expect_last)
+    assert aux["valid"].sum() == 3 * 16 - 4 and not aux["valid"][1, :4].any()
+
+
+def test_constant_self_encoder_is_penalised_by_the_variance_term(cfg_dir):
+    z = torch.full((64, 3, 8), 0.3)
+    assert L.prediction_loss(z[:, -1], z[:, -1], torch.ones(64, dtype=torch.bool)) == 0
+    assert L.variance_loss(z, 0.5) > 0.45 and L.covariance_loss(z) == 0
+    assert L.variance_loss(torch.randn(4096, 8), 0.5) == 0
+
+    alg = make_runner(cfg_dir).alg
+    width = alg.actor.self_encoder.latent_dim
+    alg.actor.self_encoder.forward = lambda x: torch.zeros(*x.shape[:2], width)  # a constant encoder
+    obs = fake_env.FakeEnv(16).get_observations()
+    target = alg.actor.self_predictor(torch.zeros(16, width)).detach()  # the prediction is then exact
+    aux = {"target": target, "valid": torch.ones(16, dtype=torch.bool)}
+    terms = alg._pretrain_terms(obs, aux)
+    assert terms["self_pred"] < 1e-12
+    assert terms["self_pred"] + terms["self_variance"] + terms["self_covariance"] > 0.45
+
+
+def test_offline_pretraining_runs_after_the_last_stage1_rollout(cfg_dir):
+    runner = make_runner(cfg_dir, "stages.iterations=[2,1,0]", "stages.pretrain.data=offline",
+                         "stages.pretrain.offline_rollouts=2", "stages.pretrain.offline_epochs=1")
+    enc = pretrained_state(runner.alg)
+    runner.learn(1)  # first rollout buffered, encoders untouched
+    assert same(enc, pretrained_state(runner.alg)) and len(runner.alg._offline_buffer) == 1
+    runner.learn(1)  # last stage-1 iteration: encoder epochs on the 2 rollouts
+    assert not same(enc, pretrained_state(runner.alg)) and not runner.alg._offline_buffer
+    trained = pretrained_state(runner.alg)
+    runner.learn(1)  # stage 2: frozen
+    assert same(trained, pretrained_state(runner.alg))
+    ref = runner.alg.reference["self"]
+    assert all(torch.equal(ref[n], trained[f"self_encoder.{n}"]) for n in ref)  # theta* = after offline epochs
+
+
+# ---------------------------------------------------------------------------------------------- stage 2
+def test_stage2_freezes_encoders_and_normalizers(cfg_dir):
+    runner = make_runner(cfg_dir, "stages.iterations=[1,3,0]")
+    alg = runner.alg
+    runner.learn(1)  # stage 1: normalisers and encoders move
+    assert alg.actor.normalizer.norms["env"].count > 0
+    enc, norm = pretrained_state(alg), normalizer_state(alg)
+    fusion = {k: v.clone() for k, v in alg.actor.fusion.state_dict().items()}
+    runner.learn(1)  # stage 2
+    assert alg.stage == 2 and alg.actor.normalizer.frozen
+    assert same(enc, pretrained_state(alg))
+    assert same(norm, normalizer_state(alg))
+    assert not torch.equal(fusion["weights"], alg.actor.fusion.weights)
+    assert sum(not torch.equal(v, alg.actor.fusion.state_dict()[k]) for k, v in fusion.items()) > len(fusion) // 2
+    frozen = {id(p) for m in pretrained_modules(alg.actor).values() for p in m.parameters()}
+    assert not frozen & optimizer_ids(alg)
+    assert not frozen & {id(p) for p in alg.optimizer.state}
+    assert all(not p.requires_grad for m in pretrained_modules(alg.actor).values() for p in m.parameters())
+    assert len(alg.optimizer.param_groups) == 1
+
+    alg.set_stage(3)
+    assert frozen <= optimizer_ids(alg) and len(alg.optimizer.param_groups) == 2
+    assert all(p.requires_grad for p in alg.actor.parameters())
+    with pytest.raises(ValueError, match="only advance"):
+        alg.set_stage(2)
+
+
+# ---------------------------------------------------------------------------------------------- stage 3
+def test_preservation_is_zero_at_the_reference_and_pulls_back(cfg_dir):
+    alg = make_runner(cfg_dir).alg
+    alg.set_stage(3)
+    r = alg.regularizers()
+    assert set(r) == {"preserve_env", "preserve_self"} and all(v == 0 for v in r.values())
+    lam = alg.stage_cfg["preserve_env"]
+    enc = alg.actor.env_encoder
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    r = alg.regularizers()
+    assert r["preserve_env"] > 0 and r["preserve_self"] == 0
+    r["preserve_env"].backward()
+    ref = alg.reference["env"]
+    for name, p in enc.named_parameters():
+        assert torch.allclose(p.grad, 2 * lam * (p - ref[name]))  # -grad points from theta back to theta*
+    assert all(p.grad is None for p in alg.actor.self_encoder.parameters())
+
+
+def test_diversity_modes():
+    g = torch.Generator().manual_seed(0)
+    f = torch.randn(8, 3, 16, generator=g)
+    assert L.diversity_loss([f, f, f], "as_written") == 0
+    assert L.diversity_loss([f, f + 1, f - 1], "as_written") == pytest.approx(2 * 16 * (1 + 4 + 1), rel=1e-5)
+    assert L.diversity_loss([f, f, f], "cosine") == pytest.approx(1.0, abs=1e-5)
+    assert L.diversity_loss([f, -f, 2 * f], "cosine") == pytest.approx(1.0, abs=1e-5)  # anti-parallel: no reward
+    eye = torch.eye(16)[:3].expand(8, 3, 3, 16).unbind(dim=2)  # three orthogonal directions per token
+    assert L.diversity_loss(list(eye), "cosine") == pytest.approx(0.0, abs=1e-7)
+    with pytest.raises(ValueError):
+        L.diversity_loss([f, f, f], "off")
+
+
+@pytest.mark.parametrize("model, stage, expect", [
+    ("alas", 1, {"env_recon", "self_variance", "self_covariance"}),
+    ("alas", 2, {"fusion_consistency", "mutual_info"}),
+    ("alas", 3, {"mutual_info", "preserve_env", "preserve_self", "diversity"}),
+    ("alas_a1", 1, {"self_variance", "self_covariance"}),
+    ("alas_a1", 2, set()),
+    ("alas_a1", 3, {"preserve_self"}),
+    ("alas_a2", 1, {"env_recon"}),
+    ("alas_a2", 3, {"preserve_env"}),
+    ("alas_a3", 2, {"mutual_info"}),
+    ("alas_a3", 3, {"mutual_info", "preserve_env", "preserve_self"}),
+])
+def test_terms_per_variant_and_stage(cfg_dir, model, stage, expect):
+    """Terms without their inputs (one branch: no MI, no fusion terms; concat fusion: no f_cross) are skipped."""
+    alg = make_runner(cfg_dir, f"model={model}").alg
+    alg.set_stage(stage)
+    batch = RolloutStorage.Batch(observations=fake_env.FakeEnv(32).get_observations())
+    assert set(alg.extra_losses(batch, 32)) == expect  # (stage 1 here without targets: no self_pred)
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+def test_three_stage_run_and_mid_stage_resume(cfg_dir, tmp_path):
+    full = alas.train.train(make_cfg(cfg_dir, tmp_path / "full", "save_interval=3"))
+    assert full["iteration"] == full["total_iterations"] == 6
+    tags = scalars(tmp_path / "full")
+    assert tags["Train/stage"] == [1, 1, 2, 2, 3, 3]
+    assert all(len(tags[f"Fusion/{w}"]) == 6 for w in ("alpha", "beta", "gamma"))
+    for term, n in (("env_recon", 2), ("self_pred", 2), ("self_variance", 2), ("fusion_consistency", 2),
+                    ("mutual_info", 4), ("preserve_env", 2), ("preserve_self", 2), ("diversity", 2)):
+        assert len(tags[f"Loss/{term}"]) == n, term
+
+    mid = load_checkpoint(tmp_path / "full" / "model_3.pt")  # after iterations 0, 1 (stage 1) and 2 (stage 2)
+    assert mid["stages"]["stage"] == 2 and mid["stages"]["normalizers_frozen"]
+    assert set(mid["stages"]["reference"]) == {"env", "self"}
+    assert len(mid["optimizer_state_dict"]["param_groups"]) == 1
+
+    resumed = alas.train.train(make_cfg(cfg_dir, tmp_path / "resumed", "save_interval=1",
+                                        f"resume={tmp_path / 'full' / 'model_3.pt'}"))
+    assert resumed["iteration"] == 6
+    end, end_resumed = load_checkpoint(full["checkpoint"]), load_checkpoint(resumed["checkpoint"])
+    for key in ("actor_state_dict", "critic_state_dict"):  # resuming mid-stage 2 is bit-identical to the straight run
+        assert same(end[key], end_resumed[key]), key
+    after = load_checkpoint(tmp_path / "resumed" / "model_4.pt")
+    assert after["stages"]["stage"] == 2 and after["stages"]["normalizers_frozen"]
+    for k in ("env", "self"):
+        assert same(mid["stages"]["reference"][k], after["stages"]["reference"][k])
+    frozen = [k for k in mid["actor_state_dict"] if k.split(".")[0] in ("env_encoder", "self_encoder",
+                                                                      "env_decoder", "self_predictor")]
+    frozen += [k for k in mid["actor_state_dict"] if k.startswith("normalizer.")]
+    assert frozen and all(torch.equal(mid["actor_state_dict"][k], after["actor_state_dict"][k]) for k in frozen)
+
+    # resumed into stage 3: the reference survives and the encoders are trainable again
+    runner = make_runner(cfg_dir)
+    runner.load(str(tmp_path / "resumed" / "model_4.pt"))
+    assert runner.alg.stage == 2 and runner.alg.actor.normalizer.frozen
+    runner.learn(1)
+    assert runner.alg.stage == 3 and len(runner.alg.optimizer.param_groups) == 2
+    for k in ("env", "self"):
+        assert same(mid["stages"]["reference"][k], runner.alg.reference[k])

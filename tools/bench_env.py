@@ -1,0 +1,78 @@
+"""Benchmark: control steps/s of the full env vs raw physics of the same scene, same run.
+
+The env runs the LH1 task (every slot, walls, the height-map rays, contact
+classification, rewards, the plan state machine, and auto-resets at the rate
+random actions produce: falls end episodes quickly, so the reset rate is far
+above a trained policy's). "Physics" is ``BatchedSim.step`` of the same
+compiled scene with the same worlds, without the env's torch work.
+
+    python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+
+def _cfg(task: str):
+    import alas.train  # noqa: F401  (registers the config schemas)
+    from hydra import compose, initialize_config_dir
+    from pathlib import Path
+
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "cfg"), version_base=None):
+        return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256"])
+
+
+def bench(task: str, n: int, steps: int, device: str) -> dict:
+    from alas.envs import make_env
+
+    env = make_env(_cfg(task), n, device, seed=0)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    a = torch.zeros(n, env.num_actions, device=env.device)
+    for _ in range(10):
+        env.step(a.normal_(0.0, 0.3))
+    sync()
+    dones = torch.zeros((), device=env.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, d, _ = env.step(a.normal_(0.0, 0.3))
+        dones += d.float().sum()
+    sync()
+    env_sps = n * steps / (time.perf_counter() - t0)
+    sim = env.sim
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    sync()
+    phys_sps = n * steps / (time.perf_counter() - t0)
+    return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
+                overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="lh1")
+    p.add_argument("--worlds", type=int, nargs="+", default=[4096, 8192, 16384])
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--device", default="cuda:0", help="cuda:K (cpu only for a smoke run)")
+    p.add_argument("--out", default="bench_env.json")
+    a = p.parse_args()
+    if a.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
+    gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
+    rows = [bench(a.task, n, a.steps, a.device) for n in a.worlds]
+    print(f"\nGPU: {gpu}; task {a.task}")
+    print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12}")
+    for r in rows:
+        print(f"{r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
+              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f}")
+    with open(a.out, "w") as f:
+        json.dump(dict(gpu=gpu, task=a.task, rows=rows), f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
