@@ -35,6 +35,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
+from alas.eval.episodes import plan_skills
 from alas.eval.render import NO_SUBTASK, Recording, choose_gl_backend
 from alas.eval.run import env_config, inspect_policy, load_policy, task_config
 from alas.train import CFG_DIR, resolve_device
@@ -77,7 +78,7 @@ def record(env, policy: torch.nn.Module, world: int, num_frames: int, checkpoint
         raise ValueError(f"world={world} but the env has {env.num_envs} worlds")
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-    k = len(env.plan)
+    k = len(plan_skills(env))
     mocap = env.sim.mocap_pos.shape[1] > 0
     frames: dict[str, list] = {"qpos": [], "mocap_pos": [], "mocap_quat": [], "subtask": []}
 
@@ -99,7 +100,7 @@ def record(env, policy: torch.nn.Module, world: int, num_frames: int, checkpoint
                 break
             grab()
     return Recording(qpos=np.stack(frames["qpos"]), subtask=np.array(frames["subtask"]),
-                     subtask_names=list(env.plan), task=env.task_name, fps=1.0 / float(env.dt),
+                     subtask_names=list(plan_skills(env)), task=env.task_name, fps=1.0 / float(env.dt),
                      mocap_pos=np.stack(frames["mocap_pos"]) if mocap else None,
                      mocap_quat=np.stack(frames["mocap_quat"]) if mocap else None,
                      model_fields=fields, checkpoint=checkpoint, seed=int(env.seed), world=world)

@@ -210,3 +210,18 @@ def test_episode_extras():
     assert ext["layout"].tolist() == [4, 5, 6] and ext["total_time"].tolist() == [5.0, 120.0, 2.0]
     st.outcome.zero_()  # the record is a copy
     assert ext["outcome"][0, 0].item() == 1.0
+
+
+def test_carry_grasped_when_the_episode_limit_ends_it_scores_half():
+    """Single-skill Carry: episode_s (20 s) equals the carry subtask limit, so a grasp-but-no-transport
+    attempt ends by the episode limit (a time-out, not a failure) and must still score 0.5."""
+    plan = Plan(("carry",))
+    st = plan.new_state(3, "cpu")
+    out = advance(plan, st, b(False, False, True), grasped=b(True, False, True), ep_time=f(20.0, 20.0, 20.0),
+                  sub_t=f(20.0, 20.0, 20.0), limit=f(20.0, 20.0, 20.0), episode_s=20.0)
+    assert out.time_out.tolist() == [True, True, False] and not out.failed.any()
+    assert st.outcome[:, 0].tolist() == [0.5, 0.0, 1.0]
+    # before the limit nothing is scored yet
+    st = plan.new_state(1, "cpu")
+    advance(plan, st, b(False), grasped=b(True), ep_time=f(19.9), episode_s=20.0)
+    assert st.outcome.tolist() == [[0.0]]

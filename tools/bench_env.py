@@ -36,6 +36,7 @@ def bench(task: str, n: int, steps: int, device: str) -> dict:
     for _ in range(10):
         env.step(a.normal_(0.0, 0.3))
     sync()
+    syncs = _sync_points(env, a) if device.startswith("cuda") else {}
     dones = torch.zeros((), device=env.device)
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -50,7 +51,28 @@ def bench(task: str, n: int, steps: int, device: str) -> dict:
     sync()
     phys_sps = n * steps / (time.perf_counter() - t0)
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
-                overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps)
+                overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps,
+                host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs)
+
+
+def _sync_points(env, a) -> dict[str, int]:
+    """Python sites (file:line) of host-synchronising CUDA ops during 3 env steps."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            for _ in range(3):
+                env.step(a.normal_(0.0, 0.3))
+        finally:
+            torch.cuda.set_sync_debug_mode(0)
+    sites: dict[str, int] = {}
+    for w in caught:
+        if "synchroniz" in str(w.message):
+            key = f"{w.filename}:{w.lineno}"
+            sites[key] = sites.get(key, 0) + 1
+    return sites
 
 
 def main() -> None:
@@ -66,10 +88,12 @@ def main() -> None:
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
     rows = [bench(a.task, n, a.steps, a.device) for n in a.worlds]
     print(f"\nGPU: {gpu}; task {a.task}")
-    print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12}")
+    print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} {'syncs/step':>11}")
     for r in rows:
         print(f"{r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
-              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f}")
+              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f}")
+    for site, k in sorted(rows[0]["sync_sites"].items(), key=lambda x: -x[1])[:10]:
+        print(f"  sync x{k}: {site}")
     with open(a.out, "w") as f:
         json.dump(dict(gpu=gpu, task=a.task, rows=rows), f, indent=1)
 

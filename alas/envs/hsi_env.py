@@ -9,8 +9,8 @@ torch on the simulator's device; nothing loops over worlds or syncs with the hos
 Returns of ``step``: observations (TensorDict ``self`` (N, T, 220), ``env``
 (N, T, d_env), ``critic`` (N, 7)), rewards (N,), dones (N,), extras with
 ``time_outs`` (N,), ``log`` (scalar tensors: reward terms, per-skill success,
-tracking error, falls, unstable resets) and ``episode`` (the episode-record
-tensors of the worlds that finished an attempt, see ``longhorizon.EPISODE_KEYS``).
+tracking error, falls, unstable resets) and ``records`` (the episode-record
+tensors of all worlds; rows with ``done`` are finished attempts, see ``longhorizon.EPISODE_KEYS``).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, History, env_fields
-from alas.envs.rotations import heading, rotate_z, yaw_quat
+from alas.envs.rotations import heading, quat_to_mat, rotate_z, yaw_quat
 from alas.envs.scene import SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, scene_ids, slot_geoms
 from alas.envs.sim import BatchedSim, SimCfg
 from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
@@ -58,7 +58,6 @@ class HSIEnv(VecEnv):
         self.task_name = str(task_cfg.name)
         self.seed = int(seed)
         self.held_out = held_out
-        self.plan = Plan(tuple(task_cfg.plan))
         humanoid = humanoid or HumanoidCfg()
         spec = build_scene_spec(humanoid)
         mjm = spec.compile()
@@ -69,6 +68,7 @@ class HSIEnv(VecEnv):
         sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
         self.sim = BatchedSim(mjm, sim_cfg)
         self.device = self.sim.device
+        self.plan = Plan(tuple(task_cfg.plan), self.device)
         self.num_envs = n = sim_cfg.num_envs
         self.num_actions = len(ACTUATED_BODIES) * 3
         self.dt = sim_cfg.timestep * sim_cfg.decimation
@@ -101,7 +101,7 @@ class HSIEnv(VecEnv):
         self.feet_ids = t([mjm.body("L_Ankle").id, mjm.body("R_Ankle").id], torch.long)
         self.hand_ids = t([mjm.body("L_Hand").id, mjm.body("R_Hand").id], torch.long)
         self.contacts = ContactClassifier(mjm, self.ids, dev)
-        self._geom0 = {f: self.sim.model_field(f).clone() for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound")}
+        self._fields = {f: self.sim.model_field(f) for f in per_world}  # (N, ...) writable views
 
         # observation settings and buffers
         o = task_cfg.obs
@@ -127,6 +127,11 @@ class HSIEnv(VecEnv):
         self.prev_action = torch.zeros(n, self.num_actions, device=dev)
         self.curriculum = torch.tensor(float(_field(task_cfg, "curriculum_start", 1.0)), device=dev)
         self._success_ema = torch.zeros(len(SKILLS), device=dev)
+        # constants built once: creating small tensors per step would copy from the host every step
+        self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
+        self._quat_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev)
+        self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
+        self._follow_slack = float(task_cfg.skills.follow.slack_s)
         self.log_buf: dict[str, torch.Tensor] = {}
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
@@ -281,8 +286,8 @@ class HSIEnv(VecEnv):
         """(K,) probabilities of starting inside subtask k: more where success is low (LH plans)."""
         k = self.plan.num_subtasks
         if k == 1 or not bool(_field(self.cfg, "mid_plan_resets", True)):
-            return torch.nn.functional.one_hot(torch.tensor(0), k).float().to(self.device)
-        ema = self._success_ema[self.plan.skill_ids.to(self.device)]
+            return self._first_only
+        ema = self._success_ema[self.plan.skill_ids]
         w = 1.0 - ema + float(self.cfg.reset.start_weight_floor)
         w[0] = w[0] + float(self.cfg.reset.first_subtask_bonus)
         return w / w.sum()
@@ -331,8 +336,7 @@ class HSIEnv(VecEnv):
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
         sim = self.sim
-        gsize, gpos = sim.model_field("geom_size"), sim.model_field("geom_pos")
-        aabb, rbound = sim.model_field("geom_aabb"), sim.model_field("geom_rbound")
+        gsize, gpos, aabb, rbound = (self._fields[f] for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound"))
         for s, slot in enumerate(SLOTS):
             g0, k = int(self.ids.slot_geom_start[s]), int(self.ids.slot_ngeom[s])
             pos, size = slot_geoms(slot, self.w_slot_dims[:, s])
@@ -346,7 +350,7 @@ class HSIEnv(VecEnv):
         self.box_half = torch.where(mask[:, None], dims / 2, self.box_half)
         mass, inertia = box_mass_inertia(dims, self.p_density[self.layout])
         b = int(self.ids.slot_body[SLOT_ID["box"]])
-        bm, bi = sim.model_field("body_mass"), sim.model_field("body_inertia")
+        bm, bi = self._fields["body_mass"], self._fields["body_inertia"]
         bm[:, b] = torch.where(mask, mass, bm[:, b])
         bi[:, b] = torch.where(mask[:, None], inertia, bi[:, b])
         self.box_mass = torch.where(mask, mass, self.box_mass)
@@ -416,7 +420,8 @@ class HSIEnv(VecEnv):
         idx = torch.arange(n, device=dev)
         root = s.qpos[:, :3]
         body_rel = (s.xpos[:, self.body_ids[1:]] - root[:, None]).flatten(1)
-        self_frame = torch.cat([root[:, 2:3], s.qpos[:, 3:7], s.qvel[:, 0:3], s.qvel[:, 3:6],
+        angvel_w = (quat_to_mat(s.qpos[:, 3:7]) @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
+        self_frame = torch.cat([root[:, 2:3], s.qpos[:, 3:7], s.qvel[:, 0:3], angvel_w,
                                 s.qpos[:, 7:7 + self.num_actions], s.qvel[:, 6:6 + self.num_actions], body_rel], -1)
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         skill = self.plan.current_skill(self.state)
@@ -441,7 +446,7 @@ class HSIEnv(VecEnv):
         obj_vel = torch.where(is_box[:, None], box_v, torch.zeros_like(box_v))
         has_obj = (tslot >= 0)[:, None]
         obj_rel = torch.where(has_obj, obj_pos - root, torch.zeros_like(root))
-        obj_quat = torch.where(has_obj, obj_quat, torch.tensor([1.0, 0, 0, 0], device=dev).expand_as(obj_quat))
+        obj_quat = torch.where(has_obj, obj_quat, self._quat_identity.expand_as(obj_quat))
         obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
         tgt_rel = self.w_target_pos[idx, k] - root
         env_frame = torch.cat([one_hot, wp_rel, obj_rel, obj_quat, obj_half, obj_vel, tgt_rel, self.height_map()], -1)
@@ -457,10 +462,9 @@ class HSIEnv(VecEnv):
 
     def _subtask_limit(self) -> torch.Tensor:
         """(N, K) time limit of each subtask of each world (Follow: path duration + slack)."""
-        lim = torch.tensor([float(self.cfg.subtask_time_s[s]) for s in self.plan.skills], device=self.device)
-        is_follow = (self.plan.skill_ids.to(self.device) == SKILL_ID["follow"])
-        slack = float(self.cfg.skills.follow.slack_s)
-        return torch.where(is_follow[None], self.w_path_duration + slack, lim[None].expand_as(self.w_path_duration))
+        is_follow = self.plan.skill_ids == SKILL_ID["follow"]
+        return torch.where(is_follow[None], self.w_path_duration + self._follow_slack,
+                           self._subtask_time[None].expand_as(self.w_path_duration))
 
     # ------------------------------------------------------------------ logging
     def _log(self, results, skill, reg, out, flags, unstable, dones, ctx) -> None:

@@ -50,13 +50,15 @@ class StepOutcome:
 
 
 class Plan:
-    def __init__(self, skills: tuple[str, ...]):
+    """The plan of a task; ``skill_ids`` (K,) lives on ``device`` so stepping never copies from the host."""
+
+    def __init__(self, skills: tuple[str, ...], device="cpu"):
         bad = [s for s in skills if s not in SKILL_ID]
         if not skills or bad:
             raise ValueError(f"task.plan={list(skills)}: unknown skills {bad}; expected a list of {list(SKILL_ID)}")
         self.skills = tuple(skills)
         self.num_subtasks = len(skills)
-        self.skill_ids = torch.tensor([SKILL_ID[s] for s in skills], dtype=torch.long)
+        self.skill_ids = torch.tensor([SKILL_ID[s] for s in skills], dtype=torch.long, device=device)
 
     def new_state(self, n: int, device) -> PlanState:
         k = self.num_subtasks
@@ -65,8 +67,7 @@ class Plan:
 
     def current_skill(self, st: PlanState) -> torch.Tensor:
         """(N,) skill id of the current subtask (the last one once complete)."""
-        ids = self.skill_ids.to(st.k.device)
-        return ids[st.k.clamp(max=self.num_subtasks - 1)]
+        return self.skill_ids[st.k.clamp(max=self.num_subtasks - 1)]
 
     def reset(self, st: PlanState, mask: torch.Tensor, start: torch.Tensor) -> None:
         """Worlds in ``mask`` restart at subtask ``start`` (N,); earlier subtasks count as done."""
@@ -87,12 +88,15 @@ class Plan:
         n = k0.shape[0]
         idx = torch.arange(n, device=k0.device)
         kc = k0.clamp(max=self.num_subtasks - 1)
-        skill = self.skill_ids.to(k0.device)[kc]
+        skill = self.skill_ids[kc]
         active = k0 < self.num_subtasks
         succ = success & active
         timeout_sub = (sub_t > limit) & active & ~succ
         failed = (fail | timeout_sub) & active & ~succ
-        half = failed & grasped & (skill == SKILL_ID["carry"])
+        # a carry that ends with a grasp but no transport scores 0.5, also when the episode limit ends it
+        # (single-skill Carry: episode_s equals the subtask limit, so its attempts end that way)
+        ended = failed | ((ep_time >= episode_s) & active & ~succ)
+        half = ended & grasped & (skill == SKILL_ID["carry"])
         out_k = torch.where(succ, 1.0, torch.where(half, 0.5, st.outcome[idx, kc]))
         st.outcome[idx, kc] = out_k
         st.success_time[idx, kc] = torch.where(succ, ep_time, st.success_time[idx, kc])

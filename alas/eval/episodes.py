@@ -27,6 +27,11 @@ from alas.eval.records import EpisodeRecord, RecordError
 EPISODE_KEYS = ("done", "outcome", "success_time", "fall", "timeout", "total_time", "layout", "trial", "episode")
 
 
+def plan_skills(env) -> tuple[str, ...]:
+    """The env's plan as a tuple of skill names (``env.plan`` is a ``Plan`` or already a tuple)."""
+    return tuple(getattr(env.plan, "skills", env.plan))
+
+
 def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: str, seed: int,
                     method: str = "", train_seed: int = -1) -> list[EpisodeRecord]:
     """One record per world with ``ep["done"]``, in world order (one host transfer when any is done).
@@ -37,7 +42,7 @@ def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: s
     """
     missing = [k for k in EPISODE_KEYS if k not in ep]
     if missing:
-        raise KeyError(f"extras['episode'] lacks {missing} (has {sorted(ep)})")
+        raise KeyError(f"extras['records'] lacks {missing} (has {sorted(ep)})")
     done = ep["done"].bool()
     if not bool(done.any()):
         return []
@@ -45,7 +50,7 @@ def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: s
     rows = {k: ep[k][ids].detach().cpu() for k in EPISODE_KEYS if k != "done"}
     for k in ("outcome", "success_time"):
         if rows[k].ndim != 2 or rows[k].shape[1] != len(plan):
-            raise ValueError(f"extras['episode']['{k}'] has shape {tuple(ep[k].shape)}, expected (N, {len(plan)}) "
+            raise ValueError(f"extras['records']['{k}'] has shape {tuple(ep[k].shape)}, expected (N, {len(plan)}) "
                              f"for the plan {list(plan)}")
     cols = {k: v.tolist() for k, v in rows.items()}
     out = []
@@ -59,7 +64,7 @@ def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: s
                 method=method, train_seed=int(train_seed), trial=int(cols["trial"][i]),
             ))
         except RecordError as e:
-            raise ValueError(f"extras['episode'] of world {w} (trial {cols['trial'][i]}) is not a valid "
+            raise ValueError(f"extras['records'] of world {w} (trial {cols['trial'][i]}) is not a valid "
                              f"episode record: {e}") from e
     return out
 

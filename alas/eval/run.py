@@ -41,7 +41,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from alas.algos.checkpoint import MAGIC, CheckpointError, load_checkpoint
-from alas.eval.episodes import EpisodeCollector
+from alas.eval.episodes import EpisodeCollector, plan_skills
 from alas.eval.records import EpisodeRecord
 from alas.train import CFG_DIR, git_state, resolve_device
 
@@ -265,7 +265,7 @@ def evaluate_cell(src: PolicySource, method: str, task: str, task_node: DictConf
         if env.task_name != task:
             raise ValueError(f"make_env built task {env.task_name!r} for task={task!r}")
         policy = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {task}")
-        collector = EpisodeCollector(int(cfg.trials_per_seed), tuple(env.plan), task, int(cfg.seed), method,
+        collector = EpisodeCollector(int(cfg.trials_per_seed), plan_skills(env), task, int(cfg.seed), method,
                                      src.train_seed)
         rollout(env, policy, collector, on_trials)
     finally:

@@ -1,6 +1,7 @@
 # Physics of the batched simulator (alas.envs.sim.SimCfg); num_envs comes from the top level.
 num_envs_gpu: 4096     # worlds per GPU: the paper's 4,096 parallel envs
 num_envs_cpu: 4        # worlds on a CPU-only machine: the quick start finishes in minutes
+iterations_cpu: 5      # PPO iterations on a CPU-only machine unless max_iterations is given (pipeline demo)
 timestep: 0.008333333333333333  # s, 120 Hz physics (hsi_facts section 3)
 decimation: 4          # physics steps per control step: 30 Hz policy
 nconmax: 48            # contacts per world (pooled): humanoid + box + furniture stay well below

@@ -21,7 +21,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     dz = ctx.pelvis[:, 2] - seat
     ok = over_top(ctx, ctx.pelvis, cfg.margin) & (dz >= cfg.band[0]) & (dz <= cfg.band[1])
     ctx.hold_sit = torch.where(ok, ctx.hold_sit + ctx.dt, torch.zeros_like(ctx.hold_sit))
-    goal = ctx.target_pos + torch.tensor([0.0, 0.0, 0.5 * (cfg.band[0] + cfg.band[1])], device=seat.device)
+    goal = torch.cat([ctx.target_pos[:, :2], (seat + 0.5 * (cfg.band[0] + cfg.band[1]))[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     to = ctx.target_pos[:, :2] - ctx.pelvis[:, :2]
     dist_xy = torch.linalg.norm(to, dim=-1)

@@ -1,0 +1,275 @@
+"""The real HSIEnv on CPU (MuJoCo-Warp's CPU device): shapes, finiteness, stream separation, records,
+an rsl_rl PPO iteration through the trainer, held-out layout pools.
+
+Envs are module-scoped (a build costs ~5 s: pool generation + kernel load) with small pools.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco_warp as mjw
+import pytest
+import torch
+import warp as wp
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+
+import alas.envs
+import alas.train
+from alas.envs.longhorizon import EPISODE_KEYS
+from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices
+from alas.envs.rotations import yaw_quat
+from alas.envs.scene import SLOT_ID
+from rsl_rl.env import VecEnv
+
+REPO = Path(__file__).resolve().parents[1]
+N = 3
+SELF = field_slices(SELF_FIELDS)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def compose_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
+        return compose("config", overrides=["task.layout.pool_size=16", *overrides])
+
+
+@pytest.fixture(scope="module")
+def env_lh1(one_thread):
+    return alas.envs.make_env(compose_cfg("task=lh1"), N, "cpu", seed=0)
+
+
+@pytest.fixture(scope="module")
+def env_follow(one_thread):
+    return alas.envs.make_env(compose_cfg("task=follow"), N, "cpu", seed=0)
+
+
+def check_obs(env, obs):
+    o = env.cfg.obs
+    t = int(o.history)
+    d_env = sum(d for _, d in env_fields(int(o.waypoints), int(o.height_grid)))
+    assert isinstance(obs, TensorDict)
+    assert set(obs.keys()) == {"self", "env", "critic"}
+    assert obs["self"].shape == (N, t, 220) == (N, t, sum(d for _, d in SELF_FIELDS))
+    assert obs["env"].shape == (N, t, d_env) and d_env == 4 + 2 * 10 + 3 + 6 + 3 + 3 + 3 + 49
+    assert obs["critic"].shape == (N, 7) == (N, sum(d for _, d in CRITIC_FIELDS))
+    for k in ("self", "env", "critic"):
+        assert bool(torch.isfinite(obs[k]).all()), k
+
+
+@pytest.mark.parametrize("name", ["env_lh1", "env_follow"])
+def test_observations_finite_after_reset_and_random_steps(name, request):
+    env = request.getfixturevalue(name)
+    assert isinstance(env, VecEnv) and env.num_envs == N and env.num_actions == 69
+    obs = env.get_observations()
+    check_obs(env, obs)
+    # after a reset every frame of the window is the current one
+    assert torch.equal(obs["self"][:, 0], obs["self"][:, -1])
+    # the current frame: pelvis height near standing, root rotation close to upright in the heading frame
+    assert bool(((obs["self"][:, -1, 0] > 0.7) & (obs["self"][:, -1, 0] < 1.3)).all())
+    g = torch.Generator().manual_seed(0)
+    for i in range(10):
+        obs, rew, dones, extras = env.step(0.5 * torch.randn(N, 69, generator=g))
+        check_obs(env, obs)
+        assert rew.shape == (N,) and bool(torch.isfinite(rew).all())
+        assert dones.shape == (N,) and dones.dtype == torch.bool
+        assert extras["time_outs"].shape == (N,) and extras["time_outs"].dtype == torch.bool
+        assert not bool((extras["time_outs"] & ~dones).any())  # a time-out is always a done
+        rec = extras["records"]
+        assert set(rec) == set(EPISODE_KEYS)
+        assert rec["outcome"].shape == (N, env.plan.num_subtasks) and rec["done"].tolist() == dones.tolist()
+        assert all(bool(torch.isfinite(v).all()) for k, v in extras["log"].items()), extras["log"]
+        assert env.episode_length_buf.max().item() <= i + 1
+    assert obs["self"].dtype == torch.float32
+    assert "/reward/follow_pos" in extras["log"] and "/success/follow" in extras["log"]
+    # the window is shifting: not every world's oldest frame equals its newest after 10 steps
+    assert not torch.equal(obs["self"][:, 0], obs["self"][:, -1])
+
+
+def test_skill_one_hot_and_critic(env_follow):
+    obs = env_follow.get_observations()
+    e = field_slices(env_follow.env_fields)
+    assert obs["env"][:, -1, e["skill"]].tolist() == [[1.0, 0, 0, 0]] * N  # follow
+    crit = field_slices(CRITIC_FIELDS)
+    c = obs["critic"]
+    assert bool((c[:, crit["object_friction"]] == 1.0).all())
+    assert bool(((c[:, crit["path_progress"]] >= 0) & (c[:, crit["path_progress"]] <= 1)).all())
+    assert bool((c[:, crit["episode_time_left"]] <= float(env_follow.cfg.episode_s)).all())
+
+
+def test_self_stream_ignores_moving_objects(env_lh1):
+    """Move the box and a mocap furniture piece under each humanoid (qpos / mocap_pos + kinematics):
+    the env window changes, the self window stays bitwise identical.
+
+    Done through the env's own observation function ``_observe(refill)`` with ``refill`` = every world,
+    so both calls fill the T-frame windows from the current state only.
+    """
+    env = env_lh1
+    s = env.sim
+    everyone = torch.ones(N, dtype=torch.bool)
+    saved = (s.qpos.clone(), s.mocap_pos.clone())
+    try:
+        before = env._observe(everyone)
+        bq = env.ids.box_qpos
+        pelvis = s.qpos[:, :3].clone()
+        s.qpos[0, bq:bq + 3] = pelvis[0] + torch.tensor([0.3, 0.0, -0.6])  # box in front of world 0's pelvis
+        m = int(env.ids.slot_mocap[SLOT_ID["platform"]])
+        s.mocap_pos[1:, m] = torch.cat([pelvis[1:, :2] + torch.tensor([0.0, 0.4]), torch.zeros(N - 1, 1)], -1)
+        with wp.ScopedDevice(s.wp_device):
+            mjw.kinematics(s.m, s.d)
+        after = env._observe(everyone)
+        assert torch.equal(before["self"], after["self"])
+        e = field_slices(env.env_fields)
+        hm = e["height_map"]
+        for w in range(N):
+            assert not torch.equal(before["env"][w, :, hm], after["env"][w, :, hm]), w
+            # something now rises above the floor in the height map
+            assert (after["env"][w, -1, hm] - before["env"][w, -1, hm]).max().item() > 0.05, w
+    finally:
+        s.qpos.copy_(saved[0]), s.mocap_pos.copy_(saved[1])
+        with wp.ScopedDevice(s.wp_device):
+            mjw.kinematics(s.m, s.d)
+        env._obs = env._observe(everyone)
+
+
+def _set_root(env, yaw, ang_local):
+    """Every world standing at its current xy with heading ``yaw`` and local angular velocity ``ang_local``."""
+    s = env.sim
+    everyone = torch.ones(N, dtype=torch.bool)
+    qpos, qvel = s.qpos.clone(), torch.zeros_like(s.qvel)
+    qpos[:, 3:7] = yaw_quat(torch.full((N,), yaw))
+    qpos[:, 7:76] = env.stand_q
+    qvel[:, 3:6] = torch.tensor(ang_local)
+    s.reset_worlds(everyone, qpos, qvel)
+    return env._observe(everyone)
+
+
+def test_root_linear_velocity_is_in_the_heading_frame(env_follow):
+    env = env_follow
+    s = env.sim
+    everyone = torch.ones(N, dtype=torch.bool)
+    saved = (s.qpos.clone(), s.qvel.clone())
+    try:
+        qpos, qvel = s.qpos.clone(), torch.zeros_like(s.qvel)
+        qpos[:, 3:7] = yaw_quat(torch.full((N,), math.pi / 2))
+        qvel[:, 0:3] = torch.tensor([0.0, 1.0, 0.0])  # world +y = the heading's forward
+        s.reset_worlds(everyone, qpos, qvel)
+        obs = env._observe(everyone)
+        torch.testing.assert_close(obs["self"][:, -1, SELF["root_linvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N),
+                                   atol=1e-5, rtol=0)
+        # root_rot: yaw-only rotation is the identity relative to the heading
+        torch.testing.assert_close(obs["self"][:, -1, SELF["root_rot"]],
+                                   torch.tensor([[1.0, 0, 0, 0, 1.0, 0]] * N), atol=1e-5, rtol=0)
+    finally:
+        s.reset_worlds(everyone, saved[0], saved[1])
+        env._obs = env._observe(everyone)
+
+
+def test_root_angular_velocity_is_in_the_heading_frame(env_follow):
+    """Heading 90 deg, rolling about the body's x axis (= world +y): heading-frame angvel is (1, 0, 0)."""
+    env = env_follow
+    s = env.sim
+    everyone = torch.ones(N, dtype=torch.bool)
+    saved = (s.qpos.clone(), s.qvel.clone())
+    try:
+        obs = _set_root(env, math.pi / 2, [1.0, 0.0, 0.0])
+        torch.testing.assert_close(obs["self"][:, -1, SELF["root_angvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N),
+                                   atol=1e-5, rtol=0)
+    finally:
+        s.reset_worlds(everyone, saved[0], saved[1])
+        env._obs = env._observe(everyone)
+
+
+def test_held_out_pool_and_trials(env_follow):
+    ho = alas.envs.make_env(compose_cfg("task=follow"), N, "cpu", seed=0, held_out=True)
+    L = len(ho.pool)
+    assert L == len(env_follow.pool) == 16
+    assert ho.pool.seed != env_follow.pool.seed
+    for name in ("slot_pos", "start_xy", "path"):
+        assert not torch.equal(torch.as_tensor(getattr(ho.pool, name)), torch.as_tensor(getattr(env_follow.pool, name)))
+    torch.testing.assert_close(ho.p_slot_pos, torch.as_tensor(ho.pool.slot_pos))
+    # trials: world w runs trials w, w + N, w + 2N, ...; trial t uses layout t % L at rotation (t // L) % 4
+    assert ho.trial.tolist() == [0, 1, 2] and ho.layout.tolist() == [0, 1, 2]
+    one = torch.tensor([False, True, False])
+    for j in range(1, 6):
+        ho._reset_worlds(one)
+        assert ho.trial.tolist() == [0, 1 + j * N, 2], j
+        assert ho.layout.tolist() == [0, (1 + j * N) % L, 2]
+        assert ho.current_subtask.tolist() == [0, 0, 0]
+    assert ho.trial[1].item() == 16 and ho.layout[1].item() == 0
+    assert ho.rot.tolist() == pytest.approx([0.0, math.pi / 2, 0.0])
+    # layout 0 rotated by a quarter turn: the world's start and furniture are the pool's, rotated
+    start = torch.as_tensor(ho.pool.start_xy[0, 0])
+    torch.testing.assert_close(ho.sim.qpos[1, :2], torch.stack([-start[1], start[0]]), atol=1e-4, rtol=0)
+    sp = torch.as_tensor(ho.pool.slot_pos[0])
+    placed = sp[:, 0] < 20
+    torch.testing.assert_close(ho.w_slot_pos[1, placed, :2], torch.stack([-sp[placed, 1], sp[placed, 0]], -1))
+    torch.testing.assert_close(ho.w_slot_pos[0], ho.p_slot_pos[0])
+    # the rotated furniture is where the simulator's mocap bodies are
+    torch.testing.assert_close(ho.sim.mocap_pos[1], ho.w_slot_pos[1, 1:])
+
+
+def test_rsl_rl_ppo_iteration_on_the_real_env(tmp_path):
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[
+            "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
+            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
+    summary = alas.train.train(cfg)
+    assert summary["iteration"] == 1
+    ck = tmp_path / "model_1.pt"
+    assert ck.is_file() and ck.stat().st_size > 0
+    from alas.algos.checkpoint import load_checkpoint
+
+    state = load_checkpoint(ck)
+    assert state["iteration"] == 1 and state["config"]["task"]["name"] == "follow"
+    for v in state["actor_state_dict"].values():
+        assert bool(torch.isfinite(v).all())
+
+
+def test_contact_flags_from_hand_built_rows(env_lh1):
+    """ContactClassifier on pooled contact rows of the real scene model (rows >= nacon are ignored)."""
+    env = env_lh1
+    m = env.mj_model
+
+    def geom_of(body):
+        bid = m.body(body).id
+        return int(next(g for g in range(m.ngeom) if m.geom_bodyid[g] == bid))
+
+    floor, wall = int(env.ids.floor_geom), int(env.ids.wall_geoms[0])
+    box = int(env.ids.slot_geom_start[SLOT_ID["box"]])
+    plat = int(env.ids.slot_geom_start[SLOT_ID["platform"]])
+    chair = int(env.ids.slot_geom_start[SLOT_ID["chair"]])
+    rows = [
+        (0, geom_of("Pelvis"), floor),       # world 0: pelvis on the floor = fall
+        (1, geom_of("L_Ankle"), plat),       # world 1: both feet on the platform, pelvis on the chair
+        (1, plat, geom_of("R_Toe")),
+        (1, geom_of("Pelvis"), chair),
+        (1, geom_of("L_Hand"), wall),        #          a hand on the wall is allowed
+        (2, box, floor),                     # world 2: box on the floor held by both hands, a hand on the floor
+        (2, geom_of("L_Hand"), box),
+        (2, box, geom_of("R_Wrist")),
+        (2, geom_of("R_Hand"), floor),
+        (0, geom_of("Head"), wall),          # beyond nacon: ignored
+    ]
+    nacon = torch.tensor([len(rows) - 1], dtype=torch.int32)
+    world = torch.tensor([r[0] for r in rows], dtype=torch.int32)
+    geom = torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32)
+    fl = env.contacts(geom, world, nacon, N)
+    assert fl.fall.tolist() == [True, False, True]
+    assert fl.hand_box.tolist() == [[False, False], [False, False], [True, True]]
+    p, c = SLOT_ID["platform"], SLOT_ID["chair"]
+    assert fl.foot_slot[1, :, p].tolist() == [True, True] and int(fl.foot_slot.sum()) == 2
+    assert fl.box_support.tolist() == [False, False, True]
+    assert fl.body_slot[1].nonzero().flatten().tolist() == sorted([p, c])
+    assert fl.body_slot[2].nonzero().flatten().tolist() == [SLOT_ID["box"]]
+    # the same rows with nacon = 0: nothing
+    fl0 = env.contacts(geom, world, torch.tensor([0], dtype=torch.int32), N)
+    assert not fl0.fall.any() and not fl0.box_support.any() and not fl0.body_slot.any()

@@ -1,0 +1,55 @@
+"""End to end on the real env (CPU, 2 worlds): train 1 iteration, evaluate it, record and render a rollout."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import alas.train
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("run")
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[
+            "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={run}", "log_interval=1000",
+            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
+    alas.train.train(cfg)
+    return run / "model_1.pt"
+
+
+def _run(args, cwd):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.run([sys.executable, "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=600, env=env)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return p
+
+
+def test_eval_of_a_fresh_policy_writes_every_output(checkpoint, tmp_path):
+    out = tmp_path / "res"
+    _run(["alas.eval", f"methods={{MLP:[{checkpoint}]}}", "tasks=[follow,sit]", "trials_per_seed=2", "num_envs=2",
+          f"out_dir={out}", "+env_overrides={task:{layout:{pool_size:16}}}", "device=cpu"], tmp_path)
+    for name in ("episodes.jsonl", "cells.csv", "table1.md", "table1.tex", "table2.md", "summary.md",
+                 "success_bars.png"):
+        assert (out / name).is_file(), name
+    recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["task"], r["trial"]) for r in recs) == [("follow", 0), ("follow", 1), ("sit", 0), ("sit", 1)]
+    for r in recs:
+        assert r["method"] == "MLP" and len(r["outcome"]) == 1 and 0 < r["total_time_s"] <= 12.0 + 1e-6
+
+
+def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
+    video = tmp_path / "lh1.mp4"
+    p = _run(["alas.play", f"checkpoint={checkpoint}", "task=lh1", "num_frames=3", f"out={video}",
+              "width=160", "height=120"], tmp_path)
+    if "no GL backend" in p.stdout + p.stderr:
+        pytest.skip("no offscreen GL backend (install libosmesa6)")
+    assert video.is_file() and video.stat().st_size > 0
+    rec = video.with_suffix(".npz")
+    assert rec.is_file() and video.with_suffix(".xml").is_file()
