@@ -10,6 +10,11 @@ A run directory holds ``config.yaml`` (resolved), ``git.json``,
 ``pip_freeze.txt``, ``device.txt``, TensorBoard events, ``model_<it>.pt``
 checkpoints, ``policy_inference.pt`` and ``summary.json``.
 
+Several processes: ``torchrun --nproc_per_node=K -m alas.train ...`` (one GPU per rank, ``cuda:LOCAL_RANK``;
+``device=cpu`` runs K CPU ranks over gloo). Rank r seeds python, numpy, torch and its worlds with ``seed + r``;
+only rank 0 writes the run directory; gradients, normaliser statistics and stop decisions are shared (see
+:mod:`alas.algos.runner` for what is synchronised and how a resume works with another rank count).
+
 Collaborators (imported lazily so tests can replace them):
     ``alas.envs.make_env(cfg, num_envs, device, seed) -> rsl_rl VecEnv``
     ``alas.models.build_model_cfg(name, model_cfg) -> {"actor": {...}, "critic": {...}[, "algorithm": {...}]}``
@@ -117,6 +122,7 @@ class TrainConfig:
     algo: PpoConfig = MISSING
     stages: StagesConfig = MISSING
     sim: Any = MISSING
+    scene: Any = MISSING
     seed: int = MISSING
     num_envs: Optional[int] = MISSING
     device: str = MISSING
@@ -135,15 +141,19 @@ ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesCo
 
 
 def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda:0`` if torch sees a GPU else ``cpu``; ``cuda`` -> ``cuda:0``; under torchrun ``cuda:LOCAL_RANK``."""
-    if int(os.getenv("WORLD_SIZE", "1")) > 1:
-        return f"cuda:{int(os.getenv('LOCAL_RANK', '0'))}"
-    if device == "auto":
-        return "cuda:0" if torch.cuda.is_available() else "cpu"
-    if device == "cuda":
-        device = "cuda:0"
-    if device != "cpu" and not (device.startswith("cuda:") and device[5:].isdigit()):
+    """``auto`` -> ``cuda:0`` if torch sees a GPU else ``cpu``; ``cuda`` -> ``cuda:0``.
+
+    Under torchrun (WORLD_SIZE > 1) every rank owns one GPU: ``auto``, ``cuda`` and ``cuda:K`` become
+    ``cuda:LOCAL_RANK`` (``auto`` without a GPU: ``cpu``); ``cpu`` stays ``cpu`` (gloo backend).
+    """
+    if device not in ("auto", "cpu", "cuda") and not (device.startswith("cuda:") and device[5:].isdigit()):
         raise ValueError(f"device={device!r}: expected auto, cpu, cuda or cuda:K")
+    distributed = int(os.getenv("WORLD_SIZE", "1")) > 1
+    gpu = f"cuda:{int(os.getenv('LOCAL_RANK', '0'))}" if distributed else "cuda:0"
+    if device == "auto":
+        device = gpu if torch.cuda.is_available() else "cpu"
+    elif device == "cuda" or (distributed and device != "cpu"):
+        device = gpu
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"device={device!r} requested but torch sees no CUDA device; use device=cpu or auto")
     return device
@@ -156,11 +166,14 @@ def uses_stages(cfg: DictConfig) -> bool:
     return bool(cfg.stages.enabled) and alas.models.MODELS[cfg.model.name].actor_class is alas.models.ALASActor
 
 
-def total_iterations(cfg: DictConfig) -> int:
+def total_iterations(cfg: DictConfig, device: str = "cuda") -> int:
     """The run's total PPO iteration count: ``task.iterations`` (staged runs: ``sum(stages.iterations)``) capped by
-    ``max_iterations``."""
+    ``max_iterations``; on a CPU device without ``max_iterations``, capped by ``sim.iterations_cpu``."""
     n = sum(int(i) for i in cfg.stages.iterations) if uses_stages(cfg) else int(cfg.task.iterations)
-    return n if cfg.max_iterations is None else min(n, int(cfg.max_iterations))
+    cap = cfg.max_iterations
+    if cap is None and device == "cpu":
+        cap = cfg.sim.get("iterations_cpu")
+    return n if cap is None else min(n, int(cap))
 
 
 def build_train_cfg(cfg: DictConfig, env) -> dict:
@@ -265,13 +278,13 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     if cfg.resume is not None:
         runner.load(str(cfg.resume))
         print(f"[alas] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
-    remaining = max(0, total_iterations(cfg) - runner.current_learning_iteration)
-    init_random = bool(cfg.algo.init_at_random_ep_len) and cfg.resume is None
+    remaining = max(0, total_iterations(cfg, device) - runner.current_learning_iteration)
+    init_random = bool(cfg.algo.init_at_random_ep_len) and (cfg.resume is None or not main_process)  # fresh worlds
     runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time)
 
     summary = {
         "iteration": runner.current_learning_iteration,
-        "total_iterations": total_iterations(cfg),
+        "total_iterations": total_iterations(cfg, device),
         "stop_reason": runner.stop_reason,
         "wall_s": round(time.time() - start_time, 1),
         "env_steps": runner.logger.tot_timesteps,
@@ -287,6 +300,8 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"[alas] {summary['stop_reason']}: {summary['iteration']}/{summary['total_iterations']} iterations, "
           f"run dir {run_dir}")
+    if torch.distributed.is_initialized():  # created by the runner (torchrun); every rank gets here
+        torch.distributed.destroy_process_group()
     return summary
 
 

@@ -1,10 +1,31 @@
-"""Shared fixtures: compiled models are cached per session (kernel compiles are slow on CPU)."""
+"""Shared fixtures: one torch thread (2-core CI machines), cached models, composed configs."""
 
 import os
+from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("WARP_CACHE_PATH", os.path.expanduser("~/.cache/warp"))
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """Tests share 2 cores with Warp's CPU kernels: one torch thread is faster and deterministic."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def compose_cfg(*overrides: str):
+    """The training config of ``cfg/`` with small layout pools and ``overrides`` (Hydra compose API)."""
+    import alas.train  # noqa: F401  (registers the structured config schemas)
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
+        return compose("config", overrides=["task.layout.pool_size=16", *overrides])
 
 
 @pytest.fixture(scope="session")

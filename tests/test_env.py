@@ -22,6 +22,7 @@ from alas.envs.longhorizon import EPISODE_KEYS
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import SLOT_ID
+from conftest import compose_cfg
 from rsl_rl.env import VecEnv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,26 +30,14 @@ N = 3
 SELF = field_slices(SELF_FIELDS)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def compose_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
-        return compose("config", overrides=["task.layout.pool_size=16", *overrides])
-
 
 @pytest.fixture(scope="module")
-def env_lh1(one_thread):
+def env_lh1():
     return alas.envs.make_env(compose_cfg("task=lh1"), N, "cpu", seed=0)
 
 
 @pytest.fixture(scope="module")
-def env_follow(one_thread):
+def env_follow():
     return alas.envs.make_env(compose_cfg("task=follow"), N, "cpu", seed=0)
 
 

@@ -30,13 +30,6 @@ TASKS = ("lh1", "lh2", "lh3", "follow", "carry", "climb", "sit")
 NAN = float("nan")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.fixture(scope="module")
 def cfg_dir(tmp_path_factory) -> Path:

@@ -15,13 +15,6 @@ EPISODE_S = 120.0
 LIMIT = 10.0  # s, subtask limit used by these tests
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def b(*v):
     return torch.tensor(v, dtype=torch.bool)

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 import alas.envs
+from conftest import compose_cfg
 import alas.train  # noqa: F401  (registers the structured config schemas)
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES
 from alas.envs.mirror import Mirror, joint_map
@@ -26,13 +26,6 @@ D_ENV = sum(d for _, d in FIELDS)
 D_SELF = sum(d for _, d in SELF_FIELDS)
 D_CRIT = sum(d for _, d in CRITIC_FIELDS)
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
@@ -130,9 +123,7 @@ def test_field_maps(mirror):
 
 @pytest.fixture(scope="module")
 def env():
-    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
-        cfg = compose("config", overrides=["task=follow", "task.layout.pool_size=16"])
-    return alas.envs.make_env(cfg, 2, "cpu", seed=0)
+    return alas.envs.make_env(compose_cfg("task=follow"), 2, "cpu", seed=0)
 
 
 def _mirror_quat(q):

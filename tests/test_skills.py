@@ -24,21 +24,12 @@ STAND = 0.95  # m, standing pelvis height used by the hand-built contexts
 S = len(SLOTS)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.fixture(scope="module")
 def skills():
-    from hydra import compose, initialize_config_dir
+    from conftest import compose_cfg
 
-    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
-        cfg = compose("config", overrides=["task=lh1", "task.layout.pool_size=16"])
-    return cfg.task.skills
+    return compose_cfg("task=lh1").task.skills
 
 
 def flags(n, hand_box=None, foot_slot=None, box_support=None) -> ContactFlags:

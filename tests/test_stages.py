@@ -47,7 +47,8 @@ def make_cfg(cfg_dir: Path, run_dir: Path, *overrides: str):
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         return compose("config", overrides=[
             f"hydra.searchpath=[file://{cfg_dir}]", "task=follow", "model=alas", "device=cpu", "num_envs=16",
-            f"run_dir={run_dir}", "log_interval=1000", "stages.iterations=[2,2,2]", *overrides,
+            f"run_dir={run_dir}", "log_interval=1000", "stages.iterations=[2,2,2]", "sim.iterations_cpu=null",
+            *overrides,
         ])
 
 

@@ -20,6 +20,7 @@ import torch.nn as nn
 
 from rsl_rl.algorithms import PPO as RslPPO
 from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils.utils import reduce_gradients_in_buckets
 
 
 class PPO(RslPPO):
@@ -28,6 +29,12 @@ class PPO(RslPPO):
     def extra_losses(self, batch: RolloutStorage.Batch, original_batch_size: int) -> dict[str, torch.Tensor]:
         """Additional weighted loss terms for one mini-batch (after symmetry augmentation); none by default."""
         return {}
+
+    def reduce_gradients(self, params: list[nn.Parameter]) -> None:
+        """Average the gradients of ``params`` over all ranks (no-op on one process); for optimisers other than
+        PPO's (whose gradients :meth:`reduce_parameters` averages). Every rank must pass the same list."""
+        if self.is_multi_gpu:
+            reduce_gradients_in_buckets(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
 
     def _adapt_learning_rate(self, batch: RolloutStorage.Batch, distribution_params: tuple[torch.Tensor, ...]) -> None:
         """rsl_rl's KL-adaptive learning rate, averaged over GPUs and decided on rank 0."""

@@ -36,6 +36,16 @@ from alas.algos.export import rsl_rl_constructor
 from alas.algos.logger import RunLogger
 
 
+def distributed_backend(device: str, local_rank: int) -> str:
+    """``nccl`` for ``cuda:<local_rank>``, ``gloo`` for ``cpu``; any other device is an error (one GPU per rank)."""
+    if device == "cpu":
+        return "gloo"
+    if device == f"cuda:{local_rank}":
+        return "nccl"
+    raise ValueError(f"Device '{device}' does not match expected device for local rank '{local_rank}' "
+                     f"(expected 'cuda:{local_rank}' or 'cpu').")
+
+
 def _class_name(cfg: dict) -> dict:
     """``cfg`` with a class object in ``class_name`` replaced by its ``module:qualname`` string."""
     cls = cfg.get("class_name")
@@ -70,6 +80,32 @@ class Runner(OnPolicyRunner):
         self.stop_reason: str | None = None
         self.last_checkpoint: str | None = None
         self.signature = self._signature()
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl_rl's rank setup with the backend chosen by device (:func:`distributed_backend`) instead of NCCL only.
+
+        Joins an existing process group instead of creating a second one.
+        """
+        self.gpu_world_size = int(os.getenv("WORLD_SIZE", "1"))
+        self.is_distributed = self.gpu_world_size > 1
+        if not self.is_distributed:
+            self.gpu_local_rank = self.gpu_global_rank = 0
+            self.cfg["multi_gpu"] = None
+            return
+        self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+        self.gpu_global_rank = int(os.getenv("RANK", "0"))
+        self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
+                                 "world_size": self.gpu_world_size}
+        for name, rank in (("Local", self.gpu_local_rank), ("Global", self.gpu_global_rank)):
+            if rank >= self.gpu_world_size:
+                raise ValueError(f"{name} rank '{rank}' is greater than or equal to world size "
+                                 f"'{self.gpu_world_size}'.")
+        backend = distributed_backend(self.device, self.gpu_local_rank)
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend=backend, rank=self.gpu_global_rank,
+                                                 world_size=self.gpu_world_size)
+        if backend == "nccl":
+            torch.cuda.set_device(self.gpu_local_rank)
 
     # ------------------------------------------------------------------ hooks for subclasses
     def before_update(self, it: int) -> None:
@@ -186,7 +222,7 @@ class Runner(OnPolicyRunner):
     def load(
         self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
     ) -> dict | None:
-        """Resume from ``path``: weights, optimizer, normalisers, iteration, RNG, env and logger state.
+        """Resume from ``path``: weights, optimizer, normalisers, iteration, logger state; RNG and env on rank 0.
 
         Raises:
             CheckpointError: naming ``path`` when it is corrupt or was written for another model / obs layout.
@@ -200,8 +236,11 @@ class Runner(OnPolicyRunner):
         if not load_iteration:
             return state["infos"]
         self.current_learning_iteration = state["iteration"]
-        if self.gpu_global_rank == 0:  # other ranks keep their own seeds, or they would draw rank 0's noise
-            set_rng_state(state["rng"])
+        self.logger.load_state_dict(state["logger"])
+        self.load_extra_state(state["extra"])
+        if self.gpu_global_rank != 0:  # rank r > 0 keeps seed + r: rank 0's RNG and worlds would duplicate its data
+            return state["infos"]
+        set_rng_state(state["rng"])
         env_state = state["env"]
         if env_state["episode_length_buf"].shape == self.env.episode_length_buf.shape:
             self.env.episode_length_buf.copy_(env_state["episode_length_buf"].to(self.env.episode_length_buf.device))
@@ -210,8 +249,6 @@ class Runner(OnPolicyRunner):
         else:
             print(f"[alas] {path}: saved for {env_state['episode_length_buf'].shape[0]} worlds, running "
                   f"{self.env.num_envs}; env state not restored")
-        self.logger.load_state_dict(state["logger"])
-        self.load_extra_state(state["extra"])
         return state["infos"]
 
     def _signature(self) -> dict[str, Any]:

@@ -224,7 +224,11 @@ class StagePPO(PPO):
                 e.lerp_(p, 1.0 - decay)
 
     def _offline_pretrain(self) -> dict[str, float]:
-        """Encoder-only epochs over the buffered stage-1 rollouts; returns the mean of each term."""
+        """Encoder-only epochs over the buffered stage-1 rollouts; returns the mean of each term.
+
+        Distributed: each rank trains on its own buffer with gradients averaged over ranks, so the encoders stay
+        identical (every rank runs the same number of steps: same buffer length, worlds and mini-batch count).
+        """
         cfg = self.stage_cfg["pretrain"]
         params = [p for m in pretrained_modules(self.actor).values() for p in m.parameters()]
         optimizer = torch.optim.Adam(params, lr=cfg["offline_learning_rate"])
@@ -240,6 +244,7 @@ class StagePPO(PPO):
                     terms = self._pretrain_terms(flat[idx], None if aux is None else aux[idx])
                     optimizer.zero_grad()
                     sum(terms.values()).backward()
+                    self.reduce_gradients(params)
                     nn.utils.clip_grad_norm_(params, self.max_grad_norm)
                     optimizer.step()
                     steps += 1
@@ -316,6 +321,16 @@ class StagePPO(PPO):
                 enc = self.actor.encoders()[key]
                 terms[name] = self.stage_cfg[name] * L.preservation_loss(enc, self.reference[key])
         return terms
+
+    # ------------------------------------------------------------------ distributed
+    def broadcast_parameters(self) -> None:
+        """rsl_rl's broadcast of rank 0's models plus the stage state every rank must share: the EMA target
+        (initialised from each rank's own random encoder) and theta* (already equal when the weights are)."""
+        super().broadcast_parameters()
+        tensors = [] if self.ema_encoder is None else list(self.ema_encoder.state_dict().values())
+        tensors += [t for ref in self.reference.values() for t in ref.values()]
+        for tensor in tensors:
+            torch.distributed.broadcast(tensor, src=0)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> dict:

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 
 def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False):
-    """The ``HSIEnv`` of a composed Hydra config (``cfg.task``, ``cfg.sim``) on ``device``."""
+    """The ``HSIEnv`` of a composed Hydra config (``cfg.task``, ``cfg.sim``, ``cfg.scene``) on ``device``.
+
+    ``cfg.scene`` absent (configs of older runs) means the procedural room.
+    """
     from alas.envs.hsi_env import HSIEnv
     from alas.envs.sim import SimCfg
 
     fields = set(SimCfg.__dataclass_fields__) - {"num_envs", "device", "per_world_fields"}
     sim = SimCfg(num_envs=num_envs, device=device, **{k: cfg.sim[k] for k in fields if k in cfg.sim})
-    return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out)
+    scene = cfg.scene if "scene" in cfg else None
+    return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out, scene=scene)

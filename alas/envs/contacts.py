@@ -49,7 +49,11 @@ class ContactClassifier:
         for s, (g0, k) in enumerate(zip(ids.slot_geom_start, ids.slot_ngeom)):
             slot[g0:g0 + k] = s
             cls[g0:g0 + k] = BOX if SLOTS[s] == "box" else FURNITURE
+        # imported objects are virtual slots len(SLOTS) + j (scene=front3d; none otherwise)
+        for j, (g0, k) in enumerate(zip(ids.object_geom_start, ids.object_ngeom)):
+            slot[g0:g0 + k] = len(SLOTS) + j
         cls[ids.floor_geom] = FLOOR
+        cls[ids.extra_floor_geoms] = FLOOR
         cls[ids.wall_geoms] = WALL
         body_index = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b): i for i, b in enumerate(BODY_NAMES)}
         for g in range(ng):
@@ -76,7 +80,7 @@ class ContactClassifier:
         self.is_foot = t(np.isin(BODY_NAMES, FOOT_BODIES))
         self.is_hand = t(np.isin(BODY_NAMES, HAND_BODIES))
         self.side = t(side)
-        self.num_slots = len(SLOTS)
+        self.num_slots = len(SLOTS) + len(ids.object_geom_start)
 
     def __call__(self, geom: torch.Tensor, world: torch.Tensor, nacon: torch.Tensor, n: int) -> ContactFlags:
         """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int."""

@@ -29,12 +29,13 @@ from rsl_rl.env import VecEnv
 from alas.envs import rng
 from alas.envs.contacts import ContactClassifier
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, ActionMap, HumanoidCfg, stand_pose
-from alas.envs.layouts import LayoutCfg, build_pool
+from alas.envs.layouts import LayoutCfg, build_front3d_pool, build_pool, front3d_candidates
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, History, env_fields
 from alas.envs.rotations import heading, quat_to_mat, rotate_z, yaw_quat
-from alas.envs.scene import SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, scene_ids, slot_geoms
+from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
+                             slot_geoms)
 from alas.envs.sim import BatchedSim, SimCfg
 from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
@@ -49,20 +50,43 @@ def _field(cfg, key, default=None):
     return cfg[key] if key in cfg else default
 
 
+def load_scene_cfg(scene_cfg):
+    """The ``ImportedScene`` of a ``cfg.scene`` node, or None for the procedural room (also when absent)."""
+    name = "procedural" if scene_cfg is None else str(_field(scene_cfg, "name", "procedural"))
+    if name == "procedural":
+        return None
+    if name != "front3d":
+        raise ValueError(f"scene.name={name!r}: expected 'procedural' or 'front3d'")
+    path = _field(scene_cfg, "path", None)
+    if not path:
+        raise ValueError("scene=front3d needs scene.path=DIR (a folder holding scene.json from tools/import_3dfront.py)")
+    room = _field(scene_cfg, "room", None)
+    return load_imported_scene(path, None if room is None else str(room))
+
+
 class HSIEnv(VecEnv):
-    """See module docstring. ``cfg`` is the task config (``cfg.task`` of the Hydra tree)."""
+    """See module docstring. ``cfg`` is the task config (``cfg.task`` of the Hydra tree).
+
+    ``scene``: the ``cfg.scene`` node (None or ``name: procedural``: the procedural room;
+    ``name: front3d``: an imported house, see ``alas.envs.scene`` and ``layouts.build_front3d_pool``).
+    In an imported house the layouts are not rotated by quarter turns at reset (the house is fixed).
+    """
 
     def __init__(self, task_cfg, sim_cfg: SimCfg, seed: int = 0, held_out: bool = False,
-                 humanoid: HumanoidCfg | None = None):
+                 humanoid: HumanoidCfg | None = None, scene=None):
         self.cfg = task_cfg
         self.task_name = str(task_cfg.name)
         self.seed = int(seed)
         self.held_out = held_out
+        self.imported = load_scene_cfg(scene)
+        self._max_climb = float(_field(scene, "max_climb_height", 0.6)) if self.imported is not None else 0.6
+        if self.imported is not None:  # fail fast, before compiling anything, when the house lacks a target
+            front3d_candidates(self.task_name, self.imported, self._max_climb)
         humanoid = humanoid or HumanoidCfg()
-        spec = build_scene_spec(humanoid)
+        spec = build_scene_spec(humanoid, self.imported)
         mjm = spec.compile()
         self._scene_xml = spec.to_xml()
-        self.ids = scene_ids(mjm)
+        self.ids = scene_ids(mjm, self.imported)
         self.mj_model = mjm
         per_world = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia")
         sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
@@ -79,7 +103,11 @@ class HSIEnv(VecEnv):
         # layouts: CPU pools -> device tensors
         lcfg = LayoutCfg(**dict(task_cfg.layout))
         pool_seed = self.seed + (_HELD_OUT_SEED_OFFSET if held_out else 0)
-        self.pool = build_pool(self.task_name, lcfg, pool_seed)
+        if self.imported is None:
+            self.pool = build_pool(self.task_name, lcfg, pool_seed)
+        else:
+            self.pool = build_front3d_pool(self.task_name, lcfg, pool_seed, self.imported,
+                                           max_climb_height=self._max_climb)
         if self.pool.plan != self.plan.skills:
             raise ValueError(f"task {self.task_name}: plan {self.plan.skills} does not match the layout's {self.pool.plan}")
         t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=dev)  # noqa: E731
@@ -117,9 +145,10 @@ class HSIEnv(VecEnv):
         self.trial = torch.arange(n, device=dev)
         self.layout = torch.zeros(n, dtype=torch.long, device=dev)
         self.rot = torch.zeros(n, device=dev)
-        self.w_slot_pos = torch.zeros(n, len(SLOTS), 3, device=dev)
-        self.w_slot_yaw = torch.zeros(n, len(SLOTS), device=dev)
-        self.w_slot_dims = torch.zeros(n, len(SLOTS), 3, device=dev)
+        n_slots = self.p_slot_pos.shape[1]  # len(SLOTS) (+ the imported objects: virtual slots)
+        self.w_slot_pos = torch.zeros(n, n_slots, 3, device=dev)
+        self.w_slot_yaw = torch.zeros(n, n_slots, device=dev)
+        self.w_slot_dims = torch.zeros(n, n_slots, 3, device=dev)
         self.box_half = torch.zeros(n, 3, device=dev)
         self.box_mass = torch.zeros(n, device=dev)
         self.state = self.plan.new_state(n, dev)
@@ -272,13 +301,14 @@ class HSIEnv(VecEnv):
         """Layout index (N,), rotation (N,) in quarter turns, start subtask (N,) for every world."""
         n, L = self.num_envs, len(self.pool)
         w = torch.arange(n, device=self.device)
+        turns = 4 if self.imported is None else 1  # an imported house is not rotated
         if self.held_out:
             trial = self.trial
-            return trial % L, (trial // L) % 4, torch.zeros_like(trial)
+            return trial % L, (trial // L) % turns, torch.zeros_like(trial)
         u = rng.uniform(self.seed, w, self.episode, _S_LAYOUT, 3)
         hi = (self.curriculum.clamp(0.05, 1.0) * L).ceil()
         layout = (u[:, 0] * hi).long().clamp(max=L - 1)
-        rot = (u[:, 1] * 4).long().clamp(max=3)
+        rot = (u[:, 1] * turns).long().clamp(max=turns - 1)
         start = self.plan.sample_start(u[:, 2], self._start_weights())
         return layout, rot, start
 
@@ -325,8 +355,9 @@ class HSIEnv(VecEnv):
         # model fields: furniture sizes and the box's size / mass / inertia
         self._apply_sizes(mask)
         qpos, qvel = self._initial_state(mask, start)
-        mocap_pos = self.w_slot_pos[:, 1:].clone()  # slots 1.. are the mocap furniture, in mocap id order
-        mocap_quat = yaw_quat(self.w_slot_yaw[:, 1:])
+        s = len(SLOTS)  # slots 1..s-1 are the mocap furniture, in mocap id order (imported objects: static)
+        mocap_pos = self.w_slot_pos[:, 1:s].clone()
+        mocap_quat = yaw_quat(self.w_slot_yaw[:, 1:s])
         self.sim.reset_worlds(mask, qpos, qvel, mocap_pos, mocap_quat)
         self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.trackers = {k: torch.where(mask, torch.zeros_like(v), v) for k, v in self.trackers.items()}
@@ -337,7 +368,7 @@ class HSIEnv(VecEnv):
     def _apply_sizes(self, mask: torch.Tensor) -> None:
         sim = self.sim
         gsize, gpos, aabb, rbound = (self._fields[f] for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound"))
-        for s, slot in enumerate(SLOTS):
+        for s, slot in enumerate(SLOTS):  # imported objects (virtual slots) keep their compiled geoms
             g0, k = int(self.ids.slot_geom_start[s]), int(self.ids.slot_ngeom[s])
             pos, size = slot_geoms(slot, self.w_slot_dims[:, s])
             m = mask[:, None, None]

@@ -272,16 +272,7 @@ def build_humanoid_spec(cfg: HumanoidCfg | None = None) -> mujoco.MjSpec:
                 g.size = (p["r"], 0, 0)
     for a, b in SELF_COLLISION_EXCLUDES:
         spec.add_exclude(bodyname1=a, bodyname2=b)
-    for body in ACTUATED_BODIES:
-        grp = cfg.pd[PD_GROUP_OF_KIND[_kind(body)]]
-        for k in range(3):
-            jn = f"{body}_{AXES[k]}"
-            act = spec.add_actuator(name=jn, target=jn, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-            act.set_to_position(kp=grp.kp, kv=grp.kd)
-            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            act.forcerange = (-grp.torque_limit, grp.torque_limit)
-            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            act.ctrlrange = joint_range_rad(body)[k]
+    add_actuators(spec, cfg)
     q = np.concatenate([[0, 0, 0, 1, 0, 0, 0], stand_pose(cfg)])
     q[:3] = layout["Pelvis"]["pos"]
     spec.add_key(name="stand", qpos=q)
@@ -317,18 +308,26 @@ def load_humanoid_spec(path: str | Path) -> mujoco.MjSpec:
         g.group = HUMANOID_GEOM_GROUP
     have_act = {a.name for a in spec.actuators}
     if not set(JOINT_NAMES) <= have_act:
-        cfg = HumanoidCfg()
         for a in list(spec.actuators):
             spec.delete(a)
-        for body in ACTUATED_BODIES:
-            grp = cfg.pd[PD_GROUP_OF_KIND[_kind(body)]]
-            for k in range(3):
-                jn = f"{body}_{AXES[k]}"
-                act = spec.add_actuator(name=jn, target=jn, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-                act.set_to_position(kp=grp.kp, kv=grp.kd)
-                act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-                act.forcerange = (-grp.torque_limit, grp.torque_limit)
+        ranges = {j.name: np.asarray(j.range, dtype=np.float64) for j in spec.joints}
+        add_actuators(spec, HumanoidCfg(), ranges)
     return spec
+
+
+def add_actuators(spec: mujoco.MjSpec, cfg: HumanoidCfg, ranges: dict[str, np.ndarray] | None = None) -> None:
+    """One position actuator per hinge in ``JOINT_NAMES`` order: kp/kd and torque limit of its PD group,
+    ``ctrlrange`` = the joint range (``ranges`` by joint name, else the built-in ranges)."""
+    for body in ACTUATED_BODIES:
+        grp = cfg.pd[PD_GROUP_OF_KIND[_kind(body)]]
+        for k in range(3):
+            jn = f"{body}_{AXES[k]}"
+            act = spec.add_actuator(name=jn, target=jn, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act.set_to_position(kp=grp.kp, kv=grp.kd)
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.forcerange = (-grp.torque_limit, grp.torque_limit)
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.ctrlrange = joint_range_rad(body)[k] if ranges is None else ranges[jn]
 
 
 def add_floor_and_options(spec: mujoco.MjSpec, timestep: float = 1.0 / 120.0) -> mujoco.MjSpec:

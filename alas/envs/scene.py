@@ -20,11 +20,23 @@ whose sizes and offsets are set per world from the slot's ``dims`` (metres):
 
 Geom groups: 0 = static scene (floor, walls, furniture), 1 = humanoid, 2 = the
 movable box. Height-map rays see groups 0 and 2.
+
+Imported houses (``scene=front3d``, see :func:`load_imported_scene`): the model
+additionally holds every convex OBJ piece of a 3D-FRONT import (``alas.scenes.front3d``)
+as a static mesh geom (group 0) on the world body at the identity pose (pieces are
+already in world coordinates; MuJoCo collides a mesh as its convex hull, and the
+pieces are convex). The procedural room walls are left out (the house has its own,
+classified as walls by the contact classifier; the house floor slabs are visual and
+seen by the height-map rays but do not collide: the plane floor at z = 0 is the ground). The procedural slots are all still
+compiled (the box carries; the rest stay parked beyond the house). Each imported
+object is a *virtual slot* ``len(SLOTS) + j``: fixed pose and size (never resized),
+described by its oriented bounding box in its facing frame (``ImportedObject``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -58,10 +70,10 @@ SLOT_GEOMS = {
 }
 
 
-def park_position(slot: str) -> np.ndarray:
+def park_position(slot: str, origin=PARK_XY) -> np.ndarray:
     """(3,) world position where an unused slot waits (outside the room, on the floor)."""
     i = SLOT_ID[slot]
-    return np.array([PARK_XY[0] + 3.0 * i, PARK_XY[1], 0.0])
+    return np.array([origin[0] + 3.0 * i, origin[1], 0.0])
 
 
 def slot_geoms(slot: str, dims):
@@ -122,36 +134,66 @@ class SceneIds:
     box_qpos: int  # qpos address of the box's free joint
     box_qvel: int
     floor_geom: int
-    wall_geoms: np.ndarray  # (4,)
+    wall_geoms: np.ndarray  # (4,) procedural room walls; an imported house: its wall pieces
+    # imported houses only (empty otherwise): house floor pieces, and the geoms of each imported
+    # object (virtual slot len(SLOTS) + j owns geoms [object_geom_start[j], + object_ngeom[j]))
+    extra_floor_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    object_geom_start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    object_ngeom: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
-def build_scene_spec(humanoid: HumanoidCfg | None = None) -> mujoco.MjSpec:
-    """Humanoid + room + every slot, with ALAS's physics options."""
+def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedScene | None" = None) -> mujoco.MjSpec:
+    """Humanoid + room + every slot, with ALAS's physics options.
+
+    With ``imported`` the room walls are replaced by the house's pieces (see the module docstring)
+    and unused slots park at ``imported.park_xy``.
+    """
     spec = add_floor_and_options(build_humanoid_spec(humanoid))
     wb = spec.worldbody
-    for i, (x, y, sx, sy) in enumerate([(ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
-                                        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]):
+    walls = [] if imported is not None else [(ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
+                                        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]
+    for i, (x, y, sx, sy) in enumerate(walls):
         wb.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(x, y, WALL_HEIGHT / 2),
                     size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP, rgba=(0.85, 0.82, 0.75, 1))
     colors = {"pedestal": (0.5, 0.5, 0.55, 1), "platform": (0.45, 0.35, 0.25, 1), "chair": (0.6, 0.3, 0.2, 1),
               "armchair": (0.3, 0.45, 0.6, 1), "sofa": (0.35, 0.5, 0.35, 1), "bed": (0.7, 0.7, 0.85, 1)}
+    park = PARK_XY if imported is None else imported.park_xy
     for slot in SLOTS:
         pos, size = slot_geoms(slot, np.asarray([DEFAULT_DIMS[slot]]))
         pos, size = pos[0], size[0]
         if slot == "box":
-            body = wb.add_body(name="box", pos=park_position("box") + (0, 0, DEFAULT_DIMS["box"][2] / 2))
+            body = wb.add_body(name="box", pos=park_position("box", park) + (0, 0, DEFAULT_DIMS["box"][2] / 2))
             body.add_freejoint(name="box_root")
             body.add_geom(name="box", type=mujoco.mjtGeom.mjGEOM_BOX, size=size[0], group=BOX_GROUP,
                           density=BOX_DENSITY, condim=3, friction=(1.0, 0.005, 0.0001), rgba=(0.8, 0.6, 0.3, 1))
             continue
-        body = wb.add_body(name=slot, pos=park_position(slot), mocap=True)
+        body = wb.add_body(name=slot, pos=park_position(slot, park), mocap=True)
         for name, p, s in zip(SLOT_GEOMS[slot], pos, size):
             body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=p, size=s, group=SCENE_GROUP,
                           condim=3, friction=(1.0, 0.005, 0.0001), rgba=colors[slot])
+    if imported is not None:
+        _add_imported(spec, imported)
     return spec
 
 
-def scene_ids(m: mujoco.MjModel) -> SceneIds:
+def _add_imported(spec: mujoco.MjSpec, imp: "ImportedScene") -> None:
+    """Every piece of the house as a static mesh geom on the world body (names: see ``scene_ids``)."""
+    groups = [("hfloor", imp.floor_pieces, (0.75, 0.72, 0.68, 1)), ("hwall", imp.wall_pieces, (0.85, 0.82, 0.75, 1))]
+    groups += [(f"obj{j}_", o.pieces, (0.55, 0.45, 0.4, 1)) for j, o in enumerate(imp.objects)]
+    for prefix, pieces, rgba in groups:
+        for k, piece in enumerate(pieces):
+            v, f = read_obj(piece)
+            name = f"{prefix}{k}"
+            spec.add_mesh(name=name, uservert=v.flatten().tolist(), userface=f.flatten().tolist())
+            # the house floor is seen by the height-map rays but does not collide: the plane floor (z = 0) is the
+            # ground, and a second coplanar floor would double every foot contact
+            solid = 0 if prefix == "hfloor" else 1
+            spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, group=SCENE_GROUP,
+                                    condim=3, friction=(1.0, 0.005, 0.0001), rgba=rgba, contype=solid,
+                                    conaffinity=solid)
+
+
+def scene_ids(m: mujoco.MjModel, imported: "ImportedScene | None" = None) -> SceneIds:
     """Look up every id ``SceneIds`` holds; raises if the model lacks a slot."""
     body = np.array([m.body(s).id for s in SLOTS])
     start = np.array([m.geom(SLOT_GEOMS[s][0]).id for s in SLOTS])
@@ -159,9 +201,19 @@ def scene_ids(m: mujoco.MjModel) -> SceneIds:
     for s, g0, k in zip(SLOTS, start, n):
         assert [m.geom(g0 + j).name for j in range(k)] == list(SLOT_GEOMS[s]), f"slot {s} geoms not contiguous"
     jnt = m.joint("box_root").id
+    extra = {}
+    if imported is None:
+        walls = np.array([m.geom(f"wall{i}").id for i in range(4)])
+    else:
+        walls = np.array([m.geom(f"hwall{k}").id for k in range(len(imported.wall_pieces))], dtype=np.int64)
+        extra["extra_floor_geoms"] = np.array([m.geom(f"hfloor{k}").id for k in range(len(imported.floor_pieces))],
+                                              dtype=np.int64)
+        extra["object_geom_start"] = np.array([m.geom(f"obj{j}_0").id for j in range(len(imported.objects))],
+                                              dtype=np.int64)
+        extra["object_ngeom"] = np.array([len(o.pieces) for o in imported.objects], dtype=np.int64)
     return SceneIds(slot_body=body, slot_mocap=m.body_mocapid[body].copy(), slot_geom_start=start, slot_ngeom=n,
                     box_qpos=int(m.jnt_qposadr[jnt]), box_qvel=int(m.jnt_dofadr[jnt]),
-                    floor_geom=m.geom("floor").id, wall_geoms=np.array([m.geom(f"wall{i}").id for i in range(4)]))
+                    floor_geom=m.geom("floor").id, wall_geoms=walls, **extra)
 
 
 def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -170,3 +222,150 @@ def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.T
     sq = dims ** 2
     inertia = mass[:, None] / 12.0 * torch.stack([sq[:, 1] + sq[:, 2], sq[:, 0] + sq[:, 2], sq[:, 0] + sq[:, 1]], -1)
     return mass, inertia
+
+
+# --- imported 3D-FRONT houses (scene=front3d) -------------------------------------------------------
+
+SIT_CATEGORIES = ("chair", "armchair", "sofa", "bed")  # objects a Sit subtask may target (need a sit_target)
+CLIMB_CATEGORIES = ("stool", "table", "cabinet", "bed")  # objects a Climb subtask may target (need a climb_target)
+
+
+def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) float and triangle faces (F, 3) int of a plain OBJ file (``v`` / ``f`` lines)."""
+    verts, faces = [], []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            idx = [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
+            faces += [[idx[0], idx[i], idx[i + 1]] for i in range(1, len(idx) - 1)]
+    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+
+
+def _hull2d(p: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull (H, 2) of points (M, 2) (monotone chain)."""
+    p = np.unique(np.round(p, 9), axis=0)
+    if len(p) < 3:
+        return p
+
+    def cross(a, b):
+        return a[0] * b[1] - a[1] * b[0]
+
+    def chain(pts):
+        out = []
+        for q in pts:
+            while len(out) >= 2 and cross(out[-1] - out[-2], q - out[-2]) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lo, hi = chain(p), chain(p[::-1])
+    return np.array(lo[:-1] + hi[:-1])
+
+
+def _pca_rect(xy: np.ndarray) -> np.ndarray:
+    """(4, 2) tight rectangle around points (M, 2) along their principal axes (walls are thin slabs)."""
+    c = xy.mean(0)
+    _, vec = np.linalg.eigh(np.cov((xy - c).T) + 1e-12 * np.eye(2))
+    loc = (xy - c) @ vec
+    lo, hi = loc.min(0), loc.max(0)
+    corners = np.array([[hi[0], hi[1]], [hi[0], lo[1]], [lo[0], lo[1]], [lo[0], hi[1]]])
+    return corners @ vec.T + c
+
+
+@dataclass
+class ImportedObject:
+    """One imported object as a virtual slot: its oriented bounding box in its facing frame.
+
+    ``pos`` = centre of the box's bottom face (world), ``yaw`` = heading of +x = ``facing``
+    (the procedural slot convention), ``dims`` = (depth along facing, width, height).
+    """
+
+    name: str
+    category: str
+    pos: np.ndarray  # (3,)
+    yaw: float
+    dims: np.ndarray  # (3,)
+    sit_target: np.ndarray | None  # (3,) world, from scene.json
+    climb_target: np.ndarray | None
+    pieces: list  # absolute OBJ paths
+    rect: np.ndarray  # (4, 2) floor footprint (the oriented box's)
+
+
+@dataclass
+class ImportedScene:
+    """A loaded ``scene.json`` (one room or the whole house), ready for the env and the layout pools."""
+
+    path: Path  # the scene.json file
+    room: str | None
+    objects: list[ImportedObject]
+    floor_pieces: list
+    wall_pieces: list
+    floor_polys: list  # (H, 2) CCW convex XY outlines of the floor pieces
+    wall_rects: list  # (4, 2) XY rectangles of the wall pieces
+    bounds: np.ndarray  # (2, 2) XY min / max of the floor
+    park_xy: tuple  # where unused procedural slots wait (beyond the house)
+
+    def candidates(self, categories, target: str) -> list[int]:
+        """Indices of objects of ``categories`` that have ``target`` (``sit_target`` / ``climb_target``)."""
+        return [j for j, o in enumerate(self.objects) if o.category in categories and getattr(o, target) is not None]
+
+    def counts(self) -> dict:
+        out: dict = {}
+        for o in self.objects:
+            out[o.category] = out.get(o.category, 0) + 1
+        return out
+
+
+def load_imported_scene(path, room: str | None = None) -> ImportedScene:
+    """Load ``path/scene.json`` (written by ``tools/import_3dfront.py``) for ``scene=front3d``.
+
+    ``room`` keeps only the objects, walls and floors whose ``room`` field matches it. The
+    house floor must be at z = 0 (3D-FRONT floors are at y = 0), where the plane floor is.
+    """
+    from alas.scenes.front3d import Front3DError, load_scene
+
+    root = Path(path)
+    data = load_scene(root)
+    file = root / "scene.json"
+    if room is not None:
+        rooms = sorted({str(e.get("room")) for key in ("objects", "walls", "floor") for e in data[key]})
+        if str(room) not in rooms:
+            raise Front3DError(f"{file}: scene.room={room!r} not in the scene's rooms {rooms}")
+        for key in ("objects", "walls", "floor"):
+            data[key] = [e for e in data[key] if str(e.get("room")) == str(room)]
+    if not data["floor"]:
+        raise Front3DError(f"{file}: no floor pieces{f' in room {room!r}' if room else ''}: free floor is undefined")
+    objects = []
+    for i, o in enumerate(data["objects"]):
+        pieces = [str(root / p) for p in o["pieces"]]
+        v = np.concatenate([read_obj(p)[0] for p in pieces])
+        yaw = float(np.arctan2(o["facing"][1], o["facing"][0]))
+        c, s = np.cos(yaw), np.sin(yaw)
+        loc = v[:, :2] @ np.array([[c, -s], [s, c]])  # world -> facing frame (rotate by -yaw)
+        lo, hi = loc.min(0), loc.max(0)
+        mid = (lo + hi) / 2
+        xy = np.array([c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]])
+        dims = np.array([hi[0] - lo[0], hi[1] - lo[1], v[:, 2].max() - v[:, 2].min()])
+        half = dims[:2] / 2
+        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * half
+        rect = corners @ np.array([[c, s], [-s, c]]) + xy
+        tgt = {k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64)) for k in ("sit_target", "climb_target")}
+        objects.append(ImportedObject(name=str(o.get("instanceid") or o["jid"]), category=o["category"],
+                                      pos=np.array([xy[0], xy[1], v[:, 2].min()]), yaw=yaw, dims=dims,
+                                      sit_target=tgt["sit_target"], climb_target=tgt["climb_target"],
+                                      pieces=pieces, rect=rect))
+    floor_pieces = [str(root / p) for e in data["floor"] for p in e["pieces"]]
+    wall_pieces = [str(root / p) for e in data["walls"] for p in e["pieces"]]
+    floor_v = [read_obj(p)[0] for p in floor_pieces]
+    top = max(float(v[:, 2].max()) for v in floor_v)
+    if abs(top) > 0.05:
+        raise Front3DError(f"{file}: the floor's top is at z = {top:.3f} m; scene=front3d expects it at z = 0")
+    floor_polys = [_hull2d(v[:, :2]) for v in floor_v]
+    wall_rects = [_pca_rect(read_obj(p)[0][:, :2]) for p in wall_pieces]
+    floor_xy = np.concatenate([v[:, :2] for v in floor_v])
+    bounds = np.stack([floor_xy.min(0), floor_xy.max(0)])
+    hi = np.concatenate([floor_xy] + [r for r in wall_rects] + [o.rect for o in objects]).max(0)
+    return ImportedScene(path=file, room=room, objects=objects, floor_pieces=floor_pieces, wall_pieces=wall_pieces,
+                         floor_polys=floor_polys, wall_rects=wall_rects, bounds=bounds,
+                         park_xy=(float(hi[0]) + 10.0, float(hi[1]) + 10.0))
