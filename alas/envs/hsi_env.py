@@ -50,6 +50,16 @@ def _field(cfg, key, default=None):
     return cfg[key] if key in cfg else default
 
 
+def _plain(node):
+    """A config section as nested ``SimpleNamespace`` (mappings named ``weights`` stay dicts)."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    d = OmegaConf.to_container(node, resolve=True) if not isinstance(node, dict) else node
+    return SimpleNamespace(**{k: v if (k == "weights" or not isinstance(v, dict)) else _plain(v) for k, v in d.items()})
+
+
 def load_scene_cfg(scene_cfg):
     """The ``ImportedScene`` of a ``cfg.scene`` node, or None for the procedural room (also when absent)."""
     name = "procedural" if scene_cfg is None else str(_field(scene_cfg, "name", "procedural"))
@@ -161,6 +171,8 @@ class HSIEnv(VecEnv):
         self._quat_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev)
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
         self._follow_slack = float(task_cfg.skills.follow.slack_s)
+        # plain copies of the config sections read every step (OmegaConf attribute access is slow)
+        self._skill_cfg = {name: _plain(task_cfg.skills[name]) for name in SKILLS}
         self.log_buf: dict[str, torch.Tensor] = {}
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
@@ -179,7 +191,7 @@ class HSIEnv(VecEnv):
         self.episode_length_buf += 1
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
         ctx = self._context(flags)
-        results = {name: _SKILL_MODULES[name].step(ctx, self.cfg.skills[name]) for name in SKILLS}
+        results = {name: _SKILL_MODULES[name].step(ctx, self._skill_cfg[name]) for name in SKILLS}
         self.trackers.update(follow_ok=ctx.follow_ok, grasped=ctx.grasped, pushed=ctx.pushed,
                              hold_climb=ctx.hold_climb, hold_sit=ctx.hold_sit)
         skill = self.plan.current_skill(self.state)  # (N,) skill id
@@ -527,7 +539,8 @@ class HSIEnv(VecEnv):
         self._update_curriculum()
 
     def _update_curriculum(self) -> None:
-        """Raise the layout difficulty cap while the plan's first skill succeeds often enough."""
+        """Raise the layout difficulty cap (fraction of the sorted pool open to resets) by ``curriculum.step``
+        per control step while the success EMA of the plan's first skill exceeds ``curriculum.success_up``."""
         c = _field(self.cfg, "curriculum", None)
         if c is None:
             return

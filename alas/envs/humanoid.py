@@ -339,9 +339,13 @@ def add_floor_and_options(spec: mujoco.MjSpec, timestep: float = 1.0 / 120.0) ->
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(0, 0, 0.05),
-                            group=0, condim=3, friction=(1.0, 0.005, 0.0001), rgba=(0.8, 0.8, 0.8, 1))
-    spec.worldbody.add_light(name="sun", pos=(0, 0, 4), dir=(0, 0, -1), type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                     rgb1=(0.55, 0.58, 0.62), rgb2=(0.45, 0.48, 0.52), width=256, height=256)
+    spec.add_material(name="grid", textures=["", "grid"], texrepeat=(1, 1), texuniform=True)
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(0, 0, 0.05), material="grid",
+                            group=0, condim=3, friction=(1.0, 0.005, 0.0001))
+    spec.worldbody.add_light(name="sun", pos=(0, 0, 4), dir=(-0.3, -0.2, -1), diffuse=(0.6, 0.6, 0.6),
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     return spec
 
 

@@ -154,7 +154,8 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedSce
                                         (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]
     for i, (x, y, sx, sy) in enumerate(walls):
         wb.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(x, y, WALL_HEIGHT / 2),
-                    size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP, rgba=(0.85, 0.82, 0.75, 1))
+                    size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP,
+                    rgba=(0.85, 0.82, 0.75, 0.25))  # translucent: cameras outside the room still see in
     colors = {"pedestal": (0.5, 0.5, 0.55, 1), "platform": (0.45, 0.35, 0.25, 1), "chair": (0.6, 0.3, 0.2, 1),
               "armchair": (0.3, 0.45, 0.6, 1), "sofa": (0.35, 0.5, 0.35, 1), "bed": (0.7, 0.7, 0.85, 1)}
     park = PARK_XY if imported is None else imported.park_xy

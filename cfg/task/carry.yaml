@@ -5,4 +5,4 @@ name: carry
 plan: [carry]
 episode_s: 20.0          # s, TokenHSI's carry episode
 curriculum_start: 0.2    # fraction of the difficulty-sorted pool open at the start (pedestal, light boxes)
-curriculum: {success_up: 0.6, step: 0.002}   # widen by `step` per iteration while carry success EMA > success_up
+curriculum: {success_up: 0.6, step: 0.002}   # widen by `step` per control step while the carry success EMA > success_up

@@ -5,3 +5,5 @@ name: follow
 plan: [follow]
 episode_s: 12.0          # s, an 8 s path + slack; the subtask limit ends it first
 iterations: 1500         # PPO iterations (the gate: >= 0.9 success in 15 min of H100)
+curriculum_start: 0.3    # slowest 30 % of the pool (sorted by path speed) first; held-out evaluation uses all of it
+curriculum: {success_up: 0.5, step: 0.0005}   # widen by `step` per control step while the follow success EMA > success_up
