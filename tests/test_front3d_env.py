@@ -19,7 +19,8 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 
 import alas.envs  # noqa: E402
 import alas.train  # noqa: E402,F401 (registers the config schemas)
-from alas.envs.layouts import MissingCategoryError, point_rect_dist  # noqa: E402
+from alas.envs.geometry import point_rect_dist  # noqa: E402
+from alas.envs.house_layouts import MissingCategoryError  # noqa: E402
 from alas.envs.scene import SLOTS, load_imported_scene  # noqa: E402
 from alas.scenes.front3d import import_house, load_scene  # noqa: E402
 from test_front3d_import import _bed, _box, _chair  # noqa: E402

@@ -7,7 +7,8 @@ import functools
 import numpy as np
 import pytest
 
-from alas.envs.layouts import PLANS, LayoutCfg, build_pool, footprint, point_rect_dist, rects_overlap
+from alas.envs.geometry import footprint, point_rect_dist, rects_overlap
+from alas.envs.layouts import PLANS, LayoutCfg, build_pool
 from alas.envs.scene import ROOM_HALF, SLOT_ID, SLOTS
 
 TASKS = ("follow", "carry", "climb", "sit", "lh1", "lh2", "lh3")

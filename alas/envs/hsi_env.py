@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import mujoco_warp as mjw
 import numpy as np
 import torch
@@ -29,10 +28,11 @@ from rsl_rl.env import VecEnv
 from alas.envs import rng
 from alas.envs.contacts import ContactClassifier
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, ActionMap, HumanoidCfg, stand_pose
-from alas.envs.layouts import LayoutCfg, build_front3d_pool, build_pool, front3d_candidates
+from alas.envs.house_layouts import build_front3d_pool, front3d_candidates
+from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, History, env_fields
+from alas.envs.observations import History, env_fields
 from alas.envs.rotations import heading, quat_to_mat, rotate_z, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geoms)
@@ -78,7 +78,7 @@ class HSIEnv(VecEnv):
     """See module docstring. ``cfg`` is the task config (``cfg.task`` of the Hydra tree).
 
     ``scene``: the ``cfg.scene`` node (None or ``name: procedural``: the procedural room;
-    ``name: front3d``: an imported house, see ``alas.envs.scene`` and ``layouts.build_front3d_pool``).
+    ``name: front3d``: an imported house, see ``alas.envs.scene`` and ``house_layouts.build_front3d_pool``).
     In an imported house the layouts are not rotated by quarter turns at reset (the house is fixed).
     """
 
@@ -335,7 +335,7 @@ class HSIEnv(VecEnv):
         return w / w.sum()
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
-        n, dev = self.num_envs, self.device
+        n = self.num_envs
         self.episode = torch.where(mask, self.episode + 1, self.episode)
         if self.held_out:
             self.trial = torch.where(mask & (self.episode > 1), self.trial + n, self.trial)
@@ -378,7 +378,6 @@ class HSIEnv(VecEnv):
         self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
-        sim = self.sim
         gsize, gpos, aabb, rbound = (self._fields[f] for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound"))
         for s, slot in enumerate(SLOTS):  # imported objects (virtual slots) keep their compiled geoms
             g0, k = int(self.ids.slot_geom_start[s]), int(self.ids.slot_ngeom[s])
