@@ -53,3 +53,15 @@ def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
     assert video.is_file() and video.stat().st_size > 0
     rec = video.with_suffix(".npz")
     assert rec.is_file() and video.with_suffix(".xml").is_file()
+
+
+@pytest.mark.parametrize("model", ["mlp", "alas", "tokenhsi"])
+def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tmp_path):
+    """Real observation shapes: resume checkpoints <= 16 MiB (device tool's per-file limit), exports <= 2 MiB."""
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[
+            "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
+            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=4"])
+    alas.train.train(cfg)
+    assert (tmp_path / "model_1.pt").stat().st_size <= 16 * 2 ** 20
+    assert (tmp_path / "policy_inference.pt").stat().st_size <= 2 * 2 ** 20
