@@ -35,7 +35,7 @@ from alas.envs.mirror import Mirror
 from alas.envs.observations import History, env_fields
 from alas.envs.rotations import heading, quat_to_mat, rotate_z, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
-                             slot_geoms)
+                             slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
 from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
@@ -140,6 +140,13 @@ class HSIEnv(VecEnv):
         self.hand_ids = t([mjm.body("L_Hand").id, mjm.body("R_Hand").id], torch.long)
         self.contacts = ContactClassifier(mjm, self.ids, dev)
         self._fields = {f: self.sim.model_field(f) for f in per_world}  # (N, ...) writable views
+        g0 = int(self.ids.slot_geom_start[0])
+        g1 = int(self.ids.slot_geom_start[len(SLOTS) - 1] + self.ids.slot_ngeom[len(SLOTS) - 1])
+        if g1 - g0 != int(self.ids.slot_ngeom[:len(SLOTS)].sum()):
+            raise AssertionError("slot geoms are not contiguous in the compiled model")
+        self._geom_range = slice(g0, g1)
+        self._geom_affine = tuple(torch.as_tensor(x, device=self.device, dtype=torch.long if i == 0 else torch.float32)
+                                  for i, x in enumerate(slot_geom_affine()))
 
         # observation settings and buffers
         o = task_cfg.obs
@@ -147,6 +154,7 @@ class HSIEnv(VecEnv):
         self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
         self.history = History(n, self.obs_T, self.num_wp, self.grid, dev)
         self.env_fields = env_fields(self.num_wp, self.grid)
+        self._wp_offsets = self.wp_spacing * torch.arange(1, self.num_wp + 1, device=dev, dtype=torch.float32)  # (W,) s
         self._init_rays()
         self.mirror = Mirror(self.env_fields, self.grid, dev)
 
@@ -166,6 +174,7 @@ class HSIEnv(VecEnv):
         self.prev_action = torch.zeros(n, self.num_actions, device=dev)
         self.curriculum = torch.tensor(float(_field(task_cfg, "curriculum_start", 1.0)), device=dev)
         self._success_ema = torch.zeros(len(SKILLS), device=dev)
+        self._skill_range = torch.arange(len(SKILLS), device=dev)
         # constants built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
         self._quat_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev)
@@ -378,16 +387,20 @@ class HSIEnv(VecEnv):
         self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
+        """Write the masked worlds' slot geom sizes/offsets (+ AABB half sizes, rbound) and the box's mass/inertia.
+
+        The slot geoms are contiguous (``_geom_range``); imported objects (virtual slots) keep their compiled geoms.
+        """
         gsize, gpos, aabb, rbound = (self._fields[f] for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound"))
-        for s, slot in enumerate(SLOTS):  # imported objects (virtual slots) keep their compiled geoms
-            g0, k = int(self.ids.slot_geom_start[s]), int(self.ids.slot_ngeom[s])
-            pos, size = slot_geoms(slot, self.w_slot_dims[:, s])
-            m = mask[:, None, None]
-            gsize[:, g0:g0 + k] = torch.where(m, size, gsize[:, g0:g0 + k])
-            gpos[:, g0:g0 + k] = torch.where(m, pos, gpos[:, g0:g0 + k])
-            aabb[:, g0:g0 + k, 0] = torch.where(m, torch.zeros_like(size), aabb[:, g0:g0 + k, 0])
-            aabb[:, g0:g0 + k, 1] = torch.where(m, size, aabb[:, g0:g0 + k, 1])
-            rbound[:, g0:g0 + k] = torch.where(mask[:, None], torch.linalg.norm(size, dim=-1), rbound[:, g0:g0 + k])
+        geom_slot, a_pos, b_pos, a_size, b_size = self._geom_affine
+        d = self.w_slot_dims[:, geom_slot]  # (N, G, 3)
+        pos = torch.einsum("gij,ngj->ngi", a_pos, d) + b_pos
+        size = torch.einsum("gij,ngj->ngi", a_size, d) + b_size
+        sl, m = self._geom_range, mask[:, None, None]
+        gsize[:, sl] = torch.where(m, size, gsize[:, sl])
+        gpos[:, sl] = torch.where(m, pos, gpos[:, sl])
+        aabb[:, sl, 1] = torch.where(m, size, aabb[:, sl, 1])  # box AABBs are centred (centre row stays 0)
+        rbound[:, sl] = torch.where(mask[:, None], torch.linalg.norm(size, dim=-1), rbound[:, sl])
         dims = self.w_slot_dims[:, SLOT_ID["box"]]
         self.box_half = torch.where(mask[:, None], dims / 2, self.box_half)
         mass, inertia = box_mass_inertia(dims, self.p_density[self.layout])
@@ -472,8 +485,7 @@ class HSIEnv(VecEnv):
         ctx_sub_t = ep_time - self.trackers["sub_t0"]
         path = self.w_path[idx, k]
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]
-        wp_w = torch.stack([_interp(path, (ctx_sub_t + self.wp_spacing * (j + 1)) / self.path_dt)
-                            for j in range(self.num_wp)], 1)  # (N, W, 2)
+        wp_w = _interp(path, (ctx_sub_t[:, None] + self._wp_offsets) / self.path_dt)  # (N, W, 2)
         wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w)).flatten(1)
         tslot = self.w_target_slot[idx, k]
         is_box = tslot == SLOT_ID["box"]
@@ -510,24 +522,22 @@ class HSIEnv(VecEnv):
 
     # ------------------------------------------------------------------ logging
     def _log(self, results, skill, reg, out, flags, unstable, dones, ctx) -> None:
+        """Scalar tensors for rsl_rl's logger: reward terms (mean over the worlds in that skill), success EMAs, ..."""
         self._last_flags = flags
         log = {}
-        for name in SKILLS:
-            active = (skill == SKILL_ID[name]).float()
-            cnt = active.sum().clamp_min(1)
-            for term, v in results[name].terms.items():
-                log[f"/reward/{name}_{term}"] = (v * active).sum() / cnt
-        for term, v in reg.items():
-            log[f"/reward/{term}"] = v.mean()
-        # per-skill success among finished subtasks (EMA also drives mid-plan reset weights)
-        ended = out.subtask_ended
-        for name in SKILLS:
-            sel = ended & (out.ended_skill == SKILL_ID[name])
-            rate = (out.subtask_succeeded & sel).float().sum() / sel.float().sum().clamp_min(1)
-            has = sel.any()
-            i = SKILL_ID[name]
-            self._success_ema[i] = torch.where(has, 0.95 * self._success_ema[i] + 0.05 * rate, self._success_ema[i])
-            log[f"/success/{name}"] = self._success_ema[i]
+        active = torch.nn.functional.one_hot(skill, len(SKILLS)).float()  # (N, S)
+        count = active.sum(0).clamp_min(1)
+        for i, name in enumerate(SKILLS):
+            terms = results[name].terms
+            means = (torch.stack(list(terms.values()), 1) * active[:, i:i + 1]).sum(0) / count[i]
+            log.update({f"/reward/{name}_{t}": v for t, v in zip(terms, means.unbind())})
+        regs = torch.stack(list(reg.values()), 1).mean(0)
+        log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
+        # per-skill success among finished subtasks (the EMA also drives mid-plan reset weights)
+        sel = out.subtask_ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
+        rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)
+        self._success_ema = torch.where(sel.any(0), 0.95 * self._success_ema + 0.05 * rate, self._success_ema)
+        log.update({f"/success/{name}": v for name, v in zip(SKILLS, self._success_ema.unbind())})
         log["/success/plan"] = (out.completed.float().sum() / dones.float().sum().clamp_min(1))
         active_f = (skill == SKILL_ID["follow"]).float()
         log["/follow/tracking_error"] = (follow.tracking_error(ctx) * active_f).sum() / active_f.sum().clamp_min(1)
@@ -549,12 +559,10 @@ class HSIEnv(VecEnv):
 
 
 def _interp(path: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
-    """(N, 2) path point at fractional index ``f`` (N,) of ``path`` (N, P, 2), held at the ends."""
+    """(N, W, 2) path points at fractional indices ``f`` (N, W) of ``path`` (N, P, 2), held at the ends."""
     p = path.shape[1]
     f = f.clamp(0, p - 1)
     i0 = f.floor().long().clamp(max=p - 2)
-    a = (f - i0)[:, None]
-    idx = torch.arange(path.shape[0], device=path.device)
-    return (1 - a) * path[idx, i0] + a * path[idx, i0 + 1]
-
-
+    a = (f - i0)[..., None]
+    idx = i0[..., None].expand(-1, -1, 2)
+    return (1 - a) * path.gather(1, idx) + a * path.gather(1, idx + 1)

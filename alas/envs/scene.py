@@ -110,6 +110,26 @@ def slot_geoms(slot: str, dims):
     return (pos.numpy(), size.numpy()) if as_numpy else (pos, size)
 
 
+def slot_geom_affine() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``slot_geoms`` of every slot as affine maps of the slot's dims, in ``SLOT_GEOMS`` order.
+
+    Returns ``geom_slot`` (G,) slot index of each geom, ``A_pos`` (G, 3, 3), ``b_pos`` (G, 3),
+    ``A_size`` (G, 3, 3), ``b_size`` (G, 3) with centre = A_pos @ dims + b_pos and half size
+    = A_size @ dims + b_size. Every formula in ``slot_geoms`` is affine in the dims, so
+    evaluating it at 0 and at the unit vectors recovers the maps exactly.
+    """
+    basis = np.concatenate([np.zeros((1, 3)), np.eye(3)])
+    slots, a_pos, b_pos, a_size, b_size = [], [], [], [], []
+    for s, slot in enumerate(SLOTS):
+        pos, size = slot_geoms(slot, basis)  # (4, G_s, 3)
+        slots += [s] * pos.shape[1]
+        b_pos.append(pos[0]), b_size.append(size[0])
+        a_pos.append(np.stack([pos[j + 1] - pos[0] for j in range(3)], -1))  # (G_s, 3, 3)
+        a_size.append(np.stack([size[j + 1] - size[0] for j in range(3)], -1))
+    return (np.array(slots), np.concatenate(a_pos), np.concatenate(b_pos), np.concatenate(a_size),
+            np.concatenate(b_size))
+
+
 def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
     """Height (...,) of the sitting / standing surface above the slot origin."""
     return np.asarray(dims, dtype=np.float64)[..., 2]
