@@ -262,3 +262,14 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     # the same rows with nacon = 0: nothing
     fl0 = env.contacts(geom, world, torch.tensor([0], dtype=torch.int32), N)
     assert not fl0.fall.any() and not fl0.box_support.any() and not fl0.body_slot.any()
+
+
+def test_random_initial_episode_lengths_do_not_shift_the_plan_clock(env_follow):
+    """rsl_rl's init_at_random_ep_len randomises episode_length_buf; path time must still start at 0."""
+    env = env_follow
+    everyone = torch.ones(N, dtype=torch.bool)
+    env._reset_worlds(everyone)
+    env.episode_length_buf[:] = torch.tensor([0, 150, 300])[:N]
+    _, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
+    assert env.episode_steps.tolist() == [1] * N
+    assert not dones.any()  # a shifted clock would put the path target metres ahead: deviation > 1 m ends it

@@ -108,6 +108,9 @@ class HSIEnv(VecEnv):
         self.dt = sim_cfg.timestep * sim_cfg.decimation
         self.max_episode_length = int(math.ceil(float(task_cfg.episode_s) / self.dt))
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
+        # the plan's own clock: rsl_rl may randomise episode_length_buf at start (init_at_random_ep_len) to
+        # desynchronise time-outs; subtask and path timing must still start at 0
+        self.episode_steps = torch.zeros(n, dtype=torch.long, device=self.device)
         dev = self.device
 
         # layouts: CPU pools -> device tensors
@@ -198,6 +201,7 @@ class HSIEnv(VecEnv):
         sim.ctrl.copy_(torch.clamp(self._amap["default"] + self.action_map.scale * a, self._amap["lo"], self._amap["hi"]))
         sim.step()
         self.episode_length_buf += 1
+        self.episode_steps += 1
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
         ctx = self._context(flags)
         results = {name: _SKILL_MODULES[name].step(ctx, self._skill_cfg[name]) for name in SKILLS}
@@ -208,7 +212,7 @@ class HSIEnv(VecEnv):
         pick = lambda x: x.gather(1, skill[:, None]).squeeze(1)  # noqa: E731
         r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
         fall = flags.fall | sim.unstable
-        ep_time = self.episode_length_buf.float() * self.dt
+        ep_time = self.episode_steps.float() * self.dt
         idx = torch.arange(self.num_envs, device=self.device)
         limit = self._subtask_limit()[idx, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
@@ -264,7 +268,7 @@ class HSIEnv(VecEnv):
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
-        ep_time = self.episode_length_buf.float() * self.dt
+        ep_time = self.episode_steps.float() * self.dt
         tr = self.trackers
         return SkillContext(
             dt=self.dt, pelvis=s.qpos[:, :3], pelvis_vel=s.qvel[:, :3], feet=s.xpos[:, self.feet_ids],
@@ -279,7 +283,7 @@ class HSIEnv(VecEnv):
     def _start_subtask(self, mask: torch.Tensor) -> None:
         """Reset the subtask trackers of worlds in ``mask`` (a new subtask starts now)."""
         tr = self.trackers
-        ep_time = self.episode_length_buf.float() * self.dt
+        ep_time = self.episode_steps.float() * self.dt
         tr["follow_ok"] = tr["follow_ok"] | mask
         for key in ("grasped",):
             tr[key] = tr[key] & ~mask
@@ -381,6 +385,7 @@ class HSIEnv(VecEnv):
         mocap_quat = yaw_quat(self.w_slot_yaw[:, 1:s])
         self.sim.reset_worlds(mask, qpos, qvel, mocap_pos, mocap_quat)
         self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
+        self.episode_steps = torch.where(mask, torch.zeros_like(self.episode_steps), self.episode_steps)
         self.trackers = {k: torch.where(mask, torch.zeros_like(v), v) for k, v in self.trackers.items()}
         self.trackers["follow_ok"] |= mask
         self.trackers["box_start_z"] = torch.where(mask, qpos[:, self.ids.box_qpos + 2], self.trackers["box_start_z"])
@@ -481,7 +486,7 @@ class HSIEnv(VecEnv):
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         skill = self.plan.current_skill(self.state)
         one_hot = torch.nn.functional.one_hot(skill, len(SKILLS)).float()
-        ep_time = self.episode_length_buf.float() * self.dt
+        ep_time = self.episode_steps.float() * self.dt
         ctx_sub_t = ep_time - self.trackers["sub_t0"]
         path = self.w_path[idx, k]
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]

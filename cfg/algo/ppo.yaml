@@ -6,13 +6,13 @@ defaults:
 class_name: alas.algos.ppo:PPO    # rsl_rl PPO + extra_losses hook (identical updates without extra terms)
 num_steps_per_env: 24             # rollout length: 24 x 4096 worlds ~ 100k samples per update, GAE horizon ~0.5 s
 init_at_random_ep_len: true       # desynchronise episode ends across worlds so resets don't arrive in waves
-check_for_nan: true               # fail fast on env bugs; one host sync per step
+check_for_nan: false              # the simulator resets diverged worlds itself; this check costs a host sync per step
 num_learning_epochs: 5            # passes over each rollout; more overfits the stale batch
 num_mini_batches: 4               # ~25k samples per gradient step at 4096 worlds
 learning_rate: 1.0e-3             # starting step size; the adaptive schedule takes over
 schedule: adaptive                # scale the LR to keep the policy KL near desired_kl
 desired_kl: 0.01                  # trust-region size per update; standard for locomotion PPO
-gamma: 0.99                       # ~100-step (2 s at 50 Hz) credit horizon
+gamma: 0.99                       # ~100-step (3.3 s at 30 Hz) credit horizon
 lam: 0.95                         # GAE bias/variance trade-off
 clip_param: 0.2                   # PPO ratio clip (also the value clip)
 use_clipped_value_loss: true      # keeps the critic from jumping on a single noisy batch
