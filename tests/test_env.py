@@ -273,3 +273,22 @@ def test_random_initial_episode_lengths_do_not_shift_the_plan_clock(env_follow):
     _, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
     assert env.episode_steps.tolist() == [1] * N
     assert not dones.any()  # a shifted clock would put the path target metres ahead: deviation > 1 m ends it
+
+
+def test_carry_can_start_with_the_box_in_the_hands():
+    """reset.carry_held_prob=1: the box sits between the hands, off every support, already counted as grasped."""
+    env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=1.0"), N, "cpu", seed=0)
+    s, m = env.sim, env.mj_model
+    assert env.held_start.all() and env.trackers["grasped"].all()
+    box = s.qpos[:, env.ids.box_qpos:env.ids.box_qpos + 3]
+    gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
+    torch.testing.assert_close(box, 0.5 * (s.geom_xpos[:, gl] + s.geom_xpos[:, gr]))
+    assert (box[:, 2] > env.w_slot_dims[:, 0, 2] / 2 + 0.3).all()  # lifted well off the floor
+    # the box's resting height is the reference for "lifted", so the held box counts as lifted
+    assert (box[:, 2] - env.trackers["box_start_z"] > env.cfg.skills.carry.lift).all()
+    kind = torch.cdist(env.w_slot_dims[:, 0], env._box_sides).argmin(-1)
+    hold = (env._hold_q[kind] - env.stand_q) / env.action_map.scale  # actions whose PD targets are the hold pose
+    env.step(hold)
+    assert env._last_flags.hand_box.all() and not env._last_flags.box_support.any()
+    plain = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
+    assert not plain.held_start.any() and not plain.trackers["grasped"].any()

@@ -41,7 +41,7 @@ from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
 
 # random streams (rng.uniform's ``stream``) of one episode
-_S_LAYOUT, _S_ROT, _S_START, _S_POSE = 1, 2, 3, 4
+_S_LAYOUT, _S_ROT, _S_START, _S_POSE, _S_HELD = 1, 2, 3, 4, 5
 _SKILL_MODULES = {"follow": follow, "carry": carry, "climb": climb, "sit": sit}
 _HELD_OUT_SEED_OFFSET = 7_919_000  # eval layout pools use seed + this: training never samples them
 
@@ -138,6 +138,10 @@ class HSIEnv(VecEnv):
         self._amap = {k: t(getattr(self.action_map, k)) for k in ("default", "lo", "hi")}
         self.stand_q = t(stand_pose(humanoid))
         self.standing_pelvis_height = float(mjm.body("Pelvis").pos[2])
+        from alas.envs.layouts import BOX_SIDES
+        hold_q, hold_c = carry.holding_poses(mjm, stand_pose(humanoid), BOX_SIDES[:, 1])
+        self._box_sides = t(BOX_SIDES)  # (B, 3) the carry boxes
+        self._hold_q, self._hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
         self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
         self.feet_ids = t([mjm.body("L_Ankle").id, mjm.body("R_Ankle").id], torch.long)
         self.hand_ids = t([mjm.body("L_Hand").id, mjm.body("R_Hand").id], torch.long)
@@ -388,7 +392,10 @@ class HSIEnv(VecEnv):
         self.episode_steps = torch.where(mask, torch.zeros_like(self.episode_steps), self.episode_steps)
         self.trackers = {k: torch.where(mask, torch.zeros_like(v), v) for k, v in self.trackers.items()}
         self.trackers["follow_ok"] |= mask
-        self.trackers["box_start_z"] = torch.where(mask, qpos[:, self.ids.box_qpos + 2], self.trackers["box_start_z"])
+        # the box's resting height at the subtask start (a held box counts as already grasped)
+        rest_z = self.p_box_pos[self.layout, start, 2]
+        self.trackers["box_start_z"] = torch.where(mask, rest_z, self.trackers["box_start_z"])
+        self.trackers["grasped"] = torch.where(mask, self.held_start, self.trackers["grasped"])
         self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
@@ -430,12 +437,42 @@ class HSIEnv(VecEnv):
         q = self.stand_q + float(rc.joint_noise) * u[:, 8:]
         qpos[:, 7:7 + self.num_actions] = torch.clamp(q, self._amap["lo"], self._amap["hi"])
         bq = self.ids.box_qpos
-        box = rotate_z(self.p_box_pos[L, start], rz)
-        qpos[:, bq:bq + 3] = box
+        qpos[:, bq:bq + 3] = rotate_z(self.p_box_pos[L, start], rz)
         qpos[:, bq + 3:bq + 7] = yaw_quat(self.w_slot_yaw[:, SLOT_ID["box"]])
+        self._hold_start(qpos, start)
         qvel = torch.zeros(n, self.sim.qvel.shape[1], device=dev)
         qvel[:, 0:3] = float(rc.vel_noise) * u[:, 1:4]
         return qpos, qvel
+
+    def _hold_start(self, qpos: torch.Tensor, start: torch.Tensor) -> None:
+        """Carry starts with the box already in the hands (probability ``reset.carry_held_prob``), in place.
+
+        The humanoid stands 20-70 % of the way from the box towards its destination, facing it, arms in the
+        holding pose of that box's width, the box between the hands; ``self.held_start`` (N,) flags them.
+        """
+        n, dev = self.num_envs, self.device
+        idx = torch.arange(n, device=dev)
+        u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
+        is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
+        held = is_carry & (u[:, 0] < float(_field(self.cfg.reset, "carry_held_prob", 0.0)))
+        box0 = qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
+        goal = self.w_target_pos[idx, start]
+        yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
+        dims = self.w_slot_dims[:, SLOT_ID["box"]]
+        kind = torch.cdist(dims, self._box_sides).argmin(-1)  # (N,) which of the carry boxes
+        centre = self._hold_centre[kind]
+        pelvis_xy = box0[:, :2] + (0.2 + 0.5 * u[:, 1:2]) * (goal[:, :2] - box0[:, :2])
+        pelvis_xy = pelvis_xy - rotate_z(centre[:, :2], yaw)  # the box, not the pelvis, sits on the route
+        box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)
+        h = held[:, None]
+        qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(h, yaw_quat(yaw), qpos[:, 3:7])
+        joints = torch.clamp(self._hold_q[kind], self._amap["lo"], self._amap["hi"])
+        qpos[:, 7:7 + self.num_actions] = torch.where(h, joints, qpos[:, 7:7 + self.num_actions])
+        b = self.ids.box_qpos
+        qpos[:, b:b + 3] = torch.where(h, box, qpos[:, b:b + 3])
+        qpos[:, b + 3:b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3:b + 7])
+        self.held_start = held
 
     # ------------------------------------------------------------------ observations
     def _init_rays(self) -> None:

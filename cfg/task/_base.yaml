@@ -66,3 +66,4 @@ reset:
   lift: 0.02             # m the root starts above its standing height: nothing starts inside the floor
   start_weight_floor: 0.1     # every subtask keeps some probability of being the start
   first_subtask_bonus: 0.5    # extra weight on starting at the beginning of the plan
+  carry_held_prob: 0.3        # carry starts with the box already in the hands: trains transport and put-down before pick-up works

@@ -13,6 +13,8 @@ target, only after the grasp), ``place`` (box near the target and resting).
 
 from __future__ import annotations
 
+import mujoco
+import numpy as np
 import torch
 
 from alas.envs.tasks import SkillStep, weighted
@@ -42,3 +44,43 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     reward, terms = weighted(terms, dict(cfg.weights))
     fail = ctx.pushed >= cfg.max_push
     return SkillStep(reward, terms, success, fail)
+
+
+def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, squeeze: float = 0.03):
+    """Arm poses that hold boxes of the given widths (y extent, m) in front of the chest, by bisection on FK.
+
+    Both shoulders swing forward by the same angle (with the arms lowered 60 deg and the elbows bent
+    30 deg) until the inner faces of the two hand geoms are ``width - squeeze`` apart, so a box placed
+    between them is pressed from both sides. Runs once at start-up with MuJoCo's C engine on the
+    humanoid at the origin facing +x. Returns joint angles (B, 69) and the box centre (the midpoint of
+    the hand geoms) relative to the pelvis in its heading frame (B, 3).
+    """
+    d = mujoco.MjData(m)
+    adr = {n: m.jnt_qposadr[m.joint(n).id] - 7 for n in ("L_Shoulder_x", "R_Shoulder_x", "L_Shoulder_z",
+                                                          "R_Shoulder_z", "L_Elbow_z", "R_Elbow_z")}
+    gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
+    pelvis_z = m.body("Pelvis").pos[2]
+
+    def fk(swing):
+        q = stand_q.copy()
+        q[adr["L_Shoulder_x"]], q[adr["R_Shoulder_x"]] = -np.deg2rad(60), np.deg2rad(60)
+        q[adr["L_Elbow_z"]], q[adr["R_Elbow_z"]] = -np.deg2rad(30), np.deg2rad(30)
+        q[adr["L_Shoulder_z"]], q[adr["R_Shoulder_z"]] = -swing, swing
+        d.qpos[:] = 0.0
+        d.qpos[2], d.qpos[3] = pelvis_z, 1.0
+        d.qpos[7:7 + len(q)] = q
+        mujoco.mj_kinematics(m, d)
+        half_y = [np.abs(d.geom_xmat[g].reshape(3, 3)[1]) @ m.geom_size[g] for g in (gl, gr)]
+        gap = (d.geom_xpos[gl, 1] - half_y[0]) - (d.geom_xpos[gr, 1] + half_y[1])
+        return q, gap, 0.5 * (d.geom_xpos[gl] + d.geom_xpos[gr])
+
+    poses, centres = [], []
+    for w in np.asarray(widths, dtype=np.float64):
+        lo, hi = np.deg2rad(20.0), np.deg2rad(110.0)  # the gap shrinks as the swing grows
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if fk(mid)[1] > w - squeeze else (lo, mid)
+        q, _, centre = fk(0.5 * (lo + hi))
+        poses.append(q)
+        centres.append(centre - np.array([0.0, 0.0, pelvis_z]))
+    return np.stack(poses), np.stack(centres)
