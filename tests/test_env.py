@@ -292,3 +292,27 @@ def test_carry_can_start_with_the_box_in_the_hands():
     assert env._last_flags.hand_box.all() and not env._last_flags.box_support.any()
     plain = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
     assert not plain.held_start.any() and not plain.trackers["grasped"].any()
+
+
+def test_env_stream_object_fields_in_the_heading_frame():
+    """Carry: pelvis facing +y, box 1 m along +x with yaw 0 -> box at (0, -1) to the right, its x axis pointing right."""
+    env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
+    s = env.sim
+    everyone = torch.ones(N, dtype=torch.bool)
+    q = s.qpos.clone()
+    q[:, 0:3] = torch.tensor([0.0, 0.0, 0.96])
+    q[:, 3:7] = yaw_quat(torch.full((N,), math.pi / 2))
+    b = env.ids.box_qpos
+    q[:, b:b + 3] = torch.tensor([1.0, 0.0, 0.96 + 0.3])
+    q[:, b + 3:b + 7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    qv = torch.zeros_like(s.qvel)
+    qv[:, env.ids.box_qvel:env.ids.box_qvel + 3] = torch.tensor([0.5, 0.0, 0.0])  # box moving along +x
+    s.reset_worlds(everyone, q, qv)
+    e = field_slices(env_fields(env.num_wp, env.grid))
+    cur = env._observe(everyone)["env"][:, -1]
+    torch.testing.assert_close(cur[:, e["object_pos"]], torch.tensor([[0.0, -1.0, 0.3]] * N), atol=1e-5, rtol=0)
+    torch.testing.assert_close(cur[:, e["object_rot"]], torch.tensor([[0.0, -1.0, 0.0, 1.0, 0.0, 0.0]] * N),
+                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(cur[:, e["object_vel"]], torch.tensor([[0.0, -0.5, 0.0]] * N), atol=1e-5, rtol=0)
+    torch.testing.assert_close(cur[:, e["object_size"]], env.box_half)
+    assert torch.equal(cur[:, e["skill"]], torch.tensor([[0.0, 1.0, 0.0, 0.0]] * N))  # carry one-hot

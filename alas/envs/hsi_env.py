@@ -516,10 +516,11 @@ class HSIEnv(VecEnv):
         n, dev = self.num_envs, self.device
         idx = torch.arange(n, device=dev)
         root = s.qpos[:, :3]
-        body_rel = (s.xpos[:, self.body_ids[1:]] - root[:, None]).flatten(1)
-        angvel_w = (quat_to_mat(s.qpos[:, 3:7]) @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
-        self_frame = torch.cat([root[:, 2:3], s.qpos[:, 3:7], s.qvel[:, 0:3], angvel_w,
-                                s.qpos[:, 7:7 + self.num_actions], s.qvel[:, 6:6 + self.num_actions], body_rel], -1)
+        body_rel = s.xpos[:, self.body_ids[1:]] - root[:, None]  # (N, 23, 3)
+        rot = quat_to_mat(s.qpos[:, 3:7])  # (N, 3, 3) pelvis
+        angvel_w = (rot @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
+        self_frame = History.self_frame(root[:, 2], s.qpos[:, 7:7 + self.num_actions],
+                                        s.qvel[:, 6:6 + self.num_actions], rot, s.qvel[:, 0:3], angvel_w, body_rel)
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         skill = self.plan.current_skill(self.state)
         one_hot = torch.nn.functional.one_hot(skill, len(SKILLS)).float()
@@ -528,7 +529,7 @@ class HSIEnv(VecEnv):
         path = self.w_path[idx, k]
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]
         wp_w = _interp(path, (ctx_sub_t[:, None] + self._wp_offsets) / self.path_dt)  # (N, W, 2)
-        wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w)).flatten(1)
+        wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w))  # (N, W, 2)
         tslot = self.w_target_slot[idx, k]
         is_box = tslot == SLOT_ID["box"]
         box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 7]
@@ -545,7 +546,8 @@ class HSIEnv(VecEnv):
         obj_quat = torch.where(has_obj, obj_quat, self._quat_identity.expand_as(obj_quat))
         obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
         tgt_rel = self.w_target_pos[idx, k] - root
-        env_frame = torch.cat([one_hot, wp_rel, obj_rel, obj_quat, obj_half, obj_vel, tgt_rel, self.height_map()], -1)
+        env_frame = History.env_frame(one_hot, self.height_map(), obj_half, wp_rel, obj_rel, quat_to_mat(obj_quat),
+                                      obj_vel, tgt_rel)
         self.history.push(self_frame, env_frame, refill)
         flags = self._last_flags if hasattr(self, "_last_flags") else None
         hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)

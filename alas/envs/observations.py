@@ -1,7 +1,7 @@
 """Observation streams: the self window, the env window and the privileged critic group.
 
 Every frame is stored in world-aligned form relative to that frame's pelvis
-(vectors) plus that frame's absolute rotations; on read, all ``T`` frames are
+(vectors; rotations as their x and y axes); on read, all ``T`` frames are
 rotated into the CURRENT heading frame (yaw of the pelvis' x axis), so the
 past is expressed where the policy is now. Index ``T - 1`` is the current frame.
 
@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import torch
 
-from alas.envs.rotations import mat_to_6d, quat_to_mat, rotate_z
 
 SELF_FIELDS = (("root_height", 1), ("root_rot", 6), ("root_linvel", 3), ("root_angvel", 3),
                ("joint_pos", 69), ("joint_vel", 69), ("body_pos", 69))
@@ -62,17 +61,33 @@ def field_slices(fields) -> dict[str, slice]:
 
 
 class History:
-    """Ring-free history of T raw frames per world (shifted each step; T is small).
+    """The last T raw frames per world (shifted each step; T is small), and their heading-frame views.
 
-    Raw self frame: [root_z(1), root_quat(4), linvel_w(3), angvel_w(3), qj(69), qdj(69), body_rel_w(69)].
-    Raw env frame: [skill(4), wp_rel_w(2W), obj_rel_w(3), obj_quat(4), obj_half(3), obj_vel_w(3),
-    target_rel_w(3), heights(G^2)].
+    Raw frames keep every vector in world orientation (relative to that frame's pelvis) in one
+    contiguous block, so re-expressing all T frames in the current heading is one rotation:
+    self raw = [root_z (1), joint_pos (69), joint_vel (69), vec3 x 27: pelvis x axis, pelvis y axis
+    (the 6D rotation), linvel, angvel, 23 body offsets]; env raw = [skill (4), height_map (G^2),
+    object_size (3), waypoints (W x 2), vec3 x 5: object_pos, object x axis, object y axis,
+    object_vel, target_pos]. Build frames with ``self_frame`` / ``env_frame``.
     """
 
     def __init__(self, n: int, t: int, num_waypoints: int, grid: int, device: str):
         self.t, self.w, self.g = t, num_waypoints, grid
-        self.self_raw = torch.zeros(n, t, 1 + 4 + 3 + 3 + 69 + 69 + 69, device=device)
-        self.env_raw = torch.zeros(n, t, 4 + 2 * num_waypoints + 3 + 4 + 3 + 3 + 3 + grid * grid, device=device)
+        self.self_raw = torch.zeros(n, t, 1 + 69 + 69 + 27 * 3, device=device)
+        self.env_raw = torch.zeros(n, t, 4 + grid * grid + 3 + 2 * num_waypoints + 5 * 3, device=device)
+
+    @staticmethod
+    def self_frame(root_z, joint_pos, joint_vel, rot_w, linvel_w, angvel_w, body_rel_w) -> torch.Tensor:
+        """(N, 220) raw self frame; ``rot_w`` (N, 3, 3) pelvis rotation, ``body_rel_w`` (N, 23, 3)."""
+        vec = torch.cat([rot_w[..., :, 0:1].mT, rot_w[..., :, 1:2].mT, linvel_w[:, None], angvel_w[:, None],
+                         body_rel_w], 1)  # (N, 27, 3)
+        return torch.cat([root_z[:, None], joint_pos, joint_vel, vec.flatten(1)], -1)
+
+    @staticmethod
+    def env_frame(skill, heights, obj_half, waypoints_rel_w, obj_rel_w, obj_rot_w, obj_vel_w, target_rel_w):
+        """Raw env frame; ``waypoints_rel_w`` (N, W, 2), ``obj_rot_w`` (N, 3, 3), other vectors (N, 3)."""
+        vec = torch.stack([obj_rel_w, obj_rot_w[..., :, 0], obj_rot_w[..., :, 1], obj_vel_w, target_rel_w], 1)
+        return torch.cat([skill, heights, obj_half, waypoints_rel_w.flatten(1), vec.flatten(1)], -1)
 
     def push(self, self_frame: torch.Tensor, env_frame: torch.Tensor, refill: torch.Tensor) -> None:
         """Append the current frames (N, D); worlds in ``refill`` (N,) get T copies (after a reset)."""
@@ -82,41 +97,33 @@ class History:
         self.self_raw = torch.where(m, self_frame[:, None].expand_as(self.self_raw), self.self_raw)
         self.env_raw = torch.where(m, env_frame[:, None].expand_as(self.env_raw), self.env_raw)
 
+    def _heading_cs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """cos, sin (N, 1, 1) of minus the current heading (yaw of the pelvis x axis)."""
+        x_axis = self.self_raw[:, -1, 139:142]
+        yaw = torch.atan2(x_axis[:, 1], x_axis[:, 0])[:, None, None]
+        return torch.cos(-yaw), torch.sin(-yaw)
+
+    @staticmethod
+    def _rotate(v: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """Rotate (N, T, K, 2 or 3) vectors by the angle whose cos / sin are ``c``, ``s`` (N, 1, 1)."""
+        x, y = v[..., 0], v[..., 1]
+        xy = torch.stack([c * x - s * y, s * x + c * y], -1)
+        return torch.cat([xy, v[..., 2:]], -1)
+
     def self_obs(self) -> torch.Tensor:
-        """(N, T, 220) self window in the current heading frame."""
+        """(N, T, 220) self window in the current heading frame, in ``SELF_FIELDS`` order."""
         r = self.self_raw
-        yaw = _yaw_of(r[:, -1, 1:5])[:, None]  # (N, 1) current heading
-        rot = _relative_6d(r[..., 1:5], yaw)
-        lin = rotate_z(r[..., 5:8], -yaw)
-        ang = rotate_z(r[..., 8:11], -yaw)
-        body = rotate_z(r[..., 149:218].unflatten(-1, (23, 3)), -yaw[..., None]).flatten(-2)
-        return torch.cat([r[..., 0:1], rot, lin, ang, r[..., 11:149], body], -1)
+        c, s = self._heading_cs()
+        vec = self._rotate(r[..., 139:].unflatten(-1, (27, 3)), c, s)  # (N, T, 27, 3)
+        return torch.cat([r[..., 0:1], vec[..., 0:2, :].flatten(-2), vec[..., 2, :], vec[..., 3, :],
+                          r[..., 1:139], vec[..., 4:, :].flatten(-2)], -1)
 
     def env_obs(self) -> torch.Tensor:
-        """(N, T, d_env) env window in the current heading frame."""
-        r, w = self.env_raw, self.w
-        yaw = _yaw_of(self.self_raw[:, -1, 1:5])[:, None]
-        i = 4
-        wp = rotate_z(r[..., i:i + 2 * w].unflatten(-1, (w, 2)), -yaw[..., None]).flatten(-2)
-        i += 2 * w
-        obj = rotate_z(r[..., i:i + 3], -yaw)
-        rot = _relative_6d(r[..., i + 3:i + 7], yaw)
-        half = r[..., i + 7:i + 10]
-        vel = rotate_z(r[..., i + 10:i + 13], -yaw)
-        tgt = rotate_z(r[..., i + 13:i + 16], -yaw)
-        heights = r[..., i + 16:]
-        return torch.cat([r[..., :4], wp, obj, rot, half, vel, tgt, heights], -1)
-
-
-def _yaw_of(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    return torch.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
-
-
-def _relative_6d(q: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """6D of Rz(-yaw) R(q) for (..., 4) quats and yaw broadcastable to q's leading dims."""
-    m = quat_to_mat(q)
-    c, s = torch.cos(-yaw), torch.sin(-yaw)
-    rows = torch.stack([c[..., None] * m[..., 0, :] - s[..., None] * m[..., 1, :],
-                        s[..., None] * m[..., 0, :] + c[..., None] * m[..., 1, :], m[..., 2, :]], -2)
-    return mat_to_6d(rows)
+        """(N, T, d_env) env window in the current heading frame, in ``env_fields`` order."""
+        r, w, g2 = self.env_raw, self.w, self.g * self.g
+        c, s = self._heading_cs()
+        i = 4 + g2 + 3
+        wp = self._rotate(r[..., i:i + 2 * w].unflatten(-1, (w, 2)), c, s).flatten(-2)
+        vec = self._rotate(r[..., i + 2 * w:].unflatten(-1, (5, 3)), c, s)  # (N, T, 5, 3)
+        return torch.cat([r[..., :4], wp, vec[..., 0, :], vec[..., 1:3, :].flatten(-2), r[..., 4 + g2:i],
+                          vec[..., 3, :], vec[..., 4, :], r[..., 4:4 + g2]], -1)
