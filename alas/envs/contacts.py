@@ -5,6 +5,9 @@ geom ids and a world id. Every geom of the scene gets a *class*; every humanoid
 geom the index of its SMPL body. Flags are built with scatter-adds into an
 ``(N + 1, ...)`` buffer whose last row collects the invalid rows.
 
+One Warp kernel thread per contact row sets the flags (benign races: every
+writer stores 1); the outputs are zero-copy torch views.
+
 Fall rule: a humanoid body touching the floor, a wall or furniture is a fall
 unless that body may touch it: feet on anything; hands on furniture, walls and
 the box; pelvis, thighs and shins on furniture (sitting, climbing). The box may
@@ -19,12 +22,48 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 import torch
+import warp as wp
 
 from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES, HAND_BODIES
 from alas.envs.scene import SLOTS, SceneIds
 
 FLOOR, WALL, FURNITURE, BOX, HUMAN = 0, 1, 2, 3, 4
 SEAT_BODIES = ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee")
+_FLOOR, _FURNITURE, _BOX, _HUMAN = wp.constant(FLOOR), wp.constant(FURNITURE), wp.constant(BOX), wp.constant(HUMAN)
+
+
+@wp.kernel
+def _classify(
+    geom: wp.array2d(dtype=wp.int32), world: wp.array(dtype=wp.int32), nacon: wp.array(dtype=wp.int32),
+    cls: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32), hbody: wp.array(dtype=wp.int32),
+    allowed: wp.array2d(dtype=wp.int32), is_foot: wp.array(dtype=wp.int32), is_hand: wp.array(dtype=wp.int32),
+    side: wp.array(dtype=wp.int32),
+    fall: wp.array(dtype=wp.int32), hand_box: wp.array2d(dtype=wp.int32), foot_slot: wp.array3d(dtype=wp.int32),
+    body_slot: wp.array2d(dtype=wp.int32), box_support: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    if i >= nacon[0]:
+        return
+    w = world[i]
+    for k in range(2):
+        a = geom[i, k]
+        b = geom[i, 1 - k]
+        if a >= 0 and b >= 0:
+            ca = cls[a]
+            cb = cls[b]
+            if ca == _HUMAN and cb < _HUMAN:
+                hb = hbody[a]
+                if allowed[hb, cb] == 0:
+                    fall[w] = 1
+                if cb == _BOX and is_hand[hb] != 0:
+                    hand_box[w, side[hb]] = 1
+                sb = slot[b]
+                if sb >= 0:
+                    body_slot[w, sb] = 1
+                    if is_foot[hb] != 0:
+                        foot_slot[w, side[hb], sb] = 1
+            if ca == _BOX and (cb == _FLOOR or cb == _FURNITURE):
+                box_support[w] = 1
 
 
 @dataclass
@@ -74,41 +113,37 @@ class ContactClassifier:
         for names, tag in ((FOOT_BODIES, "foot"), (HAND_BODIES, "hand")):
             for b in names:
                 side[BODY_NAMES.index(b)] = 0 if b.startswith("L_") else 1
-        t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
-        self.cls, self.slot, self.hbody = t(cls), t(slot), t(hbody)
-        self.allowed = t(allowed)
-        self.is_foot = t(np.isin(BODY_NAMES, FOOT_BODIES))
-        self.is_hand = t(np.isin(BODY_NAMES, HAND_BODIES))
-        self.side = t(side)
+        self.device = device
         self.num_slots = len(SLOTS) + len(ids.object_geom_start)
+        with wp.ScopedDevice(wp.device_from_torch(torch.device(device))):
+            i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
+            self._tables = [i32(cls), i32(slot), i32(hbody), i32(allowed), i32(np.isin(BODY_NAMES, FOOT_BODIES)),
+                            i32(np.isin(BODY_NAMES, HAND_BODIES)), i32(side.clip(min=0))]
+        self._out: dict[int, list] = {}
+
+    def _outputs(self, n: int, wdev) -> list:
+        """Per-world output arrays for ``n`` worlds (allocated once per ``n``)."""
+        if n not in self._out:
+            with wp.ScopedDevice(wdev):
+                s = self.num_slots
+                self._out[n] = [wp.zeros(n, dtype=wp.int32), wp.zeros((n, 2), dtype=wp.int32),
+                                wp.zeros((n, 2, s), dtype=wp.int32), wp.zeros((n, s), dtype=wp.int32),
+                                wp.zeros(n, dtype=wp.int32)]
+        return self._out[n]
 
     def __call__(self, geom: torch.Tensor, world: torch.Tensor, nacon: torch.Tensor, n: int) -> ContactFlags:
-        """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int."""
-        r = geom.shape[0]
-        dev = geom.device
-        valid = torch.arange(r, device=dev) < nacon.to(dev)
-        g = geom.long().clamp_min(0)
-        w = torch.where(valid, world.long(), torch.full_like(world.long(), n))
-        flags_fall = torch.zeros(n + 1, device=dev)
-        hand_box = torch.zeros(n + 1, 2, device=dev)
-        foot_slot = torch.zeros(n + 1, 2, self.num_slots, device=dev)
-        body_slot = torch.zeros(n + 1, self.num_slots, device=dev)
-        box_support = torch.zeros(n + 1, device=dev)
-        for a, b in ((0, 1), (1, 0)):
-            ca, cb = self.cls[g[:, a]], self.cls[g[:, b]]
-            hb = self.hbody[g[:, a]].clamp_min(0)
-            human = ca == HUMAN
-            env_other = cb < HUMAN
-            ok = self.allowed[hb, cb.clamp(max=BOX)]
-            flags_fall.index_add_(0, w, (human & env_other & ~ok).float())
-            sb = self.slot[g[:, b]]
-            side = self.side[hb].clamp_min(0)
-            hit_box = human & (cb == BOX) & self.is_hand[hb]
-            hand_box.index_put_((w, side), hit_box.float(), accumulate=True)
-            on_slot = human & (sb >= 0)
-            foot_hit = on_slot & self.is_foot[hb]
-            foot_slot.index_put_((w, side, sb.clamp_min(0)), foot_hit.float(), accumulate=True)
-            body_slot.index_put_((w, sb.clamp_min(0)), on_slot.float(), accumulate=True)
-            box_support.index_add_(0, w, ((ca == BOX) & ((cb == FLOOR) | (cb == FURNITURE))).float())
-        return ContactFlags(fall=flags_fall[:n] > 0, hand_box=hand_box[:n] > 0, foot_slot=foot_slot[:n] > 0,
-                            box_support=box_support[:n] > 0, body_slot=body_slot[:n] > 0)
+        """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int (rows >= nacon ignored)."""
+        wdev = wp.device_from_torch(geom.device)
+        geom32 = geom.to(torch.int32).contiguous()
+        world32 = world.to(torch.int32).contiguous()
+        nacon32 = nacon.to(device=geom.device, dtype=torch.int32).contiguous()
+        out = self._outputs(n, wdev)
+        with wp.ScopedDevice(wdev):
+            for o in out:
+                o.zero_()
+            wp.launch(_classify, dim=geom32.shape[0],
+                      inputs=[wp.from_torch(geom32), wp.from_torch(world32), wp.from_torch(nacon32), *self._tables],
+                      outputs=out)
+        fall, hand_box, foot_slot, body_slot, box_support = (wp.to_torch(o) > 0 for o in out)
+        return ContactFlags(fall=fall, hand_box=hand_box, foot_slot=foot_slot, box_support=box_support,
+                            body_slot=body_slot)
