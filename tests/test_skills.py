@@ -137,7 +137,7 @@ def test_follow_reward_is_the_weighted_kernel(skills):
 def test_follow_observe_gives_future_points(skills):
     n = 2
     ctx = make_ctx(n, path=straight_path(n), path_duration=torch.full((n,), 8.0), sub_t=torch.tensor([1.0, 7.0]))
-    pts = follow.observe(ctx, 4, 0.5)
+    pts = follow.observe(ctx.path, ctx.sub_t, ctx.path_dt, torch.tensor([0.5, 1.0, 1.5, 2.0]))
     assert pts.shape == (n, 4, 2)
     torch.testing.assert_close(pts[0, :, 0], torch.tensor([1.5, 2.0, 2.5, 3.0]))
     torch.testing.assert_close(pts[1, :, 0], torch.tensor([7.5, 8.0, 8.0, 8.0]))  # held at the end

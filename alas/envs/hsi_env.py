@@ -182,6 +182,10 @@ class HSIEnv(VecEnv):
         self.curriculum = torch.tensor(float(_field(task_cfg, "curriculum_start", 1.0)), device=dev)
         self._success_ema = torch.zeros(len(SKILLS), device=dev)
         self._skill_range = torch.arange(len(SKILLS), device=dev)
+        # only the plan's skills are evaluated each step; _skill_pos maps a skill id to its column
+        self._plan_skills = tuple(name for name in SKILLS if name in self.plan.skills)
+        self._skill_pos = torch.tensor([self._plan_skills.index(name) if name in self._plan_skills else 0
+                                        for name in SKILLS], device=dev)
         # constants built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
         self._quat_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev)
@@ -208,12 +212,12 @@ class HSIEnv(VecEnv):
         self.episode_steps += 1
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
         ctx = self._context(flags)
-        results = {name: _SKILL_MODULES[name].step(ctx, self._skill_cfg[name]) for name in SKILLS}
+        results = {name: _SKILL_MODULES[name].step(ctx, self._skill_cfg[name]) for name in self._plan_skills}
         self.trackers.update(follow_ok=ctx.follow_ok, grasped=ctx.grasped, pushed=ctx.pushed,
                              hold_climb=ctx.hold_climb, hold_sit=ctx.hold_sit)
         skill = self.plan.current_skill(self.state)  # (N,) skill id
-        stack = lambda key: torch.stack([getattr(results[s], key) for s in SKILLS], 1)  # noqa: E731
-        pick = lambda x: x.gather(1, skill[:, None]).squeeze(1)  # noqa: E731
+        stack = lambda key: torch.stack([getattr(results[s], key) for s in self._plan_skills], 1)  # noqa: E731
+        pick = lambda x: x.gather(1, self._skill_pos[skill][:, None]).squeeze(1)  # noqa: E731
         r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
         fall = flags.fall | sim.unstable
         ep_time = self.episode_steps.float() * self.dt
@@ -528,7 +532,7 @@ class HSIEnv(VecEnv):
         ctx_sub_t = ep_time - self.trackers["sub_t0"]
         path = self.w_path[idx, k]
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]
-        wp_w = _interp(path, (ctx_sub_t[:, None] + self._wp_offsets) / self.path_dt)  # (N, W, 2)
+        wp_w = follow.observe(path, ctx_sub_t, self.path_dt, self._wp_offsets)  # (N, W, 2)
         wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w))  # (N, W, 2)
         tslot = self.w_target_slot[idx, k]
         is_box = tslot == SLOT_ID["box"]
@@ -572,6 +576,8 @@ class HSIEnv(VecEnv):
         active = torch.nn.functional.one_hot(skill, len(SKILLS)).float()  # (N, S)
         count = active.sum(0).clamp_min(1)
         for i, name in enumerate(SKILLS):
+            if name not in results:
+                continue
             terms = results[name].terms
             means = (torch.stack(list(terms.values()), 1) * active[:, i:i + 1]).sum(0) / count[i]
             log.update({f"/reward/{name}_{t}": v for t, v in zip(terms, means.unbind())})
@@ -600,13 +606,3 @@ class HSIEnv(VecEnv):
         first = int(self.plan.skill_ids[0])
         up = self._success_ema[first] > float(c.success_up)
         self.curriculum = torch.where(up, (self.curriculum + float(c.step)).clamp(max=1.0), self.curriculum)
-
-
-def _interp(path: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
-    """(N, W, 2) path points at fractional indices ``f`` (N, W) of ``path`` (N, P, 2), held at the ends."""
-    p = path.shape[1]
-    f = f.clamp(0, p - 1)
-    i0 = f.floor().long().clamp(max=p - 2)
-    a = (f - i0)[..., None]
-    idx = i0[..., None].expand(-1, -1, 2)
-    return (1 - a) * path.gather(1, idx) + a * path.gather(1, idx + 1)

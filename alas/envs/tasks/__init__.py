@@ -1,9 +1,10 @@
-"""The four skills. Each module has ``reset(ctx, mask)``, ``step(ctx, cfg) -> SkillStep``
-(dense reward in [0, 1], its terms, success and failure this step) and
-``observe(ctx) -> (N, 3)`` the skill's target point in world frame.
+"""The four skills. Each module has ``step(ctx, cfg) -> SkillStep``: dense reward in [0, 1], its
+terms, and the success and failure tests of this step, from a ``SkillContext`` (context.py). Trackers
+that a skill owns (``follow_ok``, ``grasped``/``pushed``, ``hold_climb``, ``hold_sit``) are reset by the
+env when a subtask starts; reset sampling lives in the layouts and the env.
 
-Every skill is evaluated for every world (batched); the env keeps the one that
-is active in each world. Thresholds and weights come from ``cfg.task.skills.<name>``.
+Every skill of the task's plan is evaluated for every world (batched); the env keeps
+the one that is active in each world. Thresholds and weights come from ``cfg.task.skills.<name>``.
 """
 
 from dataclasses import dataclass

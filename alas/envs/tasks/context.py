@@ -51,10 +51,21 @@ class SkillContext:
         return self.slot_dims[idx, self.target_slot.clamp_min(0)]
 
     def path_point(self, t: torch.Tensor) -> torch.Tensor:
-        """(N, 2) linearly interpolated path position at times ``t`` (N,) s (held at the end)."""
-        p = self.path.shape[1]
-        f = (t / self.path_dt).clamp(0, p - 1)
-        i0 = f.floor().long().clamp(max=p - 2)
-        a = (f - i0)[:, None]
-        idx = torch.arange(self.path.shape[0], device=t.device)
-        return (1 - a) * self.path[idx, i0] + a * self.path[idx, i0 + 1]
+        """(N, 2) path position at times ``t`` (N,) s (held at the end)."""
+        return path_at(self.path, t, self.path_dt)
+
+
+def path_at(path: torch.Tensor, t: torch.Tensor, dt: float) -> torch.Tensor:
+    """Linearly interpolated points of time-indexed paths ``path`` (N, P, 2) (points ``dt`` s apart).
+
+    ``t`` (N,) or (N, W) seconds -> (N, 2) or (N, W, 2); times outside the path hold its ends.
+    """
+    squeeze = t.dim() == 1
+    tw = t[:, None] if squeeze else t
+    p = path.shape[1]
+    f = (tw / dt).clamp(0, p - 1)
+    i0 = f.floor().long().clamp(max=p - 2)
+    a = (f - i0)[..., None]
+    idx = i0[..., None].expand(-1, -1, 2)
+    out = (1 - a) * path.gather(1, idx) + a * path.gather(1, idx + 1)
+    return out[:, 0] if squeeze else out

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from alas.envs.tasks import SkillStep, weighted
-from alas.envs.tasks.context import SkillContext
+from alas.envs.tasks.context import SkillContext, path_at
 
 
 def tracking_error(ctx: SkillContext) -> torch.Tensor:
@@ -34,6 +34,6 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     return SkillStep(reward, terms, success, d > cfg.max_dev)
 
 
-def observe(ctx: SkillContext, num: int, spacing: float) -> torch.Tensor:
-    """(N, num, 2) future path points at ``spacing`` s intervals from now, world XY."""
-    return torch.stack([ctx.path_point(ctx.sub_t + spacing * (j + 1)) for j in range(num)], 1)
+def observe(path: torch.Tensor, sub_t: torch.Tensor, path_dt: float, offsets: torch.Tensor) -> torch.Tensor:
+    """(N, W, 2) world XY of the path ``offsets`` (W,) s ahead of ``sub_t`` (N,) on ``path`` (N, P, 2)."""
+    return path_at(path, sub_t[:, None] + offsets, path_dt)
