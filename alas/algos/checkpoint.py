@@ -18,13 +18,14 @@ from __future__ import annotations
 import io
 import os
 import random
-import tempfile
 import zlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from alas.fileio import atomic_write_bytes
 
 MAGIC = b"ALASCKP1"
 FORMAT_VERSION = 1
@@ -37,28 +38,10 @@ class CheckpointError(RuntimeError):
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> int:
     """Atomically write ``state`` (plus the format version) to ``path``; return the file size in bytes."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     torch.save({**state, "format_version": FORMAT_VERSION}, buf)
     payload = MAGIC + zlib.compress(buf.getvalue(), _ZLIB_LEVEL)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp creates 0600; a checkpoint is an ordinary file
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return len(payload)
+    return atomic_write_bytes(path, payload)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:

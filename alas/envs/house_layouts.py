@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from alas.envs.geometry import footprint, point_rect_dist, rects_overlap, yaw_to
-from alas.envs.layouts import (PLANS, LayoutBuilder, LayoutCfg, LayoutPool, approach_point, sample_box, seat_front,
-                               stack_layouts)
+from alas.envs.layouts import (PLANS, LayoutBuilder, LayoutCfg, LayoutPool, approach_point, follow_then_carry,
+                               sample_box, seat_front, stack_layouts)
 from alas.envs.paths import plan_path, random_walk_path
 from alas.envs.scene import CLIMB_CATEGORIES, SIT_CATEGORIES, SLOT_ID, SLOTS, park_position
 
@@ -238,19 +238,8 @@ def _h_lh(rng, cfg, task, house, scene, cands):
     start = _near(rng, house, others + [box_rect, dest_rect], bxy, (2.5, 5.0), tries=100)
     if start is None:
         return None
-    pre_box, yaw_box = approach_point(bxy, start, 0.7)
-    p1 = plan_path(rng, start, pre_box, others + [dest_rect], cfg, speed, inside=house.inside)
-    if p1 is None:
+    if not follow_then_carry(lay, rng, start, bxy, dest, box, others + [dest_rect], cfg, speed, inside=house.inside):
         return None
-    lay.path[0], lay.path_duration[0] = p1
-    lay.start_xy[0], lay.start_yaw[0] = start, yaw_to(p1[0][0], p1[0][min(5, cfg.path_points - 1)])
-    lay.target_pos[0, :2] = pre_box
-    lay.box_pos[:] = lay.pos[SLOT_ID["box"]]
-    # carry (k = 1)
-    lay.start_xy[1], lay.start_yaw[1] = pre_box, yaw_box
-    lay.target_slot[1] = SLOT_ID["box"]
-    lay.target_pos[1] = (dest[0], dest[1], box[2] / 2)
-    lay.box_pos[2:] = (dest[0], dest[1], box[2] / 2)
     rects = others + [dest_rect]  # the box now stands at ``dest``
     after_carry = None
     for toward in (bxy, dest + 3.0 * (dest - gxy), dest + side, dest - side):

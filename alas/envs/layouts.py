@@ -187,6 +187,25 @@ def _sit_target(slot, pos, yaw, dims, seat_z) -> np.ndarray:
     return np.array([xy[0], xy[1], seat_z])
 
 
+def follow_then_carry(lay: LayoutBuilder, rng, start, bxy, dest, box, obstacles, cfg: LayoutCfg, speed: float,
+                      inside=None) -> bool:
+    """Fill subtasks 0 (a path from ``start`` to 0.7 m before the box at ``bxy``) and 1 (carry the box to
+    ``dest``) of an LH layout; later subtasks start with the box at ``dest``. False if no path was found."""
+    pre_box, yaw_box = approach_point(bxy, start, 0.7)
+    p1 = plan_path(rng, start, pre_box, obstacles, cfg, speed, inside=inside)
+    if p1 is None:
+        return False
+    lay.path[0], lay.path_duration[0] = p1
+    lay.start_xy[0], lay.start_yaw[0] = start, yaw_to(p1[0][0], p1[0][min(5, cfg.path_points - 1)])
+    lay.target_pos[0, :2] = pre_box
+    lay.box_pos[:] = lay.pos[SLOT_ID["box"]]
+    lay.start_xy[1], lay.start_yaw[1] = pre_box, yaw_box  # carry starts before the box, facing it
+    lay.target_slot[1] = SLOT_ID["box"]
+    lay.target_pos[1] = (dest[0], dest[1], box[2] / 2)
+    lay.box_pos[2:] = (dest[0], dest[1], box[2] / 2)
+    return True
+
+
 def _layout_follow(rng, cfg, k):
     lay = LayoutBuilder(k, cfg)
     for slot in rng.choice(["chair", "armchair", "sofa", "platform", "bed"], size=rng.integers(2, 4), replace=False):
@@ -322,21 +341,9 @@ def _layout_lh(rng, cfg, task):
             break
     if start is None:
         return None
-    pre_box, yaw_box = approach_point(bxy, start, 0.7)
     box_rect = lay.rects[-2]  # the path ends 0.7 m before the box: only it may be near
-    p1 = plan_path(rng, start, pre_box, [r for r in lay.rects if r is not box_rect], cfg, speed)
-    if p1 is None:
+    if not follow_then_carry(lay, rng, start, bxy, dest, box, [r for r in lay.rects if r is not box_rect], cfg, speed):
         return None
-    lay.path[0], lay.path_duration[0] = p1
-    lay.start_xy[0], lay.start_yaw[0] = start, yaw_to(p1[0][0], p1[0][min(5, cfg.path_points - 1)])
-    lay.target_pos[0, :2] = pre_box
-    lay.box_pos[:] = lay.pos[SLOT_ID["box"]]
-    # carry (k = 1): start before the box, facing it
-    lay.start_xy[1], lay.start_yaw[1] = pre_box, yaw_box
-    lay.target_slot[1] = SLOT_ID["box"]
-    lay.target_pos[1] = (dest[0], dest[1], box[2] / 2)
-    placed = np.array([dest[0], dest[1], box[2] / 2])
-    lay.box_pos[2:] = placed
     lay.rects = [r for r in lay.rects if r is not box_rect]  # the box has moved to ``dest``
     after_carry = None
     for toward in (bxy, gxy + 3.0 * (dest - gxy), dest + side, dest - side):  # stand back from the placed box

@@ -31,14 +31,14 @@ import hashlib
 import io
 import json
 import math
-import os
 import re
-import tempfile
 import warnings as _warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from alas.fileio import atomic_write_bytes
 
 CATEGORIES = ("chair", "armchair", "sofa", "bed", "stool", "table", "cabinet", "other")
 SIT_CATEGORIES = frozenset({"chair", "armchair", "sofa", "stool", "bed"})
@@ -164,21 +164,6 @@ class Summary:
 
 
 # ----------------------------------------------------------------------------- file helpers
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder + ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _read_json(path: Path, what: str):
@@ -524,7 +509,7 @@ def cached_pieces(verts, faces, method: str, cache_dir: Path, stats: dict) -> li
     buf = io.BytesIO()
     arrays = {f"v{i}": v for i, (v, _) in enumerate(pieces)} | {f"f{i}": f for i, (_, f) in enumerate(pieces)}
     np.savez(buf, n=len(pieces), **arrays)
-    _atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
     stats["decomposed"] += 1
     return pieces
 
@@ -700,7 +685,7 @@ class _Importer:
         rels = []
         for i, (v, f) in enumerate(pieces):
             rel = f"pieces/{name}_{i:02d}.obj"
-            _atomic_write_bytes(self.out_dir / rel, _obj_bytes(v, f))
+            atomic_write_bytes(self.out_dir / rel, _obj_bytes(v, f))
             rels.append(rel)
         self.n_pieces += len(rels)
         return rels
@@ -812,7 +797,7 @@ def import_house(house_json, models_dir, out_dir, room_id: str | None = None,
     scene = {"house": house_id, "room": room_id, "decompose": method, "objects": objects,
              "walls": walls, "floor": floor, "skipped": imp.skipped, "warnings": imp.warnings}
     scene_path = out_dir / "scene.json"
-    _atomic_write_bytes(scene_path, json.dumps(scene, indent=1).encode())
+    atomic_write_bytes(scene_path, json.dumps(scene, indent=1).encode())
     counts: dict[str, int] = {}
     for o in objects:
         counts[o["category"]] = counts.get(o["category"], 0) + 1
