@@ -23,7 +23,7 @@ from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
-from alas.models.base import WindowPolicy, transformer_encoder
+from alas.models.base import Stateless, WindowPolicy, transformer_encoder
 from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
 from alas.models.normalization import GroupNormalizer
@@ -171,15 +171,13 @@ class TrunkRef:
         self.actor = actor
 
 
-class ALASSharedCritic(nn.Module):
+class ALASSharedCritic(Stateless, nn.Module):
     """Value head on the actor's shared transformer read-out: V = MLP([h; normalised extra critic groups]).
 
     Extra groups are the groups of the critic set the actor does not read (e.g. ``critic`` (N, d_critic)); they must
     be 1D. Gets the trunk through ``cnns`` (a :class:`TrunkRef`, see the module docstring); owns only the value head
     and the extra groups' normaliser.
     """
-
-    is_recurrent: bool = False
 
     def __init__(
         self,
@@ -234,12 +232,3 @@ class ALASSharedCritic(nn.Module):
 
     def freeze_normalizers(self, frozen: bool = True) -> None:
         self.normalizer.freeze(frozen)
-
-    def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
-        """No recurrent state (no-op)."""
-
-    def get_hidden_state(self) -> HiddenState:
-        return None
-
-    def detach_hidden_state(self, dones: torch.Tensor | None = None) -> None:
-        """No recurrent state (no-op)."""

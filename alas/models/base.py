@@ -19,7 +19,23 @@ from tensordict import TensorDict
 from alas.models.normalization import GroupNormalizer
 
 
-class WindowPolicy(nn.Module):
+class Stateless:
+    """rsl_rl's recurrent-state interface for models without state across env steps (all no-ops)."""
+
+    is_recurrent: bool = False
+
+    def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
+        """No recurrent state across env steps (no-op)."""
+
+    def get_hidden_state(self) -> HiddenState:
+        """No recurrent state across env steps."""
+        return None
+
+    def detach_hidden_state(self, dones: torch.Tensor | None = None) -> None:
+        """No recurrent state across env steps (no-op)."""
+
+
+class WindowPolicy(Stateless, nn.Module):
     """Base of the windowed policies: groups -> ``latent(*windows)`` (N, latent_dim) -> MLP head -> distribution.
 
     Subclasses build their network after ``super().__init__`` and then call :meth:`_build_head`. ``latent`` takes the
@@ -28,7 +44,6 @@ class WindowPolicy(nn.Module):
     ``obs``; together with :attr:`obs_shapes` they rebuild the model (see :func:`alas.models.export.load_inference`).
     """
 
-    is_recurrent: bool = False
 
     def __init__(
         self,
@@ -99,15 +114,6 @@ class WindowPolicy(nn.Module):
         """Freeze (or unfreeze) the observation statistics; the normalisers keep normalising."""
         self.normalizer.freeze(frozen)
 
-    def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
-        """No recurrent state across env steps (no-op)."""
-
-    def get_hidden_state(self) -> HiddenState:
-        """No recurrent state across env steps."""
-        return None
-
-    def detach_hidden_state(self, dones: torch.Tensor | None = None) -> None:
-        """No recurrent state across env steps (no-op)."""
 
     @property
     def output_mean(self) -> torch.Tensor:
