@@ -21,8 +21,6 @@ from alas.algos.runner import distributed_backend
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCHER = REPO / "tests" / "fake_train.py"
-TASK_YAML = "name: follow\niterations: 100\n"
-SIM_YAML = "num_envs_gpu: 4096\nnum_envs_cpu: 8\n"
 SHARED = ("weights", "normalizer_counts", "optimizer_groups", "adam", "learning_rate", "stage", "reference",
           "ema", "normalizers_frozen")
 """Snapshot fields (tests/fake_train.py) that must be equal on every rank."""
@@ -33,18 +31,8 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module")
-def cfg_dir(tmp_path_factory) -> Path:
-    """Stand-ins for the lead's task/ and sim/ groups (as in tests/test_train.py)."""
-    d = tmp_path_factory.mktemp("cfg")
-    for group, name, text in (("task", "follow", TASK_YAML), ("sim", "default", SIM_YAML)):
-        (d / group).mkdir(exist_ok=True)
-        (d / group / f"{name}.yaml").write_text(text)
-    return d
-
-
-def overrides(cfg_dir: Path, *extra: str) -> list[str]:
-    return [f"hydra.searchpath=[file://{cfg_dir}]", "task=follow", "device=cpu", "num_envs=8", "log_interval=1000",
+def overrides(*extra: str) -> list[str]:
+    return ["task=follow", "device=cpu", "num_envs=8", "log_interval=1000",
             *extra]
 
 
@@ -82,9 +70,9 @@ def test_backend_follows_the_device():
         distributed_backend("cuda:0", 1)
 
 
-def test_two_ranks_stay_identical_write_once_and_resume_on_one(cfg_dir, tmp_path):
+def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
     run = tmp_path / "run"
-    train(tmp_path, tmp_path / "dump2", overrides(cfg_dir, "model=mlp", f"run_dir={run}", "max_iterations=3",
+    train(tmp_path, tmp_path / "dump2", overrides("model=mlp", f"run_dir={run}", "max_iterations=3",
                                                   "save_interval=2"), nproc=2)
     ranks = records(tmp_path / "dump2", 2)
     assert_ranks_agree(ranks, updates=3)
@@ -97,7 +85,7 @@ def test_two_ranks_stay_identical_write_once_and_resume_on_one(cfg_dir, tmp_path
     assert summary["iteration"] == 3 and summary["env_steps"] == 3 * 2 * ranks[0][0]["samples_per_update"]
 
     resumed = tmp_path / "resumed"
-    train(tmp_path, tmp_path / "dump1", overrides(cfg_dir, "model=mlp", f"run_dir={resumed}", "max_iterations=5",
+    train(tmp_path, tmp_path / "dump1", overrides("model=mlp", f"run_dir={resumed}", "max_iterations=5",
                                                   f"resume={run / 'model_3.pt'}"))
     one = records(tmp_path / "dump1", 1)[0]
     assert len(one) == 2  # iterations 3 and 4
@@ -105,13 +93,13 @@ def test_two_ranks_stay_identical_write_once_and_resume_on_one(cfg_dir, tmp_path
     assert load_checkpoint(resumed / "model_5.pt")["iteration"] == 5
 
 
-def test_staged_ranks_identical_across_stage_switches(cfg_dir, tmp_path):
+def test_staged_ranks_identical_across_stage_switches(tmp_path):
     """Offline stage-1 pre-training (own Adam) and the EMA target: the paths with state outside PPO's optimizer."""
     run = tmp_path / "run"
     staged = ("model=alas", "stages.iterations=[1,1,1]", "stages.pretrain.data=offline",
               "stages.pretrain.target=ema", "stages.pretrain.offline_epochs=2")
-    train(tmp_path, tmp_path / "dump1", overrides(cfg_dir, *staged, f"run_dir={run}", "max_iterations=1"))
-    train(tmp_path, tmp_path / "dump2", overrides(cfg_dir, *staged, f"run_dir={run}",
+    train(tmp_path, tmp_path / "dump1", overrides(*staged, f"run_dir={run}", "max_iterations=1"))
+    train(tmp_path, tmp_path / "dump2", overrides(*staged, f"run_dir={run}",
                                                   f"resume={run / 'model_1.pt'}"), nproc=2)
     ranks = records(tmp_path / "dump2", 2)
     assert_ranks_agree(ranks, updates=2)
@@ -120,17 +108,17 @@ def test_staged_ranks_identical_across_stage_switches(cfg_dir, tmp_path):
     assert all(r["normalizers_frozen"] and r["reference"] for r in ranks[0])
 
     fresh = tmp_path / "fresh"
-    train(tmp_path, tmp_path / "dump3", overrides(cfg_dir, *staged, f"run_dir={fresh}"), nproc=2)
+    train(tmp_path, tmp_path / "dump3", overrides(*staged, f"run_dir={fresh}"), nproc=2)
     ranks = records(tmp_path / "dump3", 2)
     assert_ranks_agree(ranks, updates=3)  # includes the offline pre-training after update 0
     assert [r["stage"] for r in ranks[0]] == [1, 2, 3]
     assert load_checkpoint(fresh / "model_3.pt")["stages"]["stage"] == 3
 
 
-def test_launch_seeds_collects_summaries_and_names_failures(cfg_dir, tmp_path):
+def test_launch_seeds_collects_summaries_and_names_failures(tmp_path):
     train_cmd = f"{shlex.quote(sys.executable)} {shlex.quote(str(LAUNCHER))}"
     cmd = [sys.executable, str(REPO / "tools" / "launch_seeds.py"), "--name", "demo", "--seeds", "0", "1",
-           "--train-cmd", train_cmd, *overrides(cfg_dir, "model=mlp", "max_iterations=1")]
+           "--train-cmd", train_cmd, *overrides("model=mlp", "max_iterations=1")]
     env = {**os.environ, "PYTHONPATH": str(REPO), "CUDA_VISIBLE_DEVICES": ""}
     p = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=110)
     assert p.returncode == 0, p.stdout + p.stderr

@@ -6,7 +6,6 @@ The house (Y-up in the files, Z-up in ALAS): a 10 x 10 m floor, one wall, a chai
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +27,6 @@ from test_front3d_import import _bed, _box, _chair  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 N = 2
 HALF = 5.0  # m, half side of the floor
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _write_house(root: Path, with_seats: bool = True) -> Path:

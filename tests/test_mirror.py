@@ -143,7 +143,7 @@ def test_mirrored_world_state_observes_as_the_mirrored_observation(env):
     g = torch.Generator().manual_seed(3)
     perm, sign = joint_map()
     perm, sign = torch.tensor(perm), torch.tensor(sign)
-    bq, bv = env.ids.box_qpos, env.ids.box_qvel
+    bq = env.ids.box_qpos
 
     qpos, qvel = torch.zeros_like(s.qpos), torch.zeros_like(s.qvel)
     tilt = torch.nn.functional.normalize(torch.tensor([1.0, 0.08, -0.05, 0.0]), dim=0)

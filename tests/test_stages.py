@@ -16,46 +16,25 @@ from alas.algos import stage_losses as L
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
 
-TASK_YAML = "name: follow\niterations: 100\n"
-SIM_YAML = "num_envs_gpu: 4096\nnum_envs_cpu: 8\n"
-
-
-@pytest.fixture(scope="module")
-def cfg_dir(tmp_path_factory) -> Path:
-    """Stand-ins for the lead's task/ and sim/ groups (searched after cfg/)."""
-    d = tmp_path_factory.mktemp("cfg")
-    for group, name, text in (("task", "follow", TASK_YAML), ("task", "lh1", TASK_YAML), ("sim", "default", SIM_YAML)):
-        (d / group).mkdir(exist_ok=True)
-        (d / group / f"{name}.yaml").write_text(text)
-    return d
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.fixture(autouse=True)
 def fakes(monkeypatch):
     monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
 
 
-def make_cfg(cfg_dir: Path, run_dir: Path, *overrides: str):
+def make_cfg(run_dir: Path, *overrides: str):
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         return compose("config", overrides=[
-            f"hydra.searchpath=[file://{cfg_dir}]", "task=follow", "model=alas", "device=cpu", "num_envs=16",
+            "task=follow", "model=alas", "device=cpu", "num_envs=16",
             f"run_dir={run_dir}", "log_interval=1000", "stages.iterations=[2,2,2]", "sim.iterations_cpu=null",
             *overrides,
         ])
 
 
-def make_runner(cfg_dir: Path, *overrides: str) -> StageRunner:
+def make_runner(*overrides: str) -> StageRunner:
     """A StageRunner without a log dir (nothing written) on a fresh fake env."""
     torch.manual_seed(0)
-    cfg = make_cfg(cfg_dir, Path("unused"), *overrides)
+    cfg = make_cfg(Path("unused"), *overrides)
     env = fake_env.FakeEnv(16)
     return StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
 
@@ -86,20 +65,20 @@ def scalars(run_dir: Path) -> dict[str, list[float]]:
 
 
 # ---------------------------------------------------------------------------------------------- selection
-def test_stage_schedule_and_model_selection(cfg_dir, tmp_path):
+def test_stage_schedule_and_model_selection(tmp_path):
     assert [stage_of(i, [2, 1, 3]) for i in range(7)] == [1, 1, 2, 3, 3, 3, 3]
     assert [stage_of(i, [0, 2, 1]) for i in range(3)] == [2, 2, 3]
     for model, staged in (("alas", True), ("alas_a1", True), ("alas_a3", True), ("mlp", False), ("tokenhsi", False)):
-        cfg = make_cfg(cfg_dir, tmp_path, f"model={model}")
+        cfg = make_cfg(tmp_path, f"model={model}")
         assert alas.train.uses_stages(cfg) is staged
         assert alas.train.total_iterations(cfg) == (6 if staged else cfg.task.iterations)
-    assert not alas.train.uses_stages(make_cfg(cfg_dir, tmp_path, "stages.enabled=false"))
-    assert alas.train.total_iterations(make_cfg(cfg_dir, tmp_path, "max_iterations=4")) == 4
+    assert not alas.train.uses_stages(make_cfg(tmp_path, "stages.enabled=false"))
+    assert alas.train.total_iterations(make_cfg(tmp_path, "max_iterations=4")) == 4
 
 
 @pytest.mark.parametrize("model", ["alas", "alas_a1", "alas_a2"])
-def test_stream_inputs_match_the_actor(cfg_dir, model):
-    alg = make_runner(cfg_dir, f"model={model}").alg
+def test_stream_inputs_match_the_actor(model):
+    alg = make_runner(f"model={model}").alg
     obs = fake_env.FakeEnv(4, seed=1).get_observations()
     obs["self"] += torch.randn_like(obs["self"])
     ours, theirs = stream_inputs(alg.actor, obs), alg.actor.features(obs)
@@ -109,16 +88,16 @@ def test_stream_inputs_match_the_actor(cfg_dir, model):
 
 
 # ---------------------------------------------------------------------------------------------- stage 1
-def test_stage1_encoders_learn_only_from_the_pretraining_losses(cfg_dir):
+def test_stage1_encoders_learn_only_from_the_pretraining_losses():
     off = ("stages.pretrain.env_recon=0", "stages.pretrain.self_pred=0", "stages.pretrain.variance=0",
            "stages.pretrain.covariance=0")
-    runner = make_runner(cfg_dir, "stages.iterations=[5,0,0]", *off)
+    runner = make_runner("stages.iterations=[5,0,0]", *off)
     enc, fusion = pretrained_state(runner.alg), runner.alg.actor.fusion.weights.detach().clone()
     runner.learn(1)
     assert same(enc, pretrained_state(runner.alg))  # no PPO gradient reaches the encoders
     assert not torch.equal(fusion, runner.alg.actor.fusion.weights)  # while PPO trains the fusion
 
-    runner = make_runner(cfg_dir, "stages.iterations=[5,0,0]")
+    runner = make_runner("stages.iterations=[5,0,0]")
     enc = pretrained_state(runner.alg)
     runner.learn(1)
     after = pretrained_state(runner.alg)
@@ -126,8 +105,8 @@ def test_stage1_encoders_learn_only_from_the_pretraining_losses(cfg_dir):
         assert any(not torch.equal(enc[k], after[k]) for k in enc if k.startswith(m)), m
 
 
-def test_self_prediction_targets_are_the_next_window(cfg_dir):
-    alg = make_runner(cfg_dir).alg
+def test_self_prediction_targets_are_the_next_window():
+    alg = make_runner().alg
     env = fake_env.FakeEnv(16, seed=2)
     obs = torch.stack([env.get_observations() for _ in range(3)])  # (S=3, N)
     for s in range(3):
@@ -143,13 +122,13 @@ def test_self_prediction_targets_are_the_next_window(cfg_dir):
     assert aux["valid"].sum() == 3 * 16 - 4 and not aux["valid"][1, :4].any()
 
 
-def test_constant_self_encoder_is_penalised_by_the_variance_term(cfg_dir):
+def test_constant_self_encoder_is_penalised_by_the_variance_term():
     z = torch.full((64, 3, 8), 0.3)
     assert L.prediction_loss(z[:, -1], z[:, -1], torch.ones(64, dtype=torch.bool)) == 0
     assert L.variance_loss(z, 0.5) > 0.45 and L.covariance_loss(z) == 0
     assert L.variance_loss(torch.randn(4096, 8), 0.5) == 0
 
-    alg = make_runner(cfg_dir).alg
+    alg = make_runner().alg
     width = alg.actor.self_encoder.latent_dim
     alg.actor.self_encoder.forward = lambda x: torch.zeros(*x.shape[:2], width)  # a constant encoder
     obs = fake_env.FakeEnv(16).get_observations()
@@ -160,8 +139,8 @@ def test_constant_self_encoder_is_penalised_by_the_variance_term(cfg_dir):
     assert terms["self_pred"] + terms["self_variance"] + terms["self_covariance"] > 0.45
 
 
-def test_offline_pretraining_runs_after_the_last_stage1_rollout(cfg_dir):
-    runner = make_runner(cfg_dir, "stages.iterations=[2,1,0]", "stages.pretrain.data=offline",
+def test_offline_pretraining_runs_after_the_last_stage1_rollout():
+    runner = make_runner("stages.iterations=[2,1,0]", "stages.pretrain.data=offline",
                          "stages.pretrain.offline_rollouts=2", "stages.pretrain.offline_epochs=1")
     enc = pretrained_state(runner.alg)
     runner.learn(1)  # first rollout buffered, encoders untouched
@@ -176,8 +155,8 @@ def test_offline_pretraining_runs_after_the_last_stage1_rollout(cfg_dir):
 
 
 # ---------------------------------------------------------------------------------------------- stage 2
-def test_stage2_freezes_encoders_and_normalizers(cfg_dir):
-    runner = make_runner(cfg_dir, "stages.iterations=[1,3,0]")
+def test_stage2_freezes_encoders_and_normalizers():
+    runner = make_runner("stages.iterations=[1,3,0]")
     alg = runner.alg
     runner.learn(1)  # stage 1: normalisers and encoders move
     assert alg.actor.normalizer.norms["env"].count > 0
@@ -203,8 +182,8 @@ def test_stage2_freezes_encoders_and_normalizers(cfg_dir):
 
 
 # ---------------------------------------------------------------------------------------------- stage 3
-def test_preservation_is_zero_at_the_reference_and_pulls_back(cfg_dir):
-    alg = make_runner(cfg_dir).alg
+def test_preservation_is_zero_at_the_reference_and_pulls_back():
+    alg = make_runner().alg
     alg.set_stage(3)
     r = alg.regularizers()
     assert set(r) == {"preserve_env", "preserve_self"} and all(v == 0 for v in r.values())
@@ -247,17 +226,17 @@ def test_diversity_modes():
     ("alas_a3", 2, {"mutual_info"}),
     ("alas_a3", 3, {"mutual_info", "preserve_env", "preserve_self"}),
 ])
-def test_terms_per_variant_and_stage(cfg_dir, model, stage, expect):
+def test_terms_per_variant_and_stage(model, stage, expect):
     """Terms without their inputs (one branch: no MI, no fusion terms; concat fusion: no f_cross) are skipped."""
-    alg = make_runner(cfg_dir, f"model={model}").alg
+    alg = make_runner(f"model={model}").alg
     alg.set_stage(stage)
     batch = RolloutStorage.Batch(observations=fake_env.FakeEnv(32).get_observations())
     assert set(alg.extra_losses(batch, 32)) == expect  # (stage 1 here without targets: no self_pred)
 
 
 # ---------------------------------------------------------------------------------------------- end to end
-def test_three_stage_run_and_mid_stage_resume(cfg_dir, tmp_path):
-    full = alas.train.train(make_cfg(cfg_dir, tmp_path / "full", "save_interval=3"))
+def test_three_stage_run_and_mid_stage_resume(tmp_path):
+    full = alas.train.train(make_cfg(tmp_path / "full", "save_interval=3"))
     assert full["iteration"] == full["total_iterations"] == 6
     tags = scalars(tmp_path / "full")
     assert tags["Train/stage"] == [1, 1, 2, 2, 3, 3]
@@ -271,7 +250,7 @@ def test_three_stage_run_and_mid_stage_resume(cfg_dir, tmp_path):
     assert set(mid["stages"]["reference"]) == {"env", "self"}
     assert len(mid["optimizer_state_dict"]["param_groups"]) == 1
 
-    resumed = alas.train.train(make_cfg(cfg_dir, tmp_path / "resumed", "save_interval=1",
+    resumed = alas.train.train(make_cfg(tmp_path / "resumed", "save_interval=1",
                                         f"resume={tmp_path / 'full' / 'model_3.pt'}"))
     assert resumed["iteration"] == 6
     end, end_resumed = load_checkpoint(full["checkpoint"]), load_checkpoint(resumed["checkpoint"])
@@ -287,7 +266,7 @@ def test_three_stage_run_and_mid_stage_resume(cfg_dir, tmp_path):
     assert frozen and all(torch.equal(mid["actor_state_dict"][k], after["actor_state_dict"][k]) for k in frozen)
 
     # resumed into stage 3: the reference survives and the encoders are trainable again
-    runner = make_runner(cfg_dir)
+    runner = make_runner()
     runner.load(str(tmp_path / "resumed" / "model_4.pt"))
     assert runner.alg.stage == 2 and runner.alg.actor.normalizer.frozen
     runner.learn(1)

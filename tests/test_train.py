@@ -19,27 +19,6 @@ from alas.algos.checkpoint import CheckpointError, load_checkpoint
 from alas.algos.export import load_inference
 
 REPO = Path(__file__).resolve().parents[1]
-TASK_YAML = "name: follow\niterations: 100\n"
-SIM_YAML = "num_envs_gpu: 4096\nnum_envs_cpu: 8\n"
-
-
-@pytest.fixture(scope="module")
-def cfg_dir(tmp_path_factory) -> Path:
-    """Stand-ins for the lead's task/ and sim/ groups (searched after cfg/)."""
-    d = tmp_path_factory.mktemp("cfg")
-    for group, name, text in (("task", "follow", TASK_YAML), ("task", "lh1", TASK_YAML), ("sim", "default", SIM_YAML)):
-        (d / group).mkdir(exist_ok=True)
-        (d / group / f"{name}.yaml").write_text(text)
-    return d
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One intra-op thread: tiny matmuls gain nothing from two, and spinning threads stall on a busy 2-core box."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(autouse=True)
@@ -47,16 +26,16 @@ def fakes(monkeypatch):
     monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
 
 
-def make_cfg(cfg_dir: Path, run_dir: Path, *overrides: str):
+def make_cfg(run_dir: Path, *overrides: str):
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         return compose("config", overrides=[
-            f"hydra.searchpath=[file://{cfg_dir}]", "task=follow", "model=mlp", "device=cpu", "num_envs=16",
+            "task=follow", "model=mlp", "device=cpu", "num_envs=16",
             f"run_dir={run_dir}", "log_interval=1000", *overrides,
         ])
 
 
-def run(cfg_dir, run_dir, *overrides) -> dict:
-    return alas.train.train(make_cfg(cfg_dir, run_dir, *overrides))
+def run(run_dir, *overrides) -> dict:
+    return alas.train.train(make_cfg(run_dir, *overrides))
 
 
 def scalars(run_dir: Path) -> dict[str, list[int]]:
@@ -82,8 +61,8 @@ def assert_same(a: dict, b: dict) -> None:
         assert torch.equal(a[k], b[k]), k
 
 
-def test_smoke_run_writes_everything(cfg_dir, tmp_path):
-    summary = run(cfg_dir, tmp_path, "max_iterations=3", "save_interval=2")
+def test_smoke_run_writes_everything(tmp_path):
+    summary = run(tmp_path, "max_iterations=3", "save_interval=2")
     assert summary["iteration"] == 3 and summary["stop_reason"] == "iterations"
     for name in ("config.yaml", "git.json", "pip_freeze.txt", "device.txt", "summary.json",
                  "model_2.pt", "model_3.pt", "policy_inference.pt"):
@@ -104,47 +83,47 @@ def test_smoke_run_writes_everything(cfg_dir, tmp_path):
     assert load_checkpoint(tmp_path / "model_3.pt")["config"]["task"]["name"] == "follow"
 
 
-def test_resume_is_bit_identical_to_a_straight_run(cfg_dir, tmp_path):
-    run(cfg_dir, tmp_path / "a", "max_iterations=4")
-    run(cfg_dir, tmp_path / "b", "max_iterations=2")
+def test_resume_is_bit_identical_to_a_straight_run(tmp_path):
+    run(tmp_path / "a", "max_iterations=4")
+    run(tmp_path / "b", "max_iterations=2")
     ck = tmp_path / "b" / "model_2.pt"
     assert load_checkpoint(ck)["iteration"] == 2
-    summary = run(cfg_dir, tmp_path / "b", "max_iterations=4", f"resume={ck}")
+    summary = run(tmp_path / "b", "max_iterations=4", f"resume={ck}")
     assert summary["iteration"] == 4
     assert_same(weights(tmp_path / "a" / "model_4.pt"), weights(tmp_path / "b" / "model_4.pt"))
     assert scalars(tmp_path / "b")["Loss/value"] == [0, 1, 2, 3]  # the curve continues, no duplicate steps
     # resuming into a fresh directory keeps the global step
-    run(cfg_dir, tmp_path / "c", "max_iterations=3", f"resume={ck}")
+    run(tmp_path / "c", "max_iterations=3", f"resume={ck}")
     assert scalars(tmp_path / "c")["Loss/value"] == [2]
 
 
-def test_time_limit_stops_cleanly_with_a_checkpoint(cfg_dir, tmp_path):
-    summary = run(cfg_dir, tmp_path, "time_limit_s=0")
+def test_time_limit_stops_cleanly_with_a_checkpoint(tmp_path):
+    summary = run(tmp_path, "time_limit_s=0")
     assert summary["stop_reason"] == "time_limit" and summary["iteration"] == 1
     assert load_checkpoint(tmp_path / "model_1.pt")["iteration"] == 1
     assert json.loads((tmp_path / "summary.json").read_text())["stop_reason"] == "time_limit"
 
 
-def test_bad_checkpoints_fail_clearly(cfg_dir, tmp_path):
-    run(cfg_dir, tmp_path / "ok", "max_iterations=1")
+def test_bad_checkpoints_fail_clearly(tmp_path):
+    run(tmp_path / "ok", "max_iterations=1")
     good = (tmp_path / "ok" / "model_1.pt").read_bytes()
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(good[: len(good) // 2])
     with pytest.raises(CheckpointError, match=rf"{truncated}.*corrupt"):
-        run(cfg_dir, tmp_path / "r1", f"resume={truncated}")
+        run(tmp_path / "r1", f"resume={truncated}")
     foreign = tmp_path / "foreign.pt"
     torch.save({"iter": 3}, foreign)
     with pytest.raises(CheckpointError, match=rf"{foreign} is not an ALAS checkpoint"):
-        run(cfg_dir, tmp_path / "r2", f"resume={foreign}")
+        run(tmp_path / "r2", f"resume={foreign}")
     with pytest.raises(CheckpointError, match=r"model_1\.pt was written for another model(.|\n)*actor\.hidden_dims"):
-        run(cfg_dir, tmp_path / "r3", "model.hidden_dims=[64,64]", f"resume={tmp_path / 'ok' / 'model_1.pt'}")
+        run(tmp_path / "r3", "model.hidden_dims=[64,64]", f"resume={tmp_path / 'ok' / 'model_1.pt'}")
 
 
-def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(cfg_dir, tmp_path):
+def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(tmp_path):
     """The refactored update is the upstream one: same seed -> identical weights (mirror loss on)."""
     sym = ("symmetry=true", "algo.symmetry.use_mirror_loss=true", "algo.symmetry.mirror_loss_coeff=0.1")
-    ours = run(cfg_dir, tmp_path / "ours", "max_iterations=2", *sym)
-    run(cfg_dir, tmp_path / "rsl", "max_iterations=2", "algo.class_name=rsl_rl.algorithms:PPO", *sym)
+    ours = run(tmp_path / "ours", "max_iterations=2", *sym)
+    run(tmp_path / "rsl", "max_iterations=2", "algo.class_name=rsl_rl.algorithms:PPO", *sym)
     assert_same(weights(Path(ours["checkpoint"])), weights(tmp_path / "rsl" / "model_2.pt"))
     assert "Loss/symmetry" in scalars(tmp_path / "ours")
 
@@ -154,8 +133,8 @@ def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(cfg_dir, tmp_path):
     ("num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer"),
     ("algo.learning_rat=1", "Key 'learning_rat' not in 'PpoConfig'"),
 ])
-def test_cli_rejects_unknown_keys_and_wrong_types(cfg_dir, tmp_path, override, message):
-    p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(cfg_dir), override],
+def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
+    p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(), override],
                        cwd=tmp_path, capture_output=True, text=True, timeout=60,
                        env={**os.environ, "PYTHONPATH": str(REPO)})
     assert p.returncode != 0
