@@ -7,8 +7,8 @@ import numpy as np
 
 from alas.envs.geometry import footprint, point_rect_dist, rects_overlap, yaw_to
 from alas.envs.layouts import (PLANS, LayoutBuilder, LayoutCfg, LayoutPool, approach_point, follow_then_carry,
-                               sample_box, seat_front, stack_layouts)
-from alas.envs.paths import plan_path, random_walk_path
+                               follow_walk, sample_box, seat_front, stack_layouts)
+from alas.envs.paths import plan_path
 from alas.envs.scene import CLIMB_CATEGORIES, SIT_CATEGORIES, SLOT_ID, SLOTS, park_position
 
 # --- imported houses (scene=front3d) ---------------------------------------------------------------
@@ -116,20 +116,8 @@ def _free_box(rng, house, lay, dims, near, dist, gap=0.3, tries=200):
 
 def _h_follow(rng, cfg, k, house, scene):
     lay = _house_layout(k, cfg, scene)
-    speed = rng.uniform(*cfg.follow_speed)
-    for _ in range(50):
-        start = house.sample(rng)
-        if not house.human_ok(start, lay.rects):
-            continue
-        yaw = rng.uniform(-np.pi, np.pi)
-        got = random_walk_path(rng, start, yaw, lay.rects, cfg, speed, tries=20, inside=house.inside)
-        if got:
-            lay.path[0], lay.path_duration[0] = got
-            lay.start_xy[0], lay.start_yaw[0] = start, yaw
-            lay.target_pos[0, :2] = got[0][-1]
-            lay.difficulty = (speed - cfg.follow_speed[0]) / (cfg.follow_speed[1] - cfg.follow_speed[0] + 1e-9)
-            return lay
-    return None
+    return follow_walk(lay, rng, cfg, lambda: house.sample(rng), lambda p: house.human_ok(p, lay.rects),
+                       inside=house.inside)
 
 
 def _h_carry(rng, cfg, k, house, scene):

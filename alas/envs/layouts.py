@@ -213,13 +213,23 @@ def _layout_follow(rng, cfg, k):
         got = _free_xy(rng, lay, slot, dims)
         if got:
             lay.add(slot, got[0], got[1], dims)
+    return follow_walk(lay, rng, cfg, lambda: rng.uniform(-ROOM_HALF + 1.5, ROOM_HALF - 1.5, 2),
+                       lambda p: _human_ok(lay, p))
+
+
+def follow_walk(lay: LayoutBuilder, rng, cfg: LayoutCfg, sample_start, start_ok, inside=None):
+    """Fill the single Follow subtask with a random-walk path from a free start; ``lay`` or None after 50 tries.
+
+    ``sample_start() -> (2,)`` proposes starts, ``start_ok(p) -> bool`` accepts them, ``inside`` is the room
+    test of ``random_walk_path`` (imported houses). Difficulty = the path's speed within ``follow_speed``.
+    """
     speed = rng.uniform(*cfg.follow_speed)
     for _ in range(50):
-        start = rng.uniform(-ROOM_HALF + 1.5, ROOM_HALF - 1.5, 2)
-        if not _human_ok(lay, start):
+        start = sample_start()
+        if not start_ok(start):
             continue
         yaw = rng.uniform(-np.pi, np.pi)
-        got = random_walk_path(rng, start, yaw, lay.rects, cfg, speed, tries=20)
+        got = random_walk_path(rng, start, yaw, lay.rects, cfg, speed, tries=20, inside=inside)
         if got:
             lay.path[0], lay.path_duration[0] = got
             lay.start_xy[0], lay.start_yaw[0] = start, yaw
