@@ -286,7 +286,10 @@ def test_carry_can_start_with_the_box_in_the_hands():
     assert (box[:, 2] > env.w_slot_dims[:, 0, 2] / 2 + 0.3).all()  # lifted well off the floor
     # the box's resting height is the reference for "lifted", so the held box counts as lifted
     assert (box[:, 2] - env.trackers["box_start_z"] > env.cfg.skills.carry.lift).all()
-    kind = torch.cdist(env.w_slot_dims[:, 0], env._box_sides).argmin(-1)
+    kind = env.p_box_kind[env.layout]
+    from alas.envs.layouts import BOX_SIDES
+
+    assert torch.equal(kind, torch.cdist(env.w_slot_dims[:, 0], torch.as_tensor(BOX_SIDES, dtype=torch.float32)).argmin(-1))
     hold = (env._hold_q[kind] - env.stand_q) / env.action_map.scale  # actions whose PD targets are the hold pose
     env.step(hold)
     assert env._last_flags.hand_box.all() and not env._last_flags.box_support.any()

@@ -140,7 +140,9 @@ class HSIEnv(VecEnv):
         self.standing_pelvis_height = float(mjm.body("Pelvis").pos[2])
         from alas.envs.layouts import BOX_SIDES
         hold_q, hold_c = carry.holding_poses(mjm, stand_pose(humanoid), BOX_SIDES[:, 1])
-        self._box_sides = t(BOX_SIDES)  # (B, 3) the carry boxes
+        # which of the carry boxes each layout uses (derived once; a reset looks it up by layout index)
+        box_dims = self.p_slot_dims[:, SLOT_ID["box"]]  # (L, 3)
+        self.p_box_kind = torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1)  # (L,)
         self._hold_q, self._hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
         self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
         self.feet_ids = t([mjm.body("L_Ankle").id, mjm.body("R_Ankle").id], torch.long)
@@ -167,7 +169,8 @@ class HSIEnv(VecEnv):
 
         # per-world episode state
         self.episode = torch.zeros(n, dtype=torch.long, device=dev)
-        self.trial = torch.arange(n, device=dev)
+        self._world = torch.arange(n, device=dev)  # (N,) world indices, for gathers
+        self.trial = self._world.clone()
         self.layout = torch.zeros(n, dtype=torch.long, device=dev)
         self.rot = torch.zeros(n, device=dev)
         n_slots = self.p_slot_pos.shape[1]  # len(SLOTS) (+ the imported objects: virtual slots)
@@ -221,7 +224,7 @@ class HSIEnv(VecEnv):
         r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
         fall = flags.fall | sim.unstable
         ep_time = self.episode_steps.float() * self.dt
-        idx = torch.arange(self.num_envs, device=self.device)
+        idx = self._world
         limit = self._subtask_limit()[idx, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
                                 ctx.sub_t, limit, float(self.cfg.episode_s))
@@ -272,7 +275,7 @@ class HSIEnv(VecEnv):
 
     def _context(self, flags) -> SkillContext:
         s = self.sim
-        idx = torch.arange(self.num_envs, device=self.device)
+        idx = self._world
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
@@ -332,8 +335,8 @@ class HSIEnv(VecEnv):
     # ------------------------------------------------------------------ resets
     def _sample_reset(self, mask: torch.Tensor):
         """Layout index (N,), rotation (N,) in quarter turns, start subtask (N,) for every world."""
-        n, L = self.num_envs, len(self.pool)
-        w = torch.arange(n, device=self.device)
+        L = len(self.pool)
+        w = self._world
         turns = 4 if self.imported is None else 1  # an imported house is not rotated
         if self.held_out:
             trial = self.trial
@@ -428,7 +431,7 @@ class HSIEnv(VecEnv):
 
     def _initial_state(self, mask: torch.Tensor, start: torch.Tensor):
         n, dev = self.num_envs, self.device
-        idx = torch.arange(n, device=dev)
+        idx = self._world
         L, rz = self.layout, self.rot
         rc = self.cfg.reset
         u = rng.normal(self.seed, idx, self.episode, _S_POSE, self.num_actions + 8)
@@ -454,16 +457,14 @@ class HSIEnv(VecEnv):
         The humanoid stands 20-70 % of the way from the box towards its destination, facing it, arms in the
         holding pose of that box's width, the box between the hands; ``self.held_start`` (N,) flags them.
         """
-        n, dev = self.num_envs, self.device
-        idx = torch.arange(n, device=dev)
+        idx = self._world
         u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
         held = is_carry & (u[:, 0] < float(_field(self.cfg.reset, "carry_held_prob", 0.0)))
         box0 = qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         goal = self.w_target_pos[idx, start]
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
-        dims = self.w_slot_dims[:, SLOT_ID["box"]]
-        kind = torch.cdist(dims, self._box_sides).argmin(-1)  # (N,) which of the carry boxes
+        kind = self.p_box_kind[self.layout]  # (N,) which of the carry boxes
         centre = self._hold_centre[kind]
         pelvis_xy = box0[:, :2] + (0.2 + 0.5 * u[:, 1:2]) * (goal[:, :2] - box0[:, :2])
         pelvis_xy = pelvis_xy - rotate_z(centre[:, :2], yaw)  # the box, not the pelvis, sits on the route
@@ -518,7 +519,7 @@ class HSIEnv(VecEnv):
     def _observe(self, refill: torch.Tensor) -> TensorDict:
         s = self.sim
         n, dev = self.num_envs, self.device
-        idx = torch.arange(n, device=dev)
+        idx = self._world
         root = s.qpos[:, :3]
         body_rel = s.xpos[:, self.body_ids[1:]] - root[:, None]  # (N, 23, 3)
         rot = quat_to_mat(s.qpos[:, 3:7])  # (N, 3, 3) pelvis
