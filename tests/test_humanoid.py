@@ -47,7 +47,10 @@ def test_pd_gains_follow_groups(humanoid_model):
     assert kp["Chest_x"] == 1000 and kp["R_Toe_z"] == 500 and kp["L_Wrist_y"] == 300
     assert m.actuator_forcerange[m.actuator("L_Hip_x").id, 1] == 1000
     assert m.actuator_forcerange[m.actuator("Head_z").id, 1] == 250
-    np.testing.assert_allclose(m.dof_armature[6:], 0.02)
+    # armature = kp / (2 pi 10 Hz)^2 per hinge
+    arm = {m.joint(j).name: m.dof_armature[m.jnt_dofadr[j]] for j in range(1, m.njnt)}
+    assert arm["L_Knee_y"] == pytest.approx(800 / (20 * np.pi) ** 2)
+    assert arm["L_Wrist_y"] == pytest.approx(300 / (20 * np.pi) ** 2)
 
 
 @pytest.mark.parametrize("height,mass", [(1.72, 70.0), (1.55, 55.0), (1.90, 90.0)])
@@ -99,6 +102,25 @@ def test_stands_under_pd_for_two_seconds(humanoid_model):
         mujoco.mj_step(m, d)
     assert d.qpos[2] == pytest.approx(0.94, abs=0.02)
     assert np.all(np.isfinite(d.qpos))
+
+
+@pytest.mark.parametrize("std", [0.5, 1.0])
+def test_exploration_noise_does_not_diverge(humanoid_model, std):
+    """Gaussian actions (the policy's initial exploration, std 0.5; 1.0 later) at 30 Hz for 2 s in the C engine:
+    no world diverges. With a flat 0.02 kg m^2 armature, 15 of 16 such worlds reached |qvel| > 500."""
+    m = humanoid_model
+    amap = ActionMap(m, HumanoidCfg(), scale=0.3)
+    rng = np.random.default_rng(0)
+    peak = []
+    for _ in range(6):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+        for _ in range(60):
+            d.ctrl[:] = amap(rng.normal(0.0, std, 69))
+            for _ in range(4):
+                mujoco.mj_step(m, d)
+            peak.append(np.abs(d.qvel[6:]).max())
+    assert np.all(np.isfinite(peak)) and max(peak) < 100.0
 
 
 def test_action_map_zero_is_stand_and_clips_to_ranges(humanoid_model):

@@ -75,6 +75,70 @@ def _sync_points(env, a) -> dict[str, int]:
     return sites
 
 
+def phase_times(env, a, steps: int) -> dict[str, float]:
+    """Mean ms per env step spent in each phase, with a device sync around every phase (diagnostic only:
+    the syncs remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step)."""
+    dev = env.device
+    sync = torch.cuda.synchronize if str(dev).startswith("cuda") else (lambda: None)
+    acc: dict[str, float] = {}
+    targets = [(env.sim, "step", "physics"), (env.contacts, "__call__", "contacts"), (env, "_context", "context"),
+               (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
+               (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe (incl. rays)")]
+    originals = []
+    for obj, name, label in targets:
+        fn = getattr(obj, name) if name != "__call__" else obj.__call__
+        originals.append((obj, name, fn))
+
+        def timed(*args, _fn=fn, _label=label, **kw):
+            sync()
+            t0 = time.perf_counter()
+            out = _fn(*args, **kw)
+            sync()
+            acc[_label] = acc.get(_label, 0.0) + time.perf_counter() - t0
+            return out
+
+        if name == "__call__":  # special methods are looked up on the type: swap in a proxy object
+            env.contacts = _CallProxy(obj, timed)
+        else:
+            setattr(obj, name, timed)
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(a.normal_(0.0, 0.3))
+    sync()
+    total = time.perf_counter() - t0
+    for obj, name, fn in originals:
+        if name == "__call__":
+            env.contacts = obj
+        else:
+            obj.__dict__.pop(name, None)
+    out = {k: 1e3 * v / steps for k, v in acc.items()}
+    out["step (synced)"] = 1e3 * total / steps
+    return out
+
+
+class _CallProxy:
+    def __init__(self, obj, call):
+        self._obj, self._call = obj, call
+
+    def __call__(self, *args, **kw):
+        return self._call(*args, **kw)
+
+    def __getattr__(self, k):
+        return getattr(self._obj, k)
+
+
+def kernel_table(env, a, steps: int, rows: int = 30) -> str:
+    """The top CUDA kernels by total GPU time over ``steps`` env steps (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        for _ in range(steps):
+            env.step(a.normal_(0.0, 0.3))
+        torch.cuda.synchronize()
+    return prof.key_averages().table(sort_by="cuda_time_total", row_limit=rows, max_name_column_width=70)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="lh1")
@@ -82,6 +146,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--device", default="cuda:0", help="cuda:K (cpu only for a smoke run)")
     p.add_argument("--out", default="bench_env.json")
+    p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
+                   "(first --worlds value) to this text file")
     a = p.parse_args()
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
@@ -96,6 +162,22 @@ def main() -> None:
         print(f"  sync x{k}: {site}")
     with open(a.out, "w") as f:
         json.dump(dict(gpu=gpu, task=a.task, rows=rows), f, indent=1)
+    if a.profile:
+        from alas.envs import make_env
+
+        n = a.worlds[0]
+        env = make_env(_cfg(a.task), n, a.device, seed=0)
+        act = torch.zeros(n, env.num_actions, device=env.device)
+        for _ in range(10):
+            env.step(act.normal_(0.0, 0.3))
+        lines = [f"GPU: {gpu}; task {a.task}; {n} worlds", "", "ms per env step by phase (synced):"]
+        lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, act, 20).items()]
+        if a.device.startswith("cuda"):
+            lines += ["", kernel_table(env, act, 5)]
+        text = "\n".join(lines)
+        print(text)
+        with open(a.profile, "w") as f:
+            f.write(text + "\n")
 
 
 if __name__ == "__main__":

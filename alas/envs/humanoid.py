@@ -103,7 +103,11 @@ class HumanoidCfg:
 
     height: float = 1.72  # m, overall standing height
     mass: float = 70.0  # kg, total mass
-    armature: float = 0.02  # kg m^2 per hinge: stabilises light distal joints at 120 Hz
+    # Armature per hinge = kp / (2 pi f)^2: the PD loop's natural frequency is ``pd_natural_freq`` whatever the
+    # link's own inertia. MuJoCo integrates the kp term explicitly, so a light link behind a stiff PD diverges
+    # at 120 Hz: with a flat 0.02 kg m^2, 15 of 16 worlds blew up (|qvel| > 500) within 3 s of the policy's
+    # initial exploration noise in MuJoCo's C engine; at 10 Hz (omega dt = 0.52) none did.
+    pd_natural_freq: float = 10.0  # Hz
     friction: float = 1.0  # sliding friction of every humanoid geom
     hand_friction: float = 1.5  # hands grip boxes harder (carry)
     # kind -> PD group name; gains per group
@@ -122,6 +126,11 @@ class HumanoidCfg:
         "Elbow": (0.0, 0.0, -15.0),  # slight flexion
     })
     mjcf_path: str | None = None  # load an external MJCF with SMPL joint names instead
+
+
+def pd_armature(cfg: HumanoidCfg, body: str) -> float:
+    """Armature (kg m^2) of ``body``'s hinges: kp / omega^2 with omega = 2 pi ``cfg.pd_natural_freq``."""
+    return cfg.pd[PD_GROUP_OF_KIND[_kind(body)]].kp / (2 * np.pi * cfg.pd_natural_freq) ** 2
 
 
 PD_GROUP_OF_KIND = {
@@ -251,7 +260,7 @@ def build_humanoid_spec(cfg: HumanoidCfg | None = None) -> mujoco.MjSpec:
             for k, axis in enumerate(np.eye(3)):
                 body.add_joint(name=f"{name}_{AXES[k]}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
                                range=rng[k], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                               armature=cfg.armature)
+                               armature=pd_armature(cfg, name))
         seg_mass = _MASS_FRAC[kind] * cfg.mass
         for gtype, p in lay["geoms"]:
             fr = cfg.hand_friction if kind == "Hand" else cfg.friction
