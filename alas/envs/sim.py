@@ -187,6 +187,11 @@ class BatchedSim:
         self.unstable_count = t(self._unstable_count_wp)  # (N,) int32, cumulative
         self.overflow_count = t(self._overflow_count_wp)  # (N,) int32, control steps that lost contacts
         self.overflow_bits = t(self._overflow_bits_wp)  # (N,) int32, OR of mjw.OverflowType
+        # contact rows, pooled over worlds (valid rows are [0, nacon)):
+        self.contact_geom = t(d.contact.geom)  # (naconmax, 2) int32 geom ids of each row
+        self.contact_worldid = t(d.contact.worldid)  # (naconmax,) int32 world of each row
+        self.contact_dist = t(d.contact.dist)  # (naconmax,) penetration distance (negative = overlap)
+        self.nacon = t(d.nacon)  # (1,) int32 number of valid rows over all worlds
         self._reset_mask = t(self._reset_mask_wp)
         self._reset_qpos, self._reset_qvel = t(self._reset_qpos_wp), t(self._reset_qvel_wp)
         self._reset_mpos, self._reset_mquat = t(self._reset_mpos_wp), t(self._reset_mquat_wp)
@@ -194,27 +199,6 @@ class BatchedSim:
         self._step_graph = self._reset_graph = None
         if self.use_cuda_graph:
             self._capture()
-
-    # --- contact buffers (pooled over worlds: valid rows are [0, nacon)) ---
-    @property
-    def contact_geom(self) -> torch.Tensor:
-        """(naconmax, 2) int32 geom ids of each contact row."""
-        return wp.to_torch(self.d.contact.geom)
-
-    @property
-    def contact_worldid(self) -> torch.Tensor:
-        """(naconmax,) int32 world of each contact row."""
-        return wp.to_torch(self.d.contact.worldid)
-
-    @property
-    def contact_dist(self) -> torch.Tensor:
-        """(naconmax,) penetration distance of each contact row (negative = overlap)."""
-        return wp.to_torch(self.d.contact.dist)
-
-    @property
-    def nacon(self) -> torch.Tensor:
-        """(1,) int32 number of valid contact rows over all worlds."""
-        return wp.to_torch(self.d.nacon)
 
     def model_field(self, name: str) -> torch.Tensor:
         """Writable per-world torch view ``(N, ...)`` of a field listed in ``per_world_fields``."""
