@@ -291,8 +291,17 @@ def test_carry_can_start_with_the_box_in_the_hands():
 
     assert torch.equal(kind, torch.cdist(env.w_slot_dims[:, 0], torch.as_tensor(BOX_SIDES, dtype=torch.float32)).argmin(-1))
     hold = (env._hold_q[kind] - env.stand_q) / env.action_map.scale  # actions whose PD targets are the hold pose
-    env.step(hold)
-    assert env._last_flags.hand_box.all() and not env._last_flags.box_support.any()
+    gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
+    episode0 = env.episode.clone()
+    for t in range(30):  # 1 s holding the pose: the grasp holds (the arms sag a little without a policy)
+        env.step(hold)
+        if t == 0:  # the start spot was chosen clear of the furniture (here: the box's pedestal)
+            assert not env._last_flags.body_slot[:, 1:].any()
+        kept = env.episode == episode0  # worlds whose episode has not ended
+        assert not (env._last_flags.box_support & kept).any()
+    hands_z = 0.5 * (s.geom_xpos[:, gl, 2] + s.geom_xpos[:, gr, 2])
+    assert kept.any()
+    assert ((box[:, 2] - hands_z).abs()[kept] < 0.05).all()
     plain = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
     assert not plain.held_start.any() and not plain.trackers["grasped"].any()
 

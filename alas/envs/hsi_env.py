@@ -144,6 +144,10 @@ class HSIEnv(VecEnv):
         box_dims = self.p_slot_dims[:, SLOT_ID["box"]]  # (L, 3)
         self.p_box_kind = torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1)  # (L,)
         self._hold_q, self._hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
+        self._held_fracs = t(np.arange(8) / 8 * 0.5)[None]  # (1, F) route offsets tried for a held-box start
+        self._held_fracs_idx = torch.arange(8, device=dev)[None]
+        self._held_radius = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
+        self._held_box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
         self.feet_ids = t([mjm.body("L_Ankle").id, mjm.body("R_Ankle").id], torch.long)
         self.hand_ids = t([mjm.body("L_Hand").id, mjm.body("R_Hand").id], torch.long)
@@ -458,6 +462,9 @@ class HSIEnv(VecEnv):
         holding pose of that box's width, the box between the hands; ``self.held_start`` (N,) flags them.
         """
         idx = self._world
+        if "carry" not in self.plan.skills:  # static: plans without Carry skip this work every step
+            self.held_start = torch.zeros_like(start, dtype=torch.bool)
+            return
         u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
         held = is_carry & (u[:, 0] < float(_field(self.cfg.reset, "carry_held_prob", 0.0)))
@@ -466,8 +473,17 @@ class HSIEnv(VecEnv):
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         kind = self.p_box_kind[self.layout]  # (N,) which of the carry boxes
         centre = self._hold_centre[kind]
-        pelvis_xy = box0[:, :2] + (0.2 + 0.5 * u[:, 1:2]) * (goal[:, :2] - box0[:, :2])
-        pelvis_xy = pelvis_xy - rotate_z(centre[:, :2], yaw)  # the box, not the pelvis, sits on the route
+        # candidate spots 20-70 % of the way (the box, not the pelvis, sits on the route); the first whose
+        # humanoid footprint and box clear every furniture slot is used, a world with none starts empty-handed
+        frac = (0.2 + 0.5 * u[:, 1:2]) + self._held_fracs  # (N, F), wraps below
+        frac = 0.2 + torch.remainder(frac - 0.2, 0.5)
+        route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
+        pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
+        clear = self._clear_of_furniture(pelvis_c, self._held_radius) & self._clear_of_furniture(route, self._held_box_r[kind])
+        f = self._held_fracs.shape[1]
+        first = torch.where(clear, self._held_fracs_idx, f).min(1).values  # (N,)
+        held = held & (first < f)
+        pelvis_xy = pelvis_c[idx, first.clamp(max=f - 1)]
         box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)
         h = held[:, None]
         qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
@@ -478,6 +494,17 @@ class HSIEnv(VecEnv):
         qpos[:, b:b + 3] = torch.where(h, box, qpos[:, b:b + 3])
         qpos[:, b + 3:b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3:b + 7])
         self.held_start = held
+
+    def _clear_of_furniture(self, xy: torch.Tensor, radius) -> torch.Tensor:
+        """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint."""
+        fur = slice(1, len(SLOTS))  # slot 0 is the box itself
+        pos, yaw, dims = self.w_slot_pos[:, fur], self.w_slot_yaw[:, fur], self.w_slot_dims[:, fur]  # (N, S', ...)
+        rel = xy[:, :, None] - pos[:, None, :, :2]  # (N, F, S', 2)
+        c, s = torch.cos(-yaw)[:, None], torch.sin(-yaw)[:, None]
+        local = torch.stack([c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]], -1)
+        out = (local.abs() - dims[:, None, :, :2] / 2).clamp_min(0).norm(dim=-1)  # distance to each footprint
+        r = radius if isinstance(radius, float) else radius[:, None, None]
+        return (out > r).all(-1)
 
     # ------------------------------------------------------------------ observations
     def _init_rays(self) -> None:

@@ -51,8 +51,8 @@ def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, sq
 
     Both shoulders swing forward by the same angle (with the arms lowered 60 deg and the elbows bent
     30 deg) until the inner faces of the two hand geoms are ``width - squeeze`` apart, so a box placed
-    between them is pressed from both sides. ``squeeze`` 0.08 m: with 0.03 a held 3.8 kg box slid 1.1 m
-    out of the hands in 1 s; with 0.08 it still slides ~0.3 m in 1 s (MuJoCo's soft friction creeps). Runs once at start-up with MuJoCo's C engine on the
+    between them is pressed from both sides. ``squeeze`` 0.08 m: with 0.03 a held 3.8 kg box slid out of
+    the hands within 1 s of holding the pose; with 0.08 it stays within a few cm of them. Runs once at start-up with MuJoCo's C engine on the
     humanoid at the origin facing +x. Returns joint angles (B, 69) and the box centre (the midpoint of
     the hand geoms) relative to the pelvis in its heading frame (B, 3).
     """
