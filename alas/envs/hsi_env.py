@@ -33,7 +33,7 @@ from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import History, env_fields
-from alas.envs.rotations import heading, quat_to_mat, rotate_z, yaw_quat
+from alas.envs.rotations import rotate_z, yaw_mat, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
@@ -195,7 +195,9 @@ class HSIEnv(VecEnv):
                                         for name in SKILLS], device=dev)
         # constants built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
-        self._quat_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev)
+        self._eye3 = torch.eye(3, device=dev)
+        self._half_up = torch.tensor([0.0, 0.0, 0.5], device=dev)
+        self._box_body = int(self.ids.slot_body[SLOT_ID["box"]])
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
         self._follow_slack = float(task_cfg.skills.follow.slack_s)
         # plain copies of the config sections read every step (OmegaConf attribute access is slow)
@@ -532,7 +534,7 @@ class HSIEnv(VecEnv):
     def height_map(self) -> torch.Tensor:
         """(N, G^2) surface height minus pelvis z on the heading-aligned grid around the pelvis."""
         s = self.sim
-        yaw = heading(s.xquat[:, 1])
+        yaw = torch.atan2(s.xmat[:, 1, 1, 0], s.xmat[:, 1, 0, 0])  # pelvis heading
         pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._ray_pnt_t[..., :2] = pts
         self._ray_pnt_t[..., 2] = self._ray_top
@@ -549,7 +551,7 @@ class HSIEnv(VecEnv):
         idx = self._world
         root = s.qpos[:, :3]
         body_rel = s.xpos[:, self.body_ids[1:]] - root[:, None]  # (N, 23, 3)
-        rot = quat_to_mat(s.qpos[:, 3:7])  # (N, 3, 3) pelvis
+        rot = s.xmat[:, 1]  # (N, 3, 3) pelvis
         angvel_w = (rot @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
         self_frame = History.self_frame(root[:, 2], s.qpos[:, 7:7 + self.num_actions],
                                         s.qvel[:, 6:6 + self.num_actions], rot, s.qvel[:, 0:3], angvel_w, body_rel)
@@ -564,22 +566,21 @@ class HSIEnv(VecEnv):
         wp_rel = torch.where(is_follow, wp_w - root[:, None, :2], torch.zeros_like(wp_w))  # (N, W, 2)
         tslot = self.w_target_slot[idx, k]
         is_box = tslot == SLOT_ID["box"]
-        box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 7]
+        box_p = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
         tsc = tslot.clamp_min(0)
-        furn_pos = self.w_slot_pos[idx, tsc] + torch.stack(
-            [torch.zeros_like(ep_time), torch.zeros_like(ep_time), self.w_slot_dims[idx, tsc, 2] / 2], -1)
-        obj_pos = torch.where(is_box[:, None], box_q[:, :3], furn_pos)
-        obj_quat = torch.where(is_box[:, None], box_q[:, 3:7], yaw_quat(self.w_slot_yaw[idx, tsc]))
-        obj_half = torch.where(is_box[:, None], self.box_half, self.w_slot_dims[idx, tsc] / 2)
-        obj_vel = torch.where(is_box[:, None], box_v, torch.zeros_like(box_v))
+        furn_pos = self.w_slot_pos[idx, tsc] + self.w_slot_dims[idx, tsc] * self._half_up  # centre of the block
+        b3 = is_box[:, None]
+        obj_pos = torch.where(b3, box_p, furn_pos)
+        obj_rot = torch.where(b3[..., None], s.xmat[:, self._box_body], yaw_mat(self.w_slot_yaw[idx, tsc]))
+        obj_half = torch.where(b3, self.box_half, self.w_slot_dims[idx, tsc] / 2)
+        obj_vel = torch.where(b3, box_v, torch.zeros_like(box_v))
         has_obj = (tslot >= 0)[:, None]
         obj_rel = torch.where(has_obj, obj_pos - root, torch.zeros_like(root))
-        obj_quat = torch.where(has_obj, obj_quat, self._quat_identity.expand_as(obj_quat))
+        obj_rot = torch.where(has_obj[..., None], obj_rot, self._eye3)
         obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
         tgt_rel = self.w_target_pos[idx, k] - root
-        env_frame = History.env_frame(one_hot, self.height_map(), obj_half, wp_rel, obj_rel, quat_to_mat(obj_quat),
-                                      obj_vel, tgt_rel)
+        env_frame = History.env_frame(one_hot, self.height_map(), obj_half, wp_rel, obj_rel, obj_rot, obj_vel, tgt_rel)
         self.history.push(self_frame, env_frame, refill)
         flags = self._last_flags if hasattr(self, "_last_flags") else None
         hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)

@@ -22,6 +22,13 @@ def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.cos(h), z, z, torch.sin(h)], -1)
 
 
+def yaw_mat(yaw: torch.Tensor) -> torch.Tensor:
+    """(...,) yaw about +z -> (..., 3, 3) rotation matrices."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([c, -s, z, s, c, z, z, z, o], -1).unflatten(-1, (3, 3))
+
+
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product a * b of (..., 4) quaternions."""
     aw, ax, ay, az = a.unbind(-1)
