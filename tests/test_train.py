@@ -140,3 +140,31 @@ def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
     assert p.returncode != 0
     assert message in p.stderr
     assert not any(tmp_path.iterdir())  # nothing written, no outputs/ folder
+
+
+def test_logger_episode_windows_match_rsl_rl(tmp_path):
+    """The sync-free ring holds the same last-100 finished-episode returns and lengths as rsl_rl's deques."""
+    from rsl_rl.utils.logger import Logger
+
+    from alas.algos.logger import RunLogger
+
+    n, steps = 16, 120
+    kw = dict(cfg={"num_steps_per_env": 1, "algorithm": {}}, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
+              gpu_global_rank=0, device="cpu")
+    ours, ref = RunLogger(log_dir=None, **kw), Logger(log_dir=None, **kw)
+    for lg in (ours, ref):
+        lg.writer = object()  # a writer only gates the bookkeeping; nothing is written here
+    g = torch.Generator().manual_seed(0)
+    for t in range(steps):
+        rewards = torch.rand(n, generator=g)
+        dones = (torch.rand(n, generator=g) < 0.15).float()
+        for lg in (ours, ref):
+            lg.process_env_step(rewards, dones, {"log": {}})
+        if t in (10, steps - 1):  # partly filled, then wrapped (> 100 episodes finished)
+            k = int(ours._filled)
+            assert k == len(ref.rewbuffer)
+            got_r, got_l = sorted(ours._ring[0, :k].tolist()), sorted(ours._ring[1, :k].tolist())
+            assert got_r == pytest.approx(sorted(ref.rewbuffer)) and got_l == sorted(ref.lenbuffer)
+    assert int(ours._filled) == 100
+    torch.testing.assert_close(ours.cur_reward_sum, ref.cur_reward_sum)
+    torch.testing.assert_close(ours.cur_episode_length, ref.cur_episode_length)

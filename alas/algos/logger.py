@@ -9,6 +9,12 @@ TensorBoard scalars are written every iteration at global step ``it`` (the
 ``Perf/collection_fps`` (env steps per second of rollout alone) and
 ``Perf/total_env_steps``.
 
+Episode returns and lengths are kept on the device: finished episodes are
+scattered into a ring of the last 100 (rsl_rl's window) without host syncs;
+rsl_rl's own ``process_env_step`` calls ``nonzero()`` and ``.cpu()`` every step,
+which stalls the CPU on the GPU each control step. The ring is read once per
+iteration, when logging.
+
 On resume the writer is opened with ``purge_step`` = the first iteration to
 run, so events a crashed run wrote after its last checkpoint are dropped and
 the curve continues without duplicates.
@@ -18,6 +24,9 @@ from __future__ import annotations
 
 import contextlib
 import io
+from collections import deque
+
+import torch
 
 from torch.utils.tensorboard import SummaryWriter
 
@@ -31,6 +40,33 @@ class RunLogger(Logger):
         super().__init__(*args, **kwargs)
         self.log_interval = log_interval
         self.purge_step: int | None = None
+        self._window = 100  # finished episodes averaged (rsl_rl's deque length)
+        # ring of finished-episode returns / lengths; slot `_window` is a sink for worlds that did not finish
+        self._ring = torch.zeros(2, self._window + 1, device=self.device)
+        self._ptr = torch.zeros((), dtype=torch.long, device=self.device)
+        self._filled = torch.zeros((), dtype=torch.long, device=self.device)
+
+    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict,
+                         intrinsic_rewards: torch.Tensor | None = None) -> None:
+        """rsl_rl's bookkeeping without host syncs (intrinsic rewards, unused by ALAS, take rsl_rl's path)."""
+        if self.writer is None or intrinsic_rewards is not None:
+            return super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        if "episode" in extras:
+            self.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            self.ep_extras.append(extras["log"])
+        self.cur_reward_sum += rewards
+        self.cur_episode_length += 1
+        done = dones > 0  # (N,)
+        w = self._window
+        pos = torch.where(done, (self._ptr + torch.cumsum(done, 0) - 1) % w, w)  # (N,) ring slot or the sink
+        self._ring[0].scatter_(0, pos, self.cur_reward_sum.float())
+        self._ring[1].scatter_(0, pos, self.cur_episode_length.float())
+        n = done.sum()
+        self._ptr = (self._ptr + n) % w
+        self._filled = (self._filled + n).clamp(max=w)
+        self.cur_reward_sum.masked_fill_(done, 0)
+        self.cur_episode_length.masked_fill_(done, 0)
 
     def init_logging_writer(self) -> None:
         """Open the TensorBoard writer (rank 0 with a log dir only) and store the git diff like rsl_rl."""
@@ -42,6 +78,11 @@ class RunLogger(Logger):
 
     def log(self, it: int, collect_time: float, **kwargs) -> None:
         """rsl_rl's log; the console table is printed only every ``log_interval`` iterations."""
+        if self.writer is not None:  # one host read per iteration: the ring -> rsl_rl's windows
+            k = int(self._filled)
+            ring = self._ring[:, :k].cpu()
+            self.rewbuffer = deque(ring[0].tolist(), maxlen=self._window)
+            self.lenbuffer = deque(ring[1].tolist(), maxlen=self._window)
         quiet = it % self.log_interval != 0
         with contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext():
             super().log(it=it, collect_time=collect_time, **kwargs)
