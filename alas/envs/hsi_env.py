@@ -16,6 +16,7 @@ tensors of all worlds; rows with ``done`` are finished attempts, see ``longhoriz
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import mujoco_warp as mjw
 import numpy as np
@@ -47,13 +48,14 @@ _HELD_OUT_SEED_OFFSET = 7_919_000  # eval layout pools use seed + this: training
 
 
 def _field(cfg, key, default=None):
+    """``cfg.key`` of an OmegaConf node, mapping or namespace, else ``default``."""
+    if isinstance(cfg, SimpleNamespace):
+        return getattr(cfg, key, default)
     return cfg[key] if key in cfg else default
 
 
 def _plain(node):
     """A config section as nested ``SimpleNamespace`` (mappings named ``weights`` stay dicts)."""
-    from types import SimpleNamespace
-
     from omegaconf import OmegaConf
 
     d = OmegaConf.to_container(node, resolve=True) if not isinstance(node, dict) else node
@@ -85,6 +87,7 @@ class HSIEnv(VecEnv):
     def __init__(self, task_cfg, sim_cfg: SimCfg, seed: int = 0, held_out: bool = False,
                  humanoid: HumanoidCfg | None = None, scene=None):
         self.cfg = task_cfg
+        self.c = _plain(task_cfg)  # plain copy read on the hot path (OmegaConf attribute access is slow)
         self.task_name = str(task_cfg.name)
         self.seed = int(seed)
         self.held_out = held_out
@@ -201,7 +204,8 @@ class HSIEnv(VecEnv):
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
         self._follow_slack = float(task_cfg.skills.follow.slack_s)
         # plain copies of the config sections read every step (OmegaConf attribute access is slow)
-        self._skill_cfg = {name: _plain(task_cfg.skills[name]) for name in SKILLS}
+        self._skill_cfg = {name: getattr(self.c.skills, name) for name in SKILLS}
+        self._first_skill = int(self.plan.skill_ids[0])  # host int: reading the device tensor per step would sync
         self.log_buf: dict[str, torch.Tensor] = {}
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
@@ -212,7 +216,7 @@ class HSIEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor):
-        clip = float(self.cfg.action_clip)
+        clip = float(self.c.action_clip)
         a = actions.clamp(-clip, clip)
         sim = self.sim
         sim.ctrl.copy_(torch.clamp(self._amap["default"] + self.action_map.scale * a, self._amap["lo"], self._amap["hi"]))
@@ -233,8 +237,8 @@ class HSIEnv(VecEnv):
         idx = self._world
         limit = self._subtask_limit()[idx, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
-                                ctx.sub_t, limit, float(self.cfg.episode_s))
-        rew_cfg = self.cfg.reward
+                                ctx.sub_t, limit, float(self.c.episode_s))
+        rew_cfg = self.c.reward
         reward = float(rew_cfg.task) * out.progress_reward(r_skill) + float(rew_cfg.subtask_bonus) * out.advanced.float() \
             + float(rew_cfg.completion_bonus) * out.completed.float()
         reg = self._regularisers(a)
@@ -311,7 +315,7 @@ class HSIEnv(VecEnv):
         tr["box_start_z"] = torch.where(mask, box_z, tr["box_start_z"])
 
     def _regularisers(self, a: torch.Tensor) -> dict[str, torch.Tensor]:
-        c = self.cfg.reward
+        c = self.c.reward
         s = self.sim
         qd = s.qvel[:, 6:6 + self.num_actions]
         q = s.qpos[:, 7:7 + self.num_actions]
@@ -357,11 +361,11 @@ class HSIEnv(VecEnv):
     def _start_weights(self) -> torch.Tensor:
         """(K,) probabilities of starting inside subtask k: more where success is low (LH plans)."""
         k = self.plan.num_subtasks
-        if k == 1 or not bool(_field(self.cfg, "mid_plan_resets", True)):
+        if k == 1 or not bool(_field(self.c, "mid_plan_resets", True)):
             return self._first_only
         ema = self._success_ema[self.plan.skill_ids]
-        w = 1.0 - ema + float(self.cfg.reset.start_weight_floor)
-        w[0] = w[0] + float(self.cfg.reset.first_subtask_bonus)
+        w = 1.0 - ema + float(self.c.reset.start_weight_floor)
+        w[0] = w[0] + float(self.c.reset.first_subtask_bonus)
         return w / w.sum()
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
@@ -439,7 +443,7 @@ class HSIEnv(VecEnv):
         n, dev = self.num_envs, self.device
         idx = self._world
         L, rz = self.layout, self.rot
-        rc = self.cfg.reset
+        rc = self.c.reset
         u = rng.normal(self.seed, idx, self.episode, _S_POSE, self.num_actions + 8)
         xy = rotate_z(self.p_start_xy[L, start], rz)
         yaw = self.p_start_yaw[L, start] + rz + float(rc.yaw_noise) * u[:, 0]
@@ -469,7 +473,7 @@ class HSIEnv(VecEnv):
             return
         u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
-        held = is_carry & (u[:, 0] < float(_field(self.cfg.reset, "carry_held_prob", 0.0)))
+        held = is_carry & (u[:, 0] < float(_field(self.c.reset, "carry_held_prob", 0.0)))
         box0 = qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         goal = self.w_target_pos[idx, start]
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
@@ -586,7 +590,7 @@ class HSIEnv(VecEnv):
         hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)
         sub_left = self._subtask_limit()[idx, k] - ctx_sub_t
         critic = torch.cat([self.box_mass[:, None], torch.full((n, 1), 1.0, device=dev), hand, sub_left[:, None],
-                            (float(self.cfg.episode_s) - ep_time)[:, None],
+                            (float(self.c.episode_s) - ep_time)[:, None],
                             (ctx_sub_t / self.w_path_duration[idx, k].clamp_min(1e-3)).clamp(0, 1)[:, None]], -1)
         return TensorDict({"self": self.history.self_obs(), "env": self.history.env_obs(), "critic": critic},
                           batch_size=[n], device=dev)
@@ -629,9 +633,9 @@ class HSIEnv(VecEnv):
     def _update_curriculum(self) -> None:
         """Raise the layout difficulty cap (fraction of the sorted pool open to resets) by ``curriculum.step``
         per control step while the success EMA of the plan's first skill exceeds ``curriculum.success_up``."""
-        c = _field(self.cfg, "curriculum", None)
+        c = _field(self.c, "curriculum", None)
         if c is None:
             return
-        first = int(self.plan.skill_ids[0])
+        first = self._first_skill
         up = self._success_ema[first] > float(c.success_up)
         self.curriculum = torch.where(up, (self.curriculum + float(c.step)).clamp(max=1.0), self.curriculum)
