@@ -218,3 +218,35 @@ def test_random_streams_are_keyed_per_world_and_episode():
     assert abs(big.mean().item() - 0.5) < 0.005 and abs(big.var().item() - 1 / 12) < 0.002
     g = normal(0, torch.arange(8), torch.zeros(8, dtype=torch.long), 1, 50_000)
     assert abs(g.mean().item()) < 0.01 and abs(g.std().item() - 1) < 0.01
+
+
+def _ref_unit(seed, world, episode, stream, j):
+    """SplitMix64 streams in Python integers (the reference for alas.envs.rng's Warp kernels)."""
+    from alas.envs.rng import GOLDEN, M1, M2
+
+    mask = 2**64 - 1
+
+    def mix(x):
+        x = ((x ^ (x >> 30)) * M1) & mask
+        x = ((x ^ (x >> 27)) * M2) & mask
+        return x ^ (x >> 31)
+
+    k = mix((seed * GOLDEN + stream) & mask)
+    k = mix(k ^ ((world * GOLDEN) & mask))
+    k = mix(k ^ ((episode * M1) & mask))
+    bits = mix(k ^ mix((j * GOLDEN + 1) & mask))
+    return (bits >> 11) * 2.0 ** -53
+
+
+def test_random_streams_match_a_python_reference():
+    import math
+
+    w, e = torch.tensor([0, 3, 1_000_000]), torch.tensor([0, 7, 2**40])
+    u = uniform(11, w, e, stream=5, count=4)
+    ref = np.array([[_ref_unit(11, int(wi), int(ei), 5, j) for j in range(4)] for wi, ei in zip(w, e)])
+    np.testing.assert_array_equal(u.numpy(), np.minimum(ref.astype(np.float32), np.float32(1 - 2**-24)))
+    g = normal(11, w, e, stream=5, count=3)
+    ref_g = [[math.sqrt(-2 * math.log(_ref_unit(11, int(wi), int(ei), 5, j)))
+              * math.cos(2 * math.pi * _ref_unit(11, int(wi), int(ei), 5, 3 + j)) for j in range(3)]
+             for wi, ei in zip(w, e)]
+    np.testing.assert_allclose(g.numpy(), np.array(ref_g, dtype=np.float32), rtol=1e-6, atol=1e-6)

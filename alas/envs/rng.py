@@ -2,53 +2,86 @@
 
 A world's episode draws the same numbers whatever the other worlds do, on CPU
 and GPU alike, without host synchronisation: each value is a hash
-(SplitMix64 finaliser) of its key and its index, computed with int64 torch ops.
+(SplitMix64 finaliser) of its key and its index, computed by one Warp kernel
+over (N, count) in unsigned 64-bit arithmetic (the same bits on every device).
 ``stream`` separates independent uses inside one episode (reset pose, scene
 layout, path, ...): give each use its own constant.
+
+Value ``j`` of world ``i``: ``key = mix(mix(mix(seed * G + stream) ^ world * G) ^ episode * M1)``,
+``bits = mix(key ^ mix(j * G + 1))``, uniform ``(bits >> 11) * 2^-53`` (then rounded to float32 and kept
+below 1), normal by Box-Muller over uniforms ``j`` and ``count + j`` in float64.
 """
 
 from __future__ import annotations
 
 import torch
+import warp as wp
 
-_M1 = 0xBF58476D1CE4E5B9 - (1 << 64)  # SplitMix64 constants as signed int64
-_M2 = 0x94D049BB133111EB - (1 << 64)
-_GOLDEN = 0x9E3779B97F4A7C15 - (1 << 64)
-_LOW53 = (1 << 53) - 1
-
-
-def _srl(x: torch.Tensor, k: int) -> torch.Tensor:
-    """Logical right shift of int64 (torch's >> is arithmetic)."""
-    return (x >> k) & ((1 << (64 - k)) - 1)
+M1 = 0xBF58476D1CE4E5B9  # SplitMix64 constants
+M2 = 0x94D049BB133111EB
+GOLDEN = 0x9E3779B97F4A7C15
+_M1, _M2, _G = wp.constant(wp.uint64(M1)), wp.constant(wp.uint64(M2)), wp.constant(wp.uint64(GOLDEN))
+_BELOW_ONE = wp.constant(wp.float32(1.0 - torch.finfo(torch.float32).eps / 2))  # largest float32 below 1
 
 
-def _mix(x: torch.Tensor) -> torch.Tensor:
-    x = (x ^ _srl(x, 30)) * _M1
-    x = (x ^ _srl(x, 27)) * _M2
-    return x ^ _srl(x, 31)
+@wp.func
+def _mix(x: wp.uint64) -> wp.uint64:
+    x = (x ^ (x >> wp.uint64(30))) * _M1
+    x = (x ^ (x >> wp.uint64(27))) * _M2
+    return x ^ (x >> wp.uint64(31))
 
 
-def hash_key(seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int) -> torch.Tensor:
-    """(N,) int64 key of each world's (seed, world, episode, stream)."""
-    k = _mix(torch.full_like(world, seed, dtype=torch.int64) * _GOLDEN + stream)
-    k = _mix(k ^ (world.to(torch.int64) * _GOLDEN))
-    return _mix(k ^ (episode.to(torch.int64) * _M1))
+@wp.func
+def _key(seed: wp.uint64, stream: wp.uint64, world: wp.int64, episode: wp.int64) -> wp.uint64:
+    k = _mix(seed * _G + stream)
+    k = _mix(k ^ (wp.uint64(world) * _G))
+    return _mix(k ^ (wp.uint64(episode) * _M1))
 
 
-def uniform(seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int,
-            dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """(N, count) uniforms in [0, 1) for worlds ``world`` (N,) at episodes ``episode`` (N,)."""
-    key = hash_key(seed, world, episode, stream)  # (N,)
-    idx = torch.arange(count, device=world.device, dtype=torch.int64)
-    bits = _mix(key[:, None] ^ _mix(idx[None, :] * _GOLDEN + 1))
-    u = (_srl(bits, 11) & _LOW53).to(torch.float64).mul_(2.0 ** -53).to(dtype)
-    return u.clamp_(max=1.0 - torch.finfo(dtype).eps / 2)  # rounding to float32 must not reach 1
+@wp.func
+def _unit(key: wp.uint64, j: int) -> wp.float64:
+    bits = _mix(key ^ _mix(wp.uint64(j) * _G + wp.uint64(1)))
+    return wp.float64(bits >> wp.uint64(11)) * wp.float64(1.1102230246251565e-16)  # 2^-53
 
 
-def normal(seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int,
-           dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """(N, count) standard normals (Box-Muller over two uniform draws)."""
-    u = uniform(seed, world, episode, stream, 2 * count, torch.float64)
-    u1 = u[:, :count].clamp_min(1e-300)
-    r = torch.sqrt(-2.0 * torch.log(u1)) * torch.cos(2.0 * torch.pi * u[:, count:])
-    return r.to(dtype)
+@wp.kernel
+def _uniform_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
+                    episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
+    i, j = wp.tid()
+    u = wp.float32(_unit(_key(seed, stream, world[i], episode[i]), j))
+    out[i, j] = wp.min(u, _BELOW_ONE)
+
+
+@wp.kernel
+def _normal_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
+                   episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
+    i, j = wp.tid()
+    key = _key(seed, stream, world[i], episode[i])
+    u1 = wp.max(_unit(key, j), wp.float64(1e-300))
+    u2 = _unit(key, out.shape[1] + j)
+    r = wp.sqrt(wp.float64(-2.0) * wp.log(u1)) * wp.cos(wp.float64(6.283185307179586) * u2)
+    out[i, j] = wp.float32(r)
+
+
+def _draw(kernel, seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int) -> torch.Tensor:
+    out = torch.empty(world.shape[0], count, device=world.device)
+    if world.shape[0] == 0 or count == 0:
+        return out
+    wp.init()  # no-op once Warp is up; device_from_torch needs it
+    w = world.to(torch.int64).contiguous()
+    e = episode.to(torch.int64).contiguous()
+    wp.launch(kernel, dim=(w.shape[0], count), device=wp.device_from_torch(world.device),
+              inputs=[wp.uint64(seed % 2**64), wp.uint64(stream % 2**64), wp.from_torch(w, dtype=wp.int64),
+                      wp.from_torch(e, dtype=wp.int64)],
+              outputs=[wp.from_torch(out, dtype=wp.float32)])
+    return out
+
+
+def uniform(seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int) -> torch.Tensor:
+    """(N, count) float32 uniforms in [0, 1) for worlds ``world`` (N,) at episodes ``episode`` (N,)."""
+    return _draw(_uniform_kernel, seed, world, episode, stream, count)
+
+
+def normal(seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int) -> torch.Tensor:
+    """(N, count) float32 standard normals (Box-Muller over two uniform draws)."""
+    return _draw(_normal_kernel, seed, world, episode, stream, count)
