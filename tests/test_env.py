@@ -328,3 +328,63 @@ def test_env_stream_object_fields_in_the_heading_frame():
     torch.testing.assert_close(cur[:, e["object_vel"]], torch.tensor([[0.0, -0.5, 0.0]] * N), atol=1e-5, rtol=0)
     torch.testing.assert_close(cur[:, e["object_size"]], env.box_half)
     assert torch.equal(cur[:, e["skill"]], torch.tensor([[0.0, 1.0, 0.0, 0.0]] * N))  # carry one-hot
+
+
+_SYNCING_OPS = ("item", "_local_scalar_dense", "nonzero", "masked_select", "unique", "is_nonzero", "equal", "allclose",
+                "repeat_interleave")
+
+
+class _SyncRecorder:
+    """Dispatch mode recording ops whose result lives on the host or whose output size depends on data: on a GPU
+    each one waits for the device (``.item()``, ``int(t)``, ``bool(t)``, ``nonzero`` ...). CPU-visible proxy for
+    the GPU benchmark's sync report."""
+
+    def __enter__(self):
+        from torch.utils._python_dispatch import TorchDispatchMode
+
+        found = self.found = []
+
+        class Mode(TorchDispatchMode):
+            def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+                if func.__name__.split(".")[0] in _SYNCING_OPS:
+                    import traceback
+
+                    site = next((f"{f.filename}:{f.lineno}" for f in reversed(traceback.extract_stack())
+                                 if "/alas/" in f.filename or "/rsl_rl/" in f.filename), "?")
+                    found.append(f"{func.__name__} at {site}")
+                return func(*args, **(kwargs or {}))
+
+        self._mode = Mode()
+        self._mode.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._mode.__exit__(*exc)
+
+
+@pytest.mark.parametrize("task", ["follow", "lh1"])
+def test_training_step_has_no_host_syncing_ops(tmp_path, task):
+    """A rollout step of training (policy act, env step with resets, PPO storage, logger) never needs a value on
+    the host: a sync per step would serialise the CPU and the GPU."""
+    from alas.algos.runner import Runner
+
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[f"task={task}", "model=mlp", "device=cpu", "num_envs=4",
+                                           "task.layout.pool_size=16", f"run_dir={tmp_path}"])
+    env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
+    runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=str(tmp_path), device="cpu")
+    runner.logger.init_logging_writer()
+    runner.alg.train_mode()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for t in range(6):
+            if t == 3:
+                env.episode_length_buf[:2] = env.max_episode_length  # time-outs: two worlds reset next step
+            with _SyncRecorder() as rec:
+                actions = runner.alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                runner.alg.process_env_step(obs, rewards, dones, extras)
+                runner.logger.process_env_step(rewards, dones, extras, None)
+            assert rec.found == [], rec.found
+    assert dones.any() or env.episode.max() > 1  # resets really happened inside the recorded steps
+    runner.logger.close()
