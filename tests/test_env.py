@@ -362,17 +362,18 @@ class _SyncRecorder:
         self._mode.__exit__(*exc)
 
 
-@pytest.mark.parametrize("task", ["follow", "lh1"])
-def test_training_step_has_no_host_syncing_ops(tmp_path, task):
+@pytest.mark.parametrize("task,model", [("follow", "mlp"), ("lh1", "mlp"), ("follow", "alas")])
+def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
     """A rollout step of training (policy act, env step with resets, PPO storage, logger) never needs a value on
     the host: a sync per step would serialise the CPU and the GPU."""
     from alas.algos.runner import Runner
+    from alas.algos.stages import StageRunner
 
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[f"task={task}", "model=mlp", "device=cpu", "num_envs=4",
+        cfg = compose("config", overrides=[f"task={task}", f"model={model}", "device=cpu", "num_envs=4",
                                            "task.layout.pool_size=16", f"run_dir={tmp_path}"])
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
-    runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=str(tmp_path), device="cpu")
+    runner = (StageRunner if alas.train.uses_stages(cfg) else Runner)(env, alas.train.build_train_cfg(cfg, env), log_dir=str(tmp_path), device="cpu")
     runner.logger.init_logging_writer()
     runner.alg.train_mode()
     obs = env.get_observations()
