@@ -1,0 +1,160 @@
+"""Linear probes on the frozen ALAS encoders (the stage-1 acceptance test of the paper's protocol).
+
+    python -m alas.eval.probes runs/<run>/model_<it>.pt [--steps 300 --num-envs 64 --device cpu]
+
+1. Roll the checkpoint's own (deterministic) policy in its training env on held-out layouts and keep, for
+   every world and step, the observation windows and the quantities of the NEXT control step.
+2. Encode each window with the checkpoint's frozen encoders: ``z_self`` and ``z_env`` at the current (last)
+   token, (M, 2h) and (M, C*K).
+3. Fit ridge regressions (closed form, bias column, ``lam``) on the first ``train_frac`` of the worlds and
+   report R^2 on the other worlds (held-out: different layouts and episodes):
+
+   ==================  ==========  ===========================================================
+   target              from        what
+   ==================  ==========  ===========================================================
+   root_height         z_self      pelvis height, m, at t+1
+   root_velocity       z_self      pelvis linear velocity (current heading frame), m/s, at t+1
+   joint_angles        z_self      the 69 hinge angles, rad, at t+1
+   target_position     z_env       the skill's goal point minus the pelvis (heading frame), m, at t+1
+   ==================  ==========  ===========================================================
+
+   The baseline copies the current frame's value of the same quantity (a perfect copy of frame t scored
+   against frame t+1). The issue's acceptance: probe R^2 >= 0.9 on held-out worlds and above the baseline.
+
+R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
+(all dimensions pooled, so high-variance dimensions weigh more).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+
+import torch
+
+from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
+
+PROBES = {  # target -> (latent, observation group, field)
+    "root_height": ("z_self", "self", "root_height"),
+    "root_velocity": ("z_self", "self", "root_linvel"),
+    "joint_angles": ("z_self", "self", "joint_pos"),
+    "target_position": ("z_env", "env", "target_pos"),
+}
+
+
+@dataclass
+class ProbeData:
+    """Per kept transition (M rows): latents at t, the probed quantities at t (baseline) and at t+1 (targets)."""
+
+    latents: dict[str, torch.Tensor]  # name -> (M, d)
+    now: dict[str, torch.Tensor]  # target -> (M, k)
+    next: dict[str, torch.Tensor]  # target -> (M, k)
+    world: torch.Tensor  # (M,) long, for the held-out split
+
+
+def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
+    """Weights (d + 1, k) of ``y ~ [x, 1] @ w`` minimising |y - [x, 1] w|^2 + lam |w[:-1]|^2 (float64)."""
+    x1 = torch.cat([x, torch.ones_like(x[:, :1])], 1).double()
+    reg = lam * torch.eye(x1.shape[1], dtype=torch.float64)
+    reg[-1, -1] = 0.0  # the bias is not shrunk
+    return torch.linalg.solve(x1.T @ x1 + reg, x1.T @ y.double())
+
+
+def ridge_predict(w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.cat([x, torch.ones_like(x[:, :1])], 1).double() @ w
+
+
+def r2(pred: torch.Tensor, y: torch.Tensor) -> float:
+    """Pooled R^2 of ``pred`` for ``y`` (M, k)."""
+    y = y.double()
+    sst = ((y - y.mean(0)) ** 2).sum()
+    return float(1.0 - ((pred.double() - y) ** 2).sum() / sst.clamp_min(1e-12))
+
+
+def collect(env, actor, steps: int) -> ProbeData:
+    """Roll ``actor`` (deterministic) for ``steps`` control steps; keep transitions that did not end an episode."""
+    s_slices = field_slices(SELF_FIELDS)
+    e_slices = field_slices(env_fields(env.num_wp, env.grid))
+    pick = {"self": s_slices, "env": e_slices}
+    lat, now, nxt, worlds = {k: [] for k in ("z_self", "z_env")}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(steps):
+            enc = actor.encode(obs[actor.self_group], obs[actor.env_group])
+            cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
+            obs, _, dones, _ = env.step(actor(obs))
+            keep = ~dones.bool()  # after a reset the next frame belongs to another episode
+            for k in lat:
+                if k in enc:
+                    lat[k].append(enc[k][:, -1][keep].cpu())
+            for t, (_, g, f) in PROBES.items():
+                now[t].append(cur[t][keep].cpu())
+                nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
+            worlds.append(torch.arange(env.num_envs, device=dones.device)[keep].cpu())
+    cat = lambda d: {k: torch.cat(v) for k, v in d.items() if v}  # noqa: E731
+    return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds))
+
+
+def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[str, dict]:
+    """R^2 of every probe and of its copy-the-current-frame baseline on the held-out worlds."""
+    n_worlds = int(data.world.max()) + 1
+    train = data.world < max(1, int(train_frac * n_worlds))
+    if train.all() or not train.any():
+        raise ValueError(f"probe split: need worlds on both sides (have {n_worlds}, train_frac={train_frac})")
+    out = {}
+    for t, (z, _, _) in PROBES.items():
+        if z not in data.latents:  # ablations without that encoder
+            continue
+        x, y = data.latents[z].float(), data.next[t].float()
+        mu, sd = x[train].mean(0), x[train].std(0).clamp_min(1e-6)  # standardise with training statistics
+        xs = (x - mu) / sd
+        w = ridge_fit(xs[train], y[train], lam)
+        out[t] = {"latent": z, "r2_probe": r2(ridge_predict(w, xs[~train]), y[~train]),
+                  "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
+                  "train_rows": int(train.sum()), "test_rows": int((~train).sum())}
+        out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", help="training checkpoint (model_<it>.pt) of an ALAS model")
+    p.add_argument("--steps", type=int, default=300, help="control steps rolled per world")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lam", type=float, default=1e-3, help="ridge penalty on standardised latents")
+    p.add_argument("--out", default=None, help="write the report as JSON here")
+    a = p.parse_args(argv)
+
+    from omegaconf import OmegaConf
+
+    import alas.train  # noqa: F401  (config schemas)
+    from alas.envs import make_env
+    from alas.eval.run import inspect_policy, load_policy
+    from alas.train import resolve_device
+
+    device = resolve_device(a.device)
+    src = inspect_policy(a.checkpoint)
+    if src.kind != "checkpoint":
+        raise SystemExit(f"{a.checkpoint}: probes need a training checkpoint (the encoders), not an export")
+    cfg = OmegaConf.create(src.config)
+    env = make_env(cfg, a.num_envs, device, a.seed, held_out=True)
+    actor = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {cfg.task.name}")
+    if not hasattr(actor, "encode"):
+        raise SystemExit(f"{a.checkpoint}: model {src.model!r} has no ALAS encoders to probe")
+    report = probe(collect(env, actor, a.steps), lam=a.lam)
+    print(f"linear probes on {a.checkpoint} ({cfg.task.name}, {a.num_envs} worlds x {a.steps} steps, "
+          "held-out worlds):")
+    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}  accepted")
+    for t, r in report.items():
+        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}  {r['accepted']}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump({"checkpoint": a.checkpoint, "steps": a.steps, "num_envs": a.num_envs, "probes": report}, f,
+                      indent=2)
+
+
+if __name__ == "__main__":
+    main()

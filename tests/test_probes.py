@@ -1,0 +1,50 @@
+"""Linear probes on frozen encoders (alas.eval.probes): the regression against closed forms, the CLI end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import alas.train
+from alas.eval import probes
+
+
+def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(400, 6, generator=g)
+    a, b = torch.randn(6, 3, generator=g), torch.tensor([1.0, -2.0, 0.5])
+    y = x @ a + b
+    w = probes.ridge_fit(x, y, lam=0.0)
+    torch.testing.assert_close(w[:-1].float(), a, atol=1e-5, rtol=0)
+    torch.testing.assert_close(w[-1].float(), b, atol=1e-5, rtol=0)
+    assert probes.r2(probes.ridge_predict(w, x), y) == pytest.approx(1.0, abs=1e-9)
+    # R^2 = 1 - SSE / SST, by hand for a constant prediction (the mean: 0) and a shifted one
+    assert probes.r2(y.mean(0).expand_as(y), y) == pytest.approx(0.0, abs=1e-9)
+    sst = float(((y - y.mean(0)) ** 2).sum())
+    assert probes.r2(y + 1.0, y) == pytest.approx(1.0 - y.numel() / sst, rel=1e-6)
+    noise = torch.randn(400, 3, generator=g)
+    data = probes.ProbeData({"z_self": x, "z_env": x}, {k: noise for k in probes.PROBES},
+                            {k: noise for k in probes.PROBES}, torch.arange(400) % 8)
+    report = probes.probe(data)
+    assert all(r["r2_probe"] < 0.1 for r in report.values())  # nothing to find in independent noise
+    assert all(r["r2_copy_current_frame"] == pytest.approx(1.0) for r in report.values())
+
+
+def test_probe_cli_on_an_alas_checkpoint(tmp_path):
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[
+            "task=follow", "model=alas", "device=cpu", "num_envs=4", f"run_dir={tmp_path}", "log_interval=1000",
+            "max_iterations=1", "stages.iterations=[1,1,1]", "task.layout.pool_size=16", "algo.num_steps_per_env=4"])
+    alas.train.train(cfg)
+    out = tmp_path / "probes.json"
+    probes.main([str(tmp_path / "model_1.pt"), "--steps", "12", "--num-envs", "4", "--device", "cpu",
+                 "--out", str(out)])
+    report = json.loads(out.read_text())["probes"]
+    assert set(report) == set(probes.PROBES)
+    for r in report.values():
+        assert math.isfinite(r["r2_probe"]) and math.isfinite(r["r2_copy_current_frame"])
+        assert r["train_rows"] > 0 and r["test_rows"] > 0
