@@ -8,15 +8,20 @@
 # Carried inputs (git-ignored, so name them in the run's `carry`), both optional:
 #   .gpu/warpcache.tgz   Warp kernel cache (archive of warp/ under ~/.cache), restored unless ~/.cache/warp exists
 #   .gpu/resume.pt       checkpoint to resume from (a previous job's $OUT/resume.pt)
-# Outputs in $OUT:
+# Outputs in $OUT (5 files: the device tool returns at most 8):
 #   resume.pt            the latest checkpoint (copy it to .gpu/resume.pt to continue)
 #   events.tgz           TensorBoard events of this job (global steps continue across jobs)
-#   config.yaml, summary.json, policy_inference.pt, train.log
+#   policy_inference.pt  the inference export
+#   info.tgz             $OUT/info/ packed: config.yaml, summary.json, train.log, eval/ (with ALAS_EVAL_TRIALS) and
+#                        whatever the caller left there (tools/gpu_session.sh: bench_env.json, profile.txt)
 #   warpcache.tgz        the Warp kernel cache after this job (copy it to .gpu/warpcache.tgz)
 # Environment knobs:
 #   ALAS_JOB_BUDGET_S    seconds from this script's start at which training checkpoints and stops (default 530,
 #                        ~60 s before the 10-minute command limit, for the last iteration, save and packing)
 #   ALAS_RUN_DIR         run directory (default runs/gpu_job)
+#   ALAS_EVAL_TRIALS     if set (e.g. 100): after training, evaluate the latest checkpoint on that many held-out
+#                        trials of the trained task (python -m alas.eval, results in info.tgz: eval/); 120 s of the
+#                        budget are kept for it
 #   PYTHON               interpreter (default python3)
 # Exit status: that of the training process (0 also when it stopped at the time budget).
 set -uo pipefail
@@ -25,6 +30,7 @@ budget=${ALAS_JOB_BUDGET_S:-530}
 run_dir=${ALAS_RUN_DIR:-runs/gpu_job}
 py=${PYTHON:-python3}
 : "${OUT:?set OUT to the output folder}"
+mkdir -p "$OUT/info"
 [ -f /tmp/alas_gpu_env ] && . /tmp/alas_gpu_env
 export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$HOME/.cache/warp}
 limit=16777216  # 16 MiB per returned file
@@ -35,14 +41,25 @@ fi
 resume=()
 if [ -f .gpu/resume.pt ]; then resume=("resume=.gpu/resume.pt"); echo "gpu_job: resuming from .gpu/resume.pt"; fi
 
-time_limit=$(( start + budget - $(date +%s) ))
+reserve=0
+[ -n "${ALAS_EVAL_TRIALS:-}" ] && reserve=120
+time_limit=$(( start + budget - reserve - $(date +%s) ))
 echo "gpu_job: time_limit_s=$time_limit run_dir=$run_dir overrides: $*"
-$py -m alas.train "run_dir=$run_dir" "time_limit_s=$time_limit" "${resume[@]}" "$@" 2>&1 | tee "$OUT/train.log"
+$py -m alas.train "run_dir=$run_dir" "time_limit_s=$time_limit" "${resume[@]}" "$@" 2>&1 | tee "$OUT/info/train.log"
 rc=${PIPESTATUS[0]}
 
 latest=$(ls -1 "$run_dir"/model_*.pt 2>/dev/null | awk -F'model_' '{print $NF+0, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
 [ -n "$latest" ] && cp "$latest" "$OUT/resume.pt" && echo "gpu_job: $latest -> \$OUT/resume.pt"
-for f in config.yaml summary.json policy_inference.pt; do [ -f "$run_dir/$f" ] && cp "$run_dir/$f" "$OUT/"; done
+if [ -n "${ALAS_EVAL_TRIALS:-}" ] && [ -n "$latest" ]; then
+  read -r task model < <($py -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1]))
+print(c['task']['name'], c['model']['name'])" "$run_dir/config.yaml")
+  trials=$ALAS_EVAL_TRIALS
+  $py -m alas.eval "methods={$model:[$latest]}" "tasks=[$task]" "trials_per_seed=$trials" "num_envs=$trials" \
+    "out_dir=$OUT/info/eval" 2>&1 | tail -30
+fi
+for f in config.yaml summary.json; do [ -f "$run_dir/$f" ] && cp "$run_dir/$f" "$OUT/info/"; done
+[ -f "$run_dir/policy_inference.pt" ] && cp "$run_dir/policy_inference.pt" "$OUT/"
+tar -czf "$OUT/info.tgz" -C "$OUT" info && rm -rf "$OUT/info"
 events=$(cd "$run_dir" 2>/dev/null && ls events.out.tfevents.* 2>/dev/null)
 [ -n "$events" ] && tar -czf "$OUT/events.tgz" -C "$run_dir" $events
 [ -d "$HOME/.cache/warp" ] && tar -czf "$OUT/warpcache.tgz" -C "$HOME/.cache" warp

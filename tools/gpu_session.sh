@@ -3,18 +3,20 @@
 #
 #   bash .gpu/p4/recv.sh && bash tools/gpu_session.sh task=follow model=mlp
 #
-# Writes $OUT/bench_env.json, $OUT/profile.txt (per-phase times, top GPU kernels) and everything gpu_job.sh writes.
+# Writes bench_env.json and profile.txt (per-phase times, top GPU kernels) into $OUT/info/ (gpu_job.sh packs that
+# folder into info.tgz) and everything gpu_job.sh writes.
 # ALAS_CALL_LIMIT_S (default 560): seconds from this script's start by which the training chunk must be packed.
 set -uo pipefail
 start=$(date +%s)
 : "${OUT:?set OUT to the output folder}"
+mkdir -p "$OUT/info"
 . /tmp/alas_gpu_env
 export PYTHONPATH=$PWD:${PYTHONPATH:-}
 export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$HOME/.cache/warp}
 if [ -f .gpu/warpcache.tgz ] && [ ! -d "$HOME/.cache/warp" ]; then
   mkdir -p "$HOME/.cache" && tar -xzf .gpu/warpcache.tgz -C "$HOME/.cache"
 fi
-python3 tools/bench_env.py --worlds "${ALAS_BENCH_WORLDS:-4096}" --steps 50 --out "$OUT/bench_env.json" \
-  --profile "$OUT/profile.txt" 2>&1 | grep -v "took\|^Module" | tail -60
+python3 tools/bench_env.py --worlds "${ALAS_BENCH_WORLDS:-4096}" --steps 50 --out "$OUT/info/bench_env.json" \
+  --profile "$OUT/info/profile.txt" 2>&1 | grep -v "took\|^Module" | tail -60
 limit=${ALAS_CALL_LIMIT_S:-560}
 ALAS_JOB_BUDGET_S=$(( limit - 30 - ($(date +%s) - start) )) bash tools/gpu_job.sh "$@" 2>&1 | grep -v "took\|^Module" | tail -60
