@@ -27,7 +27,8 @@ def _cfg(task: str):
         return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256"])
 
 
-def bench(task: str, n: int, steps: int, device: str) -> dict:
+def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "") -> dict:
+    """One row; with ``profile`` (a path) the same env then writes per-phase times and the top GPU kernels there."""
     from alas.envs import make_env
 
     env = make_env(_cfg(task), n, device, seed=0)
@@ -50,6 +51,15 @@ def bench(task: str, n: int, steps: int, device: str) -> dict:
         sim.step()
     sync()
     phys_sps = n * steps / (time.perf_counter() - t0)
+    if profile:
+        lines = [f"GPU: {gpu}; task {task}; {n} worlds", "", "ms per env step by phase (synced):"]
+        lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, a, 20).items()]
+        if device.startswith("cuda"):
+            lines += ["", kernel_table(env, a, 5)]
+        text = "\n".join(lines)
+        print(text)
+        with open(profile, "w") as f:
+            f.write(text + "\n")
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
                 overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps,
                 host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs)
@@ -152,7 +162,7 @@ def main() -> None:
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
-    rows = [bench(a.task, n, a.steps, a.device) for n in a.worlds]
+    rows = [bench(a.task, n, a.steps, a.device, a.profile if i == 0 else None, gpu) for i, n in enumerate(a.worlds)]
     print(f"\nGPU: {gpu}; task {a.task}")
     print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} {'syncs/step':>11}")
     for r in rows:
@@ -162,22 +172,6 @@ def main() -> None:
         print(f"  sync x{k}: {site}")
     with open(a.out, "w") as f:
         json.dump(dict(gpu=gpu, task=a.task, rows=rows), f, indent=1)
-    if a.profile:
-        from alas.envs import make_env
-
-        n = a.worlds[0]
-        env = make_env(_cfg(a.task), n, a.device, seed=0)
-        act = torch.zeros(n, env.num_actions, device=env.device)
-        for _ in range(10):
-            env.step(act.normal_(0.0, 0.3))
-        lines = [f"GPU: {gpu}; task {a.task}; {n} worlds", "", "ms per env step by phase (synced):"]
-        lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, act, 20).items()]
-        if a.device.startswith("cuda"):
-            lines += ["", kernel_table(env, act, 5)]
-        text = "\n".join(lines)
-        print(text)
-        with open(a.profile, "w") as f:
-            f.write(text + "\n")
 
 
 if __name__ == "__main__":
