@@ -389,3 +389,24 @@ def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
             assert rec.found == [], rec.found
     assert dones.any() or env.episode.max() > 1  # resets really happened inside the recorded steps
     runner.logger.close()
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_placed_box_starts_clear_of_the_platform(k):
+    """LH1 started inside climb / sit: the box lies where the carry put it, turned as its destination was
+    checked, so it does not intersect the platform (it did when it kept its start yaw: up to 16 cm deep)."""
+    n = 32
+    env = alas.envs.make_env(compose_cfg("task=lh1"), n, "cpu", seed=0)
+    env.plan.sample_start = lambda u, w: torch.full_like(u, k, dtype=torch.long)
+    everyone = torch.ones(n, dtype=torch.bool)
+    env._reset_worlds(everyone)
+    torch.testing.assert_close(env.sim.qpos[:, env.ids.box_qpos + 3:env.ids.box_qpos + 7],
+                               yaw_quat(env.p_box_yaw[env.layout, k] + env.rot))
+    env.step(torch.zeros(n, env.num_actions))
+    s = env.sim
+    rows = slice(0, int(s.nacon[0]))
+    box_g = int(env.ids.slot_geom_start[SLOT_ID["box"]])
+    g, d = s.contact_geom[rows], s.contact_dist[rows]
+    box_rows = (g == box_g).any(1)
+    assert box_rows.any()  # the box rests on the floor
+    assert d[box_rows].min() > -0.01

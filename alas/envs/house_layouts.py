@@ -80,6 +80,7 @@ def _house_layout(k: int, cfg: LayoutCfg, scene) -> LayoutBuilder:
     lay.pos = np.stack([park_position(x, scene.park_xy) for x in SLOTS])
     lay.pos[SLOT_ID["box"], 2] = lay.dims[SLOT_ID["box"], 2] / 2
     lay.box_pos = np.repeat(lay.pos[SLOT_ID["box"]][None], k, axis=0)
+    lay.box_yaw = np.zeros(k)
     if scene.objects:
         lay.pos = np.concatenate([lay.pos, np.stack([o.pos for o in scene.objects])])
         lay.yaw = np.concatenate([lay.yaw, [o.yaw for o in scene.objects]])
@@ -226,7 +227,8 @@ def _h_lh(rng, cfg, task, house, scene, cands):
     start = _near(rng, house, others + [box_rect, dest_rect], bxy, (2.5, 5.0), tries=100)
     if start is None:
         return None
-    if not follow_then_carry(lay, rng, start, bxy, dest, box, others + [dest_rect], cfg, speed, inside=house.inside):
+    if not follow_then_carry(lay, rng, start, bxy, dest, gyaw, box, others + [dest_rect], cfg, speed,
+                             inside=house.inside):
         return None
     rects = others + [dest_rect]  # the box now stands at ``dest``
     after_carry = None

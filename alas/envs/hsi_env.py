@@ -101,7 +101,8 @@ class HSIEnv(VecEnv):
         self._scene_xml = spec.to_xml()
         self.ids = scene_ids(mjm, self.imported)
         self.mj_model = mjm
-        per_world = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia")
+        per_world = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia",
+                     "body_invweight0", "dof_invweight0")
         sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
         self.sim = BatchedSim(mjm, sim_cfg)
         self.device = self.sim.device
@@ -130,7 +131,7 @@ class HSIEnv(VecEnv):
         p = self.pool
         self.p_slot_pos, self.p_slot_yaw, self.p_slot_dims = t(p.slot_pos), t(p.slot_yaw), t(p.slot_dims)
         self.p_start_xy, self.p_start_yaw, self.p_start_z = t(p.start_xy), t(p.start_yaw), t(p.start_z)
-        self.p_box_pos, self.p_target_pos = t(p.box_pos), t(p.target_pos)
+        self.p_box_pos, self.p_box_yaw, self.p_target_pos = t(p.box_pos), t(p.box_yaw), t(p.target_pos)
         self.p_target_slot = t(p.target_slot, torch.long)
         self.p_path, self.p_path_duration = t(p.path), t(p.path_duration)
         self.p_density = t(p.box_density)
@@ -416,7 +417,10 @@ class HSIEnv(VecEnv):
         self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
-        """Write the masked worlds' slot geom sizes/offsets (+ AABB half sizes, rbound) and the box's mass/inertia.
+        """Write the masked worlds' slot geom sizes/offsets (+ AABB half sizes, rbound) and the box's mass/inertia
+        with the inverse weights derived from them (``body_invweight0`` (1/m, mean 1/I) and ``dof_invweight0``
+        of the free joint, as ``mj_setConst`` computes them for a free body): the solver scales each contact's
+        regularisation by them, so they must be the box's own, not the compiled 6.4 kg reference box's.
 
         The slot geoms are contiguous (``_geom_range``); imported objects (virtual slots) keep their compiled geoms.
         """
@@ -437,6 +441,12 @@ class HSIEnv(VecEnv):
         bm, bi = self._fields["body_mass"], self._fields["body_inertia"]
         bm[:, b] = torch.where(mask, mass, bm[:, b])
         bi[:, b] = torch.where(mask[:, None], inertia, bi[:, b])
+        inv_m, inv_i = 1.0 / mass, 1.0 / inertia  # (N,), (N, 3)
+        bw = self._fields["body_invweight0"]  # (N, nbody, 2)
+        bw[:, b] = torch.where(mask[:, None], torch.stack([inv_m, inv_i.mean(-1)], -1), bw[:, b])
+        dw, d0 = self._fields["dof_invweight0"], self.ids.box_qvel  # (N, nv)
+        dw[:, d0:d0 + 6] = torch.where(mask[:, None], torch.cat([inv_m[:, None].expand(-1, 3), inv_i], -1),
+                                       dw[:, d0:d0 + 6])
         self.box_mass = torch.where(mask, mass, self.box_mass)
 
     def _initial_state(self, mask: torch.Tensor, start: torch.Tensor):
@@ -455,7 +465,7 @@ class HSIEnv(VecEnv):
         qpos[:, 7:7 + self.num_actions] = torch.clamp(q, self._amap["lo"], self._amap["hi"])
         bq = self.ids.box_qpos
         qpos[:, bq:bq + 3] = rotate_z(self.p_box_pos[L, start], rz)
-        qpos[:, bq + 3:bq + 7] = yaw_quat(self.w_slot_yaw[:, SLOT_ID["box"]])
+        qpos[:, bq + 3:bq + 7] = yaw_quat(self.p_box_yaw[L, start] + rz)
         self._hold_start(qpos, start)
         qvel = torch.zeros(n, self.sim.qvel.shape[1], device=dev)
         qvel[:, 0:3] = float(rc.vel_noise) * u[:, 1:4]

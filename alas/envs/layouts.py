@@ -74,6 +74,7 @@ class LayoutPool:
     start_yaw: np.ndarray  # (L, K)
     start_z: np.ndarray  # (L, K) height of the surface under the feet at that start
     box_pos: np.ndarray  # (L, K, 3) box centre at the start of subtask k
+    box_yaw: np.ndarray  # (L, K) box yaw at the start of subtask k (a placed box lies as its destination was checked)
     target_slot: np.ndarray  # (L, K) slot the subtask acts on (-1 for follow)
     target_pos: np.ndarray  # (L, K, 3) goal point: path end / box destination / climb or sit target
     path: np.ndarray  # (L, K, P, 2) time-indexed path points of follow subtasks (others zero)
@@ -120,6 +121,7 @@ class LayoutBuilder:
         self.yaw = np.zeros(s)
         self.start_xy, self.start_yaw, self.start_z = np.zeros((k, 2)), np.zeros(k), np.zeros(k)
         self.box_pos = np.repeat(self.pos[SLOT_ID["box"]][None], k, axis=0)  # parked unless the plan moves it
+        self.box_yaw = np.zeros(k)
         self.target_slot = np.full(k, -1)
         self.target_pos = np.zeros((k, 3))
         self.path = np.zeros((k, cfg.path_points, 2))
@@ -132,6 +134,8 @@ class LayoutBuilder:
         i = SLOT_ID[slot]
         self.pos[i] = (xy[0], xy[1], z + (dims[2] / 2 if slot == "box" else 0.0))
         self.yaw[i], self.dims[i] = yaw, dims
+        if slot == "box":
+            self.box_yaw[:] = yaw  # every subtask starts with the box as placed unless the plan moves it
 
     def fits(self, slot, xy, yaw, dims, gap=0.3) -> bool:
         r = footprint(slot, np.array(xy), yaw, dims)
@@ -187,10 +191,11 @@ def _sit_target(slot, pos, yaw, dims, seat_z) -> np.ndarray:
     return np.array([xy[0], xy[1], seat_z])
 
 
-def follow_then_carry(lay: LayoutBuilder, rng, start, bxy, dest, box, obstacles, cfg: LayoutCfg, speed: float,
-                      inside=None) -> bool:
+def follow_then_carry(lay: LayoutBuilder, rng, start, bxy, dest, dest_yaw: float, box, obstacles, cfg: LayoutCfg,
+                      speed: float, inside=None) -> bool:
     """Fill subtasks 0 (a path from ``start`` to 0.7 m before the box at ``bxy``) and 1 (carry the box to
-    ``dest``) of an LH layout; later subtasks start with the box at ``dest``. False if no path was found."""
+    ``dest``) of an LH layout; later subtasks start with the box at ``dest``, turned to ``dest_yaw`` (the yaw its
+    destination footprint was checked at). False if no path was found."""
     pre_box, yaw_box = approach_point(bxy, start, 0.7)
     p1 = plan_path(rng, start, pre_box, obstacles, cfg, speed, inside=inside)
     if p1 is None:
@@ -203,6 +208,7 @@ def follow_then_carry(lay: LayoutBuilder, rng, start, bxy, dest, box, obstacles,
     lay.target_slot[1] = SLOT_ID["box"]
     lay.target_pos[1] = (dest[0], dest[1], box[2] / 2)
     lay.box_pos[2:] = (dest[0], dest[1], box[2] / 2)
+    lay.box_yaw[2:] = dest_yaw
     return True
 
 
@@ -352,7 +358,8 @@ def _layout_lh(rng, cfg, task):
     if start is None:
         return None
     box_rect = lay.rects[-2]  # the path ends 0.7 m before the box: only it may be near
-    if not follow_then_carry(lay, rng, start, bxy, dest, box, [r for r in lay.rects if r is not box_rect], cfg, speed):
+    if not follow_then_carry(lay, rng, start, bxy, dest, gyaw, box, [r for r in lay.rects if r is not box_rect], cfg,
+                             speed):
         return None
     lay.rects = [r for r in lay.rects if r is not box_rect]  # the box has moved to ``dest``
     after_carry = None
@@ -444,7 +451,7 @@ def stack_layouts(task: str, lays: list, seed: int, fails: int, meta: dict | Non
 
     return LayoutPool(
         task=task, plan=PLANS[task], slot_pos=st("pos"), slot_yaw=st("yaw"), slot_dims=st("dims"),
-        start_xy=st("start_xy"), start_yaw=st("start_yaw"), start_z=st("start_z"), box_pos=st("box_pos"),
+        start_xy=st("start_xy"), start_yaw=st("start_yaw"), start_z=st("start_z"), box_pos=st("box_pos"), box_yaw=st("box_yaw"),
         target_slot=np.stack([x.target_slot for x in lays]).astype(np.int64), target_pos=st("target_pos"),
         path=st("path"), path_duration=st("path_duration"), box_density=st("density"),
         difficulty=st("difficulty"), seed=seed, meta={"rejections": fails, **(meta or {})})
