@@ -18,20 +18,21 @@ import time
 import torch
 
 
-def _cfg(task: str):
+def _cfg(task: str, overrides=()):
     import alas.train  # noqa: F401  (registers the config schemas)
     from hydra import compose, initialize_config_dir
     from pathlib import Path
 
     with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "cfg"), version_base=None):
-        return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256"])
+        return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256", *overrides])
 
 
-def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "") -> dict:
+def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "",
+          overrides=()) -> dict:
     """One row; with ``profile`` (a path) the same env then writes per-phase times and the top GPU kernels there."""
     from alas.envs import make_env
 
-    env = make_env(_cfg(task), n, device, seed=0)
+    env = make_env(_cfg(task, overrides), n, device, seed=0)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     a = torch.zeros(n, env.num_actions, device=env.device)
     for _ in range(10):
@@ -156,13 +157,15 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--device", default="cuda:0", help="cuda:K (cpu only for a smoke run)")
     p.add_argument("--out", default="bench_env.json")
+    p.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. sim.iterations=6")
     p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
                    "(first --worlds value) to this text file")
     a = p.parse_args()
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
-    rows = [bench(a.task, n, a.steps, a.device, a.profile if i == 0 else None, gpu) for i, n in enumerate(a.worlds)]
+    rows = [bench(a.task, n, a.steps, a.device, a.profile if i == 0 else None, gpu, a.override)
+            for i, n in enumerate(a.worlds)]
     print(f"\nGPU: {gpu}; task {a.task}")
     print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} {'syncs/step':>11}")
     for r in rows:
