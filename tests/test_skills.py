@@ -88,7 +88,7 @@ def test_follow_tube_success_and_failure(skills):
         ctx.pelvis = torch.stack([torch.full((n,), min(t, 8.0)), offsets, torch.full((n,), STAND)], -1)
         ctx.pelvis_vel = torch.tensor([1.0 if t < 8.0 else 0.0, 0.0, 0.0]).expand(n, 3).clone()
         out = follow.step(ctx, cfg)
-        torch.testing.assert_close(follow.tracking_error(ctx), offsets)
+        torch.testing.assert_close(out.metrics["tracking_error"], offsets)
         assert out.fail.tolist() == [False, False, False, True]
         assert out.success.dtype == torch.bool and out.fail.dtype == torch.bool
         if t < 8.0 - 1e-6:  # success only once the path's duration has elapsed

@@ -149,7 +149,6 @@ class HSIEnv(VecEnv):
         self.p_box_kind = torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1)  # (L,)
         self._hold_q, self._hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
         self._held_fracs = t(np.arange(8) / 8 * 0.5)[None]  # (1, F) route offsets tried for a held-box start
-        self._held_fracs_idx = torch.arange(8, device=dev)[None]
         self._held_radius = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
         self._held_box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
@@ -204,8 +203,6 @@ class HSIEnv(VecEnv):
         self._box_body = int(self.ids.slot_body[SLOT_ID["box"]])
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
         self._follow_slack = float(task_cfg.skills.follow.slack_s)
-        # plain copies of the config sections read every step (OmegaConf attribute access is slow)
-        self._skill_cfg = {name: getattr(self.c.skills, name) for name in SKILLS}
         self._first_skill = int(self.plan.skill_ids[0])  # host int: reading the device tensor per step would sync
         self.log_buf: dict[str, torch.Tensor] = {}
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
@@ -226,7 +223,7 @@ class HSIEnv(VecEnv):
         self.episode_steps += 1
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
         ctx = self._context(flags)
-        results = {name: _SKILL_MODULES[name].step(ctx, self._skill_cfg[name]) for name in self._plan_skills}
+        results = {name: _SKILL_MODULES[name].step(ctx, getattr(self.c.skills, name)) for name in self._plan_skills}
         self.trackers.update(follow_ok=ctx.follow_ok, grasped=ctx.grasped, pushed=ctx.pushed,
                              hold_climb=ctx.hold_climb, hold_sit=ctx.hold_sit)
         skill = self.plan.current_skill(self.state)  # (N,) skill id
@@ -437,7 +434,7 @@ class HSIEnv(VecEnv):
         dims = self.w_slot_dims[:, SLOT_ID["box"]]
         self.box_half = torch.where(mask[:, None], dims / 2, self.box_half)
         mass, inertia = box_mass_inertia(dims, self.p_density[self.layout])
-        b = int(self.ids.slot_body[SLOT_ID["box"]])
+        b = self._box_body
         bm, bi = self._fields["body_mass"], self._fields["body_inertia"]
         bm[:, b] = torch.where(mask, mass, bm[:, b])
         bi[:, b] = torch.where(mask[:, None], inertia, bi[:, b])
@@ -496,10 +493,8 @@ class HSIEnv(VecEnv):
         route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
         pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
         clear = self._clear_of_furniture(pelvis_c, self._held_radius) & self._clear_of_furniture(route, self._held_box_r[kind])
-        f = self._held_fracs.shape[1]
-        first = torch.where(clear, self._held_fracs_idx, f).min(1).values  # (N,)
-        held = held & (first < f)
-        pelvis_xy = pelvis_c[idx, first.clamp(max=f - 1)]
+        held = held & clear.any(1)
+        pelvis_xy = pelvis_c[idx, clear.float().argmax(1)]  # argmax: the first clear spot
         box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)
         h = held[:, None]
         qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
@@ -515,9 +510,7 @@ class HSIEnv(VecEnv):
         """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint."""
         fur = slice(1, len(SLOTS))  # slot 0 is the box itself
         pos, yaw, dims = self.w_slot_pos[:, fur], self.w_slot_yaw[:, fur], self.w_slot_dims[:, fur]  # (N, S', ...)
-        rel = xy[:, :, None] - pos[:, None, :, :2]  # (N, F, S', 2)
-        c, s = torch.cos(-yaw)[:, None], torch.sin(-yaw)[:, None]
-        local = torch.stack([c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]], -1)
+        local = rotate_z(xy[:, :, None] - pos[:, None, :, :2], -yaw[:, None])  # (N, F, S', 2) slot frames
         out = (local.abs() - dims[:, None, :, :2] / 2).clamp_min(0).norm(dim=-1)  # distance to each footprint
         r = radius if isinstance(radius, float) else radius[:, None, None]
         return (out > r).all(-1)
@@ -633,7 +626,9 @@ class HSIEnv(VecEnv):
         log.update({f"/success/{name}": v for name, v in zip(SKILLS, self._success_ema.unbind())})
         log["/success/plan"] = (out.completed.float().sum() / dones.float().sum().clamp_min(1))
         active_f = (skill == SKILL_ID["follow"]).float()
-        log["/follow/tracking_error"] = (follow.tracking_error(ctx) * active_f).sum() / active_f.sum().clamp_min(1)
+        if "follow" in results:
+            err = results["follow"].metrics["tracking_error"]
+            log["/follow/tracking_error"] = (err * active_f).sum() / active_f.sum().clamp_min(1)
         log["/termination/fall"] = flags.fall.float().mean()
         log["/termination/unstable"] = unstable.float().mean()
         log["/curriculum"] = self.curriculum

@@ -7,7 +7,7 @@ Every skill of the task's plan is evaluated for every world (batched); the env k
 the one that is active in each world. Thresholds and weights come from ``cfg.task.skills.<name>``.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -21,6 +21,7 @@ class SkillStep:
     terms: dict  # name -> (N,) weighted reward terms (sum = reward)
     success: torch.Tensor  # (N,) bool: the skill's success test holds this step
     fail: torch.Tensor  # (N,) bool: the skill failed (terminal)
+    metrics: dict = field(default_factory=dict)  # name -> (N,) diagnostics the env logs (not rewards)
 
 
 def weighted(terms: dict, weights: dict) -> tuple[torch.Tensor, dict]:

@@ -4,6 +4,7 @@ Success: the pelvis stayed within ``tube`` m (XY) of the path's time-indexed
 target for the whole segment and is within ``tube`` of the end once the path's
 duration has elapsed (the subtask's time limit is duration + ``slack_s``).
 Failure: deviation above ``max_dev`` m (early termination).
+Metric ``tracking_error``: that XY distance (m).
 Reward: ``pos`` exp(-k_pos |d|^2) on the XY error to the target point, ``vel``
 exp(-k_vel |v - v_path|^2) on the planar velocity error.
 """
@@ -14,11 +15,6 @@ import torch
 
 from alas.envs.tasks import SkillStep, weighted
 from alas.envs.tasks.context import SkillContext, path_at
-
-
-def tracking_error(ctx: SkillContext) -> torch.Tensor:
-    """(N,) XY distance of the pelvis to the path's current target point."""
-    return torch.linalg.norm(ctx.pelvis[:, :2] - ctx.path_point(ctx.sub_t), dim=-1)
 
 
 def step(ctx: SkillContext, cfg) -> SkillStep:
@@ -32,7 +28,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
                              {"pos": cfg.w_pos, "vel": cfg.w_vel})
     at_end = torch.linalg.norm(ctx.pelvis[:, :2] - pts[:, 2], dim=-1) <= cfg.tube
     success = ctx.follow_ok & (ctx.sub_t >= ctx.path_duration) & at_end
-    return SkillStep(reward, terms, success, d > cfg.max_dev)
+    return SkillStep(reward, terms, success, d > cfg.max_dev, {"tracking_error": d})
 
 
 def observe(path: torch.Tensor, sub_t: torch.Tensor, path_dt: float, offsets: torch.Tensor) -> torch.Tensor:
