@@ -92,13 +92,13 @@ def phase_times(env, a, steps: int) -> dict[str, float]:
     dev = env.device
     sync = torch.cuda.synchronize if str(dev).startswith("cuda") else (lambda: None)
     acc: dict[str, float] = {}
-    targets = [(env.sim, "step", "physics"), (env.contacts, "__call__", "contacts"), (env, "_context", "context"),
+    targets = [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
                (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
                (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe (incl. rays)")]
-    originals = []
+    saved = []  # (object, attribute, its instance-dict entry before wrapping or None)
     for obj, name, label in targets:
-        fn = getattr(obj, name) if name != "__call__" else obj.__call__
-        originals.append((obj, name, fn))
+        saved.append((obj, name, obj.__dict__.get(name)))
+        fn = getattr(obj, name)  # a bound method, or the env's contact classifier (a callable attribute)
 
         def timed(*args, _fn=fn, _label=label, **kw):
             sync()
@@ -108,35 +108,21 @@ def phase_times(env, a, steps: int) -> dict[str, float]:
             acc[_label] = acc.get(_label, 0.0) + time.perf_counter() - t0
             return out
 
-        if name == "__call__":  # special methods are looked up on the type: swap in a proxy object
-            env.contacts = _CallProxy(obj, timed)
-        else:
-            setattr(obj, name, timed)
+        setattr(obj, name, timed)
     sync()
     t0 = time.perf_counter()
     for _ in range(steps):
         env.step(a.normal_(0.0, 0.3))
     sync()
     total = time.perf_counter() - t0
-    for obj, name, fn in originals:
-        if name == "__call__":
-            env.contacts = obj
+    for obj, name, before in reversed(saved):
+        if before is None:
+            del obj.__dict__[name]
         else:
-            obj.__dict__.pop(name, None)
+            setattr(obj, name, before)
     out = {k: 1e3 * v / steps for k, v in acc.items()}
     out["step (synced)"] = 1e3 * total / steps
     return out
-
-
-class _CallProxy:
-    def __init__(self, obj, call):
-        self._obj, self._call = obj, call
-
-    def __call__(self, *args, **kw):
-        return self._call(*args, **kw)
-
-    def __getattr__(self, k):
-        return getattr(self._obj, k)
 
 
 def kernel_table(env, a, steps: int, rows: int = 30) -> str:
