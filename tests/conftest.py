@@ -28,6 +28,25 @@ def compose_cfg(*overrides: str):
         return compose("config", overrides=["task.layout.pool_size=16", *overrides])
 
 
+def train_cfg(run_dir, *overrides: str):
+    """The training config for short CPU runs (Follow, MLP, 16 worlds, no console tables) plus ``overrides``."""
+    import alas.train
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+        return compose("config", overrides=["task=follow", "model=mlp", "device=cpu", "num_envs=16",
+                                            f"run_dir={run_dir}", "log_interval=1000", *overrides])
+
+
+@pytest.fixture
+def fake_make_env(monkeypatch):
+    """``alas.envs.make_env`` builds the fake env of tests/fake_env.py (fast trainer tests)."""
+    import alas.envs
+    import fake_env
+
+    monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
+
+
 @pytest.fixture(scope="session")
 def humanoid_model():
     from alas.envs.humanoid import add_floor_and_options, build_humanoid_spec

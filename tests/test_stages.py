@@ -6,29 +6,22 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from rsl_rl.storage import RolloutStorage
 
 import alas.envs
 import alas.train
 import fake_env
+from conftest import train_cfg
 from alas.algos import stage_losses as L
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
 
 
-@pytest.fixture(autouse=True)
-def fakes(monkeypatch):
-    monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
+pytestmark = pytest.mark.usefixtures("fake_make_env")
 
 
 def make_cfg(run_dir: Path, *overrides: str):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        return compose("config", overrides=[
-            "task=follow", "model=alas", "device=cpu", "num_envs=16",
-            f"run_dir={run_dir}", "log_interval=1000", "stages.iterations=[2,2,2]", "sim.iterations_cpu=null",
-            *overrides,
-        ])
+    return train_cfg(run_dir, "model=alas", "stages.iterations=[2,2,2]", "sim.iterations_cpu=null", *overrides)
 
 
 def make_runner(*overrides: str) -> StageRunner:

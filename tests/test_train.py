@@ -10,28 +10,19 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 import alas.envs
 import alas.train
 import fake_env
 from alas.algos.checkpoint import CheckpointError, load_checkpoint
 from alas.algos.export import load_inference
+from conftest import train_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def fakes(monkeypatch):
-    monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
-
-
-def make_cfg(run_dir: Path, *overrides: str):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        return compose("config", overrides=[
-            "task=follow", "model=mlp", "device=cpu", "num_envs=16",
-            f"run_dir={run_dir}", "log_interval=1000", *overrides,
-        ])
+pytestmark = pytest.mark.usefixtures("fake_make_env")
+make_cfg = train_cfg
 
 
 def run(run_dir, *overrides) -> dict:
