@@ -13,7 +13,6 @@ import mujoco_warp as mjw
 import pytest
 import torch
 import warp as wp
-from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 import alas.envs
@@ -22,7 +21,7 @@ from alas.envs.longhorizon import EPISODE_KEYS
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import SLOT_ID
-from conftest import compose_cfg
+from conftest import compose_cfg, train_cfg
 from rsl_rl.env import VecEnv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -207,10 +206,7 @@ def test_held_out_pool_and_trials(env_follow):
 
 
 def test_rsl_rl_ppo_iteration_on_the_real_env(tmp_path):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[
-            "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
-            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
+    cfg = train_cfg(tmp_path, "num_envs=2", "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8")
     summary = alas.train.train(cfg)
     assert summary["iteration"] == 1
     ck = tmp_path / "model_1.pt"
@@ -369,9 +365,7 @@ def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
     from alas.algos.runner import Runner
     from alas.algos.stages import StageRunner
 
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[f"task={task}", f"model={model}", "device=cpu", "num_envs=4",
-                                           "task.layout.pool_size=16", f"run_dir={tmp_path}"])
+    cfg = train_cfg(tmp_path, f"task={task}", f"model={model}", "num_envs=4", "task.layout.pool_size=16")
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
     runner = (StageRunner if alas.train.uses_stages(cfg) else Runner)(env, alas.train.build_train_cfg(cfg, env), log_dir=str(tmp_path), device="cpu")
     runner.logger.init_logging_writer()

@@ -7,10 +7,9 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-
 import alas.train
 from alas.eval import probes
+from conftest import train_cfg
 
 
 def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
@@ -35,10 +34,8 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
 
 
 def test_probe_cli_on_an_alas_checkpoint(tmp_path):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[
-            "task=follow", "model=alas", "device=cpu", "num_envs=4", f"run_dir={tmp_path}", "log_interval=1000",
-            "max_iterations=1", "stages.iterations=[1,1,1]", "task.layout.pool_size=16", "algo.num_steps_per_env=4"])
+    cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=1", "stages.iterations=[1,1,1]",
+                    "task.layout.pool_size=16", "algo.num_steps_per_env=4")
     alas.train.train(cfg)
     out = tmp_path / "probes.json"
     probes.main([str(tmp_path / "model_1.pt"), "--steps", "12", "--num-envs", "4", "--device", "cpu",
