@@ -95,14 +95,22 @@ def _half_along(o, d) -> float:
     return abs(d @ f) * o.dims[0] / 2 + abs(d[0] * -f[1] + d[1] * f[0]) * o.dims[1] / 2
 
 
-def _near(rng, house, rects, center, dist, tries=50):
-    """A free humanoid position ``dist`` (lo, hi) m from ``center``."""
+def _first_free(house, rects, draw, tries=50):
+    """The first of ``tries`` humanoid positions ``draw()`` that is free of ``rects``, else None."""
     for _ in range(tries):
-        a = rng.uniform(-np.pi, np.pi)
-        p = np.asarray(center)[:2] + rng.uniform(*dist) * np.array([np.cos(a), np.sin(a)])
+        p = draw()
         if house.human_ok(p, rects):
             return p
     return None
+
+
+def _near(rng, house, rects, center, dist, tries=50):
+    """A free humanoid position ``dist`` (lo, hi) m from ``center``."""
+    def draw():
+        a = rng.uniform(-np.pi, np.pi)
+        return np.asarray(center)[:2] + rng.uniform(*dist) * np.array([np.cos(a), np.sin(a)])
+
+    return _first_free(house, rects, draw, tries)
 
 
 def _free_box(rng, house, lay, dims, near, dist, gap=0.3, tries=200):
@@ -150,14 +158,12 @@ def _h_climb(rng, cfg, k, house, scene, cands):
     lay = _house_layout(k, cfg, scene)
     j = int(cands[rng.integers(len(cands))])
     o = scene.objects[j]
-    start = None
-    for _ in range(50):
+    def draw():
         a = rng.uniform(-np.pi, np.pi)
         d = np.array([np.cos(a), np.sin(a)])
-        p = o.pos[:2] + d * (_half_along(o, d) + rng.uniform(1.2, 3.0))
-        if house.human_ok(p, lay.rects):
-            start = p
-            break
+        return o.pos[:2] + d * (_half_along(o, d) + rng.uniform(1.2, 3.0))
+
+    start = _first_free(house, lay.rects, draw)
     if start is None:
         return None
     lay.start_xy[0], lay.start_yaw[0] = start, yaw_to(start, o.climb_target) + rng.normal(0, 0.3)
@@ -171,14 +177,12 @@ def _h_sit(rng, cfg, k, house, scene, cands):
     lay = _house_layout(k, cfg, scene)
     j = int(cands[rng.integers(len(cands))])
     o = scene.objects[j]
-    start = None
-    for _ in range(50):
+    def draw():
         a = o.yaw + rng.normal(0, 0.8)  # mostly in front of the seat
         d = np.array([np.cos(a), np.sin(a)])
-        p = o.pos[:2] + d * (_half_along(o, d) + rng.uniform(0.8, 2.5)) + rng.normal(0, 0.3, 2)
-        if house.human_ok(p, lay.rects):
-            start = p
-            break
+        return o.pos[:2] + d * (_half_along(o, d) + rng.uniform(0.8, 2.5)) + rng.normal(0, 0.3, 2)
+
+    start = _first_free(house, lay.rects, draw)
     if start is None:
         return None
     lay.start_xy[0], lay.start_yaw[0] = start, yaw_to(start, o.sit_target) + rng.normal(0, 0.3)
