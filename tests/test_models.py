@@ -16,7 +16,8 @@ from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 
 from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
-from alas.models.export import export_inference, export_onnx, export_torchscript, load_inference
+from alas.algos.export import export_inference, load_inference, rsl_rl_constructor
+from alas.models.export import export_onnx, export_torchscript
 from alas.models.fusion import AdaptiveFusion
 from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
 
@@ -253,7 +254,7 @@ def test_inference_export_round_trip(tmp_path):
     obs = make_obs(seed=7)
     actor = _trained_normalizers(build("alas", obs)[0])
     path = str(tmp_path / "policy_inference.pt")
-    export_inference(actor, path)
+    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {})["actor"], obs, OBS_GROUPS, N_ACT))
     assert os.path.getsize(path) <= 2 * 1024 * 1024
     loaded = load_inference(path)
     assert isinstance(loaded, ALASActor)

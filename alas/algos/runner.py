@@ -279,17 +279,8 @@ class Runner(OnPolicyRunner):
 
     # ------------------------------------------------------------------ export
     def export_inference(self, path: str) -> None:
-        """Write the deterministic actor for inference (fp16 weights, fp32 normalisers).
-
-        ALAS window policies (actors with ``init_kwargs``) go through ``alas.models.export.export_inference``;
-        any other rsl_rl-style actor through the generic :func:`alas.algos.export.export_inference`.
-        """
+        """Write the deterministic actor for inference (fp16 weights, fp32 normalisers): :mod:`alas.algos.export`."""
         actor = self.alg.get_policy()
-        if hasattr(actor, "init_kwargs"):
-            from alas.models.export import export_inference
-
-            export_inference(actor, path)
-            return
         obs = self.env.get_observations()
         export_generic(actor, path, rsl_rl_constructor(self.cfg["actor"], obs, self.cfg["obs_groups"],
                                                       self.env.num_actions))

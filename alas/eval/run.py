@@ -78,9 +78,8 @@ ConfigStore.instance().store(name="eval_schema", node=EvalConfig)
 class PolicySource:
     """A policy file and what it was trained with.
 
-    ``kind``: "checkpoint" (training checkpoint, ``alas.algos.checkpoint``),
-    "export" (``alas.algos.export`` inference file) or "window_export"
-    (``alas.models.export`` inference file). ``config`` is the resolved training
+    ``kind``: "checkpoint" (training checkpoint, ``alas.algos.checkpoint``) or
+    "export" (``alas.algos.export`` inference file). ``config`` is the resolved training
     config (from the checkpoint, or ``config.yaml`` of an export's run directory).
     """
 
@@ -125,8 +124,6 @@ def _torch_load(path: Path) -> Any:
 def _export_kind(path: Path, blob: Any) -> str:
     if isinstance(blob, dict) and blob.get("format") == "alas-inference":
         return "export"
-    if isinstance(blob, dict) and {"class_name", "init_kwargs", "obs_shapes"} <= set(blob):
-        return "window_export"
     raise CheckpointError(f"{path} is neither an ALAS training checkpoint nor an inference export")
 
 
@@ -161,18 +158,12 @@ def load_policy(src: PolicySource, obs, num_actions: int, device: str, where: st
         except (RuntimeError, KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"checkpoint {src.path} does not fit its own actor config: {e}") from e
         return actor.to(device).eval()
-    blob = _torch_load(src.path)
-    if src.kind == "export":
-        from alas.algos.export import load_inference
+    from alas.algos.export import load_inference
 
-        c = blob["constructor"]
-        shapes = {g: c["obs_shapes"].get(g, "<absent>") for g in c["obs_groups"]["actor"]}
-        _check_fit(src.path, shapes, c["output_dim"], obs, num_actions, where)
-        return load_inference(src.path, device)
-    from alas.models.export import load_inference
-
-    _check_fit(src.path, blob["obs_shapes"], blob["init_kwargs"]["output_dim"], obs, num_actions, where)
-    return load_inference(str(src.path), device)
+    c = _torch_load(src.path)["constructor"]
+    shapes = {g: c["obs_shapes"].get(g, "<absent>") for g in c["obs_groups"]["actor"]}
+    _check_fit(src.path, shapes, c["output_dim"], obs, num_actions, where)
+    return load_inference(src.path, device)
 
 
 # --------------------------------------------------------------------------- env config

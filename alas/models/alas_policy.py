@@ -73,10 +73,8 @@ class ALASActor(WindowPolicy):
     ) -> None:
         """Args: see ``cfg/model/alas.yaml`` for every width. ``fusion`` is "adaptive" or "concat" (A3) for
         ``branches="dual"`` and must be "none" for the single-stream ablations."""
-        init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "obs", "__class__")}
         super().__init__(obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization,
                          distribution_cfg)
-        self.init_kwargs = init_kwargs
         if branches not in BRANCHES:
             raise ValueError(f"branches must be one of {BRANCHES}, got '{branches}'.")
         if (branches == "dual") != (fusion in ("adaptive", "concat")) or fusion not in ("adaptive", "concat", "none"):

@@ -40,8 +40,8 @@ class WindowPolicy(Stateless, nn.Module):
 
     Subclasses build their network after ``super().__init__`` and then call :meth:`_build_head`. ``latent`` takes the
     RAW windows of :attr:`input_groups` in order (each (N, T, d_g)) and normalises them itself, so the exported
-    modules include the normalisers. ``init_kwargs`` (set by the subclass) are the constructor arguments without
-    ``obs``; together with :attr:`obs_shapes` they rebuild the model (see :func:`alas.models.export.load_inference`).
+    modules include the normalisers. Constructors take rsl_rl's ``(obs, obs_groups, obs_set, output_dim, **kwargs)``,
+    so :mod:`alas.algos.export` rebuilds them like any rsl_rl model.
     """
 
 

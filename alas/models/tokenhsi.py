@@ -37,10 +37,8 @@ class TokenHSIActor(WindowPolicy):
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
-        init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "obs", "__class__")}
         super().__init__(obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization,
                          distribution_cfg)
-        self.init_kwargs = init_kwargs
         self.self_group, self.env_group, self.d_model = self_group, env_group, d_model
         self.self_tokenizer = MLP(self.obs_shapes[self_group][-1], d_model, tokenizer_hidden_dims, activation)
         self.env_tokenizer = MLP(self.obs_shapes[env_group][-1], d_model, tokenizer_hidden_dims, activation)
