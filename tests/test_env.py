@@ -271,6 +271,65 @@ def test_random_initial_episode_lengths_do_not_shift_the_plan_clock(env_follow):
     assert not dones.any()  # a shifted clock would put the path target metres ahead: deviation > 1 m ends it
 
 
+def _c_model_of_world(env, w: int):
+    """MuJoCo C model of world ``w``: its per-world geom sizes and box mass/inertia, constants from mj_setConst."""
+    import copy
+
+    import mujoco
+
+    m = copy.deepcopy(env.mj_model)
+    for f in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia"):
+        v = env.sim.model_field(f)[w].numpy()
+        getattr(m, f)[...] = v.reshape(getattr(m, f).shape)
+    d = mujoco.MjData(m)
+    mujoco.mj_setConst(m, d)
+    return m, d
+
+
+@pytest.fixture(scope="module")
+def env_carry():
+    return alas.envs.make_env(compose_cfg("task=carry"), 4, "cpu", seed=3)
+
+
+def test_box_mass_constants_match_mj_setconst(env_carry):
+    """Every constant MuJoCo derives from the per-world box mass/inertia is the box's own (mj_setConst's)."""
+    env = env_carry
+    b, d0 = env._box_body, env.ids.box_qvel
+    masses = env.sim.model_field("body_mass")[:, b]
+    assert (masses - 6.4).abs().min() > 0.1  # every world's box differs from the compiled reference box
+    for w in range(env.num_envs):
+        m, _ = _c_model_of_world(env, w)
+        for f in ("body_subtreemass", "body_invweight0", "dof_invweight0"):
+            torch.testing.assert_close(env.sim.model_field(f)[w].double(), torch.as_tensor(getattr(m, f)),
+                                       rtol=1e-5, atol=1e-6, msg=lambda e: f"world {w} {f}: {e}")
+
+
+def test_box_in_free_flight_matches_the_c_engine(env_carry):
+    """A spinning box thrown clear of everything keeps the C engine's angular velocity for 0.5 s (energy-conserving
+    free rotation). With the compiled reference box's body_subtreemass, mujoco_warp's |omega| grew 14 -> 40 rad/s."""
+    import mujoco
+
+    env = env_carry
+    s, bp, bv = env.sim, env.ids.box_qpos, env.ids.box_qvel
+    env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool))
+    s.qpos[:, bp + 2] = 4.0  # 4 m up: 0.5 s of falling ends 2.8 m up, above the humanoid
+    s.qvel[:, bv:bv + 3] = 0.0
+    s.qvel[:, bv + 3:bv + 6] = torch.tensor([10.0, -8.0, 6.0])
+    start_q, start_v = s.qpos.clone(), s.qvel.clone()
+    steps = 60
+    for _ in range(steps):
+        mjw.step(s.m, s.d)
+    for w in range(env.num_envs):
+        m, d = _c_model_of_world(env, w)
+        d.qpos[:], d.qvel[:] = start_q[w].numpy(), start_v[w].numpy()
+        d.mocap_pos[:], d.mocap_quat[:] = s.mocap_pos[w].numpy(), s.mocap_quat[w].numpy()
+        d.ctrl[:] = s.ctrl[w].numpy()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        torch.testing.assert_close(s.qvel[w, bv:bv + 6].double(), torch.as_tensor(d.qvel[bv:bv + 6]),
+                                   rtol=0.0, atol=0.05)
+
+
 def test_carry_can_start_with_the_box_in_the_hands():
     """reset.carry_held_prob=1: the box sits between the hands, off every support, already counted as grasped."""
     env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=1.0"), N, "cpu", seed=0)

@@ -102,7 +102,7 @@ class HSIEnv(VecEnv):
         self.ids = scene_ids(mjm, self.imported)
         self.mj_model = mjm
         per_world = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia",
-                     "body_invweight0", "dof_invweight0")
+                     "body_subtreemass", "body_invweight0", "dof_invweight0")
         sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
         self.sim = BatchedSim(mjm, sim_cfg)
         self.device = self.sim.device
@@ -415,9 +415,11 @@ class HSIEnv(VecEnv):
 
     def _apply_sizes(self, mask: torch.Tensor) -> None:
         """Write the masked worlds' slot geom sizes/offsets (+ AABB half sizes, rbound) and the box's mass/inertia
-        with the inverse weights derived from them (``body_invweight0`` (1/m, mean 1/I) and ``dof_invweight0``
-        of the free joint, as ``mj_setConst`` computes them for a free body): the solver scales each contact's
-        regularisation by them, so they must be the box's own, not the compiled 6.4 kg reference box's.
+        with every constant ``mj_setConst`` derives from them for a free body: ``body_subtreemass`` (the box's and
+        the world body's total), ``body_invweight0`` (1/m, mean 1/I) and ``dof_invweight0`` (1/m x3, mean 1/I x3).
+        mujoco_warp takes the subtree centre of mass from ``body_subtreemass``: left at the compiled 6.4 kg
+        reference box's, a lighter box's rotation gains energy in free flight (|omega| 14 -> NaN within 1 s). The
+        solver scales each contact's regularisation by the inverse weights.
 
         The slot geoms are contiguous (``_geom_range``); imported objects (virtual slots) keep their compiled geoms.
         """
@@ -438,12 +440,14 @@ class HSIEnv(VecEnv):
         bm, bi = self._fields["body_mass"], self._fields["body_inertia"]
         bm[:, b] = torch.where(mask, mass, bm[:, b])
         bi[:, b] = torch.where(mask[:, None], inertia, bi[:, b])
-        inv_m, inv_i = 1.0 / mass, 1.0 / inertia  # (N,), (N, 3)
+        sm = self._fields["body_subtreemass"]  # (N, nbody); the box is a leaf, the world body holds the total
+        sm[:, b] = bm[:, b]
+        sm[:, 0] = bm.sum(-1)
+        inv_m, inv_i = 1.0 / mass, (1.0 / inertia).mean(-1)  # (N,), (N,)
         bw = self._fields["body_invweight0"]  # (N, nbody, 2)
-        bw[:, b] = torch.where(mask[:, None], torch.stack([inv_m, inv_i.mean(-1)], -1), bw[:, b])
+        bw[:, b] = torch.where(mask[:, None], torch.stack([inv_m, inv_i], -1), bw[:, b])
         dw, d0 = self._fields["dof_invweight0"], self.ids.box_qvel  # (N, nv)
-        dw[:, d0:d0 + 6] = torch.where(mask[:, None], torch.cat([inv_m[:, None].expand(-1, 3), inv_i], -1),
-                                       dw[:, d0:d0 + 6])
+        dw[:, d0:d0 + 6] = torch.where(mask[:, None], torch.stack([inv_m] * 3 + [inv_i] * 3, -1), dw[:, d0:d0 + 6])
         self.box_mass = torch.where(mask, mass, self.box_mass)
 
     def _initial_state(self, mask: torch.Tensor, start: torch.Tensor):
