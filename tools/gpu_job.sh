@@ -3,10 +3,10 @@
 #
 #   bash tools/gpu_job.sh task=follow model=mlp [more Hydra overrides]
 #
-# Preconditions: the wheel bundle is installed (/tmp/alas_gpu_env exists; sourced here if the caller did not),
+# Preconditions: the wheel bundle is installed (/tmp/alas_gpu_env exists; tools/gpu_env.sh sources it),
 # the repository is the working directory, $OUT is the folder whose files come back (<= 8 files, 16 MiB each).
 # Carried inputs (git-ignored, so name them in the run's `carry`), both optional:
-#   .gpu/warpcache.tgz   Warp kernel cache (archive of warp/ under ~/.cache), restored unless ~/.cache/warp exists
+#   .gpu/warpcache.tgz   Warp kernel cache (archive of warp/ under ~/.cache), restored by tools/gpu_env.sh
 #   .gpu/resume.pt       checkpoint to resume from (a previous job's $OUT/resume.pt)
 # Outputs in $OUT (5 files: the device tool returns at most 8):
 #   resume.pt            the latest checkpoint (copy it to .gpu/resume.pt to continue)
@@ -31,13 +31,8 @@ run_dir=${ALAS_RUN_DIR:-runs/gpu_job}
 py=${PYTHON:-python3}
 : "${OUT:?set OUT to the output folder}"
 mkdir -p "$OUT/info"
-[ -f /tmp/alas_gpu_env ] && . /tmp/alas_gpu_env
-export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$HOME/.cache/warp}
+. tools/gpu_env.sh
 limit=16777216  # 16 MiB per returned file
-
-if [ -f .gpu/warpcache.tgz ] && [ ! -d "$HOME/.cache/warp" ]; then
-  mkdir -p "$HOME/.cache" && tar -xzf .gpu/warpcache.tgz -C "$HOME/.cache" && echo "gpu_job: warp kernel cache restored"
-fi
 resume=()
 if [ -f .gpu/resume.pt ]; then resume=("resume=.gpu/resume.pt"); echo "gpu_job: resuming from .gpu/resume.pt"; fi
 

@@ -10,12 +10,7 @@ set -uo pipefail
 start=$(date +%s)
 : "${OUT:?set OUT to the output folder}"
 mkdir -p "$OUT/info"
-. /tmp/alas_gpu_env
-export PYTHONPATH=$PWD:${PYTHONPATH:-}
-export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$HOME/.cache/warp}
-if [ -f .gpu/warpcache.tgz ] && [ ! -d "$HOME/.cache/warp" ]; then
-  mkdir -p "$HOME/.cache" && tar -xzf .gpu/warpcache.tgz -C "$HOME/.cache"
-fi
+. tools/gpu_env.sh
 python3 tools/bench_env.py --worlds "${ALAS_BENCH_WORLDS:-4096}" --steps 50 --out "$OUT/info/bench_env.json" \
   --profile "$OUT/info/profile.txt" 2>&1 | grep -v "took\|^Module" | tail -60
 limit=${ALAS_CALL_LIMIT_S:-560}
