@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
 from rsl_rl.algorithms import PPO
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
@@ -283,15 +282,19 @@ def test_build_model_cfg_mlp_keys():
 
 @pytest.mark.parametrize("name", ["mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"])
 def test_config_files(name):
+    from omegaconf import OmegaConf
+
+    from conftest import compose_cfg
+
     text = (CFG_DIR / f"{name}.yaml").read_text()
-    cfg = yaml.safe_load(text)
-    assert cfg["name"] == name and cfg.pop("obs_groups") == OBS_GROUPS  # the trainer pops obs_groups
     for line in text.splitlines():  # every value carries its reason
-        if line and not line.startswith("#") and not line.startswith("name:"):
+        if line and not line.startswith(("#", "name:", "defaults:")):
             assert "#" in line, line
+    cfg = OmegaConf.to_container(compose_cfg(f"model={name}").model)  # as the trainer composes it
+    assert cfg["name"] == name and cfg.pop("obs_groups") == OBS_GROUPS  # the trainer pops obs_groups
     build(name, **cfg)
-    if name.startswith("alas_"):
-        base = yaml.safe_load((CFG_DIR / "alas.yaml").read_text())
+    if name.startswith("alas_"):  # an ablation is the full model with its branches/fusion switched
+        base = OmegaConf.to_container(compose_cfg("model=alas").model)
         base.pop("obs_groups")
         diff = {k for k in set(base) | set(cfg) if base.get(k) != cfg.get(k)}
-        assert diff <= {"name", "branches", "fusion"}
+        assert diff == {"name", "branches", "fusion"} - ({"branches"} if name == "alas_a3" else set())

@@ -1,30 +1,7 @@
-# ALAS ablation a2 (paper ablation on LH3). Identical to alas.yaml except 'branches' / 'fusion'.
-# Passed as a flat dict to alas.models.build_model_cfg(name, cfg).
+# ALAS ablation A2 'w/o self branch' (paper ablation on LH3): alas.yaml with a single env stream.
+defaults:
+  - alas                        # every width and reason as in the full model
+  - _self_                      # this file's keys override alas.yaml's
 name: alas_a2                   # model name given to alas.models.build_model_cfg
-obs_groups:                     # rsl_rl observation sets (popped by the trainer, not a model kwarg)
-  actor: [self, env]            # the policy sees only what a deployed character could sense
-  critic: [self, env, critic]   # the critic adds privileged current-frame state
-branches: env                   # A2 'w/o self branch': self obs concatenated into the env-encoder input
+branches: env                   # self obs concatenated into the env-encoder input
 fusion: none                    # single stream: nothing to fuse
-d_model: 128                    # one token width for P_env, P_self, fusion and transformer; keeps the actor < 1.5M params
-conv_channels: 32               # per kernel size; 3 sizes -> 96-d z_env per time step
-conv_kernel_sizes: [1, 3, 5]    # per-frame, +-1 and +-2 frame temporal context over T=8 ('same' padding)
-env_attn_heads: 4               # 24-d heads over the 96-d env tokens
-decoder_hidden_dims: [128]      # small decoder, so reconstruction quality has to come from z_env
-rnn_type: gru                   # bidirectional recurrent self encoder; GRU is cheaper than LSTM at equal width
-rnn_hidden_size: 64             # per direction -> 128-d z_self, the same width as d_model
-predictor_hidden_dims: [128]    # one hidden layer for f_pred (next-step latent)
-cross_heads: 4                  # 32-d heads for the self->env cross-attention
-gate_hidden_dims: [192]         # decreasing widths 256 -> 192 -> 128 for the gate MLP (paper: decreasing units)
-num_experts: 4                  # paper: 4 MoE experts
-expert_hidden_dims: [128]       # 256 -> 128 -> 128 per expert (~50k params each)
-transformer_layers: 2           # only T + 1 = 9 tokens: depth 2 suffices and keeps PPO steps cheap
-transformer_heads: 4            # 32-d heads
-transformer_ff_dim: 256         # 2 x d_model feed-forward
-dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
-head_hidden_dims: [256, 128]    # policy MLP on the 128-d CLS read-out to the 69 actions
-activation: elu                 # rsl_rl default
-obs_normalization: true         # per-group running mean/std (shared across time): obs groups mix metres, rad, rad/s
-init_std: 0.5                   # same as mlp.yaml: rad-scale PD targets, explores without falling every step
-critic: shared                  # paper: value head on the same shared transformer (privileged: separate MLP)
-critic_hidden_dims: [256, 128]  # value MLP on [CLS read-out; normalised critic extras]
