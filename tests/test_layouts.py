@@ -216,3 +216,40 @@ def test_geometry_helpers():
 def test_unknown_task_raises():
     with pytest.raises(ValueError, match=r"task='jump'.*expected one of"):
         build_pool("jump", CFG, 0)
+
+
+@pytest.mark.parametrize("task", ("follow", "lh2", "lh3"))
+def test_follow_paths_start_and_end_at_rest(task):
+    """Speed per 0.1 s step <= a t at the start and <= a (duration - t) at the end (a = max speed / ramp_s): the
+    humanoid, standing at a subtask's start, can keep within the tube, and can stop at the end."""
+    p = pool(task, 0)
+    a = CFG.follow_speed[1] / CFG.ramp_s
+    dt = CFG.path_dt
+    for i in range(POOL):
+        for k, skill in enumerate(PLANS[task]):
+            if skill != "follow":
+                continue
+            dur = float(p.path_duration[i, k])
+            speed = np.linalg.norm(np.diff(p.path[i, k].astype(float), axis=0), axis=1) / dt  # (P-1,) step means
+            t1 = (np.arange(len(speed)) + 1) * dt  # each step's end time
+            assert np.all(speed <= a * t1 + 1e-2), (task, i, k)
+            assert np.all(speed <= a * np.maximum(dur - (t1 - dt), 0.0) + 1e-2), (task, i, k)
+            assert speed.max() >= CFG.follow_speed[0] * 0.9  # still a walk: the ramps do not eat the path
+
+
+@pytest.mark.parametrize("length", [0.3, 1.0, 1.5, 4.0, 9.0])
+def test_arc_length_profile(length):
+    """Closed form: a trapezoid (or a triangle for short paths) of acceleration speed / ramp_s."""
+    from alas.envs.paths import arc_length, travel_time
+
+    speed, ramp = 1.5, 1.0
+    dur = travel_time(length, speed, ramp)
+    t = np.linspace(0.0, dur, 2001)
+    s = arc_length(t, speed, ramp, dur)
+    assert s[0] == 0.0 and s[-1] == pytest.approx(length, rel=1e-9)
+    v = np.diff(s) / np.diff(t)
+    assert v.min() >= -1e-9 and v.max() <= speed + 1e-9
+    assert np.abs(np.diff(v) / np.diff(t[:-1])).max() <= speed / ramp * 1.01  # |acceleration| <= speed / ramp_s
+    assert arc_length(dur + 5.0, speed, ramp, dur) == pytest.approx(length)  # holds the end
+    if length >= speed * ramp:
+        assert dur == pytest.approx(length / speed + ramp)

@@ -57,6 +57,7 @@ class LayoutCfg:
     follow_speed: tuple[float, float] = (0.5, 1.5)  # m/s, target speed range of paths
     follow_duration: float = 8.0  # s, single-skill Follow path length in time
     max_turn_rate: float = 2.0  # rad/s, bound on the path's heading rate
+    ramp_s: float = 1.0  # s over which a path's speed ramps up from rest at its start and down at its end
     clearance: float = 0.45  # m, path-to-furniture clearance (humanoid half-width + margin)
     wall_margin: float = 0.6  # m, keep-out band along the walls
 

@@ -1,10 +1,12 @@
 """Follow paths: smooth, time-indexed, collision-free curves in the plane (numpy, start-up only).
 
 A path is ``(P, 2)`` world-frame XY points ``dt`` s apart (the pelvis target at
-time ``i * dt``), held at its end. Obstacles are convex quads ``(4, 2)``; a path
-keeps ``clearance`` m from each and turns no faster than ``max_turn_rate``
-(rad/s) at its speed (the speed is lowered, never below the lower speed bound,
-where the curve needs it).
+time ``i * dt``), held at its end. Its speed ramps linearly from rest to the
+path's speed over the first ``ramp_s`` s (the humanoid starts standing) and back
+to rest over the last ``ramp_s`` s (it ends standing at the goal). Obstacles are
+convex quads ``(4, 2)``; a path keeps ``clearance`` m from each and turns no
+faster than ``max_turn_rate`` (rad/s) at its speed (the speed is lowered, never
+below the lower speed bound, where the curve needs it).
 """
 
 from __future__ import annotations
@@ -19,14 +21,38 @@ if TYPE_CHECKING:
     from alas.envs.layouts import LayoutCfg
 
 
-def _resample(poly: np.ndarray, speed: float, dt: float, npts: int) -> tuple[np.ndarray, float]:
-    """Time-indexed points (npts, 2) moving at ``speed`` along a polyline; holds the end."""
+def arc_length(t: np.ndarray, speed: float, ramp_s: float, duration: float) -> np.ndarray:
+    """Distance (m) travelled by time ``t`` (s) on a path of ``duration`` s: the speed ramps linearly from rest up to
+    ``speed`` over ``ramp_s`` s and back to rest over the last ``ramp_s`` s (a trapezoid, acceleration
+    ``speed / ramp_s``; a triangle of lower peak speed when ``duration < 2 ramp_s``); the distance holds after
+    ``duration``."""
+    t = np.clip(np.asarray(t, dtype=float), 0.0, duration)
+    if ramp_s <= 0.0:
+        return speed * t
+    a = speed / ramp_s
+    r = min(ramp_s, 0.5 * duration)
+    peak = a * r
+    tail = np.clip(t - (duration - r), 0.0, r)
+    return 0.5 * a * np.minimum(t, r) ** 2 + peak * np.clip(t - r, 0.0, duration - 2 * r) + peak * tail - 0.5 * a * tail ** 2
+
+
+def travel_time(length: float, speed: float, ramp_s: float) -> float:
+    """The duration of a path of ``length`` m under :func:`arc_length`'s speed profile."""
+    if ramp_s <= 0.0:
+        return length / speed
+    if length >= speed * ramp_s:
+        return length / speed + ramp_s
+    return 2.0 * float(np.sqrt(length * ramp_s / speed))
+
+
+def _resample(poly: np.ndarray, speed: float, dt: float, npts: int, ramp_s: float) -> tuple[np.ndarray, float]:
+    """Time-indexed points (npts, 2) along a polyline (speed profile of :func:`arc_length`); holds the end."""
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    duration = s[-1] / speed
-    t = np.arange(npts) * dt
-    q = np.clip(t * speed, 0.0, s[-1])
-    return np.stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])], -1), float(duration)
+    duration = travel_time(float(s[-1]), speed, ramp_s)
+    q = np.clip(arc_length(np.arange(npts) * dt, speed, ramp_s, duration), 0.0, s[-1])
+    pts = np.stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])], -1)
+    return pts, duration
 
 
 def _smooth_curve(ctrl: np.ndarray, n: int = 200) -> np.ndarray:
@@ -90,7 +116,7 @@ def plan_path(rng, start, goal, obstacles, cfg: LayoutCfg, speed: float, tries: 
         v = min(speed, cfg.max_turn_rate / max(_max_curvature(curve), 1e-6))
         if v < cfg.follow_speed[0]:
             continue
-        pts, dur = _resample(curve, v, cfg.path_dt, cfg.path_points)
+        pts, dur = _resample(curve, v, cfg.path_dt, cfg.path_points, cfg.ramp_s)
         if dur > (cfg.path_points - 1) * cfg.path_dt:
             continue
         return pts, dur
@@ -108,7 +134,8 @@ def random_walk_path(rng, start, yaw, obstacles, cfg: LayoutCfg, speed: float, t
             w[k:k + 5] += rng.choice([-1, 1]) * cfg.max_turn_rate * 0.9
         w = np.clip(w, -cfg.max_turn_rate, cfg.max_turn_rate)
         h = yaw + np.cumsum(w) * cfg.path_dt
-        step = speed * cfg.path_dt * np.stack([np.cos(h), np.sin(h)], -1)
+        ds = np.diff(arc_length(np.arange(n + 1) * cfg.path_dt, speed, cfg.ramp_s, cfg.follow_duration))  # (n,) m
+        step = ds[:, None] * np.stack([np.cos(h), np.sin(h)], -1)
         pts = np.concatenate([[start], start + np.cumsum(step, axis=0)])
         if inside(pts, cfg.wall_margin) and _clear(pts, obstacles, cfg.clearance):
             out = np.repeat(pts[-1:], cfg.path_points, axis=0)

@@ -17,6 +17,7 @@ layout:
   follow_speed: [0.5, 1.5]   # m/s (issue: 0.5-1.5 m/s)
   follow_duration: 8.0   # s, single-skill Follow paths
   max_turn_rate: 2.0     # rad/s, path heading-rate bound (TokenHSI: <= 2 rad/s)
+  ramp_s: 1.0            # s, path speed ramps up from rest and down to rest: an instant start or stop at 1.5 m/s leaves the 0.30 m tube
   clearance: 0.45        # m, paths keep this far from furniture
   wall_margin: 0.6       # m, paths keep this far from the walls
 subtask_time_s:          # s, time limit per subtask (Follow: path duration + skills.follow.slack_s)
