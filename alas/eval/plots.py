@@ -7,7 +7,9 @@
   subplot per tag, one line per run directory.
 
 Each function writes ``path`` and returns it; NaN values are drawn as missing
-bars (height 0, no error bar).
+bars (height 0, no error bar). Learning curves of training runs from the shell:
+
+    python -m alas.eval.plots runs/a runs/b --tags Train/mean_reward /success/follow --out curves.png
 """
 
 from __future__ import annotations
@@ -120,3 +122,19 @@ def plot_learning_curves(logdirs: str | Path | Sequence[str | Path], tags: Seque
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return Path(path)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    import argparse
+
+    p = argparse.ArgumentParser(description="Learning curves (one subplot per tag) of TensorBoard run directories.")
+    p.add_argument("logdirs", nargs="+", help="run directories holding events.out.tfevents.*")
+    p.add_argument("--tags", nargs="+", default=["Train/mean_reward", "Train/mean_episode_length"])
+    p.add_argument("--labels", nargs="+", default=None, help="one legend label per run directory")
+    p.add_argument("--out", default="learning_curves.png")
+    args = p.parse_args(argv)
+    print(plot_learning_curves(args.logdirs, args.tags, args.out, args.labels))
+
+
+if __name__ == "__main__":
+    main()
