@@ -227,6 +227,53 @@ def test_terms_per_variant_and_stage(model, stage, expect):
     assert set(alg.extra_losses(batch, 32)) == expect  # (stage 1 here without targets: no self_pred)
 
 
+@pytest.mark.parametrize("stage", [1, 2, 3])
+def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
+    """The shared critic and the stage losses reuse the actor's trunk pass: one pass per rollout step and per
+    mini-batch, with the loss and gradients of running the trunk separately for each (reuse switched off)."""
+    import copy
+
+    from alas.algos.ppo import PPO
+
+    runner = make_runner("stages.iterations=[1,1,1]")
+    alg, env = runner.alg, runner.env
+    alg.set_stage(stage)
+    calls = [0]
+    encode = alg.actor.encode
+
+    def counted(*a, **k):
+        calls[0] += 1
+        return encode(*a, **k)
+
+    alg.actor.encode = counted
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+    assert calls[0] == runner.cfg["num_steps_per_env"]  # act: the critic read the actor's pass
+    alg.compute_returns(obs)
+    batch = next(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))
+
+    def loss_and_grads(reuse: bool):
+        alg.take_actor_features = PPO.take_actor_features.__get__(alg) if reuse else (lambda: None)
+        alg.optimizer.zero_grad()
+        calls[0] = 0
+        loss, terms = alg._minibatch_loss(copy.copy(batch))
+        loss.backward()
+        params = list(alg.actor.named_parameters()) + list(alg.critic.named_parameters())
+        return loss.detach(), terms, calls[0], {k: p.grad.clone() for k, p in params if p.grad is not None}
+
+    loss, terms, n, grads = loss_and_grads(True)
+    ref_loss, ref_terms, ref_n, ref_grads = loss_and_grads(False)
+    assert n == 1 and ref_n == (2 if stage == 1 else 3)
+    assert set(terms) == set(ref_terms) and len(terms) > 3
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    assert grads.keys() == ref_grads.keys()
+    for k in grads:
+        torch.testing.assert_close(grads[k], ref_grads[k], rtol=1e-4, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
+
+
 # ---------------------------------------------------------------------------------------------- end to end
 def test_three_stage_run_and_mid_stage_resume(tmp_path):
     full = alas.train.train(make_cfg(tmp_path / "full", "save_interval=3"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO as RslPPO
 from rsl_rl.storage import RolloutStorage
@@ -24,7 +25,39 @@ from rsl_rl.utils.utils import reduce_gradients_in_buckets
 
 
 class PPO(RslPPO):
-    """rsl_rl PPO plus :meth:`extra_losses`."""
+    """rsl_rl PPO plus :meth:`extra_losses`, and one trunk pass per batch for critics that share the actor's trunk.
+
+    A critic with ``value_from_latent(h, obs)`` (the ALAS shared critic) gets the read-out ``h`` of the actor's
+    forward on the same observations just before (the actor's ``last_features``), in :meth:`act` and in every
+    mini-batch, so the trunk runs once instead of twice; :meth:`extra_losses` can read the same features through
+    :attr:`batch_features`. The values and gradients are those of running the trunk twice.
+    """
+
+    batch_features: dict[str, torch.Tensor] | None = None
+    """The actor's features of the current mini-batch (its rows first, then any symmetry-augmented ones)."""
+
+    def take_actor_features(self) -> dict[str, torch.Tensor] | None:
+        """The features the actor kept from its latest forward (None for actors that keep none), released there so
+        that a mini-batch's autograd graph does not outlive it."""
+        feats = getattr(self.actor, "last_features", None)
+        if feats is not None:
+            self.actor.last_features = None
+        return feats
+
+    def _values(self, obs, feats: dict[str, torch.Tensor] | None, **kw) -> torch.Tensor:
+        if feats is not None and hasattr(self.critic, "value_from_latent"):
+            return self.critic.value_from_latent(feats["h"], obs)
+        return self.critic(obs, **kw)
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """rsl_rl's ``act``, with the critic reading the actor's trunk output where it can."""
+        self.transition.hidden_states = (self.actor.get_hidden_state(), self.critic.get_hidden_state())
+        self.transition.actions = self.actor(obs, stochastic_output=True).detach()
+        self.transition.values = self._values(obs, self.take_actor_features()).detach()
+        self.transition.actions_log_prob = self.actor.get_output_log_prob(self.transition.actions).detach()
+        self.transition.distribution_params = tuple(p.detach() for p in self.actor.output_distribution_params)
+        self.transition.observations = obs
+        return self.transition.actions
 
     def extra_losses(self, batch: RolloutStorage.Batch, original_batch_size: int) -> dict[str, torch.Tensor]:
         """Additional weighted loss terms for one mini-batch (after symmetry augmentation); none by default."""
@@ -71,7 +104,9 @@ class PPO(RslPPO):
             self.actor(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0],
                        stochastic_output=True)
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
-            values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
+            self.batch_features = self.take_actor_features()
+            values = self._values(batch.observations, self.batch_features, masks=batch.masks,
+                                  hidden_state=batch.hidden_states[1])
             distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
             entropy = self.actor.output_entropy[:original_batch_size]
 
@@ -105,6 +140,7 @@ class PPO(RslPPO):
             for name, term in self.extra_losses(batch, original_batch_size).items():
                 loss = loss + term
                 terms[name] = term
+        self.batch_features = None
         return loss, terms
 
     def update(self) -> dict[str, float]:

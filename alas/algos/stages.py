@@ -297,7 +297,10 @@ class StagePPO(PPO):
         if self.stage == 1:
             return self._pretrain_terms(obs, self._aux) if self.stage_cfg["pretrain"]["data"] == "on_policy" else {}
         cfg = self.stage_cfg
-        f = self.actor.features(obs)
+        if self.batch_features is not None:  # the actor's pass on this mini-batch (inside _minibatch_loss)
+            f = {k: v[:original_batch_size] for k, v in self.batch_features.items()}
+        else:
+            f = self.actor.encode(*self.actor.windows(obs))
         terms: dict[str, torch.Tensor] = {}
         mi_weight = cfg["mutual_info"] * (cfg["fusion_quality"] if self.stage == 2 else 1.0)
         if self.stage == 2 and cfg["fusion_quality"] > 0 and "f_cross" in f:

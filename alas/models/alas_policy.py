@@ -148,8 +148,15 @@ class ALASActor(WindowPolicy):
         return out
 
     def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:
-        """(N, T, d_self), (N, T, d_env) -> CLS read-out (N, d_model)."""
-        return self.encode(x_self, x_env)["h"]
+        """(N, T, d_self), (N, T, d_env) -> CLS read-out (N, d_model).
+
+        Keeps :meth:`encode`'s features in ``last_features`` (replaced by every call): PPO hands them to the shared
+        critic (:meth:`ALASSharedCritic.value_from_latent`) and the stage losses of the same batch, instead of
+        running the trunk again for each (see ``alas.algos.ppo.PPO.take_actor_features``).
+        """
+        out = self.encode(x_self, x_env)
+        self.last_features = out
+        return out["h"]
 
     def features(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         """:meth:`encode` plus the pre-training heads: ``env_recon`` = Decoder_env(z_env) (N, T, d of env_input),
@@ -221,7 +228,10 @@ class ALASSharedCritic(Stateless, nn.Module):
     ) -> torch.Tensor:
         """-> value (N, output_dim)."""
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
-        h = self.actor.latent(*self.actor.windows(obs))
+        return self.value_from_latent(self.actor.encode(*self.actor.windows(obs))["h"], obs)
+
+    def value_from_latent(self, h: torch.Tensor, obs: TensorDict) -> torch.Tensor:
+        """The value (N, output_dim) of ``obs`` given the actor's read-out ``h`` (N, d_model) of the same ``obs``."""
         return self.value_head(torch.cat([h] + [self.normalizer(g, obs[g]) for g in self.extra_groups], dim=-1))
 
     def update_normalization(self, obs: TensorDict) -> None:
