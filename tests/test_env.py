@@ -184,23 +184,27 @@ def test_held_out_pool_and_trials(env_follow):
     for name in ("slot_pos", "start_xy", "path"):
         assert not torch.equal(torch.as_tensor(getattr(ho.pool, name)), torch.as_tensor(getattr(env_follow.pool, name)))
     torch.testing.assert_close(ho.p_slot_pos, torch.as_tensor(ho.pool.slot_pos))
-    # trials: world w runs trials w, w + N, w + 2N, ...; trial t uses layout t % L at rotation (t // L) % 4
-    assert ho.trial.tolist() == [0, 1, 2] and ho.layout.tolist() == [0, 1, 2]
+    # trials: world w runs trials w, w + N, w + 2N, ...; trial t uses layout perm[t % L] at rotation (t // L) % 4,
+    # perm a fixed shuffle of the difficulty-sorted pool: the first trials are not its easiest layouts
+    perm = ho._trial_layout
+    assert sorted(perm.tolist()) == list(range(L)) and perm.tolist() != list(range(L))
+    assert ho.trial.tolist() == [0, 1, 2] and ho.layout.tolist() == perm[:3].tolist()
     one = torch.tensor([False, True, False])
     for j in range(1, 6):
         ho._reset_worlds(one)
         assert ho.trial.tolist() == [0, 1 + j * N, 2], j
-        assert ho.layout.tolist() == [0, (1 + j * N) % L, 2]
+        assert ho.layout.tolist() == [perm[0], perm[(1 + j * N) % L], perm[2]]
         assert ho.current_subtask.tolist() == [0, 0, 0]
-    assert ho.trial[1].item() == 16 and ho.layout[1].item() == 0
+    assert ho.trial[1].item() == 16 and ho.layout[1].item() == perm[0]
     assert ho.rot.tolist() == pytest.approx([0.0, math.pi / 2, 0.0])
-    # layout 0 rotated by a quarter turn: the world's start and furniture are the pool's, rotated
-    start = torch.as_tensor(ho.pool.start_xy[0, 0])
+    # layout perm[0] rotated by a quarter turn: the world's start and furniture are the pool's, rotated
+    l0 = int(perm[0])
+    start = torch.as_tensor(ho.pool.start_xy[l0, 0])
     torch.testing.assert_close(ho.sim.qpos[1, :2], torch.stack([-start[1], start[0]]), atol=1e-4, rtol=0)
-    sp = torch.as_tensor(ho.pool.slot_pos[0])
+    sp = torch.as_tensor(ho.pool.slot_pos[l0])
     placed = sp[:, 0] < 20
     torch.testing.assert_close(ho.w_slot_pos[1, placed, :2], torch.stack([-sp[placed, 1], sp[placed, 0]], -1))
-    torch.testing.assert_close(ho.w_slot_pos[0], ho.p_slot_pos[0])
+    torch.testing.assert_close(ho.w_slot_pos[0], ho.p_slot_pos[l0])
     # the rotated furniture is where the simulator's mocap bodies are
     torch.testing.assert_close(ho.sim.mocap_pos[1], ho.w_slot_pos[1, 1:])
 

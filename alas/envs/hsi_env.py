@@ -136,6 +136,9 @@ class HSIEnv(VecEnv):
         self.p_path, self.p_path_duration = t(p.path), t(p.path_duration)
         self.p_density = t(p.box_density)
         self.path_dt = lcfg.path_dt
+        # held-out trial t plays layout _trial_layout[t % L]: a fixed shuffle of the difficulty-sorted pool, so any
+        # number of trials samples every difficulty, not the easiest layouts first
+        self._trial_layout = t(np.random.default_rng(pool_seed).permutation(len(p)), torch.long)
 
         # humanoid constants
         self.action_map = ActionMap(mjm, humanoid, scale=float(task_cfg.action_scale))
@@ -348,7 +351,7 @@ class HSIEnv(VecEnv):
         turns = 4 if self.imported is None else 1  # an imported house is not rotated
         if self.held_out:
             trial = self.trial
-            return trial % L, (trial // L) % turns, torch.zeros_like(trial)
+            return self._trial_layout[trial % L], (trial // L) % turns, torch.zeros_like(trial)
         u = rng.uniform(self.seed, w, self.episode, _S_LAYOUT, 3)
         hi = (self.curriculum.clamp(0.05, 1.0) * L).ceil()
         layout = (u[:, 0] * hi).long().clamp(max=L - 1)
