@@ -72,6 +72,7 @@ class PpoConfig:
     value_loss_coef: float = MISSING
     max_grad_norm: float = MISSING
     normalize_advantage_per_mini_batch: bool = MISSING
+    use_mixed_precision: bool = MISSING
     symmetry: SymmetryConfig = MISSING
 
 
