@@ -329,3 +329,5 @@ def test_learning_curves(tmp_path):
     assert p.read_bytes()[:8] == PNG
     with pytest.raises(KeyError, match="reward/mean"):
         plots.read_scalars(run, ["nope"])
+    plots.main([str(run), "--tags", "loss/value", "--out", str(tmp_path / "cli.png")])  # python -m alas.eval.plots
+    assert (tmp_path / "cli.png").read_bytes()[:8] == PNG
