@@ -134,11 +134,22 @@ class TrainConfig:
     save_interval: int = MISSING
     log_interval: int = MISSING
     symmetry: bool = MISSING
+    matmul_precision: str = MISSING
 
 
 ConfigStore.instance().store(name="train_schema", node=TrainConfig)
 ConfigStore.instance().store(group="algo", name="ppo_schema", node=PpoConfig)
 ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesConfig)
+
+
+MATMUL_PRECISIONS = ("highest", "high", "medium")
+
+
+def set_matmul_precision(cfg: DictConfig) -> None:
+    """Apply the ``matmul_precision`` override to torch's float32 matmuls (process-wide)."""
+    if cfg.matmul_precision not in MATMUL_PRECISIONS:
+        raise ValueError(f"matmul_precision={cfg.matmul_precision!r}: expected one of {' | '.join(MATMUL_PRECISIONS)}")
+    torch.set_float32_matmul_precision(cfg.matmul_precision)
 
 
 def resolve_device(device: str) -> str:
@@ -255,6 +266,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     from alas.envs import make_env
 
     start_time = time.time() if start_time is None else start_time
+    set_matmul_precision(cfg)
     device = resolve_device(cfg.device)
     rank = int(os.getenv("RANK", "0"))
     num_envs = cfg.num_envs

@@ -159,3 +159,15 @@ def test_logger_episode_windows_match_rsl_rl(tmp_path):
     assert int(ours._filled) == 100
     torch.testing.assert_close(ours.cur_reward_sum, ref.cur_reward_sum)
     torch.testing.assert_close(ours.cur_episode_length, ref.cur_episode_length)
+
+
+def test_matmul_precision_override(tmp_path):
+    """matmul_precision reaches torch; a wrong value names the override and the choices."""
+    before = torch.get_float32_matmul_precision()
+    try:
+        alas.train.set_matmul_precision(train_cfg(tmp_path, "matmul_precision=high"))
+        assert torch.get_float32_matmul_precision() == "high"
+        with pytest.raises(ValueError, match=r"matmul_precision='fast': expected one of highest \| high \| medium"):
+            alas.train.set_matmul_precision(train_cfg(tmp_path, "matmul_precision=fast"))
+    finally:
+        torch.set_float32_matmul_precision(before)

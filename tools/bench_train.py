@@ -97,6 +97,7 @@ def main(argv: list[str] | None = None) -> None:
                 from alas.envs import make_env
 
                 env = make_env(cfg, a.num_envs, device, a.seed)
+            alas.train.set_matmul_precision(cfg)  # --override matmul_precision=high compares TF32
             if device.startswith("cuda"):
                 torch.cuda.reset_peak_memory_stats()
             results.append(bench_model(cfg, env, device, a.warmup, a.iterations))
