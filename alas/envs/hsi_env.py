@@ -34,7 +34,7 @@ from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import History, env_fields
-from alas.envs.rotations import rotate_z, yaw_mat, yaw_quat
+from alas.envs.rotations import mat_heading, rotate_z, yaw_mat, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
@@ -548,7 +548,7 @@ class HSIEnv(VecEnv):
     def height_map(self) -> torch.Tensor:
         """(N, G^2) surface height minus pelvis z on the heading-aligned grid around the pelvis."""
         s = self.sim
-        yaw = torch.atan2(s.xmat[:, 1, 1, 0], s.xmat[:, 1, 0, 0])  # pelvis heading
+        yaw = mat_heading(s.xmat[:, 1])  # pelvis heading
         pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._ray_pnt_t[..., :2] = pts
         self._ray_pnt_t[..., 2] = self._ray_top

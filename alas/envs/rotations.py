@@ -5,16 +5,6 @@ from __future__ import annotations
 import torch
 
 
-def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
-    """(..., 4) unit quaternions -> (..., 3, 3) rotation matrices."""
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], -1).reshape(q.shape[:-1] + (3, 3))
-
-
 def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
     """(...,) yaw about +z -> (..., 4) quaternion."""
     h = 0.5 * yaw
@@ -37,10 +27,9 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
                         aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
-def heading(q: torch.Tensor) -> torch.Tensor:
-    """(...,) yaw of the body's local x axis projected on the ground plane, for (..., 4) quats."""
-    w, x, y, z = q.unbind(-1)
-    return torch.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+def mat_heading(m: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices -> (...,) yaw of the body's x axis projected on the ground plane."""
+    return torch.atan2(m[..., 1, 0], m[..., 0, 0])
 
 
 def rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
@@ -55,7 +44,3 @@ def mat_to_6d(m: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) -> (..., 6): the first two columns (tangent-normal 6D representation)."""
     return torch.cat([m[..., :, 0], m[..., :, 1]], -1)
 
-
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [-pi, pi)."""
-    return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi

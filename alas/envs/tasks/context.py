@@ -50,10 +50,6 @@ class SkillContext:
         idx = torch.arange(self.pelvis.shape[0], device=self.pelvis.device)
         return self.slot_dims[idx, self.target_slot.clamp_min(0)]
 
-    def path_point(self, t: torch.Tensor) -> torch.Tensor:
-        """(N, 2) path position at times ``t`` (N,) s (held at the end)."""
-        return path_at(self.path, t, self.path_dt)
-
 
 def path_at(path: torch.Tensor, t: torch.Tensor, dt: float) -> torch.Tensor:
     """Linearly interpolated points of time-indexed paths ``path`` (N, P, 2) (points ``dt`` s apart).
