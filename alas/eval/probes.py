@@ -81,9 +81,10 @@ def collect(env, actor, steps: int) -> ProbeData:
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
-            enc = actor.encode(obs[actor.self_group], obs[actor.env_group])
             cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
-            obs, _, dones, _ = env.step(actor(obs))
+            action = actor(obs)
+            enc = actor.last_features  # the latents of that same forward pass
+            obs, _, dones, _ = env.step(action)
             keep = ~dones.bool()  # after a reset the next frame belongs to another episode
             for k in lat:
                 if k in enc:
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = OmegaConf.create(src.config)
     env = make_env(cfg, a.num_envs, device, a.seed, held_out=True)
     actor = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {cfg.task.name}")
-    if not hasattr(actor, "encode"):
+    if not hasattr(actor, "encoders"):
         raise SystemExit(f"{a.checkpoint}: model {src.model!r} has no ALAS encoders to probe")
     report = probe(collect(env, actor, a.steps), lam=a.lam)
     print(f"linear probes on {a.checkpoint} ({cfg.task.name}, {a.num_envs} worlds x {a.steps} steps, "
