@@ -19,11 +19,10 @@ import torch
 
 
 def _cfg(task: str, overrides=()):
-    import alas.train  # noqa: F401  (registers the config schemas)
+    import alas.train  # registers the config schemas
     from hydra import compose, initialize_config_dir
-    from pathlib import Path
 
-    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "cfg"), version_base=None):
+    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256", *overrides])
 
 

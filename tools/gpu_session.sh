@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Last part of a fresh GPU machine's start-up: benchmark + profile the env, then one gpu_job.sh training chunk.
 #
-#   bash .gpu/p4/recv.sh && bash tools/gpu_session.sh task=follow model=mlp
+#   bash tools/gpu_session.sh task=follow model=mlp
 #
+# (in its own call after the last wheel part's: on 2026-12-12 both calls that appended it to
+# `bash .gpu/p4/recv.sh &&` were taken back mid-call)
 # Writes bench_env.json and profile.txt (per-phase times, top GPU kernels) into $OUT/info/ (gpu_job.sh packs that
 # folder into info.tgz) and everything gpu_job.sh writes.
 # ALAS_CALL_LIMIT_S (default 560): seconds from this script's start by which the training chunk must be packed.
