@@ -93,6 +93,29 @@ def test_skill_one_hot_and_critic(env_follow):
     assert bool((c[:, crit["episode_time_left"]] <= float(env_follow.cfg.episode_s)).all())
 
 
+def test_waypoints_start_at_the_current_path_target(env_follow):
+    """Waypoint i is the path point i x spacing s from now minus the pelvis, in the heading frame (a rotation:
+    lengths match); the reference interpolates the stored path points by hand."""
+    env = env_follow
+    everyone = torch.ones(N, dtype=torch.bool)
+    env._reset_worlds(everyone)
+    for _ in range(4):
+        obs, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
+    assert not dones.any()
+    sub_t = (env.episode_steps.float() * env.dt - env.trackers["sub_t0"]).tolist()
+    path = env.w_path[env._world, 0].numpy()  # (N, P, 2)
+    wp = obs["env"][:, -1, field_slices(env.env_fields)["waypoints"]].reshape(N, -1, 2)
+    pelvis = env.sim.qpos[:, :2].numpy()
+    spacing = float(env.cfg.obs.waypoint_spacing)
+    for w in range(N):
+        for i in (0, 1, 9):
+            f = (sub_t[w] + i * spacing) / env.path_dt
+            j = int(f)
+            target = path[w, j] + (f - j) * (path[w, j + 1] - path[w, j])
+            assert float(wp[w, i].norm()) == pytest.approx(float(((target - pelvis[w]) ** 2).sum() ** 0.5), abs=1e-4)
+    assert sub_t[0] > 0 and float(wp[:, 0].norm(dim=-1).max()) < 0.5  # the current target is near the pelvis
+
+
 def test_self_stream_ignores_moving_objects(env_lh1):
     """Move the box and a mocap furniture piece under each humanoid (qpos / mocap_pos + kinematics):
     the env window changes, the self window stays bitwise identical.

@@ -151,8 +151,26 @@ def test_progress_reward():
     out = advance(plan, st, b(False, True, True))  # the reward uses the index before this step's advance
     r = f(0.5, 0.25, 1.0)
     assert out.progress_reward(r).tolist() == pytest.approx([0.5 / 4, 2.25 / 4, 4.0 / 4])
-    # idling in an early subtask with a perfect skill reward pays less than any progress in a later one
-    assert (0 + 1.0) / 4 <= (1 + 0.0) / 4
+
+
+def test_completing_pays_more_than_lingering_short_of_success():
+    """Hand-computed: the completing step pays task (k + r)/K + bonuses + task / (1 - gamma); a world that stays
+    one step short of success at a perfect skill reward earns task per step, < task / (1 - gamma) discounted."""
+    task, sub_bonus, done_bonus, gamma = 1.0, 2.0, 5.0, 0.99
+    plan = Plan(("follow",))
+    st = plan.new_state(2, "cpu")
+    out = advance(plan, st, b(True, False))
+    rew = out.reward(f(0.8, 1.0), task, sub_bonus, done_bonus, gamma).tolist()
+    assert rew == pytest.approx([0.8 + 2.0 + 5.0 + 100.0, 1.0])
+    lingering = sum(task * gamma ** i for i in range(10_000))  # the most a never-finishing world can collect
+    assert rew[0] > lingering
+    # in a plan, only the last subtask's success adds the completion terms
+    plan = Plan(LH1)
+    st = plan.new_state(2, "cpu")
+    st.k = torch.tensor([1, 3])
+    out = advance(plan, st, b(True, True))
+    rew = out.reward(f(0.5, 0.5), task, sub_bonus, done_bonus, gamma).tolist()
+    assert rew == pytest.approx([1.5 / 4 + 2.0, 3.5 / 4 + 2.0 + 5.0 + 100.0])
 
 
 def test_reset_into_a_later_subtask_marks_earlier_ones_done():

@@ -16,7 +16,8 @@ import alas.train
 import fake_env
 from alas.algos.checkpoint import CheckpointError, load_checkpoint
 from alas.algos.export import load_inference
-from conftest import train_cfg
+from alas.envs.hsi_env import _plain
+from conftest import compose_cfg, train_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -171,3 +172,11 @@ def test_matmul_precision_override(tmp_path):
             alas.train.set_matmul_precision(train_cfg(tmp_path, "matmul_precision=fast"))
     finally:
         torch.set_float32_matmul_precision(before)
+
+
+def test_success_value_follows_the_ppo_discount():
+    """The completion reward's discount is algo.gamma's (an interpolation), also after an override and in the env."""
+    assert compose_cfg().task.reward.success_gamma == compose_cfg().algo.gamma == 0.99
+    cfg = compose_cfg("task=sit", "algo.gamma=0.98")
+    assert cfg.task.reward.success_gamma == 0.98
+    assert _plain(cfg.task).reward.success_gamma == 0.98

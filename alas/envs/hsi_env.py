@@ -173,7 +173,7 @@ class HSIEnv(VecEnv):
         self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
         self.history = History(n, self.obs_T, self.num_wp, self.grid, dev)
         self.env_fields = env_fields(self.num_wp, self.grid)
-        self._wp_offsets = self.wp_spacing * torch.arange(1, self.num_wp + 1, device=dev, dtype=torch.float32)  # (W,) s
+        self._wp_offsets = self.wp_spacing * torch.arange(self.num_wp, device=dev, dtype=torch.float32)  # (W,) s, from now
         self._init_rays()
         self.mirror = Mirror(self.env_fields, self.grid, dev)
 
@@ -240,8 +240,8 @@ class HSIEnv(VecEnv):
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
                                 ctx.sub_t, limit, float(self.c.episode_s))
         rew_cfg = self.c.reward
-        reward = float(rew_cfg.task) * out.progress_reward(r_skill) + float(rew_cfg.subtask_bonus) * out.advanced.float() \
-            + float(rew_cfg.completion_bonus) * out.completed.float()
+        reward = out.reward(r_skill, float(rew_cfg.task), float(rew_cfg.subtask_bonus),
+                            float(rew_cfg.completion_bonus), float(rew_cfg.success_gamma))
         reg = self._regularisers(a)
         reward = reward + sum(reg.values())
         self.prev_action = a

@@ -10,7 +10,9 @@ current one succeeds. A fall, a skill failure or a subtask time-out ends the
 attempt as a failure (terminal); a carry that grasped but did not transport
 scores 0.5 and also ends the sequence. Reaching the episode limit (120 s for
 LH plans) is a time-out, bootstrapped by PPO. Progress reward
-``(k + r_k) / K`` grows with the plan, so idling in an early subtask never pays.
+``(k + r_k) / K`` grows with the plan, so idling in an early subtask never pays;
+completing the plan pays the value of staying at full progress (``StepOutcome.reward``),
+so lingering short of the last success never pays either.
 """
 
 from __future__ import annotations
@@ -47,6 +49,18 @@ class StepOutcome:
     def progress_reward(self, r_skill: torch.Tensor) -> torch.Tensor:
         """(k + r_k) / K with the subtask index before this step's advance."""
         return (self.k_before.float() + r_skill) / self.num_subtasks
+
+    def reward(self, r_skill: torch.Tensor, task: float, subtask_bonus: float, completion_bonus: float,
+               success_gamma: float) -> torch.Tensor:
+        """(N,) plan reward of this step: ``task * (k + r_k) / K``, ``subtask_bonus`` when a subtask succeeds and,
+        when the plan completes, ``completion_bonus + task / (1 - success_gamma)``.
+
+        Completing ends the episode. Without the last term a world that lingers just short of success keeps
+        earning up to ``task`` per step until its time limit (~``task / (1 - gamma)`` discounted), which pays
+        more than finishing; with it, finishing is worth at least as much as staying at full progress forever.
+        """
+        return task * self.progress_reward(r_skill) + subtask_bonus * self.advanced.float() \
+            + (completion_bonus + task / (1.0 - success_gamma)) * self.completed.float()
 
 
 class Plan:

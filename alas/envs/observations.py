@@ -23,7 +23,7 @@ subtask of a plan this is, so a second Follow looks like the first):
 | field        | dim | unit / frame                                                   |
 |--------------|-----|----------------------------------------------------------------|
 | skill        | 4   | one-hot follow, carry, climb, sit                              |
-| waypoints    | 2W  | m, next W path points (Follow; else zeros) minus pelvis, heading frame XY |
+| waypoints    | 2W  | m, W path points from now on (Follow; else zeros) minus pelvis, heading frame XY |
 | object_pos   | 3   | m, the skill's object (box for Carry, target furniture otherwise) minus pelvis |
 | object_rot   | 6   | object rotation relative to the current heading, 6D            |
 | object_size  | 3   | m, half extents of the object's main block                     |

@@ -6,8 +6,8 @@ action_clip: 5.0         # |action| clip before scaling (Gaussian samples are un
 mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
 obs:
   history: 8             # T frames per window: 0.27 s of context at 30 Hz
-  waypoints: 10          # future path points in the env stream (TokenHSI uses 10)
-  waypoint_spacing: 0.5  # s between them: 5 s look-ahead
+  waypoints: 10          # path points in the env stream, the first at the current time (TokenHSI uses 10 from now)
+  waypoint_spacing: 0.5  # s between them: 4.5 s look-ahead
   height_grid: 7         # G: a G x G height map around the pelvis
   height_spacing: 0.25   # m between rays: covers 1.5 m x 1.5 m
 layout:
@@ -55,6 +55,7 @@ reward:
   task: 1.0              # weight of the plan-progress reward (k + r_k) / K
   subtask_bonus: 2.0     # one-off reward when a subtask succeeds
   completion_bonus: 5.0  # one-off reward when the whole plan succeeds
+  success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma), what full progress would earn forever: success ends the episode, so without it lingering short of success pays more
   energy: 1.0e-6         # x sum |tau * qdot| (W): ~10 % of the task reward under random actions, negligible when walking
   action_rate: 0.005     # x |a_t - a_{t-1}|^2: smooth targets without freezing exploration
   joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
