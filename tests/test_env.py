@@ -244,6 +244,18 @@ def test_rsl_rl_ppo_iteration_on_the_real_env(tmp_path):
     assert state["iteration"] == 1 and state["config"]["task"]["name"] == "follow"
     for v in state["actor_state_dict"].values():
         assert bool(torch.isfinite(v).all())
+    # the curriculum and the success EMA survive a resume (they used to restart at curriculum_start and 0)
+    assert state["env"]["state"]["curriculum"].item() == pytest.approx(0.3)
+    state["env"]["state"]["curriculum"].fill_(0.8)
+    state["env"]["state"]["success_ema"].fill_(0.6)
+    from alas.algos.checkpoint import save_checkpoint
+
+    save_checkpoint(tmp_path / "edited.pt", state)
+    alas.train.train(train_cfg(tmp_path / "resumed", "num_envs=2", "max_iterations=2", "task.layout.pool_size=16",
+                               "algo.num_steps_per_env=8", f"resume={tmp_path / 'edited.pt'}"))
+    resumed = load_checkpoint(tmp_path / "resumed" / "model_2.pt")["env"]["state"]
+    assert resumed["curriculum"].item() >= 0.8  # the cap only grows; 0.6 > success_up lets it
+    assert resumed["success_ema"][0].item() > 0.3  # EMA steps from 0.6 (at most 0.05 each), not from 0
 
 
 def test_contact_flags_from_hand_built_rows(env_lh1):

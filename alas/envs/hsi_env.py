@@ -264,6 +264,17 @@ class HSIEnv(VecEnv):
     def mirror_actions(self, actions: torch.Tensor) -> torch.Tensor:
         return self.mirror.actions(actions)
 
+    # ------------------------------------------------------------------ resume
+    def state_dict(self) -> dict:
+        """What a resumed run needs to carry on where it stopped: the curriculum's difficulty cap and the per-skill
+        success EMA (which drives the curriculum and the mid-plan start weights). Both are independent of the world
+        count; the worlds themselves restart from fresh resets."""
+        return {"curriculum": self.curriculum.clone(), "success_ema": self._success_ema.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.curriculum.copy_(state["curriculum"].to(self.device))
+        self._success_ema.copy_(state["success_ema"].to(self.device))
+
     # ------------------------------------------------------------------ helpers
     def scene_xml(self) -> str:
         """MJCF of the scene (parked slots at their reference size) for rendering."""

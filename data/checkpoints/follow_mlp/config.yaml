@@ -19,6 +19,7 @@ task:
     - 1.5
     follow_duration: 8.0
     max_turn_rate: 2.0
+    ramp_s: 1.0
     clearance: 0.45
     wall_margin: 0.6
   subtask_time_s:
@@ -68,6 +69,7 @@ task:
     task: 1.0
     subtask_bonus: 2.0
     completion_bonus: 5.0
+    success_gamma: 0.99
     energy: 1.0e-06
     action_rate: 0.005
     joint_limit: 0.1
@@ -125,6 +127,7 @@ algo:
   value_loss_coef: 1.0
   max_grad_norm: 1.0
   normalize_advantage_per_mini_batch: false
+  use_mixed_precision: false
   symmetry:
     use_data_augmentation: true
     use_mirror_loss: false
@@ -179,9 +182,10 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 308.0
+time_limit_s: 440.0
 run_dir: runs/gpu_job
-resume: null
+resume: .gpu/resume.pt
 save_interval: 50
 log_interval: 1
 symmetry: false
+matmul_precision: highest
