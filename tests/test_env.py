@@ -443,9 +443,11 @@ class _SyncRecorder:
                 if func.__name__.split(".")[0] in _SYNCING_OPS:
                     import traceback
 
-                    site = next((f"{f.filename}:{f.lineno}" for f in reversed(traceback.extract_stack())
+                    stack = traceback.extract_stack()
+                    site = next((f"{f.filename}:{f.lineno} in {f.name}" for f in reversed(stack)
                                  if "/alas/" in f.filename or "/rsl_rl/" in f.filename), "?")
-                    found.append(f"{func.__name__} at {site}")
+                    via = " via torch.optim" if any("/torch/optim/" in f.filename for f in stack) else ""
+                    found.append(f"{func.__name__} at {site}{via}")
                 return func(*args, **(kwargs or {}))
 
         self._mode = Mode()
@@ -502,3 +504,30 @@ def test_placed_box_starts_clear_of_the_platform(k):
     box_rows = (g == box_g).any(1)
     assert box_rows.any()  # the box rests on the floor
     assert d[box_rows].min() > -0.01
+
+
+@pytest.mark.parametrize("model", ["mlp", "alas"])
+def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
+    """The update's mini-batches wait for the device only where rsl_rl's adaptive schedule decides the learning rate
+    from the KL (a Python float); loss sums stay on the device and come back in one transfer at the end. (torch's
+    CPU Adam reads its step counts with .item(); on CUDA they stay on the host.)"""
+    from alas.algos.runner import Runner
+    from alas.algos.stages import StageRunner
+
+    cfg = train_cfg(tmp_path, "task=follow", f"model={model}", "num_envs=4", "task.layout.pool_size=16",
+                    "algo.num_steps_per_env=4")
+    env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
+    runner = (StageRunner if alas.train.uses_stages(cfg) else Runner)(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
+    runner.alg.train_mode()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(4):
+            obs, rewards, dones, extras = env.step(runner.alg.act(obs))
+            runner.alg.process_env_step(obs, rewards, dones, extras)
+        runner.alg.compute_returns(obs)
+    runner.before_update(0)
+    with _SyncRecorder() as rec:
+        losses = runner.alg.update()
+    rest = [f for f in rec.found if "via torch.optim" not in f and "in _adapt_learning_rate" not in f]
+    assert len(rest) <= 1, rest
+    assert losses and all(isinstance(v, float) for v in losses.values())

@@ -150,7 +150,7 @@ class PPO(RslPPO):
         else:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
 
-        sums: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}
         for batch in generator:
             loss, terms = self._minibatch_loss(batch)
             self.optimizer.zero_grad()
@@ -165,8 +165,8 @@ class PPO(RslPPO):
             self.optimizer.step()
             if self.rnd:
                 self.rnd.optimizer.step()
-            for name, term in terms.items():
-                sums[name] = sums.get(name, 0.0) + term.item()
+            for name, term in terms.items():  # summed on the device: no host sync per mini-batch
+                sums[name] = sums.get(name, 0.0) + term.detach()
 
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)  # type: ignore
@@ -176,4 +176,7 @@ class PPO(RslPPO):
 
         num_updates = self.num_learning_epochs * self.num_mini_batches
         self.storage.clear()
-        return {name: total / num_updates for name, total in sums.items()}
+        if not sums:
+            return {}
+        means = torch.stack([torch.as_tensor(v, dtype=torch.float32) for v in sums.values()]) / num_updates
+        return dict(zip(sums, means.tolist()))  # one host sync per update
