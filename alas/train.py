@@ -135,6 +135,7 @@ class TrainConfig:
     log_interval: int = MISSING
     symmetry: bool = MISSING
     matmul_precision: str = MISSING
+    compile: Optional[str] = MISSING
 
 
 ConfigStore.instance().store(name="train_schema", node=TrainConfig)
@@ -143,6 +144,18 @@ ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesCo
 
 
 MATMUL_PRECISIONS = ("highest", "high", "medium")
+
+
+def compile_trunk(cfg: DictConfig, actor: torch.nn.Module) -> None:
+    """``compile=<backend>``: replace ``actor.encode`` (an ALAS model's trunk: normalisers, encoders, fusion, shared
+    transformer; the critic reads the same method) with its ``torch.compile`` of that backend. Weights, checkpoints
+    and exports are untouched; the heads, distribution and losses stay eager. ``compile=null`` does nothing."""
+    if cfg.compile is None:
+        return
+    if not hasattr(actor, "encode"):
+        raise ValueError(f"compile={cfg.compile}: model={cfg.model.name} has no trunk to compile (ALAS models do); "
+                         "use compile=null")
+    actor.encode = torch.compile(actor.encode, backend=str(cfg.compile))
 
 
 def set_matmul_precision(cfg: DictConfig) -> None:
@@ -287,6 +300,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     runner = runner_class(env, build_train_cfg(cfg, env), log_dir=str(run_dir) if main_process else None,
                           device=device, run_cfg=OmegaConf.to_container(cfg, resolve=True),
                           log_interval=int(cfg.log_interval))
+    compile_trunk(cfg, runner.alg.actor)
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
     if cfg.resume is not None:
         runner.load(str(cfg.resume))

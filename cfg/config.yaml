@@ -22,6 +22,7 @@ save_interval: 50      # iterations between checkpoints (a final one is always w
 log_interval: 1        # iterations between console tables (TensorBoard gets every iteration)
 symmetry: false        # left-right mirror augmentation through rsl_rl's symmetry extension (algo.symmetry)
 matmul_precision: highest  # torch float32 matmuls: highest (fp32) | high (TF32 on H100: faster, ~1e-3 relative) | medium; not yet measured on a GPU
+compile: null          # null: eager | a torch.compile backend (inductor) for the ALAS trunk; fewer kernels per update, not yet measured on a GPU
 
 hydra:
   run:

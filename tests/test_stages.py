@@ -313,3 +313,50 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
     assert runner.alg.stage == 3 and len(runner.alg.optimizer.param_groups) == 2
     for k in ("env", "self"):
         assert same(mid["stages"]["reference"][k], runner.alg.reference[k])
+
+
+@pytest.mark.parametrize("stage", [1, 3])
+def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage):
+    """compile=<backend> swaps actor.encode for its torch.compile; aot_eager (no C compiler needed) traces the same
+    graphs inductor would compile. Same weights, same batch: the same loss and gradients as eager."""
+    import copy
+
+    def loss_and_grads(backend):
+        runner = make_runner("stages.iterations=[1,1,1]")  # seeded: identical weights and env
+        alas.train.compile_trunk(make_cfg(Path("unused"), f"compile={backend}"), runner.alg.actor)
+        alg, env = runner.alg, runner.env
+        alg.set_stage(stage)
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for _ in range(runner.cfg["num_steps_per_env"]):
+                obs, rewards, dones, extras = env.step(alg.act(obs))
+                alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+        torch.manual_seed(1)
+        batch = next(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))
+        alg.optimizer.zero_grad()
+        loss, _ = alg._minibatch_loss(copy.copy(batch))
+        loss.backward()
+        named = list(alg.actor.named_parameters()) + list(alg.critic.named_parameters())
+        return loss.detach(), {k: p.grad.clone() for k, p in named if p.grad is not None}
+
+    from torch._dynamo.utils import counters
+
+    before = counters["stats"]["unique_graphs"]
+    loss, grads = loss_and_grads("aot_eager")
+    assert counters["stats"]["unique_graphs"] > before  # the trunk really went through torch.compile
+    ref_loss, ref_grads = loss_and_grads("null")
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    assert grads.keys() == ref_grads.keys() and len(grads) > 50
+    for k in grads:
+        torch.testing.assert_close(grads[k], ref_grads[k], rtol=1e-4, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
+
+
+def test_compile_needs_a_trunk(tmp_path):
+    runner_cfg = train_cfg(tmp_path, "model=mlp", "compile=inductor")
+    env = fake_env.FakeEnv(4)
+    from alas.algos.runner import Runner
+
+    runner = Runner(env, alas.train.build_train_cfg(runner_cfg, env), log_dir=None, device="cpu")
+    with pytest.raises(ValueError, match=r"compile=inductor: model=mlp has no trunk to compile"):
+        alas.train.compile_trunk(runner_cfg, runner.alg.actor)

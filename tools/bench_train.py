@@ -55,6 +55,7 @@ def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int)
     from alas.algos.runner import Runner
 
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
+    alas.train.compile_trunk(cfg, runner.alg.actor)  # --override compile=inductor
     runner.alg.train_mode()
     timed_iterations(runner, warmup)
     rollout, update = timed_iterations(runner, iterations)
