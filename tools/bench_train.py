@@ -7,6 +7,10 @@ boundaries: rollout = ``num_steps_per_env`` x (act + env.step + process_env_step
 update = ``alg.update()``.
 
     python tools/bench_train.py --task follow --model mlp alas tokenhsi --num-envs 4096 --out bench_train.json
+
+``--variant NAME OVERRIDE...`` (repeatable) benchmarks every model once per variant, in the same process and on the
+same env, e.g. ``--variant fp32 --variant bf16 algo.use_mixed_precision=true --variant tf32 matmul_precision=high``.
+A variant may change the model and the algorithm, not the env (task, sim, scene, num_envs, seed): that is an error.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import alas.train
 
@@ -51,7 +55,7 @@ def timed_iterations(runner, n: int) -> tuple[float, float]:
     return rollout, update
 
 
-def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int) -> dict:
+def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int, variant: str = "default") -> dict:
     from alas.algos.runner import Runner
 
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
@@ -63,6 +67,7 @@ def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int)
     count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
     return {
         "model": cfg.model.name,
+        "variant": variant,
         "env_steps_per_s": steps / (rollout + update),
         "rollout_steps_per_s": steps / rollout,
         "rollout_s_per_it": rollout / iterations,
@@ -84,37 +89,48 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. algo.num_mini_batches=8")
+    p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
+                   help="a named set of extra overrides; repeat for several (default: one variant, no overrides)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
+    variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
 
     device = alas.train.resolve_device(a.device)
     torch.manual_seed(a.seed)
-    results, env = [], None
+    results, env, env_cfg = [], None, None
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        for model in a.model:
-            cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", f"device={device}",
-                                               f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override])
-            if env is None:
-                from alas.envs import make_env
+        for name, extra in variants:
+            for model in a.model:
+                cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", f"device={device}",
+                                                   f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override, *extra])
+                shared = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
+                          for k in ("task", "sim", "scene", "num_envs", "seed")}
+                if env is None:
+                    from alas.envs import make_env
 
-                env = make_env(cfg, a.num_envs, device, a.seed)
-            alas.train.set_matmul_precision(cfg)  # --override matmul_precision=high compares TF32
-            if device.startswith("cuda"):
-                torch.cuda.reset_peak_memory_stats()
-            results.append(bench_model(cfg, env, device, a.warmup, a.iterations))
+                    env, env_cfg = make_env(cfg, a.num_envs, device, a.seed), shared
+                elif shared != env_cfg:
+                    changed = [k for k in shared if shared[k] != env_cfg[k]]
+                    raise SystemExit(f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
+                                     "was built from; benchmark it in its own run")
+                alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
+                if device.startswith("cuda"):
+                    torch.cuda.reset_peak_memory_stats()
+                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name))
 
     report = {
         "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
         "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
-        "overrides": a.override, "results": results,
+        "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
     }
     print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
           f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}")
-    print(f"{'model':<12}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
+    print(f"{'model':<20}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
           f"{'update %':>10}{'actor params':>14}{'peak GiB':>10}")
     for r in results:
         mem = f"{r['peak_gpu_mem_gib']:.1f}" if r["peak_gpu_mem_gib"] is not None else "-"
-        print(f"{r['model']:<12}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
+        label = r["model"] if len(variants) == 1 else f"{r['model']}/{r['variant']}"
+        print(f"{label:<20}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
               f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
               f"{r['actor_params']:>14,}{mem:>10}")
     if a.out:
