@@ -7,6 +7,7 @@ above a trained policy's). "Physics" is ``BatchedSim.step`` of the same
 compiled scene with the same worlds, without the env's torch work.
 
     python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
+    python tools/bench_env.py --worlds 4096 --variant ref --variant it5 sim.iterations=5   # same run, two settings
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
         sim.step()
     sync()
     phys_sps = n * steps / (time.perf_counter() - t0)
+    niter = _solver_iterations(env, a, 5)
     if profile:
         lines = [f"GPU: {gpu}; task {task}; {n} worlds", "", "ms per env step by phase (synced):"]
         lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, a, 20).items()]
@@ -62,7 +64,21 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
             f.write(text + "\n")
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
                 overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps,
-                host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs)
+                host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs, **niter)
+
+
+def _solver_iterations(env, a, steps: int) -> dict[str, float]:
+    """Newton iterations of the last physics substep over ``steps`` env steps (untimed): the mean over worlds and
+    the mean of the per-step maximum. On a GPU the solver loops until every world has converged (a graph-conditional
+    while loop), so the maximum, capped by ``sim.iterations``, sets the solver's cost."""
+    import warp as wp
+
+    mean = worst = 0.0
+    for _ in range(steps):
+        env.step(a.normal_(0.0, 0.3))
+        it = wp.to_torch(env.sim.d.solver_niter).float()
+        mean, worst = mean + float(it.mean()) / steps, worst + float(it.max()) / steps
+    return {"solver_iterations_mean": mean, "solver_iterations_max": worst}
 
 
 def _sync_points(env, a) -> dict[str, int]:
@@ -143,23 +159,32 @@ def main() -> None:
     p.add_argument("--device", default="cuda:0", help="cuda:K (cpu only for a smoke run)")
     p.add_argument("--out", default="bench_env.json")
     p.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. sim.iterations=6")
+    p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
+                   help="a named set of extra overrides (e.g. fast sim.iterations=5); repeat for several, each run at "
+                        "every --worlds in the same process (default: one variant, no overrides)")
     p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
                    "(first --worlds value) to this text file")
     a = p.parse_args()
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
-    rows = [bench(a.task, n, a.steps, a.device, a.profile if i == 0 else None, gpu, a.override)
-            for i, n in enumerate(a.worlds)]
+    variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
+    rows = []
+    for j, (name, extra) in enumerate(variants):
+        for i, n in enumerate(a.worlds):
+            row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu, [*a.override, *extra])
+            rows.append({"variant": name, **row})
     print(f"\nGPU: {gpu}; task {a.task}")
-    print(f"{'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} {'syncs/step':>11}")
+    print(f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} "
+          f"{'syncs/step':>11} {'solver its mean/max':>20}")
     for r in rows:
-        print(f"{r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
-              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f}")
+        print(f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
+              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
+              f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}")
     for site, k in sorted(rows[0]["sync_sites"].items(), key=lambda x: -x[1])[:10]:
         print(f"  sync x{k}: {site}")
     with open(a.out, "w") as f:
-        json.dump(dict(gpu=gpu, task=a.task, rows=rows), f, indent=1)
+        json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f, indent=1)
 
 
 if __name__ == "__main__":
