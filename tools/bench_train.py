@@ -55,11 +55,14 @@ def timed_iterations(runner, n: int) -> tuple[float, float]:
     return rollout, update
 
 
-def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int, variant: str = "default") -> dict:
+def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int, variant: str = "default",
+                stage: int = 1) -> dict:
     from alas.algos.runner import Runner
 
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
     alas.train.compile_trunk(cfg, runner.alg.actor)  # --override compile=inductor
+    if hasattr(runner.alg, "set_stage"):  # ALAS models: the stage's trainable set, losses and normaliser freeze
+        runner.alg.set_stage(stage)
     runner.alg.train_mode()
     timed_iterations(runner, warmup)
     rollout, update = timed_iterations(runner, iterations)
@@ -68,6 +71,7 @@ def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int,
     return {
         "model": cfg.model.name,
         "variant": variant,
+        "stage": getattr(runner.alg, "stage", None),
         "env_steps_per_s": steps / (rollout + update),
         "rollout_steps_per_s": steps / rollout,
         "rollout_s_per_it": rollout / iterations,
@@ -89,6 +93,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. algo.num_mini_batches=8")
+    p.add_argument("--stage", type=int, default=1, choices=(1, 2, 3), help="ALAS models: benchmark this stage")
     p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
                    help="a named set of extra overrides; repeat for several (default: one variant, no overrides)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -116,14 +121,15 @@ def main(argv: list[str] | None = None) -> None:
                 alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
                 if device.startswith("cuda"):
                     torch.cuda.reset_peak_memory_stats()
-                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name))
+                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage))
 
     report = {
         "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
         "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
-        "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
+        "stage": a.stage, "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
     }
     print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
+          f"ALAS stage {a.stage}, "
           f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}")
     print(f"{'model':<20}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
           f"{'update %':>10}{'actor params':>14}{'peak GiB':>10}")
