@@ -155,6 +155,11 @@ def compile_trunk(cfg: DictConfig, actor: torch.nn.Module) -> None:
     if not hasattr(actor, "encode"):
         raise ValueError(f"compile={cfg.compile}: model={cfg.model.name} has no trunk to compile (ALAS models do); "
                          "use compile=null")
+    from torch._dynamo import list_backends
+
+    if str(cfg.compile) not in list_backends(exclude_tags=()):
+        raise ValueError(f"compile={cfg.compile}: not a torch.compile backend; expected null or one of "
+                         f"{' | '.join(list_backends())}")
     actor.encode = torch.compile(actor.encode, backend=str(cfg.compile))
 
 

@@ -360,3 +360,6 @@ def test_compile_needs_a_trunk(tmp_path):
     runner = Runner(env, alas.train.build_train_cfg(runner_cfg, env), log_dir=None, device="cpu")
     with pytest.raises(ValueError, match=r"compile=inductor: model=mlp has no trunk to compile"):
         alas.train.compile_trunk(runner_cfg, runner.alg.actor)
+    alas_runner = make_runner("stages.iterations=[1,1,1]")
+    with pytest.raises(ValueError, match=r"compile=fast: not a torch.compile backend; expected null or one of .*inductor"):
+        alas.train.compile_trunk(make_cfg(Path("unused"), "compile=fast"), alas_runner.alg.actor)
