@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -363,3 +364,38 @@ def test_compile_needs_a_trunk(tmp_path):
     alas_runner = make_runner("stages.iterations=[1,1,1]")
     with pytest.raises(ValueError, match=r"compile=fast: not a torch.compile backend; expected null or one of .*inductor"):
         alas.train.compile_trunk(make_cfg(Path("unused"), "compile=fast"), alas_runner.alg.actor)
+
+
+@pytest.mark.parametrize("stage", [1, 2, 3])
+def test_mixed_precision_in_every_stage(stage):
+    """algo.use_mixed_precision=true (bf16 autocast of the update's forward): every loss term of a mini-batch stays
+    within bf16 rounding of fp32's (the MI estimate's Cholesky runs in float64 whatever the autocast dtype), and a
+    whole update runs with finite terms."""
+    import copy
+
+    from alas.algos.stages import _AUX
+
+    runner = make_runner("stages.iterations=[1,1,1]")
+    alg, env = runner.alg, runner.env
+    alg.set_stage(stage)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+    alg.compute_returns(obs)
+    st = alg.storage
+    if stage == 1:
+        st.observations[_AUX] = alg._self_targets(st.observations, alg._last_obs, st.dones)
+    batch = next(st.mini_batch_generator(1, 1))
+    terms = {}
+    for mixed in (False, True):
+        alg.use_mixed_precision = mixed
+        terms[mixed] = {k: float(v.detach()) for k, v in alg._minibatch_loss(copy.copy(batch))[1].items()}
+    assert terms[True].keys() == terms[False].keys() and len(terms[True]) >= 5
+    for k, v in terms[True].items():
+        assert v == pytest.approx(terms[False][k], rel=2e-2, abs=2e-3), k
+    if _AUX in st.observations.keys():
+        del st.observations[_AUX]
+    stats = alg.update()  # still in bf16
+    assert all(math.isfinite(v) for v in stats.values()), stats
