@@ -399,3 +399,33 @@ def test_mixed_precision_in_every_stage(stage):
         del st.observations[_AUX]
     stats = alg.update()  # still in bf16
     assert all(math.isfinite(v) for v in stats.values()), stats
+
+
+def test_compiled_trunk_follows_the_stage_switch():
+    """A trunk compiled in stage 1 recompiles when stage 2 freezes the encoders: no gradient reaches them (a stale
+    graph would still compute their gradients, and clip_grad_norm would count them)."""
+    import copy
+
+    runner = make_runner("stages.iterations=[1,1,1]")
+    alas.train.compile_trunk(make_cfg(Path("unused"), "compile=aot_eager"), runner.alg.actor)
+    alg, env = runner.alg, runner.env
+
+    def rollout():
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for _ in range(runner.cfg["num_steps_per_env"]):
+                obs, rewards, dones, extras = env.step(alg.act(obs))
+                alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+
+    rollout()
+    runner.before_update(0)
+    alg.update()
+    alg.set_stage(2)
+    rollout()
+    alg.optimizer.zero_grad()
+    loss, _ = alg._minibatch_loss(copy.copy(next(alg.storage.mini_batch_generator(1, 1))))
+    loss.backward()
+    frozen = [p for m in pretrained_modules(alg.actor).values() for p in m.parameters()]
+    assert frozen and all(p.grad is None for p in frozen)
+    assert any(p.grad is not None for p in alg.actor.fusion.parameters())
