@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec
+from alas.scenes.convex import hull2d
 
 SCENE_GROUP, BOX_GROUP = 0, 2
 ROOM_HALF = 6.0  # m: the room is a 12 x 12 m square centred at the origin
@@ -263,27 +264,6 @@ def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
 
 
-def _hull2d(p: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull (H, 2) of points (M, 2) (monotone chain)."""
-    p = np.unique(np.round(p, 9), axis=0)
-    if len(p) < 3:
-        return p
-
-    def cross(a, b):
-        return a[0] * b[1] - a[1] * b[0]
-
-    def chain(pts):
-        out = []
-        for q in pts:
-            while len(out) >= 2 and cross(out[-1] - out[-2], q - out[-2]) <= 0:
-                out.pop()
-            out.append(q)
-        return out
-
-    lo, hi = chain(p), chain(p[::-1])
-    return np.array(lo[:-1] + hi[:-1])
-
-
 def _pca_rect(xy: np.ndarray) -> np.ndarray:
     """(4, 2) tight rectangle around points (M, 2) along their principal axes (walls are thin slabs)."""
     c = xy.mean(0)
@@ -382,7 +362,7 @@ def load_imported_scene(path, room: str | None = None) -> ImportedScene:
     top = max(float(v[:, 2].max()) for v in floor_v)
     if abs(top) > 0.05:
         raise Front3DError(f"{file}: the floor's top is at z = {top:.3f} m; scene=front3d expects it at z = 0")
-    floor_polys = [_hull2d(v[:, :2]) for v in floor_v]
+    floor_polys = [v[hull2d(v[:, :2]), :2] for v in floor_v]
     wall_rects = [_pca_rect(read_obj(p)[0][:, :2]) for p in wall_pieces]
     floor_xy = np.concatenate([v[:, :2] for v in floor_v])
     bounds = np.stack([floor_xy.min(0), floor_xy.max(0)])
