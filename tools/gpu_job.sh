@@ -7,7 +7,7 @@
 # the repository is the working directory, $OUT is the folder whose files come back (<= 8 files, 16 MiB each).
 # Carried inputs (git-ignored, so name them in the run's `carry`), both optional:
 #   .gpu/warpcache.tgz   Warp kernel cache (archive of warp/ under ~/.cache), restored by tools/gpu_env.sh
-#   .gpu/resume.pt       checkpoint to resume from (a previous job's $OUT/resume.pt)
+#   .gpu/resume.pt       checkpoint to resume from (a previous job's $OUT/resume.pt; ALAS_RESUME names another)
 # Outputs in $OUT (5 files: the device tool returns at most 8):
 #   resume.pt            the latest checkpoint (copy it to .gpu/resume.pt to continue)
 #   events.tgz           TensorBoard events of this job (global steps continue across jobs)
@@ -19,6 +19,8 @@
 #   ALAS_JOB_BUDGET_S    seconds from this script's start at which training checkpoints and stops (default 530,
 #                        ~60 s before the 10-minute command limit, for the last iteration, save and packing)
 #   ALAS_RUN_DIR         run directory (default runs/gpu_job)
+#   ALAS_RESUME          checkpoint to resume from if it exists (default .gpu/resume.pt); one file per run lets
+#                        several runs (e.g. carry, climb, sit) take turns on the machine
 #   ALAS_EVAL_TRIALS     if set (e.g. 100): after training, evaluate the latest checkpoint on that many held-out
 #                        trials of the trained task (python -m alas.eval, results in info.tgz: eval/); 120 s of the
 #                        budget are kept for it
@@ -33,8 +35,9 @@ py=${PYTHON:-python3}
 mkdir -p "$OUT/info"
 . tools/gpu_env.sh
 limit=16777216  # 16 MiB per returned file
+resume_from=${ALAS_RESUME:-.gpu/resume.pt}
 resume=()
-if [ -f .gpu/resume.pt ]; then resume=("resume=.gpu/resume.pt"); echo "gpu_job: resuming from .gpu/resume.pt"; fi
+if [ -f "$resume_from" ]; then resume=("resume=$resume_from"); echo "gpu_job: resuming from $resume_from"; fi
 
 reserve=0
 [ -n "${ALAS_EVAL_TRIALS:-}" ] && reserve=120
