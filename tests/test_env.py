@@ -277,6 +277,8 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
         (1, plat, geom_of("R_Toe")),
         (1, geom_of("Pelvis"), chair),
         (1, geom_of("L_Hand"), wall),        #          a hand on the wall is allowed
+        (1, geom_of("L_Elbow"), chair),      #          a forearm on an armrest and the back against the
+        (1, chair, geom_of("Spine")),        #          backrest are how people sit
         (2, box, floor),                     # world 2: box on the floor held by both hands, a hand on the floor
         (2, geom_of("L_Hand"), box),
         (2, box, geom_of("R_Wrist")),
@@ -294,6 +296,11 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     assert fl.box_support.tolist() == [False, False, True]
     assert fl.body_slot[1].nonzero().flatten().tolist() == sorted([p, c])
     assert fl.body_slot[2].nonzero().flatten().tolist() == [SLOT_ID["box"]]
+    # what a seated person does not rest on furniture, and the resting bodies on the floor, are falls
+    rows = [(0, geom_of("Head"), chair), (1, geom_of("L_Elbow"), floor), (2, geom_of("Torso"), floor)]
+    fl = env.contacts(torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32),
+                      torch.tensor([r[0] for r in rows], dtype=torch.int32), torch.tensor([3], dtype=torch.int32), N)
+    assert fl.fall.tolist() == [True, True, True]
     # the same rows with nacon = 0: nothing
     fl0 = env.contacts(geom, world, torch.tensor([0], dtype=torch.int32), N)
     assert not fl0.fall.any() and not fl0.box_support.any() and not fl0.body_slot.any()
@@ -531,3 +538,40 @@ def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
     rest = [f for f in rec.found if "via torch.optim" not in f and "in _adapt_learning_rate" not in f]
     assert len(rest) <= 1, rest
     assert losses and all(isinstance(v, float) for v in losses.values())
+
+
+def test_a_seated_pose_on_an_armchair_passes_the_sit_test():
+    """Hand-built: the humanoid placed on the sit target in a seated pose (hips and knees at 85 deg, arms at its
+    sides on the armrests) and held there by its PD targets sits: the Sit test succeeds after its hold time and no
+    fall is flagged (forearms on armrests used to count as a fall). Sofas: no fall either."""
+    from alas.envs.humanoid import JOINT_NAMES
+
+    n = 8
+    env = alas.envs.make_env(compose_cfg("task=sit"), n, "cpu", seed=0)
+    s, w = env.sim, torch.arange(n)
+    slot = env.w_target_slot[w, 0]
+    target = env.w_target_pos[w, 0]
+    default = torch.as_tensor(env.action_map.default, dtype=torch.float32)
+    pose = default.clone()
+    for side in "LR":
+        pose[JOINT_NAMES.index(f"{side}_Hip_y")] = math.radians(-85.0)
+        pose[JOINT_NAMES.index(f"{side}_Knee_y")] = math.radians(85.0)
+    qpos = s.qpos.clone()
+    qpos[:, 0:2], qpos[:, 2] = target[:, :2], target[:, 2] + 0.12
+    qpos[:, 3:7] = yaw_quat(env.w_slot_yaw[w, slot])  # facing the way the seat faces
+    qpos[:, 7:7 + env.num_actions] = pose
+    everyone = torch.ones(n, dtype=torch.bool)
+    s.reset_worlds(everyone, qpos, torch.zeros_like(s.qvel))
+    env._obs = env._observe(everyone)
+    action = ((pose - default) / env.action_map.scale).expand(n, -1)
+    ended = torch.zeros(n, dtype=torch.bool)
+    success, fall = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+    for _ in range(45):
+        _, _, dones, extras = env.step(action)
+        first, rec = dones & ~ended, extras["records"]
+        success |= first & (rec["outcome"][:, 0] >= 1)
+        fall |= first & rec["fall"]
+        ended |= dones
+    armchair, sofa = slot == SLOT_ID["armchair"], slot == SLOT_ID["sofa"]
+    assert int(armchair.sum()) >= 2 and sofa.any()
+    assert success[armchair].all() and not fall[armchair | sofa].any()

@@ -10,9 +10,12 @@ writer stores 1); the outputs are zero-copy torch views.
 
 Fall rule: a humanoid body touching the floor, a wall or furniture is a fall
 unless that body may touch it: feet on anything; hands on furniture, walls and
-the box; pelvis, thighs and shins on furniture (sitting, climbing). The box may
-touch any body (carrying). Height thresholds are never used, so picking a box
-off the floor is not a fall.
+the box; the bodies a seated or climbing person rests on furniture
+(``REST_BODIES``: pelvis, thighs and shins on a seat or a platform edge, the
+trunk against a backrest, the arms on armrests). The box may touch any body
+(carrying). Height thresholds are never used, so picking a box off the floor is
+not a fall. The head, neck and collar bones touching anything, and any body but
+the feet on the floor, still are.
 """
 
 from __future__ import annotations
@@ -28,7 +31,9 @@ from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES, HAND_BODIES
 from alas.envs.scene import SLOTS, SceneIds
 
 FLOOR, WALL, FURNITURE, BOX, HUMAN = 0, 1, 2, 3, 4
-SEAT_BODIES = ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee")
+REST_BODIES = ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee",  # seat: pelvis, thighs, shins
+               "Torso", "Spine", "Chest",  # back against a backrest
+               "L_Shoulder", "R_Shoulder", "L_Elbow", "R_Elbow")  # upper arms, forearms on armrests
 _FLOOR, _FURNITURE, _BOX, _HUMAN = wp.constant(FLOOR), wp.constant(FURNITURE), wp.constant(BOX), wp.constant(HUMAN)
 
 
@@ -107,7 +112,7 @@ class ContactClassifier:
                 allowed[i, [FLOOR, WALL, FURNITURE]] = True
             if b in HAND_BODIES:
                 allowed[i, [WALL, FURNITURE]] = True
-            if b in SEAT_BODIES:
+            if b in REST_BODIES:
                 allowed[i, FURNITURE] = True
         side = np.full(nb, -1, dtype=np.int64)  # 0 left, 1 right
         for names, tag in ((FOOT_BODIES, "foot"), (HAND_BODIES, "hand")):
