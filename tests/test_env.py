@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import mujoco_warp as mjw
+import numpy as np
 import pytest
 import torch
 import warp as wp
@@ -575,3 +576,14 @@ def test_a_seated_pose_on_an_armchair_passes_the_sit_test():
     armchair, sofa = slot == SLOT_ID["armchair"], slot == SLOT_ID["sofa"]
     assert int(armchair.sum()) >= 2 and sofa.any()
     assert success[armchair].all() and not fall[armchair | sofa].any()
+
+
+def test_actions_reach_every_joint_limit(env_follow):
+    """action_clip x action_scale spans each hinge's range from the standing pose, so no posture the joint limits
+    allow (a deep step up, a low seat) is cut off by the action clip; the PD target still stops at the limits."""
+    env = env_follow
+    reach = float(env.cfg.action_clip) * env.action_map.scale
+    need = np.maximum(env.action_map.hi - env.action_map.default, env.action_map.default - env.action_map.lo)
+    assert reach >= need.max(), (reach, need.max())
+    big = torch.full((1, env.num_actions), float(env.cfg.action_clip))
+    torch.testing.assert_close(env.action_map(big)[0], torch.as_tensor(env.action_map.hi, dtype=torch.float32))
