@@ -587,3 +587,27 @@ def test_actions_reach_every_joint_limit(env_follow):
     assert reach >= need.max(), (reach, need.max())
     big = torch.full((1, env.num_actions), float(env.cfg.action_clip))
     torch.testing.assert_close(env.action_map(big)[0], torch.as_tensor(env.action_map.hi, dtype=torch.float32))
+
+
+def test_standing_on_the_platform_passes_the_climb_test():
+    """Hand-built: the humanoid placed standing on the climb target (the platform top) and holding the standing
+    pose succeeds after the hold time in every world, with no fall."""
+    n = 8
+    env = alas.envs.make_env(compose_cfg("task=climb"), n, "cpu", seed=0)
+    s = env.sim
+    target = env.w_target_pos[torch.arange(n), 0]
+    qpos = s.qpos.clone()
+    qpos[:, 0:2], qpos[:, 2] = target[:, :2], target[:, 2] + s.qpos[:, 2]  # the reset's standing height, on top
+    everyone = torch.ones(n, dtype=torch.bool)
+    s.reset_worlds(everyone, qpos, torch.zeros_like(s.qvel))
+    env._obs = env._observe(everyone)
+    ended = torch.zeros(n, dtype=torch.bool)
+    success, fall = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+    for _ in range(30):
+        _, _, dones, extras = env.step(torch.zeros(n, env.num_actions))
+        first, rec = dones & ~ended, extras["records"]
+        success |= first & (rec["outcome"][:, 0] >= 1)
+        fall |= first & rec["fall"]
+        ended |= dones
+    assert (target[:, 2] > 0.05).all()  # real platforms, not the floor
+    assert success.all() and not fall.any()
