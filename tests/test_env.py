@@ -541,14 +541,15 @@ def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
     assert losses and all(isinstance(v, float) for v in losses.values())
 
 
-def test_a_seated_pose_on_an_armchair_passes_the_sit_test():
+def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     """Hand-built: the humanoid placed on the sit target in a seated pose (hips and knees at 85 deg, arms at its
-    sides on the armrests) and held there by its PD targets sits: the Sit test succeeds after its hold time and no
-    fall is flagged (forearms on armrests used to count as a fall). Sofas: no fall either."""
+    sides, on the armrests of an armchair) and held there by its PD targets sits: on chairs and armchairs the Sit
+    test succeeds after its hold time and no fall is flagged (forearms on armrests used to count as a fall). Sofas
+    (0.9 m deep: this fixed pose perches on the front edge, too high for the band): no fall either."""
     from alas.envs.humanoid import JOINT_NAMES
 
-    n = 8
-    env = alas.envs.make_env(compose_cfg("task=sit"), n, "cpu", seed=0)
+    n = 24
+    env = alas.envs.make_env(compose_cfg("task=sit", "task.layout.pool_size=64"), n, "cpu", seed=0)
     s, w = env.sim, torch.arange(n)
     slot = env.w_target_slot[w, 0]
     target = env.w_target_pos[w, 0]
@@ -573,9 +574,10 @@ def test_a_seated_pose_on_an_armchair_passes_the_sit_test():
         success |= first & (rec["outcome"][:, 0] >= 1)
         fall |= first & rec["fall"]
         ended |= dones
-    armchair, sofa = slot == SLOT_ID["armchair"], slot == SLOT_ID["sofa"]
-    assert int(armchair.sum()) >= 2 and sofa.any()
-    assert success[armchair].all() and not fall[armchair | sofa].any()
+    chair = (slot == SLOT_ID["chair"]) | (slot == SLOT_ID["armchair"])
+    sofa = slot == SLOT_ID["sofa"]
+    assert int((slot == SLOT_ID["chair"]).sum()) >= 3 and int((slot == SLOT_ID["armchair"]).sum()) >= 2 and sofa.any()
+    assert success[chair].all() and not fall[chair | sofa].any()
 
 
 def test_actions_reach_every_joint_limit(env_follow):
