@@ -166,7 +166,7 @@ class PPO(RslPPO):
             if self.rnd:
                 self.rnd.optimizer.step()
             for name, term in terms.items():  # summed on the device: no host sync per mini-batch
-                sums[name] = sums.get(name, 0.0) + term.detach()
+                sums[name] = sums[name] + term.detach() if name in sums else term.detach()
 
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)  # type: ignore
@@ -178,5 +178,5 @@ class PPO(RslPPO):
         self.storage.clear()
         if not sums:
             return {}
-        means = torch.stack([torch.as_tensor(v, dtype=torch.float32) for v in sums.values()]) / num_updates
+        means = torch.stack([v.float() for v in sums.values()]) / num_updates
         return dict(zip(sums, means.tolist()))  # one host sync per update
