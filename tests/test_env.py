@@ -341,7 +341,7 @@ def env_carry():
 def test_box_mass_constants_match_mj_setconst(env_carry):
     """Every constant MuJoCo derives from the per-world box mass/inertia is the box's own (mj_setConst's)."""
     env = env_carry
-    b, d0 = env._box_body, env.ids.box_qvel
+    b = env._box_body
     masses = env.sim.model_field("body_mass")[:, b]
     assert (masses - 6.4).abs().min() > 0.1  # every world's box differs from the compiled reference box
     for w in range(env.num_envs):
@@ -541,6 +541,21 @@ def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
     assert losses and all(isinstance(v, float) for v in losses.values())
 
 
+def first_attempts(env, action: torch.Tensor, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Step ``env`` with a fixed ``action`` (N, A) for ``steps`` steps; per world (N,) bool: whether its first attempt
+    ended as a plan success, and whether it ended as a fall (later attempts after the auto-reset are ignored)."""
+    n = env.num_envs
+    ended = torch.zeros(n, dtype=torch.bool)
+    success, fall = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+    for _ in range(steps):
+        _, _, dones, extras = env.step(action)
+        first, rec = dones & ~ended, extras["records"]
+        success |= first & (rec["outcome"][:, 0] >= 1)
+        fall |= first & rec["fall"]
+        ended |= dones
+    return success, fall
+
+
 def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     """Hand-built: the humanoid placed on the sit target in a seated pose (hips and knees at 85 deg, arms at its
     sides, on the armrests of an armchair) and held there by its PD targets sits: on chairs and armchairs the Sit
@@ -565,15 +580,7 @@ def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     everyone = torch.ones(n, dtype=torch.bool)
     s.reset_worlds(everyone, qpos, torch.zeros_like(s.qvel))
     env._obs = env._observe(everyone)
-    action = ((pose - default) / env.action_map.scale).expand(n, -1)
-    ended = torch.zeros(n, dtype=torch.bool)
-    success, fall = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
-    for _ in range(45):
-        _, _, dones, extras = env.step(action)
-        first, rec = dones & ~ended, extras["records"]
-        success |= first & (rec["outcome"][:, 0] >= 1)
-        fall |= first & rec["fall"]
-        ended |= dones
+    success, fall = first_attempts(env, ((pose - default) / env.action_map.scale).expand(n, -1), 45)
     chair = (slot == SLOT_ID["chair"]) | (slot == SLOT_ID["armchair"])
     sofa = slot == SLOT_ID["sofa"]
     assert int((slot == SLOT_ID["chair"]).sum()) >= 3 and int((slot == SLOT_ID["armchair"]).sum()) >= 2 and sofa.any()
@@ -603,13 +610,6 @@ def test_standing_on_the_platform_passes_the_climb_test():
     everyone = torch.ones(n, dtype=torch.bool)
     s.reset_worlds(everyone, qpos, torch.zeros_like(s.qvel))
     env._obs = env._observe(everyone)
-    ended = torch.zeros(n, dtype=torch.bool)
-    success, fall = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
-    for _ in range(30):
-        _, _, dones, extras = env.step(torch.zeros(n, env.num_actions))
-        first, rec = dones & ~ended, extras["records"]
-        success |= first & (rec["outcome"][:, 0] >= 1)
-        fall |= first & rec["fall"]
-        ended |= dones
+    success, fall = first_attempts(env, torch.zeros(n, env.num_actions), 30)
     assert (target[:, 2] > 0.05).all()  # real platforms, not the floor
     assert success.all() and not fall.any()

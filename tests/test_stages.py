@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 import alas.envs
 import alas.train
@@ -31,6 +32,26 @@ def make_runner(*overrides: str) -> StageRunner:
     cfg = make_cfg(Path("unused"), *overrides)
     env = fake_env.FakeEnv(16)
     return StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
+
+
+def collect_rollout(runner: StageRunner, returns: bool = True) -> TensorDict:
+    """One rollout of ``runner``'s PPO on its env into storage (``num_steps_per_env`` steps), then (``returns``) the
+    returns; gives the observation after the last step."""
+    alg, env = runner.alg, runner.env
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+    if returns:
+        alg.compute_returns(obs)
+    return obs
+
+
+def grads_of(alg: StagePPO) -> dict[str, torch.Tensor]:
+    """Gradients of every actor and critic parameter that has one, by name."""
+    named = list(alg.actor.named_parameters()) + list(alg.critic.named_parameters())
+    return {k: p.grad.clone() for k, p in named if p.grad is not None}
 
 
 def pretrained_state(alg: StagePPO) -> dict[str, torch.Tensor]:
@@ -237,7 +258,7 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
     from alas.algos.ppo import PPO
 
     runner = make_runner("stages.iterations=[1,1,1]")
-    alg, env = runner.alg, runner.env
+    alg = runner.alg
     alg.set_stage(stage)
     calls = [0]
     encode = alg.actor.encode
@@ -247,11 +268,7 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
         return encode(*a, **k)
 
     alg.actor.encode = counted
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(runner.cfg["num_steps_per_env"]):
-            obs, rewards, dones, extras = env.step(alg.act(obs))
-            alg.process_env_step(obs, rewards, dones, extras)
+    obs = collect_rollout(runner, returns=False)
     assert calls[0] == runner.cfg["num_steps_per_env"]  # act: the critic read the actor's pass
     alg.compute_returns(obs)
     batch = next(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))
@@ -262,8 +279,7 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
         calls[0] = 0
         loss, terms = alg._minibatch_loss(copy.copy(batch))
         loss.backward()
-        params = list(alg.actor.named_parameters()) + list(alg.critic.named_parameters())
-        return loss.detach(), terms, calls[0], {k: p.grad.clone() for k, p in params if p.grad is not None}
+        return loss.detach(), terms, calls[0], grads_of(alg)
 
     loss, terms, n, grads = loss_and_grads(True)
     ref_loss, ref_terms, ref_n, ref_grads = loss_and_grads(False)
@@ -325,21 +341,15 @@ def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage):
     def loss_and_grads(backend):
         runner = make_runner("stages.iterations=[1,1,1]")  # seeded: identical weights and env
         alas.train.compile_trunk(make_cfg(Path("unused"), f"compile={backend}"), runner.alg.actor)
-        alg, env = runner.alg, runner.env
+        alg = runner.alg
         alg.set_stage(stage)
-        obs = env.get_observations()
-        with torch.inference_mode():
-            for _ in range(runner.cfg["num_steps_per_env"]):
-                obs, rewards, dones, extras = env.step(alg.act(obs))
-                alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
+        collect_rollout(runner)
         torch.manual_seed(1)
         batch = next(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))
         alg.optimizer.zero_grad()
         loss, _ = alg._minibatch_loss(copy.copy(batch))
         loss.backward()
-        named = list(alg.actor.named_parameters()) + list(alg.critic.named_parameters())
-        return loss.detach(), {k: p.grad.clone() for k, p in named if p.grad is not None}
+        return loss.detach(), grads_of(alg)
 
     from torch._dynamo.utils import counters
 
@@ -376,14 +386,9 @@ def test_mixed_precision_in_every_stage(stage):
     from alas.algos.stages import _AUX
 
     runner = make_runner("stages.iterations=[1,1,1]")
-    alg, env = runner.alg, runner.env
+    alg = runner.alg
     alg.set_stage(stage)
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(runner.cfg["num_steps_per_env"]):
-            obs, rewards, dones, extras = env.step(alg.act(obs))
-            alg.process_env_step(obs, rewards, dones, extras)
-    alg.compute_returns(obs)
+    collect_rollout(runner)
     st = alg.storage
     if stage == 1:
         st.observations[_AUX] = alg._self_targets(st.observations, alg._last_obs, st.dones)
@@ -408,21 +413,12 @@ def test_compiled_trunk_follows_the_stage_switch():
 
     runner = make_runner("stages.iterations=[1,1,1]")
     alas.train.compile_trunk(make_cfg(Path("unused"), "compile=aot_eager"), runner.alg.actor)
-    alg, env = runner.alg, runner.env
-
-    def rollout():
-        obs = env.get_observations()
-        with torch.inference_mode():
-            for _ in range(runner.cfg["num_steps_per_env"]):
-                obs, rewards, dones, extras = env.step(alg.act(obs))
-                alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
-
-    rollout()
+    alg = runner.alg
+    collect_rollout(runner)
     runner.before_update(0)
     alg.update()
     alg.set_stage(2)
-    rollout()
+    collect_rollout(runner)
     alg.optimizer.zero_grad()
     loss, _ = alg._minibatch_loss(copy.copy(next(alg.storage.mini_batch_generator(1, 1))))
     loss.backward()
