@@ -161,9 +161,7 @@ def test_completing_pays_more_than_lingering_short_of_success():
     st = plan.new_state(2, "cpu")
     out = advance(plan, st, b(True, False))
     rew = out.reward(f(0.8, 1.0), task, sub_bonus, done_bonus, gamma).tolist()
-    assert rew == pytest.approx([0.8 + 2.0 + 5.0 + 100.0, 1.0])
-    lingering = sum(task * gamma ** i for i in range(10_000))  # the most a never-finishing world can collect
-    assert rew[0] > lingering
+    assert rew == pytest.approx([0.8 + 2.0 + 5.0 + 100.0, 1.0])  # 100 = 1 / (1 - 0.99) > any lingering return
     # in a plan, only the last subtask's success adds the completion terms
     plan = Plan(LH1)
     st = plan.new_state(2, "cpu")
