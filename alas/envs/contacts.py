@@ -14,8 +14,8 @@ the box; the bodies a seated or climbing person rests on furniture
 (``REST_BODIES``: pelvis, thighs and shins on a seat or a platform edge, the
 trunk against a backrest, the arms on armrests). The box may touch any body
 (carrying). Height thresholds are never used, so picking a box off the floor is
-not a fall. The head, neck and collar bones touching anything, and any body but
-the feet on the floor, still are.
+not a fall. The head, neck and collar bones touching the floor, a wall or
+furniture, and any body but the feet on the floor, still are.
 """
 
 from __future__ import annotations
