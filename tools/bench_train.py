@@ -16,6 +16,7 @@ A variant may change the model and the algorithm, not the env (task, sim, scene,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -31,8 +32,9 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def timed_iterations(runner, n: int) -> tuple[float, float]:
-    """Run ``n`` training iterations; return total (rollout_s, update_s)."""
+def timed_iterations(runner, n: int, around_update=contextlib.nullcontext) -> tuple[float, float]:
+    """Run ``n`` training iterations; return total (rollout_s, update_s). ``around_update()`` is a context manager
+    entered around each ``alg.update()`` (the profiler's)."""
     alg, env, device = runner.alg, runner.env, runner.device
     obs = env.get_observations().to(device)
     rollout = update = 0.0
@@ -48,15 +50,31 @@ def timed_iterations(runner, n: int) -> tuple[float, float]:
         _sync(device)
         t1 = time.perf_counter()
         runner.before_update(it)
-        alg.update()
-        _sync(device)
+        with around_update():
+            alg.update()
+            _sync(device)
         rollout += t1 - t0
         update += time.perf_counter() - t1
     return rollout, update
 
 
+def profile_update(runner, device: str, path: str, title: str, rows: int = 30) -> None:
+    """Run one more iteration, profiling its ``alg.update()`` only; append the top ``rows`` ops by self device time
+    (self CPU time on CPU) to ``path``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    prof = profile(activities=activities)
+    timed_iterations(runner, 1, around_update=lambda: prof)
+    key = "self_cuda_time_total" if device.startswith("cuda") else "self_cpu_time_total"
+    with open(path, "a") as f:
+        f.write(f"\n=== {title}: one update, top {rows} ops by {key} ===\n")
+        f.write(prof.key_averages().table(sort_by=key, row_limit=rows, max_name_column_width=60))
+        f.write("\n")
+
+
 def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int, variant: str = "default",
-                stage: int = 1) -> dict:
+                stage: int = 1, profile_path: str | None = None) -> dict:
     from alas.algos.runner import Runner
 
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
@@ -66,6 +84,8 @@ def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int,
     runner.alg.train_mode()
     timed_iterations(runner, warmup)
     rollout, update = timed_iterations(runner, iterations)
+    if profile_path:
+        profile_update(runner, device, profile_path, f"{cfg.model.name}/{variant}, stage {stage}")
     steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
     count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
     return {
@@ -96,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--stage", type=int, default=1, choices=(1, 2, 3), help="ALAS models: benchmark this stage")
     p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
                    help="a named set of extra overrides; repeat for several (default: one variant, no overrides)")
+    p.add_argument("--profile", default=None, metavar="TXT",
+                   help="after timing, profile one more update per model/variant; append its op table to TXT")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
@@ -121,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
                 alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
                 if device.startswith("cuda"):
                     torch.cuda.reset_peak_memory_stats()
-                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage))
+                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage, a.profile))
 
     report = {
         "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
