@@ -252,7 +252,8 @@ def test_terms_per_variant_and_stage(model, stage, expect):
 @pytest.mark.parametrize("stage", [1, 2, 3])
 def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
     """The shared critic and the stage losses reuse the actor's trunk pass: one pass per rollout step and per
-    mini-batch, with the loss and gradients of running the trunk separately for each (reuse switched off)."""
+    mini-batch (stage 1's L_env / L_self included: each encoder runs once), with the loss and gradients of running
+    the trunk and encoders separately for each (reuse switched off)."""
     import copy
 
     from alas.algos.ppo import PPO
@@ -268,6 +269,9 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
         return encode(*a, **k)
 
     alg.actor.encode = counted
+    encoder_calls = [0]
+    for enc in alg.actor.encoders().values():
+        enc.register_forward_hook(lambda *_: encoder_calls.__setitem__(0, encoder_calls[0] + 1))
     obs = collect_rollout(runner, returns=False)
     assert calls[0] == runner.cfg["num_steps_per_env"]  # act: the critic read the actor's pass
     alg.compute_returns(obs)
@@ -276,14 +280,15 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
     def loss_and_grads(reuse: bool):
         alg.take_actor_features = PPO.take_actor_features.__get__(alg) if reuse else (lambda: None)
         alg.optimizer.zero_grad()
-        calls[0] = 0
+        calls[0] = encoder_calls[0] = 0
         loss, terms = alg._minibatch_loss(copy.copy(batch))
         loss.backward()
-        return loss.detach(), terms, calls[0], grads_of(alg)
+        return loss.detach(), terms, (calls[0], encoder_calls[0]), grads_of(alg)
 
     loss, terms, n, grads = loss_and_grads(True)
     ref_loss, ref_terms, ref_n, ref_grads = loss_and_grads(False)
-    assert n == 1 and ref_n == (2 if stage == 1 else 3)
+    assert n == (1, 2)  # one trunk pass, each of the two encoders once
+    assert ref_n == ((2, 6) if stage == 1 else (3, 6))  # stage 1: the critic's pass, then L_env and L_self's own
     assert set(terms) == set(ref_terms) and len(terms) > 3
     torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
     assert grads.keys() == ref_grads.keys()

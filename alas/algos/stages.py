@@ -5,8 +5,10 @@
 :class:`StagePPO` before each update. Per stage:
 
 1. **Pre-training.** The encoders (Phi_env, Phi_self) and their pre-training heads (Decoder_env, f_pred) learn
-   only from L_env and L_self: a forward hook detaches the encoder outputs inside every PPO forward, so the PPO
-   loss trains P_env, P_self, fusion, transformer and heads but sends no gradient into the encoders.
+   only from L_env and L_self: with ``actor.detach_encoders`` set, the actor projects detached encoder outputs, so
+   the PPO loss trains P_env, P_self, fusion, transformer and heads but sends no gradient into the encoders. L_env
+   and L_self read the z_env / z_self of the same forward (which keep their gradient): the encoders run once per
+   mini-batch.
 
    - L_env = MSE(Decoder_env(z_env), env_input) on the normalised env window (N, T, d_env).
    - L_self = MSE(f_pred(z_self(w_t)[:, -1]), sg(z'_self(w_{t+1})[:, -1])) + VICReg variance/covariance of
@@ -44,7 +46,6 @@ same frozen set, optimizer layout and reference weights.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 from itertools import chain
 from typing import Any
@@ -126,9 +127,6 @@ class StagePPO(PPO):
         self._offline_buffer: list[tuple[TensorDict, torch.Tensor]] = []
         self._last_obs: TensorDict | None = None
         self._aux: TensorDict | None = None
-        self._detach_encoders = False
-        for enc in self.actor.encoders().values():
-            enc.register_forward_hook(self._encoder_hook)
         self._apply_stage(1)
 
     # ------------------------------------------------------------------ stage switching
@@ -146,7 +144,7 @@ class StagePPO(PPO):
     def _apply_stage(self, stage: int) -> None:
         """Trainable set, optimizer layout, normaliser freeze and encoder-gradient hook of ``stage``."""
         self.stage = stage
-        self._detach_encoders = stage == 1
+        self.actor.detach_encoders = stage == 1
         pre = [p for m in pretrained_modules(self.actor).values() for p in m.parameters()]
         for p in pre:
             p.requires_grad_(stage != 2)
@@ -161,19 +159,6 @@ class StagePPO(PPO):
             if p in old.state:
                 self.optimizer.state[p] = old.state[p]
 
-    def _encoder_hook(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> torch.Tensor:
-        """Stage 1: cut the PPO gradient into the encoders (z detached before P_env / P_self)."""
-        return output.detach() if self._detach_encoders else output
-
-    @contextlib.contextmanager
-    def _encoder_gradients(self):
-        """Let gradients reach the encoders (for L_env / L_self) inside the block."""
-        detach, self._detach_encoders = self._detach_encoders, False
-        try:
-            yield
-        finally:
-            self._detach_encoders = detach
-
     # ------------------------------------------------------------------ stage 1: L_env, L_self
     def _target_encoder(self) -> nn.Module:
         return self.ema_encoder if self.ema_encoder is not None else self.actor.self_encoder
@@ -186,30 +171,41 @@ class StagePPO(PPO):
         """
         groups = list(self.actor.input_groups)
         nxt = torch.cat([obs[1:].select(*groups), last_obs.select(*groups).unsqueeze(0)], dim=0)
-        with torch.no_grad(), self._encoder_gradients():
+        with torch.no_grad():
             x = stream_inputs(self.actor, nxt.flatten(0, 1))["self_input"]
             z = self._target_encoder()(x)[:, -1].reshape(*obs.batch_size, -1)
         return TensorDict({"target": z, "valid": dones.squeeze(-1) == 0}, batch_size=obs.batch_size)
 
-    def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None) -> dict[str, torch.Tensor]:
-        """Weighted L_env and L_self (prediction, variance, covariance) of a batch ``obs`` (B,) with targets ``aux``."""
+    def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
+                        feats: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        """Weighted L_env and L_self (prediction, variance, covariance) of a batch ``obs`` (B,) with targets ``aux``.
+
+        ``feats``: the actor's features of a forward whose first B rows are ``obs`` (the PPO mini-batch, before any
+        symmetry-augmented rows); their ``*_input`` and ``z_*`` are used instead of running the encoders again.
+        """
         cfg = self.stage_cfg["pretrain"]
-        inputs = stream_inputs(self.actor, obs)
+        b = obs.batch_size[0]
+        if feats is not None:
+            inputs = {k: feats[k][:b] for k in ("env_input", "self_input") if k in feats}
+            latent = {k: feats["z_" + k.split("_")[0]][:b] for k in inputs}
+        else:
+            inputs = stream_inputs(self.actor, obs)
+            latent = {}
+        z = lambda k, enc: latent[k] if k in latent else enc(inputs[k])  # noqa: E731
         terms: dict[str, torch.Tensor] = {}
-        with self._encoder_gradients():
-            if "env_input" in inputs and cfg["env_recon"] > 0:
-                z_env = self.actor.env_encoder(inputs["env_input"])
-                terms["env_recon"] = cfg["env_recon"] * L.reconstruction_loss(self.actor.env_decoder(z_env),
-                                                                              inputs["env_input"])
-            if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0):
-                z_self = self.actor.self_encoder(inputs["self_input"])
-                if cfg["self_pred"] > 0 and aux is not None:
-                    pred = self.actor.self_predictor(z_self[:, -1])
-                    terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])
-                if cfg["variance"] > 0:
-                    terms["self_variance"] = cfg["variance"] * L.variance_loss(z_self, cfg["variance_target"])
-                if cfg["covariance"] > 0:
-                    terms["self_covariance"] = cfg["covariance"] * L.covariance_loss(z_self)
+        if "env_input" in inputs and cfg["env_recon"] > 0:
+            z_env = z("env_input", self.actor.env_encoder)
+            terms["env_recon"] = cfg["env_recon"] * L.reconstruction_loss(self.actor.env_decoder(z_env),
+                                                                          inputs["env_input"])
+        if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0):
+            z_self = z("self_input", self.actor.self_encoder)
+            if cfg["self_pred"] > 0 and aux is not None:
+                pred = self.actor.self_predictor(z_self[:, -1])
+                terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])
+            if cfg["variance"] > 0:
+                terms["self_variance"] = cfg["variance"] * L.variance_loss(z_self, cfg["variance_target"])
+            if cfg["covariance"] > 0:
+                terms["self_covariance"] = cfg["covariance"] * L.covariance_loss(z_self)
         return terms
 
     def _needs_targets(self) -> bool:
@@ -295,7 +291,9 @@ class StagePPO(PPO):
         """The weighted auxiliary terms of the current stage for the (un-augmented) mini-batch."""
         obs = batch.observations[:original_batch_size]
         if self.stage == 1:
-            return self._pretrain_terms(obs, self._aux) if self.stage_cfg["pretrain"]["data"] == "on_policy" else {}
+            if self.stage_cfg["pretrain"]["data"] != "on_policy":
+                return {}
+            return self._pretrain_terms(obs, self._aux, self.batch_features)
         cfg = self.stage_cfg
         if self.batch_features is not None:  # the actor's pass on this mini-batch (inside _minibatch_loss)
             f = {k: v[:original_batch_size] for k, v in self.batch_features.items()}

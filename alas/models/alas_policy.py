@@ -40,6 +40,10 @@ class ALASActor(WindowPolicy):
     ``cls_token``, ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
     """
 
+    detach_encoders: bool = False
+    """Stage 1 (set by :class:`alas.algos.stages.StagePPO`): P_env / P_self read detached z_env / z_self, so the task
+    losses send no gradient into the encoders; the returned ``z_env`` / ``z_self`` keep theirs (for L_env, L_self)."""
+
     def __init__(
         self,
         obs: TensorDict,
@@ -134,10 +138,10 @@ class ALASActor(WindowPolicy):
             out["env_input"] = torch.cat([n_env, n_self], dim=-1)
         if "env_input" in out:
             out["z_env"] = self.env_encoder(out["env_input"])
-            out["f_env"] = self.env_proj(out["z_env"])
+            out["f_env"] = self.env_proj(out["z_env"].detach() if self.detach_encoders else out["z_env"])
         if "self_input" in out:
             out["z_self"] = self.self_encoder(out["self_input"])
-            out["f_self"] = self.self_proj(out["z_self"])
+            out["f_self"] = self.self_proj(out["z_self"].detach() if self.detach_encoders else out["z_self"])
         if self.branches == "dual":
             out.update(self.fusion(out["f_env"], out["f_self"]))
         else:
