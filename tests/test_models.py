@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
 from alas.algos.export import export_inference, load_inference, rsl_rl_constructor
 from alas.models.export import export_onnx, export_torchscript
-from alas.models.fusion import AdaptiveFusion
+from alas.models.fusion import AdaptiveFusion, MoEFusion
 from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
 
 N, T, D_SELF, D_ENV, D_CRITIC, N_ACT = 6, 8, 100, 40, 10, 69
@@ -164,6 +164,27 @@ def test_cross_attention_depends_on_query_and_each_env_token():
     f_env2[:, 5] += 1.0
     changed = fusion(f_env2, f_self)["f_cross"]
     assert all(not torch.allclose(changed[:, t], base[:, t], atol=1e-4) for t in range(T))  # every query sees it
+
+
+def test_moe_is_the_routed_sum_of_separate_expert_mlps():
+    """The batched MoE equals sum_i w_i E_i(x) with each expert an ELU MLP built from its own weight slices, and
+    its initialisation has each expert layer's nn.Linear bounds (|W| <= 1/sqrt(fan_in))."""
+    torch.manual_seed(0)
+    moe = MoEFusion(16, num_experts=3, hidden_dim=8)
+    f_env, f_self = torch.randn(5, 4, 16), torch.randn(5, 4, 16)
+    out, w = moe(f_env, f_self)
+    x = torch.cat([f_env, f_self], dim=-1)
+    expect = torch.zeros(5, 4, 16)
+    for i in range(3):
+        w1, b1 = moe.w1[8 * i:8 * (i + 1)], moe.b1[8 * i:8 * (i + 1)]
+        w2, b2 = moe.w2[:, 8 * i:8 * (i + 1)], moe.b2[i]
+        hidden = torch.nn.functional.elu(x @ w1.T + b1)
+        expect += w[..., i:i + 1] * (hidden @ w2.T + b2)
+    torch.testing.assert_close(out, expect)
+    torch.testing.assert_close(w, torch.softmax(x @ moe.router.weight.T + moe.router.bias, dim=-1))
+    torch.testing.assert_close(w.sum(-1), torch.ones(5, 4))
+    assert moe.w1.abs().max() <= 1 / math.sqrt(32) and moe.w2.abs().max() <= 1 / math.sqrt(8)
+    assert sum(p.numel() for p in moe.parameters()) == 3 * (32 * 8 + 8 + 8 * 16 + 16) + 32 * 3 + 3
 
 
 def test_alas_rejects_single_frame_window():

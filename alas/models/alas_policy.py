@@ -65,7 +65,7 @@ class ALASActor(WindowPolicy):
         cross_heads: int = 4,
         gate_hidden_dims: tuple[int, ...] | list[int] = (192,),
         num_experts: int = 4,
-        expert_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        expert_hidden_dim: int = 128,
         transformer_layers: int = 2,
         transformer_heads: int = 4,
         transformer_ff_dim: int = 256,
@@ -99,7 +99,7 @@ class ALASActor(WindowPolicy):
             self.self_predictor = SelfPredictor(self.self_encoder.latent_dim, predictor_hidden_dims, activation)
             self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
         if fusion == "adaptive":
-            self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dims,
+            self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim,
                                          activation)
         elif fusion == "concat":
             self.fusion = ConcatFusion(d_model)

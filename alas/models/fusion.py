@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 from rsl_rl.modules import MLP
+from rsl_rl.utils import resolve_nn_activation
 
 
 class CrossAttentionFusion(nn.Module):
@@ -43,20 +45,40 @@ class GatedFusion(nn.Module):
 
 
 class MoEFusion(nn.Module):
-    """f_moe = sum_i w_i E_i([f_env; f_self]), w = softmax(W_r [f_env; f_self] + b_r): dense (soft) routing per token."""
+    """f_moe = sum_i w_i E_i(x), x = [f_env; f_self], w = softmax(W_r x + b_r): dense (soft) routing per token.
 
-    def __init__(self, d_model: int, num_experts: int = 4, hidden_dims: tuple[int, ...] | list[int] = (128,),
-                 activation: str = "elu") -> None:
+    Each expert is a one-hidden-layer MLP, E_i(x) = W2_i act(W1_i x + b1_i) + b2_i. The experts are evaluated
+    together: the first layers as one (2 d_model -> E * hidden) linear map; then, because
+    sum_i w_i (W2_i u_i + b2_i) = [w_1 u_1; ...; w_E u_E] W2 + w b2 with W2 = [W2_1; ...; W2_E] stacked, the
+    second layers and the routing as one (E * hidden -> d_model) product. Same function and parameters as E
+    separate MLPs (each layer keeps PyTorch's ``nn.Linear`` initialisation), without the (N, T, d_model, E) stack.
+    """
+
+    def __init__(self, d_model: int, num_experts: int = 4, hidden_dim: int = 128, activation: str = "elu") -> None:
         super().__init__()
-        self.experts = nn.ModuleList(MLP(2 * d_model, d_model, hidden_dims, activation) for _ in range(num_experts))
+        self.num_experts, self.hidden_dim = num_experts, hidden_dim
+        first = [nn.Linear(2 * d_model, hidden_dim) for _ in range(num_experts)]
+        second = [nn.Linear(hidden_dim, d_model) for _ in range(num_experts)]
+        self.w1 = nn.Parameter(torch.cat([m.weight for m in first], dim=0).detach())  # (E * hidden, 2 d_model)
+        self.b1 = nn.Parameter(torch.cat([m.bias for m in first], dim=0).detach())  # (E * hidden,)
+        self.w2 = nn.Parameter(torch.cat([m.weight for m in second], dim=1).detach())  # (d_model, E * hidden)
+        self.b2 = nn.Parameter(torch.stack([m.bias for m in second], dim=0).detach())  # (E, d_model)
+        self.activation = resolve_nn_activation(activation)
         self.router = nn.Linear(2 * d_model, num_experts)
+
+    def expert(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        """E_i(x) alone, (..., 2 d_model) -> (..., d_model) (for tests and inspection)."""
+        rows = slice(i * self.hidden_dim, (i + 1) * self.hidden_dim)
+        u = self.activation(F.linear(x, self.w1[rows], self.b1[rows]))
+        return F.linear(u, self.w2[:, rows], self.b2[i])
 
     def forward(self, f_env: torch.Tensor, f_self: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, T, d), (N, T, d) -> f_moe (N, T, d), routing weights (N, T, num_experts)."""
-        x = torch.cat([f_env, f_self], dim=-1)
-        w = torch.softmax(self.router(x), dim=-1)
-        experts = torch.stack([expert(x) for expert in self.experts], dim=-1)  # (N, T, d, E)
-        return (experts * w.unsqueeze(-2)).sum(dim=-1), w
+        x = torch.cat([f_env, f_self], dim=-1)  # (N, T, 2d)
+        w = torch.softmax(self.router(x), dim=-1)  # (N, T, E)
+        u = self.activation(F.linear(x, self.w1, self.b1))  # (N, T, E * hidden)
+        u = (u.unflatten(-1, (self.num_experts, self.hidden_dim)) * w.unsqueeze(-1)).flatten(-2)
+        return F.linear(u, self.w2) + w @ self.b2, w
 
 
 class AdaptiveFusion(nn.Module):
@@ -68,13 +90,13 @@ class AdaptiveFusion(nn.Module):
         cross_heads: int = 4,
         gate_hidden_dims: tuple[int, ...] | list[int] = (192,),
         num_experts: int = 4,
-        expert_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        expert_hidden_dim: int = 128,
         activation: str = "elu",
     ) -> None:
         super().__init__()
         self.cross = CrossAttentionFusion(d_model, cross_heads)
         self.gated = GatedFusion(d_model, gate_hidden_dims, activation)
-        self.moe = MoEFusion(d_model, num_experts, expert_hidden_dims, activation)
+        self.moe = MoEFusion(d_model, num_experts, expert_hidden_dim, activation)
         self.weights = nn.Parameter(torch.full((3,), 1.0 / 3.0))  # (alpha, beta, gamma)
 
     def forward(self, f_env: torch.Tensor, f_self: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ predictor_hidden_dims: [128]    # one hidden layer for f_pred (next-step latent)
 cross_heads: 4                  # 32-d heads for the self->env cross-attention
 gate_hidden_dims: [192]         # decreasing widths 256 -> 192 -> 128 for the gate MLP (paper: decreasing units)
 num_experts: 4                  # paper: 4 MoE experts
-expert_hidden_dims: [128]       # 256 -> 128 -> 128 per expert (~50k params each)
+expert_hidden_dim: 128          # 256 -> 128 -> 128 per expert (~50k params each); one hidden layer
 transformer_layers: 2           # only T + 1 = 9 tokens: depth 2 suffices and keeps PPO steps cheap
 transformer_heads: 4            # 32-d heads
 transformer_ff_dim: 256         # 2 x d_model feed-forward
