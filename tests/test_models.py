@@ -17,6 +17,7 @@ from tensordict import TensorDict
 from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
 from alas.algos.export import export_inference, load_inference, rsl_rl_constructor
 from alas.models.export import export_onnx, export_torchscript
+from alas.models.base import ReadoutTransformer
 from alas.models.fusion import AdaptiveFusion, MoEFusion
 from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
 
@@ -185,6 +186,26 @@ def test_moe_is_the_routed_sum_of_separate_expert_mlps():
     torch.testing.assert_close(w.sum(-1), torch.ones(5, 4))
     assert moe.w1.abs().max() <= 1 / math.sqrt(32) and moe.w2.abs().max() <= 1 / math.sqrt(8)
     assert sum(p.numel() for p in moe.parameters()) == 3 * (32 * 8 + 8 + 8 * 16 + 16) + 32 * 3 + 3
+
+
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_readout_transformer_is_the_full_encoder_at_token_0(layers):
+    """Computing only token 0 in the last layer gives nn.TransformerEncoder's token-0 output and gradients."""
+    torch.manual_seed(layers)
+    rt = ReadoutTransformer(32, layers, 4, 64, 0.0)
+    ref = torch.nn.TransformerEncoder(copy.deepcopy(rt.layers[0]), layers, norm=copy.deepcopy(rt.norm),
+                                      enable_nested_tensor=False)
+    ref.layers = copy.deepcopy(rt.layers)
+    tokens = torch.randn(7, 9, 32, requires_grad=True)
+    for train in (True, False):  # eval: nn.TransformerEncoderLayer may take its fused fast path
+        rt.train(train), ref.train(train)
+        with torch.set_grad_enabled(train):
+            torch.testing.assert_close(rt(tokens), ref(tokens)[:, 0], rtol=1e-5, atol=1e-5)
+    g, g_ref = (torch.autograd.grad(m(tokens).square().sum() if m is rt else m(tokens)[:, 0].square().sum(),
+                                    [tokens, *m.parameters()]) for m in (rt, ref))
+    for a, b in zip(g, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert [n for n, _ in rt.named_parameters()] == [n for n, _ in ref.named_parameters()]
 
 
 def test_alas_rejects_single_frame_window():

@@ -23,7 +23,7 @@ from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
-from alas.models.base import Stateless, WindowPolicy, transformer_encoder
+from alas.models.base import Stateless, WindowPolicy, ReadoutTransformer
 from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
 from alas.models.normalization import GroupNormalizer
@@ -106,7 +106,7 @@ class ALASActor(WindowPolicy):
 
         self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 1, d_model))
-        self.transformer = transformer_encoder(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
+        self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
                                                dropout)
         self._build_head(d_model, head_hidden_dims, activation)
 
@@ -148,7 +148,7 @@ class ALASActor(WindowPolicy):
             out["f_fused"] = out["f_env"] if self.branches == "env" else out["f_self"]
         fused = out["f_fused"]
         tokens = torch.cat([self.cls_token.expand(fused.shape[0], -1, -1), fused], dim=1) + self.pos_embedding
-        out["h"] = self.transformer(tokens)[:, 0]
+        out["h"] = self.transformer(tokens)
         return out
 
     def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:

@@ -178,9 +178,33 @@ class WindowPolicyExport(nn.Module):
         return ["actions"]
 
 
-def transformer_encoder(d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float) -> nn.Module:
-    """Pre-LayerNorm transformer encoder over (N, L, d_model) tokens, with a final LayerNorm."""
-    layer = nn.TransformerEncoderLayer(
-        d_model, num_heads, ff_dim, dropout, activation="gelu", batch_first=True, norm_first=True
-    )
-    return nn.TransformerEncoder(layer, num_layers, norm=nn.LayerNorm(d_model), enable_nested_tensor=False)
+class ReadoutTransformer(nn.Module):
+    """Pre-LayerNorm transformer encoder over (N, L, d_model) tokens, read out at token 0 -> (N, d_model).
+
+    The result is ``nn.TransformerEncoder(layers, norm)(tokens)[:, 0]`` (tested), with the same submodules and
+    parameter names (``layers.K.*``, ``norm.*``). Only token 0 leaves the last layer, so that layer computes its
+    query, attention output and feed-forward for token 0 alone (keys and values still come from every token).
+    """
+
+    def __init__(self, d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float) -> None:
+        super().__init__()
+        if num_layers < 1:
+            raise ValueError(f"transformer_layers must be >= 1, got {num_layers}.")
+        self.layers = nn.ModuleList(
+            nn.TransformerEncoderLayer(d_model, num_heads, ff_dim, dropout, activation="gelu", batch_first=True,
+                                       norm_first=True)
+            for _ in range(num_layers)
+        )
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(N, L, d_model) -> read-out (N, d_model)."""
+        x = tokens
+        for layer in self.layers[:-1]:
+            x = layer(x)
+        last = self.layers[-1]
+        y = last.norm1(x)
+        attn = last.self_attn(y[:, :1], y, y, need_weights=False)[0]  # (N, 1, d_model): token 0's query only
+        x0 = x[:, :1] + last.dropout1(attn)
+        x0 = x0 + last.dropout2(last.linear2(last.dropout(last.activation(last.linear1(last.norm2(x0))))))
+        return self.norm(x0[:, 0])

@@ -12,7 +12,7 @@ import torch.nn as nn
 from rsl_rl.modules import MLP
 from tensordict import TensorDict
 
-from alas.models.base import WindowPolicy, transformer_encoder
+from alas.models.base import WindowPolicy, ReadoutTransformer
 
 
 class TokenHSIActor(WindowPolicy):
@@ -44,7 +44,7 @@ class TokenHSIActor(WindowPolicy):
         self.env_tokenizer = MLP(self.obs_shapes[env_group][-1], d_model, tokenizer_hidden_dims, activation)
         self.readout_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.token_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 2, d_model))
-        self.transformer = transformer_encoder(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
+        self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
                                                dropout)
         self._build_head(d_model, head_hidden_dims, activation)
 
@@ -54,4 +54,4 @@ class TokenHSIActor(WindowPolicy):
         env_tokens = self.env_tokenizer(self.normalizer(self.env_group, x_env))  # (N, T, d_model)
         readout = self.readout_token.expand(x_self.shape[0], -1, -1)
         tokens = torch.cat([readout, self_token, env_tokens], dim=1) + self.token_embedding
-        return self.transformer(tokens)[:, 0]
+        return self.transformer(tokens)
