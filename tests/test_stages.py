@@ -411,6 +411,30 @@ def test_mixed_precision_in_every_stage(stage):
     assert all(math.isfinite(v) for v in stats.values()), stats
 
 
+def test_mixed_precision_rollout_matches_the_update():
+    """With bf16 autocast the rollout's forward uses the update's numerics: recomputing the stored actions'
+    log-probabilities and values on the whole rollout gives what ``act`` stored (an fp32 rollout would differ by
+    bf16 rounding of the trunk), and the values stay float32."""
+    runner = make_runner("stages.iterations=[1,1,1]")
+    alg = runner.alg
+    errors = {}
+    for rollout_bf16 in (True, False):
+        alg.use_mixed_precision = rollout_bf16
+        collect_rollout(runner)
+        alg.use_mixed_precision = True
+        batch = next(alg.storage.mini_batch_generator(1, 1))
+        with torch.no_grad(), alg._autocast():
+            alg.actor(batch.observations, stochastic_output=True)
+            log_prob = alg.actor.get_output_log_prob(batch.actions)
+            values = alg._values(batch.observations, alg.take_actor_features())
+        assert batch.values.dtype == values.dtype == torch.float32
+        errors[rollout_bf16] = ((log_prob - batch.old_actions_log_prob.squeeze(-1)).abs().max().item(),
+                                (values - batch.values).abs().max().item())
+        alg.storage.clear()
+    assert errors[True][0] < 1e-4 and errors[True][1] < 1e-4
+    assert errors[False][0] > 1e-3
+
+
 def test_compiled_trunk_follows_the_stage_switch():
     """A trunk compiled in stage 1 recompiles when stage 2 freezes the encoders: no gradient reaches them (a stale
     graph would still compute their gradients, and clip_grad_norm would count them)."""

@@ -49,11 +49,22 @@ class PPO(RslPPO):
             return self.critic.value_from_latent(feats["h"], obs)
         return self.critic(obs, **kw)
 
+    def _autocast(self):
+        """bf16 autocast of the networks' forward passes when ``use_mixed_precision`` is on (off: a no-op)."""
+        return torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
+                                  dtype=torch.bfloat16)
+
     def act(self, obs: TensorDict) -> torch.Tensor:
-        """rsl_rl's ``act``, with the critic reading the actor's trunk output where it can."""
+        """rsl_rl's ``act``, with the critic reading the actor's trunk output where it can.
+
+        With ``use_mixed_precision`` the rollout's forward runs under the same bf16 autocast as the update's (rsl_rl
+        autocasts the update only), so the stored log-probabilities and values come from the numerics the update
+        recomputes them with: the first mini-batch's ratio is 1 up to kernel choice, not bf16-vs-fp32 noise.
+        """
         self.transition.hidden_states = (self.actor.get_hidden_state(), self.critic.get_hidden_state())
-        self.transition.actions = self.actor(obs, stochastic_output=True).detach()
-        self.transition.values = self._values(obs, self.take_actor_features()).detach()
+        with self._autocast():
+            self.transition.actions = self.actor(obs, stochastic_output=True).detach()
+            self.transition.values = self._values(obs, self.take_actor_features()).detach()
         self.transition.actions_log_prob = self.actor.get_output_log_prob(self.transition.actions).detach()
         self.transition.distribution_params = tuple(p.detach() for p in self.actor.output_distribution_params)
         self.transition.observations = obs
@@ -98,9 +109,7 @@ class PPO(RslPPO):
         if self.symmetry:
             self.symmetry.augment_batch(batch, original_batch_size)
 
-        with torch.amp.autocast(  # type: ignore
-            device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
-        ):
+        with self._autocast():
             self.actor(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0],
                        stochastic_output=True)
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore

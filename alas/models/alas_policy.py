@@ -23,7 +23,7 @@ from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
-from alas.models.base import Stateless, WindowPolicy, ReadoutTransformer
+from alas.models.base import ReadoutTransformer, Stateless, WindowPolicy, fp32_head
 from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
 from alas.models.normalization import GroupNormalizer
@@ -236,7 +236,8 @@ class ALASSharedCritic(Stateless, nn.Module):
 
     def value_from_latent(self, h: torch.Tensor, obs: TensorDict) -> torch.Tensor:
         """The value (N, output_dim) of ``obs`` given the actor's read-out ``h`` (N, d_model) of the same ``obs``."""
-        return self.value_head(torch.cat([h] + [self.normalizer(g, obs[g]) for g in self.extra_groups], dim=-1))
+        return fp32_head(self.value_head,
+                         torch.cat([h.float()] + [self.normalizer(g, obs[g]) for g in self.extra_groups], dim=-1))
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the extra groups' statistics only (the actor updates its own normalisers)."""

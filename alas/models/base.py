@@ -35,6 +35,14 @@ class Stateless:
         """No recurrent state across env steps (no-op)."""
 
 
+def fp32_head(head: nn.Module, h: torch.Tensor) -> torch.Tensor:
+    """``head(h)`` in float32 even inside a bf16 autocast region (mixed-precision PPO): action means and values
+    keep fp32 resolution (a bf16 value of ~100 is only good to +-0.5), while the trunk that computed ``h`` runs in
+    bf16. The heads are small MLPs, so this costs next to nothing."""
+    with torch.autocast(device_type=h.device.type, enabled=False):
+        return head(h.float())
+
+
 class WindowPolicy(Stateless, nn.Module):
     """Base of the windowed policies: groups -> ``latent(*windows)`` (N, latent_dim) -> MLP head -> distribution.
 
@@ -98,7 +106,7 @@ class WindowPolicy(Stateless, nn.Module):
     ) -> torch.Tensor:
         """Deterministic output (action mean) by default; a sample when ``stochastic_output`` (updates the dist)."""
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
-        out = self.head(self.latent(*self.windows(obs)))
+        out = fp32_head(self.head, self.latent(*self.windows(obs)))
         if self.distribution is None:
             return out
         if stochastic_output:
@@ -162,7 +170,7 @@ class WindowPolicyExport(nn.Module):
 
     def forward(self, *windows: torch.Tensor) -> torch.Tensor:
         """Windows (each (N, T, d_g)) in ``input_groups`` order -> (N, output_dim)."""
-        return self.deterministic_output(self.model.head(self.model.latent(*windows)))
+        return self.deterministic_output(fp32_head(self.model.head, self.model.latent(*windows)))
 
     def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
         """Zero windows with batch 1 for tracing."""
