@@ -23,6 +23,6 @@ timeout 180 python3 tools/bench_train.py --model alas --num-envs 4096 --warmup 2
   --variant bf16_compile matmul_precision=high algo.use_mixed_precision=true compile=inductor 2>&1 | quiet 8
 timeout 110 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
   --variant ref --variant it5 sim.iterations=5 --variant nj128 sim.njmax=128 \
-  --variant it5_nj128 sim.iterations=5 sim.njmax=128 2>&1 | quiet 12
+  --variant it5_nj128 sim.iterations=5 sim.njmax=128 --variant it5_ls10 sim.iterations=5 sim.ls_iterations=10 2>&1 | quiet 14
 timeout 110 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8
 tar -czf "$OUT/info.tgz" -C "$OUT" info
