@@ -169,23 +169,29 @@ def main() -> None:
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
+    header = (f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} "
+              f"{'resets/step':>12} {'syncs/step':>11} {'solver its mean/max':>20}")
     rows = []
     for j, (name, extra) in enumerate(variants):
         for i, n in enumerate(a.worlds):
             row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu, [*a.override, *extra])
             rows.append({"variant": name, **row})
+            print(f"bench_env row: {_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
+            with open(a.out, "w") as f:  # a run cut short by a time limit keeps what it measured
+                json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f,
+                          indent=1)
     print(f"\nGPU: {gpu}; task {a.task}")
-    print(f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'resets/step':>12} "
-          f"{'syncs/step':>11} {'solver its mean/max':>20}")
+    print(header)
     for r in rows:
-        print(f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
-              f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
-              f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}")
+        print(_line(r))
     for site, k in sorted(rows[0]["sync_sites"].items(), key=lambda x: -x[1])[:10]:
         print(f"  sync x{k}: {site}")
-    with open(a.out, "w") as f:
-        json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f, indent=1)
 
+
+def _line(r: dict) -> str:
+    return (f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
+            f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
+            f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}")
 
 if __name__ == "__main__":
     main()

@@ -144,12 +144,14 @@ def main(argv: list[str] | None = None) -> None:
                 if device.startswith("cuda"):
                     torch.cuda.reset_peak_memory_stats()
                 results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage, a.profile))
+                r = results[-1]  # each result as soon as measured (a run cut short keeps what it measured)
+                print(f"bench_train result: {r['model']}/{r['variant']}: {r['env_steps_per_s']:,.0f} env steps/s, "
+                      f"update {r['update_s_per_it']:.3f} s/it, rollout {r['rollout_steps_per_s']:,.0f} steps/s",
+                      flush=True)
+                if a.out:
+                    _write(a.out, _report(a, device, cfg, variants, results))
 
-    report = {
-        "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
-        "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
-        "stage": a.stage, "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
-    }
+    report = _report(a, device, cfg, variants, results)
     print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
           f"ALAS stage {a.stage}, "
           f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}")
@@ -162,9 +164,21 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
               f"{r['actor_params']:>14,}{mem:>10}")
     if a.out:
-        with open(a.out, "w") as f:
-            json.dump(report, f, indent=2)
-            f.write("\n")
+        _write(a.out, report)
+
+
+def _report(a, device: str, cfg: DictConfig, variants, results: list[dict]) -> dict:
+    return {
+        "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
+        "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
+        "stage": a.stage, "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
+    }
+
+
+def _write(path: str, report: dict) -> None:
+    with open(path, "w") as f:
+        json.dump(report, f, indent=2)
+        f.write("\n")
 
 
 if __name__ == "__main__":
