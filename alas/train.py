@@ -129,6 +129,7 @@ class TrainConfig:
     device: str = MISSING
     max_iterations: Optional[int] = MISSING
     time_limit_s: Optional[float] = MISSING
+    train_budget_s: Optional[float] = MISSING
     run_dir: Optional[str] = MISSING
     resume: Optional[str] = MISSING
     save_interval: int = MISSING
@@ -312,7 +313,8 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
         print(f"[alas] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
     remaining = max(0, total_iterations(cfg, device) - runner.current_learning_iteration)
     init_random = bool(cfg.algo.init_at_random_ep_len) and (cfg.resume is None or not main_process)  # fresh worlds
-    runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time)
+    runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time,
+                 train_budget_s=cfg.train_budget_s)
 
     summary = {
         "iteration": runner.current_learning_iteration,

@@ -16,6 +16,7 @@ num_envs: null         # null: sim.num_envs_gpu on cuda, sim.num_envs_cpu on cpu
 device: auto           # auto | cpu | cuda | cuda:K (auto = cuda:0 when a GPU is visible)
 max_iterations: null   # caps the total PPO iteration count (task.iterations), for smoke runs
 time_limit_s: null     # wall-clock budget from process start: checkpoint and exit 0 after the iteration that crosses it
+train_budget_s: null   # training-clock budget over all resumed chunks (rollout + update s): the gates' "N minutes of training"
 run_dir: null          # null: runs/<task>_<model>_<timestamp>, or the checkpoint's directory when resuming
 resume: null           # path of a checkpoint (model_<it>.pt) to continue from
 save_interval: 50      # iterations between checkpoints (a final one is always written)

@@ -96,6 +96,20 @@ def test_time_limit_stops_cleanly_with_a_checkpoint(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["stop_reason"] == "time_limit"
 
 
+def test_train_budget_counts_the_training_clock_across_resumes(tmp_path):
+    """train_budget_s stops once the logger's training clock (saved in the checkpoint) reaches it; a resume with
+    the budget spent does no iteration, one with a larger budget continues."""
+    first = run(tmp_path / "a", "train_budget_s=1e-6")
+    assert first["stop_reason"] == "train_budget" and first["iteration"] == 1
+    ckpt = tmp_path / "a" / "model_1.pt"
+    clock = load_checkpoint(ckpt)["logger"]["tot_time"]
+    assert clock > 1e-6
+    again = run(tmp_path / "b", "train_budget_s=1e-6", f"resume={ckpt}")
+    assert again["stop_reason"] == "train_budget" and again["iteration"] == 1
+    more = run(tmp_path / "c", f"train_budget_s={clock + 1e-6}", f"resume={ckpt}", "max_iterations=5")
+    assert more["stop_reason"] == "train_budget" and more["iteration"] == 2
+
+
 def test_bad_checkpoints_fail_clearly(tmp_path):
     run(tmp_path / "ok", "max_iterations=1")
     good = (tmp_path / "ok" / "model_1.pt").read_bytes()

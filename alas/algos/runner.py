@@ -12,6 +12,11 @@ and ``alg.update``). Differences, all deliberate:
 - ``time_limit_s``: after the iteration during which the limit is reached the
   runner checkpoints and returns (``stop_reason == "time_limit"``); on several
   GPUs rank 0 decides and broadcasts, so all ranks stop together;
+- ``train_budget_s``: the same on the logger's training clock (rollout + update
+  seconds, summed over every resumed run: it is in the checkpoint), so a budget
+  such as "30 minutes of training" holds across chunks (``"train_budget"``); a
+  run resumed with the budget already spent does no iteration. Counted by the
+  logging process (rank 0), so it needs a log dir;
 - checkpoints use :mod:`alas.algos.checkpoint` (atomic, compressed, with RNG
   and env state) and are validated against the current model on load.
 
@@ -125,8 +130,10 @@ class Runner(OnPolicyRunner):
         init_at_random_ep_len: bool = False,
         time_limit_s: float | None = None,
         start_time: float | None = None,
+        train_budget_s: float | None = None,
     ) -> None:
-        """Run ``num_learning_iterations`` more iterations, or fewer if ``time_limit_s`` (from ``start_time``) passes."""
+        """Run ``num_learning_iterations`` more iterations, or fewer if ``time_limit_s`` (from ``start_time``) passes
+        or the training clock reaches ``train_budget_s``."""
         start_time = time.time() if start_time is None else start_time
         if init_at_random_ep_len:
             self.env.episode_length_buf = torch.randint_like(
@@ -144,6 +151,8 @@ class Runner(OnPolicyRunner):
         self.logger.init_logging_writer()
         self.stop_reason = "iterations"
         saved_at = None
+        if self._verdict(self._budget_spent(train_budget_s)):
+            self.stop_reason, total_it = "train_budget", start_it
         for it in range(start_it, total_it):
             start = time.time()
             with torch.inference_mode():
@@ -172,8 +181,10 @@ class Runner(OnPolicyRunner):
                 action_std=self.alg.get_policy().output_std,
                 rnd_weight=self.alg.rnd.weight if self.cfg["algorithm"].get("rnd_cfg") else None,
             )
-            if self._time_is_up(start_time, time_limit_s):
-                self.stop_reason = "time_limit"
+            time_up = time_limit_s is not None and time.time() - start_time >= time_limit_s
+            budget_spent = self._budget_spent(train_budget_s)
+            if self._verdict(time_up or budget_spent):
+                self.stop_reason = "train_budget" if budget_spent else "time_limit"
                 break
             if self.current_learning_iteration % self.cfg["save_interval"] == 0:
                 self.save(self.checkpoint_path())
@@ -183,14 +194,16 @@ class Runner(OnPolicyRunner):
             self.save(self.checkpoint_path())
         self.logger.close()
 
-    def _time_is_up(self, start_time: float, time_limit_s: float | None) -> bool:
-        """Rank 0's verdict on the wall-clock limit, shared with every rank."""
-        if time_limit_s is None:
-            return False
-        up = torch.tensor(float(time.time() - start_time >= time_limit_s), device=self.device)
-        if self.is_distributed:
-            torch.distributed.broadcast(up, src=0)
-        return bool(up.item())
+    def _budget_spent(self, train_budget_s: float | None) -> bool:
+        return train_budget_s is not None and self.logger.tot_time >= train_budget_s
+
+    def _verdict(self, stop: bool) -> bool:
+        """Rank 0's stop decision, shared with every rank (no communication on one process)."""
+        if not self.is_distributed:
+            return stop
+        flag = torch.tensor(float(stop), device=self.device)
+        torch.distributed.broadcast(flag, src=0)
+        return bool(flag.item())
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint_path(self, iteration: int | None = None) -> str:
