@@ -17,6 +17,7 @@ from tensordict import TensorDict
 from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
 from alas.algos.export import export_inference, load_inference, rsl_rl_constructor
 from alas.models.export import export_onnx, export_torchscript
+from alas.models.attention import ATTENTION_IMPLS, multihead_attention, unrolled_bidirectional_gru
 from alas.models.base import ReadoutTransformer
 from alas.models.fusion import AdaptiveFusion, MoEFusion
 from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
@@ -189,10 +190,11 @@ def test_moe_is_the_routed_sum_of_separate_expert_mlps():
 
 
 @pytest.mark.parametrize("layers", [1, 2, 3])
-def test_readout_transformer_is_the_full_encoder_at_token_0(layers):
+@pytest.mark.parametrize("attention", ATTENTION_IMPLS)
+def test_readout_transformer_is_the_full_encoder_at_token_0(layers, attention):
     """Computing only token 0 in the last layer gives nn.TransformerEncoder's token-0 output and gradients."""
     torch.manual_seed(layers)
-    rt = ReadoutTransformer(32, layers, 4, 64, 0.0)
+    rt = ReadoutTransformer(32, layers, 4, 64, 0.0, attention)
     ref = torch.nn.TransformerEncoder(copy.deepcopy(rt.layers[0]), layers, norm=copy.deepcopy(rt.norm),
                                       enable_nested_tensor=False)
     ref.layers = copy.deepcopy(rt.layers)
@@ -206,6 +208,50 @@ def test_readout_transformer_is_the_full_encoder_at_token_0(layers):
     for a, b in zip(g, g_ref):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     assert [n for n, _ in rt.named_parameters()] == [n for n, _ in ref.named_parameters()]
+
+
+@pytest.mark.parametrize("cross", [False, True])
+def test_math_attention_is_nn_multihead_attention(cross):
+    """impl="math" gives nn.MultiheadAttention's output and gradients (self- and cross-attention)."""
+    torch.manual_seed(1)
+    mha = torch.nn.MultiheadAttention(32, 4, batch_first=True)
+    q = torch.randn(5, 9, 32, requires_grad=True)
+    kv = torch.randn(5, 8, 32, requires_grad=True) if cross else q
+    outs = {impl: multihead_attention(mha, q, kv, impl) for impl in ATTENTION_IMPLS}
+    torch.testing.assert_close(outs["math"], mha(q, kv, kv)[0], rtol=1e-5, atol=1e-6)
+    grads = {impl: torch.autograd.grad(o.square().sum(), [q, kv, *mha.parameters()]) for impl, o in outs.items()}
+    for a, b in zip(grads["math"], grads["sdpa"]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="attention must be one of"):
+        multihead_attention(mha, q, kv, "flash")
+
+
+def test_unrolled_gru_is_nn_gru():
+    """The unrolled bidirectional GRU gives nn.GRU's outputs and gradients from nn.GRU's own parameters."""
+    torch.manual_seed(2)
+    gru = torch.nn.GRU(20, 16, batch_first=True, bidirectional=True)
+    x = torch.randn(6, 8, 20, requires_grad=True)
+    ours, ref = unrolled_bidirectional_gru(gru, x), gru(x)[0]
+    torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6)
+    for a, b in zip(torch.autograd.grad(ours.square().sum(), [x, *gru.parameters()]),
+                    torch.autograd.grad(ref.square().sum(), [x, *gru.parameters()])):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="one-layer GRU only"):
+        build("alas", rnn_type="lstm", rnn_impl="unrolled")
+
+
+@pytest.mark.parametrize("name", ["alas", "tokenhsi"])
+def test_attention_and_rnn_impls_give_the_same_policy(name):
+    """Switching attention=math (and rnn_impl=unrolled for ALAS) changes no parameter and no output."""
+    obs = make_obs()
+    torch.manual_seed(3)
+    ref, _ = build(name, obs)
+    fast_cfg = {"attention": "math", **({"rnn_impl": "unrolled"} if name == "alas" else {})}
+    torch.manual_seed(3)
+    fast, _ = build(name, obs, **fast_cfg)
+    assert ref.state_dict().keys() == fast.state_dict().keys()
+    fast.load_state_dict(ref.state_dict())
+    torch.testing.assert_close(fast(obs), ref(obs), rtol=1e-4, atol=1e-5)
 
 
 def test_alas_rejects_single_frame_window():

@@ -23,6 +23,7 @@ from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
+from alas.models.attention import ATTENTION_IMPLS
 from alas.models.base import ReadoutTransformer, Stateless, WindowPolicy, fp32_head
 from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
@@ -60,6 +61,7 @@ class ALASActor(WindowPolicy):
         env_attn_heads: int = 4,
         decoder_hidden_dims: tuple[int, ...] | list[int] = (128,),
         rnn_type: str = "gru",
+        rnn_impl: str = "cudnn",
         rnn_hidden_size: int = 64,
         predictor_hidden_dims: tuple[int, ...] | list[int] = (128,),
         cross_heads: int = 4,
@@ -72,6 +74,7 @@ class ALASActor(WindowPolicy):
         dropout: float = 0.0,
         head_hidden_dims: tuple[int, ...] | list[int] = (256, 128),
         activation: str = "elu",
+        attention: str = "sdpa",
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
@@ -83,6 +86,8 @@ class ALASActor(WindowPolicy):
             raise ValueError(f"branches must be one of {BRANCHES}, got '{branches}'.")
         if (branches == "dual") != (fusion in ("adaptive", "concat")) or fusion not in ("adaptive", "concat", "none"):
             raise ValueError(f"fusion '{fusion}' does not fit branches '{branches}'.")
+        if attention not in ATTENTION_IMPLS:
+            raise ValueError(f"attention must be one of {ATTENTION_IMPLS}, got '{attention}'.")
         if self.window < 2:
             raise ValueError(f"ALAS needs per-time tokens (T >= 2) for attention over time, got T={self.window}.")
         self.self_group, self.env_group, self.branches, self.d_model = self_group, env_group, branches, d_model
@@ -90,24 +95,25 @@ class ALASActor(WindowPolicy):
 
         if branches in ("dual", "env"):
             env_in = d_env + (d_self if branches == "env" else 0)
-            self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation)
+            self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation,
+                                          attention)
             self.env_decoder = EnvDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
             self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
         if branches in ("dual", "self"):
             self_in = d_self + (d_env if branches == "self" else 0)
-            self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type)
+            self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type, rnn_impl=rnn_impl)
             self.self_predictor = SelfPredictor(self.self_encoder.latent_dim, predictor_hidden_dims, activation)
             self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
         if fusion == "adaptive":
             self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim,
-                                         activation)
+                                         activation, attention)
         elif fusion == "concat":
             self.fusion = ConcatFusion(d_model)
 
         self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 1, d_model))
         self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
-                                               dropout)
+                                              dropout, attention)
         self._build_head(d_model, head_hidden_dims, activation)
 
     @property

@@ -16,6 +16,7 @@ from rsl_rl.modules.distribution import Distribution
 from rsl_rl.utils import resolve_class, unpad_trajectories
 from tensordict import TensorDict
 
+from alas.models.attention import ATTENTION_IMPLS, multihead_attention
 from alas.models.normalization import GroupNormalizer
 
 
@@ -192,12 +193,17 @@ class ReadoutTransformer(nn.Module):
     The result is ``nn.TransformerEncoder(layers, norm)(tokens)[:, 0]`` (tested), with the same submodules and
     parameter names (``layers.K.*``, ``norm.*``). Only token 0 leaves the last layer, so that layer computes its
     query, attention output and feed-forward for token 0 alone (keys and values still come from every token).
+    ``attention``: :data:`alas.models.attention.ATTENTION_IMPLS` (the same function either way).
     """
 
-    def __init__(self, d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float) -> None:
+    def __init__(self, d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float,
+                 attention: str = "sdpa") -> None:
         super().__init__()
         if num_layers < 1:
             raise ValueError(f"transformer_layers must be >= 1, got {num_layers}.")
+        if attention not in ATTENTION_IMPLS:
+            raise ValueError(f"attention must be one of {ATTENTION_IMPLS}, got '{attention}'.")
+        self.attention = attention
         self.layers = nn.ModuleList(
             nn.TransformerEncoderLayer(d_model, num_heads, ff_dim, dropout, activation="gelu", batch_first=True,
                                        norm_first=True)
@@ -205,14 +211,16 @@ class ReadoutTransformer(nn.Module):
         )
         self.norm = nn.LayerNorm(d_model)
 
+    def _block(self, layer: nn.TransformerEncoderLayer, x: torch.Tensor, first_only: bool) -> torch.Tensor:
+        """One pre-LN layer on (N, L, d) tokens -> (N, L, d), or (N, 1, d) for token 0 alone (``first_only``)."""
+        y = layer.norm1(x)
+        attn = multihead_attention(layer.self_attn, y[:, :1] if first_only else y, y, self.attention)
+        x = (x[:, :1] if first_only else x) + layer.dropout1(attn)
+        return x + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(x))))))
+
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         """(N, L, d_model) -> read-out (N, d_model)."""
         x = tokens
-        for layer in self.layers[:-1]:
-            x = layer(x)
-        last = self.layers[-1]
-        y = last.norm1(x)
-        attn = last.self_attn(y[:, :1], y, y, need_weights=False)[0]  # (N, 1, d_model): token 0's query only
-        x0 = x[:, :1] + last.dropout1(attn)
-        x0 = x0 + last.dropout2(last.linear2(last.dropout(last.activation(last.linear1(last.norm2(x0))))))
-        return self.norm(x0[:, 0])
+        for k, layer in enumerate(self.layers):
+            x = self._block(layer, x, first_only=k == len(self.layers) - 1)
+        return self.norm(x[:, 0])

@@ -10,6 +10,8 @@ import torch.nn as nn
 from rsl_rl.modules import MLP
 from rsl_rl.utils import resolve_nn_activation
 
+from alas.models.attention import multihead_attention, unrolled_bidirectional_gru
+
 
 class EnvEncoder(nn.Module):
     """Phi_env: parallel Conv1D over time, then multi-head self-attention with residual and LayerNorm.
@@ -25,6 +27,7 @@ class EnvEncoder(nn.Module):
         kernel_sizes: tuple[int, ...] | list[int] = (1, 3, 5),
         num_heads: int = 4,
         activation: str = "elu",
+        attention: str = "sdpa",
     ) -> None:
         super().__init__()
         if any(k % 2 == 0 for k in kernel_sizes):
@@ -33,14 +36,14 @@ class EnvEncoder(nn.Module):
         self.activation = resolve_nn_activation(activation)
         self.latent_dim = conv_channels * len(kernel_sizes)
         self.attention = nn.MultiheadAttention(self.latent_dim, num_heads, batch_first=True)
+        self.attention_impl = attention
         self.norm = nn.LayerNorm(self.latent_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, T, d_env) -> z_env (N, T, latent_dim)."""
         x = x.transpose(1, 2)  # (N, d_env, T): Conv1d convolves over the last axis
         s = self.activation(torch.cat([conv(x) for conv in self.convs], dim=1)).transpose(1, 2)  # (N, T, C*K)
-        a, _ = self.attention(s, s, s, need_weights=False)
-        return self.norm(a + s)
+        return self.norm(multihead_attention(self.attention, s, s, self.attention_impl) + s)
 
 
 class EnvDecoder(nn.Module):
@@ -61,18 +64,28 @@ class SelfEncoder(nn.Module):
 
     ``h_t = [h_t^fwd; h_t^bwd]`` (N, T, 2h); ``z_self = h * sigmoid(W_k h + b_k)`` (N, T, 2h). The recurrence runs
     inside the window only (no state across env steps), so the model stays non-recurrent for rsl_rl.
+    ``rnn_impl``: "cudnn" runs the ``nn.GRU`` / ``nn.LSTM`` module; "unrolled" (GRU only) computes the same GRU from
+    the same parameters step by step (:func:`~alas.models.attention.unrolled_bidirectional_gru`).
     """
 
-    def __init__(self, input_dim: int, hidden_size: int = 64, rnn_type: str = "gru", num_layers: int = 1) -> None:
+    def __init__(self, input_dim: int, hidden_size: int = 64, rnn_type: str = "gru", num_layers: int = 1,
+                 rnn_impl: str = "cudnn") -> None:
         super().__init__()
-        rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_type.lower()]
+        rnn_type = rnn_type.lower()
+        if rnn_type not in ("gru", "lstm"):
+            raise ValueError(f"rnn_type must be 'gru' or 'lstm', got '{rnn_type}'.")
+        if rnn_impl not in ("cudnn", "unrolled") or (rnn_impl == "unrolled" and (rnn_type, num_layers) != ("gru", 1)):
+            raise ValueError(f"rnn_impl must be 'cudnn' or 'unrolled' (a one-layer GRU only), got '{rnn_impl}' "
+                             f"for a {num_layers}-layer {rnn_type}.")
+        rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_type]
         self.rnn = rnn_cls(input_dim, hidden_size, num_layers=num_layers, batch_first=True, bidirectional=True)
+        self.rnn_impl = rnn_impl
         self.latent_dim = 2 * hidden_size
         self.gate = nn.Linear(self.latent_dim, self.latent_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, T, d_self) -> z_self (N, T, 2h)."""
-        h, _ = self.rnn(x)
+        h = unrolled_bidirectional_gru(self.rnn, x) if self.rnn_impl == "unrolled" else self.rnn(x)[0]
         return h * torch.sigmoid(self.gate(h))
 
 

@@ -13,6 +13,8 @@ import torch.nn.functional as F
 from rsl_rl.modules import MLP
 from rsl_rl.utils import resolve_nn_activation
 
+from alas.models.attention import multihead_attention
+
 
 class CrossAttentionFusion(nn.Module):
     """f_cross = MultiHead(Q = f_self, K = V = f_env): every self token queries all env tokens of the window.
@@ -21,14 +23,14 @@ class CrossAttentionFusion(nn.Module):
     :class:`~alas.models.alas_policy.ALASActor` rejects T < 2.
     """
 
-    def __init__(self, d_model: int, num_heads: int = 4) -> None:
+    def __init__(self, d_model: int, num_heads: int = 4, attention: str = "sdpa") -> None:
         super().__init__()
         self.attention = nn.MultiheadAttention(d_model, num_heads, batch_first=True)
+        self.attention_impl = attention
 
     def forward(self, f_env: torch.Tensor, f_self: torch.Tensor) -> torch.Tensor:
         """(N, T, d), (N, T, d) -> (N, T, d)."""
-        out, _ = self.attention(f_self, f_env, f_env, need_weights=False)
-        return out
+        return multihead_attention(self.attention, f_self, f_env, self.attention_impl)
 
 
 class GatedFusion(nn.Module):
@@ -92,9 +94,10 @@ class AdaptiveFusion(nn.Module):
         num_experts: int = 4,
         expert_hidden_dim: int = 128,
         activation: str = "elu",
+        attention: str = "sdpa",
     ) -> None:
         super().__init__()
-        self.cross = CrossAttentionFusion(d_model, cross_heads)
+        self.cross = CrossAttentionFusion(d_model, cross_heads, attention)
         self.gated = GatedFusion(d_model, gate_hidden_dims, activation)
         self.moe = MoEFusion(d_model, num_experts, expert_hidden_dim, activation)
         self.weights = nn.Parameter(torch.full((3,), 1.0 / 3.0))  # (alpha, beta, gamma)

@@ -34,6 +34,7 @@ class TokenHSIActor(WindowPolicy):
         dropout: float = 0.0,
         head_hidden_dims: tuple[int, ...] | list[int] = (256, 128),
         activation: str = "elu",
+        attention: str = "sdpa",
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
@@ -45,7 +46,7 @@ class TokenHSIActor(WindowPolicy):
         self.readout_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.token_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 2, d_model))
         self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
-                                               dropout)
+                                              dropout, attention)
         self._build_head(d_model, head_hidden_dims, activation)
 
     def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:

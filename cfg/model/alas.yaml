@@ -12,6 +12,7 @@ conv_kernel_sizes: [1, 3, 5]    # per-frame, +-1 and +-2 frame temporal context 
 env_attn_heads: 4               # 24-d heads over the 96-d env tokens
 decoder_hidden_dims: [128]      # small decoder, so reconstruction quality has to come from z_env
 rnn_type: gru                   # bidirectional recurrent self encoder; GRU is cheaper than LSTM at equal width
+rnn_impl: cudnn                 # cudnn: nn.GRU | unrolled: the same GRU step by step (fusable by torch.compile); its GPU speed is unmeasured
 rnn_hidden_size: 64             # per direction -> 128-d z_self, the same width as d_model
 predictor_hidden_dims: [128]    # one hidden layer for f_pred (next-step latent)
 cross_heads: 4                  # 32-d heads for the self->env cross-attention
@@ -24,6 +25,7 @@ transformer_ff_dim: 256         # 2 x d_model feed-forward
 dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
 head_hidden_dims: [256, 128]    # policy MLP on the 128-d CLS read-out to the 69 actions
 activation: elu                 # rsl_rl default
+attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax; same function, 8-9 tokens; GPU speed unmeasured
 obs_normalization: true         # per-group running mean/std (shared across time): obs groups mix metres, rad, rad/s
 init_std: 0.5                   # same as mlp.yaml: rad-scale PD targets, explores without falling every step
 critic: shared                  # paper: value head on the same shared transformer (privileged: separate MLP)
