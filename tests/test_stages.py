@@ -337,14 +337,15 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
         assert same(mid["stages"]["reference"][k], runner.alg.reference[k])
 
 
-@pytest.mark.parametrize("stage", [1, 3])
-def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage):
+@pytest.mark.parametrize("stage,impls", [(1, ()), (3, ()), (1, ("model.attention=math", "model.rnn_impl=unrolled"))])
+def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage, impls):
     """compile=<backend> swaps actor.encode for its torch.compile; aot_eager (no C compiler needed) traces the same
-    graphs inductor would compile. Same weights, same batch: the same loss and gradients as eager."""
+    graphs inductor would compile. Same weights, same batch: the same loss and gradients as eager (also with the
+    plain-matmul attention and the unrolled GRU, whose loops Dynamo unrolls)."""
     import copy
 
     def loss_and_grads(backend):
-        runner = make_runner("stages.iterations=[1,1,1]")  # seeded: identical weights and env
+        runner = make_runner("stages.iterations=[1,1,1]", *impls)  # seeded: identical weights and env
         alas.train.compile_trunk(make_cfg(Path("unused"), f"compile={backend}"), runner.alg.actor)
         alg = runner.alg
         alg.set_stage(stage)
@@ -358,6 +359,7 @@ def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage):
 
     from torch._dynamo.utils import counters
 
+    torch._dynamo.reset()  # earlier tests' actors fill encode's cache; past its size limit Dynamo runs it eagerly
     before = counters["stats"]["unique_graphs"]
     loss, grads = loss_and_grads("aot_eager")
     assert counters["stats"]["unique_graphs"] > before  # the trunk really went through torch.compile
