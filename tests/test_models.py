@@ -254,6 +254,21 @@ def test_attention_and_rnn_impls_give_the_same_policy(name):
     torch.testing.assert_close(fast(obs), ref(obs), rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", list(MODELS))
+def test_mixed_precision_keeps_outputs_fp32(name):
+    """Under bf16 autocast every model's action mean and value are float32 (heads in fp32); the MLP models run
+    entirely in fp32 (bit-identical to no autocast)."""
+    obs = make_obs()
+    actor, critic = build(name, obs)
+    with torch.no_grad():
+        ref = actor(obs), critic(obs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = actor(obs), critic(obs)
+    assert all(o.dtype == torch.float32 for o in out)
+    if name == "mlp":
+        assert all(torch.equal(o, r) for o, r in zip(out, ref))
+
+
 def test_alas_rejects_single_frame_window():
     with pytest.raises(ValueError, match="T >= 2"):
         build("alas", make_obs(t=1))

@@ -20,7 +20,7 @@ entropy_coef: 0.005               # mild exploration bonus; 69-D Gaussian entrop
 value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
-use_mixed_precision: false        # bf16 autocast of the rollout and update forward passes (heads and values stay fp32); off until its learning is measured on a GPU
+use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks in rollout and update (heads, values and MLP models stay fp32); off until its learning is measured
 symmetry:                         # used only when the top-level symmetry=true
   use_data_augmentation: true     # train on mirrored samples too (doubles the mini-batch)
   use_mirror_loss: false          # augmentation alone already symmetrises the policy
