@@ -13,6 +13,7 @@ compiled scene with the same worlds, without the env's torch work.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -56,6 +57,8 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
     if profile:
         lines = [f"GPU: {gpu}; task {task}; {n} worlds", "", "ms per env step by phase (synced):"]
         lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, a, 20).items()]
+        lines += ["", "torch ops per env step by phase (views excluded; each launches >= 1 kernel):"]
+        lines += [f"  {k:<44}{v:8.0f}" for k, v in phase_ops(env, a, 5).items()]
         if device.startswith("cuda"):
             lines += ["", kernel_table(env, a, 5)]
         text = "\n".join(lines)
@@ -101,42 +104,94 @@ def _sync_points(env, a) -> dict[str, int]:
     return sites
 
 
-def phase_times(env, a, steps: int) -> dict[str, float]:
-    """Mean ms per env step spent in each phase, with a device sync around every phase (diagnostic only:
-    the syncs remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step)."""
-    dev = env.device
-    sync = torch.cuda.synchronize if str(dev).startswith("cuda") else (lambda: None)
-    acc: dict[str, float] = {}
-    targets = [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
-               (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
-               (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe (incl. rays)")]
+def _phase_targets(env) -> list[tuple[object, str, str]]:
+    """(object, attribute, label) of each env phase that ``phase_times`` / ``phase_ops`` attribute work to."""
+    return [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
+            (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
+            (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe")]
+
+
+@contextlib.contextmanager
+def _phases_wrapped(env, enter, leave):
+    """Within the block, every phase of :func:`_phase_targets` calls ``enter(label)`` / ``leave(label)`` around
+    itself (nested phases nest: observe calls rays)."""
     saved = []  # (object, attribute, its instance-dict entry before wrapping or None)
-    for obj, name, label in targets:
+    for obj, name, label in _phase_targets(env):
         saved.append((obj, name, obj.__dict__.get(name)))
         fn = getattr(obj, name)  # a bound method, or the env's contact classifier (a callable attribute)
 
-        def timed(*args, _fn=fn, _label=label, **kw):
-            sync()
-            t0 = time.perf_counter()
-            out = _fn(*args, **kw)
-            sync()
-            acc[_label] = acc.get(_label, 0.0) + time.perf_counter() - t0
-            return out
+        def wrapped(*args, _fn=fn, _label=label, **kw):
+            enter(_label)
+            try:
+                return _fn(*args, **kw)
+            finally:
+                leave(_label)
 
-        setattr(obj, name, timed)
-    sync()
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step(a.normal_(0.0, 0.3))
-    sync()
-    total = time.perf_counter() - t0
-    for obj, name, before in reversed(saved):
-        if before is None:
-            del obj.__dict__[name]
-        else:
-            setattr(obj, name, before)
+        setattr(obj, name, wrapped)
+    try:
+        yield
+    finally:
+        for obj, name, before in reversed(saved):
+            if before is None:
+                del obj.__dict__[name]
+            else:
+                setattr(obj, name, before)
+
+
+def phase_times(env, a, steps: int) -> dict[str, float]:
+    """Mean ms per env step spent in each phase, with a device sync around every phase (diagnostic only:
+    the syncs remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step; observe includes rays)."""
+    sync = torch.cuda.synchronize if str(env.device).startswith("cuda") else (lambda: None)
+    acc: dict[str, float] = {}
+    starts: list[float] = []
+
+    def enter(label: str) -> None:
+        sync()
+        starts.append(time.perf_counter())
+
+    def leave(label: str) -> None:
+        sync()
+        acc[label] = acc.get(label, 0.0) + time.perf_counter() - starts.pop()
+
+    with _phases_wrapped(env, enter, leave):
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(a.normal_(0.0, 0.3))
+        sync()
+        total = time.perf_counter() - t0
     out = {k: 1e3 * v / steps for k, v in acc.items()}
     out["step (synced)"] = 1e3 * total / steps
+    return out
+
+
+_VIEW_OPS = {"alias", "as_strided", "chunk", "detach", "expand", "lift_fresh", "permute", "reshape", "select",
+             "slice", "split", "split_with_sizes", "squeeze", "t", "transpose", "unbind", "unflatten", "unsqueeze",
+             "view", "_reshape_alias", "_unsafe_view"}
+
+
+def phase_ops(env, a, steps: int) -> dict[str, float]:
+    """Torch ops per env step by innermost phase, views excluded: each remaining op launches at least one kernel.
+
+    Device-independent (run it on CPU). At 4,096 worlds most of these kernels touch a few kB each, so on a GPU
+    their launch cost, not their arithmetic, sets the env's time outside physics. Warp kernels are not counted.
+    """
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    stack = ["step (rewards, terminations, bookkeeping)"]
+    counts: dict[str, int] = {}
+
+    class Count(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func.overloadpacket.__name__ not in _VIEW_OPS:
+                counts[stack[-1]] = counts.get(stack[-1], 0) + 1
+            return func(*args, **(kwargs or {}))
+
+    with _phases_wrapped(env, stack.append, lambda label: stack.pop()), Count():
+        for _ in range(steps):
+            env.step(a.normal_(0.0, 0.3))
+    out = {k: v / steps for k, v in sorted(counts.items(), key=lambda kv: -kv[1])}
+    out["total"] = sum(counts.values()) / steps
     return out
 
 
