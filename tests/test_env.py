@@ -613,3 +613,30 @@ def test_standing_on_the_platform_passes_the_climb_test():
     success, fall = first_attempts(env, torch.zeros(n, env.num_actions), 30)
     assert (target[:, 2] > 0.05).all()  # real platforms, not the floor
     assert success.all() and not fall.any()
+
+
+def test_compiled_env_steps_like_the_eager_env():
+    """sim.compile_env=<backend> runs the reset and observation work through torch.compile; aot_eager traces the
+    graphs inductor would compile. Same seed and actions, with resets under way: the same observations, rewards
+    and dones as the eager env, step for step."""
+    from torch._dynamo.utils import counters
+
+    torch._dynamo.reset()
+    before = counters["stats"]["unique_graphs"]
+    envs = {}
+    for backend in ("aot_eager", None):
+        envs[backend] = alas.envs.make_env(compose_cfg("task=lh1", f"sim.compile_env={backend or 'null'}"), 8,
+                                           "cpu", seed=0)
+        envs[backend].episode_length_buf[:3] = envs[backend].max_episode_length - 2  # three worlds time out
+    g = torch.Generator().manual_seed(0)
+    resets = 0
+    for step in range(4):
+        a = 0.3 * torch.randn(8, envs[None].num_actions, generator=g)
+        (obs_c, rew_c, done_c, _), (obs_e, rew_e, done_e, _) = envs["aot_eager"].step(a), envs[None].step(a)
+        assert torch.equal(done_c, done_e), step
+        resets += int(done_e.sum())
+        torch.testing.assert_close(rew_c, rew_e, rtol=1e-5, atol=1e-6)
+        for k in obs_e.keys():
+            torch.testing.assert_close(obs_c[k], obs_e[k], rtol=1e-5, atol=1e-5, msg=lambda m, k=k: f"{step} {k}: {m}")
+    assert resets >= 3  # the timed-out worlds (at least) were reset inside the compared steps
+    assert counters["stats"]["unique_graphs"] > before  # the env really went through torch.compile

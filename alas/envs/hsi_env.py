@@ -211,6 +211,9 @@ class HSIEnv(VecEnv):
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
         self._obs = self._observe(everyone)
+        if sim_cfg.compile_env:  # after the eager first reset: the compiled graphs see the steady-state tensors
+            self._reset_worlds = torch.compile(self._reset_worlds, backend=sim_cfg.compile_env)
+            self._observe = torch.compile(self._observe, backend=sim_cfg.compile_env)
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
@@ -563,12 +566,18 @@ class HSIEnv(VecEnv):
         pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._ray_pnt_t[..., :2] = pts
         self._ray_pnt_t[..., 2] = self._ray_top
-        with wp.ScopedDevice(s.wp_device):
-            mjw.rays(s.m, s.d, self._ray_pnt, self._ray_vec, self._ray_groups, True, self._ray_exclude,
-                     self._ray_dist, self._ray_geom, self._ray_normal)
+        self._cast_rays()
         dist = self._ray_dist_t
         surface = torch.where(dist >= 0, self._ray_top - dist, torch.zeros_like(dist))
         return surface - s.qpos[:, 2:3]
+
+    @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
+    def _cast_rays(self) -> None:
+        """mujoco_warp's ray casts from ``_ray_pnt`` along ``_ray_vec`` into ``_ray_dist`` (-1: no hit)."""
+        s = self.sim
+        with wp.ScopedDevice(s.wp_device):
+            mjw.rays(s.m, s.d, self._ray_pnt, self._ray_vec, self._ray_groups, True, self._ray_exclude,
+                     self._ray_dist, self._ray_geom, self._ray_normal)
 
     def _observe(self, refill: torch.Tensor) -> TensorDict:
         s = self.sim

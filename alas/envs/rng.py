@@ -63,6 +63,7 @@ def _normal_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.
     out[i, j] = wp.float32(r)
 
 
+@torch.compiler.disable  # a warp launch: one clean graph break when a caller runs under torch.compile
 def _draw(kernel, seed: int, world: torch.Tensor, episode: torch.Tensor, stream: int, count: int) -> torch.Tensor:
     out = torch.empty(world.shape[0], count, device=world.device)
     if world.shape[0] == 0 or count == 0:

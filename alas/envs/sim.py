@@ -56,6 +56,7 @@ class SimCfg:
     contact_forces: bool = True  # run rne_postconstraint so cfrc_ext holds contact wrenches
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
+    compile_env: str | None = None  # torch.compile backend for the env's reset and observation torch work (HSIEnv)
     per_world_fields: tuple[str, ...] = field(default_factory=tuple)  # model fields set per world
 
 
@@ -271,6 +272,7 @@ class BatchedSim:
             else:
                 self._physics()
 
+    @torch.compiler.disable  # warp launches: one clean graph break when a caller runs under torch.compile
     def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor | None = None,
                      mocap_pos: torch.Tensor | None = None, mocap_quat: torch.Tensor | None = None) -> None:
         """Reset the worlds where ``mask`` (N,) is true to ``qpos`` (N, nq) / ``qvel`` (N, nv).
