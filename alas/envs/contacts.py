@@ -136,6 +136,7 @@ class ContactClassifier:
                                 wp.zeros(n, dtype=wp.int32)]
         return self._out[n]
 
+    @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
     def __call__(self, geom: torch.Tensor, world: torch.Tensor, nacon: torch.Tensor, n: int) -> ContactFlags:
         """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int (rows >= nacon ignored)."""
         wdev = wp.device_from_torch(geom.device)

@@ -212,8 +212,7 @@ class HSIEnv(VecEnv):
         self._reset_worlds(everyone)
         self._obs = self._observe(everyone)
         if sim_cfg.compile_env:  # after the eager first reset: the compiled graphs see the steady-state tensors
-            self._reset_worlds = torch.compile(self._reset_worlds, backend=sim_cfg.compile_env)
-            self._observe = torch.compile(self._observe, backend=sim_cfg.compile_env)
+            self._after_physics = torch.compile(self._after_physics, backend=sim_cfg.compile_env)
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
@@ -225,6 +224,12 @@ class HSIEnv(VecEnv):
         sim = self.sim
         sim.ctrl.copy_(torch.clamp(self._amap["default"] + self.action_map.scale * a, self._amap["lo"], self._amap["hi"]))
         sim.step()
+        return self._after_physics(a)
+
+    def _after_physics(self, a: torch.Tensor):
+        """The control step's work after the physics: contacts, skill rewards and success, the plan, regularisers,
+        logs, resets and observations, for the clipped actions ``a`` (N, 69). ``sim.compile_env`` compiles it."""
+        sim = self.sim
         self.episode_length_buf += 1
         self.episode_steps += 1
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)

@@ -56,7 +56,7 @@ class SimCfg:
     contact_forces: bool = True  # run rne_postconstraint so cfrc_ext holds contact wrenches
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
-    compile_env: str | None = None  # torch.compile backend for the env's reset and observation torch work (HSIEnv)
+    compile_env: str | None = None  # torch.compile backend for the env's torch work after the physics (HSIEnv)
     per_world_fields: tuple[str, ...] = field(default_factory=tuple)  # model fields set per world
 
 
