@@ -142,7 +142,7 @@ class StagePPO(PPO):
         self._apply_stage(stage)
 
     def _apply_stage(self, stage: int) -> None:
-        """Trainable set, optimizer layout, normaliser freeze and encoder-gradient hook of ``stage``."""
+        """Trainable set, optimizer layout, normaliser freeze and encoder-output detach (stage 1) of ``stage``."""
         self.stage = stage
         self.actor.detach_encoders = stage == 1
         pre = [p for m in pretrained_modules(self.actor).values() for p in m.parameters()]
