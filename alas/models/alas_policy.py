@@ -23,7 +23,6 @@ from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
-from alas.models.attention import ATTENTION_IMPLS
 from alas.models.base import ReadoutTransformer, Stateless, WindowPolicy, fp32_head
 from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
@@ -86,8 +85,6 @@ class ALASActor(WindowPolicy):
             raise ValueError(f"branches must be one of {BRANCHES}, got '{branches}'.")
         if (branches == "dual") != (fusion in ("adaptive", "concat")) or fusion not in ("adaptive", "concat", "none"):
             raise ValueError(f"fusion '{fusion}' does not fit branches '{branches}'.")
-        if attention not in ATTENTION_IMPLS:
-            raise ValueError(f"attention must be one of {ATTENTION_IMPLS}, got '{attention}'.")
         if self.window < 2:
             raise ValueError(f"ALAS needs per-time tokens (T >= 2) for attention over time, got T={self.window}.")
         self.self_group, self.env_group, self.branches, self.d_model = self_group, env_group, branches, d_model
@@ -242,8 +239,7 @@ class ALASSharedCritic(Stateless, nn.Module):
 
     def value_from_latent(self, h: torch.Tensor, obs: TensorDict) -> torch.Tensor:
         """The value (N, output_dim) of ``obs`` given the actor's read-out ``h`` (N, d_model) of the same ``obs``."""
-        return fp32_head(self.value_head,
-                         torch.cat([h.float()] + [self.normalizer(g, obs[g]) for g in self.extra_groups], dim=-1))
+        return fp32_head(self.value_head, torch.cat([h] + [self.normalizer(g, obs[g]) for g in self.extra_groups], -1))
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the extra groups' statistics only (the actor updates its own normalisers)."""

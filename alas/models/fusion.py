@@ -68,12 +68,6 @@ class MoEFusion(nn.Module):
         self.activation = resolve_nn_activation(activation)
         self.router = nn.Linear(2 * d_model, num_experts)
 
-    def expert(self, i: int, x: torch.Tensor) -> torch.Tensor:
-        """E_i(x) alone, (..., 2 d_model) -> (..., d_model) (for tests and inspection)."""
-        rows = slice(i * self.hidden_dim, (i + 1) * self.hidden_dim)
-        u = self.activation(F.linear(x, self.w1[rows], self.b1[rows]))
-        return F.linear(u, self.w2[:, rows], self.b2[i])
-
     def forward(self, f_env: torch.Tensor, f_self: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, T, d), (N, T, d) -> f_moe (N, T, d), routing weights (N, T, num_experts)."""
         x = torch.cat([f_env, f_self], dim=-1)  # (N, T, 2d)

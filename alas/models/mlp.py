@@ -37,18 +37,12 @@ class WindowMLPModel(MLPModel):
                          distribution_cfg)
         self.normalizer_frozen = False
 
-    def forward(
-        self,
-        obs: TensorDict,
-        masks: torch.Tensor | None = None,
-        hidden_state: HiddenState = None,
-        stochastic_output: bool = False,
-    ) -> torch.Tensor:
-        """``MLPModel.forward`` in float32 even inside a bf16 autocast region (``algo.use_mixed_precision``): an MLP's
+    def forward(self, *args, **kwargs) -> torch.Tensor:
+        """``MLPModel.forward`` (same arguments) in float32 even inside a bf16 autocast region (``algo.use_mixed_precision``): an MLP's
         matmuls are too small to gain from bf16 (measured on an H100: its update got slower), and its outputs are
         action means and values that need fp32 resolution."""
         with torch.autocast(device_type=self.mlp[0].weight.device.type, enabled=False):
-            return super().forward(obs, masks, hidden_state, stochastic_output)
+            return super().forward(*args, **kwargs)
 
     def _flat(self, x: torch.Tensor) -> torch.Tensor:
         """(N, T, d) -> (N, T*d) or (N, d); (N, d) unchanged."""
