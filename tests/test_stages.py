@@ -390,15 +390,13 @@ def test_mixed_precision_in_every_stage(stage):
     whole update runs with finite terms."""
     import copy
 
-    from alas.algos.stages import _AUX
-
     runner = make_runner("stages.iterations=[1,1,1]")
     alg = runner.alg
     alg.set_stage(stage)
     collect_rollout(runner)
     st = alg.storage
     if stage == 1:
-        st.observations[_AUX] = alg._self_targets(st.observations, alg._last_obs, st.dones)
+        alg.attach_self_targets()
     batch = next(st.mini_batch_generator(1, 1))
     terms = {}
     for mixed in (False, True):
@@ -407,9 +405,7 @@ def test_mixed_precision_in_every_stage(stage):
     assert terms[True].keys() == terms[False].keys() and len(terms[True]) >= 5
     for k, v in terms[True].items():
         assert v == pytest.approx(terms[False][k], rel=2e-2, abs=2e-3), k
-    if _AUX in st.observations.keys():
-        del st.observations[_AUX]
-    stats = alg.update()  # still in bf16
+    stats = alg.update()  # still in bf16 (it attaches the stage-1 targets afresh)
     assert all(math.isfinite(v) for v in stats.values()), stats
 
 

@@ -40,7 +40,6 @@ class _OpCount(TorchDispatchMode):
 
 def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
     from alas.algos.runner import Runner
-    from alas.algos.stages import _AUX
 
     torch.manual_seed(seed)
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
@@ -58,7 +57,7 @@ def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
         alg.compute_returns(obs)
     st = alg.storage
     if getattr(alg, "stage", None) == 1 and alg._needs_targets():  # what StagePPO.update adds before PPO's loop
-        st.observations[_AUX] = alg._self_targets(st.observations, alg._last_obs, st.dones)
+        alg.attach_self_targets()
     batch = next(st.mini_batch_generator(1, 1))
     windows = batch.observations.batch_size[0]
     saved = [0]

@@ -176,6 +176,12 @@ class StagePPO(PPO):
             z = self._target_encoder()(x)[:, -1].reshape(*obs.batch_size, -1)
         return TensorDict({"target": z, "valid": dones.squeeze(-1) == 0}, batch_size=obs.batch_size)
 
+    def attach_self_targets(self) -> None:
+        """Stage 1, on-policy: put the stored rollout's L_self targets into the storage (under a private key that
+        :meth:`_minibatch_loss` pops), so that every mini-batch carries its samples' targets."""
+        st = self.storage
+        st.observations[_AUX] = self._self_targets(st.observations, self._last_obs, st.dones)
+
     def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
                         feats: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         """Weighted L_env and L_self (prediction, variance, covariance) of a batch ``obs`` (B,) with targets ``aux``.
@@ -187,7 +193,7 @@ class StagePPO(PPO):
         b = obs.batch_size[0]
         if feats is not None:
             inputs = {k: feats[k][:b] for k in ("env_input", "self_input") if k in feats}
-            latent = {k: feats["z_" + k.split("_")[0]][:b] for k in inputs}
+            latent = {k: feats[z][:b] for k, z in (("env_input", "z_env"), ("self_input", "z_self")) if k in inputs}
         else:
             inputs = stream_inputs(self.actor, obs)
             latent = {}
@@ -266,7 +272,7 @@ class StagePPO(PPO):
                                          self._last_obs.select(*groups).clone(), st.dones.clone()))
             del self._offline_buffer[:-self.stage_cfg["pretrain"]["offline_rollouts"]]
         elif self.stage == 1 and self._needs_targets():
-            st.observations[_AUX] = self._self_targets(st.observations, self._last_obs, st.dones)
+            self.attach_self_targets()
         try:
             stats = super().update()
         finally:
