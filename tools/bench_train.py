@@ -163,8 +163,6 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{label:<20}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
               f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
               f"{r['actor_params']:>14,}{mem:>10}")
-    if a.out:
-        _write(a.out, report)
 
 
 def _report(a, device: str, cfg: DictConfig, variants, results: list[dict]) -> dict:
