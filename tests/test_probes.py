@@ -45,3 +45,29 @@ def test_probe_cli_on_an_alas_checkpoint(tmp_path):
     for r in report.values():
         assert math.isfinite(r["r2_probe"]) and math.isfinite(r["r2_copy_current_frame"])
         assert r["train_rows"] > 0 and r["test_rows"] > 0
+
+
+def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
+    from alas.algos.checkpoint import load_checkpoint
+    from alas.envs import make_env
+    from alas.eval.run import inspect_policy, load_policy
+
+    cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=2", "stages.iterations=[1,1,1]",
+                    "task.layout.pool_size=16", "algo.num_steps_per_env=4", "save_interval=1")
+    alas.train.train(cfg)
+    with pytest.raises(SystemExit, match="has not left stage 1"):  # saved after stage 1's only iteration
+        probes.stage1_encoders(None, str(tmp_path / "model_1.pt"), "cpu")
+    ckpt = str(tmp_path / "model_2.pt")
+    env = make_env(cfg, 4, "cpu", 0, held_out=True)
+    actor = load_policy(inspect_policy(ckpt), env.get_observations(), env.num_actions, "cpu")
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(1.0)  # the copy must take the reference, not these weights
+    probed = probes.stage1_encoders(actor, ckpt, "cpu")
+    ref = load_checkpoint(ckpt)["stages"]["reference"]
+    assert set(ref) == {"env", "self"}
+    for key, enc in probed.encoders().items():
+        for name, p in enc.named_parameters():
+            assert torch.equal(p, ref[key][name]), f"{key}.{name}"
+    assert not torch.equal(probed.encoders()["env"].convs[0].weight, actor.encoders()["env"].convs[0].weight)
+    assert torch.equal(probed.head[0].weight, actor.head[0].weight)  # the rest is the checkpoint's actor

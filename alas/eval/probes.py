@@ -72,8 +72,12 @@ def r2(pred: torch.Tensor, y: torch.Tensor) -> float:
     return float(1.0 - ((pred.double() - y) ** 2).sum() / sst.clamp_min(1e-12))
 
 
-def collect(env, actor, steps: int) -> ProbeData:
-    """Roll ``actor`` (deterministic) for ``steps`` control steps; keep transitions that did not end an episode."""
+def collect(env, actor, steps: int, probed=None) -> ProbeData:
+    """Roll ``actor`` (deterministic) for ``steps`` control steps; keep transitions that did not end an episode.
+
+    The latents are those of ``probed`` (default: ``actor``) on the same observations: an actor whose encoders
+    hold other weights (e.g. the end of stage 1) is probed on the data of the policy that rolls."""
+    probed = actor if probed is None else probed
     s_slices = field_slices(SELF_FIELDS)
     e_slices = field_slices(env_fields(env.num_wp, env.grid))
     pick = {"self": s_slices, "env": e_slices}
@@ -83,7 +87,9 @@ def collect(env, actor, steps: int) -> ProbeData:
         for _ in range(steps):
             cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
             action = actor(obs)
-            enc = actor.last_features  # the latents of that same forward pass
+            if probed is not actor:
+                probed(obs)
+            enc = probed.last_features  # the latents of that same forward pass
             obs, _, dones, _ = env.step(action)
             keep = ~dones.bool()  # after a reset the next frame belongs to another episode
             for k in lat:
@@ -118,6 +124,29 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
     return out
 
 
+def stage1_encoders(actor, checkpoint: str, device: str):
+    """A copy of ``actor`` whose encoders hold the checkpoint's stage-1 weights (``stages.reference``).
+
+    Raises SystemExit naming the checkpoint when it has none (a run still in stage 1, or a model without stages). The
+    observation normalisers are the checkpoint's: frozen from stage 2 on (``stages.freeze_normalizers``), i.e. those
+    the stage-1 encoders were trained with."""
+    import copy
+
+    from alas.algos.checkpoint import load_checkpoint
+
+    ref = (load_checkpoint(checkpoint, map_location=device).get("stages") or {}).get("reference") or {}
+    if not ref:
+        raise SystemExit(f"{checkpoint}: no stage-1 reference weights (the run has not left stage 1)")
+    probed = copy.deepcopy(actor)
+    for key, enc in probed.encoders().items():
+        res = enc.load_state_dict(ref.get(key, {}), strict=False)  # the reference holds parameters, not buffers
+        missing = set(res.missing_keys) & {n for n, _ in enc.named_parameters()}
+        if missing or res.unexpected_keys:
+            raise SystemExit(f"{checkpoint}: stage-1 reference of the {key} encoder does not fit it (missing "
+                             f"{sorted(missing)}, unexpected {res.unexpected_keys})")
+    return probed
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", help="training checkpoint (model_<it>.pt) of an ALAS model")
@@ -126,6 +155,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lam", type=float, default=1e-3, help="ridge penalty on standardised latents")
+    p.add_argument("--encoders", choices=("current", "stage1"), default="current",
+                   help="current: the checkpoint's encoders; stage1: the weights saved at the end of stage 1 (the "
+                        "checkpoint's stage reference theta*, the stage-1 acceptance test from any later checkpoint)")
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
 
@@ -145,16 +177,19 @@ def main(argv: list[str] | None = None) -> None:
     actor = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {cfg.task.name}")
     if not hasattr(actor, "encoders"):
         raise SystemExit(f"{a.checkpoint}: model {src.model!r} has no ALAS encoders to probe")
-    report = probe(collect(env, actor, a.steps), lam=a.lam)
-    print(f"linear probes on {a.checkpoint} ({cfg.task.name}, {a.num_envs} worlds x {a.steps} steps, "
-          "held-out worlds):")
+    probed = actor
+    if a.encoders == "stage1":
+        probed = stage1_encoders(actor, a.checkpoint, device)
+    report = probe(collect(env, actor, a.steps, probed), lam=a.lam)
+    print(f"linear probes on {a.checkpoint}, {a.encoders} encoders ({cfg.task.name}, {a.num_envs} worlds x "
+          f"{a.steps} steps, held-out worlds):")
     print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"checkpoint": a.checkpoint, "steps": a.steps, "num_envs": a.num_envs, "probes": report}, f,
-                      indent=2)
+            json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "steps": a.steps, "num_envs": a.num_envs,
+                       "probes": report}, f, indent=2)
 
 
 if __name__ == "__main__":
