@@ -120,7 +120,7 @@ def test_ppo_update(name):
 
 
 def test_shared_critic_parameters_once():
-    actor, critic = build("alas")
+    actor, critic = build("alas", critic="shared")
     ids = [id(p) for g in PPO_optimizer(actor, critic).param_groups for p in g["params"]]
     assert len(ids) == len(set(ids))
     assert set(ids) == {id(p) for p in actor.parameters()} | {id(p) for p in critic.parameters()}

@@ -258,7 +258,7 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
 
     from alas.algos.ppo import PPO
 
-    runner = make_runner("stages.iterations=[1,1,1]")
+    runner = make_runner("stages.iterations=[1,1,1]", "model.critic=shared", "model.critic_hidden_dims=[256,128]")
     alg = runner.alg
     alg.set_stage(stage)
     calls = [0]
@@ -411,26 +411,30 @@ def test_mixed_precision_in_every_stage(stage):
 
 def test_mixed_precision_rollout_matches_the_update():
     """With bf16 autocast the rollout's forward uses the update's numerics: recomputing the stored actions'
-    log-probabilities and values on the whole rollout gives what ``act`` stored (an fp32 rollout would differ by
-    bf16 rounding of the trunk), and the values stay float32."""
-    runner = make_runner("stages.iterations=[1,1,1]")
-    alg = runner.alg
-    errors = {}
-    for rollout_bf16 in (True, False):
-        alg.use_mixed_precision = rollout_bf16
-        collect_rollout(runner)
-        alg.use_mixed_precision = True
-        batch = next(alg.storage.mini_batch_generator(1, 1))
-        with torch.no_grad(), alg._autocast():
-            alg.actor(batch.observations, stochastic_output=True)
-            log_prob = alg.actor.get_output_log_prob(batch.actions)
-            values = alg._values(batch.observations, alg.take_actor_features())
-        assert batch.values.dtype == values.dtype == torch.float32
-        errors[rollout_bf16] = ((log_prob - batch.old_actions_log_prob.squeeze(-1)).abs().max().item(),
-                                (values - batch.values).abs().max().item())
-        alg.storage.clear()
-    assert errors[True][0] < 1e-4 and errors[True][1] < 1e-4
-    assert errors[False][0] > 1e-3
+    log-probabilities and values step by step (the rollout's batches: bf16 kernels may round differently at another
+    batch size) gives what ``act`` stored (an fp32 rollout differs by bf16 rounding of the trunk), and the values
+    stay float32. Both critics: the shared one reads the actor's bf16 trunk."""
+    for critic in ("privileged", "shared"):
+        runner = make_runner("stages.iterations=[1,1,1]", f"model.critic={critic}")
+        alg = runner.alg
+        errors = {}
+        for rollout_bf16 in (True, False):
+            alg.use_mixed_precision = rollout_bf16
+            collect_rollout(runner)
+            alg.use_mixed_precision = True
+            st, err = alg.storage, [0.0, 0.0]
+            for t in range(st.observations.shape[0]):
+                with torch.no_grad(), alg._autocast():
+                    alg.actor(st.observations[t], stochastic_output=True)
+                    log_prob = alg.actor.get_output_log_prob(st.actions[t])
+                    values = alg._values(st.observations[t], alg.take_actor_features())
+                assert st.values.dtype == values.dtype == torch.float32
+                err[0] = max(err[0], (log_prob - st.actions_log_prob[t].squeeze(-1)).abs().max().item())
+                err[1] = max(err[1], (values - st.values[t]).abs().max().item())
+            errors[rollout_bf16] = err
+            st.clear()
+        assert errors[True][0] < 1e-4 and errors[True][1] < 1e-4, (critic, errors)
+        assert errors[False][0] > 1e-3, (critic, errors)
 
 
 def test_compiled_trunk_follows_the_stage_switch():

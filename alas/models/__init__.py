@@ -1,6 +1,6 @@
 """Policy and value models for rsl_rl 5.5.1, and the registry the trainer builds them from.
 
-``MODELS[name] = ModelSpec(actor_class, critic_class, default_kwargs)``; ``build_model_cfg(name, cfg)`` turns a flat
+``MODELS[name] = ModelSpec(actor_class, default_kwargs)``; ``build_model_cfg(name, cfg)`` turns a flat
 model config (``cfg/model/<name>.yaml``) into rsl_rl's ``actor`` / ``critic`` dicts plus the ``algorithm`` keys the
 model needs. Flat config keys:
 
@@ -26,8 +26,6 @@ from alas.models.tokenhsi import TokenHSIActor
 
 class ModelSpec(NamedTuple):
     actor_class: type
-    critic_class: type
-    """Class of the default critic (``default_kwargs["critic"]``)."""
     default_kwargs: dict
     """Flat config defaults, overridden by the user's config."""
 
@@ -39,15 +37,14 @@ CRITICS: dict[str, tuple[type, dict]] = {
 }
 """Critic choice -> (class, fixed kwargs that user ``critic_*`` keys may override)."""
 
-_ALAS = {"critic": "shared", "critic_hidden_dims": [256, 128], "init_std": 0.5}
+_ALAS = {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}
 MODELS: dict[str, ModelSpec] = {
-    "mlp": ModelSpec(WindowMLPModel, WindowMLPModel, {"critic": "window", "init_std": 0.5}),
-    "alas": ModelSpec(ALASActor, ALASSharedCritic, {**_ALAS, "branches": "dual", "fusion": "adaptive"}),
-    "tokenhsi": ModelSpec(TokenHSIActor, WindowMLPModel,
-                          {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}),
-    "alas_a1": ModelSpec(ALASActor, ALASSharedCritic, {**_ALAS, "branches": "self", "fusion": "none"}),
-    "alas_a2": ModelSpec(ALASActor, ALASSharedCritic, {**_ALAS, "branches": "env", "fusion": "none"}),
-    "alas_a3": ModelSpec(ALASActor, ALASSharedCritic, {**_ALAS, "branches": "dual", "fusion": "concat"}),
+    "mlp": ModelSpec(WindowMLPModel, {"critic": "window", "init_std": 0.5}),
+    "alas": ModelSpec(ALASActor, {**_ALAS, "branches": "dual", "fusion": "adaptive"}),
+    "tokenhsi": ModelSpec(TokenHSIActor, {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}),
+    "alas_a1": ModelSpec(ALASActor, {**_ALAS, "branches": "self", "fusion": "none"}),
+    "alas_a2": ModelSpec(ALASActor, {**_ALAS, "branches": "env", "fusion": "none"}),
+    "alas_a3": ModelSpec(ALASActor, {**_ALAS, "branches": "dual", "fusion": "concat"}),
 }
 
 

@@ -28,5 +28,5 @@ activation: elu                 # rsl_rl default
 attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax; same function, 8-9 tokens; GPU speed unmeasured
 obs_normalization: true         # per-group running mean/std (shared across time): obs groups mix metres, rad, rad/s
 init_std: 0.5                   # same as mlp.yaml: rad-scale PD targets, explores without falling every step
-critic: shared                  # paper: value head on the same shared transformer (privileged: separate MLP)
-critic_hidden_dims: [256, 128]  # value MLP on [CLS read-out; normalised critic extras]
+critic: privileged              # separate MLP as in mlp/tokenhsi; shared (the paper's value head on the trunk) let the value gradient swamp the trunk's, 20:1 (tools/grad_balance.py, README)
+critic_hidden_dims: [512, 256, 128]  # the mlp / tokenhsi critic, so the methods differ in the actor only
