@@ -456,3 +456,45 @@ def test_compiled_trunk_follows_the_stage_switch():
     frozen = [p for m in pretrained_modules(alg.actor).values() for p in m.parameters()]
     assert frozen and all(p.grad is None for p in frozen)
     assert any(p.grad is not None for p in alg.actor.fusion.parameters())
+
+
+def _grad_balance():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "grad_balance.py"
+    spec = importlib.util.spec_from_file_location("grad_balance", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("critic", ["shared", "privileged"])
+def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
+    """tools/grad_balance.py against autograd run by hand: the surrogate's gradient norm of the transformer, which
+    terms reach which groups (the shared critic's value loss reaches the trunk, the privileged one's does not), and
+    the clip factor of clip_grad_norm_ on the actor."""
+    import copy
+
+    gb = _grad_balance()
+    runner = make_runner("stages.iterations=[1,1,1]", f"model.critic={critic}")
+    alg = runner.alg
+    alg.set_stage(3)
+    collect_rollout(runner)
+    batch = next(alg.storage.mini_batch_generator(1, 1))
+    report = gb.balance(alg, [batch], max_grad_norm=0.5)
+    groups = report["groups"]
+    # by hand: the surrogate alone, then the whole loss clipped as PPO.update does
+    alg.optimizer.zero_grad()
+    _, terms = alg._minibatch_loss(copy.copy(batch))
+    terms["surrogate"].backward()
+    ref = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in alg.actor.transformer.parameters()]))
+    assert groups["actor:transformer"]["grad_norm"]["surrogate"] == pytest.approx(float(ref), rel=1e-4)
+    alg.optimizer.zero_grad()
+    loss, _ = alg._minibatch_loss(copy.copy(batch))
+    loss.backward()
+    total = float(torch.nn.utils.clip_grad_norm_(alg.actor.parameters(), 0.5))
+    assert report["actor_clip_factor"]["mean"] == pytest.approx(min(1.0, 0.5 / total), rel=1e-4)
+    reaches_trunk = "value" in groups["actor:transformer"]["grad_norm"]
+    assert reaches_trunk == (critic == "shared")
+    assert "value" in groups["critic"]["grad_norm"] and "surrogate" not in groups["critic"]["grad_norm"]
+    assert "mutual_info" in groups["actor:env_encoder"]["grad_norm"]  # stage 3's auxiliary terms are reported
