@@ -92,6 +92,7 @@ class PretrainConfig:
     offline_epochs: int = MISSING
     offline_mini_batches: int = MISSING
     offline_learning_rate: float = MISSING
+    learning_rate: Optional[float] = MISSING
 
 
 @dataclass

@@ -120,6 +120,33 @@ def test_stage1_encoders_learn_only_from_the_pretraining_losses():
         assert any(not torch.equal(enc[k], after[k]) for k in enc if k.startswith(m)), m
 
 
+@pytest.mark.parametrize("pretrain_lr", [None, 3e-3])
+def test_stage1_encoder_step_size(pretrain_lr):
+    """Stage 1: the encoder group steps with ``pretrain.learning_rate`` whatever PPO's KL schedule does to the
+    rest (null: PPO's); from stage 3 on every group has PPO's step size. Checked on the weights: Adam's first step
+    with fresh moments moves every weight that has a gradient by lr (up to eps / |g|)."""
+    lr = "null" if pretrain_lr is None else pretrain_lr
+    runner = make_runner("stages.iterations=[2,1,1]", f"stages.pretrain.learning_rate={lr}", "algo.num_learning_epochs=1",
+                         "algo.num_mini_batches=2", "algo.desired_kl=1e-9")  # the 2nd mini-batch's KL: LR / 1.5
+    alg = runner.alg
+    enc = alg.actor.env_encoder.convs[0].weight
+    snapshots = [enc.detach().clone()]
+    alg.optimizer.register_step_post_hook(lambda *_: snapshots.append(enc.detach().clone()))
+    collect_rollout(runner)
+    runner.before_update(0)
+    alg.update()
+    assert alg.learning_rate == pytest.approx(1e-3 / 1.5)  # the schedule acted on PPO's step size
+    groups = alg.optimizer.param_groups
+    assert groups[0]["lr"] == alg.learning_rate
+    assert groups[1]["lr"] == pytest.approx(alg.learning_rate if pretrain_lr is None else pretrain_lr)
+    first = (snapshots[1] - snapshots[0]).abs()
+    torch.testing.assert_close(first[first > 0].max(), torch.tensor(1e-3 if pretrain_lr is None else pretrain_lr),
+                               rtol=1e-3, atol=0)
+    alg.set_stage(2)
+    alg.set_stage(3)
+    assert [g["lr"] for g in alg.optimizer.param_groups] == [alg.learning_rate] * 2
+
+
 def test_self_prediction_targets_are_the_next_window():
     alg = make_runner().alg
     env = fake_env.FakeEnv(16, seed=2)

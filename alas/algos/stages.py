@@ -152,10 +152,10 @@ class StagePPO(PPO):
         self.actor.freeze_normalizers(stage in self.stage_cfg["freeze_normalizers"])
         pre_ids = {id(p) for p in pre}
         rest = [p for p in chain(self.actor.parameters(), self.critic.parameters()) if id(p) not in pre_ids]
-        groups = [rest] + ([pre] if stage != 2 else [])
+        groups = [(rest, self.learning_rate)] + ([(pre, self.encoder_learning_rate())] if stage != 2 else [])
         old = self.optimizer
-        self.optimizer = type(old)([{"params": g, "lr": self.learning_rate} for g in groups], **old.defaults)
-        for p in chain(*groups):
+        self.optimizer = type(old)([{"params": g, "lr": lr} for g, lr in groups], **old.defaults)
+        for p in chain(*(g for g, _ in groups)):
             if p in old.state:
                 self.optimizer.state[p] = old.state[p]
 
@@ -255,6 +255,18 @@ class StagePPO(PPO):
             self._update_ema()
         self._offline_buffer.clear()
         return {k: v / max(steps, 1) for k, v in sums.items()}
+
+    def encoder_learning_rate(self) -> float:
+        """Adam step size of the pre-trained modules' parameter group: in stage 1 ``pretrain.learning_rate`` when
+        set (their loss is L_env / L_self alone, which PPO's KL trust region says nothing about), else PPO's."""
+        lr = self.stage_cfg["pretrain"].get("learning_rate")
+        return self.learning_rate if self.stage != 1 or lr is None else float(lr)
+
+    def _adapt_learning_rate(self, batch: RolloutStorage.Batch, distribution_params: tuple[torch.Tensor, ...]) -> None:
+        """PPO's KL-adaptive step size for every group but stage 1's encoder group (:meth:`encoder_learning_rate`)."""
+        super()._adapt_learning_rate(batch, distribution_params)
+        if len(self.optimizer.param_groups) > 1:
+            self.optimizer.param_groups[1]["lr"] = self.encoder_learning_rate()
 
     # ------------------------------------------------------------------ PPO hooks
     def compute_returns(self, obs: TensorDict) -> None:
