@@ -38,13 +38,50 @@ def test_probe_cli_on_an_alas_checkpoint(tmp_path):
                     "task.layout.pool_size=16", "algo.num_steps_per_env=4")
     alas.train.train(cfg)
     out = tmp_path / "probes.json"
-    probes.main([str(tmp_path / "model_1.pt"), "--steps", "12", "--num-envs", "4", "--device", "cpu",
-                 "--out", str(out)])
-    report = json.loads(out.read_text())["probes"]
-    assert set(report) == set(probes.PROBES)
-    for r in report.values():
-        assert math.isfinite(r["r2_probe"]) and math.isfinite(r["r2_copy_current_frame"])
-        assert r["train_rows"] > 0 and r["test_rows"] > 0
+    rows = {}
+    for tokens in ("last", "all"):
+        probes.main([str(tmp_path / "model_1.pt"), "--steps", "12", "--num-envs", "4", "--device", "cpu",
+                     "--tokens", tokens, "--out", str(out)])
+        saved = json.loads(out.read_text())
+        report = saved["probes"]
+        assert saved["tokens"] == tokens and set(report) == set(probes.PROBES)
+        for r in report.values():
+            assert math.isfinite(r["r2_probe"]) and math.isfinite(r["r2_copy_current_frame"])
+            assert r["train_rows"] > 0 and r["test_rows"] > 0
+        rows[tokens] = {t: (r["train_rows"], r["test_rows"]) for t, r in report.items()}
+    assert rows["last"] == rows["all"]  # the same transitions, only the latent's width differs
+
+
+def test_collect_keeps_the_last_token_or_the_whole_window():
+    class Env:  # one world, observations of the probed fields only; never done
+        num_envs, num_wp, grid = 1, 1, 1
+
+        def get_observations(self):
+            return self.obs
+
+        def step(self, action):
+            return self.obs, None, torch.zeros(1), None
+
+    class Actor:
+        def __call__(self, obs):
+            self.last_features = {"z_self": torch.arange(6.0).view(1, 3, 2), "z_env": torch.ones(1, 3, 4)}
+            return torch.zeros(1, 1)
+
+    from tensordict import TensorDict
+
+    from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
+
+    d_self = max(s.stop for s in field_slices(SELF_FIELDS).values())
+    d_env = max(s.stop for s in field_slices(env_fields(1, 1)).values())
+    env = Env()
+    env.obs = TensorDict({"self": torch.zeros(1, 3, d_self), "env": torch.zeros(1, 3, d_env)}, batch_size=[1])
+    last = probes.collect(env, Actor(), 2, tokens="last")
+    assert torch.equal(last.latents["z_self"], torch.tensor([[4.0, 5.0], [4.0, 5.0]]))
+    full = probes.collect(env, Actor(), 2, tokens="all")
+    assert torch.equal(full.latents["z_self"], torch.arange(6.0).repeat(2, 1))
+    assert full.latents["z_env"].shape == (2, 12)
+    with pytest.raises(ValueError, match="tokens"):
+        probes.collect(env, Actor(), 1, tokens="first")
 
 
 def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):

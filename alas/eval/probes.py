@@ -72,11 +72,15 @@ def r2(pred: torch.Tensor, y: torch.Tensor) -> float:
     return float(1.0 - ((pred.double() - y) ** 2).sum() / sst.clamp_min(1e-12))
 
 
-def collect(env, actor, steps: int, probed=None) -> ProbeData:
+def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeData:
     """Roll ``actor`` (deterministic) for ``steps`` control steps; keep transitions that did not end an episode.
 
     The latents are those of ``probed`` (default: ``actor``) on the same observations: an actor whose encoders
-    hold other weights (e.g. the end of stage 1) is probed on the data of the policy that rolls."""
+    hold other weights (e.g. the end of stage 1) is probed on the data of the policy that rolls. ``tokens``: "last"
+    keeps each latent's current-frame token (M, d); "all" the window's T tokens flattened (M, T * d), i.e. all that
+    the fusion reads."""
+    if tokens not in ("last", "all"):
+        raise ValueError(f"tokens must be 'last' or 'all', got {tokens!r}")
     probed = actor if probed is None else probed
     s_slices = field_slices(SELF_FIELDS)
     e_slices = field_slices(env_fields(env.num_wp, env.grid))
@@ -94,7 +98,7 @@ def collect(env, actor, steps: int, probed=None) -> ProbeData:
             keep = ~dones.bool()  # after a reset the next frame belongs to another episode
             for k in lat:
                 if k in enc:
-                    lat[k].append(enc[k][:, -1][keep].cpu())
+                    lat[k].append((enc[k][:, -1] if tokens == "last" else enc[k].flatten(1))[keep].cpu())
             for t, (_, g, f) in PROBES.items():
                 now[t].append(cur[t][keep].cpu())
                 nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
@@ -158,6 +162,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--encoders", choices=("current", "stage1"), default="current",
                    help="current: the checkpoint's encoders; stage1: the weights saved at the end of stage 1 (the "
                         "checkpoint's stage reference theta*, the stage-1 acceptance test from any later checkpoint)")
+    p.add_argument("--tokens", choices=("last", "all"), default="last",
+                   help="last: probe each latent's current-frame token; all: the window's T tokens, flattened")
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
 
@@ -180,16 +186,16 @@ def main(argv: list[str] | None = None) -> None:
     probed = actor
     if a.encoders == "stage1":
         probed = stage1_encoders(actor, a.checkpoint, device)
-    report = probe(collect(env, actor, a.steps, probed), lam=a.lam)
-    print(f"linear probes on {a.checkpoint}, {a.encoders} encoders ({cfg.task.name}, {a.num_envs} worlds x "
-          f"{a.steps} steps, held-out worlds):")
+    report = probe(collect(env, actor, a.steps, probed, a.tokens), lam=a.lam)
+    print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
+          f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
     print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "steps": a.steps, "num_envs": a.num_envs,
-                       "probes": report}, f, indent=2)
+            json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
+                       "num_envs": a.num_envs, "probes": report}, f, indent=2)
 
 
 if __name__ == "__main__":
