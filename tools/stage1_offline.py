@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rollout-steps", type=int, default=300)
     p.add_argument("--probe-steps", type=int, default=200)
     p.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian noise on the expert's actions")
+    p.add_argument("--tokens", choices=("last", "all"), default="last", help="latent tokens probed (alas.eval.probes)")
     p.add_argument("--override", nargs="*", default=[], help="Hydra overrides of the ALAS model / stages config")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
         t0 = time.time()
         terms = pretrain(alg, seq, last, dones, lr, a.steps, a.batch, a.target_every)
         held = make_env(cfg, a.num_envs, "cpu", a.seed + 1, held_out=True)  # the same episodes for every lr
-        report = probes.probe(probes.collect(held, expert, a.probe_steps, alg.actor))
+        report = probes.probe(probes.collect(held, expert, a.probe_steps, alg.actor, a.tokens))
         results[str(lr)] = {"terms": terms, "train_s": round(time.time() - t0, 1), "probes": report}
     print(f"\nstage-1 terms after {a.steps} steps of {a.batch} windows; probe R^2 on held-out worlds "
           "(R^2 copying frame t in brackets)")
