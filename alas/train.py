@@ -83,6 +83,7 @@ class PretrainConfig:
     data: str = MISSING
     env_recon: float = MISSING
     self_pred: float = MISSING
+    self_recon: float = MISSING
     target: str = MISSING
     ema_decay: float = MISSING
     variance: float = MISSING

@@ -105,7 +105,7 @@ def test_stream_inputs_match_the_actor(model):
 # ---------------------------------------------------------------------------------------------- stage 1
 def test_stage1_encoders_learn_only_from_the_pretraining_losses():
     off = ("stages.pretrain.env_recon=0", "stages.pretrain.self_pred=0", "stages.pretrain.variance=0",
-           "stages.pretrain.covariance=0")
+           "stages.pretrain.covariance=0", "stages.pretrain.self_recon=0")
     runner = make_runner("stages.iterations=[5,0,0]", *off)
     enc, fusion = pretrained_state(runner.alg), runner.alg.actor.fusion.weights.detach().clone()
     runner.learn(1)
@@ -116,7 +116,7 @@ def test_stage1_encoders_learn_only_from_the_pretraining_losses():
     enc = pretrained_state(runner.alg)
     runner.learn(1)
     after = pretrained_state(runner.alg)
-    for m in ("env_encoder", "env_decoder", "self_encoder", "self_predictor"):
+    for m in ("env_encoder", "env_decoder", "self_encoder", "self_predictor", "self_decoder"):
         assert any(not torch.equal(enc[k], after[k]) for k in enc if k.startswith(m)), m
 
 
@@ -162,6 +162,21 @@ def test_self_prediction_targets_are_the_next_window():
         expect_last = alg.actor.self_encoder(stream_inputs(alg.actor, last)["self_input"])[:, -1]
     assert torch.allclose(aux["target"][1], expect) and torch.allclose(aux["target"][2], expect_last)
     assert aux["valid"].sum() == 3 * 16 - 4 and not aux["valid"][1, :4].any()
+
+
+def test_self_reconstruction_term():
+    """``pretrain.self_recon``: weight x the mean squared error of the self decoder on the normalised self window,
+    computed here from the modules directly; no decoder with a positive weight is a configuration error."""
+    alg = make_runner("stages.pretrain.self_recon=0.5").alg
+    obs = fake_env.FakeEnv(16, seed=3).get_observations()
+    terms = alg._pretrain_terms(obs, None)
+    a = alg.actor
+    x = a.normalizer(a.self_group, obs[a.self_group])  # (N, T, d_self)
+    expect = 0.5 * (a.self_decoder(a.self_encoder(x)) - x).pow(2).mean()
+    torch.testing.assert_close(terms["self_recon"], expect)
+    assert "self_recon" not in make_runner("stages.pretrain.self_recon=0").alg._pretrain_terms(obs, None)
+    with pytest.raises(ValueError, match="self_decoder_hidden_dims"):
+        make_runner("model.self_decoder_hidden_dims=null")
 
 
 def test_constant_self_encoder_is_penalised_by_the_variance_term():
@@ -257,10 +272,10 @@ def test_diversity_modes():
 
 
 @pytest.mark.parametrize("model, stage, expect", [
-    ("alas", 1, {"env_recon", "self_variance", "self_covariance"}),
+    ("alas", 1, {"env_recon", "self_variance", "self_covariance", "self_recon"}),
     ("alas", 2, {"fusion_consistency", "mutual_info"}),
     ("alas", 3, {"mutual_info", "preserve_env", "preserve_self", "diversity"}),
-    ("alas_a1", 1, {"self_variance", "self_covariance"}),
+    ("alas_a1", 1, {"self_variance", "self_covariance", "self_recon"}),
     ("alas_a1", 2, set()),
     ("alas_a1", 3, {"preserve_self"}),
     ("alas_a2", 1, {"env_recon"}),

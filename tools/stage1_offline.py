@@ -56,8 +56,8 @@ def pretrain(alg, seq, last, dones, lr: float, steps: int, batch: int, target_ev
         sum(terms.values()).backward()
         opt.step()
         if k % 200 == 0 or k == steps - 1:
-            log(f"  lr {lr:g} step {k}: " + ", ".join(f"{n} {float(v):.4f}" for n, v in terms.items()))
-    return {n: float(v) for n, v in terms.items()}
+            log(f"  lr {lr:g} step {k}: " + ", ".join(f"{n} {v.item():.4f}" for n, v in terms.items()))
+    return {n: v.item() for n, v in terms.items()}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -16,7 +16,8 @@ DIVERSITY_MODES = ("as_written", "cosine", "off")
 
 
 def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """L_env: mean squared error between Decoder_env(z_env) and the normalised env window, both (B, T, d)."""
+    """Mean squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
+    (Decoder_env(z_env) against the env window) and the optional self term (the self decoder against the self window)."""
     return F.mse_loss(recon, target.detach())
 
 

@@ -89,7 +89,7 @@ def stream_inputs(actor: ALASActor, obs: TensorDict) -> dict[str, torch.Tensor]:
 
 def pretrained_modules(actor: ALASActor) -> dict[str, nn.Module]:
     """Encoders and their pre-training heads present in ``actor`` (frozen in stage 2, trained by L_env/L_self)."""
-    names = ("env_encoder", "env_decoder", "self_encoder", "self_predictor")
+    names = ("env_encoder", "env_decoder", "self_encoder", "self_predictor", "self_decoder")
     return {n: getattr(actor, n) for n in names if hasattr(actor, n)}
 
 
@@ -116,6 +116,9 @@ class StagePPO(PPO):
         pre = stage_cfg["pretrain"]
         if pre["data"] not in ("on_policy", "offline") or pre["target"] not in ("stop_grad", "ema"):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
+        if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
+            raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
+                             "(e.g. [128]) or stages.pretrain.self_recon=0.")
         self.stage_cfg = stage_cfg
         self.stage = 1
         self.reference: dict[str, dict[str, torch.Tensor]] = {}
@@ -203,8 +206,12 @@ class StagePPO(PPO):
             z_env = z("env_input", self.actor.env_encoder)
             terms["env_recon"] = cfg["env_recon"] * L.reconstruction_loss(self.actor.env_decoder(z_env),
                                                                           inputs["env_input"])
-        if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0):
+        if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
+                                       or cfg["self_recon"] > 0):
             z_self = z("self_input", self.actor.self_encoder)
+            if cfg["self_recon"] > 0:
+                terms["self_recon"] = cfg["self_recon"] * L.reconstruction_loss(self.actor.self_decoder(z_self),
+                                                                                inputs["self_input"])
             if cfg["self_pred"] > 0 and aux is not None:
                 pred = self.actor.self_predictor(z_self[:, -1])
                 terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])

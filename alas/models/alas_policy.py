@@ -24,7 +24,7 @@ from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
 from alas.models.base import ReadoutTransformer, Stateless, WindowPolicy, fp32_head
-from alas.models.encoders import EnvDecoder, EnvEncoder, SelfEncoder, SelfPredictor
+from alas.models.encoders import EnvEncoder, SelfEncoder, SelfPredictor, TokenDecoder
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
 from alas.models.normalization import GroupNormalizer
 
@@ -36,7 +36,8 @@ class ALASActor(WindowPolicy):
     """ALAS policy over the ``self`` (N, T, d_self) and ``env`` (N, T, d_env) windows; T >= 2.
 
     Attributes (present depending on ``branches``): ``env_encoder`` (Phi_env), ``env_decoder``, ``self_encoder``
-    (Phi_self), ``self_predictor`` (f_pred), ``env_proj`` (P_env), ``self_proj`` (P_self), ``fusion``; always
+    (Phi_self), ``self_predictor`` (f_pred), ``self_decoder`` (only with ``self_decoder_hidden_dims``), ``env_proj``
+    (P_env), ``self_proj`` (P_self), ``fusion``; always
     ``cls_token``, ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
     """
 
@@ -63,6 +64,7 @@ class ALASActor(WindowPolicy):
         rnn_impl: str = "cudnn",
         rnn_hidden_size: int = 64,
         predictor_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        self_decoder_hidden_dims: tuple[int, ...] | list[int] | None = None,
         cross_heads: int = 4,
         gate_hidden_dims: tuple[int, ...] | list[int] = (192,),
         num_experts: int = 4,
@@ -94,12 +96,15 @@ class ALASActor(WindowPolicy):
             env_in = d_env + (d_self if branches == "env" else 0)
             self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation,
                                           attention)
-            self.env_decoder = EnvDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
+            self.env_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
             self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
         if branches in ("dual", "self"):
             self_in = d_self + (d_env if branches == "self" else 0)
             self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type, rnn_impl=rnn_impl)
             self.self_predictor = SelfPredictor(self.self_encoder.latent_dim, predictor_hidden_dims, activation)
+            if self_decoder_hidden_dims is not None:
+                self.self_decoder = TokenDecoder(self.self_encoder.latent_dim, self_in, self_decoder_hidden_dims,
+                                                 activation)
             self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
         if fusion == "adaptive":
             self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim,
@@ -167,12 +172,15 @@ class ALASActor(WindowPolicy):
 
     def features(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         """:meth:`encode` plus the pre-training heads: ``env_recon`` = Decoder_env(z_env) (N, T, d of env_input),
-        target ``env_input``; ``self_pred`` = f_pred(z_self) (N, T, 2h), the predicted latent of the NEXT step."""
+        target ``env_input``; ``self_pred`` = f_pred(z_self) (N, T, 2h), the predicted latent of the NEXT step;
+        with a self decoder ``self_recon`` (N, T, d of self_input), target ``self_input``."""
         out = self.encode(obs[self.self_group], obs[self.env_group])
         if "z_env" in out:
             out["env_recon"] = self.env_decoder(out["z_env"])
         if "z_self" in out:
             out["self_pred"] = self.self_predictor(out["z_self"])
+            if hasattr(self, "self_decoder"):
+                out["self_recon"] = self.self_decoder(out["z_self"])
         return out
 
 

@@ -46,17 +46,18 @@ class EnvEncoder(nn.Module):
         return self.norm(multihead_attention(self.attention, s, s, self.attention_impl) + s)
 
 
-class EnvDecoder(nn.Module):
-    """Decoder_env: per-token MLP reconstructing the (normalised) env window from z_env, for L_env."""
+class TokenDecoder(nn.Module):
+    """Per-token MLP reconstructing a (normalised) window from its latent: Decoder_env for L_env (from z_env), and
+    the optional self decoder for ``stages.pretrain.self_recon`` (from z_self)."""
 
     def __init__(self, latent_dim: int, output_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
                  activation: str = "elu") -> None:
         super().__init__()
         self.mlp = MLP(latent_dim, output_dim, hidden_dims, activation)
 
-    def forward(self, z_env: torch.Tensor) -> torch.Tensor:
-        """z_env (N, T, latent_dim) -> reconstruction (N, T, output_dim)."""
-        return self.mlp(z_env)
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """z (N, T, latent_dim) -> reconstruction (N, T, output_dim)."""
+        return self.mlp(z)
 
 
 class SelfEncoder(nn.Module):

@@ -15,6 +15,7 @@ rnn_type: gru                   # bidirectional recurrent self encoder; GRU is c
 rnn_impl: cudnn                 # cudnn: nn.GRU | unrolled: the same GRU step by step (fusable by torch.compile); its GPU speed is unmeasured
 rnn_hidden_size: 64             # per direction -> 128-d z_self, the same width as d_model
 predictor_hidden_dims: [128]    # one hidden layer for f_pred (next-step latent)
+self_decoder_hidden_dims: [128] # decoder of the self window from z_self for stages.pretrain.self_recon (null: none), as the env decoder
 cross_heads: 4                  # 32-d heads for the self->env cross-attention
 gate_hidden_dims: [192]         # decreasing widths 256 -> 192 -> 128 for the gate MLP (paper: decreasing units)
 num_experts: 4                  # paper: 4 MoE experts

@@ -12,6 +12,7 @@ pretrain:                       # stage 1: encoders learn from L_env / L_self on
   data: on_policy               # on_policy: on every PPO mini-batch | offline: encoder epochs on the last rollouts
   env_recon: 1.0                # L_env weight (MSE on the normalised env window, ~1 at init)
   self_pred: 1.0                # L_self weight (MSE of f_pred(z_self) against the next window's latent)
+  self_recon: 1.0               # not in the paper: self decoder MSE on the self window; L_self alone keeps too little state (joint-angle probe 0.924 -> 0.978, README)
   target: stop_grad             # L_self target encoder: stop_grad (online, snapshot per update) | ema
   ema_decay: 0.9                # per PPO update (iteration): ~10-iteration horizon for the EMA target
   variance: 1.0                 # VICReg variance hinge on z_self: without it a constant encoder minimises L_self
