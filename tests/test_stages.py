@@ -179,6 +179,19 @@ def test_self_reconstruction_term():
         make_runner("model.self_decoder_hidden_dims=null")
 
 
+def test_config_saved_before_the_stage1_options_means_them_off():
+    """A run's stored config from before ``pretrain.self_recon`` / ``pretrain.learning_rate`` existed (what
+    tools/grad_balance.py rebuilds) builds with both off: no self decoder needed, PPO's step size for the encoders."""
+    cfg = make_cfg(Path("unused"), "model.self_decoder_hidden_dims=null")
+    env = fake_env.FakeEnv(16)
+    train_cfg = alas.train.build_train_cfg(cfg, env)
+    for key in ("self_recon", "learning_rate"):
+        del train_cfg["algorithm"]["stage_cfg"]["pretrain"][key]
+    alg = StageRunner(env, train_cfg, log_dir=None, device="cpu").alg
+    assert "self_recon" not in alg._pretrain_terms(env.get_observations(), None)
+    assert alg.encoder_learning_rate() == alg.learning_rate
+
+
 def test_constant_self_encoder_is_penalised_by_the_variance_term():
     z = torch.full((64, 3, 8), 0.3)
     assert L.prediction_loss(z[:, -1], z[:, -1], torch.ones(64, dtype=torch.bool)) == 0
@@ -437,8 +450,7 @@ def test_mixed_precision_in_every_stage(stage):
     alg.set_stage(stage)
     collect_rollout(runner)
     st = alg.storage
-    if stage == 1:
-        alg.attach_self_targets()
+    alg.attach_self_targets()  # stage 1 only: a no-op in stages 2 and 3
     batch = next(st.mini_batch_generator(1, 1))
     terms = {}
     for mixed in (False, True):

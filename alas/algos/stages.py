@@ -116,6 +116,9 @@ class StagePPO(PPO):
         pre = stage_cfg["pretrain"]
         if pre["data"] not in ("on_policy", "offline") or pre["target"] not in ("stop_grad", "ema"):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
+        # keys absent from configs saved before they existed (tools rebuild old runs from them) mean "off"
+        pre.setdefault("self_recon", 0.0)
+        pre.setdefault("learning_rate", None)
         if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
             raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
                              "(e.g. [128]) or stages.pretrain.self_recon=0.")
@@ -180,8 +183,11 @@ class StagePPO(PPO):
         return TensorDict({"target": z, "valid": dones.squeeze(-1) == 0}, batch_size=obs.batch_size)
 
     def attach_self_targets(self) -> None:
-        """Stage 1, on-policy: put the stored rollout's L_self targets into the storage (under a private key that
-        :meth:`_minibatch_loss` pops), so that every mini-batch carries its samples' targets."""
+        """Stage 1, on-policy, with L_self on: put the stored rollout's L_self targets into the storage (under a
+        private key that :meth:`_minibatch_loss` pops), so that every mini-batch carries its samples' targets; a
+        no-op otherwise."""
+        if self.stage != 1 or self.stage_cfg["pretrain"]["data"] != "on_policy" or not self._needs_targets():
+            return
         st = self.storage
         st.observations[_AUX] = self._self_targets(st.observations, self._last_obs, st.dones)
 
@@ -266,7 +272,7 @@ class StagePPO(PPO):
     def encoder_learning_rate(self) -> float:
         """Adam step size of the pre-trained modules' parameter group: in stage 1 ``pretrain.learning_rate`` when
         set (their loss is L_env / L_self alone, which PPO's KL trust region says nothing about), else PPO's."""
-        lr = self.stage_cfg["pretrain"].get("learning_rate")
+        lr = self.stage_cfg["pretrain"]["learning_rate"]
         return self.learning_rate if self.stage != 1 or lr is None else float(lr)
 
     def _adapt_learning_rate(self, batch: RolloutStorage.Batch, distribution_params: tuple[torch.Tensor, ...]) -> None:
@@ -290,7 +296,7 @@ class StagePPO(PPO):
             self._offline_buffer.append((st.observations.select(*groups).clone(),
                                          self._last_obs.select(*groups).clone(), st.dones.clone()))
             del self._offline_buffer[:-self.stage_cfg["pretrain"]["offline_rollouts"]]
-        elif self.stage == 1 and self._needs_targets():
+        else:
             self.attach_self_targets()
         try:
             stats = super().update()
