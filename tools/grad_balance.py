@@ -108,8 +108,9 @@ def main(argv: list[str] | None = None) -> None:
 
     import alas.train
     from alas.algos.checkpoint import load_checkpoint
+    from alas.algos.ppo import collect_rollout
     from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
+    from alas.algos.stages import StagePPO, StageRunner
     from alas.envs import make_env
 
     state = load_checkpoint(a.checkpoint)
@@ -124,15 +125,11 @@ def main(argv: list[str] | None = None) -> None:
     alg = runner.alg
     obs = env.get_observations()
     for r in range(a.warmup_rollouts + 1):
-        with torch.inference_mode():
-            for _ in range(runner.cfg["num_steps_per_env"]):
-                obs, rewards, dones, extras = env.step(alg.act(obs))
-                alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
+        obs = collect_rollout(alg, env, obs, runner.cfg["num_steps_per_env"])
         if r < a.warmup_rollouts:
             alg.storage.clear()
-    if getattr(alg, "stage", None) == 1 and alg._needs_targets():  # what StagePPO.update adds before PPO's loop
-        alg.attach_self_targets()
+    if isinstance(alg, StagePPO):
+        alg.attach_self_targets()  # what StagePPO.update adds before PPO's loop
     batches = list(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))
     report = balance(alg, batches, float(alg.max_grad_norm))
     report.update(checkpoint=a.checkpoint, model=cfg.model.name, stage=getattr(alg, "stage", None),

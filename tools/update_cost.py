@@ -39,7 +39,9 @@ class _OpCount(TorchDispatchMode):
 
 
 def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
+    from alas.algos.ppo import collect_rollout
     from alas.algos.runner import Runner
+    from alas.algos.stages import StagePPO
 
     torch.manual_seed(seed)
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
@@ -49,15 +51,10 @@ def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
     alg = runner.alg
     if hasattr(alg, "set_stage"):
         alg.set_stage(stage)
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(runner.cfg["num_steps_per_env"]):
-            obs, rewards, dones, extras = env.step(alg.act(obs))
-            alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
+    collect_rollout(alg, env, env.get_observations(), runner.cfg["num_steps_per_env"])
     st = alg.storage
-    if getattr(alg, "stage", None) == 1 and alg._needs_targets():  # what StagePPO.update adds before PPO's loop
-        alg.attach_self_targets()
+    if isinstance(alg, StagePPO):
+        alg.attach_self_targets()  # what StagePPO.update adds before PPO's loop
     batch = next(st.mini_batch_generator(1, 1))
     windows = batch.observations.batch_size[0]
     saved = [0]

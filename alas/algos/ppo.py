@@ -24,6 +24,17 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
 
 
+def collect_rollout(alg: RslPPO, env, obs: TensorDict, steps: int) -> TensorDict:
+    """``steps`` control steps of ``alg``'s stochastic policy on ``env`` from ``obs`` into its storage, then the
+    returns; gives the observation after the last step. The runner's rollout without its logging (for tools)."""
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    return obs
+
+
 class PPO(RslPPO):
     """rsl_rl PPO plus :meth:`extra_losses`, and one trunk pass per batch for critics that share the actor's trunk.
 
