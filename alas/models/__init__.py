@@ -37,14 +37,16 @@ CRITICS: dict[str, tuple[type, dict]] = {
 }
 """Critic choice -> (class, fixed kwargs that user ``critic_*`` keys may override)."""
 
-_ALAS = {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}
+_WINDOWED = {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}
+"""Defaults shared by the windowed transformer policies (ALAS and its ablations, TokenHSI): the critic that
+cfg/model/mlp.yaml gives the MLP, so that the methods differ in the actor only."""
 MODELS: dict[str, ModelSpec] = {
     "mlp": ModelSpec(WindowMLPModel, {"critic": "window", "init_std": 0.5}),
-    "alas": ModelSpec(ALASActor, {**_ALAS, "branches": "dual", "fusion": "adaptive"}),
-    "tokenhsi": ModelSpec(TokenHSIActor, {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}),
-    "alas_a1": ModelSpec(ALASActor, {**_ALAS, "branches": "self", "fusion": "none"}),
-    "alas_a2": ModelSpec(ALASActor, {**_ALAS, "branches": "env", "fusion": "none"}),
-    "alas_a3": ModelSpec(ALASActor, {**_ALAS, "branches": "dual", "fusion": "concat"}),
+    "alas": ModelSpec(ALASActor, {**_WINDOWED, "branches": "dual", "fusion": "adaptive"}),
+    "tokenhsi": ModelSpec(TokenHSIActor, dict(_WINDOWED)),
+    "alas_a1": ModelSpec(ALASActor, {**_WINDOWED, "branches": "self", "fusion": "none"}),
+    "alas_a2": ModelSpec(ALASActor, {**_WINDOWED, "branches": "env", "fusion": "none"}),
+    "alas_a3": ModelSpec(ALASActor, {**_WINDOWED, "branches": "dual", "fusion": "concat"}),
 }
 
 
