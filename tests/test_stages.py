@@ -512,11 +512,11 @@ def test_compiled_trunk_follows_the_stage_switch():
     assert any(p.grad is not None for p in alg.actor.fusion.parameters())
 
 
-def _grad_balance():
+def _tool(name: str):
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "tools" / "grad_balance.py"
-    spec = importlib.util.spec_from_file_location("grad_balance", path)
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -529,7 +529,7 @@ def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
     the clip factor of clip_grad_norm_ on the actor."""
     import copy
 
-    gb = _grad_balance()
+    gb = _tool("grad_balance")
     runner = make_runner("stages.iterations=[1,1,1]", f"model.critic={critic}")
     alg = runner.alg
     alg.set_stage(3)
@@ -552,3 +552,41 @@ def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
     assert reaches_trunk == (critic == "shared")
     assert "value" in groups["critic"]["grad_norm"] and "surrogate" not in groups["critic"]["grad_norm"]
     assert "mutual_info" in groups["actor:env_encoder"]["grad_norm"]  # stage 3's auxiliary terms are reported
+
+
+def test_update_gain_against_the_gaussian_closed_form():
+    """tools/update_gain.py: with step size 0 nothing moves (KL 0, gain 0); with a step, its KL and gain equal the
+    diagonal-Gaussian closed forms computed here from an update redone by hand (normaliser statistics held, as the
+    tool holds them); the weights come back afterwards."""
+    import math as m
+
+    ug = _tool("update_gain")
+    runner = make_runner("stages.iterations=[1,1,1]")
+    alg = runner.alg
+    alg.set_stage(3)  # actor normalisers frozen: a zero step changes nothing
+    collect_rollout(runner)
+    before = {k: v.clone() for k, v in alg.actor.state_dict().items()}
+    rep = ug.update_gain(alg, [0.0, 1e-3])
+    assert all(torch.equal(before[k], v) for k, v in alg.actor.state_dict().items())
+    assert rep[0.0]["kl"] == pytest.approx(0.0, abs=1e-7) and rep[0.0]["gain"] == pytest.approx(0.0, abs=1e-6)
+    # by hand: the same update, then the closed forms on the whole rollout
+    st = alg.storage
+    alg.schedule, alg.learning_rate = "fixed", 1e-3
+    for g in alg.optimizer.param_groups:
+        g["lr"] = 1e-3
+    torch.manual_seed(0)
+    alg.actor.update_normalization = lambda obs: None  # as the tool: the gradient step alone
+    alg.update()
+    obs = st.observations.flatten(0, 1)
+    with torch.no_grad():
+        alg.actor(obs, stochastic_output=True)
+        mu1, s1 = alg.actor.output_distribution_params
+    mu0, s0 = (p.flatten(0, 1) for p in st.distribution_params)
+    kl = (torch.log(s1 / s0) + (s0 ** 2 + (mu0 - mu1) ** 2) / (2 * s1 ** 2) - 0.5).sum(-1).mean()
+    act = st.actions.flatten(0, 1)
+    log_p = (-0.5 * ((act - mu1) / s1) ** 2 - torch.log(s1) - 0.5 * m.log(2 * m.pi)).sum(-1)
+    adv = st.advantages.flatten(0, 1).squeeze(-1)
+    gain = (torch.exp(log_p - st.actions_log_prob.flatten(0, 1).squeeze(-1)) * adv).mean() - adv.mean()
+    assert rep[1e-3]["kl"] > 1e-6
+    assert rep[1e-3]["kl"] == pytest.approx(float(kl), rel=1e-3)
+    assert rep[1e-3]["gain"] == pytest.approx(float(gain), rel=1e-3, abs=1e-6)
