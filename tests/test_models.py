@@ -88,6 +88,21 @@ def test_alas_features(name):
         assert "z_self" not in f and f["env_input"].shape == (N, T, D_ENV + D_SELF)
 
 
+def test_alas_readout_at_the_last_token():
+    """readout=last: no CLS token, T positional embeddings, h is the transformer read out at the current frame's
+    token of f_fused + positions; another frame's token gives another read-out. A bad value names the choices."""
+    obs = make_obs()
+    actor, _ = build("alas", obs, readout="last")
+    assert not hasattr(actor, "cls_token") and actor.pos_embedding.shape == (1, T, 128)
+    with torch.no_grad():
+        f = actor.features(obs)
+        tokens = f["f_fused"] + actor.pos_embedding
+        torch.testing.assert_close(f["h"], actor.transformer(tokens, T - 1))
+        assert not torch.allclose(f["h"], actor.transformer(tokens, 0))
+    with pytest.raises(ValueError, match="readout must be one of"):
+        build("alas", obs, readout="mean")
+
+
 class _Env:
     num_envs, num_actions = N, N_ACT
 
@@ -189,10 +204,12 @@ def test_moe_is_the_routed_sum_of_separate_expert_mlps():
     assert sum(p.numel() for p in moe.parameters()) == 3 * (32 * 8 + 8 + 8 * 16 + 16) + 32 * 3 + 3
 
 
+@pytest.mark.parametrize("index", [0, -1, 4])
 @pytest.mark.parametrize("layers", [1, 2, 3])
 @pytest.mark.parametrize("attention", ATTENTION_IMPLS)
-def test_readout_transformer_is_the_full_encoder_at_token_0(layers, attention):
-    """Computing only token 0 in the last layer gives nn.TransformerEncoder's token-0 output and gradients."""
+def test_readout_transformer_is_the_full_encoder_at_its_token(layers, attention, index):
+    """Computing only the read-out token in the last layer gives nn.TransformerEncoder's output at that token and
+    its gradients."""
     torch.manual_seed(layers)
     rt = ReadoutTransformer(32, layers, 4, 64, 0.0, attention)
     ref = torch.nn.TransformerEncoder(copy.deepcopy(rt.layers[0]), layers, norm=copy.deepcopy(rt.norm),
@@ -202,8 +219,8 @@ def test_readout_transformer_is_the_full_encoder_at_token_0(layers, attention):
     for train in (True, False):  # eval: nn.TransformerEncoderLayer may take its fused fast path
         rt.train(train), ref.train(train)
         with torch.set_grad_enabled(train):
-            torch.testing.assert_close(rt(tokens), ref(tokens)[:, 0], rtol=1e-5, atol=1e-5)
-    g, g_ref = (torch.autograd.grad(m(tokens).square().sum() if m is rt else m(tokens)[:, 0].square().sum(),
+            torch.testing.assert_close(rt(tokens, index), ref(tokens)[:, index], rtol=1e-5, atol=1e-5)
+    g, g_ref = (torch.autograd.grad(m(tokens, index).square().sum() if m is rt else m(tokens)[:, index].square().sum(),
                                     [tokens, *m.parameters()]) for m in (rt, ref))
     for a, b in zip(g, g_ref):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
@@ -325,10 +342,10 @@ def _trained_normalizers(actor):
     return actor.eval()
 
 
-@pytest.mark.parametrize("name", ["alas", "tokenhsi"])
-def test_torchscript_parity(name, tmp_path):
+@pytest.mark.parametrize("name,kw", [("alas", {}), ("alas", {"readout": "last"}), ("tokenhsi", {})])
+def test_torchscript_parity(name, kw, tmp_path):
     obs = make_obs(seed=7)
-    actor = _trained_normalizers(build(name, obs)[0])
+    actor = _trained_normalizers(build(name, obs, **kw)[0])
     with torch.no_grad():
         ref = actor(obs)
         export_torchscript(actor, str(tmp_path / "policy.pt"))

@@ -28,6 +28,9 @@ from alas.models.encoders import EnvEncoder, SelfEncoder, SelfPredictor, TokenDe
 from alas.models.fusion import AdaptiveFusion, ConcatFusion
 from alas.models.normalization import GroupNormalizer
 
+READOUTS = ("cls", "last")
+"""Where the shared transformer is read out: a prepended CLS token, or the current (last) frame's token."""
+
 BRANCHES = ("dual", "self", "env")
 """dual: full ALAS; self: ablation A1 (env obs routed through the self stream); env: ablation A2 (the reverse)."""
 
@@ -37,8 +40,11 @@ class ALASActor(WindowPolicy):
 
     Attributes (present depending on ``branches``): ``env_encoder`` (Phi_env), ``env_decoder``, ``self_encoder``
     (Phi_self), ``self_predictor`` (f_pred), ``self_decoder`` (only with ``self_decoder_hidden_dims``), ``env_proj``
-    (P_env), ``self_proj`` (P_self), ``fusion``; always
-    ``cls_token``, ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
+    (P_env), ``self_proj`` (P_self), ``fusion``, ``cls_token`` (only with ``readout="cls"``); always
+    ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
+
+    ``readout``: "cls" prepends a learned token and reads the transformer out there (T + 1 tokens); "last" reads
+    it out at the current frame's token (T tokens).
     """
 
     detach_encoders: bool = False
@@ -76,6 +82,7 @@ class ALASActor(WindowPolicy):
         head_hidden_dims: tuple[int, ...] | list[int] = (256, 128),
         activation: str = "elu",
         attention: str = "sdpa",
+        readout: str = "cls",
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
@@ -89,6 +96,9 @@ class ALASActor(WindowPolicy):
             raise ValueError(f"fusion '{fusion}' does not fit branches '{branches}'.")
         if self.window < 2:
             raise ValueError(f"ALAS needs per-time tokens (T >= 2) for attention over time, got T={self.window}.")
+        if readout not in READOUTS:
+            raise ValueError(f"readout must be one of {READOUTS}, got '{readout}'.")
+        self.readout = readout
         self.self_group, self.env_group, self.branches, self.d_model = self_group, env_group, branches, d_model
         d_self, d_env = self.obs_shapes[self_group][-1], self.obs_shapes[env_group][-1]
 
@@ -112,8 +122,9 @@ class ALASActor(WindowPolicy):
         elif fusion == "concat":
             self.fusion = ConcatFusion(d_model)
 
-        self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
-        self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 1, d_model))
+        if readout == "cls":
+            self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
+        self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + (readout == "cls"), d_model))
         self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
                                               dropout, attention)
         self._build_head(d_model, head_hidden_dims, activation)
@@ -133,7 +144,7 @@ class ALASActor(WindowPolicy):
         Keys (present per variant): ``env_input`` / ``self_input`` (normalised encoder inputs, (N, T, ·); for A1/A2
         the concatenation routed into the single stream), ``z_env`` (N, T, C*K), ``z_self`` (N, T, 2h), ``f_env``,
         ``f_self``, ``f_fused`` (N, T, d_model), for adaptive fusion ``f_cross``, ``f_gate``, ``f_moe``
-        (N, T, d_model) and ``router`` (N, T, num_experts); always ``h`` (N, d_model), the CLS read-out.
+        (N, T, d_model) and ``router`` (N, T, num_experts); always ``h`` (N, d_model), the read-out.
         """
         n_self = self.normalizer(self.self_group, x_self)
         n_env = self.normalizer(self.env_group, x_env)
@@ -155,12 +166,15 @@ class ALASActor(WindowPolicy):
         else:
             out["f_fused"] = out["f_env"] if self.branches == "env" else out["f_self"]
         fused = out["f_fused"]
-        tokens = torch.cat([self.cls_token.expand(fused.shape[0], -1, -1), fused], dim=1) + self.pos_embedding
-        out["h"] = self.transformer(tokens)
+        if self.readout == "cls":
+            tokens = torch.cat([self.cls_token.expand(fused.shape[0], -1, -1), fused], dim=1) + self.pos_embedding
+            out["h"] = self.transformer(tokens)
+        else:
+            out["h"] = self.transformer(fused + self.pos_embedding, index=-1)
         return out
 
     def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:
-        """(N, T, d_self), (N, T, d_env) -> CLS read-out (N, d_model).
+        """(N, T, d_self), (N, T, d_env) -> read-out (N, d_model).
 
         Keeps :meth:`encode`'s features in ``last_features`` (replaced by every call): PPO hands them to the shared
         critic (:meth:`ALASSharedCritic.value_from_latent`) and the stage losses of the same batch, instead of

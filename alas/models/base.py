@@ -188,11 +188,12 @@ class WindowPolicyExport(nn.Module):
 
 
 class ReadoutTransformer(nn.Module):
-    """Pre-LayerNorm transformer encoder over (N, L, d_model) tokens, read out at token 0 -> (N, d_model).
+    """Pre-LayerNorm transformer encoder over (N, L, d_model) tokens, read out at one token -> (N, d_model).
 
-    The result is ``nn.TransformerEncoder(layers, norm)(tokens)[:, 0]`` (tested), with the same submodules and
-    parameter names (``layers.K.*``, ``norm.*``). Only token 0 leaves the last layer, so that layer computes its
-    query, attention output and feed-forward for token 0 alone (keys and values still come from every token).
+    The result is ``nn.TransformerEncoder(layers, norm)(tokens)[:, index]`` (tested), with the same submodules and
+    parameter names (``layers.K.*``, ``norm.*``). Only the read-out token leaves the last layer, so that layer
+    computes its query, attention output and feed-forward for that token alone (keys and values still come from
+    every token).
     ``attention``: :data:`alas.models.attention.ATTENTION_IMPLS` (the same function either way).
     """
 
@@ -211,16 +212,18 @@ class ReadoutTransformer(nn.Module):
         )
         self.norm = nn.LayerNorm(d_model)
 
-    def _block(self, layer: nn.TransformerEncoderLayer, x: torch.Tensor, first_only: bool) -> torch.Tensor:
-        """One pre-LN layer on (N, L, d) tokens -> (N, L, d), or (N, 1, d) for token 0 alone (``first_only``)."""
+    def _block(self, layer: nn.TransformerEncoderLayer, x: torch.Tensor, only: int | None) -> torch.Tensor:
+        """One pre-LN layer on (N, L, d) tokens -> (N, L, d), or (N, 1, d) for token ``only`` alone."""
         y = layer.norm1(x)
-        attn = multihead_attention(layer.self_attn, y[:, :1] if first_only else y, y, self.attention)
-        x = (x[:, :1] if first_only else x) + layer.dropout1(attn)
+        if only is not None:
+            x = x.narrow(1, only, 1)
+        attn = multihead_attention(layer.self_attn, y if only is None else y.narrow(1, only, 1), y, self.attention)
+        x = x + layer.dropout1(attn)
         return x + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(x))))))
 
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        """(N, L, d_model) -> read-out (N, d_model)."""
-        x = tokens
+    def forward(self, tokens: torch.Tensor, index: int = 0) -> torch.Tensor:
+        """(N, L, d_model) -> the read-out of token ``index`` (negative: from the end) (N, d_model)."""
+        x, last = tokens, len(self.layers) - 1
         for k, layer in enumerate(self.layers):
-            x = self._block(layer, x, first_only=k == len(self.layers) - 1)
+            x = self._block(layer, x, only=index % tokens.shape[1] if k == last else None)
         return self.norm(x[:, 0])

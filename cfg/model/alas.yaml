@@ -24,7 +24,8 @@ transformer_layers: 2           # only T + 1 = 9 tokens: depth 2 suffices and ke
 transformer_heads: 4            # 32-d heads
 transformer_ff_dim: 256         # 2 x d_model feed-forward
 dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
-head_hidden_dims: [256, 128]    # policy MLP on the 128-d CLS read-out to the 69 actions
+readout: cls                    # cls: a prepended learned token (paper: "the last (or a CLS) token") | last: the current frame's token
+head_hidden_dims: [256, 128]    # policy MLP on the 128-d read-out to the 69 actions
 activation: elu                 # rsl_rl default
 attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax; same function, 8-9 tokens; GPU speed unmeasured
 obs_normalization: true         # per-group running mean/std (shared across time): obs groups mix metres, rad, rad/s
