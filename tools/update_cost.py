@@ -9,7 +9,7 @@ of the model's loss (stage ``--stage`` for the ALAS models, with its auxiliary t
   decomposed per time step, so this count over-states the GPU's);
 - kB of tensors saved for the backward (an upper bound: a tensor saved twice counts twice).
 
-    python tools/update_cost.py --model alas mlp --stage 1
+    python tools/update_cost.py --model alas mlp --stage 1 [--override model.rnn_hidden_size=128]
 
 These counts compare versions of the code or models without a GPU; the GPU's time per update is
 ``tools/bench_train.py``'s.
@@ -38,7 +38,7 @@ class _OpCount(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
+def cost(model: str, task: str, env, stage: int, seed: int, overrides: list[str] | tuple[str, ...] = ()) -> dict:
     from alas.algos.ppo import collect_rollout
     from alas.algos.runner import Runner
     from alas.algos.stages import StagePPO
@@ -46,7 +46,7 @@ def cost(model: str, task: str, env, stage: int, seed: int) -> dict:
     torch.manual_seed(seed)
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         cfg = compose("config", overrides=[f"task={task}", f"model={model}", "device=cpu",
-                                           f"num_envs={env.num_envs}"])
+                                           f"num_envs={env.num_envs}", *overrides])
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
     alg = runner.alg
     if hasattr(alg, "set_stage"):
@@ -80,6 +80,8 @@ def main() -> None:
     p.add_argument("--stage", type=int, default=1, choices=(1, 2, 3), help="ALAS models: this stage's losses")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--override", nargs="*", default=[], help="Hydra overrides for every --model (e.g. "
+                   "model.rnn_hidden_size=128)")
     a = p.parse_args()
     from alas.envs import make_env
 
@@ -89,7 +91,7 @@ def main() -> None:
     print(f"\none PPO mini-batch (forward + backward), task {a.task}, {a.num_envs} worlds x one rollout")
     print(f"{'model':<12}{'stage':>6}{'windows':>9}{'MFLOP/window':>14}{'aten ops':>10}{'saved kB/window':>17}")
     for model in a.model:
-        r = cost(model, a.task, env, a.stage, a.seed)
+        r = cost(model, a.task, env, a.stage, a.seed, a.override)
         print(f"{r['model']:<12}{str(r['stage'] or '-'):>6}{r['windows']:>9}{r['mflop_per_window']:>14.1f}"
               f"{r['aten_ops']:>10}{r['saved_kb_per_window']:>17.0f}")
 
