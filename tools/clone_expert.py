@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> None:
             cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", "device=cpu",
                                                f"num_envs={a.num_envs}", *(a.override if model == "alas" else [])])
         env = make_env(cfg, a.num_envs, "cpu", a.seed)
+        torch.manual_seed(a.seed)  # the same action noise, so both models' variants fit the same data
         expert = load_policy(inspect_policy(a.expert), env.get_observations(), env.num_actions, "cpu")
         obs, target = roll(env, expert, a.rollout_steps, a.noise)
         held = make_env(cfg, a.num_envs, "cpu", a.seed + 1, held_out=True)
