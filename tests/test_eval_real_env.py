@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -65,3 +66,26 @@ def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tm
     alas.train.train(cfg)
     assert (tmp_path / "model_1.pt").stat().st_size <= 16 * 2 ** 20
     assert (tmp_path / "policy_inference.pt").stat().st_size <= 2 * 2 ** 20
+
+
+@pytest.mark.parametrize("export", sorted(Path(__file__).resolve().parents[1].glob("data/checkpoints/*/policy_inference.pt")),
+                         ids=lambda p: p.parent.name)
+def test_committed_exports_load_and_act(export):
+    """Every committed policy (data/checkpoints/<name>/): an export <= 2 MiB with its config.yaml and PROVENANCE.md
+    beside it, whose model is the config's and which maps observations of its recorded shapes to finite actions."""
+    import yaml
+
+    from alas.algos.export import load_inference
+    from tensordict import TensorDict
+
+    assert export.stat().st_size <= 2 * 1024 * 1024, f"{export}: {export.stat().st_size} bytes"
+    assert (export.parent / "PROVENANCE.md").is_file() and (export.parent / "config.yaml").is_file()
+    blob = torch.load(export, map_location="cpu", weights_only=False)
+    c = blob["constructor"]
+    cfg = yaml.safe_load((export.parent / "config.yaml").read_text())
+    assert c["output_dim"] == 69 and cfg["model"]["name"] in {"mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"}
+    actor = load_inference(export)
+    obs = TensorDict({k: torch.randn(3, *s) for k, s in c["obs_shapes"].items()}, batch_size=[3])
+    with torch.no_grad():
+        act = actor(obs)
+    assert act.shape == (3, 69) and torch.isfinite(act).all()
