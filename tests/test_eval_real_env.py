@@ -58,18 +58,26 @@ def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
 
 @pytest.mark.parametrize("model", ["mlp", "alas", "tokenhsi"])
 def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tmp_path):
-    """Real observation shapes: resume checkpoints <= 16 MiB (device tool's per-file limit), exports <= 2 MiB."""
+    """Real observation shapes: resume checkpoints <= 16 MiB (device tool's per-file limit), exports <= 2 MiB. ALAS
+    saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
+    stages = (["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"] if model == "alas"
+              else ["max_iterations=1"])
     with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
         cfg = compose("config", overrides=[
             "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
-            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=4"])
+            "task.layout.pool_size=16", "algo.num_steps_per_env=4", *stages])
     alas.train.train(cfg)
-    assert (tmp_path / "model_1.pt").stat().st_size <= 16 * 2 ** 20
+    checkpoints = sorted(tmp_path.glob("model_*.pt"))
+    assert len(checkpoints) == (3 if model == "alas" else 1)
+    for ckpt in checkpoints:
+        assert ckpt.stat().st_size <= 16 * 2 ** 20, f"{ckpt.name}: {ckpt.stat().st_size} bytes"
     assert (tmp_path / "policy_inference.pt").stat().st_size <= 2 * 2 ** 20
 
 
-@pytest.mark.parametrize("export", sorted(Path(__file__).resolve().parents[1].glob("data/checkpoints/*/policy_inference.pt")),
-                         ids=lambda p: p.parent.name)
+COMMITTED = sorted(Path(__file__).resolve().parents[1].glob("data/checkpoints/*/policy_inference.pt"))
+
+
+@pytest.mark.parametrize("export", COMMITTED, ids=lambda p: p.parent.name)
 def test_committed_exports_load_and_act(export):
     """Every committed policy (data/checkpoints/<name>/): an export <= 2 MiB with its config.yaml and PROVENANCE.md
     beside it, whose model is the config's and which maps observations of its recorded shapes to finite actions."""
@@ -83,7 +91,8 @@ def test_committed_exports_load_and_act(export):
     blob = torch.load(export, map_location="cpu", weights_only=False)
     c = blob["constructor"]
     cfg = yaml.safe_load((export.parent / "config.yaml").read_text())
-    assert c["output_dim"] == 69 and cfg["model"]["name"] in {"mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"}
+    assert c["output_dim"] == 69
+    assert cfg["model"]["name"] in {"mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"}
     actor = load_inference(export)
     obs = TensorDict({k: torch.randn(3, *s) for k, s in c["obs_shapes"].items()}, batch_size=[3])
     with torch.no_grad():

@@ -138,7 +138,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{v}:")
             t0 = time.time()
             fit(actor, obs, target, a.steps, a.batch, a.lr)
-            results[v] = {"train_mse": mse(actor, obs[:8192], target[:8192]), "heldout_mse": mse(actor, obs_h, target_h),
+            results[v] = {"train_mse": mse(actor, obs[:8192], target[:8192]),
+                          "heldout_mse": mse(actor, obs_h, target_h),
                           "target_var": float(target_h.var(0).mean()), "fit_s": round(time.time() - t0, 1),
                           "trainable_params": sum(q.numel() for q in actor.parameters() if q.requires_grad)}
     print(f"\nbehaviour cloning, {a.steps} Adam steps of {a.batch} windows at lr {a.lr:g}; action MSE "
