@@ -241,6 +241,33 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
     }
 
 
+def make_runner(cfg: DictConfig, env, log_dir: str | None, device: str, **kwargs):
+    """The runner of ``cfg`` on ``env``: :class:`StageRunner` for a staged ALAS model, :class:`Runner` otherwise
+    (``kwargs`` go to the runner)."""
+    from alas.algos.runner import Runner
+    from alas.algos.stages import StageRunner
+
+    runner_class = StageRunner if uses_stages(cfg) else Runner
+    return runner_class(env, build_train_cfg(cfg, env), log_dir=log_dir, device=device, **kwargs)
+
+
+def runner_from_checkpoint(path: str, num_envs: int, seed: int = 0, mixed_precision: bool = False):
+    """A training checkpoint's run rebuilt on CPU for analysis tools: its config with ``num_envs`` worlds of the
+    training pool (seeded ``seed``), ``algo.use_mixed_precision`` set to ``mixed_precision``, and a runner holding
+    its weights, optimiser and stage. Returns (cfg, env, runner)."""
+    from alas.algos.checkpoint import load_checkpoint
+    from alas.envs import make_env
+
+    cfg = OmegaConf.create(load_checkpoint(path)["config"])
+    cfg.device, cfg.num_envs = "cpu", num_envs
+    cfg.algo.use_mixed_precision = mixed_precision
+    torch.manual_seed(seed)
+    env = make_env(cfg, num_envs, "cpu", seed)
+    runner = make_runner(cfg, env, log_dir=None, device="cpu")
+    runner.load(path)
+    return cfg, env, runner
+
+
 def default_run_dir(cfg: DictConfig) -> str:
     """``run_dir`` if set, else the resumed checkpoint's directory, else ``runs/<task>_<model>_<timestamp>``."""
     if cfg.run_dir is not None:
@@ -282,8 +309,6 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
 
     import numpy as np
 
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
     from alas.envs import make_env
 
     start_time = time.time() if start_time is None else start_time
@@ -304,10 +329,8 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
         write_run_metadata(run_dir, cfg, device)
 
     env = make_env(cfg, int(num_envs), device, seed)
-    runner_class = StageRunner if uses_stages(cfg) else Runner
-    runner = runner_class(env, build_train_cfg(cfg, env), log_dir=str(run_dir) if main_process else None,
-                          device=device, run_cfg=OmegaConf.to_container(cfg, resolve=True),
-                          log_interval=int(cfg.log_interval))
+    runner = make_runner(cfg, env, log_dir=str(run_dir) if main_process else None, device=device,
+                         run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval))
     compile_trunk(cfg, runner.alg.actor)
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
     if cfg.resume is not None:

@@ -28,6 +28,17 @@ def compose_cfg(*overrides: str):
         return compose("config", overrides=["task.layout.pool_size=16", *overrides])
 
 
+def load_tool(name: str):
+    """The script ``tools/<name>.py`` imported as a module (tools are scripts, not a package)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def train_cfg(run_dir, *overrides: str):
     """The training config for short CPU runs (Follow, MLP, 16 worlds, no console tables) plus ``overrides``."""
     import alas.train

@@ -470,12 +470,9 @@ class _SyncRecorder:
 def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
     """A rollout step of training (policy act, env step with resets, PPO storage, logger) never needs a value on
     the host: a sync per step would serialise the CPU and the GPU."""
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
-
     cfg = train_cfg(tmp_path, f"task={task}", f"model={model}", "num_envs=4", "task.layout.pool_size=16")
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
-    runner = (StageRunner if alas.train.uses_stages(cfg) else Runner)(env, alas.train.build_train_cfg(cfg, env), log_dir=str(tmp_path), device="cpu")
+    runner = alas.train.make_runner(cfg, env, log_dir=str(tmp_path), device="cpu")
     runner.logger.init_logging_writer()
     runner.alg.train_mode()
     obs = env.get_observations()
@@ -519,13 +516,10 @@ def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
     """The update's mini-batches wait for the device only where rsl_rl's adaptive schedule decides the learning rate
     from the KL (a Python float); loss sums stay on the device and come back in one transfer at the end. (torch's
     CPU Adam reads its step counts with .item(); on CUDA they stay on the host.)"""
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
-
     cfg = train_cfg(tmp_path, "task=follow", f"model={model}", "num_envs=4", "task.layout.pool_size=16",
                     "algo.num_steps_per_env=4")
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
-    runner = (StageRunner if alas.train.uses_stages(cfg) else Runner)(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
+    runner = alas.train.make_runner(cfg, env, log_dir=None, device="cpu")
     runner.alg.train_mode()
     obs = env.get_observations()
     with torch.inference_mode():

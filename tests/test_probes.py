@@ -9,7 +9,7 @@ import pytest
 import torch
 import alas.train
 from alas.eval import probes
-from conftest import train_cfg
+from conftest import load_tool, train_cfg
 
 
 def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
@@ -110,17 +110,6 @@ def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
     assert torch.equal(probed.head[0].weight, actor.head[0].weight)  # the rest is the checkpoint's actor
 
 
-def _tool(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
     """tools/clone_expert.py: frozen_stage1 starts from the checkpoint's stage-1 reference encoders and keeps them
     through the fit while the head moves and the training MSE falls; the CLI reports every variant."""
@@ -128,7 +117,7 @@ def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
     from alas.algos.stages import StageRunner
     from alas.envs import make_env
 
-    ce = _tool("clone_expert")
+    ce = load_tool("clone_expert")
     cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=2", "stages.iterations=[1,1,1]",
                     "task.layout.pool_size=16", "algo.num_steps_per_env=4", "save_interval=1")
     alas.train.train(cfg)

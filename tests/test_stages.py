@@ -13,7 +13,7 @@ from tensordict import TensorDict
 import alas.envs
 import alas.train
 import fake_env
-from conftest import train_cfg
+from conftest import load_tool, train_cfg
 from alas.algos import stage_losses as L
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
@@ -512,16 +512,6 @@ def test_compiled_trunk_follows_the_stage_switch():
     assert any(p.grad is not None for p in alg.actor.fusion.parameters())
 
 
-def _tool(name: str):
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize("critic", ["shared", "privileged"])
 def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
     """tools/grad_balance.py against autograd run by hand: the surrogate's gradient norm of the transformer, which
@@ -529,7 +519,7 @@ def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
     the clip factor of clip_grad_norm_ on the actor."""
     import copy
 
-    gb = _tool("grad_balance")
+    gb = load_tool("grad_balance")
     runner = make_runner("stages.iterations=[1,1,1]", f"model.critic={critic}")
     alg = runner.alg
     alg.set_stage(3)
@@ -560,7 +550,7 @@ def test_update_gain_against_the_gaussian_closed_form():
     tool holds them); the weights come back afterwards."""
     import math as m
 
-    ug = _tool("update_gain")
+    ug = load_tool("update_gain")
     runner = make_runner("stages.iterations=[1,1,1]")
     alg = runner.alg
     alg.set_stage(3)  # actor normalisers frozen: a zero step changes nothing

@@ -110,8 +110,6 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("--variants frozen_stage1 needs --checkpoint (an ALAS training checkpoint past stage 1)")
 
     import alas.train
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
     from alas.envs import make_env
     from alas.eval.run import inspect_policy, load_policy
 
@@ -130,8 +128,7 @@ def main(argv: list[str] | None = None) -> None:
         obs, target = roll(env, expert, a.rollout_steps, a.noise)
         held = make_env(cfg, a.num_envs, "cpu", a.seed + 1, held_out=True)
         obs_h, target_h = roll(held, expert, a.heldout_steps, a.noise)
-        runner_class = StageRunner if model == "alas" else Runner
-        fresh = runner_class(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg.actor
+        fresh = alas.train.make_runner(cfg, env, log_dir=None, device="cpu").alg.actor
         for v in wanted:
             torch.manual_seed(a.seed)
             actor = prepare(v, fresh, obs, env, a.checkpoint)

@@ -104,30 +104,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
 
-    from omegaconf import OmegaConf
-
     import alas.train
-    from alas.algos.checkpoint import load_checkpoint
     from alas.algos.ppo import collect_rollout
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StagePPO, StageRunner
-    from alas.envs import make_env
+    from alas.algos.stages import StagePPO
 
-    state = load_checkpoint(a.checkpoint)
-    cfg = OmegaConf.create(state["config"])
-    cfg.device, cfg.num_envs = "cpu", a.num_envs
-    cfg.algo.use_mixed_precision = False  # CPU: fp32 (the gradients' directions, not bf16's rounding, are asked)
-    torch.manual_seed(a.seed)
-    env = make_env(cfg, a.num_envs, "cpu", a.seed)
-    runner_class = StageRunner if alas.train.uses_stages(cfg) else Runner
-    runner = runner_class(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
-    runner.load(a.checkpoint)
+    # CPU, fp32: the gradients' directions, not bf16's rounding, are asked
+    cfg, env, runner = alas.train.runner_from_checkpoint(a.checkpoint, a.num_envs, a.seed)
     alg = runner.alg
-    obs = env.get_observations()
-    for r in range(a.warmup_rollouts + 1):
-        obs = collect_rollout(alg, env, obs, runner.cfg["num_steps_per_env"])
-        if r < a.warmup_rollouts:
-            alg.storage.clear()
+    collect_rollout(alg, env, env.get_observations(), runner.cfg["num_steps_per_env"], a.warmup_rollouts)
     if isinstance(alg, StagePPO):
         alg.attach_self_targets()  # what StagePPO.update adds before PPO's loop
     batches = list(alg.storage.mini_batch_generator(alg.num_mini_batches, 1))

@@ -50,8 +50,6 @@ def update_gain(alg, lrs: list[float], train: list[str] | None = None, seed: int
     The actor's observation-normaliser update at the end of ``update()`` is skipped, so the measured change is the
     gradient step's alone. The actor, critic and optimizer states are restored afterwards; the storage keeps the
     rollout."""
-    from alas.algos.stages import StagePPO
-
     saved = {k: copy.deepcopy(getattr(alg, k).state_dict()) for k in ("actor", "critic", "optimizer")}
     saved_grad = {id(p): p.requires_grad for p in alg.actor.parameters()}
     schedule = alg.schedule
@@ -71,11 +69,9 @@ def update_gain(alg, lrs: list[float], train: list[str] | None = None, seed: int
             for k, v in saved.items():
                 getattr(alg, k).load_state_dict(v)
             alg.learning_rate = lr
-            for i, g in enumerate(alg.optimizer.param_groups):  # StagePPO's group 1: the encoders (stage 1: own step)
-                g["lr"] = alg.encoder_learning_rate() if i == 1 and isinstance(alg, StagePPO) else lr
+            alg.apply_learning_rate()  # StagePPO: stage 1's encoder group keeps its own step
             torch.manual_seed(seed)  # the same mini-batch order for every step size
-            stats = alg.update()
-            alg.storage.step = alg.storage.num_transitions_per_env  # update() rewound the cursor; the data stay
+            stats = alg.update()  # rewinds the storage's write cursor; the rollout's data stay
             out[lr] = measure(alg) | {"surrogate_logged": float(stats.get("surrogate", float("nan")))}
     finally:
         del alg.actor.update_normalization
@@ -99,31 +95,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
 
-    from omegaconf import OmegaConf
-
     import alas.train
-    from alas.algos.checkpoint import load_checkpoint
     from alas.algos.ppo import collect_rollout
-    from alas.algos.runner import Runner
-    from alas.algos.stages import StageRunner
-    from alas.envs import make_env
 
-    state = load_checkpoint(a.checkpoint)
-    cfg = OmegaConf.create(state["config"])
-    cfg.device, cfg.num_envs = "cpu", a.num_envs
-    cfg.algo.use_mixed_precision = a.bf16
-    torch.manual_seed(a.seed)
-    env = make_env(cfg, a.num_envs, "cpu", a.seed)
-    runner_class = StageRunner if alas.train.uses_stages(cfg) else Runner
-    runner = runner_class(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
-    runner.load(a.checkpoint)
+    cfg, env, runner = alas.train.runner_from_checkpoint(a.checkpoint, a.num_envs, a.seed, a.bf16)
     alg = runner.alg
-    obs = env.get_observations()
-    for r in range(a.warmup_rollouts + 1):
-        obs = collect_rollout(alg, env, obs, runner.cfg["num_steps_per_env"])
-        if r < a.warmup_rollouts:
-            alg.storage.clear()
-    alg.storage.step = alg.storage.num_transitions_per_env
+    collect_rollout(alg, env, env.get_observations(), runner.cfg["num_steps_per_env"], a.warmup_rollouts)
     report = update_gain(alg, a.lr, a.train, a.seed)
     print(f"\n{a.checkpoint}: {cfg.model.name}, stage {getattr(alg, 'stage', None)}, iteration "
           f"{runner.current_learning_iteration}, {a.num_envs} worlds x {runner.cfg['num_steps_per_env']} steps, "

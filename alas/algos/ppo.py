@@ -24,14 +24,18 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
 
 
-def collect_rollout(alg: RslPPO, env, obs: TensorDict, steps: int) -> TensorDict:
+def collect_rollout(alg: RslPPO, env, obs: TensorDict, steps: int, warmup: int = 0) -> TensorDict:
     """``steps`` control steps of ``alg``'s stochastic policy on ``env`` from ``obs`` into its storage, then the
-    returns; gives the observation after the last step. The runner's rollout without its logging (for tools)."""
+    returns; gives the observation after the last step. The runner's rollout without its logging (for tools).
+    ``warmup`` rollouts are played first and discarded (worlds past their reset states)."""
     with torch.inference_mode():
-        for _ in range(steps):
-            obs, rewards, dones, extras = env.step(alg.act(obs))
-            alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
+        for r in range(warmup + 1):
+            if r:
+                alg.storage.clear()
+            for _ in range(steps):
+                obs, rewards, dones, extras = env.step(alg.act(obs))
+                alg.process_env_step(obs, rewards, dones, extras)
+            alg.compute_returns(obs)
     return obs
 
 
@@ -108,8 +112,12 @@ class PPO(RslPPO):
                 lr_tensor = torch.tensor(self.learning_rate, device=self.device)
                 torch.distributed.broadcast(lr_tensor, src=0)
                 self.learning_rate = lr_tensor.item()
-            for param_group in self.optimizer.param_groups:
-                param_group["lr"] = self.learning_rate
+            self.apply_learning_rate()
+
+    def apply_learning_rate(self) -> None:
+        """Write :attr:`learning_rate` into the optimizer's parameter groups (subclasses may give groups their own)."""
+        for param_group in self.optimizer.param_groups:
+            param_group["lr"] = self.learning_rate
 
     def _minibatch_loss(self, batch: RolloutStorage.Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Total loss of one mini-batch and its named terms (PPO's, RND, symmetry, then :meth:`extra_losses`)."""

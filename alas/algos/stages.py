@@ -275,9 +275,10 @@ class StagePPO(PPO):
         lr = self.stage_cfg["pretrain"]["learning_rate"]
         return self.learning_rate if self.stage != 1 or lr is None else float(lr)
 
-    def _adapt_learning_rate(self, batch: RolloutStorage.Batch, distribution_params: tuple[torch.Tensor, ...]) -> None:
-        """PPO's KL-adaptive step size for every group but stage 1's encoder group (:meth:`encoder_learning_rate`)."""
-        super()._adapt_learning_rate(batch, distribution_params)
+    def apply_learning_rate(self) -> None:
+        """PPO's step size for every group but the pre-trained modules' (group 1 when present), which gets
+        :meth:`encoder_learning_rate`."""
+        super().apply_learning_rate()
         if len(self.optimizer.param_groups) > 1:
             self.optimizer.param_groups[1]["lr"] = self.encoder_learning_rate()
 
