@@ -371,10 +371,14 @@ def test_onnx_parity(tmp_path):
 
 def test_inference_export_round_trip(tmp_path):
     obs = make_obs(seed=7)
-    actor = _trained_normalizers(build("alas", obs)[0])
+    actor = _trained_normalizers(build("alas", obs, input_skip=True)[0])
     path = str(tmp_path / "policy_inference.pt")
-    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {})["actor"], obs, OBS_GROUPS, N_ACT))
+    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {"input_skip": True})["actor"], obs,
+                                                     OBS_GROUPS, N_ACT))
     assert os.path.getsize(path) <= 2 * 1024 * 1024
+    saved = torch.load(path, weights_only=False)["state_dict"]
+    assert not any(k.split(".")[0] in ALASActor.training_only for k in saved)  # decoders, predictor left out
+    assert "self_skip.weight" in saved and "head.0.weight" in saved
     loaded = load_inference(path)
     assert isinstance(loaded, ALASActor)
     assert torch.equal(loaded.normalizer.norms["env"]._mean, actor.normalizer.norms["env"]._mean)
@@ -384,6 +388,40 @@ def test_inference_export_round_trip(tmp_path):
             p.copy_(p.half().float())
         assert torch.allclose(loaded(obs), rounded(obs), atol=1e-5)  # exactly the fp16-rounded model
         assert torch.allclose(loaded(obs), actor(obs), atol=1e-2)
+
+
+def test_inference_export_missing_weights_is_an_error(tmp_path):
+    obs = make_obs(seed=7)
+    actor = build("alas", obs)[0]
+    path = tmp_path / "policy_inference.pt"
+    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {})["actor"], obs, OBS_GROUPS, N_ACT))
+    blob = torch.load(path, weights_only=False)
+    del blob["state_dict"]["head.0.weight"]
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match=r"policy_inference.pt does not fit .*missing weights \['head.0.weight'\]"):
+        load_inference(path)
+
+
+@pytest.mark.parametrize("input_skip", [True, False])
+def test_input_skip_reads_the_current_frame_past_the_encoders(input_skip):
+    """With the self encoder's output gated to zero (z_self = 0), the action still depends on the self window only
+    through the skip; the env window likewise with a zero env latent's projection."""
+    obs = make_obs(seed=3)
+    actor = build("alas", obs, input_skip=input_skip)[0].eval()
+    with torch.no_grad():
+        actor.self_encoder.gate.weight.zero_()
+        actor.self_encoder.gate.bias.fill_(-1e4)  # sigmoid -> 0: z_self = 0
+        actor.env_proj.weight.zero_()  # P_env(z_env) = bias only
+    x_self = obs["self"].clone().requires_grad_(True)
+    x_env = obs["env"].clone().requires_grad_(True)
+    f = actor.encode(x_self, x_env)
+    assert torch.count_nonzero(f["z_self"]) == 0
+    g_self, g_env = torch.autograd.grad(actor.head(f["h"]).sum(), (x_self, x_env), allow_unused=True)
+    if input_skip:
+        assert g_self[:, -1].abs().sum() > 0 and g_env[:, -1].abs().sum() > 0
+    else:
+        assert g_self is None or g_self.abs().sum() == 0
+        assert g_env is None or g_env.abs().sum() == 0
 
 
 def test_build_model_cfg_mlp_keys():

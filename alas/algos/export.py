@@ -6,7 +6,9 @@ File contents (``torch.save`` dict, no optimizer, no critic):
     ``constructor``  a picklable recipe (``class_name`` plus whatever the loader
                      needs, e.g. kwargs and observation shapes)
     ``state_dict``   parameters in float16, buffers (normaliser mean/std, counts)
-                     unchanged, so normalisation keeps fp32 precision
+                     unchanged, so normalisation keeps fp32 precision; without the
+                     submodules the actor lists in ``training_only`` (pre-training
+                     decoders and predictors: the action never depends on them)
 
 The rsl_rl recipe written by :func:`rsl_rl_constructor` is rebuilt by
 :func:`load_inference`; other models can store their own recipe and loader.
@@ -30,9 +32,10 @@ EXPORT_VERSION = 1
 def export_inference(actor: nn.Module, path: str | os.PathLike, constructor: dict[str, Any]) -> int:
     """Write ``actor``'s weights (parameters as fp16) and ``constructor`` to ``path``; return the size in bytes."""
     params = {name for name, _ in actor.named_parameters()}
+    dropped = tuple(getattr(actor, "training_only", ()))
     state = {
         k: (v.detach().to("cpu", torch.float16) if k in params and v.is_floating_point() else v.detach().cpu())
-        for k, v in actor.state_dict().items()
+        for k, v in actor.state_dict().items() if k.split(".")[0] not in dropped
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -68,5 +71,11 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
         batch_size=[1],
     )
     actor = resolve_callable(c["class_name"])(obs, c["obs_groups"], "actor", c["output_dim"], **c["kwargs"])
-    actor.load_state_dict({k: v.float() if v.dtype == torch.float16 else v for k, v in blob["state_dict"].items()})
+    missing, unexpected = actor.load_state_dict(
+        {k: v.float() if v.dtype == torch.float16 else v for k, v in blob["state_dict"].items()}, strict=False)
+    dropped = tuple(getattr(actor, "training_only", ()))
+    missing = [k for k in missing if k.split(".")[0] not in dropped]
+    if missing or unexpected:
+        raise ValueError(f"{path} does not fit {c['class_name']}: missing weights {missing[:5]}, unexpected "
+                         f"{unexpected[:5]}")
     return actor.to(device).eval()

@@ -40,12 +40,21 @@ class ALASActor(WindowPolicy):
 
     Attributes (present depending on ``branches``): ``env_encoder`` (Phi_env), ``env_decoder``, ``self_encoder``
     (Phi_self), ``self_predictor`` (f_pred), ``self_decoder`` (only with ``self_decoder_hidden_dims``), ``env_proj``
-    (P_env), ``self_proj`` (P_self), ``fusion``, ``cls_token`` (only with ``readout="cls"``); always
-    ``pos_embedding``, ``transformer`` (phi), ``head``, ``distribution``, ``normalizer``.
+    (P_env), ``self_proj`` (P_self), ``env_skip`` / ``self_skip`` (only with ``input_skip``), ``fusion``,
+    ``cls_token`` (only with ``readout="cls"``); always ``pos_embedding``, ``transformer`` (phi), ``head``,
+    ``distribution``, ``normalizer``.
+
+    ``input_skip``: each stream's token also gets a linear embedding of its own normalised input frame,
+    ``f_env = P_env(z_env) + W_env x_env`` and ``f_self = P_self(z_self) + W_self x_self`` (N, T, d_model). The
+    streams stay separate up to the fusion; the skip lets the policy read the current state exactly where the
+    encoders' latents compress it (see ``cfg/model/alas.yaml``).
 
     ``readout``: "cls" prepends a learned token and reads the transformer out there (T + 1 tokens); "last" reads
     it out at the current frame's token (T tokens).
     """
+
+    training_only = ("env_decoder", "self_decoder", "self_predictor")
+    """Submodules only the pre-training losses use: inference exports leave them out (``alas.algos.export``)."""
 
     detach_encoders: bool = False
     """Stage 1 (set by :class:`alas.algos.stages.StagePPO`): P_env / P_self read detached z_env / z_self, so the task
@@ -83,6 +92,7 @@ class ALASActor(WindowPolicy):
         activation: str = "elu",
         attention: str = "sdpa",
         readout: str = "cls",
+        input_skip: bool = False,
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
@@ -108,6 +118,8 @@ class ALASActor(WindowPolicy):
                                           attention)
             self.env_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
             self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
+            if input_skip:
+                self.env_skip = nn.Linear(env_in, d_model)
         if branches in ("dual", "self"):
             self_in = d_self + (d_env if branches == "self" else 0)
             self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type, rnn_impl=rnn_impl)
@@ -116,6 +128,8 @@ class ALASActor(WindowPolicy):
                 self.self_decoder = TokenDecoder(self.self_encoder.latent_dim, self_in, self_decoder_hidden_dims,
                                                  activation)
             self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
+            if input_skip:
+                self.self_skip = nn.Linear(self_in, d_model)
         if fusion == "adaptive":
             self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim,
                                          activation, attention)
@@ -158,9 +172,13 @@ class ALASActor(WindowPolicy):
         if "env_input" in out:
             out["z_env"] = self.env_encoder(out["env_input"])
             out["f_env"] = self.env_proj(out["z_env"].detach() if self.detach_encoders else out["z_env"])
+            if hasattr(self, "env_skip"):
+                out["f_env"] = out["f_env"] + self.env_skip(out["env_input"])
         if "self_input" in out:
             out["z_self"] = self.self_encoder(out["self_input"])
             out["f_self"] = self.self_proj(out["z_self"].detach() if self.detach_encoders else out["z_self"])
+            if hasattr(self, "self_skip"):
+                out["f_self"] = out["f_self"] + self.self_skip(out["self_input"])
         if self.branches == "dual":
             out.update(self.fusion(out["f_env"], out["f_self"]))
         else:

@@ -24,6 +24,7 @@ transformer_layers: 2           # only T + 1 = 9 tokens: depth 2 suffices and ke
 transformer_heads: 4            # 32-d heads
 transformer_ff_dim: 256         # 2 x d_model feed-forward
 dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
+input_skip: true                # f_env/f_self add a linear map of their stream's normalised frame: cloning the MLP expert, held-out MSE 0.034 -> 0.011 (README)
 readout: cls                    # cls: a prepended learned token (paper: "the last (or a CLS) token") | last: the current frame's token
 head_hidden_dims: [256, 128]    # policy MLP on the 128-d read-out to the 69 actions
 activation: elu                 # rsl_rl default
