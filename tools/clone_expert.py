@@ -9,7 +9,8 @@
    - ``scratch``: a fresh ALAS actor (``cfg/model/alas.yaml`` plus ``--override``s), everything trained;
    - ``frozen_stage1``: the same network with the encoders (and observation normalisers) of ``--checkpoint``'s
      stage-1 reference weights, frozen, and everything after them fresh: what stage 2 starts from;
-   - ``mlp``: a fresh ``cfg/model/mlp.yaml`` actor.
+   - ``mlp``: a fresh ``cfg/model/mlp.yaml`` actor;
+   - ``tokenhsi``: a fresh ``cfg/model/tokenhsi.yaml`` actor.
 
    Normalisers of fresh actors are fitted to the training data once and then stay fixed.
 3. Reports the action MSE on a slice of the training data and on the held-out data, against the targets' variance.
@@ -31,7 +32,9 @@ import time
 import torch
 from hydra import compose, initialize_config_dir
 
-VARIANTS = ("scratch", "frozen_stage1", "mlp")
+VARIANTS = ("scratch", "frozen_stage1", "mlp", "tokenhsi")
+MODEL_OF = {"scratch": "alas", "frozen_stage1": "alas", "mlp": "mlp", "tokenhsi": "tokenhsi"}
+"""The model config (``cfg/model/<name>.yaml``) each variant builds."""
 
 
 def roll(env, expert, steps: int, noise: float):
@@ -115,8 +118,8 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.manual_seed(a.seed)
     results = {}
-    for model in ("alas", "mlp"):
-        wanted = [v for v in a.variants if (v == "mlp") == (model == "mlp")]
+    for model in dict.fromkeys(MODEL_OF.values()):
+        wanted = [v for v in a.variants if MODEL_OF[v] == model]
         if not wanted:
             continue
         with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
