@@ -17,6 +17,7 @@ name: eval_${now:%Y-%m-%d_%H-%M-%S}
 out_dir: docs/results/${name}  # relative to the working directory
 with_paper: true       # tables print "ours (paper)" with the paper's published value
 time_cap_s: 120.0      # per-trial time cap of Time(s) (the paper's limit)
+actions: mean          # mean: the deterministic action (every number in the README) | sample: with the policy's noise, as in training
 models:                # method -> required model type (config model.name) of its checkpoints; unlisted: any
   ALAS: alas
   TokenHSI: tokenhsi

@@ -167,6 +167,35 @@ def test_evaluation_writes_every_output_with_known_numbers(cfg_dir, runs, tmp_pa
     assert "do not follow its formulas" in summary and "| table2 | lh3 | ALAS | sgr |" in summary
 
 
+class _RecordingPolicy(torch.nn.Module):
+    """Zero actions; remembers whether each call asked for a sample."""
+
+    def __init__(self, num_actions: int) -> None:
+        super().__init__()
+        self.num_actions, self.sampled = num_actions, []
+
+    def forward(self, obs, stochastic_output: bool = False):
+        self.sampled.append(stochastic_output)
+        return torch.zeros(obs.batch_size[0], self.num_actions)
+
+
+@pytest.mark.parametrize("actions", ["mean", "sample"])
+def test_rollout_uses_the_mean_or_a_sample(actions):
+    env = fake_env.EpisodeFakeEnv(2, "follow", held_out=True)
+    from alas.eval.episodes import plan_skills
+
+    collector = EpisodeCollector(3, plan_skills(env), "follow", 0, "m", 0)
+    policy = _RecordingPolicy(env.num_actions)
+    run.rollout(env, policy, collector, sample=actions == "sample")
+    assert collector.complete and policy.sampled and set(policy.sampled) == {actions == "sample"}
+
+
+def test_bad_actions_value_fails_clearly(cfg_dir, runs, tmp_path):
+    cfg = eval_cfg(cfg_dir, tmp_path, f"methods={{MLP:['{runs[0] / 'model_1.pt'}']}}", "actions=noisy")
+    with pytest.raises(ValueError, match=r"actions must be one of \('mean', 'sample'\), got 'noisy'"):
+        evaluate(cfg_dir, cfg)
+
+
 def _csv(path):
     import csv
 

@@ -66,6 +66,7 @@ class EvalConfig:
     ablation_names: Dict[str, str] = MISSING
     env_overrides: Dict[str, Any] = field(default_factory=dict)
     learning_curve_tags: List[str] = MISSING
+    actions: str = "mean"
 
 
 ConfigStore.instance().store(name="eval_schema", node=EvalConfig)
@@ -220,8 +221,14 @@ class _Progress:
             self.bar.close()
 
 
-def rollout(env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials=lambda n: None) -> None:
-    """Step ``env`` with the policy's deterministic action until the collector is complete.
+ACTIONS = ("mean", "sample")
+"""``actions`` of cfg/eval.yaml: the policy's deterministic action mean, or a sample of its Gaussian."""
+
+
+def rollout(env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials=lambda n: None,
+            sample: bool = False) -> None:
+    """Step ``env`` with the policy's deterministic action (``sample``: a draw from its action distribution, as in
+    training) until the collector is complete.
 
     A world needs at most ceil(num_trials / num_envs) attempts of at most
     ``max_episode_length`` steps each, so the rollout gives up (RuntimeError
@@ -232,7 +239,7 @@ def rollout(env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(max_steps):
-            obs, _, _, extras = env.step(policy(obs))
+            obs, _, _, extras = env.step(policy(obs, stochastic_output=True) if sample else policy(obs))
             on_trials(collector.add(extras["records"]))
             if collector.complete:
                 return
@@ -258,7 +265,7 @@ def evaluate_cell(src: PolicySource, method: str, task: str, task_node: DictConf
         policy = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {task}")
         collector = EpisodeCollector(int(cfg.trials_per_seed), plan_skills(env), task, int(cfg.seed), method,
                                      src.train_seed)
-        rollout(env, policy, collector, on_trials)
+        rollout(env, policy, collector, on_trials, sample=cfg.actions == "sample")
     finally:
         if callable(getattr(env, "close", None)):
             env.close()
@@ -297,6 +304,8 @@ def evaluate(cfg: DictConfig, searchpath: Sequence[str] = ()) -> tuple[list[Epis
     """All records of ``cfg`` (method order, then checkpoint, then task) and the inspected checkpoints."""
     if cfg.trials_per_seed < 1:
         raise ValueError(f"trials_per_seed must be >= 1, got {cfg.trials_per_seed}")
+    if cfg.actions not in ACTIONS:
+        raise ValueError(f"actions must be one of {ACTIONS}, got {cfg.actions!r}")
     sources = inspect_methods(cfg)
     task_nodes = {t: task_config(t, searchpath) for t in cfg.tasks}
     device = resolve_device(cfg.device)
@@ -415,7 +424,8 @@ def _summary_md(cfg, sources, cells, md: dict[str, str], curves_note: str) -> st
         f"# Evaluation `{cfg.name}`\n",
         f"- date: {time.strftime('%Y-%m-%d %H:%M:%S')}; git: {git.get('commit')} (dirty: {git.get('dirty')})\n"
         f"- tasks: {', '.join(cfg.tasks)}; {cfg.trials_per_seed} held-out trials per seed and task "
-        f"(trial indices 0..{cfg.trials_per_seed - 1}); eval seed {cfg.seed}; time cap {cfg.time_cap_s:g} s\n"
+        f"(trial indices 0..{cfg.trials_per_seed - 1}); eval seed {cfg.seed}; time cap {cfg.time_cap_s:g} s; "
+        f"actions: {cfg.actions}\n"
         "- success per subtask = mean outcome (carry grasp-only = 0.5); LH success = mean of the subtask rates "
         "(the paper's rule); LH strict = every subtask succeeded; ± = sample std across training seeds\n",
         "## Checkpoints\n\n| method | train seed | model | kind | file |\n|---|---|---|---|---|\n" + ckpts + "\n",
