@@ -114,7 +114,6 @@ def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
     """tools/clone_expert.py: frozen_stage1 starts from the checkpoint's stage-1 reference encoders and keeps them
     through the fit while the head moves and the training MSE falls; the CLI reports every variant."""
     from alas.algos.checkpoint import load_checkpoint
-    from alas.algos.stages import StageRunner
     from alas.envs import make_env
 
     ce = load_tool("clone_expert")
@@ -127,7 +126,7 @@ def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
 
     expert = load_policy(inspect_policy(ckpt), env.get_observations(), env.num_actions, "cpu")
     obs, target = ce.roll(env, expert, 6, 0.3)
-    fresh = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg.actor
+    fresh = alas.train.make_runner(cfg, env, log_dir=None, device="cpu").alg.actor
     actor = ce.prepare("frozen_stage1", fresh, obs, env, ckpt)
     ref = load_checkpoint(ckpt)["stages"]["reference"]
     head0 = actor.head[0].weight.clone()
@@ -145,3 +144,25 @@ def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
     assert set(res) == set(ce.VARIANTS)
     assert all(math.isfinite(r["heldout_mse"]) and r["trainable_params"] > 0 for r in res.values())
     assert res["frozen_stage1"]["trainable_params"] < res["scratch"]["trainable_params"]
+
+
+def test_noisy_rollout_records_what_a_hand_loop_sees():
+    """alas.algos.ppo.noisy_rollout against the same loop written out on a twin env: observations before each
+    step, the policy's noiseless actions, the final observation and the dones, with the same noise draws."""
+    import fake_env
+    from alas.algos.ppo import noisy_rollout
+
+    policy = lambda obs: 0.1 * obs["self"][:, -1, :2].repeat(1, 2)  # noqa: E731  (N, 4) actions
+    torch.manual_seed(3)
+    seq, actions, last, dones = noisy_rollout(fake_env.FakeEnv(3, num_actions=4, max_episode_length=5), policy, 7,
+                                              0.5)
+    env = fake_env.FakeEnv(3, num_actions=4, max_episode_length=5)
+    torch.manual_seed(3)
+    obs = env.get_observations()
+    for t in range(7):
+        assert torch.equal(seq[t]["self"], obs["self"]) and torch.equal(actions[t], policy(obs))
+        a = policy(obs)
+        obs, _, done, _ = env.step(a + 0.5 * torch.randn_like(a))
+        assert torch.equal(dones[t, :, 0], done)
+    assert torch.equal(last["self"], obs["self"]) and seq.batch_size == torch.Size([7, 3])
+    assert dones.any()  # episodes of 5 steps end inside the 7

@@ -38,16 +38,12 @@ MODEL_OF = {"scratch": "alas", "frozen_stage1": "alas", "mlp": "mlp", "tokenhsi"
 
 
 def roll(env, expert, steps: int, noise: float):
-    """Observations (steps * N rows) and the expert's deterministic actions on them."""
-    obs = env.get_observations()
-    seen, targets = [], []
-    with torch.inference_mode():
-        for _ in range(steps):
-            action = expert(obs)
-            seen.append(obs.clone())
-            targets.append(action.clone())
-            obs, *_ = env.step(action + noise * torch.randn_like(action))
-    return torch.cat(seen), torch.cat(targets)
+    """Observations (steps * N rows) and the expert's deterministic actions on them, the expert acting with
+    Gaussian noise ``noise`` (:func:`alas.algos.ppo.noisy_rollout`)."""
+    from alas.algos.ppo import noisy_rollout
+
+    seen, targets, _, _ = noisy_rollout(env, expert, steps, noise)
+    return seen.flatten(0, 1), targets.flatten(0, 1)
 
 
 def mse(actor, obs, target, chunk: int = 1024) -> float:

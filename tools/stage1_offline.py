@@ -26,19 +26,6 @@ import torch
 from hydra import compose, initialize_config_dir
 
 
-def roll(env, policy, steps: int, noise: float):
-    """(S, N) observation TensorDict, the observation after the last step, dones (S, N, 1)."""
-    obs = env.get_observations()
-    seq, dones = [], []
-    with torch.inference_mode():
-        for _ in range(steps):
-            action = policy(obs)
-            seq.append(obs.clone())
-            obs, _, done, _ = env.step(action + noise * torch.randn_like(action))
-            dones.append(done.view(-1, 1))
-    return torch.stack(seq), obs, torch.stack(dones)
-
-
 def pretrain(alg, seq, last, dones, lr: float, steps: int, batch: int, target_every: int, log=print) -> dict:
     """Adam on the stage-1 terms of ``alg`` (a StagePPO in stage 1) over the windows of ``seq``; last terms."""
     from alas.algos.stages import pretrained_modules
@@ -80,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
 
     import alas.train
-    from alas.algos.stages import StageRunner
+    from alas.algos.ppo import noisy_rollout
     from alas.envs import make_env
     from alas.eval import probes
     from alas.eval.run import inspect_policy, load_policy
@@ -92,10 +79,10 @@ def main(argv: list[str] | None = None) -> None:
     env = make_env(cfg, a.num_envs, "cpu", a.seed)
     expert = load_policy(inspect_policy(a.expert), env.get_observations(), env.num_actions, "cpu")
     t0 = time.time()
-    seq, last, dones = roll(env, expert, a.rollout_steps, a.noise)
+    seq, _, last, dones = noisy_rollout(env, expert, a.rollout_steps, a.noise)
     print(f"data: {a.rollout_steps} steps x {a.num_envs} worlds in {time.time() - t0:.0f} s, "
           f"{float(dones.float().mean()):.4f} of steps end an episode")
-    base = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
+    base = alas.train.make_runner(cfg, env, log_dir=None, device="cpu").alg
     base.actor.update_normalization(seq.flatten(0, 1))
     base.actor.freeze_normalizers(True)
     results = {}

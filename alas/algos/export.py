@@ -29,13 +29,17 @@ from rsl_rl.utils import resolve_callable
 EXPORT_VERSION = 1
 
 
+def _training_only(actor: nn.Module, key: str) -> bool:
+    """Whether state-dict ``key`` belongs to a submodule ``actor`` lists in ``training_only``."""
+    return key.split(".")[0] in getattr(actor, "training_only", ())
+
+
 def export_inference(actor: nn.Module, path: str | os.PathLike, constructor: dict[str, Any]) -> int:
     """Write ``actor``'s weights (parameters as fp16) and ``constructor`` to ``path``; return the size in bytes."""
     params = {name for name, _ in actor.named_parameters()}
-    dropped = tuple(getattr(actor, "training_only", ()))
     state = {
         k: (v.detach().to("cpu", torch.float16) if k in params and v.is_floating_point() else v.detach().cpu())
-        for k, v in actor.state_dict().items() if k.split(".")[0] not in dropped
+        for k, v in actor.state_dict().items() if not _training_only(actor, k)
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -73,8 +77,7 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
     actor = resolve_callable(c["class_name"])(obs, c["obs_groups"], "actor", c["output_dim"], **c["kwargs"])
     missing, unexpected = actor.load_state_dict(
         {k: v.float() if v.dtype == torch.float16 else v for k, v in blob["state_dict"].items()}, strict=False)
-    dropped = tuple(getattr(actor, "training_only", ()))
-    missing = [k for k in missing if k.split(".")[0] not in dropped]
+    missing = [k for k in missing if not _training_only(actor, k)]
     if missing or unexpected:
         raise ValueError(f"{path} does not fit {c['class_name']}: missing weights {missing[:5]}, unexpected "
                          f"{unexpected[:5]}")
