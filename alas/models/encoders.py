@@ -48,12 +48,14 @@ class EnvEncoder(nn.Module):
 
 class TokenDecoder(nn.Module):
     """Per-token MLP reconstructing a (normalised) window from its latent: Decoder_env for L_env (from z_env), and
-    the optional self decoder for ``stages.pretrain.self_recon`` (from z_self)."""
+    the optional self decoder for ``stages.pretrain.self_recon`` (from z_self). Empty ``hidden_dims``: one linear
+    map, so a low reconstruction error means the window is linearly readable from the latent."""
 
     def __init__(self, latent_dim: int, output_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
                  activation: str = "elu") -> None:
         super().__init__()
-        self.mlp = MLP(latent_dim, output_dim, hidden_dims, activation)
+        hidden_dims = list(hidden_dims)
+        self.mlp = MLP(latent_dim, output_dim, hidden_dims, activation) if hidden_dims else nn.Linear(latent_dim, output_dim)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """z (N, T, latent_dim) -> reconstruction (N, T, output_dim)."""
