@@ -424,6 +424,17 @@ def test_input_skip_reads_the_current_frame_past_the_encoders(input_skip):
         assert g_env is None or g_env.abs().sum() == 0
 
 
+def test_linear_token_decoder():
+    """Empty hidden dims: the decoder is the affine map z W^T + b per token (a linearly readable latent)."""
+    from alas.models.encoders import TokenDecoder
+
+    dec = TokenDecoder(12, 5, hidden_dims=[])
+    z = torch.randn(3, T, 12)
+    w, b = dec.mlp.weight, dec.mlp.bias
+    torch.testing.assert_close(dec(z), torch.einsum("ntd,kd->ntk", z, w) + b)
+    assert sum(p.numel() for p in dec.parameters()) == 12 * 5 + 5
+
+
 def test_build_model_cfg_mlp_keys():
     cfg = build_model_cfg("mlp", {"hidden_dims": [64, 32], "activation": "elu", "obs_normalization": True,
                                   "init_std": 0.5})
