@@ -8,6 +8,12 @@ compiled scene with the same worlds, without the env's torch work.
 
     python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
     python tools/bench_env.py --worlds 4096 --variant ref --variant it5 sim.iterations=5   # same run, two settings
+    python tools/bench_env.py --worlds 4096 --policy data/checkpoints/follow_mlp/policy_inference.pt
+
+Actions: random (Gaussian, std 0.3, the default), or with ``--policy`` an inference export's deterministic action.
+Random actions load the solver and reset far more than a trained policy does. With ``--policy`` each env step is
+timed between device syncs (the policy's own inference is outside the timer) and physics is ``BatchedSim.step``
+inside those same steps, also between syncs: both see the policy's states and resets.
 """
 
 from __future__ import annotations
@@ -68,6 +74,50 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
                 overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps,
                 host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs, **niter)
+
+
+def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, overrides=()) -> dict:
+    """One row with a trained policy acting (deterministic): env and physics time of the same env steps."""
+    from alas.algos.export import load_inference
+    from alas.envs import make_env
+    import warp as wp
+
+    env = make_env(_cfg(task, overrides), n, device, seed=0)
+    policy = load_inference(policy_path, device)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    physics = [0.0]
+    step_physics = env.sim.step
+
+    def timed_physics(*args, **kw):
+        sync()
+        t = time.perf_counter()
+        out = step_physics(*args, **kw)
+        sync()
+        physics[0] += time.perf_counter() - t
+        return out
+
+    obs = env.get_observations()
+    env_time = dones = mean_it = worst_it = 0.0
+    with torch.inference_mode():
+        for k in range(10 + steps):
+            a = policy(obs)
+            if k == 10:
+                physics[0] = 0.0
+                env.sim.step = timed_physics
+            sync()
+            t = time.perf_counter()
+            obs, _, d, _ = env.step(a)
+            sync()
+            if k >= 10:
+                env_time += time.perf_counter() - t
+                dones += float(d.float().sum())
+                it = wp.to_torch(env.sim.d.solver_niter).float()
+                mean_it, worst_it = mean_it + float(it.mean()) / steps, worst_it + float(it.max()) / steps
+    del env.sim.step  # the bound method again
+    env_sps, phys_sps = n * steps / env_time, n * steps / physics[0]
+    return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps, overhead=phys_sps / env_sps - 1.0,
+                resets_per_step=dones / steps, host_syncs_per_step=float("nan"), sync_sites={},
+                solver_iterations_mean=mean_it, solver_iterations_max=worst_it, actions=f"policy {policy_path}")
 
 
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
@@ -217,6 +267,8 @@ def main() -> None:
     p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
                    help="a named set of extra overrides (e.g. fast sim.iterations=5); repeat for several, each run at "
                         "every --worlds in the same process (default: one variant, no overrides)")
+    p.add_argument("--policy", default=None, help="an inference export whose deterministic actions drive the env "
+                   "(default: random actions, std 0.3)")
     p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
                    "(first --worlds value) to this text file")
     a = p.parse_args()
@@ -229,7 +281,11 @@ def main() -> None:
     rows = []
     for j, (name, extra) in enumerate(variants):
         for i, n in enumerate(a.worlds):
-            row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu, [*a.override, *extra])
+            if a.policy:
+                row = bench_policy(a.task, n, a.steps, a.device, a.policy, [*a.override, *extra])
+            else:
+                row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu,
+                            [*a.override, *extra])
             rows.append({"variant": name, **row})
             print(f"bench_env row: {_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
             with open(a.out, "w") as f:  # a run cut short by a time limit keeps what it measured
