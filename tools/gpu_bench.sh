@@ -2,7 +2,7 @@
 # The GPU benchmarks of the README, on a machine with the wheel bundle installed, in one or two calls:
 #
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
-#   bash tools/gpu_bench.sh env      # ~5 min: env throughput (bench_env)
+#   bash tools/gpu_bench.sh env      # ~8 min: env throughput (bench_env)
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).
@@ -10,7 +10,8 @@
 #        model and setting; then ALAS in bf16 + TF32 with the attention / GRU implementations of
 #        alas/models/attention.py, eager and with torch.compile (inductor).
 # env:   the env at 4,096 worlds with 10 and 5 solver iterations and with sim.compile_env=inductor (with a
-#        per-phase profile), then at 8,192 and 16,384 worlds.
+#        per-phase profile), under random actions and then driven by the Follow MLP policy, then at 8,192 and
+#        16,384 worlds.
 # Each step has its own timeout so one slow step cannot cost the others.
 set -uo pipefail
 : "${OUT:?set OUT to the output folder}"
@@ -36,6 +37,9 @@ fi
 if [ "$what" = env ] || [ "$what" = all ]; then
   timeout 200 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
     --profile "$i/profile_env.txt" --variant ref --variant it5 sim.iterations=5 \
+    --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
+  timeout 150 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
+    --policy data/checkpoints/follow_mlp/policy_inference.pt --variant ref --variant it5 sim.iterations=5 \
     --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
   timeout 90 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8
 fi
