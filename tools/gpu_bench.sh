@@ -35,10 +35,10 @@ if [ "$what" = train ] || [ "$what" = all ]; then
     2>&1 | quiet 6
 fi
 if [ "$what" = env ] || [ "$what" = all ]; then
-  timeout 200 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
+  timeout 230 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
     --profile "$i/profile_env.txt" --variant ref --variant it5 sim.iterations=5 \
     --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
-  timeout 150 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
+  timeout 170 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
     --policy data/checkpoints/follow_mlp/policy_inference.pt --variant ref --variant it5 sim.iterations=5 \
     --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
   timeout 90 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8
