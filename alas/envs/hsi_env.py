@@ -202,6 +202,9 @@ class HSIEnv(VecEnv):
         # constants built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
         self._eye3 = torch.eye(3, device=dev)
+        m = self.mj_model
+        self.kp = torch.as_tensor(m.actuator_gainprm[:, 0], dtype=torch.float32, device=dev)  # (nu,) PD stiffness
+        self.kd = torch.as_tensor(-m.actuator_biasprm[:, 2], dtype=torch.float32, device=dev)  # (nu,) PD damping
         self._half_up = torch.tensor([0.0, 0.0, 0.5], device=dev)
         self._box_body = int(self.ids.slot_body[SLOT_ID["box"]])
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
@@ -348,19 +351,6 @@ class HSIEnv(VecEnv):
                 "action_rate": -float(c.action_rate) * (a - self.prev_action).pow(2).sum(-1),
                 "joint_limit": -float(c.joint_limit) * excess.sum(-1),
                 "upright": float(c.upright) * (up - 1.0)}
-
-    @property
-    def kp(self):
-        if not hasattr(self, "_kp"):
-            m = self.mj_model
-            self._kp = torch.as_tensor(m.actuator_gainprm[:, 0], dtype=torch.float32, device=self.device)
-            self._kd = torch.as_tensor(-m.actuator_biasprm[:, 2], dtype=torch.float32, device=self.device)
-        return self._kp
-
-    @property
-    def kd(self):
-        self.kp  # noqa: B018 (fills both)
-        return self._kd
 
     # ------------------------------------------------------------------ resets
     def _sample_reset(self, mask: torch.Tensor):
