@@ -136,6 +136,7 @@ class HSIEnv(VecEnv):
         self.p_path, self.p_path_duration = t(p.path), t(p.path_duration)
         self.p_density = t(p.box_density)
         self.path_dt = lcfg.path_dt
+        self.pool_size = len(p)  # a host int: the step never touches the pool's numpy arrays (torch.compile guards)
         # held-out trial t plays layout _trial_layout[t % L]: a fixed shuffle of the difficulty-sorted pool, so any
         # number of trials samples every difficulty, not the easiest layouts first
         self._trial_layout = t(np.random.default_rng(pool_seed).permutation(len(p)), torch.long)
@@ -355,7 +356,7 @@ class HSIEnv(VecEnv):
     # ------------------------------------------------------------------ resets
     def _sample_reset(self, mask: torch.Tensor):
         """Layout index (N,), rotation (N,) in quarter turns, start subtask (N,) for every world."""
-        L = len(self.pool)
+        L = self.pool_size
         w = self._world
         turns = 4 if self.imported is None else 1  # an imported house is not rotated
         if self.held_out:
