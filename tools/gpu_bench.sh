@@ -4,6 +4,7 @@
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
 #   bash tools/gpu_bench.sh env      # ~8 min: env throughput (bench_env)
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
+#   bash tools/gpu_bench.sh levers   # ~9 min: the compiled variants of train and env, the policy-driven env
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).
 # train: ALAS (stage 1) and MLP at 4,096 worlds in fp32, TF32 and bf16 autocast, with a profile of one update per
@@ -29,18 +30,22 @@ if [ "$what" = train ] || [ "$what" = all ]; then
     --out "$i/bench_train_impls.json" --variant bf16_math $bf16 model.attention=math \
     --variant bf16_unrolled $bf16 model.rnn_impl=unrolled \
     --variant bf16_math_unrolled $bf16 model.attention=math model.rnn_impl=unrolled 2>&1 | quiet 6
-  timeout 150 python3 tools/bench_train.py --model alas --num-envs 4096 --warmup 2 --iterations 3 \
-    --out "$i/bench_train_compile.json" --variant bf16_compile $bf16 compile=inductor \
+fi
+if [ "$what" = train ] || [ "$what" = all ] || [ "$what" = levers ]; then
+  timeout 190 python3 tools/bench_train.py --model alas --num-envs 4096 --warmup 2 --iterations 3 \
+    --out "$i/bench_train_compile.json" --variant bf16 $bf16 --variant bf16_compile $bf16 compile=inductor \
     --variant bf16_math_unrolled_compile $bf16 model.attention=math model.rnn_impl=unrolled compile=inductor \
     2>&1 | quiet 6
 fi
-if [ "$what" = env ] || [ "$what" = all ]; then
+if [ "$what" = env ] || [ "$what" = all ] || [ "$what" = levers ]; then
   timeout 230 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
     --profile "$i/profile_env.txt" --variant ref --variant it5 sim.iterations=5 \
     --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
-  timeout 170 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
+  timeout 120 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
     --policy data/checkpoints/follow_mlp/policy_inference.pt --variant ref --variant it5 sim.iterations=5 \
-    --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 8
+    2>&1 | quiet 8
+fi
+if [ "$what" = env ] || [ "$what" = all ]; then
   timeout 90 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8
 fi
 tar -czf "$OUT/info.tgz" -C "$OUT" info
