@@ -31,6 +31,16 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     report = probes.probe(data)
     assert all(r["r2_probe"] < 0.1 for r in report.values())  # nothing to find in independent noise
     assert all(r["r2_copy_current_frame"] == pytest.approx(1.0) for r in report.values())
+    assert all("r2_raw_frame" not in r for r in report.values())  # no raw frames collected: no reference
+    # the raw-frame reference is the same ridge probe on the stream's raw frame: equal when the frame is the latent
+    target = {k: y + 0.1 * noise for k in probes.PROBES}
+    data = probes.ProbeData({"z_self": x, "z_env": noise, "x_self": x, "x_env": x}, target, target,
+                            torch.arange(400) % 8)
+    report = probes.probe(data)
+    for r in report.values():
+        assert r["r2_raw_frame"] > 0.95
+    assert report["root_height"]["r2_raw_frame"] == pytest.approx(report["root_height"]["r2_probe"], abs=1e-12)
+    assert report["target_position"]["r2_probe"] < 0.1  # z_env is noise here, its raw frame is not
 
 
 def test_probe_cli_on_an_alas_checkpoint(tmp_path):
@@ -80,6 +90,7 @@ def test_collect_keeps_the_last_token_or_the_whole_window():
     full = probes.collect(env, Actor(), 2, tokens="all")
     assert torch.equal(full.latents["z_self"], torch.arange(6.0).repeat(2, 1))
     assert full.latents["z_env"].shape == (2, 12)
+    assert last.latents["x_self"].shape == (2, d_self) and last.latents["x_env"].shape == (2, d_env)  # raw frames
     with pytest.raises(ValueError, match="tokens"):
         probes.collect(env, Actor(), 1, tokens="first")
 

@@ -20,6 +20,8 @@
 
    The baseline copies the current frame's value of the same quantity (a perfect copy of frame t scored
    against frame t+1). The issue's acceptance: probe R^2 >= 0.9 on held-out worlds and above the baseline.
+   A reference, not part of the test: the same ridge probe on the stream's raw current observation frame
+   (``x_self`` / ``x_env``, the window's last frame), i.e. what a linear read-out gets with no encoder at all.
 
 R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
 (all dimensions pooled, so high-variance dimensions weigh more).
@@ -35,6 +37,8 @@ import torch
 
 from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
 
+RAW_FRAME = {"z_self": "x_self", "z_env": "x_env"}  # latent -> the raw current frame of its stream
+
 PROBES = {  # target -> (latent, observation group, field)
     "root_height": ("z_self", "self", "root_height"),
     "root_velocity": ("z_self", "self", "root_linvel"),
@@ -47,7 +51,7 @@ PROBES = {  # target -> (latent, observation group, field)
 class ProbeData:
     """Per kept transition (M rows): latents at t, the probed quantities at t (baseline) and at t+1 (targets)."""
 
-    latents: dict[str, torch.Tensor]  # name -> (M, d)
+    latents: dict[str, torch.Tensor]  # name -> (M, d); also x_self / x_env, the raw current frames (M, d_obs)
     now: dict[str, torch.Tensor]  # target -> (M, k)
     next: dict[str, torch.Tensor]  # target -> (M, k)
     world: torch.Tensor  # (M,) long, for the held-out split
@@ -85,26 +89,38 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     s_slices = field_slices(SELF_FIELDS)
     e_slices = field_slices(env_fields(env.num_wp, env.grid))
     pick = {"self": s_slices, "env": e_slices}
-    lat, now, nxt, worlds = {k: [] for k in ("z_self", "z_env")}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
+    lat = {k: [] for k in ("z_self", "z_env", "x_self", "x_env")}
+    now, nxt, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
             cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
+            raw = {"x_self": obs["self"][:, -1], "x_env": obs["env"][:, -1]}  # (N, d_obs) each
             action = actor(obs)
             if probed is not actor:
                 probed(obs)
             enc = probed.last_features  # the latents of that same forward pass
             obs, _, dones, _ = env.step(action)
             keep = ~dones.bool()  # after a reset the next frame belongs to another episode
-            for k in lat:
+            for k in ("z_self", "z_env"):
                 if k in enc:
                     lat[k].append((enc[k][:, -1] if tokens == "last" else enc[k].flatten(1))[keep].cpu())
+            for k, x in raw.items():
+                lat[k].append(x[keep].cpu())
             for t, (_, g, f) in PROBES.items():
                 now[t].append(cur[t][keep].cpu())
                 nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
             worlds.append(torch.arange(env.num_envs, device=dones.device)[keep].cpu())
     cat = lambda d: {k: torch.cat(v) for k, v in d.items() if v}  # noqa: E731
     return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds))
+
+
+def _fit_r2(x: torch.Tensor, y: torch.Tensor, train: torch.Tensor, lam: float) -> float:
+    """Held-out R^2 of a ridge probe ``y ~ x`` fitted on the ``train`` rows (x standardised with their statistics)."""
+    x = x.float()
+    mu, sd = x[train].mean(0), x[train].std(0).clamp_min(1e-6)
+    xs = (x - mu) / sd
+    return r2(ridge_predict(ridge_fit(xs[train], y[train], lam), xs[~train]), y[~train])
 
 
 def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[str, dict]:
@@ -117,13 +133,12 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
     for t, (z, _, _) in PROBES.items():
         if z not in data.latents:  # ablations without that encoder
             continue
-        x, y = data.latents[z].float(), data.next[t].float()
-        mu, sd = x[train].mean(0), x[train].std(0).clamp_min(1e-6)  # standardise with training statistics
-        xs = (x - mu) / sd
-        w = ridge_fit(xs[train], y[train], lam)
-        out[t] = {"latent": z, "r2_probe": r2(ridge_predict(w, xs[~train]), y[~train]),
+        y = data.next[t].float()
+        out[t] = {"latent": z, "r2_probe": _fit_r2(data.latents[z], y, train, lam),
                   "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
                   "train_rows": int(train.sum()), "test_rows": int((~train).sum())}
+        if RAW_FRAME[z] in data.latents:
+            out[t]["r2_raw_frame"] = _fit_r2(data.latents[RAW_FRAME[z]], y, train, lam)
         out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
     return out
 
@@ -189,9 +204,10 @@ def main(argv: list[str] | None = None) -> None:
     report = probe(collect(env, actor, a.steps, probed, a.tokens), lam=a.lam)
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
-    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}  accepted")
+    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}  accepted")
     for t, r in report.items():
-        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}  {r['accepted']}")
+        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
+              f"{r.get('r2_raw_frame', float('nan')):>14.3f}  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
