@@ -611,8 +611,8 @@ def test_standing_on_the_platform_passes_the_climb_test():
 
 def test_compiled_env_steps_like_the_eager_env():
     """sim.compile_env=<backend> runs the reset and observation work through torch.compile; aot_eager traces the
-    graphs inductor would compile. Same seed and actions, with resets under way: the same observations, rewards
-    and dones as the eager env, step for step."""
+    graphs inductor would compile. Same seed and actions, with resets under way, under inference mode: the same
+    observations, rewards and dones as the eager env, step for step."""
     from torch._dynamo.utils import counters
 
     torch._dynamo.reset()
@@ -626,7 +626,8 @@ def test_compiled_env_steps_like_the_eager_env():
     resets = 0
     for step in range(4):
         a = 0.3 * torch.randn(8, envs[None].num_actions, generator=g)
-        (obs_c, rew_c, done_c, _), (obs_e, rew_e, done_e, _) = envs["aot_eager"].step(a), envs[None].step(a)
+        with torch.inference_mode():  # as rsl_rl's rollouts and the eval step the env
+            (obs_c, rew_c, done_c, _), (obs_e, rew_e, done_e, _) = envs["aot_eager"].step(a), envs[None].step(a)
         assert torch.equal(done_c, done_e), step
         resets += int(done_e.sum())
         torch.testing.assert_close(rew_c, rew_e, rtol=1e-5, atol=1e-6)
