@@ -85,35 +85,32 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
     env = make_env(_cfg(task, overrides), n, device, seed=0)
     policy = load_inference(policy_path, device)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
-    physics = [0.0]
-    step_physics = env.sim.step
+    physics, started = [0.0], []
 
-    def timed_physics(*args, **kw):
+    def enter(label: str) -> None:
         sync()
-        t = time.perf_counter()
-        out = step_physics(*args, **kw)
+        started.append(time.perf_counter())
+
+    def leave(label: str) -> None:
         sync()
-        physics[0] += time.perf_counter() - t
-        return out
+        physics[0] += time.perf_counter() - started.pop()
 
     obs = env.get_observations()
-    env_time = dones = mean_it = worst_it = 0.0
     with torch.inference_mode():
-        for k in range(10 + steps):
-            a = policy(obs)
-            if k == 10:
-                physics[0] = 0.0
-                env.sim.step = timed_physics
-            sync()
-            t = time.perf_counter()
-            obs, _, d, _ = env.step(a)
-            sync()
-            if k >= 10:
+        for _ in range(10):  # warm-up, untimed
+            obs, *_ = env.step(policy(obs))
+        env_time = dones = mean_it = worst_it = 0.0
+        with _phases_wrapped(env, enter, leave, labels=("physics",)):
+            for _ in range(steps):
+                a = policy(obs)
+                sync()
+                t = time.perf_counter()
+                obs, _, d, _ = env.step(a)
+                sync()
                 env_time += time.perf_counter() - t
                 dones += float(d.float().sum())
                 it = wp.to_torch(env.sim.d.solver_niter).float()
                 mean_it, worst_it = mean_it + float(it.mean()) / steps, worst_it + float(it.max()) / steps
-    del env.sim.step  # the bound method again
     env_sps, phys_sps = n * steps / env_time, n * steps / physics[0]
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps, overhead=phys_sps / env_sps - 1.0,
                 resets_per_step=dones / steps, host_syncs_per_step=float("nan"), sync_sites={},
@@ -162,11 +159,13 @@ def _phase_targets(env) -> list[tuple[object, str, str]]:
 
 
 @contextlib.contextmanager
-def _phases_wrapped(env, enter, leave):
-    """Within the block, every phase of :func:`_phase_targets` calls ``enter(label)`` / ``leave(label)`` around
-    itself (nested phases nest: observe calls rays)."""
+def _phases_wrapped(env, enter, leave, labels=None):
+    """Within the block, every phase of :func:`_phase_targets` (or those named in ``labels``) calls
+    ``enter(label)`` / ``leave(label)`` around itself (nested phases nest: observe calls rays)."""
     saved = []  # (object, attribute, its instance-dict entry before wrapping or None)
     for obj, name, label in _phase_targets(env):
+        if labels is not None and label not in labels:
+            continue
         saved.append((obj, name, obj.__dict__.get(name)))
         fn = getattr(obj, name)  # a bound method, or the env's contact classifier (a callable attribute)
 
