@@ -2,9 +2,10 @@
 # The GPU benchmarks of the README, on a machine with the wheel bundle installed, in one or two calls:
 #
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
-#   bash tools/gpu_bench.sh env      # ~8 min: env throughput (bench_env)
+#   bash tools/gpu_bench.sh env      # <= 7.5 min (its steps' timeouts): env throughput (bench_env)
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
-#   bash tools/gpu_bench.sh levers   # ~9 min: the compiled variants of train and env, the policy-driven env
+#   bash tools/gpu_bench.sh levers   # <= 9 min (its steps' timeouts; never run whole): the compiled variants of train
+#                                    # and env, the policy-driven env
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).
 # train: ALAS (stage 1) and MLP at 4,096 worlds in fp32, TF32 and bf16 autocast, with a profile of one update per

@@ -37,7 +37,7 @@ import torch
 
 from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
 
-RAW_FRAME = {"z_self": "x_self", "z_env": "x_env"}  # latent -> the raw current frame of its stream
+RAW_FRAME = {"z_self": ("x_self", "self"), "z_env": ("x_env", "env")}  # latent -> (raw frame's name, its obs group)
 
 PROBES = {  # target -> (latent, observation group, field)
     "root_height": ("z_self", "self", "root_height"),
@@ -89,20 +89,20 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     s_slices = field_slices(SELF_FIELDS)
     e_slices = field_slices(env_fields(env.num_wp, env.grid))
     pick = {"self": s_slices, "env": e_slices}
-    lat = {k: [] for k in ("z_self", "z_env", "x_self", "x_env")}
+    lat = {k: [] for z, (x, _) in RAW_FRAME.items() for k in (z, x)}
     now, nxt, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
             cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
-            raw = {"x_self": obs["self"][:, -1], "x_env": obs["env"][:, -1]}  # (N, d_obs) each
+            raw = {x: obs[g][:, -1] for x, g in RAW_FRAME.values()}  # (N, d_obs) each
             action = actor(obs)
             if probed is not actor:
                 probed(obs)
             enc = probed.last_features  # the latents of that same forward pass
             obs, _, dones, _ = env.step(action)
             keep = ~dones.bool()  # after a reset the next frame belongs to another episode
-            for k in ("z_self", "z_env"):
+            for k in RAW_FRAME:
                 if k in enc:
                     lat[k].append((enc[k][:, -1] if tokens == "last" else enc[k].flatten(1))[keep].cpu())
             for k, x in raw.items():
@@ -137,8 +137,9 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
         out[t] = {"latent": z, "r2_probe": _fit_r2(data.latents[z], y, train, lam),
                   "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
                   "train_rows": int(train.sum()), "test_rows": int((~train).sum())}
-        if RAW_FRAME[z] in data.latents:
-            out[t]["r2_raw_frame"] = _fit_r2(data.latents[RAW_FRAME[z]], y, train, lam)
+        raw = RAW_FRAME[z][0]
+        if raw in data.latents:
+            out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
         out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
     return out
 
