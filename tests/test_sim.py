@@ -7,6 +7,7 @@ import torch
 
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
 from alas.envs.rng import normal, uniform
+from alas.envs.rotations import quat_to_mat
 from alas.envs.sim import BatchedSim, SimCfg, apply_options
 
 N = 4
@@ -62,6 +63,9 @@ def test_open_loop_without_contacts_matches_c_engine():
         mujoco.mj_kinematics(m, d)
         xpos_c.append(d.xpos.copy())
     np.testing.assert_allclose(sim.xpos.numpy(), np.stack(xpos_c), atol=1e-4)
+    # body rotations, as the env reads them (quat_to_mat of xquat), against the C engine's xmat
+    rot = quat_to_mat(sim.xquat).numpy().reshape(N, m.nbody, 9)
+    np.testing.assert_allclose(rot, np.stack([d.xmat for d in ds]), atol=1e-4)
 
 
 def _contact_pairs(d) -> frozenset:

@@ -34,7 +34,7 @@ from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import History, env_fields
-from alas.envs.rotations import mat_heading, rotate_z, yaw_mat, yaw_quat
+from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_mat, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
@@ -558,7 +558,7 @@ class HSIEnv(VecEnv):
     def height_map(self) -> torch.Tensor:
         """(N, G^2) surface height minus pelvis z on the heading-aligned grid around the pelvis."""
         s = self.sim
-        yaw = mat_heading(s.xmat[:, 1])  # pelvis heading
+        yaw = mat_heading(quat_to_mat(s.xquat[:, 1]))  # pelvis heading
         pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._ray_pnt_t[..., :2] = pts
         self._ray_pnt_t[..., 2] = self._ray_top
@@ -581,7 +581,7 @@ class HSIEnv(VecEnv):
         idx = self._world
         root = s.qpos[:, :3]
         body_rel = s.xpos[:, self.body_ids[1:]] - root[:, None]  # (N, 23, 3)
-        rot = s.xmat[:, 1]  # (N, 3, 3) pelvis
+        rot = quat_to_mat(s.xquat[:, 1])  # (N, 3, 3) pelvis, world frame
         angvel_w = (rot @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
         self_frame = History.self_frame(root[:, 2], s.qpos[:, 7:7 + self.num_actions],
                                         s.qvel[:, 6:6 + self.num_actions], rot, s.qvel[:, 0:3], angvel_w, body_rel)
@@ -602,7 +602,7 @@ class HSIEnv(VecEnv):
         furn_pos = self.w_slot_pos[idx, tsc] + self.w_slot_dims[idx, tsc] * self._half_up  # centre of the block
         b3 = is_box[:, None]
         obj_pos = torch.where(b3, box_p, furn_pos)
-        obj_rot = torch.where(b3[..., None], s.xmat[:, self._box_body], yaw_mat(self.w_slot_yaw[idx, tsc]))
+        obj_rot = torch.where(b3[..., None], quat_to_mat(s.xquat[:, self._box_body]), yaw_mat(self.w_slot_yaw[idx, tsc]))
         obj_half = torch.where(b3, self.box_half, self.w_slot_dims[idx, tsc] / 2)
         obj_vel = torch.where(b3, box_v, torch.zeros_like(box_v))
         has_obj = (tslot >= 0)[:, None]

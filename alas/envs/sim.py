@@ -4,7 +4,7 @@ Invariants
 - Every tensor this class hands out is a zero-copy ``wp.to_torch`` view of the
   mujoco_warp arrays (never re-bound after construction), batched over worlds
   first: ``qpos (N, nq)``, ``qvel (N, nv)``, ``ctrl (N, nu)``, ``xpos (N, nbody, 3)``
-  world frame, ``xquat (N, nbody, 4)`` wxyz, ``xmat (N, nbody, 3, 3)``, ``cvel (N, nbody, 6)`` (rot, lin) com-based,
+  world frame, ``xquat (N, nbody, 4)`` wxyz (rotation matrices: ``rotations.quat_to_mat``), ``cvel (N, nbody, 6)`` (rot, lin) com-based,
   ``cfrc_ext (N, nbody, 6)`` contact wrench, ``mocap_pos (N, nmocap, 3)``,
   ``mocap_quat (N, nmocap, 4)``. Writing into ``ctrl``/``mocap_*`` and calling
   :meth:`step` is how envs drive it.
@@ -179,7 +179,6 @@ class BatchedSim:
         d = self.d
         self.qpos, self.qvel, self.ctrl = t(d.qpos), t(d.qvel), t(d.ctrl)  # (N,nq) (N,nv) (N,nu)
         self.xpos, self.xquat = t(d.xpos), t(d.xquat)  # (N,nbody,3) (N,nbody,4)
-        self.xmat = t(d.xmat)  # (N,nbody,3,3) body rotation matrices, world frame (columns = body axes)
         self.xipos = t(d.xipos)  # (N,nbody,3) body CoM, world frame
         self.cvel, self.cfrc_ext = t(d.cvel), t(d.cfrc_ext)  # (N,nbody,6) each
         self.geom_xpos = t(d.geom_xpos)  # (N,ngeom,3)
