@@ -1,0 +1,63 @@
+"""tools/gpu_skills.sh (and the tools/gpu_job.sh it runs per task) on CPU: the files it promises come back within the
+device tool's limits, and a second call resumes each task from its carried checkpoint."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from alas.algos.checkpoint import load_checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["model=mlp", "device=cpu", "num_envs=2", "task.layout.pool_size=16"]
+
+
+def _call(root: Path, out: Path, tasks: str, *overrides: str) -> str:
+    """One 'device call' in ``root`` (a stand-in for the device's repository copy) with ``$OUT`` = ``out``."""
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+    env = {**os.environ, "OUT": str(out), "PYTHON": sys.executable, "ALAS_TASKS": tasks, "ALAS_JOB_BUDGET_S": "300"}
+    r = subprocess.run(["bash", "tools/gpu_skills.sh", *TINY, *overrides], cwd=root, env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r.stdout
+
+
+@pytest.mark.slow
+def test_gpu_skills_returns_checkpoints_and_resumes(tmp_path):
+    root = tmp_path / "repo"
+    root.mkdir()
+    for name in ("alas", "cfg", "tools", "data"):
+        (root / name).symlink_to(REPO / name)
+    out = tmp_path / "out"
+
+    log = _call(root, out, "sit climb", "max_iterations=1")
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert {"sit/resume.pt", "sit/events.tgz", "climb/resume.pt", "climb/events.tgz", "info.tgz"} <= set(files)
+    assert len(files) <= 8 and all((out / f).stat().st_size <= 16 * 2**20 for f in files)  # the device tool's limits
+    assert "=== sit" in log and "=== climb" in log and "gpu_skills: rc=0" in log
+    for t in ("sit", "climb"):
+        ck = load_checkpoint(out / t / "resume.pt")
+        assert ck["iteration"] == 1 and ck["config"]["task"]["name"] == t
+
+    # the next call carries sit's checkpoint as .gpu/resume_sit.pt and continues it to 2 iterations
+    (root / ".gpu").mkdir()
+    shutil.copy(out / "sit" / "resume.pt", root / ".gpu" / "resume_sit.pt")
+    shutil.rmtree(root / "runs")  # a fresh device machine: only carried files are there
+    _call(root, out, "sit", "max_iterations=2")
+    assert load_checkpoint(out / "sit" / "resume.pt")["iteration"] == 2
+    # this call's events start at iteration 1: it continued the carried run rather than starting over
+    ev = tmp_path / "events"
+    ev.mkdir()
+    subprocess.run(["tar", "-xzf", str(out / "sit" / "events.tgz"), "-C", str(ev)], check=True)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(ev), size_guidance={"scalars": 0})
+    acc.Reload()
+    steps = {e.step for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)}
+    assert steps == {1}, steps
