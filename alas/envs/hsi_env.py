@@ -208,6 +208,8 @@ class HSIEnv(VecEnv):
         self.kd = torch.as_tensor(-m.actuator_biasprm[:, 2], dtype=torch.float32, device=dev)  # (nu,) PD damping
         self._half_up = torch.tensor([0.0, 0.0, 0.5], device=dev)
         self._box_body = int(self.ids.slot_body[SLOT_ID["box"]])
+        # bodies whose rotation matrices _observe needs (pelvis, box); a device tensor, so no host copy per step
+        self._rot_bodies = torch.tensor([1, self._box_body], device=dev)
         self._subtask_time = torch.tensor([float(task_cfg.subtask_time_s[s]) for s in self.plan.skills], device=dev)
         self._follow_slack = float(task_cfg.skills.follow.slack_s)
         self._first_skill = int(self.plan.skill_ids[0])  # host int: reading the device tensor per step would sync
@@ -555,10 +557,9 @@ class HSIEnv(VecEnv):
         self._ray_dist_t = wp.to_torch(self._ray_dist)
         self._ray_top = 3.0  # m, rays start above everything in the room
 
-    def height_map(self) -> torch.Tensor:
-        """(N, G^2) surface height minus pelvis z on the heading-aligned grid around the pelvis."""
+    def height_map(self, yaw: torch.Tensor) -> torch.Tensor:
+        """(N, G^2) surface height minus pelvis z on the grid around the pelvis aligned with heading ``yaw`` (N,)."""
         s = self.sim
-        yaw = mat_heading(quat_to_mat(s.xquat[:, 1]))  # pelvis heading
         pts = rotate_z(self._grid_l[None].expand(self.num_envs, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._ray_pnt_t[..., :2] = pts
         self._ray_pnt_t[..., 2] = self._ray_top
@@ -581,7 +582,8 @@ class HSIEnv(VecEnv):
         idx = self._world
         root = s.qpos[:, :3]
         body_rel = s.xpos[:, self.body_ids[1:]] - root[:, None]  # (N, 23, 3)
-        rot = quat_to_mat(s.xquat[:, 1])  # (N, 3, 3) pelvis, world frame
+        rots_w = quat_to_mat(s.xquat[:, self._rot_bodies])  # (N, 2, 3, 3) pelvis and box, world frame
+        rot = rots_w[:, 0]  # (N, 3, 3) pelvis
         angvel_w = (rot @ s.qvel[:, 3:6, None]).squeeze(-1)  # free joint: body frame -> world
         self_frame = History.self_frame(root[:, 2], s.qpos[:, 7:7 + self.num_actions],
                                         s.qvel[:, 6:6 + self.num_actions], rot, s.qvel[:, 0:3], angvel_w, body_rel)
@@ -602,7 +604,7 @@ class HSIEnv(VecEnv):
         furn_pos = self.w_slot_pos[idx, tsc] + self.w_slot_dims[idx, tsc] * self._half_up  # centre of the block
         b3 = is_box[:, None]
         obj_pos = torch.where(b3, box_p, furn_pos)
-        obj_rot = torch.where(b3[..., None], quat_to_mat(s.xquat[:, self._box_body]), yaw_mat(self.w_slot_yaw[idx, tsc]))
+        obj_rot = torch.where(b3[..., None], rots_w[:, 1], yaw_mat(self.w_slot_yaw[idx, tsc]))
         obj_half = torch.where(b3, self.box_half, self.w_slot_dims[idx, tsc] / 2)
         obj_vel = torch.where(b3, box_v, torch.zeros_like(box_v))
         has_obj = (tslot >= 0)[:, None]
@@ -610,7 +612,7 @@ class HSIEnv(VecEnv):
         obj_rot = torch.where(has_obj[..., None], obj_rot, self._eye3)
         obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
         tgt_rel = self.w_target_pos[idx, k] - root
-        env_frame = History.env_frame(one_hot, self.height_map(), obj_half, wp_rel, obj_rel, obj_rot, obj_vel, tgt_rel)
+        env_frame = History.env_frame(one_hot, self.height_map(mat_heading(rot)), obj_half, wp_rel, obj_rel, obj_rot, obj_vel, tgt_rel)
         self.history.push(self_frame, env_frame, refill)
         flags = self._last_flags if hasattr(self, "_last_flags") else None
         hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)
