@@ -43,6 +43,22 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     assert report["target_position"]["r2_probe"] < 0.1  # z_env is noise here, its raw frame is not
 
 
+def test_field_window_reference_extrapolates_where_copying_cannot():
+    """The own-window reference fits the quantity's values over the window: a target that moves linearly in time
+    (x_{t+1} = 2 x_t - x_{t-1}) is exact from the last two frames, while copying frame t misses by the step."""
+    g = torch.Generator().manual_seed(1)
+    prev, step = torch.randn(800, 3, generator=g), 0.5 * torch.randn(800, 3, generator=g)
+    cur = prev + step
+    nxt = cur + step
+    noise = torch.randn(800, 4, generator=g)
+    data = probes.ProbeData({"z_self": noise, "z_env": noise}, {k: cur for k in probes.PROBES},
+                            {k: nxt for k in probes.PROBES}, torch.arange(800) % 8,
+                            {k: torch.cat([prev, cur], 1) for k in probes.PROBES})
+    for r in probes.probe(data, lam=0.0).values():
+        assert r["r2_field_window"] == pytest.approx(1.0, abs=1e-9)
+        assert r["r2_copy_current_frame"] < 0.9 and r["r2_probe"] < 0.1 and not r["accepted"]
+
+
 def test_probe_cli_on_an_alas_checkpoint(tmp_path):
     cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=1", "stages.iterations=[1,1,1]",
                     "task.layout.pool_size=16", "algo.num_steps_per_env=4")
@@ -57,6 +73,7 @@ def test_probe_cli_on_an_alas_checkpoint(tmp_path):
         assert saved["tokens"] == tokens and set(report) == set(probes.PROBES)
         for r in report.values():
             assert math.isfinite(r["r2_probe"]) and math.isfinite(r["r2_copy_current_frame"])
+            assert math.isfinite(r["r2_field_window"])
             assert r["train_rows"] > 0 and r["test_rows"] > 0
         rows[tokens] = {t: (r["train_rows"], r["test_rows"]) for t, r in report.items()}
     assert rows["last"] == rows["all"]  # the same transitions, only the latent's width differs

@@ -20,8 +20,10 @@
 
    The baseline copies the current frame's value of the same quantity (a perfect copy of frame t scored
    against frame t+1). The issue's acceptance: probe R^2 >= 0.9 on held-out worlds and above the baseline.
-   A reference, not part of the test: the same ridge probe on the stream's raw current observation frame
-   (``x_self`` / ``x_env``, the window's last frame), i.e. what a linear read-out gets with no encoder at all.
+   Two references, not part of the test: the same ridge probe on the stream's raw current observation frame
+   (``x_self`` / ``x_env``, the window's last frame), i.e. what a linear read-out gets with no encoder at all; and
+   on the probed quantity's own values over the window's T frames (``r2_field_window``), i.e. what its recent
+   history alone gives a linear extrapolation: a latent that beats copying must keep about that much of the past.
 
 R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
 (all dimensions pooled, so high-variance dimensions weigh more).
@@ -31,7 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -55,6 +57,7 @@ class ProbeData:
     now: dict[str, torch.Tensor]  # target -> (M, k)
     next: dict[str, torch.Tensor]  # target -> (M, k)
     world: torch.Tensor  # (M,) long, for the held-out split
+    window: dict[str, torch.Tensor] = field(default_factory=dict)  # target -> (M, T * k): its values over the window
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
@@ -90,10 +93,11 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     e_slices = field_slices(env_fields(env.num_wp, env.grid))
     pick = {"self": s_slices, "env": e_slices}
     lat = {k: [] for z, (x, _) in RAW_FRAME.items() for k in (z, x)}
-    now, nxt, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
+    now, nxt, win, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
+            hist = {t: obs[g][:, :, pick[g][f]].flatten(1) for t, (_, g, f) in PROBES.items()}  # (N, T * k)
             cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
             raw = {x: obs[g][:, -1] for x, g in RAW_FRAME.values()}  # (N, d_obs) each
             action = actor(obs)
@@ -109,10 +113,11 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
                 lat[k].append(x[keep].cpu())
             for t, (_, g, f) in PROBES.items():
                 now[t].append(cur[t][keep].cpu())
+                win[t].append(hist[t][keep].cpu())
                 nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
             worlds.append(torch.arange(env.num_envs, device=dones.device)[keep].cpu())
     cat = lambda d: {k: torch.cat(v) for k, v in d.items() if v}  # noqa: E731
-    return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds))
+    return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds), cat(win))
 
 
 def _fit_r2(x: torch.Tensor, y: torch.Tensor, train: torch.Tensor, lam: float) -> float:
@@ -140,6 +145,8 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
         raw = RAW_FRAME[z][0]
         if raw in data.latents:
             out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
+        if t in data.window:
+            out[t]["r2_field_window"] = _fit_r2(data.window[t], y, train, lam)
         out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
     return out
 
@@ -205,10 +212,12 @@ def main(argv: list[str] | None = None) -> None:
     report = probe(collect(env, actor, a.steps, probed, a.tokens), lam=a.lam)
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
-    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}  accepted")
+    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}{'R2 own window':>15}"
+          "  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
-              f"{r.get('r2_raw_frame', float('nan')):>14.3f}  {r['accepted']}")
+              f"{r.get('r2_raw_frame', float('nan')):>14.3f}{r.get('r2_field_window', float('nan')):>15.3f}"
+              f"  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
