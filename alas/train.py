@@ -94,6 +94,7 @@ class PretrainConfig:
     offline_mini_batches: int = MISSING
     offline_learning_rate: float = MISSING
     learning_rate: Optional[float] = MISSING
+    recon_weighting: str = MISSING
 
 
 @dataclass
@@ -228,6 +229,9 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
     if uses_stages(cfg):
         algorithm["class_name"] = "alas.algos.stages:StagePPO"
         algorithm["stage_cfg"] = OmegaConf.to_container(cfg.stages, resolve=True)
+        fields = getattr(env, "obs_fields", None)  # field sizes of the self / env frames (recon_weighting=field)
+        if fields is not None:
+            algorithm["obs_fields"] = fields
     return {
         "num_steps_per_env": algo["num_steps_per_env"],
         "check_for_nan": algo["check_for_nan"],

@@ -179,6 +179,42 @@ def test_self_reconstruction_term():
         make_runner("model.self_decoder_hidden_dims=null")
 
 
+def test_field_weights_closed_form():
+    """Every field gets the same total weight, the weights average 1, and equal fields give the plain MSE."""
+    w = L.field_weights([1, 3])
+    torch.testing.assert_close(w, torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3]))
+    torch.testing.assert_close(L.field_weights([2, 2]), torch.ones(4))
+    r, x = torch.randn(5, 3, 4), torch.randn(5, 3, 4)
+    expect = ((r - x) ** 2 * torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3])).mean()
+    torch.testing.assert_close(L.reconstruction_loss(r, x, w), expect)
+    torch.testing.assert_close(L.reconstruction_loss(r, x, L.field_weights([2, 2])), ((r - x) ** 2).mean())
+
+
+@pytest.mark.parametrize("model, weighted", [("alas", ("env_input", "self_input")), ("alas_a1", ("self_input",))])
+def test_field_balanced_reconstruction(model, weighted):
+    """``recon_weighting=field``: each stream's reconstruction weighs the env's fields alike, in the stream's routing
+    (A1 reads [self, env] in its one stream); an env without field sizes is a configuration error."""
+    cfg = make_cfg(Path("unused"), f"model={model}", "stages.pretrain.recon_weighting=field",
+                   "stages.pretrain.self_recon=1.0")
+    env = fake_env.FakeEnv(16)
+    env.obs_fields = {"self": [2, 2, 2], "env": [1, 3]}  # the fake frames: pos, vel, action / target (1 + 3 split)
+    alg = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
+    assert set(alg._recon_weight) == set(weighted)
+    a, obs = alg.actor, env.get_observations()
+    x = stream_inputs(a, obs)
+    terms = alg._pretrain_terms(obs, None)
+    if "env_input" in weighted:
+        w = torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3])
+        expect = ((a.env_decoder(a.env_encoder(x["env_input"])) - x["env_input"]) ** 2 * w).mean()
+        torch.testing.assert_close(terms["env_recon"], expect)
+    if model == "alas_a1":  # one stream: self fields then env fields, 5 fields of 2, 2, 2, 1, 3
+        w = torch.tensor([1.0] * 6 + [2.0, 2 / 3, 2 / 3, 2 / 3])
+        torch.testing.assert_close(alg._recon_weight["self_input"], w)
+    env.obs_fields = None
+    with pytest.raises(ValueError, match="recon_weighting=field needs"):
+        StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
+
+
 def test_config_saved_before_the_stage1_options_means_them_off():
     """A run's stored config from before ``pretrain.self_recon`` / ``pretrain.learning_rate`` existed (what
     tools/grad_balance.py rebuilds) builds with both off: no self decoder needed, PPO's step size for the encoders."""

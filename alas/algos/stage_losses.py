@@ -15,10 +15,23 @@ import torch.nn.functional as F
 DIVERSITY_MODES = ("as_written", "cosine", "off")
 
 
-def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+RECON_WEIGHTINGS = ("feature", "field")
+
+
+def field_weights(sizes: list[int] | tuple[int, ...]) -> torch.Tensor:
+    """(d,) per-feature weights, d = sum(sizes), giving every observation field (``sizes[i]`` features) the same total
+    weight; their mean is 1, so with equal sizes they are all 1 and the weighted MSE is the plain one."""
+    d, k = sum(sizes), len(sizes)
+    return torch.cat([torch.full((n,), d / (k * n)) for n in sizes])
+
+
+def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
-    (Decoder_env(z_env) against the env window) and the optional self term (the self decoder against the self window)."""
-    return F.mse_loss(recon, target.detach())
+    (Decoder_env(z_env) against the env window) and the optional self term (the self decoder against the self window).
+    ``weight`` (d,): per-feature weights of the squared error (e.g. :func:`field_weights`); None: plain MSE."""
+    if weight is None:
+        return F.mse_loss(recon, target.detach())
+    return ((recon - target.detach()).pow(2) * weight).mean()
 
 
 def prediction_loss(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -102,8 +102,10 @@ class StagePPO(PPO):
     """
 
     def __init__(self, actor: ALASActor, critic: nn.Module, storage: RolloutStorage, stage_cfg: dict,
-                 **kwargs: Any) -> None:
-        """``stage_cfg``: ``cfg/stages/default.yaml`` as a dict; other arguments as :class:`~alas.algos.ppo.PPO`."""
+                 obs_fields: dict[str, list[int]] | None = None, **kwargs: Any) -> None:
+        """``stage_cfg``: ``cfg/stages/default.yaml`` as a dict; ``obs_fields``: the field sizes of the ``self`` and
+        ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field``; other
+        arguments as :class:`~alas.algos.ppo.PPO`."""
         super().__init__(actor, critic, storage, **kwargs)
         if not isinstance(self.actor, ALASActor):
             raise ValueError(f"StagePPO needs an ALASActor, got {type(self.actor).__name__}.")
@@ -119,6 +121,8 @@ class StagePPO(PPO):
         # keys absent from configs saved before they existed (tools rebuild old runs from them) mean "off"
         pre.setdefault("self_recon", 0.0)
         pre.setdefault("learning_rate", None)
+        pre.setdefault("recon_weighting", "feature")
+        self._recon_weight = self._reconstruction_weights(pre["recon_weighting"], obs_fields)
         if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
             raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
                              "(e.g. [128]) or stages.pretrain.self_recon=0.")
@@ -191,6 +195,20 @@ class StagePPO(PPO):
         st = self.storage
         st.observations[_AUX] = self._self_targets(st.observations, self._last_obs, st.dones)
 
+    def _reconstruction_weights(self, mode: str, obs_fields: dict[str, list[int]] | None) -> dict[str, torch.Tensor]:
+        """Per-feature weights of each stream's reconstruction (``env_input`` / ``self_input``, in the routing of
+        :func:`stream_inputs`); empty for ``feature`` (plain MSE)."""
+        if mode not in L.RECON_WEIGHTINGS:
+            raise ValueError(f"stages.pretrain.recon_weighting must be one of {L.RECON_WEIGHTINGS}, got '{mode}'.")
+        if mode == "feature":
+            return {}
+        if not obs_fields or not {"self", "env"} <= set(obs_fields):
+            raise ValueError("stages.pretrain.recon_weighting=field needs the env's observation field sizes "
+                             "(obs_fields with 'self' and 'env'); this env gives none: use recon_weighting=feature.")
+        groups = {"dual": {"env_input": ["env"], "self_input": ["self"]},
+                  "self": {"self_input": ["self", "env"]}, "env": {"env_input": ["env", "self"]}}[self.actor.branches]
+        return {k: L.field_weights([n for g in gs for n in obs_fields[g]]).to(self.device) for k, gs in groups.items()}
+
     def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
                         feats: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         """Weighted L_env and L_self (prediction, variance, covariance) of a batch ``obs`` (B,) with targets ``aux``.
@@ -211,13 +229,15 @@ class StagePPO(PPO):
         if "env_input" in inputs and cfg["env_recon"] > 0:
             z_env = z("env_input", self.actor.env_encoder)
             terms["env_recon"] = cfg["env_recon"] * L.reconstruction_loss(self.actor.env_decoder(z_env),
-                                                                          inputs["env_input"])
+                                                                          inputs["env_input"],
+                                                                          self._recon_weight.get("env_input"))
         if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
                                        or cfg["self_recon"] > 0):
             z_self = z("self_input", self.actor.self_encoder)
             if cfg["self_recon"] > 0:
                 terms["self_recon"] = cfg["self_recon"] * L.reconstruction_loss(self.actor.self_decoder(z_self),
-                                                                                inputs["self_input"])
+                                                                                inputs["self_input"],
+                                                                                self._recon_weight.get("self_input"))
             if cfg["self_pred"] > 0 and aux is not None:
                 pred = self.actor.self_predictor(z_self[:, -1])
                 terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])

@@ -33,7 +33,7 @@ from alas.envs.house_layouts import build_front3d_pool, front3d_candidates
 from alas.envs.layouts import LayoutCfg, build_pool
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
-from alas.envs.observations import History, env_fields
+from alas.envs.observations import SELF_FIELDS, History, env_fields
 from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_mat, yaw_quat
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
@@ -174,6 +174,8 @@ class HSIEnv(VecEnv):
         self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
         self.history = History(n, self.obs_T, self.num_wp, self.grid, dev)
         self.env_fields = env_fields(self.num_wp, self.grid)
+        # field sizes of the self and env frames, in order (stage 1's recon_weighting=field weighs each field alike)
+        self.obs_fields = {"self": [n for _, n in SELF_FIELDS], "env": [n for _, n in self.env_fields]}
         self._wp_offsets = self.wp_spacing * torch.arange(self.num_wp, device=dev, dtype=torch.float32)  # (W,) s, from now
         self._init_rays()
         self.mirror = Mirror(self.env_fields, self.grid, dev)
