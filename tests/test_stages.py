@@ -197,7 +197,7 @@ def test_field_balanced_reconstruction(model, weighted):
     cfg = make_cfg(Path("unused"), f"model={model}", "stages.pretrain.recon_weighting=field",
                    "stages.pretrain.self_recon=1.0")
     env = fake_env.FakeEnv(16)
-    env.obs_fields = {"self": [2, 2, 2], "env": [1, 3]}  # the fake frames: pos, vel, action / target (1 + 3 split)
+    env.obs_fields = {"self": [1, 2, 3], "env": [1, 3]}  # uneven splits of the fake 6-wide self / 4-wide env frames
     alg = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
     assert set(alg._recon_weight) == set(weighted)
     a, obs = alg.actor, env.get_observations()
@@ -207,9 +207,14 @@ def test_field_balanced_reconstruction(model, weighted):
         w = torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3])
         expect = ((a.env_decoder(a.env_encoder(x["env_input"])) - x["env_input"]) ** 2 * w).mean()
         torch.testing.assert_close(terms["env_recon"], expect)
-    if model == "alas_a1":  # one stream: self fields then env fields, 5 fields of 2, 2, 2, 1, 3
-        w = torch.tensor([1.0] * 6 + [2.0, 2 / 3, 2 / 3, 2 / 3])
-        torch.testing.assert_close(alg._recon_weight["self_input"], w)
+    # self stream: 3 fields of 1, 2, 3 (dual) or, for A1, self then env fields, 5 fields of 1, 2, 3, 1, 3
+    w = (torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3]) if model == "alas" else
+         torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3, 2.0, 2 / 3, 2 / 3, 2 / 3]))
+    expect = ((a.self_decoder(a.self_encoder(x["self_input"])) - x["self_input"]) ** 2 * w).mean()
+    torch.testing.assert_close(terms["self_recon"], expect)
+    env.obs_fields = {"self": [1, 2, 2], "env": [1, 3]}  # sums to 5, the frame is 6 wide
+    with pytest.raises(ValueError, match="self: fields sum to 5, frame has 6"):
+        StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
     env.obs_fields = None
     with pytest.raises(ValueError, match="recon_weighting=field needs"):
         StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")

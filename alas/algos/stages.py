@@ -205,8 +205,15 @@ class StagePPO(PPO):
         if not obs_fields or not {"self", "env"} <= set(obs_fields):
             raise ValueError("stages.pretrain.recon_weighting=field needs the env's observation field sizes "
                              "(obs_fields with 'self' and 'env'); this env gives none: use recon_weighting=feature.")
+        a = self.actor
+        dims = {"self": self.storage.observations[a.self_group].shape[-1],
+                "env": self.storage.observations[a.env_group].shape[-1]}  # per-frame widths of the two groups
+        bad = {g: (sum(obs_fields[g]), dims[g]) for g in dims if sum(obs_fields[g]) != dims[g]}
+        if bad:
+            raise ValueError("stages.pretrain.recon_weighting=field: the env's obs_fields do not add up to its frames "
+                             + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
         groups = {"dual": {"env_input": ["env"], "self_input": ["self"]},
-                  "self": {"self_input": ["self", "env"]}, "env": {"env_input": ["env", "self"]}}[self.actor.branches]
+                  "self": {"self_input": ["self", "env"]}, "env": {"env_input": ["env", "self"]}}[a.branches]
         return {k: L.field_weights([n for g in gs for n in obs_fields[g]]).to(self.device) for k, gs in groups.items()}
 
     def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
