@@ -97,8 +97,7 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
-            hist = {t: obs[g][:, :, pick[g][f]].flatten(1) for t, (_, g, f) in PROBES.items()}  # (N, T * k)
-            cur = {t: obs[g][:, -1, pick[g][f]] for t, (_, g, f) in PROBES.items()}
+            hist = {t: obs[g][:, :, pick[g][f]] for t, (_, g, f) in PROBES.items()}  # (N, T, k) over the window
             raw = {x: obs[g][:, -1] for x, g in RAW_FRAME.values()}  # (N, d_obs) each
             action = actor(obs)
             if probed is not actor:
@@ -112,8 +111,8 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
             for k, x in raw.items():
                 lat[k].append(x[keep].cpu())
             for t, (_, g, f) in PROBES.items():
-                now[t].append(cur[t][keep].cpu())
-                win[t].append(hist[t][keep].cpu())
+                now[t].append(hist[t][:, -1][keep].cpu())
+                win[t].append(hist[t].flatten(1)[keep].cpu())
                 nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
             worlds.append(torch.arange(env.num_envs, device=dones.device)[keep].cpu())
     cat = lambda d: {k: torch.cat(v) for k, v in d.items() if v}  # noqa: E731
