@@ -614,7 +614,8 @@ class HSIEnv(VecEnv):
         obj_rot = torch.where(has_obj[..., None], obj_rot, self._eye3)
         obj_half = torch.where(has_obj, obj_half, torch.zeros_like(obj_half))
         tgt_rel = self.w_target_pos[idx, k] - root
-        env_frame = History.env_frame(one_hot, self.height_map(mat_heading(rot)), obj_half, wp_rel, obj_rel, obj_rot, obj_vel, tgt_rel)
+        env_frame = History.env_frame(one_hot, self.height_map(mat_heading(rot)), obj_half, wp_rel, obj_rel, obj_rot,
+                                      obj_vel, tgt_rel)
         self.history.push(self_frame, env_frame, refill)
         flags = self._last_flags if hasattr(self, "_last_flags") else None
         hand = flags.hand_box.float() if flags is not None else torch.zeros(n, 2, device=dev)

@@ -4,7 +4,8 @@ Invariants
 - Every tensor this class hands out is a zero-copy ``wp.to_torch`` view of the
   mujoco_warp arrays (never re-bound after construction), batched over worlds
   first: ``qpos (N, nq)``, ``qvel (N, nv)``, ``ctrl (N, nu)``, ``xpos (N, nbody, 3)``
-  world frame, ``xquat (N, nbody, 4)`` wxyz (rotation matrices: ``rotations.quat_to_mat``), ``cvel (N, nbody, 6)`` (rot, lin) com-based,
+  world frame, ``xquat (N, nbody, 4)`` wxyz (as matrices: ``rotations.quat_to_mat``), ``cvel (N, nbody, 6)``
+  (rot, lin) com-based,
   ``cfrc_ext (N, nbody, 6)`` contact wrench, ``mocap_pos (N, nmocap, 3)``,
   ``mocap_quat (N, nmocap, 4)``. Writing into ``ctrl``/``mocap_*`` and calling
   :meth:`step` is how envs drive it.
