@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 import pytest
@@ -17,10 +18,14 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = ["model=mlp", "device=cpu", "num_envs=2", "task.layout.pool_size=16"]
 
 
-def _call(root: Path, out: Path, tasks: str, *overrides: str) -> str:
-    """One 'device call' in ``root`` (a stand-in for the device's repository copy) with ``$OUT`` = ``out``."""
+def _call(root: Path, out: Path, tasks: str, *overrides: str, left: dict | None = None) -> str:
+    """One 'device call' in ``root`` (a stand-in for the device's repository copy) with ``$OUT`` = ``out``; ``left``:
+    files (name -> text) that the call's earlier commands left in ``$OUT/info``."""
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir()
+    for name, text in (left or {}).items():
+        (out / "info").mkdir(exist_ok=True)
+        (out / "info" / name).write_text(text)
     env = {**os.environ, "OUT": str(out), "PYTHON": sys.executable, "ALAS_TASKS": tasks, "ALAS_JOB_BUDGET_S": "300"}
     r = subprocess.run(["bash", "tools/gpu_skills.sh", *TINY, *overrides], cwd=root, env=env, capture_output=True,
                        text=True, timeout=600)
@@ -49,8 +54,11 @@ def test_gpu_skills_returns_checkpoints_and_resumes(tmp_path):
     (root / ".gpu").mkdir()
     shutil.copy(out / "sit" / "resume.pt", root / ".gpu" / "resume_sit.pt")
     shutil.rmtree(root / "runs")  # a fresh device machine: only carried files are there
-    _call(root, out, "sit", "max_iterations=2")
+    _call(root, out, "sit", "max_iterations=2", left={"bench_env.json": "{}"})
     assert load_checkpoint(out / "sit" / "resume.pt")["iteration"] == 2
+    with tarfile.open(out / "info.tgz") as tar:  # what the caller left in $OUT/info comes back inside info.tgz
+        assert {"info/bench_env.json", "info_sit.tgz"} <= set(tar.getnames())
+    assert not (out / "info").exists()
     # this call's events start at iteration 1: it continued the carried run rather than starting over
     ev = tmp_path / "events"
     ev.mkdir()

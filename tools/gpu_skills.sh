@@ -8,7 +8,8 @@
 # the device tool's 8 returned files for up to 3 tasks:
 #   T/resume.pt       the latest checkpoint of task T (copy it to .gpu/resume_T.pt to continue)
 #   T/events.tgz      its TensorBoard events
-#   info.tgz          every task's info.tgz (config, summary, train.log)
+#   info.tgz          every task's info.tgz (config, summary, train.log), and $OUT/info/ if the caller left files
+#                     there (e.g. a bench_env.json run before the skills)
 #   warpcache.tgz     the Warp kernel cache (one copy)
 # Environment: ALAS_TASKS (default "carry climb sit"), ALAS_JOB_BUDGET_S (default 530, as in gpu_job.sh).
 set -uo pipefail
@@ -32,6 +33,7 @@ for t in $tasks; do
   [ -f "$t/info.tgz" ] && mv "$t/info.tgz" "info_$t.tgz" && infos+=("info_$t.tgz")
   echo "=== $t"; grep -v "^\s*$" "/tmp/gpu_skills_$t.log" | grep -E "Learning iteration|success/$t:|Mean episode length|termination/fall|gpu_job:" | tail -7
 done
-[ ${#infos[@]} -gt 0 ] && tar -cf info.tgz "${infos[@]}" && rm -f "${infos[@]}"
+[ -d info ] && infos+=(info)
+[ ${#infos[@]} -gt 0 ] && tar -cf info.tgz "${infos[@]}" && rm -rf "${infos[@]}"
 echo "gpu_skills: rc=$rc"
 exit "$rc"
