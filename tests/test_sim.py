@@ -254,3 +254,15 @@ def test_random_streams_match_a_python_reference():
               * math.cos(2 * math.pi * _ref_unit(11, int(wi), int(ei), 5, 3 + j)) for j in range(3)]
              for wi, ei in zip(w, e)]
     np.testing.assert_allclose(g.numpy(), np.array(ref_g, dtype=np.float32), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-6)])
+def test_quat_to_mat_matches_mju_quat2mat(dtype, tol):
+    q = torch.randn(200, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    q = q / q.norm(dim=-1, keepdim=True)
+    ref = np.zeros((len(q), 9))
+    for i, qi in enumerate(q.numpy()):
+        mujoco.mju_quat2Mat(ref[i], qi)
+    got = quat_to_mat(q.to(dtype).reshape(50, 4, 4))  # any leading dims
+    assert got.shape == (50, 4, 3, 3) and got.dtype == dtype
+    np.testing.assert_allclose(got.reshape(-1, 9).double().numpy(), ref, atol=tol)
