@@ -31,6 +31,7 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     report = probes.probe(data)
     assert all(r["r2_probe"] < 0.1 for r in report.values())  # nothing to find in independent noise
     assert all(r["r2_copy_current_frame"] == pytest.approx(1.0) for r in report.values())
+    assert all(r["r2_probe_current_frame"] < 0.1 for r in report.values())
     assert all("r2_raw_frame" not in r for r in report.values())  # no raw frames collected: no reference
     # the raw-frame reference is the same ridge probe on the stream's raw frame: equal when the frame is the latent
     target = {k: y + 0.1 * noise for k in probes.PROBES}
@@ -41,6 +42,11 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
         assert r["r2_raw_frame"] > 0.95
     assert report["root_height"]["r2_raw_frame"] == pytest.approx(report["root_height"]["r2_probe"], abs=1e-12)
     assert report["target_position"]["r2_probe"] < 0.1  # z_env is noise here, its raw frame is not
+    # the current-frame diagnostic fits frame t: a latent that holds x_t exactly but says nothing about t+1
+    data = probes.ProbeData({"z_self": x, "z_env": x}, {k: y for k in probes.PROBES},
+                            {k: noise for k in probes.PROBES}, torch.arange(400) % 8)
+    for r in probes.probe(data, lam=0.0).values():
+        assert r["r2_probe_current_frame"] == pytest.approx(1.0, abs=1e-9) and r["r2_probe"] < 0.1
 
 
 def test_field_window_reference_extrapolates_where_copying_cannot():
@@ -56,6 +62,7 @@ def test_field_window_reference_extrapolates_where_copying_cannot():
                             {k: torch.cat([prev, cur], 1) for k in probes.PROBES})
     for r in probes.probe(data, lam=0.0).values():
         assert r["r2_field_window"] == pytest.approx(1.0, abs=1e-9)
+        assert r["r2_probe_current_frame"] < 0.1  # noise latents hold nothing of frame t either
         assert r["r2_copy_current_frame"] < 0.9 and r["r2_probe"] < 0.1 and not r["accepted"]
 
 

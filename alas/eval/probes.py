@@ -24,6 +24,9 @@
    (``x_self`` / ``x_env``, the window's last frame), i.e. what a linear read-out gets with no encoder at all; and
    on the probed quantity's own values over the window's T frames (``r2_field_window``), i.e. what its recent
    history alone gives a linear extrapolation: a latent that beats copying must keep about that much of the past.
+   A diagnostic beside the test: ``r2_probe_current_frame``, the same probe fitted to the quantity at t, i.e. how
+   much of the current state the latent holds at all (a latent below copying on t+1 either lost the state or
+   cannot extrapolate it).
 
 R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
 (all dimensions pooled, so high-variance dimensions weigh more).
@@ -139,6 +142,7 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
             continue
         y = data.next[t].float()
         out[t] = {"latent": z, "r2_probe": _fit_r2(data.latents[z], y, train, lam),
+                  "r2_probe_current_frame": _fit_r2(data.latents[z], data.now[t].float(), train, lam),
                   "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
                   "train_rows": int(train.sum()), "test_rows": int((~train).sum())}
         raw = RAW_FRAME[z][0]
@@ -212,10 +216,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
     print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}{'R2 own window':>15}"
-          "  accepted")
+          f"{'R2 probe of t':>15}  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
               f"{r.get('r2_raw_frame', float('nan')):>14.3f}{r.get('r2_field_window', float('nan')):>15.3f}"
+              f"{r['r2_probe_current_frame']:>15.3f}"
               f"  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
