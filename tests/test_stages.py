@@ -91,15 +91,21 @@ def test_stage_schedule_and_model_selection(tmp_path):
     assert alas.train.total_iterations(make_cfg(tmp_path, "max_iterations=4")) == 4
 
 
-@pytest.mark.parametrize("model", ["alas", "alas_a1", "alas_a2"])
-def test_stream_inputs_match_the_actor(model):
+@pytest.mark.parametrize("model,routing", [("alas", {"env_input": ["env"], "self_input": ["self"]}),
+                                           ("alas_a1", {"self_input": ["self", "env"]}),
+                                           ("alas_a2", {"env_input": ["env", "self"]})])
+def test_stream_inputs_route_the_normalised_groups_as_the_variant_says(model, routing):
+    """A1 reads [self, env] in its one stream, A2 [env, self]; the actor's forward encodes the same inputs."""
     alg = make_runner(f"model={model}").alg
+    a = alg.actor
     obs = fake_env.FakeEnv(4, seed=1).get_observations()
     obs["self"] += torch.randn_like(obs["self"])
-    ours, theirs = stream_inputs(alg.actor, obs), alg.actor.features(obs)
-    assert ours.keys() == {k for k in theirs if k.endswith("_input")}
-    for k in ours:
-        assert torch.equal(ours[k], theirs[k]), k
+    norm = {g: a.normalizer(getattr(a, f"{g}_group"), obs[getattr(a, f"{g}_group")]) for g in ("self", "env")}
+    ours, feats = stream_inputs(a, obs), a.features(obs)
+    assert ours.keys() == routing.keys() == {k for k in feats if k.endswith("_input")}
+    for k, groups in routing.items():
+        expect = torch.cat([norm[g] for g in groups], dim=-1)
+        assert torch.equal(ours[k], expect) and torch.equal(feats[k], expect), k
 
 
 # ---------------------------------------------------------------------------------------------- stage 1

@@ -58,7 +58,7 @@ from tensordict import TensorDict
 from alas.algos import stage_losses as L
 from alas.algos.ppo import PPO
 from alas.algos.runner import Runner
-from alas.models.alas_policy import ALASActor
+from alas.models.alas_policy import STREAMS, ALASActor
 from alas.models.mutual_info import gaussian_mutual_information
 
 STAGES = (1, 2, 3)
@@ -73,18 +73,9 @@ def stage_of(iteration: int, budgets: list[int]) -> int:
 
 
 def stream_inputs(actor: ALASActor, obs: TensorDict) -> dict[str, torch.Tensor]:
-    """The normalised encoder inputs ``env_input`` / ``self_input`` (N, T, ·) of :meth:`ALASActor.encode`.
-
-    Same routing as the actor (A1/A2 concatenate both groups into their single stream), without running the
-    encoders, fusion or transformer; ``tests/test_stages.py`` checks it against ``actor.features``.
-    """
-    n_self = actor.normalizer(actor.self_group, obs[actor.self_group])
-    n_env = actor.normalizer(actor.env_group, obs[actor.env_group])
-    if actor.branches == "dual":
-        return {"env_input": n_env, "self_input": n_self}
-    if actor.branches == "self":
-        return {"self_input": torch.cat([n_self, n_env], dim=-1)}
-    return {"env_input": torch.cat([n_env, n_self], dim=-1)}
+    """The normalised encoder inputs ``env_input`` / ``self_input`` (N, T, ·) of ``obs``
+    (:meth:`ALASActor.encoder_inputs`), without running the encoders, fusion or transformer."""
+    return actor.encoder_inputs(obs[actor.self_group], obs[actor.env_group])
 
 
 def pretrained_modules(actor: ALASActor) -> dict[str, nn.Module]:
@@ -197,7 +188,7 @@ class StagePPO(PPO):
 
     def _reconstruction_weights(self, mode: str, obs_fields: dict[str, list[int]] | None) -> dict[str, torch.Tensor]:
         """Per-feature weights of each stream's reconstruction (``env_input`` / ``self_input``, in the routing of
-        :func:`stream_inputs`); empty for ``feature`` (plain MSE)."""
+        :data:`~alas.models.alas_policy.STREAMS`); empty for ``feature`` (plain MSE)."""
         if mode not in L.RECON_WEIGHTINGS:
             raise ValueError(f"stages.pretrain.recon_weighting must be one of {L.RECON_WEIGHTINGS}, got '{mode}'.")
         if mode == "feature":
@@ -212,9 +203,8 @@ class StagePPO(PPO):
         if bad:
             raise ValueError("stages.pretrain.recon_weighting=field: the env's obs_fields do not add up to its frames "
                              + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
-        groups = {"dual": {"env_input": ["env"], "self_input": ["self"]},
-                  "self": {"self_input": ["self", "env"]}, "env": {"env_input": ["env", "self"]}}[a.branches]
-        return {k: L.field_weights([n for g in gs for n in obs_fields[g]]).to(self.device) for k, gs in groups.items()}
+        return {k: L.field_weights([n for g in gs for n in obs_fields[g]]).to(self.device)
+                for k, gs in STREAMS[a.branches].items()}
 
     def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
                         feats: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:

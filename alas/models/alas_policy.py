@@ -31,8 +31,12 @@ from alas.models.normalization import GroupNormalizer
 READOUTS = ("cls", "last")
 """Where the shared transformer is read out: a prepended CLS token, or the current (last) frame's token."""
 
-BRANCHES = ("dual", "self", "env")
-"""dual: full ALAS; self: ablation A1 (env obs routed through the self stream); env: ablation A2 (the reverse)."""
+STREAMS = {  # branches -> encoder input -> the observation streams concatenated into it, in order
+    "dual": {"env_input": ("env",), "self_input": ("self",)},  # full ALAS
+    "self": {"self_input": ("self", "env")},  # ablation A1: the env observation routed through the self stream
+    "env": {"env_input": ("env", "self")},  # ablation A2: the reverse
+}
+BRANCHES = tuple(STREAMS)
 
 
 class ALASActor(WindowPolicy):
@@ -152,6 +156,13 @@ class ALASActor(WindowPolicy):
         """The pre-trained encoders present in this variant: {"env": Phi_env, "self": Phi_self} (subset)."""
         return {k: getattr(self, f"{k}_encoder") for k in ("env", "self") if hasattr(self, f"{k}_encoder")}
 
+    def encoder_inputs(self, x_self: torch.Tensor, x_env: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Raw windows (N, T, d_self), (N, T, d_env) -> the normalised encoder inputs ``env_input`` / ``self_input``
+        (N, T, ·) of this variant, each the concatenation of the streams ``STREAMS[branches]`` names, in order."""
+        n = {"self": self.normalizer(self.self_group, x_self), "env": self.normalizer(self.env_group, x_env)}
+        return {k: n[s[0]] if len(s) == 1 else torch.cat([n[g] for g in s], dim=-1)
+                for k, s in STREAMS[self.branches].items()}
+
     def encode(self, x_self: torch.Tensor, x_env: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw windows (N, T, d_self), (N, T, d_env) -> intermediate features.
 
@@ -160,15 +171,7 @@ class ALASActor(WindowPolicy):
         ``f_self``, ``f_fused`` (N, T, d_model), for adaptive fusion ``f_cross``, ``f_gate``, ``f_moe``
         (N, T, d_model) and ``router`` (N, T, num_experts); always ``h`` (N, d_model), the read-out.
         """
-        n_self = self.normalizer(self.self_group, x_self)
-        n_env = self.normalizer(self.env_group, x_env)
-        out: dict[str, torch.Tensor] = {}
-        if self.branches == "dual":
-            out["env_input"], out["self_input"] = n_env, n_self
-        elif self.branches == "self":
-            out["self_input"] = torch.cat([n_self, n_env], dim=-1)
-        else:
-            out["env_input"] = torch.cat([n_env, n_self], dim=-1)
+        out = self.encoder_inputs(x_self, x_env)
         if "env_input" in out:
             out["z_env"] = self.env_encoder(out["env_input"])
             out["f_env"] = self.env_proj(out["z_env"].detach() if self.detach_encoders else out["z_env"])
