@@ -229,7 +229,7 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
     if uses_stages(cfg):
         algorithm["class_name"] = "alas.algos.stages:StagePPO"
         algorithm["stage_cfg"] = OmegaConf.to_container(cfg.stages, resolve=True)
-        fields = getattr(env, "obs_fields", None)  # field sizes of the self / env frames (recon_weighting=field)
+        fields = getattr(env, "obs_fields", None)  # field sizes of the self / env frames (recon_weighting=field | error)
         if fields is not None:
             algorithm["obs_fields"] = fields
     return {

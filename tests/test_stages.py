@@ -185,15 +185,30 @@ def test_self_reconstruction_term():
         make_runner("model.self_decoder_hidden_dims=null")
 
 
-def test_field_weights_closed_form():
-    """Every field gets the same total weight, the weights average 1, and equal fields give the plain MSE."""
-    w = L.field_weights([1, 3])
-    torch.testing.assert_close(w, torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3]))
-    torch.testing.assert_close(L.field_weights([2, 2]), torch.ones(4))
+def test_reconstruction_modes_closed_form():
+    """``field``: every field's MSE weighs the same; ``error``: sum_f e_f^2 / sum_f e_f with gradient weights
+    sg(e_f) / sum sg(e) (hand-computed on a 1 + 3 split); equal fields give the plain MSE under both."""
+    m = L.field_average([1, 3])
+    torch.testing.assert_close(m, torch.tensor([[1.0, 0], [0, 1 / 3], [0, 1 / 3], [0, 1 / 3]]))
     r, x = torch.randn(5, 3, 4), torch.randn(5, 3, 4)
-    expect = ((r - x) ** 2 * torch.tensor([2.0, 2 / 3, 2 / 3, 2 / 3])).mean()
-    torch.testing.assert_close(L.reconstruction_loss(r, x, w), expect)
-    torch.testing.assert_close(L.reconstruction_loss(r, x, L.field_weights([2, 2])), ((r - x) ** 2).mean())
+    sq = (r - x) ** 2
+    e1, e2 = sq[..., 0].mean(), sq[..., 1:].mean()  # the two fields' MSEs
+    torch.testing.assert_close(L.reconstruction_loss(r, x, "field", m), (e1 + e2) / 2)
+    torch.testing.assert_close(L.reconstruction_loss(r, x, "feature"), sq.mean())
+    r.requires_grad_(True)
+    loss = L.reconstruction_loss(r, x, "error", m)
+    torch.testing.assert_close(loss, (e1 ** 2 + e2 ** 2) / (e1 + e2))
+    loss.backward()  # d loss / d r = w_f * d e_f / d r, with w_f = e_f / (e1 + e2) held constant
+    n = sq[..., 0].numel()
+    w1, w2 = e1 / (e1 + e2), e2 / (e1 + e2)
+    torch.testing.assert_close(r.grad[..., 0], w1 * 2 * (r - x)[..., 0].detach() / n)
+    torch.testing.assert_close(r.grad[..., 1:], w2 * 2 * (r - x)[..., 1:].detach() / (3 * n))
+    eq = L.field_average([2, 2])
+    for mode in ("field", "error"):
+        r2 = x + torch.full_like(x, 0.5)  # every feature off by 0.5: equal field errors
+        torch.testing.assert_close(L.reconstruction_loss(r2, x, mode, eq), torch.tensor(0.25))
+    with pytest.raises(ValueError, match="must be one of"):
+        L.reconstruction_loss(r, x, "fields", m)
 
 
 @pytest.mark.parametrize("model, weighted", [("alas", ("env_input", "self_input")), ("alas_a1", ("self_input",))])
@@ -205,7 +220,7 @@ def test_field_balanced_reconstruction(model, weighted):
     env = fake_env.FakeEnv(16)
     env.obs_fields = {"self": [1, 2, 3], "env": [1, 3]}  # uneven splits of the fake 6-wide self / 4-wide env frames
     alg = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
-    assert set(alg._recon_weight) == set(weighted)
+    assert set(alg._recon_fields) == set(weighted)
     a, obs = alg.actor, env.get_observations()
     x = stream_inputs(a, obs)
     terms = alg._pretrain_terms(obs, None)
@@ -218,11 +233,19 @@ def test_field_balanced_reconstruction(model, weighted):
          torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3, 2.0, 2 / 3, 2 / 3, 2 / 3]))
     expect = ((a.self_decoder(a.self_encoder(x["self_input"])) - x["self_input"]) ** 2 * w).mean()
     torch.testing.assert_close(terms["self_recon"], expect)
+    # recon_weighting=error: the same fields, each weighed by its share of the error (sum_f e_f^2 / sum_f e_f)
+    cfg.stages.pretrain.recon_weighting = "error"
+    alg = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
+    a = alg.actor
+    sizes = [1, 2, 3] if model == "alas" else [1, 2, 3, 1, 3]
+    sq = (a.self_decoder(a.self_encoder(x["self_input"])) - x["self_input"]) ** 2
+    e = torch.stack([c.mean() for c in sq.split(sizes, dim=-1)])
+    torch.testing.assert_close(alg._pretrain_terms(obs, None)["self_recon"], (e ** 2).sum() / e.sum())
     env.obs_fields = {"self": [1, 2, 2], "env": [1, 3]}  # sums to 5, the frame is 6 wide
     with pytest.raises(ValueError, match="self: fields sum to 5, frame has 6"):
         StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
     env.obs_fields = None
-    with pytest.raises(ValueError, match="recon_weighting=field needs"):
+    with pytest.raises(ValueError, match="recon_weighting=error needs"):
         StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
 
 

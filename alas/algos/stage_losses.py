@@ -15,23 +15,39 @@ import torch.nn.functional as F
 DIVERSITY_MODES = ("as_written", "cosine", "off")
 
 
-RECON_WEIGHTINGS = ("feature", "field")
+RECON_WEIGHTINGS = ("feature", "field", "error")
 
 
-def field_weights(sizes: list[int] | tuple[int, ...]) -> torch.Tensor:
-    """(d,) per-feature weights, d = sum(sizes), giving every observation field (``sizes[i]`` features) the same total
-    weight; their mean is 1, so with equal sizes they are all 1 and the weighted MSE is the plain one."""
-    d, k = sum(sizes), len(sizes)
-    return torch.cat([torch.full((n,), d / (k * n)) for n in sizes])
+def field_average(sizes: list[int] | tuple[int, ...]) -> torch.Tensor:
+    """(d, k) map from per-feature values to per-field means, d = sum(sizes), k = len(sizes): column f holds
+    1 / sizes[f] on the features of field f (fields are consecutive, in order) and 0 elsewhere."""
+    m = torch.zeros(sum(sizes), len(sizes))
+    for f, (start, n) in enumerate(zip(itertools.accumulate([0, *sizes[:-1]]), sizes)):
+        m[start:start + n, f] = 1.0 / n
+    return m
 
 
-def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
+def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, mode: str = "feature",
+                        field_avg: torch.Tensor | None = None, eps: float = 1e-12) -> torch.Tensor:
+    """Squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
     (Decoder_env(z_env) against the env window) and the optional self term (the self decoder against the self window).
-    ``weight`` (d,): per-feature weights of the squared error (e.g. :func:`field_weights`); None: plain MSE."""
-    if weight is None:
+
+    ``mode`` (``RECON_WEIGHTINGS``), with e_f the MSE of observation field f (``field_avg`` (d, k) from
+    :func:`field_average`; unused by ``feature``):
+    - ``feature``: the plain MSE over all features (the paper);
+    - ``field``: mean_f e_f, every field weighs the same whatever its width;
+    - ``error``: sum_f w_f e_f with w_f = sg(e_f) / sum_g sg(e_g), each field weighed by its share of the batch's
+      error, so the worst-read fields pull hardest. Equals ``field`` when all e_f are equal.
+    """
+    if mode == "feature":
         return F.mse_loss(recon, target.detach())
-    return ((recon - target.detach()).pow(2) * weight).mean()
+    e = (recon - target.detach()).pow(2).flatten(0, -2).mean(0) @ field_avg  # (k,) per-field MSE
+    if mode == "field":
+        return e.mean()
+    if mode == "error":
+        w = e.detach()
+        return (w / w.sum().clamp(min=eps) * e).sum()
+    raise ValueError(f"reconstruction mode must be one of {RECON_WEIGHTINGS}, got '{mode}'.")
 
 
 def prediction_loss(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

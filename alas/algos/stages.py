@@ -95,7 +95,7 @@ class StagePPO(PPO):
     def __init__(self, actor: ALASActor, critic: nn.Module, storage: RolloutStorage, stage_cfg: dict,
                  obs_fields: dict[str, list[int]] | None = None, **kwargs: Any) -> None:
         """``stage_cfg``: ``cfg/stages/default.yaml`` as a dict; ``obs_fields``: the field sizes of the ``self`` and
-        ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field``; other
+        ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field | error``; other
         arguments as :class:`~alas.algos.ppo.PPO`."""
         super().__init__(actor, critic, storage, **kwargs)
         if not isinstance(self.actor, ALASActor):
@@ -113,7 +113,7 @@ class StagePPO(PPO):
         pre.setdefault("self_recon", 0.0)
         pre.setdefault("learning_rate", None)
         pre.setdefault("recon_weighting", "feature")
-        self._recon_weight = self._reconstruction_weights(pre["recon_weighting"], obs_fields)
+        self._recon_fields = self._reconstruction_fields(pre["recon_weighting"], obs_fields)
         if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
             raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
                              "(e.g. [128]) or stages.pretrain.self_recon=0.")
@@ -186,24 +186,25 @@ class StagePPO(PPO):
         st = self.storage
         st.observations[_AUX] = self._self_targets(st.observations, self._last_obs, st.dones)
 
-    def _reconstruction_weights(self, mode: str, obs_fields: dict[str, list[int]] | None) -> dict[str, torch.Tensor]:
-        """Per-feature weights of each stream's reconstruction (``env_input`` / ``self_input``, in the routing of
-        :data:`~alas.models.alas_policy.STREAMS`); empty for ``feature`` (plain MSE)."""
+    def _reconstruction_fields(self, mode: str, obs_fields: dict[str, list[int]] | None) -> dict[str, torch.Tensor]:
+        """Field-average maps (:func:`~alas.algos.stage_losses.field_average`) of each stream's reconstruction
+        (``env_input`` / ``self_input``, in the routing of :data:`~alas.models.alas_policy.STREAMS`); empty for
+        ``feature`` (plain MSE)."""
         if mode not in L.RECON_WEIGHTINGS:
             raise ValueError(f"stages.pretrain.recon_weighting must be one of {L.RECON_WEIGHTINGS}, got '{mode}'.")
         if mode == "feature":
             return {}
         if not obs_fields or not {"self", "env"} <= set(obs_fields):
-            raise ValueError("stages.pretrain.recon_weighting=field needs the env's observation field sizes "
+            raise ValueError(f"stages.pretrain.recon_weighting={mode} needs the env's observation field sizes "
                              "(obs_fields with 'self' and 'env'); this env gives none: use recon_weighting=feature.")
         a = self.actor
         dims = {"self": self.storage.observations[a.self_group].shape[-1],
                 "env": self.storage.observations[a.env_group].shape[-1]}  # per-frame widths of the two groups
         bad = {g: (sum(obs_fields[g]), dims[g]) for g in dims if sum(obs_fields[g]) != dims[g]}
         if bad:
-            raise ValueError("stages.pretrain.recon_weighting=field: the env's obs_fields do not add up to its frames "
+            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its frames "
                              + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
-        return {k: L.field_weights([n for g in gs for n in obs_fields[g]]).to(self.device)
+        return {k: L.field_average([n for g in gs for n in obs_fields[g]]).to(self.device)
                 for k, gs in STREAMS[a.branches].items()}
 
     def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
@@ -223,18 +224,16 @@ class StagePPO(PPO):
             latent = {}
         z = lambda k, enc: latent[k] if k in latent else enc(inputs[k])  # noqa: E731
         terms: dict[str, torch.Tensor] = {}
+        recon = lambda k, dec, lat: L.reconstruction_loss(dec(lat), inputs[k], cfg["recon_weighting"],  # noqa: E731
+                                                          self._recon_fields.get(k))
         if "env_input" in inputs and cfg["env_recon"] > 0:
             z_env = z("env_input", self.actor.env_encoder)
-            terms["env_recon"] = cfg["env_recon"] * L.reconstruction_loss(self.actor.env_decoder(z_env),
-                                                                          inputs["env_input"],
-                                                                          self._recon_weight.get("env_input"))
+            terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env)
         if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
                                        or cfg["self_recon"] > 0):
             z_self = z("self_input", self.actor.self_encoder)
             if cfg["self_recon"] > 0:
-                terms["self_recon"] = cfg["self_recon"] * L.reconstruction_loss(self.actor.self_decoder(z_self),
-                                                                                inputs["self_input"],
-                                                                                self._recon_weight.get("self_input"))
+                terms["self_recon"] = cfg["self_recon"] * recon("self_input", self.actor.self_decoder, z_self)
             if cfg["self_pred"] > 0 and aux is not None:
                 pred = self.actor.self_predictor(z_self[:, -1])
                 terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])

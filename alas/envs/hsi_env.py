@@ -174,7 +174,7 @@ class HSIEnv(VecEnv):
         self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
         self.history = History(n, self.obs_T, self.num_wp, self.grid, dev)
         self.env_fields = env_fields(self.num_wp, self.grid)
-        # field sizes of the self and env frames, in order (stage 1's recon_weighting=field weighs each field alike)
+        # field sizes of the self and env frames, in order (stage 1's recon_weighting=field | error weighs by field)
         self.obs_fields = {"self": [n for _, n in SELF_FIELDS], "env": [n for _, n in self.env_fields]}
         self._wp_offsets = self.wp_spacing * torch.arange(self.num_wp, device=dev, dtype=torch.float32)  # (W,) s, from now
         self._init_rays()
