@@ -95,8 +95,8 @@ class StagePPO(PPO):
     def __init__(self, actor: ALASActor, critic: nn.Module, storage: RolloutStorage, stage_cfg: dict,
                  obs_fields: dict[str, list[int]] | None = None, **kwargs: Any) -> None:
         """``stage_cfg``: ``cfg/stages/default.yaml`` as a dict; ``obs_fields``: the field sizes of the ``self`` and
-        ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field | error``; other
-        arguments as :class:`~alas.algos.ppo.PPO`."""
+        ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field |
+        error``; other arguments as :class:`~alas.algos.ppo.PPO`."""
         super().__init__(actor, critic, storage, **kwargs)
         if not isinstance(self.actor, ALASActor):
             raise ValueError(f"StagePPO needs an ALASActor, got {type(self.actor).__name__}.")
@@ -202,8 +202,8 @@ class StagePPO(PPO):
                 "env": self.storage.observations[a.env_group].shape[-1]}  # per-frame widths of the two groups
         bad = {g: (sum(obs_fields[g]), dims[g]) for g in dims if sum(obs_fields[g]) != dims[g]}
         if bad:
-            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its frames "
-                             + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
+            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its frames"
+                             " " + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
         return {k: L.field_average([n for g in gs for n in obs_fields[g]]).to(self.device)
                 for k, gs in STREAMS[a.branches].items()}
 
