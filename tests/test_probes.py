@@ -119,6 +119,55 @@ def test_collect_keeps_the_last_token_or_the_whole_window():
         probes.collect(env, Actor(), 1, tokens="first")
 
 
+def test_decoder_diagnostic_reads_the_streams_own_decoder_on_the_last_token():
+    """collect() keeps, for the full model, each probed field of the decoder's output on the last token and of the
+    normalised frame t; probe() scores it on the held-out worlds with nothing fitted (exact decoder: 1, mean: 0)."""
+    from tensordict import TensorDict
+
+    from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
+
+    s_sl, e_sl = field_slices(SELF_FIELDS), field_slices(env_fields(1, 1))
+    d_self, d_env = max(v.stop for v in s_sl.values()), max(v.stop for v in e_sl.values())
+    g = torch.Generator().manual_seed(0)
+
+    class Env:  # 8 worlds; a fresh random frame every step; never done
+        num_envs, num_wp, grid = 8, 1, 1
+
+        def get_observations(self):
+            return TensorDict({"self": torch.randn(8, 3, d_self, generator=g),
+                               "env": torch.randn(8, 3, d_env, generator=g)}, batch_size=[8])
+
+        def step(self, action):
+            return self.get_observations(), None, torch.zeros(8), None
+
+    class Actor:  # latents = the normalised input (2 x the obs); the self decoder halves it back, exactly
+        branches = "dual"
+
+        def __init__(self, exact):
+            self.self_decoder = (lambda z: z / 2) if exact else (lambda z: torch.zeros_like(z))
+
+        def __call__(self, obs):
+            x = 2 * obs["self"]
+            self.last_features = {"z_self": x, "self_input": obs["self"], "z_env": obs["env"]}
+            return torch.zeros(8, 1)
+
+    exact = probes.collect(Env(), Actor(exact=True), 6)
+    assert set(exact.decoded) == {"root_height", "root_velocity", "joint_angles"}  # no env decoder: no goal row
+    torch.testing.assert_close(exact.decoded["joint_angles"], exact.decoded_target["joint_angles"])
+    assert exact.decoded_target["root_height"].shape == (48, s_sl["root_height"].stop - s_sl["root_height"].start)
+    report = probes.probe(exact)
+    assert report["root_height"]["r2_decoder_current_frame"] == pytest.approx(1.0)
+    assert "r2_decoder_current_frame" not in report["target_position"]
+    data = probes.collect(Env(), Actor(exact=False), 6)  # predicts 0: R^2 = 1 - sum y^2 / sum (y - mean)^2
+    y = data.decoded_target["joint_angles"][data.world >= 6].double()  # worlds 6, 7 are the held-out quarter
+    expect = 1 - float((y ** 2).sum() / ((y - y.mean(0)) ** 2).sum())
+    assert probes.probe(data)["joint_angles"]["r2_decoder_current_frame"] == pytest.approx(expect, rel=1e-9)
+    assert expect < 0  # any constant but the held-out mean scores below 0
+    a1 = Actor(exact=True)
+    a1.branches = "self"  # A1 routes [self, env] into one stream: the field slices would not apply
+    assert not probes.collect(Env(), a1, 2).decoded
+
+
 def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
     from alas.algos.checkpoint import load_checkpoint
     from alas.envs import make_env

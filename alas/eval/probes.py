@@ -26,7 +26,10 @@
    history alone gives a linear extrapolation: a latent that beats copying must keep about that much of the past.
    A diagnostic beside the test: ``r2_probe_current_frame``, the same probe fitted to the quantity at t, i.e. how
    much of the current state the latent holds at all (a latent below copying on t+1 either lost the state or
-   cannot extrapolate it).
+   cannot extrapolate it). And ``r2_decoder_current_frame`` (full ALAS only, when the stream has a decoder): R^2 of
+   the stream's own decoder on the last token against the normalised current frame, for the probed field, on the
+   held-out worlds with nothing fitted: whether the state is in the latent non-linearly where the linear probe
+   misses it (normalised units, so a multi-dimensional field pools its dimensions with equal weight).
 
 R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
 (all dimensions pooled, so high-variance dimensions weigh more).
@@ -43,6 +46,8 @@ import torch
 from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
 
 RAW_FRAME = {"z_self": ("x_self", "self"), "z_env": ("x_env", "env")}  # latent -> (raw frame's name, its obs group)
+DECODERS = {"z_self": ("self_decoder", "self_input"), "z_env": ("env_decoder", "env_input")}  # latent -> (decoder,
+# the normalised window it reconstructs), for the full ALAS model whose streams carry exactly one obs group each
 
 PROBES = {  # target -> (latent, observation group, field)
     "root_height": ("z_self", "self", "root_height"),
@@ -61,6 +66,8 @@ class ProbeData:
     next: dict[str, torch.Tensor]  # target -> (M, k)
     world: torch.Tensor  # (M,) long, for the held-out split
     window: dict[str, torch.Tensor] = field(default_factory=dict)  # target -> (M, T * k): its values over the window
+    decoded: dict[str, torch.Tensor] = field(default_factory=dict)  # target -> (M, k): the decoder's frame t
+    decoded_target: dict[str, torch.Tensor] = field(default_factory=dict)  # target -> (M, k): normalised frame t
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
@@ -97,6 +104,9 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     pick = {"self": s_slices, "env": e_slices}
     lat = {k: [] for z, (x, _) in RAW_FRAME.items() for k in (z, x)}
     now, nxt, win, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
+    dec, dec_y = {k: [] for k in PROBES}, {k: [] for k in PROBES}
+    decoders = {t: (getattr(probed, DECODERS[z][0]), DECODERS[z][1]) for t, (z, _, _) in PROBES.items()
+                if getattr(probed, "branches", None) == "dual" and hasattr(probed, DECODERS[z][0])}
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
@@ -113,13 +123,17 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
                     lat[k].append((enc[k][:, -1] if tokens == "last" else enc[k].flatten(1))[keep].cpu())
             for k, x in raw.items():
                 lat[k].append(x[keep].cpu())
+            for t, (decoder, inp) in decoders.items():
+                z, g, f = PROBES[t]
+                dec[t].append(decoder(enc[z][:, -1:])[:, 0, pick[g][f]][keep].cpu())  # per-token decoder
+                dec_y[t].append(enc[inp][:, -1, pick[g][f]][keep].cpu())
             for t, (_, g, f) in PROBES.items():
                 now[t].append(hist[t][:, -1][keep].cpu())
                 win[t].append(hist[t].flatten(1)[keep].cpu())
                 nxt[t].append(obs[g][:, -1, pick[g][f]][keep].cpu())
             worlds.append(torch.arange(env.num_envs, device=dones.device)[keep].cpu())
     cat = lambda d: {k: torch.cat(v) for k, v in d.items() if v}  # noqa: E731
-    return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds), cat(win))
+    return ProbeData(cat(lat), cat(now), cat(nxt), torch.cat(worlds), cat(win), cat(dec), cat(dec_y))
 
 
 def _fit_r2(x: torch.Tensor, y: torch.Tensor, train: torch.Tensor, lam: float) -> float:
@@ -150,6 +164,8 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
             out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
         if t in data.window:
             out[t]["r2_field_window"] = _fit_r2(data.window[t], y, train, lam)
+        if t in data.decoded:
+            out[t]["r2_decoder_current_frame"] = r2(data.decoded[t][~train], data.decoded_target[t][~train])
         out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
     return out
 
@@ -216,11 +232,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
     print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}{'R2 own window':>15}"
-          f"{'R2 probe of t':>15}  accepted")
+          f"{'R2 probe of t':>15}{'R2 decoder of t':>17}  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
               f"{r.get('r2_raw_frame', float('nan')):>14.3f}{r.get('r2_field_window', float('nan')):>15.3f}"
-              f"{r['r2_probe_current_frame']:>15.3f}"
+              f"{r['r2_probe_current_frame']:>15.3f}{r.get('r2_decoder_current_frame', float('nan')):>17.3f}"
               f"  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
