@@ -202,8 +202,9 @@ class StagePPO(PPO):
                 "env": self.storage.observations[a.env_group].shape[-1]}  # per-frame widths of the two groups
         bad = {g: (sum(obs_fields[g]), dims[g]) for g in dims if sum(obs_fields[g]) != dims[g]}
         if bad:
-            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its frames"
-                             " " + ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items()))
+            sums = ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items())
+            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its "
+                             f"frames ({sums})")
         return {k: L.field_average([n for g in gs for n in obs_fields[g]]).to(self.device)
                 for k, gs in STREAMS[a.branches].items()}
 

@@ -44,10 +44,11 @@ from dataclasses import dataclass, field
 import torch
 
 from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
+from alas.models.alas_policy import STREAMS
 
 RAW_FRAME = {"z_self": ("x_self", "self"), "z_env": ("x_env", "env")}  # latent -> (raw frame's name, its obs group)
 DECODERS = {"z_self": ("self_decoder", "self_input"), "z_env": ("env_decoder", "env_input")}  # latent -> (decoder,
-# the normalised window it reconstructs), for the full ALAS model whose streams carry exactly one obs group each
+# the normalised encoder input it reconstructs); read only where that input is the probed group alone (STREAMS)
 
 PROBES = {  # target -> (latent, observation group, field)
     "root_height": ("z_self", "self", "root_height"),
@@ -105,8 +106,9 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     lat = {k: [] for z, (x, _) in RAW_FRAME.items() for k in (z, x)}
     now, nxt, win, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
     dec, dec_y = {k: [] for k in PROBES}, {k: [] for k in PROBES}
-    decoders = {t: (getattr(probed, DECODERS[z][0]), DECODERS[z][1]) for t, (z, _, _) in PROBES.items()
-                if getattr(probed, "branches", None) == "dual" and hasattr(probed, DECODERS[z][0])}
+    routing = STREAMS.get(getattr(probed, "branches", None), {})
+    decoders = {t: (getattr(probed, DECODERS[z][0]), DECODERS[z][1]) for t, (z, g, _) in PROBES.items()
+                if routing.get(DECODERS[z][1]) == (g,) and hasattr(probed, DECODERS[z][0])}
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
