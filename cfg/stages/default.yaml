@@ -23,7 +23,7 @@ pretrain:                       # stage 1: encoders learn from L_env / L_self on
   offline_mini_batches: 4       # offline: mini-batches per rollout, as PPO's num_mini_batches
   offline_learning_rate: 1.0e-3  # offline: Adam step size of the encoder-only optimiser (PPO's starting LR)
   learning_rate: 1.0e-3         # on_policy: encoders' Adam step in stage 1 (null: PPO's KL-adaptive 1e-5..3e-4): 22x lower L_env, every probe up (tools/stage1_offline.py, README)
-  recon_weighting: feature      # L_env / self recon: feature = MSE over all features (the paper) | field = every obs field weighs the same | error = each field by its share of the batch error; error: root-height probe 0.805 -> 0.857 at 1k steps, equal at 3k; root velocity 0.904 -> 0.924 (README)
+  recon_weighting: feature      # L_env / self recon: feature = MSE over all features (the paper) | field = every obs field weighs the same | error = each field by its share of the batch error; error: root-height probe 0.805 -> 0.857 at 1k steps, equal at 3k; root velocity 0.904 -> 0.924 at 3k (README)
 
 mutual_info: 0.01               # lambda_d on I(z_env, z_self), stages 2-3: I is a few nats, the term ~0.05 < PPO's
 mi_shrinkage: 0.1               # correlation shrinkage of the Gaussian MI: finite log-dets on small batches
