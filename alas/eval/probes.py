@@ -107,7 +107,8 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     now, nxt, win, worlds = {k: [] for k in PROBES}, {k: [] for k in PROBES}, {k: [] for k in PROBES}, []
     dec, dec_y = {k: [] for k in PROBES}, {k: [] for k in PROBES}
     routing = STREAMS.get(getattr(probed, "branches", None), {})
-    decoders = {t: (getattr(probed, DECODERS[z][0]), DECODERS[z][1]) for t, (z, g, _) in PROBES.items()
+    # target -> (decoder, its latent, the input it reconstructs, the field's slice of that input)
+    decoders = {t: (getattr(probed, DECODERS[z][0]), z, DECODERS[z][1], pick[g][f]) for t, (z, g, f) in PROBES.items()
                 if routing.get(DECODERS[z][1]) == (g,) and hasattr(probed, DECODERS[z][0])}
     obs = env.get_observations()
     with torch.inference_mode():
@@ -125,10 +126,9 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
                     lat[k].append((enc[k][:, -1] if tokens == "last" else enc[k].flatten(1))[keep].cpu())
             for k, x in raw.items():
                 lat[k].append(x[keep].cpu())
-            for t, (decoder, inp) in decoders.items():
-                z, g, f = PROBES[t]
-                dec[t].append(decoder(enc[z][:, -1:])[:, 0, pick[g][f]][keep].cpu())  # per-token decoder
-                dec_y[t].append(enc[inp][:, -1, pick[g][f]][keep].cpu())
+            for t, (decoder, z, inp, sl) in decoders.items():
+                dec[t].append(decoder(enc[z][:, -1:])[:, 0, sl][keep].cpu())  # per-token decoder
+                dec_y[t].append(enc[inp][:, -1, sl][keep].cpu())
             for t, (_, g, f) in PROBES.items():
                 now[t].append(hist[t][:, -1][keep].cpu())
                 win[t].append(hist[t].flatten(1)[keep].cpu())
