@@ -315,7 +315,24 @@ def test_mutual_information_matches_closed_form():
 
 
 def test_alas_parameter_budget():
-    actor, _ = build("alas")
+    """The issue's budget, <= 1.5M actor parameters, for the shipped config at the env's real observation widths."""
+    from omegaconf import OmegaConf
+
+    from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields
+    from conftest import compose_cfg
+
+    cfg = compose_cfg("model=alas")
+    obs_cfg = cfg.task.obs
+    width = lambda fields: sum(d for _, d in fields)  # noqa: E731
+    d_env = width(env_fields(obs_cfg.waypoints, obs_cfg.height_grid))
+    assert (width(SELF_FIELDS), d_env) == (220, 91)  # the widths the README's diagram states
+    model = OmegaConf.to_container(cfg.model)
+    model.pop("obs_groups")
+    obs = TensorDict({"self": torch.zeros(N, obs_cfg.history, width(SELF_FIELDS)),
+                      "env": torch.zeros(N, obs_cfg.history, d_env),
+                      "critic": torch.zeros(N, width(CRITIC_FIELDS))}, batch_size=[N])
+    actor, _ = build("alas", obs, **model)
+    assert actor.env_skip is not None and actor.self_decoder is not None  # the shipped config's extras are counted
     assert sum(p.numel() for p in actor.parameters()) <= 1_500_000
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU benchmarks of the README, on a machine with the wheel bundle installed, in one or two calls:
+# The GPU benchmarks of docs/measurements.md, on a machine with the wheel bundle installed, in one or two calls:
 #
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
 #   bash tools/gpu_bench.sh env      # <= 7.5 min (its steps' timeouts): env throughput (bench_env)
