@@ -45,8 +45,13 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     # the current-frame diagnostic fits frame t: a latent that holds x_t exactly but says nothing about t+1
     data = probes.ProbeData({"z_self": x, "z_env": x}, {k: y for k in probes.PROBES},
                             {k: noise for k in probes.PROBES}, torch.arange(400) % 8)
-    for r in probes.probe(data, lam=0.0).values():
+    for r in probes.probe(data, lam=1e-9).values():  # not 0: [z_self, z_env] = [x, x] is singular unshrunk
         assert r["r2_probe_current_frame"] == pytest.approx(1.0, abs=1e-9) and r["r2_probe"] < 0.1
+    # both latents side by side: a target that needs the two halves of x is exact from both, partial from either
+    data = probes.ProbeData({"z_self": x[:, :3], "z_env": x[:, 3:]}, {k: y for k in probes.PROBES},
+                            {k: y for k in probes.PROBES}, torch.arange(400) % 8)
+    for r in probes.probe(data, lam=0.0).values():
+        assert r["r2_both_latents"] == pytest.approx(1.0, abs=1e-9) and r["r2_probe"] < 0.95
 
 
 def test_field_window_reference_extrapolates_where_copying_cannot():
@@ -56,8 +61,8 @@ def test_field_window_reference_extrapolates_where_copying_cannot():
     prev, step = torch.randn(800, 3, generator=g), 0.5 * torch.randn(800, 3, generator=g)
     cur = prev + step
     nxt = cur + step
-    noise = torch.randn(800, 4, generator=g)
-    data = probes.ProbeData({"z_self": noise, "z_env": noise}, {k: cur for k in probes.PROBES},
+    noise = torch.randn(800, 8, generator=g)
+    data = probes.ProbeData({"z_self": noise[:, :4], "z_env": noise[:, 4:]}, {k: cur for k in probes.PROBES},
                             {k: nxt for k in probes.PROBES}, torch.arange(800) % 8,
                             {k: torch.cat([prev, cur], 1) for k in probes.PROBES})
     for r in probes.probe(data, lam=0.0).values():

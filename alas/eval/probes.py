@@ -30,6 +30,9 @@
    the stream's own decoder on the last token against the normalised current frame, for the probed field, on the
    held-out worlds with nothing fitted: whether the state is in the latent non-linearly where the linear probe
    misses it (normalised units, so a multi-dimensional field pools its dimensions with equal weight).
+   And ``r2_both_latents`` (when both encoders exist): the same probe on ``[z_self, z_env]`` side by side, i.e. what
+   the two streams hold together, as the fusion sees them. A quantity can need both: the goal seen from the pelvis at
+   t+1 is where it is at t (the env stream) moved by the body's own motion (the self stream).
 
 R^2 of a multi-dimensional target = 1 - sum of squared errors / sum of squares about the held-out mean
 (all dimensions pooled, so high-variance dimensions weigh more).
@@ -166,6 +169,9 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
             out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
         if t in data.window:
             out[t]["r2_field_window"] = _fit_r2(data.window[t], y, train, lam)
+        if "z_self" in data.latents and "z_env" in data.latents:
+            both = torch.cat([data.latents["z_self"], data.latents["z_env"]], 1)
+            out[t]["r2_both_latents"] = _fit_r2(both, y, train, lam)
         if t in data.decoded:
             out[t]["r2_decoder_current_frame"] = r2(data.decoded[t][~train], data.decoded_target[t][~train])
         out[t]["accepted"] = out[t]["r2_probe"] >= 0.9 and out[t]["r2_probe"] > out[t]["r2_copy_current_frame"]
@@ -234,12 +240,12 @@ def main(argv: list[str] | None = None) -> None:
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
     print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}{'R2 own window':>15}"
-          f"{'R2 probe of t':>15}{'R2 decoder of t':>17}  accepted")
+          f"{'R2 probe of t':>15}{'R2 decoder of t':>17}{'R2 both latents':>17}  accepted")
     for t, r in report.items():
         print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
               f"{r.get('r2_raw_frame', float('nan')):>14.3f}{r.get('r2_field_window', float('nan')):>15.3f}"
               f"{r['r2_probe_current_frame']:>15.3f}{r.get('r2_decoder_current_frame', float('nan')):>17.3f}"
-              f"  {r['accepted']}")
+              f"{r.get('r2_both_latents', float('nan')):>17.3f}  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
