@@ -45,6 +45,7 @@ class FakeEnv(VecEnv):
         self.target = torch.zeros(num_envs, 2, device=device)
         self.hist_self = torch.zeros(num_envs, T, 6, device=device)
         self.hist_env = torch.zeros(num_envs, T, 4, device=device)
+        self.obs_fields = {"self": [2, 2, 2], "env": [2, 2]}  # pos, vel, action | target, target - pos (see _frames)
         self._reset(torch.ones(num_envs, dtype=torch.bool, device=device))
 
     def _rand(self, n: int, d: int) -> torch.Tensor:

@@ -171,9 +171,10 @@ def test_self_prediction_targets_are_the_next_window():
 
 
 def test_self_reconstruction_term():
-    """``pretrain.self_recon``: weight x the mean squared error of the self decoder on the normalised self window,
-    computed here from the modules directly; no decoder with a positive weight is a configuration error."""
-    alg = make_runner("stages.pretrain.self_recon=0.5").alg
+    """``pretrain.self_recon``: weight x the mean squared error of the self decoder on the normalised self window
+    (``recon_weighting=feature``), computed here from the modules directly; no decoder with a positive weight is a
+    configuration error."""
+    alg = make_runner("stages.pretrain.self_recon=0.5", "stages.pretrain.recon_weighting=feature").alg
     obs = fake_env.FakeEnv(16, seed=3).get_observations()
     terms = alg._pretrain_terms(obs, None)
     a = alg.actor
@@ -268,7 +269,7 @@ def test_constant_self_encoder_is_penalised_by_the_variance_term():
     assert L.variance_loss(z, 0.5) > 0.45 and L.covariance_loss(z) == 0
     assert L.variance_loss(torch.randn(4096, 8), 0.5) == 0
 
-    alg = make_runner().alg
+    alg = make_runner("stages.pretrain.variance_target=0.5").alg  # the hinge of a constant encoder is then 0.5
     width = alg.actor.self_encoder.latent_dim
     alg.actor.self_encoder.forward = lambda x: torch.zeros(*x.shape[:2], width)  # a constant encoder
     obs = fake_env.FakeEnv(16).get_observations()

@@ -16,14 +16,14 @@ pretrain:                       # stage 1: encoders learn from L_env / L_self on
   target: stop_grad             # L_self target encoder: stop_grad (online, snapshot per update) | ema
   ema_decay: 0.9                # per PPO update (iteration): ~10-iteration horizon for the EMA target
   variance: 1.0                 # VICReg variance hinge on z_self: without it a constant encoder minimises L_self
-  variance_target: 0.5          # std per z_self dim; z_self is bounded in (-1, 1) (tanh-GRU times a sigmoid gate); 0.2: |h| > 0.9 in 0.1 % of GRU outputs, not 7 %; root-height probe 0.805 -> 0.893 offline, untested on-policy (docs/measurements.md)
+  variance_target: 0.2          # std per z_self dim; z_self is bounded in (-1, 1) (tanh-GRU times a sigmoid gate): at 0.5, 7 % of GRU outputs had |h| > 0.9 (0.2: 0.1 %); with error weighting 3 of 4 probes pass offline (0.5: 2), on-policy every probe up (docs/measurements.md)
   covariance: 0.04              # VICReg covariance term (its 1:25 ratio to variance): spreads info over dims
   offline_rollouts: 4           # offline: last stage-1 rollouts kept; each costs one rollout of obs memory
   offline_epochs: 5             # offline: passes over the buffer, as PPO's num_learning_epochs
   offline_mini_batches: 4       # offline: mini-batches per rollout, as PPO's num_mini_batches
   offline_learning_rate: 1.0e-3  # offline: Adam step size of the encoder-only optimiser (PPO's starting LR)
   learning_rate: 1.0e-3         # on_policy: encoders' Adam step in stage 1 (null: PPO's KL-adaptive 1e-5..3e-4): 22x lower L_env, every probe up (tools/stage1_offline.py, docs/measurements.md)
-  recon_weighting: feature      # L_env / self recon: feature = MSE over all features (the paper) | field = every obs field weighs the same | error = each field by its share of the batch error; error: root-height probe 0.805 -> 0.857 at 1k steps, equal at 3k; root velocity 0.904 -> 0.924 at 3k (docs/measurements.md)
+  recon_weighting: error        # L_env / self recon: feature = MSE over all features (the paper) | field = every obs field weighs the same | error = each field by its share of the batch error, so root height (1 of 220 features) is not ignored: its probe 0.893 -> 0.936 offline with variance_target 0.2 (docs/measurements.md)
 
 mutual_info: 0.01               # lambda_d on I(z_env, z_self), stages 2-3: I is a few nats, the term ~0.05 < PPO's
 mi_shrinkage: 0.1               # correlation shrinkage of the Gaussian MI: finite log-dets on small batches
