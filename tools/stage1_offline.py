@@ -93,19 +93,16 @@ def main(argv: list[str] | None = None) -> None:
         held = make_env(cfg, a.num_envs, "cpu", a.seed + 1, held_out=True)  # the same episodes for every lr
         report = probes.probe(probes.collect(held, expert, a.probe_steps, alg.actor, a.tokens))
         results[str(lr)] = {"terms": terms, "train_s": round(time.time() - t0, 1), "probes": report}
-    print(f"\nstage-1 terms after {a.steps} steps of {a.batch} windows; probe R^2 on held-out worlds "
-          "(in brackets: R^2 copying frame t / R^2 of the same probe on the raw current frame / on the quantity's "
-          "own values over the window / of the latent's probe fitted to frame t / of the stream's decoder on frame t / "
-          "of the probe on both latents)")
+    nan = float("nan")
+    print(f"\nstage-1 terms after {a.steps} steps of {a.batch} windows; probe R^2 on held-out worlds (in brackets: "
+          + " / ".join(lab for _, lab in probes.REFERENCES) + ")")
     names = list(next(iter(results.values()))["terms"])
-    print(f"{'lr':>9}" + "".join(f"{t:>{len(t) + 2}}" for t in names) + "".join(f"{t:>60}" for t in probes.PROBES))
+    cell = 12 + 8 * len(probes.REFERENCES)  # the probe (12), " (", n values of 5 with n - 1 " / ", ")"
+    print(f"{'lr':>9}" + "".join(f"{t:>{len(t) + 2}}" for t in names) + "".join(f"{t:>{cell}}" for t in probes.PROBES))
     for lr, r in results.items():
         print(f"{float(lr):>9.1e}" + "".join(f"{r['terms'][t]:>{len(t) + 2}.4f}" for t in names)
-              + "".join(f"{r['probes'][t]['r2_probe']:>12.3f} ({r['probes'][t]['r2_copy_current_frame']:.3f} / "
-                        f"{r['probes'][t]['r2_raw_frame']:.3f} / {r['probes'][t]['r2_field_window']:.3f} / "
-                        f"{r['probes'][t]['r2_probe_current_frame']:.3f} / "
-                        f"{r['probes'][t].get('r2_decoder_current_frame', float('nan')):.3f} / "
-                        f"{r['probes'][t].get('r2_both_latents', float('nan')):.3f})"
+              + "".join(f"{r['probes'][t]['r2_probe']:>12.3f} ("
+                        + " / ".join(f"{r['probes'][t].get(k, nan):.3f}" for k, _ in probes.REFERENCES) + ")"
                         for t in probes.PROBES))
     if a.out:
         with open(a.out, "w") as f:

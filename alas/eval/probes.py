@@ -50,6 +50,9 @@ from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
 from alas.models.alas_policy import STREAMS
 
 RAW_FRAME = {"z_self": ("x_self", "self"), "z_env": ("x_env", "env")}  # latent -> (raw frame's name, its obs group)
+REFERENCES = (("r2_copy_current_frame", "R2 copy t"), ("r2_raw_frame", "R2 raw frame"),  # report key -> column label,
+              ("r2_field_window", "R2 own window"), ("r2_probe_current_frame", "R2 probe of t"),  # in print order
+              ("r2_decoder_current_frame", "R2 decoder of t"), ("r2_both_latents", "R2 both latents"))
 DECODERS = {"z_self": ("self_decoder", "self_input"), "z_env": ("env_decoder", "env_input")}  # latent -> (decoder,
 # the normalised encoder input it reconstructs); read only where that input is the probed group alone (STREAMS)
 
@@ -156,6 +159,8 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
     if train.all() or not train.any():
         raise ValueError(f"probe split: need worlds on both sides (have {n_worlds}, train_frac={train_frac})")
     out = {}
+    both = (torch.cat([data.latents["z_self"], data.latents["z_env"]], 1)  # (M, d_self + d_env)
+            if "z_self" in data.latents and "z_env" in data.latents else None)
     for t, (z, _, _) in PROBES.items():
         if z not in data.latents:  # ablations without that encoder
             continue
@@ -169,8 +174,7 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
             out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
         if t in data.window:
             out[t]["r2_field_window"] = _fit_r2(data.window[t], y, train, lam)
-        if "z_self" in data.latents and "z_env" in data.latents:
-            both = torch.cat([data.latents["z_self"], data.latents["z_env"]], 1)
+        if both is not None:
             out[t]["r2_both_latents"] = _fit_r2(both, y, train, lam)
         if t in data.decoded:
             out[t]["r2_decoder_current_frame"] = r2(data.decoded[t][~train], data.decoded_target[t][~train])
@@ -239,13 +243,11 @@ def main(argv: list[str] | None = None) -> None:
     report = probe(collect(env, actor, a.steps, probed, a.tokens), lam=a.lam)
     print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
           f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
-    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}{'R2 copy t':>11}{'R2 raw frame':>14}{'R2 own window':>15}"
-          f"{'R2 probe of t':>15}{'R2 decoder of t':>17}{'R2 both latents':>17}  accepted")
+    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}" + "".join(f"{lab:>{len(lab) + 2}}" for _, lab in REFERENCES)
+          + "  accepted")
     for t, r in report.items():
-        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}{r['r2_copy_current_frame']:>11.3f}"
-              f"{r.get('r2_raw_frame', float('nan')):>14.3f}{r.get('r2_field_window', float('nan')):>15.3f}"
-              f"{r['r2_probe_current_frame']:>15.3f}{r.get('r2_decoder_current_frame', float('nan')):>17.3f}"
-              f"{r.get('r2_both_latents', float('nan')):>17.3f}  {r['accepted']}")
+        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}"
+              + "".join(f"{r.get(k, float('nan')):>{len(lab) + 2}.3f}" for k, lab in REFERENCES) + f"  {r['accepted']}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
