@@ -635,3 +635,75 @@ def test_compiled_env_steps_like_the_eager_env():
             torch.testing.assert_close(obs_c[k], obs_e[k], rtol=1e-5, atol=1e-5, msg=lambda m, k=k: f"{step} {k}: {m}")
     assert resets >= 3  # the timed-out worlds (at least) were reset inside the compared steps
     assert counters["stats"]["unique_graphs"] > before  # the env really went through torch.compile
+
+
+def _paths_and_ids(env):
+    from alas.envs.step_graph import leaves
+
+    return {p: id(v) for p, v in leaves(env).items() if isinstance(v, torch.Tensor)}
+
+
+def test_graph_env_steps_like_the_eager_env_with_fixed_state_tensors():
+    """sim.graph_env=true (on CPU: the graph's bookkeeping around an eager call). Against the eager env, same seed
+    and actions, through resets and under inference mode: the same observations, rewards, dones and logs, step for
+    step. What makes a CUDA graph replay correct: after every captured step each state path holds the tensor object
+    it held at capture; outputs are fresh tensors each step (rsl_rl keeps them across steps); state rebound from
+    outside (load_state_dict-style, or a script) is taken into the fixed tensors before the next step."""
+    envs = {}
+    for graphed in (True, False):
+        envs[graphed] = alas.envs.make_env(compose_cfg("task=lh1", f"sim.graph_env={str(graphed).lower()}"), 8,
+                                           "cpu", seed=0)
+        envs[graphed].episode_length_buf[:3] = envs[graphed].max_episode_length - 6  # three worlds time out
+    graph = envs[True]._after_physics
+    g = torch.Generator().manual_seed(0)
+    resets, ids, prev_obs = 0, None, None
+    for step in range(9):
+        if step == 7:  # rebind state from outside, in both envs: the graphed env must adopt it
+            for env in envs.values():
+                env.trackers["sub_t0"] = env.trackers["sub_t0"] - 0.5
+                env.curriculum = torch.tensor(0.5)
+            outside = envs[True].trackers["sub_t0"]
+            graph._adopt()  # what the next step does first: the graph reads only the fixed tensors
+            assert _paths_and_ids(envs[True]) == ids
+            assert torch.equal(envs[True].trackers["sub_t0"], outside) and float(envs[True].curriculum) == 0.5
+        a = 0.3 * torch.randn(8, envs[False].num_actions, generator=g)
+        with torch.inference_mode():
+            (obs_g, rew_g, done_g, ext_g), (obs_e, rew_e, done_e, ext_e) = envs[True].step(a), envs[False].step(a)
+        assert torch.equal(done_g, done_e), step
+        resets += int(done_e.sum())
+        assert torch.equal(rew_g, rew_e), step
+        for k in obs_e.keys():
+            assert torch.equal(obs_g[k], obs_e[k]), (step, k)
+        assert ext_g["log"].keys() == ext_e["log"].keys()
+        for k, v in ext_e["log"].items():
+            assert torch.equal(ext_g["log"][k], v.float()), (step, k)
+        for k, v in ext_e["records"].items():
+            torch.testing.assert_close(ext_g["records"][k], v, rtol=0, atol=0, equal_nan=True)
+        if graph.captured:
+            now = _paths_and_ids(envs[True])
+            if ids is not None:
+                assert now == ids, step  # no state path rebound to a new tensor
+            ids = now
+            assert prev_obs is None or obs_g["self"].data_ptr() != prev_obs.data_ptr()
+            prev_obs = obs_g["self"]
+    assert graph.captured and graph.calls == 9 and ids is not None
+    assert resets >= 3
+    assert float(envs[True].curriculum) == float(envs[False].curriculum)
+
+
+def test_graph_env_refuses_host_state_that_changes_per_step():
+    """A Python number on the env that a step changes would be frozen by a CUDA graph: the capture names it."""
+    env = alas.envs.make_env(compose_cfg("task=follow", "sim.graph_env=true"), 2, "cpu", seed=0)
+    graph = env._after_physics
+    inner = graph.fn
+
+    def counting(a):
+        env.step_counter = getattr(env, "step_counter", 0) + 1
+        return inner(a)
+
+    graph.fn = counting
+    a = torch.zeros(2, env.num_actions)
+    for _ in range(graph.warmup):
+        env.step(a)
+    with pytest.raises(RuntimeError, match=r"env\.step_counter changed on the host"):
+        env.step(a)

@@ -58,6 +58,7 @@ class SimCfg:
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
     compile_env: str | None = None  # torch.compile backend for the env's torch work after the physics (HSIEnv)
+    graph_env: bool = False  # replay the env's work after the physics as one CUDA graph (HSIEnv, step_graph)
     per_world_fields: tuple[str, ...] = field(default_factory=tuple)  # model fields set per world
 
 
@@ -296,9 +297,9 @@ class BatchedSim:
             self._reset_mpos.copy_(self.mocap_pos if mocap_pos is None else mocap_pos)
             self._reset_mquat.copy_(self.mocap_quat if mocap_quat is None else mocap_quat)
         with wp.ScopedDevice(self.wp_device):
-            if self._reset_graph is not None:
+            if self._reset_graph is not None and not wp.get_stream(self.wp_device).is_capturing:
                 wp.capture_launch(self._reset_graph)
-            else:
+            else:  # no graph, or inside the env's own capture (sim.graph_env), which cannot launch a graph
                 self._reset()
 
     def overflow_report(self) -> dict:

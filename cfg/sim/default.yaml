@@ -13,4 +13,5 @@ ls_iterations: 20      # line-search iterations per Newton step
 contact_forces: true   # cfrc_ext holds contact wrenches (rne_postconstraint)
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
+graph_env: false       # true: replay the env's work after the physics as one CUDA graph (alas/envs/step_graph.py); off until a GPU run measures it
 compile_env: null      # null: eager | a torch.compile backend (inductor) for the env's torch work after the physics (~920 ops per step); 1.02x env steps/s at sim.iterations=5 on an H100 (docs/measurements.md, session 9)
