@@ -70,6 +70,7 @@ def compare(task: str, n: int, steps: int, device: str, variants: list[tuple[str
         rows[name] = dict(overrides=extra, iterations_cap=cap, niter_mean=float(it.mean()),
                           niter_p99=float(it.quantile(0.99)), niter_step_max_mean=float(it.amax(1).mean()),
                           frac_at_cap=float((it >= cap).float().mean()),
+                          niter_hist=torch.bincount(it.long().flatten(), minlength=cap + 1).tolist(),
                           dqvel_median=float(dv.median()), dqvel_p99=float(dv.flatten().quantile(0.99)),
                           dqvel_max=float(dv.max()), dqpos_max=float(dq.max()))
     return dict(task=task, worlds=n, steps=steps, device=device, reference=ref_name, rows=rows)
