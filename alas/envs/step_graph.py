@@ -101,6 +101,9 @@ class StepGraph:
         self._out = None
         self._log_keys: tuple[str, ...] = ()
         self._log_vec: torch.Tensor | None = None  # (L,) the log scalars of the last step, packed
+        cuda = self.device.type == "cuda"
+        self._ts = torch.cuda.Stream(device=self.device) if cuda else None  # capture stream (torch and Warp)
+        self._ws = wp.stream_from_torch(self._ts) if cuda else None
 
     @property
     def captured(self) -> bool:
@@ -110,6 +113,8 @@ class StepGraph:
         if not self.captured:
             if self.calls < self.warmup:
                 self.calls += 1
+                if self._ts is not None and self.calls == self.warmup:
+                    return self._on_capture_stream(a)  # lazy per-stream setup (cuBLAS) happens before capture
                 return self.fn(a)
             self._capture(a)
         self._adopt()
@@ -144,8 +149,7 @@ class StepGraph:
         if self.device.type != "cuda":
             return
         torch.cuda.synchronize(self.device)
-        ts = torch.cuda.Stream(device=self.device)
-        ws = wp.stream_from_torch(ts)
+        ts, ws = self._ts, self._ws
         self.graph = torch.cuda.CUDAGraph()
         with wp.ScopedStream(ws), torch.cuda.graph(self.graph, stream=ts, capture_error_mode="thread_local"):
             wp.capture_begin(stream=ws, force_module_load=False, external=True,
@@ -155,6 +159,16 @@ class StepGraph:
             finally:
                 wp.capture_end(stream=ws)
         self._check_host(leaves(self.env))
+
+    def _on_capture_stream(self, a: torch.Tensor):
+        """One eager step on the capture stream, ordered after and before the work on torch's current stream (the
+        legacy default stream, which Warp's blocking stream, where the physics runs, is ordered with)."""
+        current = torch.cuda.current_stream(self.device)
+        self._ts.wait_stream(current)
+        with torch.cuda.stream(self._ts), wp.ScopedStream(self._ws):
+            out = self.fn(a)
+        current.wait_stream(self._ts)
+        return out
 
     def _run_and_bind_back(self) -> None:
         """Run the step on the fixed action tensor, pack its log, then copy every rebound state tensor into its
