@@ -150,6 +150,15 @@ ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesCo
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 
 
+def compose_config(overrides=()) -> DictConfig:
+    """``cfg/config.yaml`` composed with Hydra ``overrides`` outside ``hydra.main`` (tools, tests, notebooks); the
+    same validation as the CLI (unknown keys and wrong types fail)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CFG_DIR, version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
 def compile_trunk(cfg: DictConfig, actor: torch.nn.Module) -> None:
     """``compile=<backend>``: replace ``actor.encode`` (an ALAS model's trunk: normalisers, encoders, fusion, shared
     transformer; the critic reads the same method) with its ``torch.compile`` of that backend. Weights, checkpoints

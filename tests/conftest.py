@@ -21,11 +21,9 @@ def one_torch_thread():
 
 def compose_cfg(*overrides: str):
     """The training config of ``cfg/`` with small layout pools and ``overrides`` (Hydra compose API)."""
-    import alas.train  # noqa: F401  (registers the structured config schemas)
-    from hydra import compose, initialize_config_dir
+    import alas.train
 
-    with initialize_config_dir(config_dir=str(REPO / "cfg"), version_base=None):
-        return compose("config", overrides=["task.layout.pool_size=16", *overrides])
+    return alas.train.compose_config(["task.layout.pool_size=16", *overrides])
 
 
 def load_tool(name: str):
@@ -42,11 +40,9 @@ def load_tool(name: str):
 def train_cfg(run_dir, *overrides: str):
     """The training config for short CPU runs (Follow, MLP, 16 worlds, no console tables) plus ``overrides``."""
     import alas.train
-    from hydra import compose, initialize_config_dir
 
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        return compose("config", overrides=["task=follow", "model=mlp", "device=cpu", "num_envs=16",
-                                            f"run_dir={run_dir}", "log_interval=1000", *overrides])
+    return alas.train.compose_config(["task=follow", "model=mlp", "device=cpu", "num_envs=16", f"run_dir={run_dir}",
+                                      "log_interval=1000", *overrides])
 
 
 @pytest.fixture

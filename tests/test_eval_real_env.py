@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 import alas.train
 
@@ -17,10 +16,9 @@ import alas.train
 def checkpoint(tmp_path_factory):
     torch.set_num_threads(1)
     run = tmp_path_factory.mktemp("run")
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[
-            "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={run}", "log_interval=1000",
-            "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
+    cfg = alas.train.compose_config([
+        "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={run}", "log_interval=1000",
+        "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
     alas.train.train(cfg)
     return run / "model_1.pt"
 
@@ -62,10 +60,9 @@ def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tm
     saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
     stages = (["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"] if model == "alas"
               else ["max_iterations=1"])
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[
-            "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
-            "task.layout.pool_size=16", "algo.num_steps_per_env=4", *stages])
+    cfg = alas.train.compose_config([
+        "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
+        "task.layout.pool_size=16", "algo.num_steps_per_env=4", *stages])
     alas.train.train(cfg)
     checkpoints = sorted(tmp_path.glob("model_*.pt"))
     assert len(checkpoints) == (3 if model == "alas" else 1)

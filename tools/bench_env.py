@@ -29,11 +29,9 @@ import torch
 
 
 def _cfg(task: str, overrides=()):
-    import alas.train  # registers the config schemas
-    from hydra import compose, initialize_config_dir
+    import alas.train
 
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        return compose("config", overrides=[f"task={task}", "task.layout.pool_size=256", *overrides])
+    return alas.train.compose_config([f"task={task}", "task.layout.pool_size=256", *overrides])
 
 
 def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "",

@@ -21,7 +21,6 @@ import json
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
 import alas.train
@@ -125,31 +124,30 @@ def main(argv: list[str] | None = None) -> None:
     device = alas.train.resolve_device(a.device)
     torch.manual_seed(a.seed)
     results, env, env_cfg = [], None, None
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        for name, extra in variants:
-            for model in a.model:
-                cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", f"device={device}",
-                                                   f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override, *extra])
-                shared = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
-                          for k in ("task", "sim", "scene", "num_envs", "seed")}
-                if env is None:
-                    from alas.envs import make_env
+    for name, extra in variants:
+        for model in a.model:
+            cfg = alas.train.compose_config([f"task={a.task}", f"model={model}", f"device={device}",
+                                             f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override, *extra])
+            shared = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
+                      for k in ("task", "sim", "scene", "num_envs", "seed")}
+            if env is None:
+                from alas.envs import make_env
 
-                    env, env_cfg = make_env(cfg, a.num_envs, device, a.seed), shared
-                elif shared != env_cfg:
-                    changed = [k for k in shared if shared[k] != env_cfg[k]]
-                    raise SystemExit(f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
-                                     "was built from; benchmark it in its own run")
-                alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
-                if device.startswith("cuda"):
-                    torch.cuda.reset_peak_memory_stats()
-                results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage, a.profile))
-                r = results[-1]  # each result as soon as measured (a run cut short keeps what it measured)
-                print(f"bench_train result: {r['model']}/{r['variant']}: {r['env_steps_per_s']:,.0f} env steps/s, "
-                      f"update {r['update_s_per_it']:.3f} s/it, rollout {r['rollout_steps_per_s']:,.0f} steps/s",
-                      flush=True)
-                if a.out:
-                    _write(a.out, _report(a, device, cfg, variants, results))
+                env, env_cfg = make_env(cfg, a.num_envs, device, a.seed), shared
+            elif shared != env_cfg:
+                changed = [k for k in shared if shared[k] != env_cfg[k]]
+                raise SystemExit(f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
+                                 "was built from; benchmark it in its own run")
+            alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
+            if device.startswith("cuda"):
+                torch.cuda.reset_peak_memory_stats()
+            results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage, a.profile))
+            r = results[-1]  # each result as soon as measured (a run cut short keeps what it measured)
+            print(f"bench_train result: {r['model']}/{r['variant']}: {r['env_steps_per_s']:,.0f} env steps/s, "
+                  f"update {r['update_s_per_it']:.3f} s/it, rollout {r['rollout_steps_per_s']:,.0f} steps/s",
+                  flush=True)
+            if a.out:
+                _write(a.out, _report(a, device, cfg, variants, results))
 
     report = _report(a, device, cfg, variants, results)
     print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "

@@ -30,7 +30,6 @@ import json
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
 
 VARIANTS = ("scratch", "frozen_stage1", "mlp", "tokenhsi")
 MODEL_OF = {"scratch": "alas", "frozen_stage1": "alas", "mlp": "mlp", "tokenhsi": "tokenhsi"}
@@ -118,9 +117,8 @@ def main(argv: list[str] | None = None) -> None:
         wanted = [v for v in a.variants if MODEL_OF[v] == model]
         if not wanted:
             continue
-        with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-            cfg = compose("config", overrides=[f"task={a.task}", f"model={model}", "device=cpu",
-                                               f"num_envs={a.num_envs}", *(a.override if model == "alas" else [])])
+        cfg = alas.train.compose_config([f"task={a.task}", f"model={model}", "device=cpu", f"num_envs={a.num_envs}",
+                                         *(a.override if model == "alas" else [])])
         env = make_env(cfg, a.num_envs, "cpu", a.seed)
         torch.manual_seed(a.seed)  # the same action noise, so both models' variants fit the same data
         expert = load_policy(inspect_policy(a.expert), env.get_observations(), env.num_actions, "cpu")

@@ -23,15 +23,11 @@ _STATE = ("qpos", "qvel", "qacc_warmstart", "mocap_pos", "mocap_quat", "ctrl")
 def compare(task: str, n: int, steps: int, device: str, variants: list[tuple[str, list[str]]]) -> dict:
     import warp as wp
 
-    from hydra import compose, initialize_config_dir
-
     import alas.train
     from alas.envs import make_env
 
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfgs = {name: compose("config", overrides=[f"task={task}", "task.layout.pool_size=256", *extra])
-                for name, extra in variants}
-    envs = {name: make_env(cfg, n, device, seed=0) for name, cfg in cfgs.items()}
+    envs = {name: make_env(alas.train.compose_config([f"task={task}", "task.layout.pool_size=256", *extra]), n,
+                           device, seed=0) for name, extra in variants}
     ref_name = variants[0][0]
     ref = envs[ref_name]
     after: dict[str, tuple] = {}

@@ -23,7 +23,6 @@ import json
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
 
 
 def pretrain(alg, seq, last, dones, lr: float, steps: int, batch: int, target_every: int, log=print) -> dict:
@@ -73,9 +72,8 @@ def main(argv: list[str] | None = None) -> None:
     from alas.eval.run import inspect_policy, load_policy
 
     torch.manual_seed(a.seed)
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=[f"task={a.task}", "model=alas", "device=cpu", f"num_envs={a.num_envs}",
-                                           *a.override])
+    cfg = alas.train.compose_config([f"task={a.task}", "model=alas", "device=cpu", f"num_envs={a.num_envs}",
+                                     *a.override])
     env = make_env(cfg, a.num_envs, "cpu", a.seed)
     expert = load_policy(inspect_policy(a.expert), env.get_observations(), env.num_actions, "cpu")
     t0 = time.time()
