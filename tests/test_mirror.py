@@ -12,7 +12,6 @@ from tensordict import TensorDict
 
 import alas.envs
 from conftest import compose_cfg
-import alas.train  # noqa: F401  (registers the structured config schemas)
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES
 from alas.envs.mirror import Mirror, joint_map
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices

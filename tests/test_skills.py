@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 import torch
 
-import alas.train  # noqa: F401  (registers the structured config schemas)
 from alas.envs.contacts import ContactFlags
 from alas.envs.scene import SLOT_ID, SLOTS
 from alas.envs.tasks import carry, climb, follow, sit
