@@ -707,3 +707,29 @@ def test_graph_env_refuses_host_state_that_changes_per_step():
         env.step(a)
     with pytest.raises(RuntimeError, match=r"env\.step_counter changed on the host"):
         env.step(a)
+
+
+def test_graph_env_copy_back_reads_every_value_before_overwriting_any():
+    """A step that moves one state tensor into another path (``prev = x; x = new``) keeps the old value in
+    ``prev`` whatever the order in which the fixed tensors are written back."""
+    from alas.envs.step_graph import StepGraph
+
+    class Toy:
+        __module__ = "alas.toy"  # the walk enters alas objects
+
+        def __init__(self):
+            self.device = "cpu"
+            self.x, self.prev = torch.zeros(3), torch.zeros(3)
+
+        def step(self, a):
+            self.prev = self.x  # the tensor bound at capture, about to be overwritten by the copy-back of x
+            self.x = self.x + a
+            return TensorDict({"x": self.x}, batch_size=[]), self.x.sum(), self.x > 0, {"log": {"s": self.x.sum()}}
+
+    toy = Toy()
+    graph = StepGraph(toy, toy.step, warmup=1)
+    xs, prevs = [], []
+    for _ in range(4):
+        graph(torch.ones(3))
+        xs.append(toy.x.clone()), prevs.append(toy.prev.clone())
+    assert [float(x[0]) for x in xs] == [1, 2, 3, 4] and [float(p[0]) for p in prevs] == [0, 1, 2, 3]

@@ -178,6 +178,7 @@ class StepGraph:
         self._log_keys = tuple(log)
         self._log_vec = torch.stack([v.float() for v in log.values()])
         written: dict[int, torch.Tensor] = {}
+        moves = []  # (path, fixed, new)
         for p, fixed in self._static.items():
             try:
                 new = get_path(self.env, p)
@@ -192,6 +193,12 @@ class StepGraph:
             if written.setdefault(id(fixed), new) is not new:
                 raise RuntimeError(f"sim.graph_env: {name(p)} shares its tensor with another state path, and a "
                                    "step rebound the two to different tensors")
+            moves.append((p, fixed, new))
+        # a new value that is (a view of) another path's fixed tensor is read before any copy overwrites it
+        fixed_storage = {t.untyped_storage().data_ptr() for t in self._static.values()}
+        moves = [(p, fixed, new.clone() if new.untyped_storage().data_ptr() in fixed_storage else new)
+                 for p, fixed, new in moves]
+        for p, fixed, new in moves:
             fixed.copy_(new)
             set_path(self.env, p, fixed)
 
