@@ -306,34 +306,35 @@ def main() -> None:
     rows = []
     for j, (name, extra) in enumerate(variants):
         for i, n in enumerate(a.worlds):
+            overrides = [*a.override, *extra]
             try:
                 if a.policy:
-                    row = bench_policy(a.task, n, a.steps, a.device, a.policy, [*a.override, *extra])
+                    row = bench_policy(a.task, n, a.steps, a.device, a.policy, overrides)
                 else:
-                    row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu,
-                                [*a.override, *extra])
-                if a.parity and i == 0 and "sim.graph_env=true" in [*a.override, *extra]:
-                    row["graph_parity"] = graph_parity(a.task, n, a.parity, a.device, [*a.override, *extra])
+                    row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu, overrides)
+                if a.parity and i == 0 and _cfg(a.task, overrides).sim.graph_env:
+                    row["graph_parity"] = graph_parity(a.task, n, a.parity, a.device, overrides)
                     print(f"graph_parity: {json.dumps(row['graph_parity'])}", flush=True)
             except Exception as e:  # one failing variant (e.g. a capture error) keeps the others' rows
                 traceback.print_exc()
-                rows.append({"variant": name, "worlds": n, "error": f"{type(e).__name__}: {e}"})
-                print(f"bench_env row: {name} {n} failed: {rows[-1]['error']}", flush=True)
-                continue
-            finally:
-                if a.device.startswith("cuda"):
-                    torch.cuda.empty_cache()
+                row = {"worlds": n, "error": f"{type(e).__name__}: {e}"}
+            if a.device.startswith("cuda"):
+                torch.cuda.empty_cache()
             rows.append({"variant": name, **row})
-            print(f"bench_env row: {_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
+            print(f"bench_env row: {_row_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
             with open(a.out, "w") as f:  # a run cut short by a time limit keeps what it measured
                 json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f,
                           indent=1)
     print(f"\nGPU: {gpu}; task {a.task}")
     print(header)
     for r in rows:
-        print(_line(r) if "error" not in r else f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}")
+        print(_row_line(r))
     for site, k in sorted(rows[0].get("sync_sites", {}).items(), key=lambda x: -x[1])[:10]:
         print(f"  sync x{k}: {site}")
+
+
+def _row_line(r: dict) -> str:
+    return f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}" if "error" in r else _line(r)
 
 
 def _line(r: dict) -> str:

@@ -4,7 +4,7 @@
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
 #   bash tools/gpu_bench.sh env      # <= 9.7 min (its steps' timeouts): env throughput (bench_env)
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
-#   bash tools/gpu_bench.sh levers   # <= 9 min (its steps' timeouts; never run whole): the compiled variants of train
+#   bash tools/gpu_bench.sh levers   # <= 11.5 min (its steps' timeouts; run it as two calls): the compiled variants of train
 #                                    # and env, the policy-driven env
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).

@@ -222,13 +222,13 @@ class HSIEnv(VecEnv):
         self._obs = self._observe(everyone)
         if sim_cfg.compile_env:  # after the eager first reset: the compiled graphs see the steady-state tensors
             self._after_physics = torch.compile(self._after_physics, backend=sim_cfg.compile_env)
-        self._graphed = bool(sim_cfg.graph_env)
-        if self._graphed:
+        if sim_cfg.graph_env:
             self._after_physics = StepGraph(self, self._after_physics)
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        return self._obs.clone() if self._graphed else self._obs  # graphed: the next replay overwrites _obs
+        graphed = isinstance(self._after_physics, StepGraph)
+        return self._obs.clone() if graphed else self._obs  # graphed: the next replay overwrites _obs
 
     def step(self, actions: torch.Tensor):
         clip = float(self.c.action_clip)

@@ -1,9 +1,11 @@
 """The env's work after the physics as one CUDA graph (``sim.graph_env``).
 
 ``HSIEnv.step`` runs ~920 small torch ops and a dozen Warp launches after the physics graph; at 4,096 worlds each
-touches a few kB, so launching them, not computing them, is the suspected cost (docs/measurements.md). A CUDA graph
-replays all of them as one launch, but it replays them on the device addresses it saw at capture, and the env
-rebinds its state every step (``self.x = torch.where(...)`` makes a new tensor). So:
+touches a few kB. Whether launching them or computing them is the cost is open: fusing the torch ops with
+``sim.compile_env=inductor`` took only 10 % of the env's own time (H100, docs/measurements.md), and the Warp
+launches were never timed one by one. A CUDA graph replays all of them as one launch, which settles it, but it
+replays them on the device addresses it saw at capture, and the env rebinds its state every step
+(``self.x = torch.where(...)`` makes a new tensor). So:
 
 - The captured step ends by copying every state tensor it rebound back into the tensor that was bound before the
   step, and binding that one again. After every replay each state path (an attribute or dict key reached from the
