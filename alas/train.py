@@ -2,7 +2,7 @@
 
 Configs live in ``cfg/`` (Hydra): ``config.yaml`` composes ``task/``, ``model/``,
 ``algo/``, ``stages/`` (the three-stage protocol of the ALAS models, see
-:mod:`alas.algos.stages`) and ``sim/``. The top level, ``algo`` and ``stages`` are
+:mod:`alas.algos.stages`) and ``sim/``. The top level, ``algo``, ``stages`` and ``sim`` are
 typed by the dataclasses below (values live in the YAML files), so an unknown key
 or a wrong type stops the run before anything starts, with Hydra's message.
 
@@ -114,6 +114,29 @@ class StagesConfig:
     diversity_weight: float = MISSING
 
 
+@dataclass
+class SimConfig:
+    """``cfg/sim/default.yaml``: the physics (:class:`alas.envs.sim.SimCfg` fields) plus the world and iteration
+    counts that depend on the device."""
+
+    num_envs_gpu: int = MISSING
+    num_envs_cpu: int = MISSING
+    iterations_cpu: Optional[int] = MISSING
+    timestep: float = MISSING
+    decimation: int = MISSING
+    nconmax: int = MISSING
+    njmax: int = MISSING
+    cone: str = MISSING
+    impratio: float = MISSING
+    iterations: int = MISSING
+    ls_iterations: int = MISSING
+    contact_forces: bool = MISSING
+    unstable_qvel: float = MISSING
+    use_cuda_graph: bool = MISSING
+    graph_env: bool = MISSING
+    compile_env: Optional[str] = MISSING
+
+
 _RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
 
 
@@ -125,7 +148,7 @@ class TrainConfig:
     model: Any = MISSING
     algo: PpoConfig = MISSING
     stages: StagesConfig = MISSING
-    sim: Any = MISSING
+    sim: SimConfig = MISSING
     scene: Any = MISSING
     seed: int = MISSING
     num_envs: Optional[int] = MISSING
@@ -145,6 +168,7 @@ class TrainConfig:
 ConfigStore.instance().store(name="train_schema", node=TrainConfig)
 ConfigStore.instance().store(group="algo", name="ppo_schema", node=PpoConfig)
 ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesConfig)
+ConfigStore.instance().store(group="sim", name="sim_schema", node=SimConfig)
 
 
 MATMUL_PRECISIONS = ("highest", "high", "medium")

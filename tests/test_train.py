@@ -138,6 +138,8 @@ def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(tmp_path):
     ("bogus_key=1", "Key 'bogus_key' not in 'TrainConfig'"),
     ("num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer"),
     ("algo.learning_rat=1", "Key 'learning_rat' not in 'PpoConfig'"),
+    ("sim.iterations=oops", "Value 'oops' of type 'str' could not be converted to Integer"),
+    ("sim.iteration=5", "Key 'iteration' not in 'SimConfig'"),
 ])
 def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
     p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(), override],

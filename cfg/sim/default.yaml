@@ -1,4 +1,8 @@
-# Physics of the batched simulator (alas.envs.sim.SimCfg); num_envs comes from the top level.
+# Physics of the batched simulator (alas.envs.sim.SimCfg); typed by alas.train.SimConfig. num_envs comes from the top level.
+defaults:
+  - sim_schema
+  - _self_
+
 num_envs_gpu: 4096     # worlds per GPU: the paper's 4,096 parallel envs
 num_envs_cpu: 4        # worlds on a CPU-only machine: the quick start finishes in minutes
 iterations_cpu: 5      # PPO iterations on a CPU-only machine unless max_iterations is given (pipeline demo)
