@@ -38,7 +38,8 @@ from omegaconf import MISSING, DictConfig
 from alas.eval.episodes import plan_skills
 from alas.eval.render import NO_SUBTASK, Recording, choose_gl_backend
 from alas.eval.run import env_config, inspect_policy, load_policy, task_config
-from alas.train import CFG_DIR, resolve_device
+from alas.config import CFG_DIR
+from alas.train import resolve_device
 
 REPO_DIR = Path(__file__).resolve().parents[1]
 

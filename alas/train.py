@@ -2,9 +2,9 @@
 
 Configs live in ``cfg/`` (Hydra): ``config.yaml`` composes ``task/``, ``model/``,
 ``algo/``, ``stages/`` (the three-stage protocol of the ALAS models, see
-:mod:`alas.algos.stages`) and ``sim/``. The top level, ``algo``, ``stages`` and ``sim`` are
-typed by the dataclasses below (values live in the YAML files), so an unknown key
-or a wrong type stops the run before anything starts, with Hydra's message.
+:mod:`alas.algos.stages`), ``sim/`` and ``scene/``, each typed by a schema in
+:mod:`alas.config`, so an unknown key or a wrong type stops the run before anything
+starts, with Hydra's message.
 
 A run directory holds ``config.yaml`` (resolved), ``git.json``,
 ``pip_freeze.txt``, ``device.txt``, TensorBoard events, ``model_<it>.pt``
@@ -30,157 +30,19 @@ import importlib.metadata
 import json
 import os
 import subprocess
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
 
 import hydra
 import torch
-from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
-CFG_DIR = str(Path(__file__).resolve().parents[1] / "cfg")
+from alas.config import CFG_DIR
+
 REPO_DIR = Path(__file__).resolve().parents[1]
 
 
-@dataclass
-class SymmetryConfig:
-    use_data_augmentation: bool = MISSING
-    use_mirror_loss: bool = MISSING
-    mirror_loss_coeff: float = MISSING
-
-
-@dataclass
-class PpoConfig:
-    """``cfg/algo/ppo.yaml``. Runner keys: class_name, num_steps_per_env, init_at_random_ep_len, check_for_nan,
-    symmetry; everything else is a keyword argument of the PPO class."""
-
-    class_name: str = MISSING
-    num_steps_per_env: int = MISSING
-    init_at_random_ep_len: bool = MISSING
-    check_for_nan: bool = MISSING
-    num_learning_epochs: int = MISSING
-    num_mini_batches: int = MISSING
-    learning_rate: float = MISSING
-    schedule: str = MISSING
-    desired_kl: Optional[float] = MISSING
-    gamma: float = MISSING
-    lam: float = MISSING
-    clip_param: float = MISSING
-    use_clipped_value_loss: bool = MISSING
-    entropy_coef: float = MISSING
-    value_loss_coef: float = MISSING
-    max_grad_norm: float = MISSING
-    normalize_advantage_per_mini_batch: bool = MISSING
-    use_mixed_precision: bool = MISSING
-    symmetry: SymmetryConfig = MISSING
-
-
-@dataclass
-class PretrainConfig:
-    """``stages.pretrain``: stage-1 losses and data source (see ``cfg/stages/default.yaml``)."""
-
-    data: str = MISSING
-    env_recon: float = MISSING
-    self_pred: float = MISSING
-    self_recon: float = MISSING
-    target: str = MISSING
-    ema_decay: float = MISSING
-    variance: float = MISSING
-    variance_target: float = MISSING
-    covariance: float = MISSING
-    offline_rollouts: int = MISSING
-    offline_epochs: int = MISSING
-    offline_mini_batches: int = MISSING
-    offline_learning_rate: float = MISSING
-    learning_rate: Optional[float] = MISSING
-    recon_weighting: str = MISSING
-
-
-@dataclass
-class StagesConfig:
-    """``cfg/stages/default.yaml``: the three-stage protocol of ALAS models (see :mod:`alas.algos.stages`)."""
-
-    enabled: bool = MISSING
-    iterations: list[int] = MISSING
-    freeze_normalizers: list[int] = MISSING
-    pretrain: PretrainConfig = MISSING
-    mutual_info: float = MISSING
-    mi_shrinkage: float = MISSING
-    fusion_quality: float = MISSING
-    preserve_env: float = MISSING
-    preserve_self: float = MISSING
-    diversity: str = MISSING
-    diversity_weight: float = MISSING
-
-
-@dataclass
-class SimConfig:
-    """``cfg/sim/default.yaml``: the physics (:class:`alas.envs.sim.SimCfg` fields) plus the world and iteration
-    counts that depend on the device."""
-
-    num_envs_gpu: int = MISSING
-    num_envs_cpu: int = MISSING
-    iterations_cpu: Optional[int] = MISSING
-    timestep: float = MISSING
-    decimation: int = MISSING
-    nconmax: int = MISSING
-    njmax: int = MISSING
-    cone: str = MISSING
-    impratio: float = MISSING
-    iterations: int = MISSING
-    ls_iterations: int = MISSING
-    contact_forces: bool = MISSING
-    unstable_qvel: float = MISSING
-    use_cuda_graph: bool = MISSING
-    graph_env: bool = MISSING
-    compile_env: Optional[str] = MISSING
-
-
 _RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
-
-
-@dataclass
-class TrainConfig:
-    """``cfg/config.yaml`` (see the comments there for what each key does)."""
-
-    task: Any = MISSING
-    model: Any = MISSING
-    algo: PpoConfig = MISSING
-    stages: StagesConfig = MISSING
-    sim: SimConfig = MISSING
-    scene: Any = MISSING
-    seed: int = MISSING
-    num_envs: Optional[int] = MISSING
-    device: str = MISSING
-    max_iterations: Optional[int] = MISSING
-    time_limit_s: Optional[float] = MISSING
-    train_budget_s: Optional[float] = MISSING
-    run_dir: Optional[str] = MISSING
-    resume: Optional[str] = MISSING
-    save_interval: int = MISSING
-    log_interval: int = MISSING
-    symmetry: bool = MISSING
-    matmul_precision: str = MISSING
-    compile: Optional[str] = MISSING
-
-
-ConfigStore.instance().store(name="train_schema", node=TrainConfig)
-ConfigStore.instance().store(group="algo", name="ppo_schema", node=PpoConfig)
-ConfigStore.instance().store(group="stages", name="stages_schema", node=StagesConfig)
-ConfigStore.instance().store(group="sim", name="sim_schema", node=SimConfig)
-
-
 MATMUL_PRECISIONS = ("highest", "high", "medium")
-
-
-def compose_config(overrides=()) -> DictConfig:
-    """``cfg/config.yaml`` composed with Hydra ``overrides`` outside ``hydra.main`` (tools, tests, notebooks); the
-    same validation as the CLI (unknown keys and wrong types fail)."""
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=CFG_DIR, version_base="1.3"):
-        return compose("config", overrides=list(overrides))
 
 
 def compile_trunk(cfg: DictConfig, actor: torch.nn.Module) -> None:

@@ -1,5 +1,5 @@
 # ALAS training entry point: python -m alas.train task=follow model=mlp [key=value ...]
-# Top-level keys are typed by alas.train.TrainConfig: unknown keys and wrong types fail at parse time.
+# Top-level keys are typed by alas.config.TrainConfig: unknown keys and wrong types fail at parse time.
 defaults:
   - train_schema
   - task: lh1

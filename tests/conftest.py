@@ -21,9 +21,9 @@ def one_torch_thread():
 
 def compose_cfg(*overrides: str):
     """The training config of ``cfg/`` with small layout pools and ``overrides`` (Hydra compose API)."""
-    import alas.train
+    import alas.config
 
-    return alas.train.compose_config(["task.layout.pool_size=16", *overrides])
+    return alas.config.compose_config(["task.layout.pool_size=16", *overrides])
 
 
 def load_tool(name: str):
@@ -39,9 +39,9 @@ def load_tool(name: str):
 
 def train_cfg(run_dir, *overrides: str):
     """The training config for short CPU runs (Follow, MLP, 16 worlds, no console tables) plus ``overrides``."""
-    import alas.train
+    import alas.config
 
-    return alas.train.compose_config(["task=follow", "model=mlp", "device=cpu", "num_envs=16", f"run_dir={run_dir}",
+    return alas.config.compose_config(["task=follow", "model=mlp", "device=cpu", "num_envs=16", f"run_dir={run_dir}",
                                       "log_interval=1000", *overrides])
 
 

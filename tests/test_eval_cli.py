@@ -18,6 +18,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import alas.envs
+import alas.config
 import alas.train
 import fake_env
 from alas.algos.checkpoint import CheckpointError
@@ -51,7 +52,7 @@ def runs(cfg_dir, tmp_path_factory) -> dict[int, Path]:
         mp.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
         for seed in (0, 1):
             d = tmp_path_factory.mktemp(f"run_s{seed}")
-            with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+            with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
                 cfg = compose("config", overrides=[
                     f"hydra.searchpath=[file://{cfg_dir}]", "task=lh1", "model=mlp", "device=cpu", "num_envs=8",
                     f"run_dir={d}", "log_interval=1000", "max_iterations=1", f"seed={seed}"])
@@ -66,14 +67,14 @@ def eval_env(monkeypatch):
 
 
 def eval_cfg(cfg_dir, tmp_path, *overrides):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
         return compose("eval", overrides=["device=cpu", "trials_per_seed=5", "num_envs=3", "tasks=[lh1,lh2,follow]",
                                           f"out_dir={tmp_path / 'out'}", "learning_curve_tags=[Loss/value]",
                                           *overrides])
 
 
 def evaluate(cfg_dir, cfg):
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
         return run.evaluate(cfg, searchpath=[f"file://{cfg_dir}"])
 
 
@@ -239,7 +240,7 @@ def test_play_records_and_renders(cfg_dir, runs, tmp_path):
     from alas import play
 
     ck = runs[0] / "model_1.pt"
-    with initialize_config_dir(config_dir=alas.train.CFG_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
         cfg = compose("play", overrides=[f"hydra.searchpath=[file://{cfg_dir}]", f"checkpoint={ck}", "task=lh1", "world=1", "num_envs=3", "num_frames=50",
                                          f"out={tmp_path / 'v.mp4'}", "width=64", "height=48", "device=cpu"])
         try:

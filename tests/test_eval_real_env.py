@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import alas.config
 import alas.train
 
 
@@ -16,7 +17,7 @@ import alas.train
 def checkpoint(tmp_path_factory):
     torch.set_num_threads(1)
     run = tmp_path_factory.mktemp("run")
-    cfg = alas.train.compose_config([
+    cfg = alas.config.compose_config([
         "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={run}", "log_interval=1000",
         "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
     alas.train.train(cfg)
@@ -60,7 +61,7 @@ def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tm
     saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
     stages = (["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"] if model == "alas"
               else ["max_iterations=1"])
-    cfg = alas.train.compose_config([
+    cfg = alas.config.compose_config([
         "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
         "task.layout.pool_size=16", "algo.num_steps_per_env=4", *stages])
     alas.train.train(cfg)

@@ -140,9 +140,13 @@ def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(tmp_path):
     ("algo.learning_rat=1", "Key 'learning_rat' not in 'PpoConfig'"),
     ("sim.iterations=oops", "Value 'oops' of type 'str' could not be converted to Integer"),
     ("sim.iteration=5", "Key 'iteration' not in 'SimConfig'"),
+    ("task.skills.follow.tube=wide", "Value 'wide' of type 'str' could not be converted to Float"),
+    ("model.hidden_dims=abc", "str is not a ListConfig, list or tuple"),
+    ("model=alas model.hidden_dims=[64]", "Key 'hidden_dims' not in 'AlasModelConfig'"),
+    ("scene=front3d scene.max_climb_height=high", "Value 'high' of type 'str' could not be converted to Float"),
 ])
 def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
-    p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(), override],
+    p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(), *override.split()],
                        cwd=tmp_path, capture_output=True, text=True, timeout=60,
                        env={**os.environ, "PYTHONPATH": str(REPO)})
     assert p.returncode != 0

@@ -29,9 +29,9 @@ import torch
 
 
 def _cfg(task: str, overrides=()):
-    import alas.train
+    import alas.config
 
-    return alas.train.compose_config([f"task={task}", "task.layout.pool_size=256", *overrides])
+    return alas.config.compose_config([f"task={task}", "task.layout.pool_size=256", *overrides])
 
 
 def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "",

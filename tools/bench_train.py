@@ -23,6 +23,7 @@ import time
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+import alas.config
 import alas.train
 
 
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
     results, env, env_cfg = [], None, None
     for name, extra in variants:
         for model in a.model:
-            cfg = alas.train.compose_config([f"task={a.task}", f"model={model}", f"device={device}",
+            cfg = alas.config.compose_config([f"task={a.task}", f"model={model}", f"device={device}",
                                              f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override, *extra])
             shared = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
                       for k in ("task", "sim", "scene", "num_envs", "seed")}

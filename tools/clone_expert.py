@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     if "frozen_stage1" in a.variants and a.checkpoint is None:
         raise SystemExit("--variants frozen_stage1 needs --checkpoint (an ALAS training checkpoint past stage 1)")
 
+    import alas.config
     import alas.train
     from alas.envs import make_env
     from alas.eval.run import inspect_policy, load_policy
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         wanted = [v for v in a.variants if MODEL_OF[v] == model]
         if not wanted:
             continue
-        cfg = alas.train.compose_config([f"task={a.task}", f"model={model}", "device=cpu", f"num_envs={a.num_envs}",
+        cfg = alas.config.compose_config([f"task={a.task}", f"model={model}", "device=cpu", f"num_envs={a.num_envs}",
                                          *(a.override if model == "alas" else [])])
         env = make_env(cfg, a.num_envs, "cpu", a.seed)
         torch.manual_seed(a.seed)  # the same action noise, so both models' variants fit the same data

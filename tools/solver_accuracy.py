@@ -23,10 +23,10 @@ _STATE = ("qpos", "qvel", "qacc_warmstart", "mocap_pos", "mocap_quat", "ctrl")
 def compare(task: str, n: int, steps: int, device: str, variants: list[tuple[str, list[str]]]) -> dict:
     import warp as wp
 
-    import alas.train
+    import alas.config
     from alas.envs import make_env
 
-    envs = {name: make_env(alas.train.compose_config([f"task={task}", "task.layout.pool_size=256", *extra]), n,
+    envs = {name: make_env(alas.config.compose_config([f"task={task}", "task.layout.pool_size=256", *extra]), n,
                            device, seed=0) for name, extra in variants}
     ref_name = variants[0][0]
     ref = envs[ref_name]

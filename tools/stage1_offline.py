@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
 
+    import alas.config
     import alas.train
     from alas.algos.ppo import noisy_rollout
     from alas.envs import make_env
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     from alas.eval.run import inspect_policy, load_policy
 
     torch.manual_seed(a.seed)
-    cfg = alas.train.compose_config([f"task={a.task}", "model=alas", "device=cpu", f"num_envs={a.num_envs}",
+    cfg = alas.config.compose_config([f"task={a.task}", "model=alas", "device=cpu", f"num_envs={a.num_envs}",
                                      *a.override])
     env = make_env(cfg, a.num_envs, "cpu", a.seed)
     expert = load_policy(inspect_policy(a.expert), env.get_observations(), env.num_actions, "cpu")

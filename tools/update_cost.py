@@ -24,6 +24,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
+import alas.config
 import alas.train
 
 
@@ -43,7 +44,7 @@ def cost(model: str, task: str, env, stage: int, seed: int, overrides: list[str]
     from alas.algos.stages import StagePPO
 
     torch.manual_seed(seed)
-    cfg = alas.train.compose_config([f"task={task}", f"model={model}", "device=cpu", f"num_envs={env.num_envs}",
+    cfg = alas.config.compose_config([f"task={task}", f"model={model}", "device=cpu", f"num_envs={env.num_envs}",
                                      *overrides])
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
     alg = runner.alg
@@ -83,7 +84,7 @@ def main() -> None:
     a = p.parse_args()
     from alas.envs import make_env
 
-    env_cfg = alas.train.compose_config([f"task={a.task}", "device=cpu", "task.layout.pool_size=64"])
+    env_cfg = alas.config.compose_config([f"task={a.task}", "device=cpu", "task.layout.pool_size=64"])
     env = make_env(env_cfg, a.num_envs, "cpu", a.seed)
     print(f"\none PPO mini-batch (forward + backward), task {a.task}, {a.num_envs} worlds x one rollout")
     print(f"{'model':<12}{'stage':>6}{'windows':>9}{'MFLOP/window':>14}{'aten ops':>10}{'saved kB/window':>17}")

@@ -223,7 +223,6 @@ def main(argv: list[str] | None = None) -> None:
 
     from omegaconf import OmegaConf
 
-    import alas.train  # noqa: F401  (config schemas)
     from alas.envs import make_env
     from alas.eval.run import inspect_policy, load_policy
     from alas.train import resolve_device

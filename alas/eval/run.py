@@ -43,7 +43,8 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from alas.algos.checkpoint import MAGIC, CheckpointError, load_checkpoint
 from alas.eval.episodes import EpisodeCollector, plan_skills
 from alas.eval.records import EpisodeRecord
-from alas.train import CFG_DIR, git_state, resolve_device
+from alas.config import CFG_DIR
+from alas.train import git_state, resolve_device
 
 
 @dataclass

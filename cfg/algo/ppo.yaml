@@ -1,4 +1,4 @@
-# rsl_rl 5.5.1 PPO; typed by alas.train.PpoConfig. Runner keys first, then PPO constructor arguments.
+# rsl_rl 5.5.1 PPO; typed by alas.config.PpoConfig. Runner keys first, then PPO constructor arguments.
 defaults:
   - ppo_schema
   - _self_

@@ -1,5 +1,9 @@
 # ALAS (paper Sec. 3). The paper gives no widths: every value below is our choice, with its reason.
 # Passed as a flat dict to alas.models.build_model_cfg(name, cfg).
+defaults:
+  - alas_schema                  # key names and types: alas.config.AlasModelConfig
+  - _self_                      # this file's values
+
 name: alas                      # model name given to alas.models.build_model_cfg
 obs_groups:                     # rsl_rl observation sets (popped by the trainer, not a model kwarg)
   actor: [self, env]            # the policy sees only what a deployed character could sense

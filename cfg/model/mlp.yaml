@@ -1,4 +1,8 @@
 # Flat MLP actor-critic: the (N, T, d) streams are flattened and concatenated (alas.models.build_model_cfg).
+defaults:
+  - mlp_schema                  # key names and types: alas.config.MlpConfig
+  - _self_                      # this file's values
+
 name: mlp                     # model name given to alas.models.build_model_cfg
 obs_groups:                   # rsl_rl observation sets: which env groups each network reads
   actor: [self, env]          # the policy sees only what a deployed character could sense

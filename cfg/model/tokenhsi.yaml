@@ -1,5 +1,9 @@
 # TokenHSI-style transformer baseline: self token (current frame) + one env token per frame + read-out token.
 # Passed as a flat dict to alas.models.build_model_cfg(name, cfg).
+defaults:
+  - tokenhsi_schema                  # key names and types: alas.config.TokenHsiConfig
+  - _self_                      # this file's values
+
 name: tokenhsi                  # model name given to alas.models.build_model_cfg
 obs_groups:                     # rsl_rl observation sets (popped by the trainer, not a model kwarg)
   actor: [self, env]            # the policy sees only what a deployed character could sense

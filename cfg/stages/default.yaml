@@ -1,4 +1,4 @@
-# Three-stage ALAS protocol (paper Sec. 3.4); typed by alas.train.StagesConfig. Used for ALAS models only
+# Three-stage ALAS protocol (paper Sec. 3.4); typed by alas.config.StagesConfig. Used for ALAS models only
 # (alas, alas_a1, alas_a2, alas_a3); mlp / tokenhsi ignore it. A weight of 0 switches its term off entirely.
 defaults:
   - stages_schema

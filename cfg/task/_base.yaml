@@ -1,8 +1,14 @@
 # Shared by every task (each task file lists `_base` in its defaults and overrides what differs).
+defaults:
+  - task_schema
+  - _self_
+
 episode_s: 120.0         # s, the paper's overall limit; reaching it is a time-out (bootstrapped)
 iterations: 3000         # PPO iterations of a run (max_iterations caps it)
 action_scale: 0.3        # rad per unit action around the standing pose: zero action stands, exploration stays sane
 action_clip: 9.0         # |action| clip before scaling (Gaussian samples are unbounded); 9 x 0.3 rad reaches every joint limit from the standing pose (knee 150 deg): 5 capped hip flexion at 86 deg, too little to step onto a 0.5 m platform
+curriculum_start: 1.0    # fraction of the difficulty-sorted layout pool open at the start: all (the skills set less)
+curriculum: null         # {success_up, step}: widen the open fraction by `step` per control step while the first skill's success EMA > success_up; null: fixed
 mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
 obs:
   history: 8             # T frames per window: 0.27 s of context at 30 Hz
