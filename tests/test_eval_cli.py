@@ -17,8 +17,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-import alas.envs
 import alas.config
+import alas.envs
 import alas.train
 import fake_env
 from alas.algos.checkpoint import CheckpointError
@@ -52,10 +52,9 @@ def runs(cfg_dir, tmp_path_factory) -> dict[int, Path]:
         mp.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
         for seed in (0, 1):
             d = tmp_path_factory.mktemp(f"run_s{seed}")
-            with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
-                cfg = compose("config", overrides=[
-                    f"hydra.searchpath=[file://{cfg_dir}]", "task=lh1", "model=mlp", "device=cpu", "num_envs=8",
-                    f"run_dir={d}", "log_interval=1000", "max_iterations=1", f"seed={seed}"])
+            cfg = alas.config.compose_config([
+                f"hydra.searchpath=[file://{cfg_dir}]", "task=lh1", "model=mlp", "device=cpu", "num_envs=8",
+                f"run_dir={d}", "log_interval=1000", "max_iterations=1", f"seed={seed}"])
             alas.train.train(cfg)
             out[seed] = d
     return out

@@ -321,23 +321,21 @@ def main() -> None:
             if a.device.startswith("cuda"):
                 torch.cuda.empty_cache()
             rows.append({"variant": name, **row})
-            print(f"bench_env row: {_row_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
+            print(f"bench_env row: {_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
             with open(a.out, "w") as f:  # a run cut short by a time limit keeps what it measured
                 json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f,
                           indent=1)
     print(f"\nGPU: {gpu}; task {a.task}")
     print(header)
     for r in rows:
-        print(_row_line(r))
+        print(_line(r))
     for site, k in sorted(rows[0].get("sync_sites", {}).items(), key=lambda x: -x[1])[:10]:
         print(f"  sync x{k}: {site}")
 
 
-def _row_line(r: dict) -> str:
-    return f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}" if "error" in r else _line(r)
-
-
 def _line(r: dict) -> str:
+    if "error" in r:
+        return f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}"
     return (f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
             f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
             f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}")

@@ -98,6 +98,7 @@ class StepGraph:
         self.calls = 0
         self.graph: torch.cuda.CUDAGraph | None = None
         self._static: dict[Path, torch.Tensor] | None = None  # state path -> its fixed tensor
+        self._static_storage: set[int] = set()  # data pointers of the fixed tensors' storages
         self._host: dict[Path, object] = {}
         self._a: torch.Tensor | None = None
         self._out = None
@@ -147,6 +148,7 @@ class StepGraph:
                 if v.is_inference():
                     self._static[p] = normal.setdefault(id(v), v.clone())
                     set_path(self.env, p, self._static[p])
+        self._static_storage = {t.untyped_storage().data_ptr() for t in self._static.values()}
         self._a = a.detach().clone()
         if self.device.type != "cuda":
             return
@@ -197,8 +199,7 @@ class StepGraph:
                                    "step rebound the two to different tensors")
             moves.append((p, fixed, new))
         # a new value that is (a view of) another path's fixed tensor is read before any copy overwrites it
-        fixed_storage = {t.untyped_storage().data_ptr() for t in self._static.values()}
-        moves = [(p, fixed, new.clone() if new.untyped_storage().data_ptr() in fixed_storage else new)
+        moves = [(p, fixed, new.clone() if new.untyped_storage().data_ptr() in self._static_storage else new)
                  for p, fixed, new in moves]
         for p, fixed, new in moves:
             fixed.copy_(new)
