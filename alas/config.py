@@ -57,6 +57,7 @@ class PretrainConfig:
 
     data: str = MISSING
     env_recon: float = MISSING
+    env_delta: float = MISSING
     self_pred: float = MISSING
     self_recon: float = MISSING
     target: str = MISSING
@@ -288,6 +289,7 @@ class AlasModelConfig(TransformerModelConfig):
     conv_kernel_sizes: list[int] = MISSING
     env_attn_heads: int = MISSING
     decoder_hidden_dims: list[int] = MISSING
+    env_delta_decoder_hidden_dims: Optional[list[int]] = MISSING
     rnn_type: str = MISSING
     rnn_impl: str = MISSING
     rnn_hidden_size: int = MISSING

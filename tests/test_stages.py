@@ -111,7 +111,7 @@ def test_stream_inputs_route_the_normalised_groups_as_the_variant_says(model, ro
 # ---------------------------------------------------------------------------------------------- stage 1
 def test_stage1_encoders_learn_only_from_the_pretraining_losses():
     off = ("stages.pretrain.env_recon=0", "stages.pretrain.self_pred=0", "stages.pretrain.variance=0",
-           "stages.pretrain.covariance=0", "stages.pretrain.self_recon=0")
+           "stages.pretrain.covariance=0", "stages.pretrain.self_recon=0", "stages.pretrain.env_delta=0")
     runner = make_runner("stages.iterations=[5,0,0]", *off)
     enc, fusion = pretrained_state(runner.alg), runner.alg.actor.fusion.weights.detach().clone()
     runner.learn(1)
@@ -122,7 +122,7 @@ def test_stage1_encoders_learn_only_from_the_pretraining_losses():
     enc = pretrained_state(runner.alg)
     runner.learn(1)
     after = pretrained_state(runner.alg)
-    for m in ("env_encoder", "env_decoder", "self_encoder", "self_predictor", "self_decoder"):
+    for m in ("env_encoder", "env_decoder", "env_delta_decoder", "self_encoder", "self_predictor", "self_decoder"):
         assert any(not torch.equal(enc[k], after[k]) for k in enc if k.startswith(m)), m
 
 
@@ -184,6 +184,28 @@ def test_self_reconstruction_term():
     assert "self_recon" not in make_runner("stages.pretrain.self_recon=0").alg._pretrain_terms(obs, None)
     with pytest.raises(ValueError, match="self_decoder_hidden_dims"):
         make_runner("model.self_decoder_hidden_dims=null")
+
+
+def test_env_delta_term():
+    """``pretrain.env_delta``: weight x the MSE of the env delta decoder at tokens 1..T-1 against the normalised env
+    window's frame-to-frame change x[t] - x[t-1] (``recon_weighting=feature``), from the modules directly; it trains
+    in stage 1 and is frozen with the encoders; no decoder with a positive weight is a configuration error."""
+    alg = make_runner("stages.pretrain.env_delta=0.5", "model.env_delta_decoder_hidden_dims=[16]",
+                      "stages.pretrain.recon_weighting=feature").alg
+    obs = fake_env.FakeEnv(16, seed=3).get_observations()
+    terms = alg._pretrain_terms(obs, None)
+    a = alg.actor
+    x = a.normalizer(a.env_group, obs[a.env_group])  # (N, T, d_env)
+    z = a.env_encoder(x)
+    expect = 0.5 * (a.env_delta_decoder(z[:, 1:]) - (x[:, 1:] - x[:, :-1])).pow(2).mean()
+    torch.testing.assert_close(terms["env_delta"], expect)
+    assert "env_delta_decoder" in pretrained_modules(a) and "env_delta_decoder" in a.training_only
+    terms["env_delta"].backward()
+    for m in (a.env_delta_decoder, a.env_encoder):  # the term trains the decoder and the encoder
+        assert sum(p.grad.abs().sum() for p in m.parameters() if p.grad is not None) > 0
+    assert "env_delta" not in make_runner("stages.pretrain.env_delta=0").alg._pretrain_terms(obs, None)
+    with pytest.raises(ValueError, match="env_delta_decoder_hidden_dims"):
+        make_runner("model.env_delta_decoder_hidden_dims=null")
 
 
 def test_reconstruction_modes_closed_form():
@@ -251,15 +273,17 @@ def test_field_balanced_reconstruction(model, weighted):
 
 
 def test_config_saved_before_the_stage1_options_means_them_off():
-    """A run's stored config from before ``pretrain.self_recon`` / ``pretrain.learning_rate`` existed (what
-    tools/grad_balance.py rebuilds) builds with both off: no self decoder needed, PPO's step size for the encoders."""
-    cfg = make_cfg(Path("unused"), "model.self_decoder_hidden_dims=null")
+    """A run's stored config from before ``pretrain.self_recon`` / ``learning_rate`` / ``env_delta`` existed (what
+    tools/grad_balance.py rebuilds) builds with them off: no self or delta decoder needed, PPO's step size for the
+    encoders."""
+    cfg = make_cfg(Path("unused"), "model.self_decoder_hidden_dims=null", "model.env_delta_decoder_hidden_dims=null")
     env = fake_env.FakeEnv(16)
     train_cfg = alas.train.build_train_cfg(cfg, env)
-    for key in ("self_recon", "learning_rate"):
+    for key in ("self_recon", "learning_rate", "env_delta"):
         del train_cfg["algorithm"]["stage_cfg"]["pretrain"][key]
     alg = StageRunner(env, train_cfg, log_dir=None, device="cpu").alg
-    assert "self_recon" not in alg._pretrain_terms(env.get_observations(), None)
+    terms = alg._pretrain_terms(env.get_observations(), None)
+    assert "self_recon" not in terms and "env_delta" not in terms
     assert alg.encoder_learning_rate() == alg.learning_rate
 
 
@@ -356,13 +380,13 @@ def test_diversity_modes():
 
 
 @pytest.mark.parametrize("model, stage, expect", [
-    ("alas", 1, {"env_recon", "self_variance", "self_covariance", "self_recon"}),
+    ("alas", 1, {"env_recon", "env_delta", "self_variance", "self_covariance", "self_recon"}),
     ("alas", 2, {"fusion_consistency", "mutual_info"}),
     ("alas", 3, {"mutual_info", "preserve_env", "preserve_self", "diversity"}),
     ("alas_a1", 1, {"self_variance", "self_covariance", "self_recon"}),
     ("alas_a1", 2, set()),
     ("alas_a1", 3, {"preserve_self"}),
-    ("alas_a2", 1, {"env_recon"}),
+    ("alas_a2", 1, {"env_recon", "env_delta"}),
     ("alas_a2", 3, {"preserve_env"}),
     ("alas_a3", 2, {"mutual_info"}),
     ("alas_a3", 3, {"mutual_info", "preserve_env", "preserve_self"}),

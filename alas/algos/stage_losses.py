@@ -30,7 +30,8 @@ def field_average(sizes: list[int] | tuple[int, ...]) -> torch.Tensor:
 def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, mode: str = "feature",
                         field_avg: torch.Tensor | None = None, eps: float = 1e-12) -> torch.Tensor:
     """Squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
-    (Decoder_env(z_env) against the env window) and the optional self term (the self decoder against the self window).
+    (Decoder_env(z_env) against the env window), the optional env delta term (its decoder at tokens 1..T-1 against
+    the window's frame-to-frame change) and the optional self term (the self decoder against the self window).
 
     ``mode`` (``RECON_WEIGHTINGS``), with e_f the MSE of observation field f (``field_avg`` (d, k) from
     :func:`field_average`; unused by ``feature``):

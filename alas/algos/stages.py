@@ -80,7 +80,7 @@ def stream_inputs(actor: ALASActor, obs: TensorDict) -> dict[str, torch.Tensor]:
 
 def pretrained_modules(actor: ALASActor) -> dict[str, nn.Module]:
     """Encoders and their pre-training heads present in ``actor`` (frozen in stage 2, trained by L_env/L_self)."""
-    names = ("env_encoder", "env_decoder", "self_encoder", "self_predictor", "self_decoder")
+    names = ("env_encoder", "env_decoder", "env_delta_decoder", "self_encoder", "self_predictor", "self_decoder")
     return {n: getattr(actor, n) for n in names if hasattr(actor, n)}
 
 
@@ -111,12 +111,16 @@ class StagePPO(PPO):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
         # keys absent from configs saved before they existed (tools rebuild old runs from them) mean "off"
         pre.setdefault("self_recon", 0.0)
+        pre.setdefault("env_delta", 0.0)
         pre.setdefault("learning_rate", None)
         pre.setdefault("recon_weighting", "feature")
         self._recon_fields = self._reconstruction_fields(pre["recon_weighting"], obs_fields)
         if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
             raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
                              "(e.g. [128]) or stages.pretrain.self_recon=0.")
+        if pre["env_delta"] > 0 and hasattr(self.actor, "env_encoder") and not hasattr(self.actor, "env_delta_decoder"):
+            raise ValueError("stages.pretrain.env_delta > 0 needs an env delta decoder: set "
+                             "model.env_delta_decoder_hidden_dims (e.g. [128]) or stages.pretrain.env_delta=0.")
         self.stage_cfg = stage_cfg
         self.stage = 1
         self.reference: dict[str, dict[str, torch.Tensor]] = {}
@@ -227,9 +231,15 @@ class StagePPO(PPO):
         terms: dict[str, torch.Tensor] = {}
         recon = lambda k, dec, lat: L.reconstruction_loss(dec(lat), inputs[k], cfg["recon_weighting"],  # noqa: E731
                                                           self._recon_fields.get(k))
-        if "env_input" in inputs and cfg["env_recon"] > 0:
+        if "env_input" in inputs and (cfg["env_recon"] > 0 or cfg["env_delta"] > 0):
             z_env = z("env_input", self.actor.env_encoder)
-            terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env)
+            if cfg["env_recon"] > 0:
+                terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env)
+            if cfg["env_delta"] > 0:  # token t decodes frame t minus frame t-1 (t >= 1): the scene's motion
+                x = inputs["env_input"]
+                terms["env_delta"] = cfg["env_delta"] * L.reconstruction_loss(
+                    self.actor.env_delta_decoder(z_env[:, 1:]), x[:, 1:] - x[:, :-1], cfg["recon_weighting"],
+                    self._recon_fields.get("env_input"))
         if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
                                        or cfg["self_recon"] > 0):
             z_self = z("self_input", self.actor.self_encoder)

@@ -43,7 +43,8 @@ class ALASActor(WindowPolicy):
     """ALAS policy over the ``self`` (N, T, d_self) and ``env`` (N, T, d_env) windows; T >= 2.
 
     Attributes (present depending on ``branches``): ``env_encoder`` (Phi_env), ``env_decoder``, ``self_encoder``
-    (Phi_self), ``self_predictor`` (f_pred), ``self_decoder`` (only with ``self_decoder_hidden_dims``), ``env_proj``
+    (Phi_self), ``self_predictor`` (f_pred), ``self_decoder`` (only with ``self_decoder_hidden_dims``),
+    ``env_delta_decoder`` (only with ``env_delta_decoder_hidden_dims``), ``env_proj``
     (P_env), ``self_proj`` (P_self), ``env_skip`` / ``self_skip`` (only with ``input_skip``), ``fusion``,
     ``cls_token`` (only with ``readout="cls"``); always ``pos_embedding``, ``transformer`` (phi), ``head``,
     ``distribution``, ``normalizer``.
@@ -57,7 +58,7 @@ class ALASActor(WindowPolicy):
     it out at the current frame's token (T tokens).
     """
 
-    training_only = ("env_decoder", "self_decoder", "self_predictor")
+    training_only = ("env_decoder", "env_delta_decoder", "self_decoder", "self_predictor")
     """Submodules only the pre-training losses use: inference exports leave them out (``alas.algos.export``)."""
 
     detach_encoders: bool = False
@@ -79,6 +80,7 @@ class ALASActor(WindowPolicy):
         conv_kernel_sizes: tuple[int, ...] | list[int] = (1, 3, 5),
         env_attn_heads: int = 4,
         decoder_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        env_delta_decoder_hidden_dims: tuple[int, ...] | list[int] | None = None,
         rnn_type: str = "gru",
         rnn_impl: str = "cudnn",
         rnn_hidden_size: int = 64,
@@ -121,6 +123,9 @@ class ALASActor(WindowPolicy):
             self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation,
                                           attention)
             self.env_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
+            if env_delta_decoder_hidden_dims is not None:
+                self.env_delta_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in,
+                                                      env_delta_decoder_hidden_dims, activation)
             self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
             if input_skip:
                 self.env_skip = nn.Linear(env_in, d_model)

@@ -47,8 +47,9 @@ class EnvEncoder(nn.Module):
 
 
 class TokenDecoder(nn.Module):
-    """Per-token MLP reconstructing a (normalised) window from its latent: Decoder_env for L_env (from z_env), and
-    the optional self decoder for ``stages.pretrain.self_recon`` (from z_self). Empty ``hidden_dims``: one linear
+    """Per-token MLP reconstructing a (normalised) window from its latent: Decoder_env for L_env (from z_env), the
+    optional env delta decoder for ``stages.pretrain.env_delta`` (frame t minus frame t-1, from z_env) and the
+    optional self decoder for ``stages.pretrain.self_recon`` (from z_self). Empty ``hidden_dims``: one linear
     map, so a low reconstruction error means the window is linearly readable from the latent."""
 
     def __init__(self, latent_dim: int, output_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),

@@ -15,6 +15,7 @@ conv_channels: 32               # per kernel size; 3 sizes -> 96-d z_env per tim
 conv_kernel_sizes: [1, 3, 5]    # per-frame, +-1 and +-2 frame temporal context over T=8 ('same' padding)
 env_attn_heads: 4               # 24-d heads over the 96-d env tokens
 decoder_hidden_dims: [128]      # small decoder, so reconstruction quality has to come from z_env
+env_delta_decoder_hidden_dims: [128]  # decoder of the env window's frame-to-frame change for stages.pretrain.env_delta (null: none); linear ([]) did not help
 rnn_type: gru                   # bidirectional recurrent self encoder; GRU is cheaper than LSTM at equal width
 rnn_impl: cudnn                 # cudnn: nn.GRU | unrolled: the same GRU step by step (fusable by torch.compile); with attention=math and compile=inductor 1.07x faster on an H100, eager unmeasured (docs/measurements.md)
 rnn_hidden_size: 64             # per direction -> 128-d z_self, the same width as d_model
