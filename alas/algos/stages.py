@@ -229,22 +229,21 @@ class StagePPO(PPO):
             latent = {}
         z = lambda k, enc: latent[k] if k in latent else enc(inputs[k])  # noqa: E731
         terms: dict[str, torch.Tensor] = {}
-        recon = lambda k, dec, lat: L.reconstruction_loss(dec(lat), inputs[k], cfg["recon_weighting"],  # noqa: E731
-                                                          self._recon_fields.get(k))
+        recon = lambda k, dec, lat, target: L.reconstruction_loss(  # noqa: E731  (target: a view of stream k)
+            dec(lat), target, cfg["recon_weighting"], self._recon_fields.get(k))
         if "env_input" in inputs and (cfg["env_recon"] > 0 or cfg["env_delta"] > 0):
-            z_env = z("env_input", self.actor.env_encoder)
+            x, z_env = inputs["env_input"], z("env_input", self.actor.env_encoder)
             if cfg["env_recon"] > 0:
-                terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env)
+                terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env, x)
             if cfg["env_delta"] > 0:  # token t decodes frame t minus frame t-1 (t >= 1): the scene's motion
-                x = inputs["env_input"]
-                terms["env_delta"] = cfg["env_delta"] * L.reconstruction_loss(
-                    self.actor.env_delta_decoder(z_env[:, 1:]), x[:, 1:] - x[:, :-1], cfg["recon_weighting"],
-                    self._recon_fields.get("env_input"))
+                terms["env_delta"] = cfg["env_delta"] * recon("env_input", self.actor.env_delta_decoder, z_env[:, 1:],
+                                                              x[:, 1:] - x[:, :-1])
         if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
                                        or cfg["self_recon"] > 0):
             z_self = z("self_input", self.actor.self_encoder)
             if cfg["self_recon"] > 0:
-                terms["self_recon"] = cfg["self_recon"] * recon("self_input", self.actor.self_decoder, z_self)
+                terms["self_recon"] = cfg["self_recon"] * recon("self_input", self.actor.self_decoder, z_self,
+                                                                inputs["self_input"])
             if cfg["self_pred"] > 0 and aux is not None:
                 pred = self.actor.self_predictor(z_self[:, -1])
                 terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])
