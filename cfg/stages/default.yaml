@@ -11,7 +11,7 @@ freeze_normalizers: [2, 3]      # stages with frozen actor obs normalisers: enco
 pretrain:                       # stage 1: encoders learn from L_env / L_self only; the rest from PPO
   data: on_policy               # on_policy: on every PPO mini-batch | offline: encoder epochs on the last rollouts
   env_recon: 1.0                # L_env weight (MSE on the normalised env window, ~1 at init)
-  env_delta: 1.0                # not in the paper: token t also decodes frame t minus frame t-1 (model.env_delta_decoder_hidden_dims): goal probe at t+1 0.943 -> 0.964 offline (docs/measurements.md)
+  env_delta: 1.0                # not in the paper: token t also decodes frame t minus frame t-1 (model.env_delta_decoder_hidden_dims): goal probe at t+1 0.947 -> 0.976 offline at 8,000 steps, on-policy unchanged (docs/measurements.md)
   self_pred: 1.0                # L_self weight (MSE of f_pred(z_self) against the next window's latent)
   self_recon: 1.0               # not in the paper: self decoder MSE on the self window; L_self alone keeps too little state (joint-angle probe 0.924 -> 0.978, docs/measurements.md)
   target: stop_grad             # L_self target encoder: stop_grad (online, snapshot per update) | ema
