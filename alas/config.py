@@ -107,6 +107,7 @@ class SimConfig:
     iterations: int = MISSING
     ls_iterations: int = MISSING
     contact_forces: bool = MISSING
+    self_collision: bool = MISSING
     unstable_qvel: float = MISSING
     use_cuda_graph: bool = MISSING
     graph_env: bool = MISSING

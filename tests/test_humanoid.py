@@ -173,3 +173,44 @@ def test_cli_writes_viewer_mjcf(tmp_path):
     m = mujoco.MjModel.from_xml_path(str(out))
     assert m.nu == 69 and m.body_subtreemass[1] == pytest.approx(80.0)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+def _contact_pairs(m, qpos):
+    """Geom-name pairs of MuJoCo's contacts at ``qpos``: (humanoid-humanoid, humanoid-other)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    hum = m.geom_group == HUMANOID_GEOM_GROUP
+    pairs = [(c.geom1, c.geom2) for c in d.contact[:d.ncon]]
+    names = lambda ps: sorted((m.geom(a).name, m.geom(b).name) for a, b in ps)  # noqa: E731
+    return names([p for p in pairs if hum[p[0]] and hum[p[1]]]), names([p for p in pairs if hum[p[0]] != hum[p[1]]])
+
+
+def test_disable_self_collision_keeps_every_other_contact():
+    """MuJoCo's C engine at 30 random joint configurations, pelvis at 0.85 m (so some limbs reach the floor): with
+    self-collision the limbs touch each other, without it none do, and the contacts with the floor are the same. mujoco_warp's
+    broadphase pair list loses exactly the humanoid-humanoid pairs."""
+    import mujoco_warp as mjw
+
+    from alas.envs.humanoid import disable_self_collision
+
+    on = add_floor_and_options(build_humanoid_spec()).compile()
+    off = disable_self_collision(add_floor_and_options(build_humanoid_spec())).compile()
+    assert on.ngeom == off.ngeom
+    rng = np.random.default_rng(0)
+    lo, hi = on.jnt_range[1:, 0], on.jnt_range[1:, 1]
+    n_self = 0
+    for _ in range(30):
+        q = np.concatenate([[0.0, 0.0, 0.85, 1.0, 0.0, 0.0, 0.0], rng.uniform(lo, hi)])
+        self_on, other_on = _contact_pairs(on, q)
+        self_off, other_off = _contact_pairs(off, q)
+        assert self_off == [] and other_off == other_on
+        n_self += len(self_on)
+    assert n_self > 0  # the configurations do make limbs overlap
+
+    hum = on.geom_group == HUMANOID_GEOM_GROUP
+    pairs_on = mjw.put_model(on).nxn_geom_pair_filtered.numpy()  # (P, 2) geom ids the broadphase visits
+    pairs_off = mjw.put_model(off).nxn_geom_pair_filtered.numpy()
+    both = lambda p: hum[p[:, 0]] & hum[p[:, 1]]  # noqa: E731
+    assert both(pairs_on).sum() > 0 and both(pairs_off).sum() == 0
+    assert sorted(map(tuple, pairs_off)) == sorted(map(tuple, pairs_on[~both(pairs_on)]))

@@ -143,15 +143,17 @@ def graph_parity(task: str, n: int, steps: int, device: str, overrides=()) -> di
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
     """Newton iterations of the last physics substep over ``steps`` env steps (untimed): the mean over worlds and
     the mean of the per-step maximum. On a GPU the solver loops until every world has converged (a graph-conditional
-    while loop), so the maximum, capped by ``sim.iterations``, sets the solver's cost."""
+    while loop), so the maximum, capped by ``sim.iterations``, sets the solver's cost. Also the constraint rows per
+    world (contacts, joint limits), the size of each Newton step."""
     import warp as wp
 
-    mean = worst = 0.0
+    mean = worst = rows = 0.0
     for _ in range(steps):
         env.step(a.normal_(0.0, 0.3))
         it = wp.to_torch(env.sim.d.solver_niter).float()
         mean, worst = mean + float(it.mean()) / steps, worst + float(it.max()) / steps
-    return {"solver_iterations_mean": mean, "solver_iterations_max": worst}
+        rows += float(wp.to_torch(env.sim.d.nefc).float().mean()) / steps
+    return {"solver_iterations_mean": mean, "solver_iterations_max": worst, "constraint_rows_mean": rows}
 
 
 def _sync_points(env, a) -> dict[str, int]:

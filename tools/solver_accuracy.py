@@ -3,7 +3,8 @@
 Each variant is an env of the same task and seed. Every control step, every variant's physics state (qpos, qvel,
 warm start, mocap, ctrl, per-world model fields) is set to the reference env's, all take the same random action,
 and the state right after the physics (before resets) is compared with the reference's. The error is one control
-step's (no drift accumulates); the iteration counts are those of the last physics substep, as in bench_env.py.
+step's (no drift accumulates); the iteration counts and constraint rows per world (``rows``: contacts, joint
+limits) are those of the last physics substep, as in bench_env.py.
 
     python tools/solver_accuracy.py --worlds 64 --steps 40 --variant it10 sim.iterations=10 --variant it5 sim.iterations=5
 
@@ -37,10 +38,11 @@ def compare(task: str, n: int, steps: int, device: str, variants: list[tuple[str
         def after_physics(physics=physics, name=name, env=env):
             physics()
             after[name] = (env.sim.qpos.clone(), env.sim.qvel.clone(),
-                           wp.to_torch(env.sim.d.solver_niter).float().clone())
+                           wp.to_torch(env.sim.d.solver_niter).float().clone(),
+                           wp.to_torch(env.sim.d.nefc).float().clone())
 
         env.sim.step = after_physics
-    acc = {name: {"niter": [], "dqvel": [], "dqpos": []} for name in envs}
+    acc = {name: {"niter": [], "nefc": [], "dqvel": [], "dqpos": []} for name in envs}
     gen = torch.Generator(device=device).manual_seed(0)
     for _ in range(steps):
         for name, env in envs.items():
@@ -55,17 +57,19 @@ def compare(task: str, n: int, steps: int, device: str, variants: list[tuple[str
             for env in envs.values():
                 env.step(a)
         for name in envs:
-            qpos, qvel, it = after[name]
+            qpos, qvel, it, nefc = after[name]
             acc[name]["niter"].append(it)
+            acc[name]["nefc"].append(nefc)
             acc[name]["dqvel"].append((qvel - after[ref_name][1]).abs().amax(1))
             acc[name]["dqpos"].append((qpos - after[ref_name][0]).abs().amax(1))
     rows = {}
     for name, (_, extra) in zip(envs, variants):
-        it, dv, dq = (torch.stack(acc[name][k]) for k in ("niter", "dqvel", "dqpos"))  # (steps, N) each
+        it, nefc, dv, dq = (torch.stack(acc[name][k]) for k in ("niter", "nefc", "dqvel", "dqpos"))  # (steps, N) each
         cap = int(envs[name].sim.cfg.iterations)
         rows[name] = dict(overrides=extra, iterations_cap=cap, niter_mean=float(it.mean()),
                           niter_p99=float(it.quantile(0.99)), niter_step_max_mean=float(it.amax(1).mean()),
                           frac_at_cap=float((it >= cap).float().mean()),
+                          nefc_mean=float(nefc.mean()), nefc_max=float(nefc.max()),
                           niter_hist=torch.bincount(it.long().flatten(), minlength=cap + 1).tolist(),
                           dqvel_median=float(dv.median()), dqvel_p99=float(dv.flatten().quantile(0.99)),
                           dqvel_max=float(dv.max()), dqpos_max=float(dq.max()))
@@ -86,10 +90,10 @@ def main() -> None:
     with open(a.out, "w") as f:
         json.dump(res, f, indent=1)
     print(f"{'variant':<10} {'its mean':>9} {'p99':>5} {'step max':>9} {'at cap':>7} "
-          f"{'|dqvel| median':>15} {'p99':>8} {'max':>8}")
+          f"{'rows mean':>10} {'max':>5} {'|dqvel| median':>15} {'p99':>8} {'max':>8}")
     for name, r in res["rows"].items():
         print(f"{name:<10} {r['niter_mean']:>9.2f} {r['niter_p99']:>5.0f} {r['niter_step_max_mean']:>9.2f} "
-              f"{r['frac_at_cap']:>7.1%} {r['dqvel_median']:>15.5f} {r['dqvel_p99']:>8.4f} {r['dqvel_max']:>8.3f}")
+              f"{r['frac_at_cap']:>7.1%} {r['nefc_mean']:>10.1f} {r['nefc_max']:>5.0f} {r['dqvel_median']:>15.5f} {r['dqvel_p99']:>8.4f} {r['dqvel_max']:>8.3f}")
 
 
 if __name__ == "__main__":

@@ -97,7 +97,7 @@ class HSIEnv(VecEnv):
         if self.imported is not None:  # fail fast, before compiling anything, when the house lacks a target
             front3d_candidates(self.task_name, self.imported, self._max_climb)
         humanoid = humanoid or HumanoidCfg()
-        spec = build_scene_spec(humanoid, self.imported)
+        spec = build_scene_spec(humanoid, self.imported, self_collision=sim_cfg.self_collision)
         mjm = spec.compile()
         self._scene_xml = spec.to_xml()
         self.ids = scene_ids(mjm, self.imported)

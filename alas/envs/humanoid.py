@@ -339,6 +339,24 @@ def add_actuators(spec: mujoco.MjSpec, cfg: HumanoidCfg, ranges: dict[str, np.nd
             act.ctrlrange = joint_range_rad(body)[k] if ranges is None else ranges[jn]
 
 
+# contype / conaffinity of humanoid geoms without self-collision. Every other geom keeps MuJoCo's (1, 1), so
+# (2 & 1) | (1 & 1) = 1 with them and (2 & 1) | (2 & 1) = 0 between two humanoid geoms.
+NO_SELF_COLLISION_BITS = (2, 1)
+
+
+def disable_self_collision(spec: mujoco.MjSpec) -> mujoco.MjSpec:
+    """Let the geoms in ``HUMANOID_GEOM_GROUP`` pass through each other while they still collide with the floor,
+    walls, furniture and box (every geom with contype = conaffinity = 1). Returns ``spec`` (changed in place).
+
+    MuJoCo's collision filter drops such pairs when the model is compiled, so mujoco_warp's broadphase never
+    visits them."""
+    contype, conaffinity = NO_SELF_COLLISION_BITS
+    for g in spec.geoms:
+        if g.group == HUMANOID_GEOM_GROUP:
+            g.contype, g.conaffinity = contype, conaffinity
+    return spec
+
+
 def add_floor_and_options(spec: mujoco.MjSpec, timestep: float = 1.0 / 120.0) -> mujoco.MjSpec:
     """Add a ground plane, a light and the simulation options ALAS uses.
 

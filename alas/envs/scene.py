@@ -42,7 +42,7 @@ import mujoco
 import numpy as np
 import torch
 
-from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec
+from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec, disable_self_collision
 from alas.scenes.convex import hull2d
 
 SCENE_GROUP, BOX_GROUP = 0, 2
@@ -163,13 +163,18 @@ class SceneIds:
     object_ngeom: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
-def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedScene | None" = None) -> mujoco.MjSpec:
+def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedScene | None" = None,
+                     self_collision: bool = True) -> mujoco.MjSpec:
     """Humanoid + room + every slot, with ALAS's physics options.
+
+    ``self_collision=False``: the humanoid's geoms do not collide with each other (``disable_self_collision``).
 
     With ``imported`` the room walls are replaced by the house's pieces (see the module docstring)
     and unused slots park at ``imported.park_xy``.
     """
     spec = add_floor_and_options(build_humanoid_spec(humanoid))
+    if not self_collision:
+        disable_self_collision(spec)
     wb = spec.worldbody
     walls = [] if imported is not None else [(ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
                                         (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]

@@ -55,6 +55,7 @@ class SimCfg:
     iterations: int = 10  # Newton iterations; early exit at tolerance, 10 suffices for PD humanoids
     ls_iterations: int = 20  # line-search iterations per Newton step
     contact_forces: bool = True  # run rne_postconstraint so cfrc_ext holds contact wrenches
+    self_collision: bool = True  # humanoid geoms collide with each other (read when HSIEnv builds the scene)
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
     compile_env: str | None = None  # torch.compile backend for the env's torch work after the physics (HSIEnv)
