@@ -15,7 +15,7 @@ impratio: 10.0         # friction/normal impedance ratio: stops boxes slipping o
 iterations: 10         # Newton iterations (early exit at tolerance); 10 suffice for PD humanoids
 ls_iterations: 20      # line-search iterations per Newton step
 contact_forces: true   # cfrc_ext holds contact wrenches (rne_postconstraint)
-self_collision: true   # limbs cannot pass through each other (hsi_facts section 2); false drops 235 of the 734 geom pairs (a throughput lever, unmeasured)
+self_collision: true   # limbs cannot pass through each other (hsi_facts section 2); false drops 235 of LH1's 734 geom pairs, ~1 of 21 constraint rows per world (docs/measurements.md); GPU speed unmeasured
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
 graph_env: false       # true: replay the env's work after the physics as one CUDA graph (alas/envs/step_graph.py); off until a GPU run measures it
