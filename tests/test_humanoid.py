@@ -6,7 +6,7 @@ import pytest
 
 from alas.envs.humanoid import (
     ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, JOINT_NAMES, ActionMap, HumanoidCfg,
-    add_floor_and_options, build_humanoid_spec, load_humanoid_spec, stand_pose,
+    add_floor_and_options, build_humanoid_spec, disable_self_collision, load_humanoid_spec, stand_pose,
 )
 
 
@@ -188,12 +188,8 @@ def _contact_pairs(m, qpos):
 
 def test_disable_self_collision_keeps_every_other_contact():
     """MuJoCo's C engine at 30 random joint configurations, pelvis at 0.85 m (so some limbs reach the floor): with
-    self-collision the limbs touch each other, without it none do, and the contacts with the floor are the same. mujoco_warp's
-    broadphase pair list loses exactly the humanoid-humanoid pairs."""
-    import mujoco_warp as mjw
-
-    from alas.envs.humanoid import disable_self_collision
-
+    self-collision the limbs touch each other, without it none do, and the contacts with the floor are the same
+    (mujoco_warp's pair list: ``tests/test_scene.py``)."""
     on = add_floor_and_options(build_humanoid_spec()).compile()
     off = disable_self_collision(add_floor_and_options(build_humanoid_spec())).compile()
     assert on.ngeom == off.ngeom
@@ -208,9 +204,3 @@ def test_disable_self_collision_keeps_every_other_contact():
         n_self += len(self_on)
     assert n_self > 0  # the configurations do make limbs overlap
 
-    hum = on.geom_group == HUMANOID_GEOM_GROUP
-    pairs_on = mjw.put_model(on).nxn_geom_pair_filtered.numpy()  # (P, 2) geom ids the broadphase visits
-    pairs_off = mjw.put_model(off).nxn_geom_pair_filtered.numpy()
-    both = lambda p: hum[p[:, 0]] & hum[p[:, 1]]  # noqa: E731
-    assert both(pairs_on).sum() > 0 and both(pairs_off).sum() == 0
-    assert sorted(map(tuple, pairs_off)) == sorted(map(tuple, pairs_on[~both(pairs_on)]))

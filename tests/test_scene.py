@@ -35,3 +35,21 @@ def test_reset_writes_each_worlds_furniture_sizes_into_the_model():
     mass = env.sim.model_field("body_mass")[:, b]
     assert torch.allclose(mass, env.p_density[env.layout] * dims.prod(-1))
     assert len(set(mass.tolist())) > 1  # worlds differ
+
+
+def test_scene_without_self_collision_keeps_every_pair_with_the_room():
+    """``build_scene_spec(self_collision=False)`` (``sim.self_collision``): mujoco_warp's broadphase visits the same
+    humanoid-furniture, humanoid-box, humanoid-wall and object pairs as with self-collision, and no pair of two
+    humanoid geoms."""
+    import mujoco_warp as mjw
+
+    from alas.envs.humanoid import HUMANOID_GEOM_GROUP
+    from alas.envs.scene import build_scene_spec
+
+    on, off = build_scene_spec().compile(), build_scene_spec(self_collision=False).compile()
+    hum = on.geom_group == HUMANOID_GEOM_GROUP
+    pairs_on = mjw.put_model(on).nxn_geom_pair_filtered.numpy()  # (P, 2) geom ids
+    pairs_off = mjw.put_model(off).nxn_geom_pair_filtered.numpy()
+    self_pair = hum[pairs_on[:, 0]] & hum[pairs_on[:, 1]]
+    assert self_pair.sum() > 0 and (hum[pairs_on[:, 0]] != hum[pairs_on[:, 1]]).sum() > 0
+    assert sorted(map(tuple, pairs_off)) == sorted(map(tuple, pairs_on[~self_pair]))
