@@ -89,6 +89,34 @@ def test_resume_is_bit_identical_to_a_straight_run(tmp_path):
     assert scalars(tmp_path / "c")["Loss/value"] == [2]
 
 
+def test_slim_checkpoint_continues_the_run_without_adam_moments(tmp_path):
+    """A slim checkpoint (tools/slim_checkpoint.py) drops only the optimizer's state: loaded, the runner has the
+    saved weights, iteration and learning rate and an empty Adam state; training from it continues the curve."""
+    from alas.algos.checkpoint import slim_checkpoint
+
+    run(tmp_path / "a", "max_iterations=2")
+    ck, slim = tmp_path / "a" / "model_2.pt", tmp_path / "slim.pt"
+    assert slim_checkpoint(ck, slim) < 0.7 * ck.stat().st_size
+    full, small = load_checkpoint(ck), load_checkpoint(slim)
+    assert "optimizer_state_dict" not in small
+    assert small["learning_rate"] == full["optimizer_state_dict"]["param_groups"][0]["lr"]
+    for key in ("actor_state_dict", "critic_state_dict"):
+        assert_same(full[key], small[key])
+    with pytest.raises(CheckpointError, match="already slim"):
+        slim_checkpoint(slim, tmp_path / "again.pt")
+
+    cfg = make_cfg(tmp_path / "b")
+    runner = alas.train.make_runner(cfg, alas.envs.make_env(cfg, 4, "cpu", 0), log_dir=None, device="cpu")
+    runner.alg.learning_rate = 123.0  # not the saved rate
+    runner.load(str(slim))
+    assert runner.current_learning_iteration == 2 and runner.alg.optimizer.state_dict()["state"] == {}
+    assert {g["lr"] for g in runner.alg.optimizer.param_groups} == {small["learning_rate"]} == {runner.alg.learning_rate}
+    assert_same(runner.alg.actor.state_dict(), small["actor_state_dict"])
+
+    summary = run(tmp_path / "c", "max_iterations=4", f"resume={slim}")
+    assert summary["iteration"] == 4 and scalars(tmp_path / "c")["Loss/value"] == [2, 3]
+
+
 def test_time_limit_stops_cleanly_with_a_checkpoint(tmp_path):
     summary = run(tmp_path, "time_limit_s=0")
     assert summary["stop_reason"] == "time_limit" and summary["iteration"] == 1

@@ -71,6 +71,24 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return state
 
 
+def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
+    """Write ``src`` without the optimizer's state to ``dst``; return the new file's size in bytes.
+
+    A slim checkpoint is small enough to commit to git, the only store that outlives a session: Adam's two moments
+    are two thirds of an ALAS checkpoint (10 of 15 MiB). Everything else stays: weights, normalisers, stage state
+    and stage-1 reference weights, iteration, logger clock, RNG, env state. ``state["learning_rate"]`` keeps the
+    adaptive schedule's current rate. Resuming from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's
+    moments at zero, so it continues the run but is not bit-identical to one that never stopped.
+    """
+    state = load_checkpoint(src)
+    if "optimizer_state_dict" not in state:
+        raise CheckpointError(f"checkpoint {src} is already slim (it has no optimizer state)")
+    state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
+    state.pop("rnd_optimizer_state_dict", None)
+    state.pop("format_version", None)
+    return save_checkpoint(dst, state)
+
+
 def rng_state() -> dict[str, Any]:
     """Every global RNG a training step draws from: torch CPU and CUDA, numpy, python ``random``."""
     return {

@@ -236,16 +236,27 @@ class Runner(OnPolicyRunner):
         self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
     ) -> dict | None:
         """Resume from ``path``: weights, optimizer, normalisers, iteration, logger state; RNG and env on rank 0.
+        A slim checkpoint (no optimizer state) sets the saved learning rate and leaves Adam's moments empty.
 
         Raises:
             CheckpointError: naming ``path`` when it is corrupt or was written for another model / obs layout.
         """
         state = load_checkpoint(path, map_location=map_location or self.device)
         self._check_signature(path, state["signature"])
+        slim = "optimizer_state_dict" not in state  # alas.algos.checkpoint.slim_checkpoint
+        if slim:
+            load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True}),
+                        "optimizer": False}
+            print(f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "
+                  f"learning rate {state['learning_rate']:g}")
         try:
             load_iteration = self.alg.load(state, load_cfg, strict)
         except (RuntimeError, KeyError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not fit the current model: {e}") from e
+        if slim:
+            self.alg.learning_rate = state["learning_rate"]
+            for group in self.alg.optimizer.param_groups:
+                group["lr"] = state["learning_rate"]
         if not load_iteration:
             return state["infos"]
         self.current_learning_iteration = state["iteration"]
