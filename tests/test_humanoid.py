@@ -195,12 +195,11 @@ def test_disable_self_collision_keeps_every_other_contact():
     assert on.ngeom == off.ngeom
     rng = np.random.default_rng(0)
     lo, hi = on.jnt_range[1:, 0], on.jnt_range[1:, 1]
-    n_self = 0
+    n_self = n_floor = 0
     for _ in range(30):
         q = np.concatenate([[0.0, 0.0, 0.85, 1.0, 0.0, 0.0, 0.0], rng.uniform(lo, hi)])
         self_on, other_on = _contact_pairs(on, q)
         self_off, other_off = _contact_pairs(off, q)
         assert self_off == [] and other_off == other_on
-        n_self += len(self_on)
-    assert n_self > 0  # the configurations do make limbs overlap
-
+        n_self, n_floor = n_self + len(self_on), n_floor + len(other_on)
+    assert n_self > 0 and n_floor > 0  # the configurations do make limbs overlap and touch the floor

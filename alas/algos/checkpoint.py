@@ -75,9 +75,9 @@ def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     """Write ``src`` without the optimizer's state to ``dst``; return the new file's size in bytes.
 
     A slim checkpoint is small enough to commit to git, the only store that outlives a session: Adam's two moments
-    are two thirds of an ALAS checkpoint (10 of 15 MiB). Everything else stays: weights, normalisers, stage state
-    and stage-1 reference weights, iteration, logger clock, RNG, env state. ``state["learning_rate"]`` keeps the
-    adaptive schedule's current rate. Resuming from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's
+    are two thirds of an ALAS checkpoint (a stage-1 one: 14.5 MiB, 4.9 MiB slim). Everything else stays: weights,
+    normalisers, stage state and stage-1 reference weights, iteration, logger clock, RNG, env state.
+    ``state["learning_rate"]`` keeps the adaptive schedule's current rate (PPO's, parameter group 0). Resuming from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's
     moments at zero, so it continues the run but is not bit-identical to one that never stopped.
     """
     state = load_checkpoint(src)
@@ -85,7 +85,6 @@ def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
         raise CheckpointError(f"checkpoint {src} is already slim (it has no optimizer state)")
     state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
     state.pop("rnd_optimizer_state_dict", None)
-    state.pop("format_version", None)
     return save_checkpoint(dst, state)
 
 

@@ -244,7 +244,7 @@ class Runner(OnPolicyRunner):
         state = load_checkpoint(path, map_location=map_location or self.device)
         self._check_signature(path, state["signature"])
         slim = "optimizer_state_dict" not in state  # alas.algos.checkpoint.slim_checkpoint
-        if slim:
+        if slim:  # rsl_rl's PPO.load loads everything when load_cfg is None: the same, less the optimizer
             load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True}),
                         "optimizer": False}
             print(f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "
@@ -253,10 +253,9 @@ class Runner(OnPolicyRunner):
             load_iteration = self.alg.load(state, load_cfg, strict)
         except (RuntimeError, KeyError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not fit the current model: {e}") from e
-        if slim:
+        if slim:  # PPO's rate; apply_learning_rate gives StagePPO's encoder group its own
             self.alg.learning_rate = state["learning_rate"]
-            for group in self.alg.optimizer.param_groups:
-                group["lr"] = state["learning_rate"]
+            self.alg.apply_learning_rate()
         if not load_iteration:
             return state["infos"]
         self.current_learning_iteration = state["iteration"]
