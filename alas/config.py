@@ -106,6 +106,7 @@ class SimConfig:
     impratio: float = MISSING
     iterations: int = MISSING
     ls_iterations: int = MISSING
+    qacc_smooth: bool = MISSING
     contact_forces: bool = MISSING
     self_collision: bool = MISSING
     unstable_qvel: float = MISSING

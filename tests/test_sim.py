@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
 from alas.envs.rng import normal, uniform
@@ -72,14 +73,17 @@ def _contact_pairs(d) -> frozenset:
     return frozenset(tuple(sorted(c.geom)) for c in d.contact[:d.ncon])
 
 
-def test_one_control_step_with_contacts_matches_c_engine():
-    """From states taken along a C trajectory with floor contacts, one control step each.
+@pytest.mark.parametrize("qacc_smooth", [True, False])
+def test_one_control_step_with_contacts_matches_c_engine(qacc_smooth):
+    """From states taken along a C trajectory with floor contacts, one control step each. ``sim.qacc_smooth=false``
+    (mujoco_warp skips the unconstrained acceleration and M's factorisation; Newton starts from the warm start) must
+    reach the same step: it changes where the solver starts, not what it solves.
 
     Sampled states are ones whose contact set stays the same over the step's substeps: a contact that starts
     or ends inside the step switches on in one engine a substep before the other (float32 vs float64 at the
     contact margin) and then the trajectories differ by more than any rounding."""
     m = _model(contacts=True)
-    cfg = SimCfg(num_envs=N, device="cpu")
+    cfg = SimCfg(num_envs=N, device="cpu", qacc_smooth=qacc_smooth)
     apply_options(m, cfg)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
@@ -102,7 +106,10 @@ def test_one_control_step_with_contacts_matches_c_engine():
     qvel = torch.as_tensor(np.stack([s[1] for s in states]), dtype=torch.float32)
     sim.reset_worlds(torch.ones(N, dtype=torch.bool), qpos, qvel)
     sim.ctrl.copy_(torch.as_tensor(np.stack(ctrls), dtype=torch.float32))
+    sim.d.qacc_smooth.zero_()
     sim.step()
+    # the switch reached mujoco_warp: the unconstrained acceleration is computed, or left untouched
+    assert (wp.to_torch(sim.d.qacc_smooth).abs().max().item() > 0) == qacc_smooth
     ncontact = 0
     for w, (q, v, warm) in enumerate(states):
         dc = mujoco.MjData(m)

@@ -54,6 +54,7 @@ class SimCfg:
     impratio: float = 10.0  # friction-to-normal impedance ratio: stops boxes slipping from the hands
     iterations: int = 10  # Newton iterations; early exit at tolerance, 10 suffices for PD humanoids
     ls_iterations: int = 20  # line-search iterations per Newton step
+    qacc_smooth: bool = True  # false: mujoco_warp's run_qacc_smooth=False (Newton starts from the warm start only)
     contact_forces: bool = True  # run rne_postconstraint so cfrc_ext holds contact wrenches
     self_collision: bool = True  # humanoid geoms collide with each other (read when HSIEnv builds the scene)
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
@@ -163,6 +164,7 @@ class BatchedSim:
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(mjm, batch_sizes={f: n for f in cfg.per_world_fields})
             self.m.opt.run_rne_postconstraint = cfg.contact_forces
+            self.m.opt.run_qacc_smooth = cfg.qacc_smooth
             self.m.opt.warn_overflow = LOSSY_OVERFLOW  # print only lost contacts/constraint rows
             mjd = mujoco.MjData(mjm)
             mujoco.mj_forward(mjm, mjd)

@@ -14,6 +14,7 @@ cone: elliptic         # elliptic friction cones: two-handed box grasps hold
 impratio: 10.0         # friction/normal impedance ratio: stops boxes slipping out of the hands
 iterations: 10         # Newton iterations (early exit at tolerance); 10 suffice for PD humanoids
 ls_iterations: 20      # line-search iterations per Newton step
+qacc_smooth: true      # false skips qacc_smooth and the factorisation of M each substep (mujoco_warp's experimental run_qacc_smooth=False; Newton starts from the warm start); GPU speed unmeasured
 contact_forces: true   # cfrc_ext holds contact wrenches (rne_postconstraint)
 self_collision: true   # limbs cannot pass through each other (hsi_facts section 2); false drops 235 of LH1's 734 geom pairs, ~1 of 21 constraint rows per world (docs/measurements.md); GPU speed unmeasured
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
