@@ -73,17 +73,18 @@ def _contact_pairs(d) -> frozenset:
     return frozenset(tuple(sorted(c.geom)) for c in d.contact[:d.ncon])
 
 
-@pytest.mark.parametrize("qacc_smooth", [True, False])
-def test_one_control_step_with_contacts_matches_c_engine(qacc_smooth):
+@pytest.mark.parametrize("qacc_smooth,contact_forces", [(True, False), (False, False), (True, True)])
+def test_one_control_step_with_contacts_matches_c_engine(qacc_smooth, contact_forces):
     """From states taken along a C trajectory with floor contacts, one control step each. ``sim.qacc_smooth=false``
     (mujoco_warp skips the unconstrained acceleration and M's factorisation; Newton starts from the warm start) must
-    reach the same step: it changes where the solver starts, not what it solves.
+    reach the same step: it changes where the solver starts, not what it solves. ``sim.contact_forces=true`` gives
+    the last substep's contact wrenches (C: ``mj_rnePostConstraint`` at the state before that substep), else zeros.
 
     Sampled states are ones whose contact set stays the same over the step's substeps: a contact that starts
     or ends inside the step switches on in one engine a substep before the other (float32 vs float64 at the
     contact margin) and then the trajectories differ by more than any rounding."""
     m = _model(contacts=True)
-    cfg = SimCfg(num_envs=N, device="cpu", qacc_smooth=qacc_smooth)
+    cfg = SimCfg(num_envs=N, device="cpu", qacc_smooth=qacc_smooth, contact_forces=contact_forces)
     apply_options(m, cfg)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
@@ -116,9 +117,19 @@ def test_one_control_step_with_contacts_matches_c_engine(qacc_smooth):
         dc.qpos[:], dc.qvel[:], dc.qacc_warmstart[:] = q, v, warm
         mujoco.mj_forward(m, dc)
         ncontact += dc.ncon
-        _c_control_step(m, dc, ctrls[w], cfg.decimation)
+        _c_control_step(m, dc, ctrls[w], cfg.decimation - 1)
+        mujoco.mj_forward(m, dc)
+        mujoco.mj_rnePostConstraint(m, dc)
+        cfrc_ext = dc.cfrc_ext.copy()
+        mujoco.mj_step(m, dc)
         np.testing.assert_allclose(sim.qpos[w].numpy(), dc.qpos, atol=5e-4, err_msg=f"world {w}")
         np.testing.assert_allclose(sim.qvel[w].numpy(), dc.qvel, atol=2e-2, err_msg=f"world {w}")
+        if contact_forces:
+            assert np.abs(cfrc_ext).max() > 10.0  # the floor really pushes (N, N m)
+            np.testing.assert_allclose(sim.cfrc_ext[w].numpy(), cfrc_ext, atol=1e-2 * np.abs(cfrc_ext).max(),
+                                       err_msg=f"world {w}")
+    if not contact_forces:
+        assert not sim.cfrc_ext.any()
     assert ncontact >= N and int(sim.nacon[0]) >= N  # both engines really had floor contacts
     assert not sim.unstable.any()
 

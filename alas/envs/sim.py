@@ -6,7 +6,7 @@ Invariants
   first: ``qpos (N, nq)``, ``qvel (N, nv)``, ``ctrl (N, nu)``, ``xpos (N, nbody, 3)``
   world frame, ``xquat (N, nbody, 4)`` wxyz (as matrices: ``rotations.quat_to_mat``), ``cvel (N, nbody, 6)``
   (rot, lin) com-based,
-  ``cfrc_ext (N, nbody, 6)`` contact wrench, ``mocap_pos (N, nmocap, 3)``,
+  ``cfrc_ext (N, nbody, 6)`` contact wrench (only with ``contact_forces``), ``mocap_pos (N, nmocap, 3)``,
   ``mocap_quat (N, nmocap, 4)``. Writing into ``ctrl``/``mocap_*`` and calling
   :meth:`step` is how envs drive it.
 - :meth:`step` = ``decimation`` physics steps, an instability check (non-finite
@@ -55,7 +55,7 @@ class SimCfg:
     iterations: int = 10  # Newton iterations; early exit at tolerance, 10 suffices for PD humanoids
     ls_iterations: int = 20  # line-search iterations per Newton step
     qacc_smooth: bool = True  # false: mujoco_warp's run_qacc_smooth=False (Newton starts from the warm start only)
-    contact_forces: bool = True  # run rne_postconstraint so cfrc_ext holds contact wrenches
+    contact_forces: bool = False  # run rne_postconstraint in the last substep so cfrc_ext holds contact wrenches
     self_collision: bool = True  # humanoid geoms collide with each other (read when HSIEnv builds the scene)
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
@@ -163,7 +163,7 @@ class BatchedSim:
             raise ValueError(f"sim.per_world_fields: {bad_fields} are not MjModel fields")
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(mjm, batch_sizes={f: n for f in cfg.per_world_fields})
-            self.m.opt.run_rne_postconstraint = cfg.contact_forces
+            self.m.opt.run_rne_postconstraint = False  # _physics turns it on for the last substep only
             self.m.opt.run_qacc_smooth = cfg.qacc_smooth
             self.m.opt.warn_overflow = LOSSY_OVERFLOW  # print only lost contacts/constraint rows
             mjd = mujoco.MjData(mjm)
@@ -214,7 +214,10 @@ class BatchedSim:
 
     # --- stepping ---
     def _physics(self) -> None:
-        for _ in range(self.cfg.decimation):
+        last = self.cfg.decimation - 1
+        for k in range(self.cfg.decimation):
+            # contact wrenches feed nothing back into the dynamics: compute them for the substep that is kept
+            self.m.opt.run_rne_postconstraint = self.cfg.contact_forces and k == last
             mjw.step(self.m, self.d)
         self._any_bad_wp.zero_()
         wp.launch(_check_worlds, dim=self.num_envs,

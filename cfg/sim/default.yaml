@@ -15,7 +15,7 @@ impratio: 10.0         # friction/normal impedance ratio: stops boxes slipping o
 iterations: 10         # Newton iterations (early exit at tolerance); 10 suffice for PD humanoids
 ls_iterations: 20      # line-search iterations per Newton step
 qacc_smooth: true      # false skips qacc_smooth and the factorisation of M each substep (mujoco_warp's experimental run_qacc_smooth=False; Newton starts from the warm start); GPU speed unmeasured
-contact_forces: true   # cfrc_ext holds contact wrenches (rne_postconstraint)
+contact_forces: false  # true: cfrc_ext holds the last substep's contact wrenches (rne_postconstraint); no observation, reward or fall test reads them
 self_collision: true   # limbs cannot pass through each other (hsi_facts section 2); false drops 235 of LH1's 734 geom pairs, ~1 of 21 constraint rows per world (docs/measurements.md); GPU speed unmeasured
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
