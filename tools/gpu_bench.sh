@@ -6,8 +6,9 @@
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
 #   bash tools/gpu_bench.sh levers   # <= 11.5 min (its steps' timeouts; run it as two calls): the compiled variants of train
 #                                    # and env, the policy-driven env
-#   bash tools/gpu_bench.sh physics  # <= 3 min: the env with each physics switch of cfg/sim off, one at a time:
-#                                    # sim.self_collision=false, sim.qacc_smooth=false, sim.ls_iterations=5
+#   bash tools/gpu_bench.sh physics  # <= 4 min: the env with each physics switch of cfg/sim flipped, one at a time:
+#                                    # sim.contact_forces=true, sim.self_collision=false, sim.qacc_smooth=false,
+#                                    # sim.ls_iterations=5
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).
 # train: ALAS (stage 1) and MLP at 4,096 worlds in fp32, TF32 and bf16 autocast, with a profile of one update per
@@ -52,9 +53,9 @@ if [ "$what" = env ] || [ "$what" = all ] || [ "$what" = levers ]; then
     2>&1 | quiet 8
 fi
 if [ "$what" = physics ]; then
-  timeout 180 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_physics.json" \
-    --variant ref --variant noself sim.self_collision=false --variant noqs sim.qacc_smooth=false \
-    --variant ls5 sim.ls_iterations=5 2>&1 | quiet 8
+  timeout 240 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_physics.json" \
+    --variant ref --variant forces sim.contact_forces=true --variant noself sim.self_collision=false --variant noqs sim.qacc_smooth=false \
+    --variant ls5 sim.ls_iterations=5 2>&1 | quiet 10
 fi
 if [ "$what" = env ] || [ "$what" = all ]; then
   timeout 80 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8
