@@ -99,7 +99,7 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
     with torch.inference_mode():
         for _ in range(10):  # warm-up, untimed
             obs, *_ = env.step(policy(obs))
-        env_time = dones = mean_it = worst_it = 0.0
+        env_time = dones = mean_it = worst_it = rows = 0.0
         with _phases_wrapped(env, enter, leave, labels=("physics",)):
             for _ in range(steps):
                 a = policy(obs)
@@ -111,10 +111,12 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
                 dones += float(d.float().sum())
                 it = wp.to_torch(env.sim.d.solver_niter).float()
                 mean_it, worst_it = mean_it + float(it.mean()) / steps, worst_it + float(it.max()) / steps
+                rows += float(wp.to_torch(env.sim.d.nefc).float().mean()) / steps
     env_sps, phys_sps = n * steps / env_time, n * steps / physics[0]
     return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps, overhead=phys_sps / env_sps - 1.0,
                 resets_per_step=dones / steps, host_syncs_per_step=float("nan"), sync_sites={},
-                solver_iterations_mean=mean_it, solver_iterations_max=worst_it, actions=f"policy {policy_path}")
+                solver_iterations_mean=mean_it, solver_iterations_max=worst_it, constraint_rows_mean=rows,
+                actions=f"policy {policy_path}")
 
 
 def graph_parity(task: str, n: int, steps: int, device: str, overrides=()) -> dict:
