@@ -54,8 +54,8 @@ if [ "$what" = env ] || [ "$what" = all ] || [ "$what" = levers ]; then
 fi
 if [ "$what" = physics ]; then
   timeout 240 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_physics.json" \
-    --variant ref --variant forces sim.contact_forces=true --variant noself sim.self_collision=false --variant noqs sim.qacc_smooth=false \
-    --variant ls5 sim.ls_iterations=5 2>&1 | quiet 10
+    --variant ref --variant forces sim.contact_forces=true --variant noself sim.self_collision=false \
+    --variant noqs sim.qacc_smooth=false --variant ls5 sim.ls_iterations=5 2>&1 | quiet 10
 fi
 if [ "$what" = env ] || [ "$what" = all ]; then
   timeout 80 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8

@@ -77,8 +77,9 @@ def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     A slim checkpoint is small enough to commit to git, the only store that outlives a session: Adam's two moments
     are two thirds of an ALAS checkpoint (a stage-1 one: 14.5 MiB, 4.9 MiB slim). Everything else stays: weights,
     normalisers, stage state and stage-1 reference weights, iteration, logger clock, RNG, env state.
-    ``state["learning_rate"]`` keeps the adaptive schedule's current rate (PPO's, parameter group 0). Resuming from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's
-    moments at zero, so it continues the run but is not bit-identical to one that never stopped.
+    ``state["learning_rate"]`` keeps the adaptive schedule's current rate (PPO's, parameter group 0). Resuming
+    from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's moments at zero, so it continues the run but is
+    not bit-identical to one that never stopped.
     """
     state = load_checkpoint(src)
     if "optimizer_state_dict" not in state:

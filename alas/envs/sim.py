@@ -163,7 +163,6 @@ class BatchedSim:
             raise ValueError(f"sim.per_world_fields: {bad_fields} are not MjModel fields")
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(mjm, batch_sizes={f: n for f in cfg.per_world_fields})
-            self.m.opt.run_rne_postconstraint = False  # _physics turns it on for the last substep only
             self.m.opt.run_qacc_smooth = cfg.qacc_smooth
             self.m.opt.warn_overflow = LOSSY_OVERFLOW  # print only lost contacts/constraint rows
             mjd = mujoco.MjData(mjm)
