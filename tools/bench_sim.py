@@ -21,7 +21,7 @@ import torch
 import warp as wp
 
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
-from alas.envs.sim import BatchedSim, SimCfg, apply_options
+from alas.envs.sim import BatchedSim, SimCfg, apply_options, put_model
 
 
 def _model(cfg: SimCfg) -> mujoco.MjModel:
@@ -35,14 +35,15 @@ def _stand_qpos(mjm: mujoco.MjModel) -> np.ndarray:
 
 
 def bench_raw(cfg: SimCfg, n: int, steps: int) -> float:
-    """Physics steps/s of mjw.step captured as one graph per physics step."""
+    """Physics steps/s of mjw.step captured as one graph per physics step, on the Warp model that
+    :class:`BatchedSim` builds (:func:`alas.envs.sim.put_model`). Contact wrenches stay off: at the default
+    ``contact_forces=false`` that is BatchedSim's work too (with true it computes them in the last substep)."""
     mjm = _model(cfg)
     mjd = mujoco.MjData(mjm)
     mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
     mjd.ctrl[:] = mjd.qpos[7:]
     mujoco.mj_forward(mjm, mjd)
-    m = mjw.put_model(mjm)
-    m.opt.run_rne_postconstraint = cfg.contact_forces
+    m = put_model(mjm, cfg)
     d = mjw.put_data(mjm, mjd, nworld=n, nconmax=cfg.nconmax, njmax=cfg.njmax)
     mjw.step(m, d)
     with wp.ScopedCapture() as cap:

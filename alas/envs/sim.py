@@ -90,6 +90,16 @@ def apply_options(mjm: mujoco.MjModel, cfg: SimCfg) -> None:
     mjm.opt.ls_iterations = cfg.ls_iterations
 
 
+def put_model(mjm: mujoco.MjModel, cfg: SimCfg, batch_sizes: dict[str, int] | None = None) -> mjw.Model:
+    """``mjw.put_model`` plus the options of ``cfg`` that live on the Warp model, not on ``mjm``
+    (:func:`apply_options` writes those): ``run_qacc_smooth`` and which overflows warn. Contact wrenches
+    (``run_rne_postconstraint``) stay off here; :meth:`BatchedSim._physics` switches them per substep."""
+    m = mjw.put_model(mjm, batch_sizes=batch_sizes)
+    m.opt.run_qacc_smooth = cfg.qacc_smooth
+    m.opt.warn_overflow = LOSSY_OVERFLOW  # print only lost contacts/constraint rows
+    return m
+
+
 @wp.kernel
 def _check_worlds(
     qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), vmax: float,
@@ -162,9 +172,7 @@ class BatchedSim:
         if bad_fields:
             raise ValueError(f"sim.per_world_fields: {bad_fields} are not MjModel fields")
         with wp.ScopedDevice(self.wp_device):
-            self.m = mjw.put_model(mjm, batch_sizes={f: n for f in cfg.per_world_fields})
-            self.m.opt.run_qacc_smooth = cfg.qacc_smooth
-            self.m.opt.warn_overflow = LOSSY_OVERFLOW  # print only lost contacts/constraint rows
+            self.m = put_model(mjm, cfg, {f: n for f in cfg.per_world_fields})
             mjd = mujoco.MjData(mjm)
             mujoco.mj_forward(mjm, mjd)
             self.d = mjw.put_data(mjm, mjd, nworld=n, nconmax=cfg.nconmax, njmax=cfg.njmax)
