@@ -63,7 +63,7 @@ def bench_kinematics(cfg: SimCfg, n: int, steps: int) -> float:
     mjm = _model(cfg)
     mjd = mujoco.MjData(mjm)
     mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
-    m = mjw.put_model(mjm)
+    m = put_model(mjm, cfg)
     d = mjw.put_data(mjm, mjd, nworld=n, nconmax=cfg.nconmax, njmax=cfg.njmax)
     mjw.kinematics(m, d)
     with wp.ScopedCapture() as cap:
