@@ -8,7 +8,7 @@
 #   run(carry=[".gpu/s2"], command="bash .gpu/s2/recv.sh")
 #   run(command=". tools/gpu_env.sh && YOUR COMMAND")
 # The wheels are installed here (pip --target for CPython 3.12, the GPU image's Python) and the site is packed with
-# xz -9e: 431 MiB installed, 104 MiB packed, against stage.sh's 163 MiB of wheels. recv.sh checks the sha256,
+# xz -9e: 416 MiB of files installed, 104 MiB packed, against stage.sh's 160 MiB of wheels. recv.sh checks the sha256,
 # unpacks into /tmp/site and writes the same /tmp/alas_gpu_env as stage.sh's receivers, so tools/gpu_env.sh and
 # every later call are unchanged. Each part plus the tracked tree must fit the 64 MiB a call carries (PART_MB,
 # default 52). Warp's own tests and examples (12 MiB installed) are left out; nothing here imports them.
@@ -20,6 +20,7 @@ recv1=.gpu/p1/recv.sh
 [ -f "$recv1" ] || { echo "gpu_stage_site: no $recv1; run bash ../shared/gpu/stage.sh first" >&2; exit 1; }
 n=$(sed -n 's/^# Part 1 of \([0-9]*\) .*/\1/p' "$recv1")
 sum=$(sed -n 's/.*(sha256 \([0-9a-f]*\)).*/\1/p' "$recv1")
+[ -n "$n" ] && [ -n "$sum" ] || { echo "gpu_stage_site: $recv1 names no part count or sha256 in its header" >&2; exit 1; }
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 for i in $(seq 1 "$n"); do cat .gpu/p"$i"/chunk."$i"; done > "$tmp/bundle.tar"
