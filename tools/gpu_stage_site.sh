@@ -61,5 +61,5 @@ python3 -c "import warp, mujoco, mujoco_warp, rsl_rl, hydra, trimesh; print('gpu
 RECV
 done
 du -sh .gpu/s*
-tree_mb=$(( ($(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1) + 1048575) / 1048576 ))
+tree_mb=$(( ($(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1) + 1048575) / 1048576 ))
 echo "staged $m parts of <= $PART_MB MiB; the tracked tree is $tree_mb MiB, so a call carries <= $((PART_MB + tree_mb)) of its 64 MiB"
