@@ -111,7 +111,6 @@ class SimConfig:
     self_collision: bool = MISSING
     unstable_qvel: float = MISSING
     use_cuda_graph: bool = MISSING
-    graph_env: bool = MISSING
     compile_env: Optional[str] = MISSING
 
 

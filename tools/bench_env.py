@@ -9,7 +9,6 @@ compiled scene with the same worlds, without the env's torch work.
     python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
     python tools/bench_env.py --worlds 4096 --variant ref --variant it5 sim.iterations=5   # same run, two settings
     python tools/bench_env.py --worlds 4096 --policy data/checkpoints/follow_mlp/policy_inference.pt
-    python tools/bench_env.py --worlds 4096 --variant ref --variant graph sim.graph_env=true --parity 20
 
 Actions: random (Gaussian, std 0.3, the default), or with ``--policy`` an inference export's deterministic action.
 Random actions load the solver and reset far more than a trained policy does. With ``--policy`` each env step is
@@ -117,29 +116,6 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
                 resets_per_step=dones / steps, host_syncs_per_step=float("nan"), sync_sites={},
                 solver_iterations_mean=mean_it, solver_iterations_max=worst_it, constraint_rows_mean=rows,
                 actions=f"policy {policy_path}")
-
-
-def graph_parity(task: str, n: int, steps: int, device: str, overrides=()) -> dict:
-    """``sim.graph_env=true`` against the eager env, same seed and random actions, and a second eager env against
-    the first (the device's own run-to-run spread, e.g. from atomics): per step, the largest |difference| of the
-    observations and rewards and the count of worlds whose done differs. The graph is captured at step 4."""
-    from alas.envs import make_env
-
-    base = [o for o in overrides if not o.startswith("sim.graph_env=")]
-    envs = [make_env(_cfg(task, [*base, f"sim.graph_env={g}"]), n, device, seed=0) for g in ("true", "false", "false")]
-    gen = torch.Generator(device=device).manual_seed(0)
-    out = {pair: {"obs": [], "reward": [], "done_mismatch": []} for pair in ("graph_vs_eager", "eager_vs_eager")}
-    resets = 0
-    for _ in range(steps):
-        a = 0.3 * torch.randn(n, envs[0].num_actions, device=device, generator=gen)
-        with torch.inference_mode():
-            got = [env.step(a) for env in envs]
-        resets += int(got[1][2].sum())
-        for pair, (x, y) in {"graph_vs_eager": (got[0], got[1]), "eager_vs_eager": (got[2], got[1])}.items():
-            out[pair]["obs"].append(max(float((x[0][k] - y[0][k]).abs().max()) for k in y[0].keys()))
-            out[pair]["reward"].append(float((x[1] - y[1]).abs().max()))
-            out[pair]["done_mismatch"].append(int((x[2] != y[2]).sum()))
-    return {"worlds": n, "steps": steps, "resets": resets, "captured": envs[0]._after_physics.captured, **out}
 
 
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
@@ -295,9 +271,6 @@ def main() -> None:
                         "every --worlds in the same process (default: one variant, no overrides)")
     p.add_argument("--policy", default=None, help="an inference export whose deterministic actions drive the env "
                    "(default: random actions, std 0.3)")
-    p.add_argument("--parity", type=int, default=0, metavar="STEPS",
-                   help="for each variant with sim.graph_env=true, also compare it with the eager env over STEPS "
-                        "steps at the first --worlds value (graph_parity)")
     p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
                    "(first --worlds value) to this text file")
     a = p.parse_args()
@@ -316,9 +289,6 @@ def main() -> None:
                     row = bench_policy(a.task, n, a.steps, a.device, a.policy, overrides)
                 else:
                     row = bench(a.task, n, a.steps, a.device, a.profile if i == j == 0 else None, gpu, overrides)
-                if a.parity and i == 0 and _cfg(a.task, overrides).sim.graph_env:
-                    row["graph_parity"] = graph_parity(a.task, n, a.parity, a.device, overrides)
-                    print(f"graph_parity: {json.dumps(row['graph_parity'])}", flush=True)
             except Exception as e:  # one failing variant (e.g. a capture error) keeps the others' rows
                 traceback.print_exc()
                 row = {"worlds": n, "error": f"{type(e).__name__}: {e}"}

@@ -2,20 +2,19 @@
 # The GPU benchmarks of docs/measurements.md, on a machine with the wheel bundle installed, in one or two calls:
 #
 #   bash tools/gpu_bench.sh train    # ~7 min: training throughput (bench_train)
-#   bash tools/gpu_bench.sh env      # <= 9.7 min (its steps' timeouts): env throughput (bench_env)
+#   bash tools/gpu_bench.sh env      # <= 7.2 min (its steps' timeouts): env throughput (bench_env)
 #   bash tools/gpu_bench.sh all      # both (may not fit one 10-minute call)
-#   bash tools/gpu_bench.sh levers   # <= 11.5 min (its steps' timeouts; run it as two calls): the compiled variants of train
+#   bash tools/gpu_bench.sh levers   # <= 9 min (its steps' timeouts): the compiled variants of train
 #                                    # and env, the policy-driven env
 #   bash tools/gpu_bench.sh physics  # <= 4 min: the env with each physics switch of cfg/sim flipped, one at a time:
-#                                    # sim.contact_forces=true, sim.self_collision=false, sim.qacc_smooth=false,
+#                                    # sim.contact_forces=true, sim.self_collision=false, sim.qacc_smooth=true,
 #                                    # sim.ls_iterations=5
 #
 # Results in $OUT/info.tgz (bench_train_*.json, bench_env_*.json, profile_train.txt).
 # train: ALAS (stage 1) and MLP at 4,096 worlds in fp32, TF32 and bf16 autocast, with a profile of one update per
 #        model and setting; then ALAS in bf16 + TF32 with the attention / GRU implementations of
 #        alas/models/attention.py, eager and with torch.compile (inductor).
-# env:   the env at 4,096 worlds with 10 and 5 solver iterations, each eager and as one CUDA graph
-#        (sim.graph_env, with its parity against the eager env), with a per-phase profile; with
+# env:   the env at 4,096 worlds with 10 and 5 solver iterations, with a per-phase profile; with
 #        sim.compile_env=inductor; driven by the Follow MLP policy; then at 8,192 and 16,384 worlds.
 # Each step has its own timeout so one slow step cannot cost the others.
 set -uo pipefail
@@ -42,10 +41,8 @@ if [ "$what" = train ] || [ "$what" = all ] || [ "$what" = levers ]; then
     2>&1 | quiet 6
 fi
 if [ "$what" = env ] || [ "$what" = all ] || [ "$what" = levers ]; then
-  timeout 300 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
-    --profile "$i/profile_env.txt" --variant ref --variant it5 sim.iterations=5 \
-    --variant graph sim.graph_env=true --variant graph_it5 sim.graph_env=true sim.iterations=5 --parity 10 \
-    2>&1 | quiet 10
+  timeout 150 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_solver.json" \
+    --profile "$i/profile_env.txt" --variant ref --variant it5 sim.iterations=5 2>&1 | quiet 4
   timeout 100 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_compiled.json" \
     --variant it5_compiled sim.iterations=5 sim.compile_env=inductor 2>&1 | quiet 4
   timeout 100 python3 tools/bench_env.py --worlds 4096 --steps 60 --out "$i/bench_env_policy.json" \
@@ -55,7 +52,7 @@ fi
 if [ "$what" = physics ]; then
   timeout 240 python3 tools/bench_env.py --worlds 4096 --steps 30 --out "$i/bench_env_physics.json" \
     --variant ref --variant forces sim.contact_forces=true --variant noself sim.self_collision=false \
-    --variant noqs sim.qacc_smooth=false --variant ls5 sim.ls_iterations=5 2>&1 | quiet 10
+    --variant qs sim.qacc_smooth=true --variant ls5 sim.ls_iterations=5 2>&1 | quiet 10
 fi
 if [ "$what" = env ] || [ "$what" = all ]; then
   timeout 80 python3 tools/bench_env.py --worlds 8192 16384 --steps 30 --out "$i/bench_env_worlds.json" 2>&1 | quiet 8

@@ -38,7 +38,6 @@ from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_mat, yaw
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
-from alas.envs.step_graph import StepGraph
 from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
 
@@ -222,13 +221,10 @@ class HSIEnv(VecEnv):
         self._obs = self._observe(everyone)
         if sim_cfg.compile_env:  # after the eager first reset: the compiled graphs see the steady-state tensors
             self._after_physics = torch.compile(self._after_physics, backend=sim_cfg.compile_env)
-        if sim_cfg.graph_env:
-            self._after_physics = StepGraph(self, self._after_physics)
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        graphed = isinstance(self._after_physics, StepGraph)
-        return self._obs.clone() if graphed else self._obs  # graphed: the next replay overwrites _obs
+        return self._obs
 
     def step(self, actions: torch.Tensor):
         clip = float(self.c.action_clip)
@@ -240,8 +236,7 @@ class HSIEnv(VecEnv):
 
     def _after_physics(self, a: torch.Tensor):
         """The control step's work after the physics: contacts, skill rewards and success, the plan, regularisers,
-        logs, resets and observations, for the clipped actions ``a`` (N, 69). ``sim.compile_env`` compiles it;
-        ``sim.graph_env`` replays it as one CUDA graph (``step_graph``)."""
+        logs, resets and observations, for the clipped actions ``a`` (N, 69). ``sim.compile_env`` compiles it."""
         sim = self.sim
         self.episode_length_buf += 1
         self.episode_steps += 1

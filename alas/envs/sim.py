@@ -54,13 +54,12 @@ class SimCfg:
     impratio: float = 10.0  # friction-to-normal impedance ratio: stops boxes slipping from the hands
     iterations: int = 10  # Newton iterations; early exit at tolerance, 10 suffices for PD humanoids
     ls_iterations: int = 20  # line-search iterations per Newton step
-    qacc_smooth: bool = True  # false: mujoco_warp's run_qacc_smooth=False (Newton starts from the warm start only)
+    qacc_smooth: bool = False  # false: mujoco_warp's run_qacc_smooth=False (Newton starts from the warm start only)
     contact_forces: bool = False  # run rne_postconstraint in the last substep so cfrc_ext holds contact wrenches
     self_collision: bool = True  # humanoid geoms collide with each other (read when HSIEnv builds the scene)
     unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
     use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
     compile_env: str | None = None  # torch.compile backend for the env's torch work after the physics (HSIEnv)
-    graph_env: bool = False  # replay the env's work after the physics as one CUDA graph (HSIEnv, step_graph)
     per_world_fields: tuple[str, ...] = field(default_factory=tuple)  # model fields set per world
 
 
@@ -310,9 +309,9 @@ class BatchedSim:
             self._reset_mpos.copy_(self.mocap_pos if mocap_pos is None else mocap_pos)
             self._reset_mquat.copy_(self.mocap_quat if mocap_quat is None else mocap_quat)
         with wp.ScopedDevice(self.wp_device):
-            if self._reset_graph is not None and not wp.get_stream(self.wp_device).is_capturing:
+            if self._reset_graph is not None:
                 wp.capture_launch(self._reset_graph)
-            else:  # no graph, or inside the env's own capture (sim.graph_env), which cannot launch a graph
+            else:
                 self._reset()
 
     def overflow_report(self) -> dict:
