@@ -13,9 +13,9 @@ njmax: 256             # constraint rows per world (elliptic condim-3 contacts u
 cone: elliptic         # elliptic friction cones: two-handed box grasps hold
 impratio: 10.0         # friction/normal impedance ratio: stops boxes slipping out of the hands
 iterations: 10         # Newton iterations (early exit at tolerance); 10 suffice for PD humanoids
-ls_iterations: 20      # line-search iterations per Newton step; 5 was 0.98x env steps/s on an H100 (session 30), so no gain
+ls_iterations: 20      # line-search iterations per Newton step; 5 was 1.01x physics, 0.98x env steps/s on an H100 (session 30, within the run's spread): no gain
 qacc_smooth: false     # false skips qacc_smooth and the factorisation of M each substep (mujoco_warp's experimental run_qacc_smooth=False; Newton starts from the warm start): the same physics to float32 rounding, 1.12x env steps/s on an H100 (session 30)
-contact_forces: false  # true: cfrc_ext holds the last substep's contact wrenches (rne_postconstraint); no observation, reward or fall test reads them; true is 0.97x env steps/s on an H100 (session 30)
+contact_forces: false  # true: cfrc_ext holds the last substep's contact wrenches (rne_postconstraint); no observation, reward or fall test reads them; true was 1.00x physics, 0.97x env steps/s on an H100 (session 30, within the run's spread)
 self_collision: true   # limbs cannot pass through each other (hsi_facts section 2); false drops 235 of LH1's 734 geom pairs, ~1 of 21 constraint rows per world (docs/measurements.md); false is 1.03x env steps/s on an H100 (session 30), not worth the physics
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
