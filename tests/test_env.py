@@ -406,6 +406,10 @@ def test_carry_can_start_with_the_box_in_the_hands():
     assert ((box[:, 2] - hands_z).abs()[kept] < 0.05).all()
     plain = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
     assert not plain.held_start.any() and not plain.trackers["grasped"].any()
+    # held-out trials (evaluation) start every carry with the box on its support, whatever the training prob
+    held_out = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=1.0"), N, "cpu", seed=0,
+                                  held_out=True)
+    assert not held_out.held_start.any() and not held_out.trackers["grasped"].any()
 
 
 def test_env_stream_object_fields_in_the_heading_frame():

@@ -490,7 +490,8 @@ class HSIEnv(VecEnv):
         return qpos, qvel
 
     def _hold_start(self, qpos: torch.Tensor, start: torch.Tensor) -> None:
-        """Carry starts with the box already in the hands (probability ``reset.carry_held_prob``), in place.
+        """Carry starts with the box already in the hands (probability ``reset.carry_held_prob``, 0 on held-out
+        trials: an evaluation starts every carry with the box on its support), in place.
 
         The humanoid stands 20-70 % of the way from the box towards its destination, facing it, arms in the
         holding pose of that box's width, the box between the hands; ``self.held_start`` (N,) flags them.
@@ -501,7 +502,8 @@ class HSIEnv(VecEnv):
             return
         u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
-        held = is_carry & (u[:, 0] < float(_field(self.c.reset, "carry_held_prob", 0.0)))
+        prob = 0.0 if self.held_out else float(_field(self.c.reset, "carry_held_prob", 0.0))
+        held = is_carry & (u[:, 0] < prob)
         box0 = qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         goal = self.w_target_pos[idx, start]
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
