@@ -162,6 +162,7 @@ class CarrySkillConfig:
     rest_speed: float = MISSING
     tol: float = MISSING
     max_push: float = MISSING
+    approach_speed: float = MISSING
     weights: dict[str, float] = MISSING
 
 
@@ -169,6 +170,7 @@ class CarrySkillConfig:
 class ClimbSkillConfig:
     height_frac: float = MISSING
     hold_s: float = MISSING
+    approach_speed: float = MISSING
     weights: dict[str, float] = MISSING
 
 
@@ -192,6 +194,7 @@ class SkillsConfig:
 @dataclass
 class RewardConfig:
     task: float = MISSING
+    alive: float = MISSING
     subtask_bonus: float = MISSING
     completion_bonus: float = MISSING
     success_gamma: float = MISSING

@@ -412,6 +412,22 @@ def test_carry_can_start_with_the_box_in_the_hands():
     assert not held_out.held_start.any() and not held_out.trackers["grasped"].any()
 
 
+@pytest.mark.parametrize("task", ["carry", "sit"])
+def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
+    """Standing still with the initial policy's Gaussian noise (std ``model.init_std``) at a fresh start must earn
+    > 0 per step, else ending the episode by falling is the best return. Session 31: with ``reward.alive=0`` the
+    mean was -0.10 (carry) and -0.15 (sit), and the carry MLP learned to fall 0.3 s after every fresh start."""
+    cfg = compose_cfg(f"task={task}", "task.reset.carry_held_prob=0.0")
+    n = 8
+    env = alas.envs.make_env(cfg, n, "cpu", seed=0)
+    g = torch.Generator().manual_seed(0)
+    rewards = []
+    for _ in range(20):
+        _, r, _, _ = env.step(float(cfg.model.init_std) * torch.randn(n, env.num_actions, generator=g))
+        rewards.append(r)
+    assert torch.stack(rewards).mean() > 0.05
+
+
 def test_env_stream_object_fields_in_the_heading_frame():
     """Carry: pelvis facing +y, box 1 m along +x with yaw 0 -> box at (0, -1) to the right, its x axis pointing right."""
     env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)

@@ -160,14 +160,17 @@ def test_completing_pays_more_than_lingering_short_of_success():
     plan = Plan(("follow",))
     st = plan.new_state(2, "cpu")
     out = advance(plan, st, b(True, False))
-    rew = out.reward(f(0.8, 1.0), task, sub_bonus, done_bonus, gamma).tolist()
+    rew = out.reward(f(0.8, 1.0), task, 0.0, sub_bonus, done_bonus, gamma).tolist()
     assert rew == pytest.approx([0.8 + 2.0 + 5.0 + 100.0, 1.0])  # 100 = 1 / (1 - 0.99) > any lingering return
+    # the alive reward is paid every step, and completing also pays for the alive stream it ends
+    rew = out.reward(f(0.8, 1.0), task, 0.3, sub_bonus, done_bonus, gamma).tolist()
+    assert rew == pytest.approx([0.8 + 0.3 + 2.0 + 5.0 + 130.0, 1.3])
     # in a plan, only the last subtask's success adds the completion terms
     plan = Plan(LH1)
     st = plan.new_state(2, "cpu")
     st.k = torch.tensor([1, 3])
     out = advance(plan, st, b(True, True))
-    rew = out.reward(f(0.5, 0.5), task, sub_bonus, done_bonus, gamma).tolist()
+    rew = out.reward(f(0.5, 0.5), task, 0.0, sub_bonus, done_bonus, gamma).tolist()
     assert rew == pytest.approx([1.5 / 4 + 2.0, 3.5 / 4 + 2.0 + 5.0 + 100.0])
 
 

@@ -271,8 +271,14 @@ def test_climb_reward(skills):
     out = climb.step(ctx, cfg)
     w = dict(cfg.weights)
     tot = sum(w.values())
-    r1 = (w["approach"] * math.exp(-0.5) + w["feet"] * math.exp(-50 * 0.09) + w["height"] * math.exp(-10 * 0.09)) / tot
+    # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09))
+    r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["feet"] * math.exp(-50 * 0.09)
+          + w["reach"] * math.exp(-10 * 1.09)) / tot
     assert out.reward.tolist() == pytest.approx([1.0, r1], abs=1e-5)
+    # walking towards it at the approach speed earns the full approach term
+    ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0]])
+    r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed ** 2)) / tot
+    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1], abs=1e-5)
     check_terms(out, w)
 
 
@@ -382,7 +388,9 @@ def test_carry_reward(skills):
     assert ctx.grasped.tolist() == [False, True]
     w = dict(cfg.weights)
     tot = sum(w.values())
-    r0 = (w["walk"] * math.exp(-0.5) + w["hands"] * math.exp(-5 * 0.25)) / tot
-    r1 = (w["walk"] + w["hands"] + w["lift"] * 1.0 + w["carry"] * math.exp(-0.5 * 4.0)) / tot
+    # world 0 stands still 1 m from the box: approach kernel exp(-2 x approach_speed^2); world 1 holds it: 1
+    r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * math.exp(-2 * cfg.approach_speed ** 2)
+          + w["hands"] * math.exp(-5 * 0.25)) / tot
+    r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] * 1.0 + w["carry"] * math.exp(-0.5 * 4.0)) / tot
     assert out.reward.tolist() == pytest.approx([r0, r1], abs=1e-5)
     check_terms(out, w)

@@ -205,6 +205,7 @@ class HSIEnv(VecEnv):
         # constants built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), self.plan.num_subtasks).float().to(dev)
         self._eye3 = torch.eye(3, device=dev)
+        self._alive = torch.tensor(float(self.c.reward.alive), device=dev)  # logged as /reward/alive
         m = self.mj_model
         self.kp = torch.as_tensor(m.actuator_gainprm[:, 0], dtype=torch.float32, device=dev)  # (nu,) PD stiffness
         self.kd = torch.as_tensor(-m.actuator_biasprm[:, 2], dtype=torch.float32, device=dev)  # (nu,) PD damping
@@ -256,7 +257,7 @@ class HSIEnv(VecEnv):
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
                                 ctx.sub_t, limit, float(self.c.episode_s))
         rew_cfg = self.c.reward
-        reward = out.reward(r_skill, float(rew_cfg.task), float(rew_cfg.subtask_bonus),
+        reward = out.reward(r_skill, float(rew_cfg.task), float(rew_cfg.alive), float(rew_cfg.subtask_bonus),
                             float(rew_cfg.completion_bonus), float(rew_cfg.success_gamma))
         reg = self._regularisers(a)
         reward = reward + sum(reg.values())
@@ -649,6 +650,7 @@ class HSIEnv(VecEnv):
             log.update({f"/reward/{name}_{t}": v for t, v in zip(terms, means.unbind())})
         regs = torch.stack(list(reg.values()), 1).mean(0)
         log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
+        log["/reward/alive"] = self._alive
         # per-skill success among finished subtasks (the EMA also drives mid-plan reset weights)
         sel = out.subtask_ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
         rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)

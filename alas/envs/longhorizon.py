@@ -50,17 +50,20 @@ class StepOutcome:
         """(k + r_k) / K with the subtask index before this step's advance."""
         return (self.k_before.float() + r_skill) / self.num_subtasks
 
-    def reward(self, r_skill: torch.Tensor, task: float, subtask_bonus: float, completion_bonus: float,
+    def reward(self, r_skill: torch.Tensor, task: float, alive: float, subtask_bonus: float, completion_bonus: float,
                success_gamma: float) -> torch.Tensor:
-        """(N,) plan reward of this step: ``task * (k + r_k) / K``, ``subtask_bonus`` when a subtask succeeds and,
-        when the plan completes, ``completion_bonus + task / (1 - success_gamma)``.
+        """(N,) plan reward of this step: ``task * (k + r_k) / K + alive``, ``subtask_bonus`` when a subtask
+        succeeds and, when the plan completes, ``completion_bonus + (task + alive) / (1 - success_gamma)``.
 
-        Completing ends the episode. Without the last term a world that lingers just short of success keeps
-        earning up to ``task`` per step until its time limit (~``task / (1 - gamma)`` discounted), which pays
-        more than finishing; with it, finishing is worth at least as much as staying at full progress forever.
+        ``alive`` is paid every step, so that ending the episode early (a fall) forfeits a positive stream even
+        while the regularisers outweigh the skill reward. Completing ends the episode. Without the last term a
+        world that lingers just short of success keeps earning up to ``task + alive`` per step until its time limit
+        (~``(task + alive) / (1 - gamma)`` discounted), which pays more than finishing; with it, finishing is worth
+        at least as much as staying at full progress forever.
         """
-        return task * self.progress_reward(r_skill) + subtask_bonus * self.advanced.float() \
-            + (completion_bonus + task / (1.0 - success_gamma)) * self.completed.float()
+        stream = task + alive
+        return task * self.progress_reward(r_skill) + alive + subtask_bonus * self.advanced.float() \
+            + (completion_bonus + stream / (1.0 - success_gamma)) * self.completed.float()
 
 
 class Plan:

@@ -46,11 +46,13 @@ skills:
     rest_speed: 0.1      # m/s, the box counts as resting below this speed
     tol: 0.20            # m, transport success radius (TokenHSI: 0.2 m)
     max_push: 0.3        # m of box travel on a support without a grasp after lifting = pushed/kicked
-    weights: {walk: 0.15, hands: 0.2, lift: 0.2, carry: 0.25, place: 0.2}
+    approach_speed: 1.0  # m/s, approach-speed kernel towards the box (as Sit's; TokenHSI's walk-to-box reward has a velocity term): exp(-0.5 d^2) alone is ~0.02 at the 2-3 m a fresh start begins from
+    weights: {walk: 0.1, approach: 0.1, hands: 0.15, lift: 0.2, carry: 0.25, place: 0.2}
   climb:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height (issue's success test)
     hold_s: 0.5          # s the climb test must hold
-    weights: {approach: 0.2, feet: 0.3, height: 0.5}
+    approach_speed: 1.0  # m/s, approach-speed kernel target while far from the climb target (as Sit's)
+    weights: {approach: 0.2, reach: 0.5, feet: 0.3}   # TokenHSI's; a pelvis-height-only term paid 76 % of the skill reward for standing on the floor 1.5 m away (session 31: success 0 after 15 min)
   sit:
     band: [0.0, 0.25]    # m above the seat surface the pelvis must be (its capsule radius is 0.09)
     margin: 0.02         # m, the pelvis must be this far inside the seat footprint
@@ -59,11 +61,12 @@ skills:
     weights: {reach: 0.7, approach: 0.3}   # TokenHSI's sit weights
 reward:
   task: 1.0              # weight of the plan-progress reward (k + r_k) / K
+  alive: 0.3             # per step while the episode runs: a fresh Carry/Sit start earned < 0 per step under exploration noise, so the carry MLP learned to fall 0.3 s after every reset (session 31); 0.3 keeps the stream > 0 up to action std ~1
   subtask_bonus: 2.0     # one-off reward when a subtask succeeds
   completion_bonus: 5.0  # one-off reward when the whole plan succeeds
   success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma), what full progress would earn forever: success ends the episode, so without it lingering short of success pays more
   energy: 1.0e-6         # x sum |tau * qdot| (W): ~10 % of the task reward under random actions, negligible when walking
-  action_rate: 0.005     # x |a_t - a_{t-1}|^2: smooth targets without freezing exploration
+  action_rate: 0.002     # x |a_t - a_{t-1}|^2: smooth targets; exploration noise alone costs 2 x 69 x std^2 x this per step (0.27 at 0.005 and std 0.63, the carry run's), more than any fresh start earned
   joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
   joint_limit_frac: 0.9  # start penalising at 90 % of the range
   upright: 0.2           # x (pelvis up . world up - 1): keep the trunk upright

@@ -29,3 +29,12 @@ def weighted(terms: dict, weights: dict) -> tuple[torch.Tensor, dict]:
     total = sum(weights.values())
     out = {k: weights[k] / total * v for k, v in terms.items()}
     return sum(out.values()), out
+
+
+def approach(ctx, goal_xy: torch.Tensor, speed: float) -> torch.Tensor:
+    """(N,) planar approach-speed kernel: ``exp(-2 (speed - v)^2)`` for the pelvis speed ``v`` (m/s) towards
+    ``goal_xy`` (N, 2) (world frame) while below ``speed``, 1 at or above it and within 0.5 m of the goal."""
+    to = goal_xy - ctx.pelvis[:, :2]
+    dist = torch.linalg.norm(to, dim=-1)
+    v_to = (ctx.pelvis_vel[:, :2] * to).sum(-1) / dist.clamp_min(1e-6)
+    return torch.where(dist < 0.5, torch.ones_like(dist), torch.exp(-2.0 * (speed - v_to).clamp_min(0) ** 2))

@@ -2,16 +2,17 @@
 
 Success: both feet (ankle or toe) touch the target slot, the pelvis is over its
 top block's footprint and at or above top + ``height_frac`` x standing pelvis
-height, held for ``hold_s``. Reward terms: ``approach`` (pelvis XY to the climb
-target), ``feet`` exp(-50 (mean foot z - top)^2), ``height`` (pelvis height to
-top + standing pelvis height).
+height, held for ``hold_s``. Reward terms (TokenHSI's climb reward):
+``approach`` (planar pelvis speed towards the climb target, 1 within 0.5 m),
+``reach`` exp(-10 |p_goal - p_pelvis|^2) with the goal at the target's XY and
+top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2).
 """
 
 from __future__ import annotations
 
 import torch
 
-from alas.envs.tasks import SkillStep, weighted
+from alas.envs.tasks import SkillStep, approach, weighted
 from alas.envs.tasks.context import SkillContext
 
 
@@ -30,9 +31,10 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
     ok = feet_on & over_top(ctx, ctx.pelvis) & high
     ctx.hold_climb = torch.where(ok, ctx.hold_climb + ctx.dt, torch.zeros_like(ctx.hold_climb))
-    d_xy = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.target_pos[:, :2], dim=-1)
+    goal = torch.cat([ctx.target_pos[:, :2], (top + ctx.standing_pelvis_height)[:, None]], -1)
+    d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
-    dz = ctx.pelvis[:, 2] - (top + ctx.standing_pelvis_height)
-    reward, terms = weighted({"approach": torch.exp(-0.5 * d_xy ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2),
-                              "height": torch.exp(-10.0 * dz ** 2)}, dict(cfg.weights))
+    reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
+                              "reach": torch.exp(-10.0 * d ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2)},
+                             dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from alas.envs.tasks import SkillStep, weighted
+from alas.envs.tasks import SkillStep, approach, weighted
 from alas.envs.tasks.climb import over_top
 from alas.envs.tasks.context import SkillContext
 
@@ -23,9 +23,6 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     ctx.hold_sit = torch.where(ok, ctx.hold_sit + ctx.dt, torch.zeros_like(ctx.hold_sit))
     goal = torch.cat([ctx.target_pos[:, :2], (seat + 0.5 * (cfg.band[0] + cfg.band[1]))[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
-    to = ctx.target_pos[:, :2] - ctx.pelvis[:, :2]
-    dist_xy = torch.linalg.norm(to, dim=-1)
-    v_to = (ctx.pelvis_vel[:, :2] * to).sum(-1) / dist_xy.clamp_min(1e-6)
-    approach = torch.where(dist_xy < 0.5, torch.ones_like(d), torch.exp(-2.0 * (cfg.approach_speed - v_to).clamp_min(0) ** 2))
-    reward, terms = weighted({"reach": torch.exp(-10.0 * d ** 2), "approach": approach}, dict(cfg.weights))
+    reward, terms = weighted({"reach": torch.exp(-10.0 * d ** 2),
+                              "approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed)}, dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_sit >= cfg.hold_s, torch.zeros_like(ok))
