@@ -75,6 +75,25 @@ def test_smoke_run_writes_everything(tmp_path):
     assert load_checkpoint(tmp_path / "model_3.pt")["config"]["task"]["name"] == "follow"
 
 
+def test_export_of_a_checkpoint_matches_the_runs_own_export(tmp_path):
+    """export_checkpoint (tools/export_policy.py) on the last checkpoint writes the same weights as the export
+    ``alas.train`` made at the end of the run, and the training config beside it."""
+    from omegaconf import OmegaConf
+
+    from alas.algos.export import export_checkpoint
+
+    run(tmp_path / "run", "max_iterations=2")
+    dst = tmp_path / "out" / "policy_inference.pt"
+    export_checkpoint(tmp_path / "run" / "model_2.pt", dst)
+    ours, theirs = torch.load(dst, weights_only=False), torch.load(tmp_path / "run" / "policy_inference.pt",
+                                                                   weights_only=False)
+    assert ours["constructor"] == theirs["constructor"]
+    assert_same(ours["state_dict"], theirs["state_dict"])
+    obs = fake_env.FakeEnv(4).get_observations()
+    assert torch.equal(load_inference(dst)(obs), load_inference(tmp_path / "run" / "policy_inference.pt")(obs))
+    assert OmegaConf.load(dst.parent / "config.yaml").task.name == "follow"
+
+
 def test_resume_is_bit_identical_to_a_straight_run(tmp_path):
     run(tmp_path / "a", "max_iterations=4")
     run(tmp_path / "b", "max_iterations=2")

@@ -82,3 +82,29 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
         raise ValueError(f"{path} does not fit {c['class_name']}: missing weights {missing[:5]}, unexpected "
                          f"{unexpected[:5]}")
     return actor.to(device).eval()
+
+
+def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
+    """The export ``alas.train`` writes at the end of a run, made from training checkpoint ``src``: the actor to
+    ``dst``, the checkpoint's resolved training config to ``config.yaml`` beside it (where ``alas.eval`` and
+    ``alas.play`` look for it). Returns the export's size in bytes; ``CheckpointError`` names a bad ``src``."""
+    from omegaconf import OmegaConf
+
+    from alas.algos.checkpoint import CheckpointError, load_checkpoint
+
+    state = load_checkpoint(src)
+    sig = state["signature"]
+    # the actor reads only its groups' shapes: zeros of one world stand in for an env's observations
+    obs = TensorDict({g: torch.zeros(1, *shape) for g, shape in sig["obs_shapes"].items()}, batch_size=[1])
+    kwargs = dict(sig["actor"])
+    actor = resolve_callable(kwargs.pop("class_name"))(obs, sig["obs_groups"], "actor", sig["num_actions"], **kwargs)
+    try:
+        actor.load_state_dict(state["actor_state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {src} does not fit its own actor config: {e}") from e
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    size = export_inference(actor.eval(), dst, rsl_rl_constructor(sig["actor"], obs, sig["obs_groups"],
+                                                                 sig["num_actions"]))
+    OmegaConf.save(OmegaConf.create(state["config"]), dst.parent / "config.yaml")
+    return size
