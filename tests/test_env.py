@@ -281,7 +281,7 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
         (1, geom_of("L_Elbow"), chair),      #          a forearm on an armrest and the back against the
         (1, chair, geom_of("Spine")),        #          backrest are how people sit
         (2, box, floor),                     # world 2: box on the floor held by both hands, a hand on the floor
-        (2, geom_of("L_Hand"), box),
+        (2, geom_of("L_Hand"), box),         #          (picking a small box up from it): no fall
         (2, box, geom_of("R_Wrist")),
         (2, geom_of("R_Hand"), floor),
         (0, geom_of("Head"), wall),          # beyond nacon: ignored
@@ -290,7 +290,7 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     world = torch.tensor([r[0] for r in rows], dtype=torch.int32)
     geom = torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32)
     fl = env.contacts(geom, world, nacon, N)
-    assert fl.fall.tolist() == [True, False, True]
+    assert fl.fall.tolist() == [True, False, False]
     assert fl.hand_box.tolist() == [[False, False], [False, False], [True, True]]
     p, c = SLOT_ID["platform"], SLOT_ID["chair"]
     assert fl.foot_slot[1, :, p].tolist() == [True, True] and int(fl.foot_slot.sum()) == 2

@@ -8,14 +8,15 @@ geom the index of its SMPL body. Flags are built with scatter-adds into an
 One Warp kernel thread per contact row sets the flags (benign races: every
 writer stores 1); the outputs are zero-copy torch views.
 
-Fall rule: a humanoid body touching the floor, a wall or furniture is a fall
-unless that body may touch it: feet on anything; hands on furniture, walls and
-the box; the bodies a seated or climbing person rests on furniture
-(``REST_BODIES``: pelvis, thighs and shins on a seat or a platform edge, the
-trunk against a backrest, the arms on armrests). The box may touch any body
-(carrying). Height thresholds are never used, so picking a box off the floor is
-not a fall. The head, neck and collar bones touching the floor, a wall or
-furniture, and any body but the feet on the floor, still are.
+Fall rule (issue 3): a humanoid body touching the floor, a wall or furniture is
+a fall unless that body may touch it: feet and hands on anything (a hand on the
+floor is how a small box is picked up from it, and how a stumble is caught); the
+bodies a seated or climbing person rests on furniture (``REST_BODIES``: pelvis,
+thighs and shins on a seat or a platform edge, the trunk against a backrest, the
+arms on armrests). The box may touch any body (carrying). Height thresholds are
+never used, so picking a box off the floor is not a fall. The head, neck and
+collar bones touching the floor, a wall or furniture, and any body but the feet
+and hands on the floor, still are.
 """
 
 from __future__ import annotations
@@ -108,10 +109,8 @@ class ContactClassifier:
         allowed = np.zeros((nb, 4), dtype=bool)  # body x {floor, wall, furniture, box}
         allowed[:, BOX] = True
         for i, b in enumerate(BODY_NAMES):
-            if b in FOOT_BODIES:
+            if b in FOOT_BODIES or b in HAND_BODIES:
                 allowed[i, [FLOOR, WALL, FURNITURE]] = True
-            if b in HAND_BODIES:
-                allowed[i, [WALL, FURNITURE]] = True
             if b in REST_BODIES:
                 allowed[i, FURNITURE] = True
         side = np.full(nb, -1, dtype=np.int64)  # 0 left, 1 right
