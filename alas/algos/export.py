@@ -24,7 +24,7 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from rsl_rl.utils import resolve_callable
+from rsl_rl.utils import resolve_callable, resolve_class
 
 EXPORT_VERSION = 1
 
@@ -84,24 +84,36 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
     return actor.to(device).eval()
 
 
+
+def actor_from_checkpoint(state: dict, obs: TensorDict, path: str | os.PathLike) -> nn.Module:
+    """The actor of a loaded training checkpoint ``state`` (from ``alas.algos.checkpoint.load_checkpoint(path)``),
+    built for ``obs`` from the actor config in its signature, with its weights (on CPU, train mode).
+    ``CheckpointError`` names ``path`` when the weights do not fit that config."""
+    from alas.algos.checkpoint import CheckpointError
+
+    sig = state["signature"]
+    cls, kwargs = resolve_class(sig["actor"])  # a deep copy: constructors may consume nested configs
+    try:
+        actor = cls(obs, sig["obs_groups"], "actor", sig["num_actions"], **kwargs)
+        actor.load_state_dict(state["actor_state_dict"])
+    except (RuntimeError, KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {path} does not fit its own actor config: {e}") from e
+    return actor
+
+
 def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     """The export ``alas.train`` writes at the end of a run, made from training checkpoint ``src``: the actor to
     ``dst``, the checkpoint's resolved training config to ``config.yaml`` beside it (where ``alas.eval`` and
     ``alas.play`` look for it). Returns the export's size in bytes; ``CheckpointError`` names a bad ``src``."""
     from omegaconf import OmegaConf
 
-    from alas.algos.checkpoint import CheckpointError, load_checkpoint
+    from alas.algos.checkpoint import load_checkpoint
 
     state = load_checkpoint(src)
     sig = state["signature"]
     # the actor reads only its groups' shapes: zeros of one world stand in for an env's observations
     obs = TensorDict({g: torch.zeros(1, *shape) for g, shape in sig["obs_shapes"].items()}, batch_size=[1])
-    kwargs = dict(sig["actor"])
-    actor = resolve_callable(kwargs.pop("class_name"))(obs, sig["obs_groups"], "actor", sig["num_actions"], **kwargs)
-    try:
-        actor.load_state_dict(state["actor_state_dict"])
-    except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {src} does not fit its own actor config: {e}") from e
+    actor = actor_from_checkpoint(state, obs, src)
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     size = export_inference(actor.eval(), dst, rsl_rl_constructor(sig["actor"], obs, sig["obs_groups"],

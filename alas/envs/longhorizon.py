@@ -61,9 +61,8 @@ class StepOutcome:
         (~``(task + alive) / (1 - gamma)`` discounted), which pays more than finishing; with it, finishing is worth
         at least as much as staying at full progress forever.
         """
-        stream = task + alive
         return task * self.progress_reward(r_skill) + alive + subtask_bonus * self.advanced.float() \
-            + (completion_bonus + stream / (1.0 - success_gamma)) * self.completed.float()
+            + (completion_bonus + (task + alive) / (1.0 - success_gamma)) * self.completed.float()
 
 
 class Plan:

@@ -145,7 +145,7 @@ def _check_fit(path: Path, shapes: Mapping[str, Sequence[int]], num_actions: int
 
 def load_policy(src: PolicySource, obs, num_actions: int, device: str, where: str = "this task") -> torch.nn.Module:
     """The deterministic actor of ``src`` in eval mode on ``device``, after checking it fits ``obs``/``num_actions``."""
-    from rsl_rl.utils import resolve_class
+    from alas.algos.export import actor_from_checkpoint, load_inference
 
     if src.kind == "checkpoint":
         state = load_checkpoint(src.path, map_location=device)
@@ -153,14 +153,7 @@ def load_policy(src: PolicySource, obs, num_actions: int, device: str, where: st
         groups = sig["obs_groups"]["actor"]
         _check_fit(src.path, {g: sig["obs_shapes"].get(g, "<absent>") for g in groups}, sig["num_actions"],
                    obs, num_actions, where)
-        cls, kwargs = resolve_class(sig["actor"])
-        try:
-            actor = cls(obs, sig["obs_groups"], "actor", num_actions, **kwargs)
-            actor.load_state_dict(state["actor_state_dict"])
-        except (RuntimeError, KeyError, ValueError, TypeError) as e:
-            raise CheckpointError(f"checkpoint {src.path} does not fit its own actor config: {e}") from e
-        return actor.to(device).eval()
-    from alas.algos.export import load_inference
+        return actor_from_checkpoint(state, obs, src.path).to(device).eval()
 
     c = _torch_load(src.path)["constructor"]
     shapes = {g: c["obs_shapes"].get(g, "<absent>") for g in c["obs_groups"]["actor"]}
