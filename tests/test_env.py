@@ -415,8 +415,9 @@ def test_carry_can_start_with_the_box_in_the_hands():
 @pytest.mark.parametrize("task", ["carry", "sit"])
 def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
     """Standing still with the initial policy's Gaussian noise (std ``model.init_std``) at a fresh start must earn
-    > 0 per step, else ending the episode by falling is the best return. Session 31: with ``reward.alive=0`` the
-    mean was -0.10 (carry) and -0.15 (sit), and the carry MLP learned to fall 0.3 s after every fresh start."""
+    > 0 per step, else ending the episode by falling is the best return. Session 31: with ``reward.alive=0
+    reward.action_rate=0.005`` this mean is -0.11 (carry) and -0.15 (sit), and the carry MLP learned to fall 0.36 s
+    after every fresh start."""
     cfg = compose_cfg(f"task={task}", "task.reset.carry_held_prob=0.0")
     n = 8
     env = alas.envs.make_env(cfg, n, "cpu", seed=0)

@@ -61,7 +61,7 @@ skills:
     weights: {reach: 0.7, approach: 0.3}   # TokenHSI's sit weights
 reward:
   task: 1.0              # weight of the plan-progress reward (k + r_k) / K
-  alive: 0.3             # per step while the episode runs: a fresh Carry/Sit start earned < 0 per step under exploration noise, so the carry MLP learned to fall 0.3 s after every reset (session 31); 0.3 keeps the stream > 0 up to action std ~1
+  alive: 0.3             # per step while the episode runs: a fresh Carry/Sit start earned < 0 per step under exploration noise, so the carry MLP learned to fall 0.36 s after every fresh start (session 31); with 0.3 every skill stays > 0 at action std 1 (CPU)
   subtask_bonus: 2.0     # one-off reward when a subtask succeeds
   completion_bonus: 5.0  # one-off reward when the whole plan succeeds
   success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma), what full progress would earn forever: success ends the episode, so without it lingering short of success pays more
