@@ -265,20 +265,29 @@ def test_climb_reward(skills):
     cfg = skills.climb
     # world 0: standing on the top (feet z - 0.08 = top, pelvis at top + standing height, over the target)
     # world 1: on the floor 1 m before the platform
-    pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND]])
-    ctx = climb_ctx(2, pelvis, torch.tensor([[True, True], [False, False]]))
-    ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]]])
+    # world 2: kneeling on the top (pelvis over it, 0.3 m above the top, feet in the air behind it at the top's
+    # height, touching nothing): what the MLP learned (session 32)
+    pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6]])
+    ctx = climb_ctx(3, pelvis, torch.tensor([[True, True], [False, False], [False, False]]))
+    ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]],
+                             [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
     out = climb.step(ctx, cfg)
     w = dict(cfg.weights)
     tot = sum(w.values())
-    # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09))
+    # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09)),
+    # not on the top (stand 0)
     r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["feet"] * math.exp(-50 * 0.09)
           + w["reach"] * math.exp(-10 * 1.09)) / tot
-    assert out.reward.tolist() == pytest.approx([1.0, r1], abs=1e-5)
+    # world 2: within 0.5 m (approach 1), feet at the top (1), STAND - 0.3 below the goal, stand 0.3 / STAND
+    r2 = (w["approach"] + w["feet"] + w["reach"] * math.exp(-10 * (STAND - 0.3) ** 2) + w["stand"] * 0.3 / STAND) / tot
+    assert out.reward.tolist() == pytest.approx([1.0, r1, r2], abs=1e-5)
+    assert out.terms["stand"].tolist() == pytest.approx([w["stand"] / tot, 0.0, w["stand"] * 0.3 / STAND / tot],
+                                                        abs=1e-6)
+    assert r2 < 0.6  # kneeling on the top is well short of standing on it
     # walking towards it at the approach speed earns the full approach term
-    ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0]])
+    ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0], [0.0, 0.0, 0.0]])
     r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed ** 2)) / tot
-    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1], abs=1e-5)
+    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1, r2], abs=1e-5)
     check_terms(out, w)
 
 

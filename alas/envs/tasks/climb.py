@@ -5,7 +5,11 @@ top block's footprint and at or above top + ``height_frac`` x standing pelvis
 height, held for ``hold_s``. Reward terms (TokenHSI's climb reward):
 ``approach`` (planar pelvis speed towards the climb target, 1 within 0.5 m),
 ``reach`` exp(-10 |p_goal - p_pelvis|^2) with the goal at the target's XY and
-top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2).
+top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2); and ``stand``, the pelvis
+height above the top as a fraction of the standing pelvis height (clamped to [0, 1]), paid only while
+the pelvis is over the top's footprint: once up, standing up pays. Without it the MLP crawled onto
+0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.3 m above the top, where ``reach``
+pays 0.03 and ``feet`` 0.9; the feet were mostly off the top, so a term gated on them paid ~0).
 """
 
 from __future__ import annotations
@@ -34,7 +38,9 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     goal = torch.cat([ctx.target_pos[:, :2], (top + ctx.standing_pelvis_height)[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
+    up = ((ctx.pelvis[:, 2] - top) / ctx.standing_pelvis_height).clamp(0.0, 1.0)
     reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
-                              "reach": torch.exp(-10.0 * d ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2)},
+                              "reach": torch.exp(-10.0 * d ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2),
+                              "stand": torch.where(over_top(ctx, ctx.pelvis), up, torch.zeros_like(up))},
                              dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))
