@@ -1,6 +1,6 @@
 """Write the inference export of a training checkpoint, with its training config beside it.
 
-    python tools/export_policy.py runs/skills_sit/model_490.pt data/checkpoints/sit_mlp_it490/policy_inference.pt
+    python tools/export_policy.py runs/skills_sit/model_364.pt data/checkpoints/sit_mlp_it364/policy_inference.pt
 
 The same file ``alas.train`` writes at the end of a run (``policy_inference.pt``: fp16 weights, fp32 normalisers,
 :func:`alas.algos.export.export_checkpoint`), made from any ``model_<iteration>.pt``: e.g. one that came back from

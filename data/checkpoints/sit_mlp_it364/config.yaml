@@ -1,16 +1,14 @@
 task:
-  name: climb
+  name: sit
   plan:
-  - climb
+  - sit
   episode_s: 10.0
   iterations: 3000
   action_scale: 0.3
   action_clip: 9.0
   mid_plan_resets: true
-  curriculum_start: 0.2
-  curriculum:
-    success_up: 0.6
-    step: 0.002
+  curriculum_start: 1.0
+  curriculum: null
   obs:
     history: 8
     waypoints: 10
@@ -49,19 +47,22 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      approach_speed: 1.0
       weights:
-        walk: 0.15
-        hands: 0.2
+        walk: 0.1
+        approach: 0.1
+        hands: 0.15
         lift: 0.2
         carry: 0.25
         place: 0.2
     climb:
       height_frac: 0.75
       hold_s: 0.5
+      approach_speed: 1.0
       weights:
         approach: 0.2
+        reach: 0.5
         feet: 0.3
-        height: 0.5
     sit:
       band:
       - 0.0
@@ -74,11 +75,12 @@ task:
         approach: 0.3
   reward:
     task: 1.0
+    alive: 0.3
     subtask_bonus: 2.0
     completion_bonus: 5.0
     success_gamma: 0.99
     energy: 1.0e-06
-    action_rate: 0.005
+    action_rate: 0.002
     joint_limit: 0.1
     joint_limit_frac: 0.9
     upright: 0.2
@@ -189,10 +191,10 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 420.0
+time_limit_s: 360.0
 train_budget_s: 900.0
-run_dir: runs/skills_climb
-resume: .gpu/resume_climb.pt
+run_dir: runs/skills_sit
+resume: .gpu/resume_sit.pt
 save_interval: 50
 log_interval: 1
 symmetry: false
