@@ -397,9 +397,22 @@ def test_carry_reward(skills):
     assert ctx.grasped.tolist() == [False, True]
     w = dict(cfg.weights)
     tot = sum(w.values())
+    walk_held = out.terms["walk"][1].item()
     # world 0 stands still 1 m from the box: approach kernel exp(-2 x approach_speed^2); world 1 holds it: 1
     r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * math.exp(-2 * cfg.approach_speed ** 2)
           + w["hands"] * math.exp(-5 * 0.25)) / tot
     r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] * 1.0 + w["carry"] * math.exp(-0.5 * 4.0)) / tot
     assert out.reward.tolist() == pytest.approx([r0, r1], abs=1e-5)
     check_terms(out, w)
+    # world 1 drops the box 2 m away on the floor: grasped stays latched, but walk and approach track the box again
+    # (the session-32 carry MLP was paid walk = approach = 1 for ever after a held start)
+    ctx.box = torch.tensor([[0.0, 0.0, 0.2], [2.5, 0.0, 0.1]])
+    ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]], [[0.5, 0.2, 0.9], [0.5, -0.2, 0.9]]])
+    ctx.contacts = flags(2, hand_box=torch.tensor([[False, False], [False, False]]),
+                         box_support=torch.tensor([True, True]))
+    out = carry.step(ctx, cfg)
+    assert ctx.grasped.tolist() == [False, True]
+    assert walk_held == pytest.approx(w["walk"] / tot)
+    assert out.terms["walk"][1].item() == pytest.approx(w["walk"] * math.exp(-0.5 * 4.0) / tot, abs=1e-6)
+    assert out.terms["approach"][1].item() == pytest.approx(
+        w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) / tot, abs=1e-6)

@@ -6,7 +6,9 @@ after a grasp, the box rests (on a support, slower than ``rest_speed``) within
 ``tol`` m (XY) of the target and it was not pushed: its travel while resting on
 a support after the grasp (``ctx.pushed``) stays below ``max_push``. A carry
 subtask that ends with a grasp but no transport scores 0.5 (decided by the env).
-Reward terms: ``walk`` (pelvis to box), ``approach`` (pelvis speed towards the box, 1 once grasped),
+Reward terms: ``walk`` (pelvis to box) and ``approach`` (pelvis speed towards the box), both 1 while the
+box is held (not once grasped: a box dropped after the grasp, or after a start with it in the hands, is
+walked back to),
 ``hands`` (hands to the box's sides),
 ``lift`` (box height gain, only while both hands touch it), ``carry`` (box to
 target, only after the grasp), ``place`` (box near the target and resting).
@@ -36,9 +38,8 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     to_box = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.box[:, :2], dim=-1)
     hand_d = torch.linalg.norm(ctx.hands - ctx.box[:, None], dim=-1) - ctx.box_half[:, None, 1]
     terms = {
-        "walk": torch.where(ctx.grasped, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
-        "approach": torch.where(ctx.grasped, torch.ones_like(to_box),
-                                approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
+        "walk": torch.where(held, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
+        "approach": torch.where(held, torch.ones_like(to_box), approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
         "hands": torch.exp(-5.0 * hand_d.clamp_min(0).pow(2).mean(-1)),
         "lift": torch.where(both | ctx.grasped, (lifted / cfg.lift_target).clamp(0, 1), torch.zeros_like(lifted)),
         "carry": torch.where(ctx.grasped, torch.exp(-0.5 * to_target ** 2), torch.zeros_like(lifted)),
