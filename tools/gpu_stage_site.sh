@@ -1,19 +1,21 @@
 #!/usr/bin/env bash
-# Repack the wheel bundle of ../shared/gpu/stage.sh as an installed site in two parts instead of four:
+# Repack the wheel bundle of ../shared/gpu/stage.sh as an installed site in three parts instead of four:
 #
 #   bash ../shared/gpu/stage.sh && bash tools/gpu_stage_site.sh     # from the project's root: ~3 + 5 min on 2 cores
 #
-# then, on the GPU machine, two calls back to back and the job in a third:
+# then, on the GPU machine, three calls back to back, the job appended to the third:
 #   run(carry=[".gpu/s1"], command="bash .gpu/s1/recv.sh")
 #   run(carry=[".gpu/s2"], command="bash .gpu/s2/recv.sh")
-#   run(command=". tools/gpu_env.sh && YOUR COMMAND")
+#   run(carry=[".gpu/s3", ".gpu/warpcache.tgz"], command="bash .gpu/s3/recv.sh && . tools/gpu_env.sh && YOUR COMMAND")
 # The wheels are installed here (pip --target for CPython 3.12, the GPU image's Python) and the site is packed with
 # xz -9e: 416 MiB of files installed, 104 MiB packed, against stage.sh's 160 MiB of wheels. recv.sh checks the sha256,
 # unpacks into /tmp/site and writes the same /tmp/alas_gpu_env as stage.sh's receivers, so tools/gpu_env.sh and
 # every later call are unchanged. Each part plus the tracked tree must fit the 64 MiB a call carries (PART_MB,
-# default 52). Warp's own tests and examples (12 MiB installed) are left out; nothing here imports them.
+# default 40: the last, smaller part leaves room for the ~9 MiB Warp kernel cache, which with two 52 MiB parts
+# fitted no call once the tree reached 12 MiB, session 32). Warp's own tests and examples (12 MiB installed) are
+# left out; nothing here imports them.
 set -euo pipefail
-PART_MB=${PART_MB:-52}
+PART_MB=${PART_MB:-40}
 root=$(git rev-parse --show-toplevel)
 cd "$root"
 recv1=.gpu/p1/recv.sh
