@@ -9,7 +9,7 @@ top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2); and ``sta
 height above the top as a fraction of the standing pelvis height (clamped to [0, 1]), paid only while
 the pelvis is over the top's footprint: once up, standing up pays. Without it the MLP crawled onto
 0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.3 m above the top, where ``reach``
-pays 0.03 and ``feet`` 0.9; the feet were mostly off the top, so a term gated on them paid ~0).
+pays 0.03 and ``feet`` 0.9; the feet were mostly off the top, so a term gated on them paid 0.02-0.05).
 """
 
 from __future__ import annotations
