@@ -265,8 +265,8 @@ def test_climb_reward(skills):
     cfg = skills.climb
     # world 0: standing on the top (feet z - 0.08 = top, pelvis at top + standing height, over the target)
     # world 1: on the floor 1 m before the platform
-    # world 2: kneeling on the top (pelvis over it, 0.3 m above the top, feet in the air behind it at the top's
-    # height, touching nothing): what the MLP learned (session 32)
+    # world 2: kneeling on the top (pelvis over it, 0.3 m above the top, feet at the top's height but not in
+    # contact with it): what the MLP learned (session 32)
     pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6]])
     ctx = climb_ctx(3, pelvis, torch.tensor([[True, True], [False, False], [False, False]]))
     ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]],
