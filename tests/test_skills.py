@@ -405,7 +405,7 @@ def test_carry_reward(skills):
     assert out.reward.tolist() == pytest.approx([r0, r1], abs=1e-5)
     check_terms(out, w)
     # world 1 drops the box 2 m away on the floor: grasped stays latched, but walk and approach track the box again
-    # (the session-32 carry MLP was paid walk = approach = 1 for ever after a held start)
+    # and carry pays nothing (the session-32 carry MLP dropped the box and stood, paid all three for ever)
     ctx.box = torch.tensor([[0.0, 0.0, 0.2], [2.5, 0.0, 0.1]])
     ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]], [[0.5, 0.2, 0.9], [0.5, -0.2, 0.9]]])
     ctx.contacts = flags(2, hand_box=torch.tensor([[False, False], [False, False]]),
@@ -416,3 +416,4 @@ def test_carry_reward(skills):
     assert out.terms["walk"][1].item() == pytest.approx(w["walk"] * math.exp(-0.5 * 4.0) / tot, abs=1e-6)
     assert out.terms["approach"][1].item() == pytest.approx(
         w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) / tot, abs=1e-6)
+    assert out.terms["carry"][1].item() == 0.0

@@ -7,11 +7,11 @@ after a grasp, the box rests (on a support, slower than ``rest_speed``) within
 a support after the grasp (``ctx.pushed``) stays below ``max_push``. A carry
 subtask that ends with a grasp but no transport scores 0.5 (decided by the env).
 Reward terms: ``walk`` (pelvis to box) and ``approach`` (pelvis speed towards the box), both 1 while the
-box is held (not once grasped: a box dropped after the grasp, or after a start with it in the hands, is
-walked back to),
-``hands`` (hands to the box's sides),
-``lift`` (box height gain, only while both hands touch it), ``carry`` (box to
-target, only after the grasp), ``place`` (box near the target and resting).
+box is carried (grasped and off every support); ``hands`` (hands to the box's sides); ``lift`` (box
+height gain, only while both hands touch it or after the grasp); ``carry`` (box to target, only while
+carried); ``place`` (box near the target, after the grasp, on a support). "While carried", not "once
+grasped": with the latch, the session-32 MLP dropped the box at its feet in every start that began with
+it in the hands and stood still, paid walk, approach and carry for the rest of the episode.
 """
 
 from __future__ import annotations
@@ -35,14 +35,15 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
                               torch.linalg.norm(ctx.box_vel[:, :2], dim=-1) * ctx.dt, torch.zeros_like(lifted))
     to_target = torch.linalg.norm(ctx.box[:, :2] - ctx.target_pos[:, :2], dim=-1)
     success = ctx.grasped & resting & (to_target <= cfg.tol) & (ctx.pushed < cfg.max_push)
+    carried = ctx.grasped & ~c.box_support
     to_box = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.box[:, :2], dim=-1)
     hand_d = torch.linalg.norm(ctx.hands - ctx.box[:, None], dim=-1) - ctx.box_half[:, None, 1]
     terms = {
-        "walk": torch.where(held, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
-        "approach": torch.where(held, torch.ones_like(to_box), approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
+        "walk": torch.where(carried, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
+        "approach": torch.where(carried, torch.ones_like(to_box), approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
         "hands": torch.exp(-5.0 * hand_d.clamp_min(0).pow(2).mean(-1)),
         "lift": torch.where(both | ctx.grasped, (lifted / cfg.lift_target).clamp(0, 1), torch.zeros_like(lifted)),
-        "carry": torch.where(ctx.grasped, torch.exp(-0.5 * to_target ** 2), torch.zeros_like(lifted)),
+        "carry": torch.where(carried, torch.exp(-0.5 * to_target ** 2), torch.zeros_like(lifted)),
         "place": torch.where(ctx.grasped & c.box_support, torch.exp(-10.0 * to_target ** 2), torch.zeros_like(lifted)),
     }
     reward, terms = weighted(terms, dict(cfg.weights))
