@@ -10,8 +10,8 @@ Reward terms: ``walk`` (pelvis to box) and ``approach`` (pelvis speed towards th
 box is carried (grasped and off every support); ``hands`` (hands to the box's sides); ``lift`` (box
 height gain, only while both hands touch it or after the grasp); ``carry`` (box to target, only while
 carried); ``place`` (box near the target, after the grasp, on a support). "While carried", not "once
-grasped": with the latch, the session-32 MLP dropped the box at its feet in every start that began with
-it in the hands and stood still, paid walk, approach and carry for the rest of the episode.
+grasped": with the latch, the session-32 MLP dropped the box in every start that began with it in the
+hands and stood still, and walk, approach and carry kept paying for the rest of the episode.
 """
 
 from __future__ import annotations
