@@ -84,7 +84,6 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
     return actor.to(device).eval()
 
 
-
 def actor_from_checkpoint(state: dict, obs: TensorDict, path: str | os.PathLike) -> nn.Module:
     """The actor of a loaded training checkpoint ``state`` (from ``alas.algos.checkpoint.load_checkpoint(path)``),
     built for ``obs`` from the actor config in its signature, with its weights (on CPU, train mode).

@@ -33,7 +33,8 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     top = ctx.target_pos[:, 2]
     feet_on = ctx.contacts.foot_slot[idx, :, ctx.target_slot.clamp_min(0)].all(-1)
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
-    ok = feet_on & over_top(ctx, ctx.pelvis) & high
+    over = over_top(ctx, ctx.pelvis)
+    ok = feet_on & over & high
     ctx.hold_climb = torch.where(ok, ctx.hold_climb + ctx.dt, torch.zeros_like(ctx.hold_climb))
     goal = torch.cat([ctx.target_pos[:, :2], (top + ctx.standing_pelvis_height)[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
@@ -41,6 +42,6 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     up = ((ctx.pelvis[:, 2] - top) / ctx.standing_pelvis_height).clamp(0.0, 1.0)
     reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
                               "reach": torch.exp(-10.0 * d ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2),
-                              "stand": torch.where(over_top(ctx, ctx.pelvis), up, torch.zeros_like(up))},
+                              "stand": torch.where(over, up, torch.zeros_like(up))},
                              dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))
