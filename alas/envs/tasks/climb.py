@@ -8,8 +8,9 @@ height, held for ``hold_s``. Reward terms (TokenHSI's climb reward):
 top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2); and ``stand``, the pelvis
 height above the top as a fraction of the standing pelvis height (clamped to [0, 1]), paid only while
 the pelvis is over the top's footprint: once up, standing up pays. Without it the MLP crawled onto
-0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.3 m above the top, where ``reach``
-pays 0.03 and ``feet`` 0.9; the feet were mostly off the top, so a term gated on them paid 0.02-0.05).
+0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.22-0.32 m above the top, where
+``reach`` paid 0.01 and ``feet`` 0.91 on average; the feet were mostly off the top, so a term gated on
+them paid 0.02-0.05).
 """
 
 from __future__ import annotations
