@@ -31,13 +31,14 @@ def skills():
     return compose_cfg("task=lh1").task.skills
 
 
-def flags(n, hand_box=None, foot_slot=None, box_support=None) -> ContactFlags:
+def flags(n, hand_box=None, foot_slot=None, box_support=None, rest_slot=None) -> ContactFlags:
     return ContactFlags(
         fall=torch.zeros(n, dtype=torch.bool),
         hand_box=torch.zeros(n, 2, dtype=torch.bool) if hand_box is None else hand_box,
         foot_slot=torch.zeros(n, 2, S, dtype=torch.bool) if foot_slot is None else foot_slot,
         box_support=torch.zeros(n, dtype=torch.bool) if box_support is None else box_support,
-        body_slot=torch.zeros(n, S, dtype=torch.bool))
+        body_slot=torch.zeros(n, S, dtype=torch.bool),
+        rest_slot=torch.zeros(n, S, dtype=torch.bool) if rest_slot is None else rest_slot)
 
 
 def make_ctx(n, **kw) -> SkillContext:
@@ -263,14 +264,18 @@ def test_climb_ignores_other_slots_and_no_target(skills):
 
 def test_climb_reward(skills):
     cfg = skills.climb
+    p = SLOT_ID["platform"]
     # world 0: standing on the top (feet z - 0.08 = top, pelvis at top + standing height, over the target)
     # world 1: on the floor 1 m before the platform
-    # world 2: kneeling on the top (pelvis over it, 0.3 m above the top, feet at the top's height but not in
-    # contact with it): what the MLP learned (session 32)
-    pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6]])
-    ctx = climb_ctx(3, pelvis, torch.tensor([[True, True], [False, False], [False, False]]))
+    # world 2: on all fours on the top, hands and shins on it (pelvis over it, 0.3 m above the top, ankles at the
+    #          top's height, the feet not touching it): what the MLP learned in sessions 32 and 33
+    # world 3: the same pelvis and feet with nothing but the feet on the top (a squat on it)
+    pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6], [2.0, 0.0, 0.6]])
+    ctx = climb_ctx(4, pelvis, torch.tensor([[True, True], [False, False], [False, False], [False, False]]))
+    ctx.contacts.rest_slot[2, p] = True
+    ctx.contacts.rest_slot[:, SLOT_ID["chair"]] = True  # a hand on another slot never counts
     ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]],
-                             [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
+                             [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]], [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
     out = climb.step(ctx, cfg)
     w = dict(cfg.weights)
     tot = sum(w.values())
@@ -278,16 +283,19 @@ def test_climb_reward(skills):
     # not on the top (stand 0)
     r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["feet"] * math.exp(-50 * 0.09)
           + w["reach"] * math.exp(-10 * 1.09)) / tot
-    # world 2: within 0.5 m (approach 1), feet at the top (1), STAND - 0.3 below the goal, stand 0.3 / STAND
-    r2 = (w["approach"] + w["feet"] + w["reach"] * math.exp(-10 * (STAND - 0.3) ** 2) + w["stand"] * 0.3 / STAND) / tot
-    assert out.reward.tolist() == pytest.approx([1.0, r1, r2], abs=1e-5)
-    assert out.terms["stand"].tolist() == pytest.approx([w["stand"] / tot, 0.0, w["stand"] * 0.3 / STAND / tot],
-                                                        abs=1e-6)
-    assert r2 < 0.6  # kneeling on the top is well short of standing on it
+    # world 2: within 0.5 m (approach 1), STAND - 0.3 below the goal; not on its feet: no feet, no stand
+    r2 = (w["approach"] + w["reach"] * math.exp(-10 * (STAND - 0.3) ** 2)) / tot
+    # world 3: as world 2, and feet at the top (1), stand 0.3 / STAND
+    r3 = r2 + (w["feet"] + w["stand"] * 0.3 / STAND) / tot
+    assert out.reward.tolist() == pytest.approx([1.0, r1, r2, r3], abs=1e-5)
+    assert out.terms["stand"].tolist() == pytest.approx(
+        [w["stand"] / tot, 0.0, 0.0, w["stand"] * 0.3 / STAND / tot], abs=1e-6)
+    assert out.terms["feet"][2].item() == 0.0
+    assert r2 < 0.2 and r3 < 0.6  # crawling or squatting on the top is far short of standing on it
     # walking towards it at the approach speed earns the full approach term
-    ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed ** 2)) / tot
-    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1, r2], abs=1e-5)
+    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1, r2, r3], abs=1e-5)
     check_terms(out, w)
 
 

@@ -52,7 +52,7 @@ skills:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height (issue's success test)
     hold_s: 0.5          # s the climb test must hold
     approach_speed: 1.0  # m/s, approach-speed kernel target while far from the climb target (as Sit's)
-    weights: {approach: 0.2, reach: 0.5, feet: 0.3, stand: 0.3}   # TokenHSI's three, plus stand (pelvis height above the top, only with the pelvis over it): with TokenHSI's alone the MLP crawled onto the platform on hands and knees and stayed (session 32, success 0); a pelvis-height term at any XY paid 76 % for standing on the floor (session 31)
+    weights: {approach: 0.2, reach: 0.5, feet: 0.3, stand: 0.3}   # TokenHSI's three, plus stand (pelvis height above the top, only with the pelvis over it): with TokenHSI's alone the MLP crawled onto the platform on hands and knees and stayed (session 32, success 0); a pelvis-height term at any XY paid 76 % for standing on the floor (session 31); feet and stand pay only while nothing but the feet touches the target (alas/envs/tasks/climb.py: with stand the MLP still crawled, session 33)
   sit:
     band: [0.0, 0.25]    # m above the seat surface the pelvis must be (its capsule radius is 0.09)
     margin: 0.02         # m, the pelvis must be this far inside the seat footprint

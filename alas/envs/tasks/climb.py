@@ -7,10 +7,12 @@ height, held for ``hold_s``. Reward terms (TokenHSI's climb reward):
 ``reach`` exp(-10 |p_goal - p_pelvis|^2) with the goal at the target's XY and
 top + standing pelvis height, ``feet`` exp(-50 (mean foot z - top)^2); and ``stand``, the pelvis
 height above the top as a fraction of the standing pelvis height (clamped to [0, 1]), paid only while
-the pelvis is over the top's footprint: once up, standing up pays. Without it the MLP crawled onto
-0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.22-0.32 m above the top, where
-``reach`` paid 0.01 and ``feet`` 0.91 on average; the feet were mostly off the top, so a term gated on
-them paid 0.02-0.05).
+the pelvis is over the top's footprint: once up, standing up pays. ``feet`` and ``stand`` pay only while
+nothing but the feet touches the target (not while kneeling, crawling or sitting on it). Without ``stand``
+the MLP crawled onto 0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.22-0.32 m above
+the top, where ``reach`` paid 0.01 and ``feet`` 0.91 on average). With ``stand`` (session 33) it still
+did: hands on the top, shins almost flat on it and the ankles 3-9 cm above it, so ``feet`` paid 0.88-1.0;
+the pose earned 0.39 of 1 (0.16 with nothing but the feet allowed on the target).
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     n = ctx.pelvis.shape[0]
     idx = torch.arange(n, device=ctx.pelvis.device)
     top = ctx.target_pos[:, 2]
-    feet_on = ctx.contacts.foot_slot[idx, :, ctx.target_slot.clamp_min(0)].all(-1)
+    slot = ctx.target_slot.clamp_min(0)
+    feet_on = ctx.contacts.foot_slot[idx, :, slot].all(-1)
+    on_feet = ~ctx.contacts.rest_slot[idx, slot]  # (N,) nothing but the feet touches the target
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
     over = over_top(ctx, ctx.pelvis)
     ok = feet_on & over & high
@@ -41,8 +45,10 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
     up = ((ctx.pelvis[:, 2] - top) / ctx.standing_pelvis_height).clamp(0.0, 1.0)
+    zero = torch.zeros_like(up)
     reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
-                              "reach": torch.exp(-10.0 * d ** 2), "feet": torch.exp(-50.0 * (foot_z - top) ** 2),
-                              "stand": torch.where(over, up, torch.zeros_like(up))},
+                              "reach": torch.exp(-10.0 * d ** 2),
+                              "feet": torch.where(on_feet, torch.exp(-50.0 * (foot_z - top) ** 2), zero),
+                              "stand": torch.where(over & on_feet, up, zero)},
                              dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))
