@@ -11,8 +11,8 @@ the pelvis is over the top's footprint: once up, standing up pays. ``feet`` and 
 nothing but the feet touches the target (not while kneeling, crawling or sitting on it). Without ``stand``
 the MLP crawled onto 0.1-0.2 m platforms on hands and knees and stayed there (pelvis 0.22-0.32 m above
 the top, where ``reach`` paid 0.01 and ``feet`` 0.91 on average). With ``stand`` (session 33) it still
-did: hands on the top, shins almost flat on it and the ankles 3-9 cm above it, so ``feet`` paid 0.88-1.0;
-the pose earned 0.39 of 1 (0.16 with nothing but the feet allowed on the target).
+did: hands on the top, shins almost flat on it and the ankles 3-12 cm above it, so ``feet`` paid 0.88-1.0;
+the pose earned 0.46 of 1 (0.16 with nothing but the feet allowed on the target).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 task:
-  name: carry
+  name: climb
   plan:
-  - carry
-  episode_s: 20.0
+  - climb
+  episode_s: 10.0
   iterations: 3000
   action_scale: 0.3
   action_clip: 9.0
@@ -65,6 +65,7 @@ task:
         approach: 0.2
         reach: 0.5
         feet: 0.3
+        stand: 0.3
     sit:
       band:
       - 0.0
@@ -193,10 +194,10 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 360.0
+time_limit_s: 330.0
 train_budget_s: 900.0
-run_dir: runs/skills_carry
-resume: .gpu/resume_carry.pt
+run_dir: runs/skills_climb
+resume: .gpu/resume_climb.pt
 save_interval: 50
 log_interval: 1
 symmetry: false
