@@ -298,7 +298,7 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     assert fl.body_slot[1].nonzero().flatten().tolist() == sorted([p, c])
     assert fl.body_slot[2].nonzero().flatten().tolist() == [SLOT_ID["box"]]
     # bodies other than the feet: the pelvis, a forearm and the back on the chair, the hands on the box
-    assert [r.nonzero().flatten().tolist() for r in fl.rest_slot] == [[], [c], [SLOT_ID["box"]]]
+    assert [r.nonzero().flatten().tolist() for r in fl.nonfoot_slot] == [[], [c], [SLOT_ID["box"]]]
     # what a seated person does not rest on furniture, and the resting bodies on the floor, are falls
     rows = [(0, geom_of("Head"), chair), (1, geom_of("L_Elbow"), floor), (2, geom_of("Torso"), floor)]
     fl = env.contacts(torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32),

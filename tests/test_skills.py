@@ -31,14 +31,14 @@ def skills():
     return compose_cfg("task=lh1").task.skills
 
 
-def flags(n, hand_box=None, foot_slot=None, box_support=None, rest_slot=None) -> ContactFlags:
+def flags(n, hand_box=None, foot_slot=None, box_support=None, nonfoot_slot=None) -> ContactFlags:
     return ContactFlags(
         fall=torch.zeros(n, dtype=torch.bool),
         hand_box=torch.zeros(n, 2, dtype=torch.bool) if hand_box is None else hand_box,
         foot_slot=torch.zeros(n, 2, S, dtype=torch.bool) if foot_slot is None else foot_slot,
         box_support=torch.zeros(n, dtype=torch.bool) if box_support is None else box_support,
         body_slot=torch.zeros(n, S, dtype=torch.bool),
-        rest_slot=torch.zeros(n, S, dtype=torch.bool) if rest_slot is None else rest_slot)
+        nonfoot_slot=torch.zeros(n, S, dtype=torch.bool) if nonfoot_slot is None else nonfoot_slot)
 
 
 def make_ctx(n, **kw) -> SkillContext:
@@ -272,8 +272,8 @@ def test_climb_reward(skills):
     # world 3: the same pelvis and feet with nothing but the feet on the top (a squat on it)
     pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6], [2.0, 0.0, 0.6]])
     ctx = climb_ctx(4, pelvis, torch.tensor([[True, True], [False, False], [False, False], [False, False]]))
-    ctx.contacts.rest_slot[2, p] = True
-    ctx.contacts.rest_slot[:, SLOT_ID["chair"]] = True  # a hand on another slot never counts
+    ctx.contacts.nonfoot_slot[2, p] = True
+    ctx.contacts.nonfoot_slot[:, SLOT_ID["chair"]] = True  # a hand on another slot never counts
     ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]],
                              [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]], [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
     out = climb.step(ctx, cfg)

@@ -46,7 +46,7 @@ def _classify(
     side: wp.array(dtype=wp.int32),
     fall: wp.array(dtype=wp.int32), hand_box: wp.array2d(dtype=wp.int32), foot_slot: wp.array3d(dtype=wp.int32),
     body_slot: wp.array2d(dtype=wp.int32), box_support: wp.array(dtype=wp.int32),
-    rest_slot: wp.array2d(dtype=wp.int32),
+    nonfoot_slot: wp.array2d(dtype=wp.int32),
 ):
     i = wp.tid()
     if i >= nacon[0]:
@@ -70,7 +70,7 @@ def _classify(
                     if is_foot[hb] != 0:
                         foot_slot[w, side[hb], sb] = 1
                     else:
-                        rest_slot[w, sb] = 1
+                        nonfoot_slot[w, sb] = 1
             if ca == _BOX and (cb == _FLOOR or cb == _FURNITURE):
                 box_support[w] = 1
 
@@ -84,7 +84,7 @@ class ContactFlags:
     foot_slot: torch.Tensor  # (N, 2, S) left, right foot (ankle or toe) touching slot s
     box_support: torch.Tensor  # box touching the floor or furniture
     body_slot: torch.Tensor  # (N, S) any humanoid body touching slot s
-    rest_slot: torch.Tensor  # (N, S) a body other than the feet (hands, shins, pelvis, ...) touching slot s
+    nonfoot_slot: torch.Tensor  # (N, S) a body other than the feet (hands, shins, pelvis, ...) touching slot s
 
 
 class ContactClassifier:
@@ -153,6 +153,6 @@ class ContactClassifier:
             wp.launch(_classify, dim=geom32.shape[0],
                       inputs=[wp.from_torch(geom32), wp.from_torch(world32), wp.from_torch(nacon32), *self._tables],
                       outputs=out)
-        fall, hand_box, foot_slot, body_slot, box_support, rest_slot = (wp.to_torch(o) > 0 for o in out)
+        fall, hand_box, foot_slot, body_slot, box_support, nonfoot_slot = (wp.to_torch(o) > 0 for o in out)
         return ContactFlags(fall=fall, hand_box=hand_box, foot_slot=foot_slot, box_support=box_support,
-                            body_slot=body_slot, rest_slot=rest_slot)
+                            body_slot=body_slot, nonfoot_slot=nonfoot_slot)

@@ -36,7 +36,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     top = ctx.target_pos[:, 2]
     slot = ctx.target_slot.clamp_min(0)
     feet_on = ctx.contacts.foot_slot[idx, :, slot].all(-1)
-    on_feet = ~ctx.contacts.rest_slot[idx, slot]  # (N,) nothing but the feet touches the target
+    on_feet = ~ctx.contacts.nonfoot_slot[idx, slot]  # (N,) nothing but the feet touches the target
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
     over = over_top(ctx, ctx.pelvis)
     ok = feet_on & over & high
