@@ -36,7 +36,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     top = ctx.target_pos[:, 2]
     slot = ctx.target_slot.clamp_min(0)
     feet_on = ctx.contacts.foot_slot[idx, :, slot].all(-1)
-    on_feet = ~ctx.contacts.nonfoot_slot[idx, slot]  # (N,) nothing but the feet touches the target
+    only_feet = ~ctx.contacts.nonfoot_slot[idx, slot]  # (N,) nothing but the feet touches the target
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
     over = over_top(ctx, ctx.pelvis)
     ok = feet_on & over & high
@@ -48,7 +48,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     zero = torch.zeros_like(up)
     reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
                               "reach": torch.exp(-10.0 * d ** 2),
-                              "feet": torch.where(on_feet, torch.exp(-50.0 * (foot_z - top) ** 2), zero),
-                              "stand": torch.where(over & on_feet, up, zero)},
+                              "feet": torch.where(only_feet, torch.exp(-50.0 * (foot_z - top) ** 2), zero),
+                              "stand": torch.where(over & only_feet, up, zero)},
                              dict(cfg.weights))
     return SkillStep(reward, terms, ctx.hold_climb >= cfg.hold_s, torch.zeros_like(ok))
