@@ -69,3 +69,35 @@ def test_gpu_skills_returns_checkpoints_and_resumes(tmp_path):
     acc.Reload()
     steps = {e.step for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)}
     assert steps == {1}, steps
+
+
+@pytest.mark.slow
+def test_gpu_job_killed_mid_training_leaves_a_checkpoint(tmp_path):
+    """The device kills a command at its limit (or when the session's device time runs out) and returns what is in
+    ``$OUT``: while training runs, ``$OUT/resume.pt`` must already hold a whole checkpoint, not only after training."""
+    import signal
+    import time
+
+    root = tmp_path / "repo"
+    root.mkdir()
+    for name in ("alas", "cfg", "tools", "data"):
+        (root / name).symlink_to(REPO / name)
+    out = tmp_path / "out"
+    out.mkdir()
+    env = {**os.environ, "OUT": str(out), "PYTHON": sys.executable, "ALAS_JOB_BUDGET_S": "600", "ALAS_SNAPSHOT_S": "1"}
+    p = subprocess.Popen(["bash", "tools/gpu_job.sh", "task=follow", *TINY, "max_iterations=500", "save_interval=1"],
+                         cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    try:
+        deadline = time.time() + 400
+        while time.time() < deadline and p.poll() is None:
+            if (out / "resume.pt").exists() and load_checkpoint(out / "resume.pt")["iteration"] >= 2:
+                break
+            time.sleep(1)
+        assert p.poll() is None, "the job ended before it was killed"
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    ck = load_checkpoint(out / "resume.pt")  # whole and loadable after the kill
+    assert ck["iteration"] >= 2 and ck["config"]["task"]["name"] == "follow"
+    assert not (out / "events.tgz").exists()  # it was killed mid-training: the end-of-job files never came

@@ -21,6 +21,10 @@
 #   ALAS_RUN_DIR         run directory (default runs/gpu_job)
 #   ALAS_RESUME          checkpoint to resume from if it exists (default .gpu/resume.pt); one file per run lets
 #                        several runs (e.g. carry, climb, sit) take turns on the machine
+#   ALAS_SNAPSHOT_S      seconds between refreshes of $OUT/resume.pt while training runs (default 20): it always
+#                        holds the newest checkpoint of the run dir (copied whole, then renamed), so a call killed
+#                        at its limit or when the session's device time runs out still returns one (at most
+#                        save_interval iterations old); the device tool returns $OUT of a killed command
 #   ALAS_EVAL_TRIALS     if set (e.g. 100): after training, evaluate the latest checkpoint on that many held-out
 #                        trials of the trained task (python -m alas.eval, results in info.tgz: eval/); 120 s of the
 #                        budget are kept for it
@@ -41,12 +45,24 @@ if [ -f "$resume_from" ]; then resume=("resume=$resume_from"); echo "gpu_job: re
 
 reserve=0
 [ -n "${ALAS_EVAL_TRIALS:-}" ] && reserve=120
+latest_checkpoint() {
+  ls -1 "$run_dir"/model_*.pt 2>/dev/null | awk -F'model_' '{print $NF+0, $0}' | sort -n | tail -1 | cut -d' ' -f2-
+}
+snapshot() {  # $OUT/resume.pt := the newest checkpoint, copied then renamed, so never half-written
+  local f; f=$(latest_checkpoint)
+  [ -n "$f" ] && [ "$f" != "${snapped:-}" ] && cp "$f" "$OUT/resume.pt.part" && mv -f "$OUT/resume.pt.part" "$OUT/resume.pt" \
+    && snapped=$f
+}
+( snapped=; while sleep "${ALAS_SNAPSHOT_S:-20}"; do snapshot; done ) &
+snapper=$!
 time_limit=$(( start + budget - reserve - $(date +%s) ))
 echo "gpu_job: time_limit_s=$time_limit run_dir=$run_dir overrides: $*"
 $py -m alas.train "run_dir=$run_dir" "time_limit_s=$time_limit" "${resume[@]}" "$@" 2>&1 | tee "$OUT/info/train.log"
 rc=${PIPESTATUS[0]}
+kill "$snapper" 2>/dev/null; wait "$snapper" 2>/dev/null
+rm -f "$OUT/resume.pt.part"
 
-latest=$(ls -1 "$run_dir"/model_*.pt 2>/dev/null | awk -F'model_' '{print $NF+0, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
+latest=$(latest_checkpoint)
 [ -n "$latest" ] && cp "$latest" "$OUT/resume.pt" && echo "gpu_job: $latest -> \$OUT/resume.pt"
 if [ -n "${ALAS_EVAL_TRIALS:-}" ] && [ -n "$latest" ]; then
   read -r task model < <($py -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1]))
