@@ -163,6 +163,7 @@ class CarrySkillConfig:
     tol: float = MISSING
     max_push: float = MISSING
     approach_speed: float = MISSING
+    hands_k: float = MISSING
     weights: dict[str, float] = MISSING
 
 

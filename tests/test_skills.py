@@ -408,7 +408,7 @@ def test_carry_reward(skills):
     walk_held = out.terms["walk"][1].item()
     # world 0 stands still 1 m from the box: approach kernel exp(-2 x approach_speed^2); world 1 holds it: 1
     r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * math.exp(-2 * cfg.approach_speed ** 2)
-          + w["hands"] * math.exp(-5 * 0.25)) / tot
+          + w["hands"] * math.exp(-cfg.hands_k * 0.25)) / tot
     r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] * 1.0 + w["carry"] * math.exp(-0.5 * 4.0)) / tot
     assert out.reward.tolist() == pytest.approx([r0, r1], abs=1e-5)
     check_terms(out, w)
@@ -425,3 +425,17 @@ def test_carry_reward(skills):
     assert out.terms["approach"][1].item() == pytest.approx(
         w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) / tot, abs=1e-6)
     assert out.terms["carry"][1].item() == 0.0
+
+
+@pytest.mark.parametrize("k", [5.0, 20.0])
+def test_carry_hands_kernel_is_the_configured_one(skills, k):
+    """``hands_k`` sets the hands kernel: both hands 0.5 m beyond the box's sides earn exp(-k 0.25) of the term."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.merge(skills.carry, {"hands_k": k})
+    ctx = carry_ctx(1)
+    ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]]])  # box: 0.4 m cube centred at (0, 0, 0.2)
+    ctx.contacts = flags(1, box_support=torch.tensor([True]))
+    w = dict(cfg.weights)
+    got = carry.step(ctx, cfg).terms["hands"][0].item()
+    assert got == pytest.approx(w["hands"] / sum(w.values()) * math.exp(-k * 0.25), rel=1e-5)

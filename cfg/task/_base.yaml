@@ -47,6 +47,7 @@ skills:
     tol: 0.20            # m, transport success radius (TokenHSI: 0.2 m)
     max_push: 0.3        # m of box travel on a support without a grasp after lifting = pushed/kicked
     approach_speed: 1.0  # m/s, approach-speed kernel towards the box (as Sit's; TokenHSI's walk-to-box reward has a velocity term): exp(-0.5 d^2) alone is ~0.02 at the 2-3 m a fresh start begins from
+    hands_k: 5.0         # 1/m^2, hands kernel exp(-k mean d^2), d each hand's distance beyond the box's half width (TokenHSI's 5): it pays 0.62 of its maximum (0.28-0.80) to the session-33 MLP standing at the box with its arms hanging, hands 0.2-0.5 m off (CPU, session 34)
     weights: {walk: 0.1, approach: 0.1, hands: 0.15, lift: 0.2, carry: 0.25, place: 0.2}
   climb:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height (issue's success test)

@@ -41,7 +41,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     terms = {
         "walk": torch.where(carried, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
         "approach": torch.where(carried, torch.ones_like(to_box), approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
-        "hands": torch.exp(-5.0 * hand_d.clamp_min(0).pow(2).mean(-1)),
+        "hands": torch.exp(-cfg.hands_k * hand_d.clamp_min(0).pow(2).mean(-1)),
         "lift": torch.where(both | ctx.grasped, (lifted / cfg.lift_target).clamp(0, 1), torch.zeros_like(lifted)),
         "carry": torch.where(carried, torch.exp(-0.5 * to_target ** 2), torch.zeros_like(lifted)),
         "place": torch.where(ctx.grasped & c.box_support, torch.exp(-10.0 * to_target ** 2), torch.zeros_like(lifted)),
