@@ -37,7 +37,6 @@ def flags(n, hand_box=None, foot_slot=None, box_support=None, nonfoot_slot=None)
         hand_box=torch.zeros(n, 2, dtype=torch.bool) if hand_box is None else hand_box,
         foot_slot=torch.zeros(n, 2, S, dtype=torch.bool) if foot_slot is None else foot_slot,
         box_support=torch.zeros(n, dtype=torch.bool) if box_support is None else box_support,
-        body_slot=torch.zeros(n, S, dtype=torch.bool),
         nonfoot_slot=torch.zeros(n, S, dtype=torch.bool) if nonfoot_slot is None else nonfoot_slot)
 
 

@@ -45,8 +45,7 @@ def _classify(
     allowed: wp.array2d(dtype=wp.int32), is_foot: wp.array(dtype=wp.int32), is_hand: wp.array(dtype=wp.int32),
     side: wp.array(dtype=wp.int32),
     fall: wp.array(dtype=wp.int32), hand_box: wp.array2d(dtype=wp.int32), foot_slot: wp.array3d(dtype=wp.int32),
-    body_slot: wp.array2d(dtype=wp.int32), box_support: wp.array(dtype=wp.int32),
-    nonfoot_slot: wp.array2d(dtype=wp.int32),
+    nonfoot_slot: wp.array2d(dtype=wp.int32), box_support: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
     if i >= nacon[0]:
@@ -66,7 +65,6 @@ def _classify(
                     hand_box[w, side[hb]] = 1
                 sb = slot[b]
                 if sb >= 0:
-                    body_slot[w, sb] = 1
                     if is_foot[hb] != 0:
                         foot_slot[w, side[hb], sb] = 1
                     else:
@@ -83,8 +81,12 @@ class ContactFlags:
     hand_box: torch.Tensor  # (N, 2) left, right hand (wrist or hand body) touching the box
     foot_slot: torch.Tensor  # (N, 2, S) left, right foot (ankle or toe) touching slot s
     box_support: torch.Tensor  # box touching the floor or furniture
-    body_slot: torch.Tensor  # (N, S) any humanoid body touching slot s
     nonfoot_slot: torch.Tensor  # (N, S) a body other than the feet (hands, shins, pelvis, ...) touching slot s
+
+    @property
+    def body_slot(self) -> torch.Tensor:
+        """(N, S) any humanoid body touching slot s: a foot or another body."""
+        return self.nonfoot_slot | self.foot_slot.any(1)
 
 
 class ContactClassifier:
@@ -136,7 +138,7 @@ class ContactClassifier:
                 s = self.num_slots
                 self._out[n] = [wp.zeros(n, dtype=wp.int32), wp.zeros((n, 2), dtype=wp.int32),
                                 wp.zeros((n, 2, s), dtype=wp.int32), wp.zeros((n, s), dtype=wp.int32),
-                                wp.zeros(n, dtype=wp.int32), wp.zeros((n, s), dtype=wp.int32)]
+                                wp.zeros(n, dtype=wp.int32)]
         return self._out[n]
 
     @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
@@ -153,6 +155,6 @@ class ContactClassifier:
             wp.launch(_classify, dim=geom32.shape[0],
                       inputs=[wp.from_torch(geom32), wp.from_torch(world32), wp.from_torch(nacon32), *self._tables],
                       outputs=out)
-        fall, hand_box, foot_slot, body_slot, box_support, nonfoot_slot = (wp.to_torch(o) > 0 for o in out)
+        fall, hand_box, foot_slot, nonfoot_slot, box_support = (wp.to_torch(o) > 0 for o in out)
         return ContactFlags(fall=fall, hand_box=hand_box, foot_slot=foot_slot, box_support=box_support,
-                            body_slot=body_slot, nonfoot_slot=nonfoot_slot)
+                            nonfoot_slot=nonfoot_slot)
