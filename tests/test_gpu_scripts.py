@@ -18,15 +18,16 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = ["model=mlp", "device=cpu", "num_envs=2", "task.layout.pool_size=16"]
 
 
-def _call(root: Path, out: Path, tasks: str, *overrides: str, left: dict | None = None) -> str:
+def _call(root: Path, out: Path, tasks: str, *overrides: str, left: dict | None = None, env: dict | None = None) -> str:
     """One 'device call' in ``root`` (a stand-in for the device's repository copy) with ``$OUT`` = ``out``; ``left``:
-    files (name -> text) that the call's earlier commands left in ``$OUT/info``."""
+    files (name -> text) that the call's earlier commands left in ``$OUT/info``; ``env``: more environment."""
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir()
     for name, text in (left or {}).items():
         (out / "info").mkdir(exist_ok=True)
         (out / "info" / name).write_text(text)
-    env = {**os.environ, "OUT": str(out), "PYTHON": sys.executable, "ALAS_TASKS": tasks, "ALAS_JOB_BUDGET_S": "300"}
+    env = {**os.environ, "OUT": str(out), "PYTHON": sys.executable, "ALAS_TASKS": tasks, "ALAS_JOB_BUDGET_S": "300",
+           **(env or {})}
     r = subprocess.run(["bash", "tools/gpu_skills.sh", *TINY, *overrides], cwd=root, env=env, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -41,14 +42,16 @@ def test_gpu_skills_returns_checkpoints_and_resumes(tmp_path):
         (root / name).symlink_to(REPO / name)
     out = tmp_path / "out"
 
-    log = _call(root, out, "sit climb", "max_iterations=1")
+    # a LABEL:TASK entry trains its task in its own run with its own overrides (ALAS_ARGS_<label>)
+    log = _call(root, out, "sit climb_b:climb", "max_iterations=1", env={"ALAS_ARGS_climb_b": "algo.entropy_coef=0"})
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
-    assert {"sit/resume.pt", "sit/events.tgz", "climb/resume.pt", "climb/events.tgz", "info.tgz"} <= set(files)
+    assert {"sit/resume.pt", "sit/events.tgz", "climb_b/resume.pt", "climb_b/events.tgz", "info.tgz"} <= set(files)
     assert len(files) <= 8 and all((out / f).stat().st_size <= 16 * 2**20 for f in files)  # the device tool's limits
-    assert "=== sit" in log and "=== climb" in log and "gpu_skills: rc=0" in log
-    for t in ("sit", "climb"):
-        ck = load_checkpoint(out / t / "resume.pt")
-        assert ck["iteration"] == 1 and ck["config"]["task"]["name"] == t
+    assert "=== sit" in log and "=== climb_b (task climb)" in log and "gpu_skills: rc=0" in log
+    for label, task, entropy_off in (("sit", "sit", False), ("climb_b", "climb", True)):
+        ck = load_checkpoint(out / label / "resume.pt")
+        assert ck["iteration"] == 1 and ck["config"]["task"]["name"] == task
+        assert (ck["config"]["algo"]["entropy_coef"] == 0.0) == entropy_off  # the default is 0.005
 
     # the next call carries sit's checkpoint as .gpu/resume_sit.pt and continues it to 2 iterations
     (root / ".gpu").mkdir()

@@ -63,7 +63,7 @@ kill "$snapper" 2>/dev/null; wait "$snapper" 2>/dev/null
 rm -f "$OUT/resume.pt.part"
 
 latest=$(latest_checkpoint)
-[ -n "$latest" ] && cp "$latest" "$OUT/resume.pt" && echo "gpu_job: $latest -> \$OUT/resume.pt"
+snapshot && echo "gpu_job: $latest -> \$OUT/resume.pt"
 if [ -n "${ALAS_EVAL_TRIALS:-}" ] && [ -n "$latest" ]; then
   read -r task model < <($py -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1]))
 print(c['task']['name'], c['model']['name'])" "$run_dir/config.yaml")
