@@ -426,11 +426,12 @@ def test_carry_reward(skills):
     assert out.terms["carry"][1].item() == 0.0
 
 
-@pytest.mark.parametrize("k", [5.0, 20.0])
-def test_carry_hands_kernel_is_the_configured_one(skills, k):
-    """``hands_k`` sets the hands kernel: both hands 0.5 m beyond the box's sides earn exp(-k 0.25) of the term."""
+def test_carry_hands_kernel_is_the_configured_one(skills):
+    """``hands_k`` sets the hands kernel: both hands 0.5 m beyond the box's sides earn exp(-k 0.25) of the term
+    (the default k is test_carry_reward's)."""
     from omegaconf import OmegaConf
 
+    k = 20.0
     cfg = OmegaConf.merge(skills.carry, {"hands_k": k})
     ctx = carry_ctx(1)
     ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]]])  # box: 0.4 m cube centred at (0, 0, 0.2)
