@@ -53,7 +53,8 @@ snapshot() {  # $OUT/resume.pt := the newest checkpoint, copied then renamed, so
   [ -n "$f" ] && [ "$f" != "${snapped:-}" ] && cp "$f" "$OUT/resume.pt.part" && mv -f "$OUT/resume.pt.part" "$OUT/resume.pt" \
     && snapped=$f
 }
-( snapped=; while sleep "${ALAS_SNAPSHOT_S:-20}"; do snapshot; done ) &
+# TERM (below) ends the loop between commands, never inside a cp that would outlive it and race the final copy
+( trap 'kill $! 2>/dev/null; exit 0' TERM; snapped=; while :; do sleep "${ALAS_SNAPSHOT_S:-20}" & wait $!; snapshot; done ) &
 snapper=$!
 time_limit=$(( start + budget - reserve - $(date +%s) ))
 echo "gpu_job: time_limit_s=$time_limit run_dir=$run_dir overrides: $*"
