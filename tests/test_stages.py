@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -637,6 +638,50 @@ def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
     assert reaches_trunk == (critic == "shared")
     assert "value" in groups["critic"]["grad_norm"] and "surrogate" not in groups["critic"]["grad_norm"]
     assert "mutual_info" in groups["actor:env_encoder"]["grad_norm"]  # stage 3's auxiliary terms are reported
+
+
+def test_grad_balance_std_drift_against_the_gaussian_closed_form():
+    """tools/grad_balance.py's std drift against the diagonal Gaussian's closed forms at the rollout's own policy
+    (ratio 1, no clipping active): the entropy term pushes each std by entropy_coef / sigma, the surrogate by
+    mean(A (eps^2 - 1)) / sigma with eps = (a - mu) / sigma, both as -grad of the scalar std parameter."""
+    gb = load_tool("grad_balance")
+    runner = make_runner("model=mlp", "algo.entropy_coef=0.01")
+    alg = runner.alg
+    collect_rollout(runner)
+    batch = next(alg.storage.mini_batch_generator(1, 1))
+    report = gb.balance(alg, [batch], max_grad_norm=1.0)
+    d = report["std_drift"]
+    sigma = alg.actor.distribution.std_param.detach()  # (A,)
+    assert d["param"].endswith("std_param") and d["dims"] == sigma.numel()
+    assert d["push_mean"]["entropy"] == pytest.approx(float((0.01 / sigma).mean()), rel=1e-5)
+    mu, old_sigma = batch.old_distribution_params
+    assert torch.allclose(old_sigma, sigma.expand_as(old_sigma))
+    eps = (batch.actions - mu) / sigma  # (B, A)
+    surrogate = (batch.advantages.reshape(-1, 1) * (eps**2 - 1)).mean(0) / sigma
+    assert d["push_mean"]["surrogate"] == pytest.approx(float(surrogate.mean()), rel=1e-3, abs=1e-7)
+    total = surrogate + 0.01 / sigma
+    assert d["dims_growing"] == int((total > 0).sum())
+
+
+def test_std_drift_one_update_against_adams_bound():
+    """tools/std_drift.py: with an entropy bonus that swamps the surrogate every std grows, by at most one Adam step
+    (lr, fixed schedule) per mini-batch update (|m_hat / sqrt(v_hat)| <= 1 when beta1^2 <= beta2); the report equals
+    an update redone by hand from the same state and RNG; the algorithm it was given is left as it was."""
+    sd = load_tool("std_drift")
+    runner = make_runner("model=mlp", "algo.schedule=fixed", "algo.learning_rate=1e-3")
+    alg = runner.alg
+    collect_rollout(runner)
+    before = alg.actor.distribution.std_param.detach().clone()
+    ref = copy.deepcopy(alg)
+    rep = sd.std_change(alg, [100.0, 0.0])
+    assert torch.equal(alg.actor.distribution.std_param.detach(), before)  # untouched
+    steps = alg.num_learning_epochs * alg.num_mini_batches
+    big = rep[100.0]
+    assert big["dims_grown"] == big["dims"] == before.numel()
+    assert 0.0 < big["mean_change"] <= steps * 1e-3 * (1 + 1e-4)
+    ref.entropy_coef = 0.0
+    ref.update()
+    assert rep[0.0]["std_after"] == pytest.approx(float(ref.actor.distribution.std_param.detach().mean()), rel=1e-6)
 
 
 def test_update_gain_against_the_gaussian_closed_form():

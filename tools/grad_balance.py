@@ -43,6 +43,20 @@ def param_groups(alg) -> dict[str, list[tuple[str, torch.nn.Parameter]]]:
     return dict(groups)
 
 
+def std_parameter(actor) -> tuple[str | None, torch.nn.Parameter | None]:
+    """The actor's learnable Gaussian std parameter (rsl_rl ``GaussianDistribution``), or (None, None)."""
+    for name, p in actor.named_parameters():
+        if name.endswith(("std_param", "log_std_param")) and p.requires_grad:
+            return name, p
+    return None, None
+
+
+def std_value(actor) -> torch.Tensor:
+    """The action std per dimension, (A,), whichever space the parameter lives in."""
+    name, p = std_parameter(actor)
+    return p.detach().exp() if name.endswith("log_std_param") else p.detach()
+
+
 def term_weights(alg) -> dict[str, float]:
     """How each named term of ``_minibatch_loss`` enters the loss (extras are added already weighted)."""
     return {"surrogate": 1.0, "value": float(alg.value_loss_coef), "entropy": -float(alg.entropy_coef)}
@@ -58,6 +72,9 @@ def balance(alg, batches, max_grad_norm: float) -> dict:
     cosines: dict[str, list[float]] = defaultdict(list)
     clip = []
     actor_params = [p for p in alg.actor.parameters() if p.requires_grad]
+    std_name, std_p = std_parameter(alg.actor)
+    std_at = next((k for k, q in enumerate(flat) if q is std_p), None)
+    push: dict[str, list[torch.Tensor]] = defaultdict(list)  # per term: -grad of the std parameter, (A,) per batch
     for batch in batches:
         loss, terms = alg._minibatch_loss(copy.copy(batch))
         weights = term_weights(alg)
@@ -68,6 +85,8 @@ def balance(alg, batches, max_grad_norm: float) -> dict:
                 continue
             grads = torch.autograd.grad(w * v, flat, retain_graph=True, allow_unused=True)
             per_term[t] = grads
+            if std_at is not None and grads[std_at] is not None:
+                push[t].append(-grads[std_at].detach().clone())
         # the actor's clipped vector: the gradient of the whole loss restricted to the actor's parameters
         total = torch.autograd.grad(loss, actor_params, allow_unused=True)
         tn = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in total if g is not None]))
@@ -85,7 +104,16 @@ def balance(alg, batches, max_grad_norm: float) -> dict:
             if "surrogate" in vecs and "value" in vecs:
                 cosines[g].append(float(torch.nn.functional.cosine_similarity(vecs["surrogate"], vecs["value"], 0)))
     mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
+    std_report = None
+    if push:
+        per_term_mean = {t: torch.stack(v).mean(0) for t, v in push.items()}  # (A,) mean over mini-batches
+        total = sum(per_term_mean.values())
+        std_report = {"param": std_name, "std_mean": float(std_value(alg.actor).mean()),
+                      "push_mean": {t: float(v.mean()) for t, v in per_term_mean.items()},
+                      "push_total_mean": float(total.mean()),
+                      "dims_growing": int((total > 0).sum()), "dims": int(total.numel())}
     return {
+        "std_drift": std_report,
         "groups": {g: {"params": sum(p.numel() for _, p in groups[g]),
                        "grad_norm": {t: mean(v) for t, v in norms[g].items()},
                        "cos_surrogate_value": mean(cosines[g]) if cosines[g] else None} for g in names},
@@ -131,6 +159,11 @@ def main(argv: list[str] | None = None) -> None:
     c = report["actor_clip_factor"]
     print(f"actor clip factor (max_grad_norm {alg.max_grad_norm}): mean {c['mean']:.3f}, min {c['min']:.3f}, "
           f"max {c['max']:.3f}")
+    d = report["std_drift"]
+    if d:
+        print(f"std drift ({d['param']}, mean std {d['std_mean']:.3f}): mean push per dimension (-grad, > 0 grows it) "
+              + ", ".join(f"{t} {v:+.2e}" for t, v in d["push_mean"].items())
+              + f"; total {d['push_total_mean']:+.2e}, growing in {d['dims_growing']} of {d['dims']} dimensions")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(report, f, indent=2)
