@@ -43,15 +43,15 @@ def test_gpu_skills_returns_checkpoints_and_resumes(tmp_path):
     out = tmp_path / "out"
 
     # a LABEL:TASK entry trains its task in its own run with its own overrides (ALAS_ARGS_<label>)
-    log = _call(root, out, "sit climb_b:climb", "max_iterations=1", env={"ALAS_ARGS_climb_b": "algo.entropy_coef=0"})
+    log = _call(root, out, "sit climb_b:climb", "max_iterations=1", env={"ALAS_ARGS_climb_b": "algo.entropy_coef=0.01"})
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert {"sit/resume.pt", "sit/events.tgz", "climb_b/resume.pt", "climb_b/events.tgz", "info.tgz"} <= set(files)
     assert len(files) <= 8 and all((out / f).stat().st_size <= 16 * 2**20 for f in files)  # the device tool's limits
     assert "=== sit" in log and "=== climb_b (task climb)" in log and "gpu_skills: rc=0" in log
-    for label, task, entropy_off in (("sit", "sit", False), ("climb_b", "climb", True)):
+    for label, task, own_args in (("sit", "sit", False), ("climb_b", "climb", True)):
         ck = load_checkpoint(out / label / "resume.pt")
         assert ck["iteration"] == 1 and ck["config"]["task"]["name"] == task
-        assert (ck["config"]["algo"]["entropy_coef"] == 0.0) == entropy_off  # the default is 0.005
+        assert (ck["config"]["algo"]["entropy_coef"] == 0.01) == own_args  # the default is 0
 
     # the next call carries sit's checkpoint as .gpu/resume_sit.pt and continues it to 2 iterations
     (root / ".gpu").mkdir()

@@ -5,7 +5,7 @@
 #
 # Each entry of ALAS_TASKS is a task name, or LABEL:TASK for a second run of one task (an A/B on one card):
 #
-#   ALAS_TASKS="climb climb_ent0:climb" ALAS_ARGS_climb_ent0="algo.entropy_coef=0" bash tools/gpu_skills.sh ...
+#   ALAS_TASKS="climb climb_ent:climb" ALAS_ARGS_climb_ent="algo.entropy_coef=0.005" bash tools/gpu_skills.sh ...
 #
 # Run L (its label, the task name by default; letters, digits and _) trains in runs/skills_L with the shared
 # overrides plus ALAS_ARGS_L (space-separated), resumes from .gpu/resume_L.pt if carried, and shares the GPU with

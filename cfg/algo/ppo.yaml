@@ -16,7 +16,7 @@ gamma: 0.99                       # ~100-step (3.3 s at 30 Hz) credit horizon
 lam: 0.95                         # GAE bias/variance trade-off
 clip_param: 0.2                   # PPO ratio clip (also the value clip)
 use_clipped_value_loss: true      # keeps the critic from jumping on a single noisy batch
-entropy_coef: 0.005               # mild exploration bonus; 69-D Gaussian entropy is large already
+entropy_coef: 0.0                 # no bonus: the action std grows without one (one PPO update from session 36's Follow checkpoints at std 0.91 and 1.28 raised it in 52 and 45 of 69 dimensions, CPU); at 0.005 it rose 0.50 -> 1.28 in 1,028 iterations and the noisy training success stalled the curriculum (docs/measurements.md)
 value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
