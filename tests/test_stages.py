@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import math
 from pathlib import Path
 
@@ -663,25 +662,24 @@ def test_grad_balance_std_drift_against_the_gaussian_closed_form():
     assert d["dims_growing"] == int((total > 0).sum())
 
 
-def test_std_drift_one_update_against_adams_bound():
-    """tools/std_drift.py: with an entropy bonus that swamps the surrogate every std grows, by at most one Adam step
-    (lr, fixed schedule) per mini-batch update (|m_hat / sqrt(v_hat)| <= 1 when beta1^2 <= beta2); the report equals
-    an update redone by hand from the same state and RNG; the algorithm it was given is left as it was."""
+def test_std_drift_follows_the_entropy_bonus_within_adams_bound():
+    """tools/std_drift.py: with an entropy bonus that swamps the surrogate every update grows every std, and with
+    its negative every update shrinks every std, each by at most one Adam step (lr, fixed schedule) per mini-batch
+    step (|m_hat / sqrt(v_hat)| <= 1 when beta1^2 <= beta2); the reported std is the actor's."""
     sd = load_tool("std_drift")
-    runner = make_runner("model=mlp", "algo.schedule=fixed", "algo.learning_rate=1e-3")
-    alg = runner.alg
-    collect_rollout(runner)
-    before = alg.actor.distribution.std_param.detach().clone()
-    ref = copy.deepcopy(alg)
-    rep = sd.std_change(alg, [100.0, 0.0])
-    assert torch.equal(alg.actor.distribution.std_param.detach(), before)  # untouched
-    steps = alg.num_learning_epochs * alg.num_mini_batches
-    big = rep[100.0]
-    assert big["dims_grown"] == big["dims"] == before.numel()
-    assert 0.0 < big["mean_change"] <= steps * 1e-3 * (1 + 1e-4)
-    ref.entropy_coef = 0.0
-    ref.update()
-    assert rep[0.0]["std_after"] == pytest.approx(float(ref.actor.distribution.std_param.detach().mean()), rel=1e-6)
+    for coef, sign in ((100.0, 1), (-100.0, -1)):
+        runner = make_runner("model=mlp", "algo.schedule=fixed", "algo.learning_rate=1e-3")
+        alg = runner.alg
+        alg.entropy_coef = coef
+        start = alg.actor.distribution.std_param.detach().clone()
+        rows = sd.drift(alg, runner.env, runner.env.get_observations(), runner.cfg["num_steps_per_env"], 2)
+        steps = alg.num_learning_epochs * alg.num_mini_batches
+        for r in rows:
+            assert r["dims_grown"] == (r["dims"] if sign > 0 else 0) and r["dims"] == start.numel()
+            assert 0.0 < sign * r["mean_change"] <= steps * 1e-3 * (1 + 1e-4)
+        std = alg.actor.distribution.std_param.detach()
+        assert rows[-1]["std"] == pytest.approx(float(std.mean()), rel=1e-6)
+        assert float(std.mean() - start.mean()) == pytest.approx(sum(r["mean_change"] for r in rows), rel=1e-4)
 
 
 def test_update_gain_against_the_gaussian_closed_form():
