@@ -682,6 +682,30 @@ def test_std_drift_follows_the_entropy_bonus_within_adams_bound():
         assert float(std.mean() - start.mean()) == pytest.approx(sum(r["mean_change"] for r in rows), rel=1e-4)
 
 
+def test_std_drift_from_an_export_fits_only_the_critic(tmp_path):
+    """tools/std_drift.py on an inference export: the training checkpoint it writes holds the export's actor
+    parameters unchanged, Adam state for every critic parameter and for no actor parameter (only the critic was
+    fitted), and the run's config with the whole layout pool open."""
+    from omegaconf import OmegaConf
+
+    from alas.algos.export import load_inference
+    from alas.eval.run import inspect_policy
+
+    sd = load_tool("std_drift")
+    alas.train.train(train_cfg(tmp_path / "run", "max_iterations=1"))
+    export = tmp_path / "run" / "policy_inference.pt"
+    source = inspect_policy(export)
+    path = sd.fitted_checkpoint(str(export), source.config, 16, 0, 2, str(tmp_path / "fitted.pt"))
+    state = load_checkpoint(path)
+    params = dict(load_inference(export).named_parameters())
+    for k, v in params.items():
+        assert torch.equal(state["actor_state_dict"][k], v.detach()), k
+    n_critic = sum(1 for _ in alas.train.make_runner(OmegaConf.create(source.config),
+                                                     fake_env.FakeEnv(16), None, "cpu").alg.critic.parameters())
+    assert len(state["optimizer_state_dict"]["state"]) == n_critic
+    assert state["config"]["task"]["curriculum_start"] == 1.0 and state["config"]["model"]["name"] == "mlp"
+
+
 def test_update_gain_against_the_gaussian_closed_form():
     """tools/update_gain.py: with step size 0 nothing moves (KL 0, gain 0); with a step, its KL and gain equal the
     diagonal-Gaussian closed forms computed here from an update redone by hand (normaliser statistics held, as the

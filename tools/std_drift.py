@@ -14,6 +14,16 @@ the first moment forgets it within a few dozen mini-batch steps, so the first up
 still moves partly the old way. With Adam, a push of steady sign moves each std by about the step size per
 mini-batch step, whatever its size, so the sign of the push decides where the noise goes.
 ``tools/grad_balance.py`` gives each loss term's push on the std at the rollout's own policy.
+
+An inference export (``data/checkpoints/<name>/policy_inference.pt``, actor only) works too, with its
+``config.yaml`` beside it: the run is rebuilt from that config with the whole layout pool open
+(``task.curriculum_start=1``, where a finished run's curriculum stands), the export's actor is loaded, and the
+critic is fitted first for ``--critic-fit`` iterations with the actor frozen (fixed step size). That state is saved
+as a training checkpoint next to ``--out`` (or in the working directory) and used as above; Adam's moments of the
+actor start at zero, the same for every coefficient.
+
+    python tools/std_drift.py data/checkpoints/follow_mlp_it1028/policy_inference.pt --critic-fit 15 \
+        --entropy-coef 0.005 0
 """
 
 from __future__ import annotations
@@ -52,6 +62,42 @@ def drift(alg, env, obs, steps: int, updates: int) -> list[dict[str, float]]:
     return rows
 
 
+def fitted_checkpoint(export: str, config: dict, num_envs: int, seed: int, iterations: int, path: str) -> str:
+    """A training checkpoint at ``path`` made from an inference ``export`` and its training ``config``: the run
+    rebuilt on CPU with ``num_envs`` worlds and the whole layout pool, the export's actor, and a critic fitted for
+    ``iterations`` rollouts + updates while the actor gets no gradient (fixed step size). Returns ``path``."""
+    import tempfile
+
+    from omegaconf import OmegaConf
+
+    import alas.train
+    from alas.algos.export import load_inference
+    from alas.algos.ppo import collect_rollout
+    from alas.envs import make_env
+
+    cfg = OmegaConf.create(config)
+    cfg.device, cfg.num_envs, cfg.task.curriculum_start = "cpu", num_envs, 1.0
+    torch.manual_seed(seed)
+    env = make_env(cfg, num_envs, "cpu", seed)
+    with tempfile.TemporaryDirectory() as log_dir:
+        runner = alas.train.make_runner(cfg, env, log_dir=log_dir, device="cpu",
+                                        run_cfg=OmegaConf.to_container(cfg, resolve=True))
+        alg = runner.alg
+        alg.actor.load_state_dict(load_inference(export).state_dict())
+        schedule = alg.schedule
+        alg.schedule = "fixed"
+        alg.actor.requires_grad_(False)
+        steps, obs = runner.cfg["num_steps_per_env"], env.get_observations()
+        for i in range(iterations):
+            obs = collect_rollout(alg, env, obs, steps)
+            losses = alg.update()
+            print(f"critic fit {i + 1}/{iterations}: value loss {losses['value']:.4g}")
+        alg.actor.requires_grad_(True)
+        alg.schedule = schedule
+        runner.save(path)
+    return path
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", help="training checkpoint (model_<it>.pt or a gpu_job resume.pt)")
@@ -61,8 +107,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--updates", type=int, default=3)
     p.add_argument("--entropy-coef", type=float, nargs="+", default=None,
                    help="coefficients to train with (default: the checkpoint's, then 0)")
+    p.add_argument("--critic-fit", type=int, default=15,
+                   help="iterations fitting the critic first when the checkpoint is an inference export")
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
+    from alas.eval.run import inspect_policy
+
+    source = inspect_policy(a.checkpoint)
+    if source.kind == "export":
+        a.checkpoint = fitted_checkpoint(a.checkpoint, source.config, a.num_envs, a.seed, a.critic_fit,
+                                         (a.out or "std_drift") + ".fitted.pt")
 
     import alas.train
     from alas.algos.ppo import collect_rollout
