@@ -16,7 +16,8 @@ mini-batch step, whatever its size, so the sign of the push decides where the no
 ``tools/grad_balance.py`` gives each loss term's push on the std at the rollout's own policy.
 
 An inference export (``data/checkpoints/<name>/policy_inference.pt``, actor only) works too, with its
-``config.yaml`` beside it: the run is rebuilt from that config with the whole layout pool open
+``config.yaml`` beside it: the run is rebuilt from that config (keys added to ``cfg/`` since then take today's
+defaults, listed when it starts) with the whole layout pool open
 (``task.curriculum_start=1``, where a finished run's curriculum stands), the export's actor is loaded, and the
 critic is fitted first for ``--critic-fit`` iterations with the actor frozen (fixed step size). That state is saved
 as a training checkpoint next to ``--out`` (or in the working directory) and used as above; Adam's moments of the
@@ -62,10 +63,36 @@ def drift(alg, env, obs, steps: int, updates: int) -> list[dict[str, float]]:
     return rows
 
 
+def _leaves(node: dict, prefix: str = "") -> set[str]:
+    """Dotted keys of every non-dict value in a nested dict."""
+    out = set()
+    for k, v in node.items():
+        out |= _leaves(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
+    return out
+
+
+def completed_config(config: dict):
+    """An older run's ``config`` with every key it lacks taken from today's ``cfg/`` (its task, model and scene
+    groups); the run's own values win. Prints what was filled in, since a key added since the run (a new reward
+    term, say) then takes today's default."""
+    from omegaconf import OmegaConf
+
+    from alas.config import compose_config
+
+    groups = [f"{g}={config[g]['name']}" for g in ("task", "model", "scene") if "name" in config.get(g, {})]
+    today = compose_config(groups)
+    OmegaConf.set_struct(today, False)
+    filled = sorted(_leaves(OmegaConf.to_container(today, resolve=True)) - _leaves(config))
+    if filled:
+        print(f"not in the run's config, taken from today's cfg/: {', '.join(filled)}")
+    return OmegaConf.merge(today, OmegaConf.create(config))
+
+
 def fitted_checkpoint(export: str, config: dict, num_envs: int, seed: int, iterations: int, path: str) -> str:
-    """A training checkpoint at ``path`` made from an inference ``export`` and its training ``config``: the run
-    rebuilt on CPU with ``num_envs`` worlds and the whole layout pool, the export's actor, and a critic fitted for
-    ``iterations`` rollouts + updates while the actor gets no gradient (fixed step size). Returns ``path``."""
+    """A training checkpoint at ``path`` made from an inference ``export`` and its training ``config`` (completed
+    from today's ``cfg/``, see ``completed_config``): the run rebuilt on CPU with ``num_envs`` worlds and the whole
+    layout pool, the export's actor, and a critic fitted for ``iterations`` rollouts + updates while the actor gets
+    no gradient (fixed step size). Returns ``path``."""
     import tempfile
 
     from omegaconf import OmegaConf
@@ -75,7 +102,7 @@ def fitted_checkpoint(export: str, config: dict, num_envs: int, seed: int, itera
     from alas.algos.ppo import collect_rollout
     from alas.envs import make_env
 
-    cfg = OmegaConf.create(config)
+    cfg = completed_config(config)
     cfg.device, cfg.num_envs, cfg.task.curriculum_start = "cpu", num_envs, 1.0
     torch.manual_seed(seed)
     env = make_env(cfg, num_envs, "cpu", seed)
