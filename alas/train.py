@@ -36,7 +36,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from alas.config import CFG_DIR
+from alas.config import CFG_DIR, completed_config
 
 REPO_DIR = Path(__file__).resolve().parents[1]
 
@@ -151,13 +151,14 @@ def make_runner(cfg: DictConfig, env, log_dir: str | None, device: str, **kwargs
 
 
 def runner_from_checkpoint(path: str, num_envs: int, seed: int = 0, mixed_precision: bool = False):
-    """A training checkpoint's run rebuilt on CPU for analysis tools: its config with ``num_envs`` worlds of the
-    training pool (seeded ``seed``), ``algo.use_mixed_precision`` set to ``mixed_precision``, and a runner holding
-    its weights, optimiser and stage. Returns (cfg, env, runner)."""
+    """A training checkpoint's run rebuilt on CPU for analysis tools: its config (the keys it predates from today's
+    ``cfg/``, :func:`alas.config.completed_config`) with ``num_envs`` worlds of the training pool (seeded ``seed``),
+    ``algo.use_mixed_precision`` set to ``mixed_precision``, and a runner holding its weights, optimiser and stage.
+    Returns (cfg, env, runner)."""
     from alas.algos.checkpoint import load_checkpoint
     from alas.envs import make_env
 
-    cfg = OmegaConf.create(load_checkpoint(path)["config"])
+    cfg = completed_config(load_checkpoint(path)["config"])
     cfg.device, cfg.num_envs = "cpu", num_envs
     cfg.algo.use_mixed_precision = mixed_precision
     torch.manual_seed(seed)

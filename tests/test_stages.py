@@ -706,26 +706,6 @@ def test_std_drift_from_an_export_fits_only_the_critic(tmp_path):
     assert state["config"]["task"]["curriculum_start"] == 1.0 and state["config"]["model"]["name"] == "mlp"
 
 
-def test_std_drift_completes_an_older_config_from_today_defaults(capsys):
-    """A run's config that predates a key (here ``task.reward.alive``) gets today's value for it, named on stdout;
-    the run's own values win over today's."""
-    from omegaconf import OmegaConf
-
-    from alas.config import compose_config
-
-    sd = load_tool("std_drift")
-    today = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
-    old = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
-    del old["task"]["reward"]["alive"]
-    old["task"]["reward"]["action_rate"] = 0.123
-    cfg = sd.completed_config(old)
-    assert cfg.task.reward.alive == today["task"]["reward"]["alive"]
-    assert cfg.task.reward.action_rate == 0.123 and cfg.task.name == "follow"
-    assert capsys.readouterr().out.strip() == "not in the run's config, taken from today's cfg/: task.reward.alive"
-    sd.completed_config(today)
-    assert capsys.readouterr().out == ""
-
-
 def test_update_gain_against_the_gaussian_closed_form():
     """tools/update_gain.py: with step size 0 nothing moves (KL 0, gain 0); with a step, its KL and gain equal the
     diagonal-Gaussian closed forms computed here from an update redone by hand (normaliser statistics held, as the

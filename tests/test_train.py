@@ -268,3 +268,22 @@ def test_success_value_follows_the_ppo_discount():
     cfg = compose_cfg("task=sit", "algo.gamma=0.98")
     assert cfg.task.reward.success_gamma == 0.98
     assert _plain(cfg.task).reward.success_gamma == 0.98
+
+
+def test_completed_config_fills_only_what_an_older_run_lacks(capsys):
+    """A run's config that predates a key (here ``task.reward.alive``) gets today's value for it, named on stdout;
+    the run's own values win over today's; a config of today's code comes back silent."""
+    from omegaconf import OmegaConf
+
+    from alas.config import completed_config, compose_config
+
+    today = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
+    old = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
+    del old["task"]["reward"]["alive"]
+    old["task"]["reward"]["action_rate"] = 0.123
+    cfg = completed_config(old)
+    assert cfg.task.reward.alive == today["task"]["reward"]["alive"]
+    assert cfg.task.reward.action_rate == 0.123 and cfg.task.name == "follow"
+    assert capsys.readouterr().out.strip() == "not in the run's config, taken from today's cfg/: task.reward.alive"
+    assert OmegaConf.to_container(completed_config(today), resolve=True) == today
+    assert capsys.readouterr().out == ""

@@ -63,34 +63,9 @@ def drift(alg, env, obs, steps: int, updates: int) -> list[dict[str, float]]:
     return rows
 
 
-def _leaves(node: dict, prefix: str = "") -> set[str]:
-    """Dotted keys of every non-dict value in a nested dict."""
-    out = set()
-    for k, v in node.items():
-        out |= _leaves(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
-    return out
-
-
-def completed_config(config: dict):
-    """An older run's ``config`` with every key it lacks taken from today's ``cfg/`` (its task, model and scene
-    groups); the run's own values win. Prints what was filled in, since a key added since the run (a new reward
-    term, say) then takes today's default."""
-    from omegaconf import OmegaConf
-
-    from alas.config import compose_config
-
-    groups = [f"{g}={config[g]['name']}" for g in ("task", "model", "scene") if "name" in config.get(g, {})]
-    today = compose_config(groups)
-    OmegaConf.set_struct(today, False)
-    filled = sorted(_leaves(OmegaConf.to_container(today, resolve=True)) - _leaves(config))
-    if filled:
-        print(f"not in the run's config, taken from today's cfg/: {', '.join(filled)}")
-    return OmegaConf.merge(today, OmegaConf.create(config))
-
-
 def fitted_checkpoint(export: str, config: dict, num_envs: int, seed: int, iterations: int, path: str) -> str:
     """A training checkpoint at ``path`` made from an inference ``export`` and its training ``config`` (completed
-    from today's ``cfg/``, see ``completed_config``): the run rebuilt on CPU with ``num_envs`` worlds and the whole
+    from today's ``cfg/``, ``alas.config.completed_config``): the run rebuilt on CPU with ``num_envs`` worlds and the whole
     layout pool, the export's actor, and a critic fitted for ``iterations`` rollouts + updates while the actor gets
     no gradient (fixed step size). Returns ``path``."""
     import tempfile
@@ -99,6 +74,7 @@ def fitted_checkpoint(export: str, config: dict, num_envs: int, seed: int, itera
 
     import alas.train
     from alas.algos.export import load_inference
+    from alas.config import completed_config
     from alas.algos.ppo import collect_rollout
     from alas.envs import make_env
 
