@@ -1,4 +1,4 @@
-"""Recording format, text overlay and offscreen rendering (alas.eval.render).
+"""Recording format, text overlay, frame sinks and offscreen rendering (alas.eval.recording, .video, .render).
 
 Rendering runs in a subprocess (``python -m alas.eval.render``, an end-to-end
 test of the CLI) because MuJoCo fixes its GL backend when it is first
@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from alas.eval import render
-from alas.eval.render import (NO_SUBTASK, Recording, RecordingError, bitmap_text_mask, frame_lines,
-                              overlay_text, smooth)
+from alas.eval import recording, render
+from alas.eval.recording import NO_SUBTASK, Recording, RecordingError
+from alas.eval.render import frame_lines, prepare_model, smooth
+from alas.eval.video import BOX_RGB, TEXT_RGB, open_sink, overlay_text
 
 W, H = 160, 120
 LABELS = ["follow", "carry"]
@@ -80,6 +81,11 @@ def _cli(backend, xml, rec, out, *extra) -> subprocess.CompletedProcess:
 # --------------------------------------------------------------------------- recording format
 
 
+def test_render_keeps_the_names_callers_import():
+    assert callable(render.choose_gl_backend) and callable(render.view)  # alas.play imports these from render
+    assert (render.NO_SUBTASK, render.Recording, render.RecordingError) == (NO_SUBTASK, Recording, RecordingError)
+
+
 def test_recording_round_trip(tmp_path, humanoid_model):
     rec = _standing_recording(humanoid_model)
     rec.mocap_pos = np.zeros((N_FRAMES, 2, 3), np.float32)
@@ -121,8 +127,6 @@ def test_recording_errors(tmp_path, humanoid_model):
 
 
 def test_prepare_model_checks_fields(humanoid_model):
-    from alas.eval.render import prepare_model
-
     rec = _standing_recording(humanoid_model)
     rec.model_fields = {"geom_size": np.zeros((2, 3))}
     with pytest.raises(RecordingError, match="model.geom_size"):
@@ -136,28 +140,128 @@ def test_prepare_model_checks_fields(humanoid_model):
         prepare_model(humanoid_model, bad)
 
 
-# --------------------------------------------------------------------------- overlay and camera
+# --------------------------------------------------------------------------- overlay and sinks
 
 
-@pytest.mark.parametrize("font", ["bitmap", "pil"])
-def test_overlay_text_draws_labels(font):
-    if font == "pil" and not render._have_pil():
-        pytest.skip("Pillow >= 10.1 with FreeType is not installed")
-    frames = {t: np.full((H, W, 3), 128, np.uint8) for t in ("FOLLOW", "CARRY")}
-    regions = {t: overlay_text(f, [t, "t = 0.00 s"], font=font) for t, f in frames.items()}
-    x0, y0, x1, y1 = regions["FOLLOW"][0]
-    assert len(regions["FOLLOW"]) == 2 and y1 > y0 and x1 > x0
-    label_box = frames["FOLLOW"][y0:y1, x0:x1]
-    assert (label_box > 200).any() and (label_box == 20).any()  # white (antialiased) text on the dark box
-    assert not np.array_equal(frames["FOLLOW"][y0:y1], frames["CARRY"][y0:y1])
-    assert (frames["FOLLOW"][H - 10:] == 128).all()  # the rest of the frame is untouched
+def _box(regions, scale=1):
+    """(rows, cols) of the overlay box: the line regions plus the padding below the last line."""
+    return slice(0, regions[-1][3] + 2 * scale), slice(0, regions[0][2])
 
 
-def test_bitmap_font():
-    assert bitmap_text_mask("AB", scale=2).shape == (14, 24)
-    np.testing.assert_array_equal(bitmap_text_mask("a"), bitmap_text_mask("A"))
-    np.testing.assert_array_equal(bitmap_text_mask("~"), bitmap_text_mask("?"))  # unknown -> '?'
-    assert not bitmap_text_mask(" ").any() and bitmap_text_mask("8").sum() > 10
+@pytest.mark.parametrize("scale", [1, 2])
+def test_overlay_text_draws_opaque_box_only(scale):
+    noise = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    frame = noise.copy()
+    regions = overlay_text(frame, ["FOLLOW", "t = 0.00 s"], scale)
+    assert len(regions) == 2 and all(x0 == 0 and x1 > 0 and y1 > y0 for x0, y0, x1, y1 in regions)
+    assert regions[0][3] == regions[1][1]  # lines stack without a gap
+    rows, cols = _box(regions, scale)
+    outside = np.ones((H, W), bool)
+    outside[rows, cols] = False
+    np.testing.assert_array_equal(frame[outside], noise[outside])
+    box = frame[rows, cols].astype(int)
+    assert (box[..., 0] == box[..., 1]).all() and (box[..., 1] == box[..., 2]).all()  # opaque grey, no noise
+    assert ((box >= BOX_RGB[0]) & (box <= TEXT_RGB[0])).all()
+    assert (frame[:2 * scale, cols] == BOX_RGB).all()  # padding above the first line
+    for x0, y0, x1, y1 in regions:
+        line = frame[y0:y1, x0:x1]
+        assert (line > 200).all(axis=-1).any() and (line == BOX_RGB).all(axis=-1).any()  # antialiased text on the box
+
+
+def test_overlay_text_depends_on_each_line_only():
+    a, b = np.zeros((H, W, 3), np.uint8), np.zeros((H, W, 3), np.uint8)
+    ra = overlay_text(a, ["FOLLOW", "t = 0.00 s"])
+    rb = overlay_text(b, ["CARRY", "t = 0.00 s"])
+    (_, y0, _, y1), (_, t0, _, t1) = ra
+    assert [r[1:4:2] for r in ra] == [r[1:4:2] for r in rb]  # same rows whatever the text
+    x = min(ra[0][2], rb[0][2])
+    assert not np.array_equal(a[y0:y1, :x], b[y0:y1, :x])
+    np.testing.assert_array_equal(a[t0:t1, :x], b[t0:t1, :x])
+
+    def ink_cols(frame, region):
+        x0, y0, x1, y1 = region
+        return np.flatnonzero((frame[y0:y1, x0:x1] > 128).any(axis=(0, 2)))
+
+    short, long = np.zeros((H, W, 3), np.uint8), np.zeros((H, W, 3), np.uint8)
+    r_short = overlay_text(short, ["carry"])[0]
+    r_long = overlay_text(long, ["carry carry"])[0]
+    assert r_long[2] > r_short[2] and ink_cols(long, r_long)[-1] > ink_cols(short, r_short)[-1] + 10
+
+
+def test_overlay_text_clips_to_a_small_frame():
+    frame = np.zeros((8, 12, 3), np.uint8)
+    regions = overlay_text(frame, ["a long label", "t = 0.00 s"])
+    assert all(0 <= x0 <= x1 <= 12 and 0 <= y0 <= y1 <= 8 for x0, y0, x1, y1 in regions)
+    assert (frame == BOX_RGB).all(axis=-1).any()
+
+
+def _frames(n: int, h: int = 24, w: int = 32) -> list[np.ndarray]:
+    """``n`` distinct (h, w, 3) uint8 frames: a random image, then solid colours."""
+    rng = np.random.default_rng(1)
+    return [rng.integers(0, 256, (h, w, 3), dtype=np.uint8)] + [
+        np.full((h, w, 3), (40 * k, 255 - 40 * k, 100), np.uint8) for k in range(1, n)]
+
+
+def test_png_sink_is_lossless(tmp_path):
+    from PIL import Image
+
+    frames = _frames(3)
+    sink = open_sink(tmp_path / "frames", fps=30)
+    for f in frames:
+        sink.append(f)
+    sink.close()
+    files = sorted((tmp_path / "frames").iterdir())
+    assert [f.name for f in files] == ["frame_00000.png", "frame_00001.png", "frame_00002.png"]
+    for f, want in zip(files, frames):
+        with Image.open(f) as im:
+            assert im.format == "PNG" and im.mode == "RGB"
+            np.testing.assert_array_equal(np.asarray(im), want)
+
+
+def test_gif_sink_frames_and_timing(tmp_path):
+    from PIL import Image
+
+    frames = _frames(4)
+    sink = open_sink(tmp_path / "a" / "clip.gif", fps=25)
+    for f in frames:
+        sink.append(f)
+    sink.close()
+    with Image.open(tmp_path / "a" / "clip.gif") as im:
+        assert (im.format, im.size, im.n_frames) == ("GIF", (32, 24), 4)
+        assert im.info["loop"] == 0 and im.info["duration"] == 40  # 1000 ms / 25 fps
+        for k in range(1, 4):  # solid colours survive the palette exactly
+            im.seek(k)
+            np.testing.assert_array_equal(np.asarray(im.convert("RGB")), frames[k])
+
+
+def test_mp4_sink_frames(tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="pip install imageio-ffmpeg for MP4 output")
+    greys = [30, 90, 150, 210, 250]
+    sink = open_sink(tmp_path / "v.mp4", fps=30)
+    for g in greys:
+        sink.append(np.full((48, 64, 3), g, np.uint8))
+    sink.close()
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4"))
+    meta = next(reader)
+    frames = [np.frombuffer(f, np.uint8).reshape(48, 64, 3) for f in reader]
+    assert meta["size"] == (64, 48) and meta["fps"] == 30 and len(frames) == len(greys)
+    np.testing.assert_allclose([f.mean() for f in frames], greys, atol=3)
+
+
+def test_mp4_sink_falls_back_to_png(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    monkeypatch.setitem(sys.modules, "imageio.plugins.ffmpeg", None)
+    with pytest.warns(UserWarning, match="no MP4 encoder"):
+        sink = open_sink(tmp_path / "v.mp4", fps=30)
+    sink.append(_frames(1)[0])
+    sink.close()
+    assert not (tmp_path / "v.mp4").exists()
+    assert [f.name for f in (tmp_path / "v_frames").iterdir()] == ["frame_00000.png"]
+    with pytest.raises(ValueError, match=".gif"):
+        open_sink(tmp_path / "v.avi", fps=30)
+
+
+# --------------------------------------------------------------------------- frame lines and camera
 
 
 def test_frame_lines_and_smoothing(humanoid_model):
@@ -186,6 +290,17 @@ def test_render_mp4_cli(gl_backend, scene, tmp_path):
     frames = [np.frombuffer(f, np.uint8).reshape(H, W, 3) for f in reader]
     assert meta["size"] == (W, H) and len(frames) == 5
     assert frames[0].std() > 5  # not a blank image
+
+
+def test_render_gif_cli(gl_backend, scene, tmp_path):
+    from PIL import Image
+
+    xml, rec = scene
+    res = _cli(gl_backend, xml, rec, tmp_path / "clip.gif", "--max-frames", "4")
+    assert "wrote 4 frames" in res.stdout
+    with Image.open(tmp_path / "clip.gif") as im:
+        assert (im.format, im.size, im.n_frames) == ("GIF", (W, H), 4)
+        assert im.info["duration"] == 30  # 1000 ms / 30 fps, in whole 10 ms
 
 
 def test_render_png_frames_show_subtask(gl_backend, scene, tmp_path):

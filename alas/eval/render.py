@@ -1,10 +1,10 @@
-"""Offscreen rendering of recorded rollouts to MP4, with the current subtask drawn on each frame.
+"""Offscreen rendering of recorded rollouts to MP4 / GIF / PNG frames, with the current subtask drawn on each frame.
 
-A ``Recording`` holds the state of ONE simulated world per control step: the
-humanoid's ``qpos``, the furniture's mocap poses and any model fields that
-were randomised per world (object sizes, ...). ``render_mp4`` replays it in
-plain MuJoCo (no physics: ``mj_forward`` per frame) and renders with
-``mujoco.Renderer``.
+``render_mp4`` replays a ``Recording`` (``alas.eval.recording``) in plain
+MuJoCo (no physics: ``mj_forward`` per frame), renders it with
+``mujoco.Renderer``, draws the subtask and time into each frame and writes
+the frames with a sink of ``alas.eval.video``. ``view`` plays it in MuJoCo's
+interactive viewer instead.
 
 GL backend: MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when ``mujoco``
 is FIRST imported in the process; later changes have no effect. Headless
@@ -16,10 +16,6 @@ imports ``mujoco`` only inside functions so that importing it is safe before
 that call. ``render_mp4`` raises ``RuntimeError`` with these instructions if
 the context cannot be created.
 
-Text overlay: MuJoCo's Python offscreen renderer has no text API, so the label
-box is drawn into the RGB array: with Pillow's ``ImageDraw`` when Pillow is
-installed, else with the 5x7 bitmap font defined below.
-
 CLI (renders any recording; ``--viewer`` opens the interactive viewer instead)::
 
     python -m alas.eval.render --model-xml scene.xml --recording rec.npz --out video.mp4 \\
@@ -30,159 +26,25 @@ from __future__ import annotations
 
 import argparse
 import copy
-import functools
-import json
 import os
 import shutil
-import struct
 import sys
 import time
 import warnings
-import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from alas.eval.recording import MODEL_PREFIX, NO_SUBTASK, Recording, RecordingError
+from alas.eval.video import fallback_frames_dir, open_sink, overlay_text
+
 if TYPE_CHECKING:
     import mujoco
 
-FORMAT_VERSION = 1
-NO_SUBTASK = -1  # ``Recording.subtask`` value of a frame outside any subtask
-_MODEL_PREFIX = "model."  # npz key prefix of per-world model field overrides
-
-
-class RecordingError(ValueError):
-    """An invalid or incomplete recording; ``field`` names the offending field."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-
-
-# --------------------------------------------------------------------------- recording
-
-
-@dataclass
-class Recording:
-    """The visual state of one world over an episode, one entry per control step.
-
-    Shapes (F frames): ``qpos`` (F, nq) float32 (the model's generalized
-    coordinates, metres / unit quaternions / radians); ``mocap_pos``
-    (F, nmocap, 3) float32 metres and ``mocap_quat`` (F, nmocap, 4) float32
-    (w, x, y, z) in the world frame, or None for a scene without mocap bodies;
-    ``subtask`` (F,) int32 index into ``subtask_names`` (``NO_SUBTASK`` = none).
-    ``model_fields`` maps an ``MjModel`` attribute name (e.g. ``"geom_size"``)
-    to this world's full array for it, shaped like the model's attribute.
-    ``fps`` is the control rate (frames per second of simulated time);
-    ``checkpoint``, ``seed`` and ``world`` say where the rollout came from.
-    """
-
-    qpos: np.ndarray
-    subtask: np.ndarray
-    subtask_names: list[str]
-    task: str = ""
-    fps: float = 30.0
-    mocap_pos: np.ndarray | None = None
-    mocap_quat: np.ndarray | None = None
-    model_fields: dict[str, np.ndarray] = field(default_factory=dict)
-    checkpoint: str = ""
-    seed: int | None = None
-    world: int = 0
-
-    def __post_init__(self):
-        self.qpos = np.asarray(self.qpos, dtype=np.float32)
-        if self.qpos.ndim != 2 or self.qpos.shape[0] == 0:
-            raise RecordingError("qpos", f"expected shape (F, nq) with F >= 1, got {self.qpos.shape}")
-        n = self.qpos.shape[0]
-        self.subtask = np.asarray(self.subtask, dtype=np.int32)
-        self.subtask_names = [str(s) for s in self.subtask_names]
-        if self.subtask.shape != (n,):
-            raise RecordingError("subtask", f"expected shape ({n},), got {self.subtask.shape}")
-        if np.any(self.subtask < NO_SUBTASK) or np.any(self.subtask >= len(self.subtask_names)):
-            raise RecordingError("subtask", f"indices must lie in [{NO_SUBTASK}, {len(self.subtask_names)}) "
-                                            f"(subtask_names={self.subtask_names})")
-        if not (self.fps > 0):
-            raise RecordingError("fps", f"must be positive, got {self.fps}")
-        self.fps = float(self.fps)
-        self.mocap_pos = _mocap_array("mocap_pos", self.mocap_pos, n, 3)
-        self.mocap_quat = _mocap_array("mocap_quat", self.mocap_quat, n, 4)
-        self.model_fields = {str(k): np.asarray(v) for k, v in self.model_fields.items()}
-
-    @property
-    def num_frames(self) -> int:
-        return self.qpos.shape[0]
-
-    def label(self, i: int) -> str:
-        """The subtask name of frame ``i`` ("-" outside any subtask)."""
-        k = int(self.subtask[i])
-        return "-" if k == NO_SUBTASK else self.subtask_names[k]
-
-    def save(self, path: str | Path) -> Path:
-        """Write a compressed npz at exactly ``path`` (no suffix is appended)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        header = {"format_version": FORMAT_VERSION, "fps": self.fps, "subtask_names": self.subtask_names,
-                  "task": self.task, "checkpoint": self.checkpoint, "seed": self.seed, "world": self.world}
-        arrays = {"header": np.array(json.dumps(header)), "qpos": self.qpos, "subtask": self.subtask}
-        if self.mocap_pos is not None:
-            arrays["mocap_pos"] = self.mocap_pos
-        if self.mocap_quat is not None:
-            arrays["mocap_quat"] = self.mocap_quat
-        arrays.update({_MODEL_PREFIX + k: v for k, v in self.model_fields.items()})
-        with open(path, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path) -> Recording:
-        """Read a recording written by ``save``; ``RecordingError`` names a missing/invalid field."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"recording {path} does not exist")
-        try:
-            npz = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise RecordingError("file", f"{path} is not a Recording npz ({e})") from e
-        with npz:
-            arrays = {k: npz[k] for k in npz.files}
-        header = _load_header(path, arrays)
-        for key in ("qpos", "subtask"):
-            if key not in arrays:
-                raise RecordingError(key, f"{path} has no '{key}' array (has {sorted(arrays)})")
-        return cls(qpos=arrays["qpos"], subtask=arrays["subtask"], subtask_names=header["subtask_names"],
-                   task=header["task"], fps=header["fps"], mocap_pos=arrays.get("mocap_pos"),
-                   mocap_quat=arrays.get("mocap_quat"),
-                   model_fields={k[len(_MODEL_PREFIX):]: v for k, v in arrays.items() if k.startswith(_MODEL_PREFIX)},
-                   checkpoint=header.get("checkpoint", ""), seed=header.get("seed"), world=header.get("world", 0))
-
-
-def _mocap_array(name: str, a, n: int, width: int) -> np.ndarray | None:
-    """``a`` as float32 (n, nmocap, width), or None."""
-    if a is None:
-        return None
-    a = np.asarray(a, dtype=np.float32)
-    if a.ndim != 3 or a.shape[0] != n or a.shape[2] != width:
-        raise RecordingError(name, f"expected shape ({n}, nmocap, {width}), got {a.shape}")
-    return a
-
-
-def _load_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
-    """The parsed JSON header of a recording npz, checked for the required keys and version."""
-    if "header" not in arrays:
-        raise RecordingError("header", f"{path} has no 'header' entry (has {sorted(arrays)})")
-    try:
-        header = json.loads(str(arrays["header"]))
-    except json.JSONDecodeError as e:
-        raise RecordingError("header", f"{path}: header is not JSON ({e})") from e
-    for key in ("format_version", "fps", "subtask_names", "task"):
-        if key not in header:
-            raise RecordingError(key, f"{path}: header lacks '{key}' (has {sorted(header)})")
-    if header["format_version"] > FORMAT_VERSION:
-        raise RecordingError("format_version", f"{path} has version {header['format_version']}, "
-                                               f"this code reads <= {FORMAT_VERSION}")
-    return header
+__all__ = ["NO_SUBTASK", "CameraCfg", "Recording", "RecordingError", "choose_gl_backend", "configure_gl_env",
+           "frame_lines", "main", "prepare_model", "render_mp4", "smooth", "view"]
 
 
 # --------------------------------------------------------------------------- GL backend
@@ -259,7 +121,7 @@ def prepare_model(model: mujoco.MjModel, rec: Recording, width: int = 0, height:
         target = getattr(m, name, None)
         if not isinstance(target, np.ndarray) or target.shape != value.shape:
             want = target.shape if isinstance(target, np.ndarray) else "no such array field"
-            raise RecordingError(_MODEL_PREFIX + name, f"shape {value.shape} does not match MjModel.{name} ({want})")
+            raise RecordingError(MODEL_PREFIX + name, f"shape {value.shape} does not match MjModel.{name} ({want})")
         target[...] = value
     m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
     m.vis.global_.offheight = max(m.vis.global_.offheight, height)
@@ -316,103 +178,7 @@ def camera_lookats(track: np.ndarray, mode: str, cfg: CameraCfg, fps: float) -> 
     return np.repeat(centre[None], len(track), axis=0), max(cfg.distance, 1.2 * span + 1.0)
 
 
-# --------------------------------------------------------------------------- text overlay
-
-# 5x7 bitmap font: 7 rows per glyph, 2 hex digits per row, bit 4 = leftmost pixel.
-_FONT_5X7 = {
-    "A": "0E11111F111111", "B": "1E11111E11111E", "C": "0E11101010110E", "D": "1C12111111121C",
-    "E": "1F10101E10101F", "F": "1F10101E101010", "G": "0E11101711110F", "H": "1111111F111111",
-    "I": "0E04040404040E", "J": "0702020202120C", "K": "11121418141211", "L": "1010101010101F",
-    "M": "111B1515111111", "N": "11111915131111", "O": "0E11111111110E", "P": "1E11111E101010",
-    "Q": "0E11111115120D", "R": "1E11111E141211", "S": "0F10100E01011E", "T": "1F040404040404",
-    "U": "1111111111110E", "V": "11111111110A04", "W": "1111111515150A",
-    "X": "11110A040A1111", "Y": "1111110A040404", "Z": "1F01020408101F",
-    "0": "0E11131519110E", "1": "040C040404040E", "2": "0E11010204081F",
-    "3": "1F02040201110E", "4": "02060A121F0202", "5": "1F101E0101110E", "6": "0608101E11110E",
-    "7": "1F010204080808", "8": "0E11110E11110E", "9": "0E11110F01020C",
-    " ": "00000000000000", ".": "00000000000C0C", ",": "000000000C0408", ":": "000C0C000C0C00",
-    "-": "0000001F000000", "_": "0000000000001F", "/": "00010204081000", "(": "02040808080402",
-    ")": "08040202020408", "=": "00001F001F0000", "+": "0004041F040400", "%": "18190204081303",
-    "!": "04040404000004", "?": "0E110102040004", "'": "0C040800000000", "#": "0A0A1F0A1F0A0A",
-    "[": "0E08080808080E", "]": "0E02020202020E", "*": "0004150E150400", "<": "02040810080402",
-    ">": "08040201020408",
-}
-_GLYPH_W, _GLYPH_H = 5, 7
-_BOX_RGB = (20, 20, 20)
-_TEXT_RGB = (255, 255, 255)
-
-
-def _glyph(ch: str) -> np.ndarray:
-    """(7, 5) bool pixels of ``ch`` (upper-cased; unknown characters draw as '?')."""
-    rows = _FONT_5X7.get(ch.upper(), _FONT_5X7["?"])
-    bits = [int(rows[2 * r:2 * r + 2], 16) for r in range(_GLYPH_H)]
-    return np.array([[(b >> (_GLYPH_W - 1 - c)) & 1 for c in range(_GLYPH_W)] for b in bits], dtype=bool)
-
-
-def bitmap_text_mask(text: str, scale: int = 1) -> np.ndarray:
-    """(7*scale, 6*scale*len(text)) bool mask of ``text`` in the 5x7 font, 1 px (x scale) between glyphs."""
-    cells = [np.pad(_glyph(ch), ((0, 0), (0, 1))) for ch in text] or [np.zeros((_GLYPH_H, 0), bool)]
-    mask = np.concatenate(cells, axis=1)
-    return np.kron(mask, np.ones((scale, scale), dtype=bool))
-
-
-@functools.cache
-def _have_pil() -> bool:
-    """Whether Pillow with a scalable default font (Pillow >= 10.1 with FreeType) is installed."""
-    try:
-        from PIL import ImageDraw, ImageFont  # noqa: F401
-
-        ImageFont.load_default(size=10)
-    except (ImportError, TypeError, OSError):
-        return False
-    return True
-
-
-def overlay_text(frame: np.ndarray, lines: list[str], scale: int = 1, font: str = "auto") -> list[tuple]:
-    """Draw ``lines`` in an opaque box at the top-left of ``frame`` (H, W, 3) uint8, in place.
-
-    ``scale``: bitmap pixel size (Pillow's font size is 10 px x scale).
-    ``font``: "pil" (Pillow ImageDraw), "bitmap" (built-in 5x7 font) or "auto"
-    (Pillow if installed). Returns each line's region (x0, y0, x1, y1) in
-    pixels, spanning the box width, clipped to the frame.
-    """
-    use_pil = _have_pil() if font == "auto" else font == "pil"
-    return (_overlay_pil if use_pil else _overlay_bitmap)(frame, lines, scale)
-
-
-def _box_layout(frame: np.ndarray, widths: list[int], line_h: int, pad: int) -> list[tuple]:
-    """Fill the box behind lines of the given pixel widths; return per-line regions clipped to the frame."""
-    h, w = frame.shape[:2]
-    x1 = min(w, 2 * pad + max(widths, default=0))
-    regions = [(0, min(h, pad + k * line_h), x1, min(h, pad + (k + 1) * line_h)) for k in range(len(widths))]
-    frame[:min(h, 2 * pad + len(widths) * line_h), :x1] = _BOX_RGB
-    return regions
-
-
-def _overlay_bitmap(frame: np.ndarray, lines: list[str], scale: int) -> list[tuple]:
-    masks = [bitmap_text_mask(t, scale) for t in lines]
-    pad, line_h = 2 * scale, (_GLYPH_H + 2) * scale
-    regions = _box_layout(frame, [m.shape[1] for m in masks], line_h, pad)
-    for (x0, y0, x1, y1), mask in zip(regions, masks):
-        sub = mask[:y1 - y0 - scale, :x1 - pad]
-        frame[y0 + scale:y0 + scale + sub.shape[0], pad:pad + sub.shape[1]][sub] = _TEXT_RGB
-    return regions
-
-
-def _overlay_pil(frame: np.ndarray, lines: list[str], scale: int) -> list[tuple]:
-    from PIL import Image, ImageDraw, ImageFont
-
-    pil_font = ImageFont.load_default(size=10 * scale)
-    widths = [int(np.ceil(pil_font.getlength(t))) for t in lines]
-    ascent, descent = pil_font.getmetrics()
-    pad, line_h = 2 * scale, ascent + descent
-    regions = _box_layout(frame, widths, line_h, pad)
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img)
-    for (x0, y0, x1, y1), text in zip(regions, lines):
-        draw.text((pad, y0), text, fill=_TEXT_RGB, font=pil_font)
-    frame[...] = np.asarray(img)
-    return regions
+# --------------------------------------------------------------------------- rendering
 
 
 def frame_lines(rec: Recording, i: int) -> list[str]:
@@ -420,90 +186,18 @@ def frame_lines(rec: Recording, i: int) -> list[str]:
     return [rec.label(i), f"t = {i / rec.fps:.2f} s"]
 
 
-# --------------------------------------------------------------------------- frame sinks
-
-
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as an 8-bit RGB PNG (no dependencies)."""
-    h, w, _ = rgb.shape
-    raw = np.concatenate([np.zeros((h, 1), np.uint8), rgb.reshape(h, 3 * w)], axis=1).tobytes()
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
-
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, 6))
-                     + chunk(b"IEND", b""))
-
-
-class _PngSink:
-    """Frames as ``<dir>/frame_00000.png``, ...; ``dir`` is created."""
-
-    def __init__(self, directory: Path):
-        self.dir = directory
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.count = 0
-
-    def append(self, frame: np.ndarray) -> None:
-        write_png(self.dir / f"frame_{self.count:05d}.png", frame)
-        self.count += 1
-
-    def close(self) -> None:
-        pass
-
-
-class _Mp4Sink:
-    """H.264 MP4 through imageio-ffmpeg's bundled (or system) ffmpeg binary."""
-
-    def __init__(self, path: Path, width: int, height: int, fps: float):
-        import imageio_ffmpeg
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._gen = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, codec="libx264",
-                                                macro_block_size=2, quality=7)
-        self._gen.send(None)
-
-    def append(self, frame: np.ndarray) -> None:
-        self._gen.send(np.ascontiguousarray(frame))
-
-    def close(self) -> None:
-        self._gen.close()
-
-
-def fallback_frames_dir(out_path: Path) -> Path:
-    """Where the PNG frames of ``video.mp4`` go when no MP4 encoder is available: ``video_frames/``."""
-    return out_path.with_name(out_path.stem + "_frames")
-
-
-def _open_sink(out_path: Path, width: int, height: int, fps: float):
-    """MP4 for a ``.mp4`` path (PNGs in ``<stem>_frames/`` with a warning if no encoder); PNGs for a directory."""
-    if out_path.suffix == "":
-        return _PngSink(out_path)
-    if out_path.suffix.lower() != ".mp4":
-        raise ValueError(f"output {out_path}: use a .mp4 file or a directory (no suffix) for PNG frames")
-    try:
-        return _Mp4Sink(out_path, width, height, fps)
-    except (ImportError, RuntimeError, OSError) as e:
-        fallback = fallback_frames_dir(out_path)
-        warnings.warn(f"no MP4 encoder ({e}); writing PNG frames to {fallback}/ instead "
-                      "(pip install imageio-ffmpeg for MP4)", stacklevel=3)
-        return _PngSink(fallback)
-
-
-# --------------------------------------------------------------------------- rendering
-
-
 def render_mp4(model: mujoco.MjModel, rec: Recording, out_path: str | Path, width: int = 640, height: int = 480,
                camera: str = "track", max_frames: int | None = None, cam_cfg: CameraCfg | None = None) -> int:
     """Render ``rec`` at its ``fps`` to ``out_path``; return the number of frames written.
 
     ``out_path``: ``.mp4`` (H.264; falls back to PNGs in ``<stem>_frames/``
-    with a warning when imageio-ffmpeg is missing) or a directory (PNG frames
-    ``frame_00000.png`` ...). ``camera``: "track" (free camera following the
-    smoothed ``cam_cfg.track_body`` position), "fixed" (one free camera over
-    the whole trajectory) or the name of a camera in the model. Width and
-    height must be even (H.264 with yuv420p). ``model`` is not modified. The
-    GL backend must be chosen before ``mujoco`` is imported (module docstring).
+    with a warning when imageio-ffmpeg is missing), ``.gif`` or a directory
+    (PNG frames ``frame_00000.png`` ...); see ``alas.eval.video.open_sink``.
+    ``camera``: "track" (free camera following the smoothed
+    ``cam_cfg.track_body`` position), "fixed" (one free camera over the whole
+    trajectory) or the name of a camera in the model. Width and height must be
+    even (H.264 with yuv420p). ``model`` is not modified. The GL backend must
+    be chosen before ``mujoco`` is imported (module docstring).
     """
     import mujoco
 
@@ -527,7 +221,7 @@ def render_mp4(model: mujoco.MjModel, rec: Recording, out_path: str | Path, widt
     renderer = _make_renderer(m, height, width)
     sink = None
     try:
-        sink = _open_sink(Path(out_path), width, height, rec.fps)
+        sink = open_sink(Path(out_path), rec.fps)
         for i in range(n):
             set_frame(m, d, rec, i)
             if free:
@@ -535,7 +229,7 @@ def render_mp4(model: mujoco.MjModel, rec: Recording, out_path: str | Path, widt
                 renderer.update_scene(d, cam)
             else:
                 renderer.update_scene(d, camera)
-            frame = renderer.render()
+            frame = renderer.render()  # (height, width, 3) uint8
             overlay_text(frame, frame_lines(rec, i), text_scale)
             sink.append(frame)
     finally:
@@ -579,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--model-xml", required=True, type=Path, help="MJCF of the scene the recording was made in")
     p.add_argument("--recording", required=True, type=Path, help="Recording npz (Recording.save)")
     out = p.add_mutually_exclusive_group(required=True)
-    out.add_argument("--out", type=Path, help="video.mp4, or a directory for PNG frames")
+    out.add_argument("--out", type=Path, help="video.mp4, video.gif, or a directory for PNG frames")
     out.add_argument("--viewer", action="store_true", help="play in the interactive viewer (needs a display)")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
