@@ -4,7 +4,7 @@
 #   tools/setup_render.sh [PYTHON]     # PYTHON defaults to `python` on PATH (use the project venv's)
 #
 # Installs Debian's OSMesa (CPU OpenGL for MUJOCO_GL=osmesa) and the pip
-# imageio-ffmpeg wheel, which bundles an ffmpeg binary for MP4 encoding
+# imageio-ffmpeg wheel, which bundles an ffmpeg binary for imageio's MP4 writer
 # (alas.eval.render falls back to PNG frames without it). NVIDIA GPU machines
 # render with MUJOCO_GL=egl instead and need only the pip part.
 # Then: MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa python -m alas.eval.render ...
