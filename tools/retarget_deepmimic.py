@@ -210,7 +210,7 @@ def sanity(clip: Clip, model=None) -> dict:
     """Foot contact numbers of a clip (m, m/s): per frame the lower foot's height (sole above the floor), the
     lowest points of feet and body, and the median slide of the lower foot while it is within ``FOOT_CONTACT`` of the
     floor (the slower of its ankle and toe, horizontal)."""
-    model = model or humanoid_model()
+    model = humanoid_model() if model is None else model
     feet = foot_heights(clip, model)  # (F, 2)
     low, lower = feet.min(1), feet.argmin(1)  # (F,)
     idx = [[BODY_NAMES.index(f"{s}_Ankle"), BODY_NAMES.index(f"{s}_Toe")] for s in "LR"]

@@ -150,7 +150,7 @@ def _kinematics(qpos: np.ndarray, model: mujoco.MjModel):
 def body_positions(clip: Clip, model: mujoco.MjModel | None = None) -> np.ndarray:
     """(F, 24, 3) float32 world positions of the bodies in ``BODY_NAMES`` order (MuJoCo FK, body frame origins,
     i.e. the joint centres)."""
-    model = model or humanoid_model()
+    model = humanoid_model() if model is None else model
     ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in BODY_NAMES]
     return np.stack([d.xpos[ids].copy() for d in _kinematics(clip.qpos(), model)]).astype(np.float32)
 
@@ -189,14 +189,14 @@ def _body_geoms(model: mujoco.MjModel, bodies: Iterable[str]) -> np.ndarray:
 
 def lowest_point(clip: Clip, model: mujoco.MjModel | None = None) -> np.ndarray:
     """(F,) height (m) of the humanoid's lowest geom point per frame."""
-    model = model or humanoid_model()
+    model = humanoid_model() if model is None else model
     return _lowest(clip.qpos(), model, [_body_geoms(model, BODY_NAMES)])[:, 0]
 
 
 def foot_heights(clip: Clip, model: mujoco.MjModel | None = None) -> np.ndarray:
     """(F, 2) height (m) of the lowest point of the left and right foot (ankle and toe geoms) per frame; 0 in the
     standing pose on the floor."""
-    model = model or humanoid_model()
+    model = humanoid_model() if model is None else model
     return _lowest(clip.qpos(), model, [_body_geoms(model, b) for b in FOOT_GEOM_BODIES])
 
 
