@@ -7,9 +7,10 @@ import math
 
 import pytest
 import torch
+
 import alas.train
 from alas.eval import probes
-from conftest import load_tool, train_cfg
+from conftest import train_cfg
 
 
 def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
@@ -197,61 +198,3 @@ def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
             assert torch.equal(p, ref[key][name]), f"{key}.{name}"
     assert not torch.equal(probed.encoders()["env"].convs[0].weight, actor.encoders()["env"].convs[0].weight)
     assert torch.equal(probed.head[0].weight, actor.head[0].weight)  # the rest is the checkpoint's actor
-
-
-def test_clone_expert_freezes_the_stage1_encoders_and_fits_the_rest(tmp_path):
-    """tools/clone_expert.py: frozen_stage1 starts from the checkpoint's stage-1 reference encoders and keeps them
-    through the fit while the head moves and the training MSE falls; the CLI reports every variant."""
-    from alas.algos.checkpoint import load_checkpoint
-    from alas.envs import make_env
-
-    ce = load_tool("clone_expert")
-    cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=2", "stages.iterations=[1,1,1]",
-                    "task.layout.pool_size=16", "algo.num_steps_per_env=4", "save_interval=1")
-    alas.train.train(cfg)
-    ckpt = str(tmp_path / "model_2.pt")
-    env = make_env(cfg, 4, "cpu", 0)
-    from alas.eval.run import inspect_policy, load_policy
-
-    expert = load_policy(inspect_policy(ckpt), env.get_observations(), env.num_actions, "cpu")
-    obs, target = ce.roll(env, expert, 6, 0.3)
-    fresh = alas.train.make_runner(cfg, env, log_dir=None, device="cpu").alg.actor
-    actor = ce.prepare("frozen_stage1", fresh, obs, env, ckpt)
-    ref = load_checkpoint(ckpt)["stages"]["reference"]
-    head0 = actor.head[0].weight.clone()
-    before = ce.mse(actor, obs, target)
-    ce.fit(actor, obs, target, steps=40, batch=24, lr=1e-3, log=lambda *_: None)
-    for key, enc in actor.encoders().items():
-        for name, p in enc.named_parameters():
-            assert torch.equal(p, ref[key][name]) and not p.requires_grad, f"{key}.{name}"
-    assert not torch.equal(actor.head[0].weight, head0)
-    assert ce.mse(actor, obs, target) < 0.5 * before
-    out = tmp_path / "clone.json"
-    ce.main(["--expert", ckpt, "--checkpoint", ckpt, "--num-envs", "4", "--rollout-steps", "4", "--heldout-steps",
-             "3", "--steps", "2", "--batch", "8", "--out", str(out)])
-    res = json.loads(out.read_text())["results"]
-    assert set(res) == set(ce.VARIANTS)
-    assert all(math.isfinite(r["heldout_mse"]) and r["trainable_params"] > 0 for r in res.values())
-    assert res["frozen_stage1"]["trainable_params"] < res["scratch"]["trainable_params"]
-
-
-def test_noisy_rollout_records_what_a_hand_loop_sees():
-    """alas.algos.ppo.noisy_rollout against the same loop written out on a twin env: observations before each
-    step, the policy's noiseless actions, the final observation and the dones, with the same noise draws."""
-    import fake_env
-    from alas.algos.ppo import noisy_rollout
-
-    policy = lambda obs: 0.1 * obs["self"][:, -1, :2].repeat(1, 2)  # noqa: E731  (N, 4) actions
-    torch.manual_seed(3)
-    seq, actions, last, dones = noisy_rollout(fake_env.FakeEnv(3, num_actions=4, max_episode_length=5), policy, 7,
-                                              0.5)
-    env = fake_env.FakeEnv(3, num_actions=4, max_episode_length=5)
-    torch.manual_seed(3)
-    obs = env.get_observations()
-    for t in range(7):
-        assert torch.equal(seq[t]["self"], obs["self"]) and torch.equal(actions[t], policy(obs))
-        a = policy(obs)
-        obs, _, done, _ = env.step(a + 0.5 * torch.randn_like(a))
-        assert torch.equal(dones[t, :, 0], done)
-    assert torch.equal(last["self"], obs["self"]) and seq.batch_size == torch.Size([7, 3])
-    assert dones.any()  # episodes of 5 steps end inside the 7

@@ -284,17 +284,3 @@ def test_quat_to_mat_matches_mju_quat2mat(dtype, tol):
     got = quat_to_mat(q.to(dtype).reshape(50, 4, 4))  # any leading dims
     assert got.shape == (50, 4, 3, 3) and got.dtype == dtype
     np.testing.assert_allclose(got.reshape(-1, 9).double().numpy(), ref, atol=tol)
-
-
-def test_solver_accuracy_is_zero_against_itself_and_not_for_one_newton_iteration():
-    """tools/solver_accuracy.py sets every variant to the reference's physics state before each step: the same
-    setting reproduces the reference exactly; one Newton iteration sits at its cap and misses it."""
-    from conftest import load_tool
-
-    res = load_tool("solver_accuracy").compare("follow", 4, 3, "cpu", [("ref", []), ("same", []),
-                                                                       ("one", ["sim.iterations=1"])])
-    rows = res["rows"]
-    assert rows["ref"]["dqvel_max"] == 0.0 and rows["same"]["dqvel_max"] == 0.0 and rows["same"]["dqpos_max"] == 0.0
-    assert rows["same"]["niter_mean"] == rows["ref"]["niter_mean"]
-    assert rows["one"]["frac_at_cap"] == 1.0 and rows["one"]["iterations_cap"] == 1
-    assert rows["one"]["dqvel_max"] > 1e-4

@@ -13,7 +13,7 @@ from tensordict import TensorDict
 import alas.envs
 import alas.train
 import fake_env
-from conftest import load_tool, train_cfg
+from conftest import train_cfg
 from alas.algos import stage_losses as L
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
@@ -273,9 +273,8 @@ def test_field_balanced_reconstruction(model, weighted):
 
 
 def test_config_saved_before_the_stage1_options_means_them_off():
-    """A run's stored config from before ``pretrain.self_recon`` / ``learning_rate`` / ``env_delta`` existed (what
-    tools/grad_balance.py rebuilds) builds with them off: no self or delta decoder needed, PPO's step size for the
-    encoders."""
+    """A run's stored config from before ``pretrain.self_recon`` / ``learning_rate`` / ``env_delta`` existed builds
+    with them off: no self or delta decoder needed, PPO's step size for the encoders."""
     cfg = make_cfg(Path("unused"), "model.self_decoder_hidden_dims=null", "model.env_delta_decoder_hidden_dims=null")
     env = fake_env.FakeEnv(16)
     train_cfg = alas.train.build_train_cfg(cfg, env)
@@ -605,140 +604,3 @@ def test_compiled_trunk_follows_the_stage_switch():
     frozen = [p for m in pretrained_modules(alg.actor).values() for p in m.parameters()]
     assert frozen and all(p.grad is None for p in frozen)
     assert any(p.grad is not None for p in alg.actor.fusion.parameters())
-
-
-@pytest.mark.parametrize("critic", ["shared", "privileged"])
-def test_grad_balance_reports_each_terms_gradient_and_the_clip_factor(critic):
-    """tools/grad_balance.py against autograd run by hand: the surrogate's gradient norm of the transformer, which
-    terms reach which groups (the shared critic's value loss reaches the trunk, the privileged one's does not), and
-    the clip factor of clip_grad_norm_ on the actor."""
-    import copy
-
-    gb = load_tool("grad_balance")
-    runner = make_runner("stages.iterations=[1,1,1]", f"model.critic={critic}")
-    alg = runner.alg
-    alg.set_stage(3)
-    collect_rollout(runner)
-    batch = next(alg.storage.mini_batch_generator(1, 1))
-    report = gb.balance(alg, [batch], max_grad_norm=0.5)
-    groups = report["groups"]
-    # by hand: the surrogate alone, then the whole loss clipped as PPO.update does
-    alg.optimizer.zero_grad()
-    _, terms = alg._minibatch_loss(copy.copy(batch))
-    terms["surrogate"].backward()
-    ref = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in alg.actor.transformer.parameters()]))
-    assert groups["actor:transformer"]["grad_norm"]["surrogate"] == pytest.approx(float(ref), rel=1e-4)
-    alg.optimizer.zero_grad()
-    loss, _ = alg._minibatch_loss(copy.copy(batch))
-    loss.backward()
-    total = float(torch.nn.utils.clip_grad_norm_(alg.actor.parameters(), 0.5))
-    assert report["actor_clip_factor"]["mean"] == pytest.approx(min(1.0, 0.5 / total), rel=1e-4)
-    reaches_trunk = "value" in groups["actor:transformer"]["grad_norm"]
-    assert reaches_trunk == (critic == "shared")
-    assert "value" in groups["critic"]["grad_norm"] and "surrogate" not in groups["critic"]["grad_norm"]
-    assert "mutual_info" in groups["actor:env_encoder"]["grad_norm"]  # stage 3's auxiliary terms are reported
-
-
-def test_grad_balance_std_drift_against_the_gaussian_closed_form():
-    """tools/grad_balance.py's std drift against the diagonal Gaussian's closed forms at the rollout's own policy
-    (ratio 1, no clipping active): the entropy term pushes each std by entropy_coef / sigma, the surrogate by
-    mean(A (eps^2 - 1)) / sigma with eps = (a - mu) / sigma, both as -grad of the scalar std parameter."""
-    gb = load_tool("grad_balance")
-    runner = make_runner("model=mlp", "algo.entropy_coef=0.01")
-    alg = runner.alg
-    collect_rollout(runner)
-    batch = next(alg.storage.mini_batch_generator(1, 1))
-    report = gb.balance(alg, [batch], max_grad_norm=1.0)
-    d = report["std_drift"]
-    sigma = alg.actor.distribution.std_param.detach()  # (A,)
-    assert d["param"].endswith("std_param") and d["dims"] == sigma.numel()
-    assert d["push_mean"]["entropy"] == pytest.approx(float((0.01 / sigma).mean()), rel=1e-5)
-    mu, old_sigma = batch.old_distribution_params
-    assert torch.allclose(old_sigma, sigma.expand_as(old_sigma))
-    eps = (batch.actions - mu) / sigma  # (B, A)
-    surrogate = (batch.advantages.reshape(-1, 1) * (eps**2 - 1)).mean(0) / sigma
-    assert d["push_mean"]["surrogate"] == pytest.approx(float(surrogate.mean()), rel=1e-3, abs=1e-7)
-    total = surrogate + 0.01 / sigma
-    assert d["dims_growing"] == int((total > 0).sum())
-
-
-def test_std_drift_follows_the_entropy_bonus_within_adams_bound():
-    """tools/std_drift.py: with an entropy bonus that swamps the surrogate every update grows every std, and with
-    its negative every update shrinks every std, each by at most one Adam step (lr, fixed schedule) per mini-batch
-    step (|m_hat / sqrt(v_hat)| <= 1 when beta1^2 <= beta2); the reported std is the actor's."""
-    sd = load_tool("std_drift")
-    for coef, sign in ((100.0, 1), (-100.0, -1)):
-        runner = make_runner("model=mlp", "algo.schedule=fixed", "algo.learning_rate=1e-3")
-        alg = runner.alg
-        alg.entropy_coef = coef
-        start = alg.actor.distribution.std_param.detach().clone()
-        rows = sd.drift(alg, runner.env, runner.env.get_observations(), runner.cfg["num_steps_per_env"], 2)
-        steps = alg.num_learning_epochs * alg.num_mini_batches
-        for r in rows:
-            assert r["dims_grown"] == (r["dims"] if sign > 0 else 0) and r["dims"] == start.numel()
-            assert 0.0 < sign * r["mean_change"] <= steps * 1e-3 * (1 + 1e-4)
-        std = alg.actor.distribution.std_param.detach()
-        assert rows[-1]["std"] == pytest.approx(float(std.mean()), rel=1e-6)
-        assert float(std.mean() - start.mean()) == pytest.approx(sum(r["mean_change"] for r in rows), rel=1e-4)
-
-
-def test_std_drift_from_an_export_fits_only_the_critic(tmp_path):
-    """tools/std_drift.py on an inference export: the training checkpoint it writes holds the export's actor
-    parameters unchanged, Adam state for every critic parameter and for no actor parameter (only the critic was
-    fitted), and the run's config with the whole layout pool open."""
-    from omegaconf import OmegaConf
-
-    from alas.algos.export import load_inference
-    from alas.eval.run import inspect_policy
-
-    sd = load_tool("std_drift")
-    alas.train.train(train_cfg(tmp_path / "run", "max_iterations=1"))
-    export = tmp_path / "run" / "policy_inference.pt"
-    source = inspect_policy(export)
-    path = sd.fitted_checkpoint(str(export), source.config, 16, 0, 2, str(tmp_path / "fitted.pt"))
-    state = load_checkpoint(path)
-    params = dict(load_inference(export).named_parameters())
-    for k, v in params.items():
-        assert torch.equal(state["actor_state_dict"][k], v.detach()), k
-    n_critic = sum(1 for _ in alas.train.make_runner(OmegaConf.create(source.config),
-                                                     fake_env.FakeEnv(16), None, "cpu").alg.critic.parameters())
-    assert len(state["optimizer_state_dict"]["state"]) == n_critic
-    assert state["config"]["task"]["curriculum_start"] == 1.0 and state["config"]["model"]["name"] == "mlp"
-
-
-def test_update_gain_against_the_gaussian_closed_form():
-    """tools/update_gain.py: with step size 0 nothing moves (KL 0, gain 0); with a step, its KL and gain equal the
-    diagonal-Gaussian closed forms computed here from an update redone by hand (normaliser statistics held, as the
-    tool holds them); the weights come back afterwards."""
-    import math as m
-
-    ug = load_tool("update_gain")
-    runner = make_runner("stages.iterations=[1,1,1]")
-    alg = runner.alg
-    alg.set_stage(3)  # actor normalisers frozen: a zero step changes nothing
-    collect_rollout(runner)
-    before = {k: v.clone() for k, v in alg.actor.state_dict().items()}
-    rep = ug.update_gain(alg, [0.0, 1e-3])
-    assert all(torch.equal(before[k], v) for k, v in alg.actor.state_dict().items())
-    assert rep[0.0]["kl"] == pytest.approx(0.0, abs=1e-7) and rep[0.0]["gain"] == pytest.approx(0.0, abs=1e-6)
-    # by hand: the same update, then the closed forms on the whole rollout
-    st = alg.storage
-    alg.schedule, alg.learning_rate = "fixed", 1e-3
-    for g in alg.optimizer.param_groups:
-        g["lr"] = 1e-3
-    torch.manual_seed(0)
-    alg.actor.update_normalization = lambda obs: None  # as the tool: the gradient step alone
-    alg.update()
-    obs = st.observations.flatten(0, 1)
-    with torch.no_grad():
-        alg.actor(obs, stochastic_output=True)
-        mu1, s1 = alg.actor.output_distribution_params
-    mu0, s0 = (p.flatten(0, 1) for p in st.distribution_params)
-    kl = (torch.log(s1 / s0) + (s0 ** 2 + (mu0 - mu1) ** 2) / (2 * s1 ** 2) - 0.5).sum(-1).mean()
-    act = st.actions.flatten(0, 1)
-    log_p = (-0.5 * ((act - mu1) / s1) ** 2 - torch.log(s1) - 0.5 * m.log(2 * m.pi)).sum(-1)
-    adv = st.advantages.flatten(0, 1).squeeze(-1)
-    gain = (torch.exp(log_p - st.actions_log_prob.flatten(0, 1).squeeze(-1)) * adv).mean() - adv.mean()
-    assert rep[1e-3]["kl"] > 1e-6
-    assert rep[1e-3]["kl"] == pytest.approx(float(kl), rel=1e-3)
-    assert rep[1e-3]["gain"] == pytest.approx(float(gain), rel=1e-3, abs=1e-6)

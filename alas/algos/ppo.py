@@ -24,39 +24,6 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
 
 
-def noisy_rollout(env, policy, steps: int, noise: float) -> tuple[TensorDict, torch.Tensor, TensorDict, torch.Tensor]:
-    """``steps`` control steps of a fixed ``policy`` on ``env``, each acting ``policy(obs) + noise * N(0, 1)``.
-
-    Returns the observations (S, N) (a TensorDict), the policy's deterministic actions on them (S, N, A), the
-    observation after the last step, and the dones (S, N, 1). The data of the tools that fit a network to a fixed
-    policy (offline stage-1 pre-training, behaviour cloning)."""
-    obs = env.get_observations()
-    seen, actions, dones = [], [], []
-    with torch.inference_mode():
-        for _ in range(steps):
-            action = policy(obs)
-            seen.append(obs.clone())
-            actions.append(action.clone())
-            obs, _, done, _ = env.step(action + noise * torch.randn_like(action))
-            dones.append(done.view(-1, 1))
-    return torch.stack(seen), torch.stack(actions), obs, torch.stack(dones)
-
-
-def collect_rollout(alg: RslPPO, env, obs: TensorDict, steps: int, warmup: int = 0) -> TensorDict:
-    """``steps`` control steps of ``alg``'s stochastic policy on ``env`` from ``obs`` into its storage, then the
-    returns; gives the observation after the last step. The runner's rollout without its logging (for tools).
-    ``warmup`` rollouts are played first and discarded (worlds past their reset states)."""
-    with torch.inference_mode():
-        for r in range(warmup + 1):
-            if r:
-                alg.storage.clear()
-            for _ in range(steps):
-                obs, rewards, dones, extras = env.step(alg.act(obs))
-                alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
-    return obs
-
-
 class PPO(RslPPO):
     """rsl_rl PPO plus :meth:`extra_losses`, and one trunk pass per batch for critics that share the actor's trunk.
 
