@@ -163,6 +163,10 @@ class CarrySkillConfig:
     rest_speed: float = MISSING
     tol: float = MISSING
     max_push: float = MISSING
+    drop_radius: float = MISSING
+    carry_height: float = MISSING
+    carry_speed: float = MISSING
+    near_box: float = MISSING
     approach_speed: float = MISSING
     hands_k: float = MISSING
     weights: dict[str, float] = MISSING
@@ -173,6 +177,8 @@ class ClimbSkillConfig:
     height_frac: float = MISSING
     hold_s: float = MISSING
     approach_speed: float = MISSING
+    progress_speed: float = MISSING
+    crawl_fails: bool = MISSING
     weights: dict[str, float] = MISSING
 
 
@@ -208,6 +214,14 @@ class RewardConfig:
 
 
 @dataclass
+class CarryPhasesConfig:
+    approach: float = MISSING
+    at_box: float = MISSING
+    held: float = MISSING
+    at_target: float = MISSING
+
+
+@dataclass
 class ResetConfig:
     joint_noise: float = MISSING
     yaw_noise: float = MISSING
@@ -215,7 +229,7 @@ class ResetConfig:
     lift: float = MISSING
     start_weight_floor: float = MISSING
     first_subtask_bonus: float = MISSING
-    carry_held_prob: float = MISSING
+    carry_phases: CarryPhasesConfig = MISSING
 
 
 @dataclass
@@ -235,6 +249,7 @@ class TaskConfig:
     action_scale: float = MISSING
     action_clip: float = MISSING
     mid_plan_resets: bool = MISSING
+    train_subtasks: Optional[list[str]] = MISSING
     curriculum_start: float = MISSING
     curriculum: Optional[CurriculumConfig] = MISSING
     obs: ObsConfig = MISSING

@@ -103,7 +103,7 @@ def test_waypoints_start_at_the_current_path_target(env_follow):
     for _ in range(4):
         obs, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
     assert not dones.any()
-    sub_t = (env.episode_steps.float() * env.dt - env.trackers["sub_t0"]).tolist()
+    sub_t = (env.episode_steps.float() * env.dt - env.sub_t0).tolist()
     path = env.w_path[env._world, 0].numpy()  # (N, P, 2)
     wp = obs["env"][:, -1, field_slices(env.env_fields)["waypoints"]].reshape(N, -1, 2)
     pelvis = env.sim.qpos[:, :2].numpy()
@@ -379,9 +379,15 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
                                    rtol=0.0, atol=0.05)
 
 
+def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0) -> list[str]:
+    """Overrides of ``task.reset.carry_phases``."""
+    return [f"task.reset.carry_phases.{k}={v}" for k, v in
+            dict(approach=approach, at_box=at_box, held=held, at_target=at_target).items()]
+
+
 def test_carry_can_start_with_the_box_in_the_hands():
-    """reset.carry_held_prob=1: the box sits between the hands, off every support, already counted as grasped."""
-    env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=1.0"), N, "cpu", seed=0)
+    """carry_phases held=1: the box sits between the hands, off every support, already counted as grasped."""
+    env = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0)
     s, m = env.sim, env.mj_model
     assert env.held_start.all() and env.trackers["grasped"].all()
     box = s.qpos[:, env.ids.box_qpos:env.ids.box_qpos + 3]
@@ -389,7 +395,7 @@ def test_carry_can_start_with_the_box_in_the_hands():
     torch.testing.assert_close(box, 0.5 * (s.geom_xpos[:, gl] + s.geom_xpos[:, gr]))
     assert (box[:, 2] > env.w_slot_dims[:, 0, 2] / 2 + 0.3).all()  # lifted well off the floor
     # the box's resting height is the reference for "lifted", so the held box counts as lifted
-    assert (box[:, 2] - env.trackers["box_start_z"] > env.cfg.skills.carry.lift).all()
+    assert (box[:, 2] - env.box_start[:, 2] > env.cfg.skills.carry.lift).all()
     kind = env.p_box_kind[env.layout]
     from alas.envs.layouts import BOX_SIDES
 
@@ -406,12 +412,43 @@ def test_carry_can_start_with_the_box_in_the_hands():
     hands_z = 0.5 * (s.geom_xpos[:, gl, 2] + s.geom_xpos[:, gr, 2])
     assert kept.any()
     assert ((box[:, 2] - hands_z).abs()[kept] < 0.05).all()
-    plain = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
+    plain = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
     assert not plain.held_start.any() and not plain.trackers["grasped"].any()
-    # held-out trials (evaluation) start every carry with the box on its support, whatever the training prob
-    held_out = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=1.0"), N, "cpu", seed=0,
+    # held-out trials (evaluation) start every carry with the box on its support, whatever the training phases
+    held_out = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0,
                                   held_out=True)
     assert not held_out.held_start.any() and not held_out.trackers["grasped"].any()
+
+
+def test_carry_starts_at_the_box_and_next_to_the_target():
+    """at_box: standing 0.45-0.6 m before the box (on the line from the layout's start), facing it, the box where the
+    layout put it, no grasp. at_target: the box in the hands, 80-95 % of the way from the box's spot to the target."""
+    from alas.envs.rotations import mat_heading, quat_to_mat
+
+    fresh = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
+    near = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(at_box=1.0)), N, "cpu", seed=0)
+    b = near.ids.box_qpos
+    box = near.sim.qpos[:, b:b + 3]
+    torch.testing.assert_close(box, fresh.sim.qpos[:, b:b + 3])  # the box is where the layout put it
+    to_box = box[:, :2] - near.sim.qpos[:, :2]
+    dist = torch.linalg.norm(to_box, dim=-1)
+    assert ((dist >= 0.45 - 1e-5) & (dist <= 0.6 + 1e-5)).all()
+    heading = mat_heading(quat_to_mat(near.sim.qpos[:, 3:7]))
+    facing = torch.atan2(to_box[:, 1], to_box[:, 0])
+    err = torch.remainder(heading - facing + math.pi, 2 * math.pi) - math.pi
+    assert (err.abs() < 0.25).all()  # yaw faces the box (the joint noise tilts the pelvis a little)
+    # on the line from the layout's start towards the box
+    start = fresh.sim.qpos[:, :2]
+    d0 = box[:, :2] - start
+    cross = d0[:, 0] * to_box[:, 1] - d0[:, 1] * to_box[:, 0]
+    assert (cross.abs() / torch.linalg.norm(d0, dim=-1) < 1e-3).all()
+    assert not near.held_start.any() and not near.trackers["grasped"].any()
+    end = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(at_target=1.0)), N, "cpu", seed=0)
+    assert end.held_start.all() and end.trackers["grasped"].all()
+    origin = fresh.sim.qpos[:, b:b + 2]
+    goal = end.w_target_pos[:, 0, :2]
+    frac = torch.linalg.norm(end.sim.qpos[:, b:b + 2] - origin, dim=-1) / torch.linalg.norm(goal - origin, dim=-1)
+    assert ((frac >= 0.8 - 1e-4) & (frac <= 0.95 + 1e-4)).all()
 
 
 @pytest.mark.parametrize("task", ["carry", "sit"])
@@ -420,7 +457,7 @@ def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
     > 0 per step, else ending the episode by falling is the best return. Session 31: with ``reward.alive=0
     reward.action_rate=0.005`` this mean is -0.11 (carry) and -0.15 (sit), and the carry MLP learned to fall 0.36 s
     after every fresh start."""
-    cfg = compose_cfg(f"task={task}", "task.reset.carry_held_prob=0.0")
+    cfg = compose_cfg(f"task={task}", *carry_phases(approach=1.0))
     n = 8
     env = alas.envs.make_env(cfg, n, "cpu", seed=0)
     g = torch.Generator().manual_seed(0)
@@ -433,7 +470,7 @@ def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
 
 def test_env_stream_object_fields_in_the_heading_frame():
     """Carry: pelvis facing +y, box 1 m along +x with yaw 0 -> box at (0, -1) to the right, its x axis pointing right."""
-    env = alas.envs.make_env(compose_cfg("task=carry", "task.reset.carry_held_prob=0.0"), N, "cpu", seed=0)
+    env = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
     s = env.sim
     everyone = torch.ones(N, dtype=torch.bool)
     q = s.qpos.clone()
@@ -604,15 +641,18 @@ def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     assert success[chair].all() and not fall[chair | sofa].any()
 
 
-def test_actions_reach_every_joint_limit(env_follow):
-    """action_clip x action_scale spans each hinge's range from the standing pose, so no posture the joint limits
-    allow (a deep step up, a low seat) is cut off by the action clip; the PD target still stops at the limits."""
-    env = env_follow
-    reach = float(env.cfg.action_clip) * env.action_map.scale
-    need = np.maximum(env.action_map.hi - env.action_map.default, env.action_map.default - env.action_map.lo)
+@pytest.mark.parametrize("task", ["carry", "climb", "sit", "lh1"])
+def test_actions_reach_every_joint_limit(env_follow, task):
+    """action_clip x action_scale spans each hinge's range from the standing pose in every task that needs deep
+    postures (a step up, a low seat, a squat to the box), so none is cut off by the action clip; the PD target still
+    stops at the limits. (Follow clips tighter: walking needs less.)"""
+    amap = env_follow.action_map  # the same humanoid in every task
+    clip = float(compose_cfg(f"task={task}").task.action_clip)
+    reach = clip * amap.scale
+    need = np.maximum(amap.hi - amap.default, amap.default - amap.lo)
     assert reach >= need.max(), (reach, need.max())
-    big = torch.full((1, env.num_actions), float(env.cfg.action_clip))
-    torch.testing.assert_close(env.action_map(big)[0], torch.as_tensor(env.action_map.hi, dtype=torch.float32))
+    big = torch.full((1, env_follow.num_actions), clip)
+    torch.testing.assert_close(amap(big)[0], torch.as_tensor(amap.hi, dtype=torch.float32))
 
 
 def test_standing_on_the_platform_passes_the_climb_test():
@@ -658,3 +698,13 @@ def test_compiled_env_steps_like_the_eager_env():
             torch.testing.assert_close(obs_c[k], obs_e[k], rtol=1e-5, atol=1e-5, msg=lambda m, k=k: f"{step} {k}: {m}")
     assert resets >= 3  # the timed-out worlds (at least) were reset inside the compared steps
     assert counters["stats"]["unique_graphs"] > before  # the env really went through torch.compile
+
+
+def test_train_subtasks_keep_training_out_of_the_other_subtasks():
+    """LH1 with train_subtasks [follow, carry]: no training world starts in Climb or Sit; held-out worlds start at
+    the plan's beginning and keep the whole plan."""
+    env = alas.envs.make_env(compose_cfg("task=lh1", "task.train_subtasks=[follow,carry]"), 16, "cpu", seed=0)
+    w = env._start_weights()
+    assert w[2:].tolist() == [0.0, 0.0] and w[:2].sum().item() == pytest.approx(1.0)
+    assert (env.state.k <= 1).all() and (env.state.k == 1).any()  # mid-plan starts inside Carry still happen
+    assert env.plan.last_trained.tolist() == [False, True, False, False]

@@ -273,3 +273,20 @@ def test_play_record_limits_and_scene_xml_hook():
         record(env, policy, 2, num_frames=5)
     env.scene_xml = lambda: "<mujoco/>"
     assert scene_xml(env) == "<mujoco/>"
+
+
+def test_eval_keeps_the_policys_action_interface():
+    """The eval task comes from cfg/ (e.g. LH2 for an LH1 policy), but action_scale, action_clip and the observation
+    windows stay the training run's: a policy trained at clip 5 is evaluated at clip 5."""
+    from omegaconf import OmegaConf
+
+    train = OmegaConf.to_container(alas.config.compose_config(["task=follow", "task.action_clip=3.5",
+                                                               "task.obs.history=4"]), resolve=True)
+    with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
+        node = run.task_config("lh2")
+    assert float(node.action_clip) != 3.5  # the eval task's own default differs
+    cfg = run.env_config(train, node, {}, seed=3, device="cpu", num_envs=2)
+    assert cfg.task.name == "lh2" and list(cfg.task.plan) == ["follow", "carry", "follow", "sit"]
+    assert float(cfg.task.action_clip) == 3.5 and int(cfg.task.obs.history) == 4
+    assert float(cfg.task.action_scale) == float(train["task"]["action_scale"])
+    assert float(node.action_clip) != 3.5  # the composed node itself is left alone

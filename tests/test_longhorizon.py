@@ -237,3 +237,28 @@ def test_carry_grasped_when_the_episode_limit_ends_it_scores_half():
     st = plan.new_state(1, "cpu")
     advance(plan, st, b(False), grasped=b(True), ep_time=f(19.9), episode_s=20.0)
     assert st.outcome.tolist() == [[0.0]]
+
+
+def test_untrained_subtasks_end_a_training_attempt_but_not_an_evaluation():
+    """LH1 with train_subtasks [follow, carry] (the paper's protocol): in training, the carry success completes the
+    attempt (done, completion bonus); in evaluation the plan goes on to climb."""
+    plan = Plan(("follow", "carry", "climb", "sit"), trained=("follow", "carry"))
+    assert plan.trained.tolist() == [True, True, False, False]
+    assert plan.last_trained.tolist() == [False, True, False, False]
+    outs = {}
+    for training in (True, False):
+        st = plan.new_state(2, "cpu")
+        plan.reset(st, torch.ones(2, dtype=torch.bool), torch.tensor([0, 1]))
+        succ = torch.tensor([True, True])  # world 0 finishes follow, world 1 carry
+        z = torch.zeros(2, dtype=torch.bool)
+        outs[training] = plan.advance(st, succ, z, z, torch.zeros(2), torch.zeros(2), torch.ones(2), 120.0,
+                                      training=training)
+        assert st.k.tolist() == [1, 2]
+    assert outs[True].completed.tolist() == [False, True] and outs[True].done.tolist() == [False, True]
+    assert outs[False].completed.tolist() == [False, False] and not outs[False].done.any()
+
+
+@pytest.mark.parametrize("trained", [("carry",), ("follow", "jump"), ()])
+def test_bad_train_subtasks_raise(trained):
+    with pytest.raises(ValueError, match="train_subtasks"):
+        Plan(("follow", "carry", "climb", "sit"), trained=trained)

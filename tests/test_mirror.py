@@ -173,7 +173,7 @@ def test_mirrored_world_state_observes_as_the_mirrored_observation(env):
     env.w_target_pos[1] = env.w_target_pos[0] * torch.tensor([1.0, -1.0, 1.0])
     env.w_target_slot[1] = env.w_target_slot[0]
     env.episode_length_buf[:] = 12
-    env.trackers["sub_t0"][:] = 0.1
+    env.sub_t0[:] = 0.1
     env.box_mass[1] = env.box_mass[0]
 
     obs = env._observe(everyone)

@@ -14,7 +14,7 @@ import torch
 
 from alas.envs.contacts import ContactFlags
 from alas.envs.scene import SLOT_ID, SLOTS
-from alas.envs.tasks import carry, climb, follow, sit
+from alas.envs.tasks import TRACKERS, carry, climb, follow, ratchet, sit
 from alas.envs.tasks.context import SkillContext
 
 REPO = Path(__file__).resolve().parents[1]
@@ -51,10 +51,18 @@ def make_ctx(n, **kw) -> SkillContext:
         slot_pos=torch.tensor([[30.0 + 3 * i, 30.0, 0.0] for i in range(S)]).expand(n, S, 3).clone(),
         slot_yaw=torch.zeros(n, S), slot_dims=torch.full((n, S, 3), 0.5), sub_t=torch.zeros(n),
         path=torch.zeros(n, p, 2), path_dt=0.1, path_duration=torch.zeros(n), standing_pelvis_height=STAND,
-        follow_ok=torch.ones(n, dtype=torch.bool), grasped=torch.zeros(n, dtype=torch.bool), pushed=torch.zeros(n),
-        hold_climb=torch.zeros(n), hold_sit=torch.zeros(n), box_start_z=torch.zeros(n))
+        box_start=z3.clone(), tr={k: torch.full((n,), v, dtype=torch.bool if isinstance(v, bool) else torch.float32)
+                                  for k, v in TRACKERS.items()})
     base.update(kw)
     return SkillContext(**base)
+
+
+def run(skill, ctx: SkillContext, cfg):
+    """One step of ``skill`` that stores its tracker updates in ``ctx``, as the env does."""
+    out = skill.step(ctx, cfg)
+    assert set(out.trackers) <= set(TRACKERS)
+    ctx.tr = {**ctx.tr, **out.trackers}
+    return out
 
 
 def check_terms(out, weights: dict):
@@ -86,14 +94,14 @@ def test_follow_tube_success_and_failure(skills):
         ctx.sub_t = torch.full((n,), t)
         ctx.pelvis = torch.stack([torch.full((n,), min(t, 8.0)), offsets, torch.full((n,), STAND)], -1)
         ctx.pelvis_vel = torch.tensor([1.0 if t < 8.0 else 0.0, 0.0, 0.0]).expand(n, 3).clone()
-        out = follow.step(ctx, cfg)
+        out = run(follow, ctx, cfg)
         torch.testing.assert_close(out.metrics["tracking_error"], offsets)
         assert out.fail.tolist() == [False, False, False, True]
         assert out.success.dtype == torch.bool and out.fail.dtype == torch.bool
         if t < 8.0 - 1e-6:  # success only once the path's duration has elapsed
             assert not out.success.any(), t
         first_success = torch.where(out.success & (first_success < 0), torch.tensor(i), first_success)
-    assert ctx.follow_ok.tolist() == [True, False, False, False]
+    assert ctx.tr["follow_ok"].tolist() == [True, False, False, False]
     assert out.success.tolist() == [True, False, False, False]
     assert abs(first_success[0].item() * DT - 8.0) < DT + 1e-6  # at the first step with sub_t >= 8 s
 
@@ -105,7 +113,7 @@ def test_follow_success_needs_the_end_of_the_path(skills):
     ctx = make_ctx(n, path=straight_path(n), path_duration=torch.full((n,), 8.0))
     ctx.sub_t = torch.full((n,), 8.5)
     ctx.pelvis = torch.tensor([[8.0, 0.1, STAND], [7.5, 0.0, STAND]])
-    out = follow.step(ctx, cfg)
+    out = run(follow, ctx, cfg)
     assert out.success.tolist() == [True, False]
     # while sub_t < duration the same on-target pelvis does not succeed
     ctx2 = make_ctx(1, path=straight_path(1), path_duration=torch.full((1,), 8.0), sub_t=torch.tensor([7.9]),
@@ -119,7 +127,7 @@ def test_follow_reward_is_the_weighted_kernel(skills):
     ctx = make_ctx(n, path=straight_path(n), path_duration=torch.full((n,), 8.0), sub_t=torch.full((n,), 2.0))
     ctx.pelvis = torch.tensor([[2.0, 0.29, STAND], [2.0, 0.0, STAND], [2.0, 0.5, STAND]])
     ctx.pelvis_vel = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
-    out = follow.step(ctx, cfg)
+    out = run(follow, ctx, cfg)
     d = torch.tensor([0.29, 0.0, 0.5])
     dv = torch.tensor([0.0, 1.0, 1.0])  # path velocity (1, 0) m/s
     w = cfg.w_pos + cfg.w_vel
@@ -130,7 +138,7 @@ def test_follow_reward_is_the_weighted_kernel(skills):
     check_terms(out, {"pos": 1, "vel": 1})
     ctx.pelvis = torch.tensor([[2.0, 0.0, STAND]] * 3)
     ctx.pelvis_vel = torch.tensor([[1.0, 0.0, 0.0]] * 3)
-    assert follow.step(ctx, cfg).reward.tolist() == pytest.approx([1.0] * 3, abs=1e-5)
+    assert run(follow, ctx, cfg).reward.tolist() == pytest.approx([1.0] * 3, abs=1e-5)
 
 
 def test_follow_observe_gives_future_points(skills):
@@ -170,10 +178,10 @@ def test_sit_on_vs_beside_the_seat(skills):
     need = math.ceil(cfg.hold_s / DT - 1e-6)
     hist = []
     for i in range(need + 5):
-        out = sit.step(ctx, cfg)
+        out = run(sit, ctx, cfg)
         hist.append(out.success.tolist())
         assert not out.fail.any()
-    torch.testing.assert_close(ctx.hold_sit, torch.tensor([(need + 5) * DT, 0.0, 0.0, 0.0]))
+    torch.testing.assert_close(ctx.tr["hold_sit"], torch.tensor([(need + 5) * DT, 0.0, 0.0, 0.0]))
     first = next(i for i, s in enumerate(hist) if s[0])
     assert need - 2 <= first <= need  # after ~hold_s of holding, not before
     assert not any(s[0] for s in hist[:need - 2])
@@ -184,11 +192,11 @@ def test_sit_hold_resets_when_the_test_breaks(skills):
     cfg = skills.sit
     ctx = seat_ctx(1, torch.tensor([[1.04, 2.0, 0.56]]))
     for _ in range(10):
-        sit.step(ctx, cfg)
-    assert ctx.hold_sit.item() == pytest.approx(10 * DT, abs=1e-5)
+        run(sit, ctx, cfg)
+    assert ctx.tr["hold_sit"].item() == pytest.approx(10 * DT, abs=1e-5)
     ctx.pelvis = torch.tensor([[1.04, 2.6, 0.56]])  # stands up and steps aside
-    out = sit.step(ctx, cfg)
-    assert ctx.hold_sit.item() == 0.0 and not out.success.any()
+    out = run(sit, ctx, cfg)
+    assert ctx.tr["hold_sit"].item() == 0.0 and not out.success.any()
 
 
 def test_sit_footprint_follows_the_seat_yaw(skills):
@@ -196,8 +204,8 @@ def test_sit_footprint_follows_the_seat_yaw(skills):
     cfg = skills.sit
     ctx = seat_ctx(2, torch.tensor([[1.0, 2.2, 0.56], [1.35, 2.0, 0.56]]), yaw=math.pi / 2)
     ctx.slot_dims[:, SLOT_ID["chair"]] = torch.tensor([0.8, 0.5, 0.46])  # 0.8 deep (world y), 0.5 wide (world x)
-    sit.step(ctx, cfg)
-    assert (ctx.hold_sit > 0).tolist() == [True, False]
+    run(sit, ctx, cfg)
+    assert (ctx.tr["hold_sit"] > 0).tolist() == [True, False]
 
 
 def test_sit_reward(skills):
@@ -205,7 +213,7 @@ def test_sit_reward(skills):
     pelvis = torch.tensor([[1.04, 2.0, 0.46 + 0.125], [1.04 + 3.0, 2.0, 0.95], [1.04 + 3.0, 2.0, 0.95]])
     ctx = seat_ctx(3, pelvis)
     ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # world 1: 1 m/s at the seat
-    out = sit.step(ctx, cfg)
+    out = run(sit, ctx, cfg)
     wr, wa = cfg.weights.reach, cfg.weights.approach
     mid = 0.5 * (cfg.band[0] + cfg.band[1])
     d1 = math.sqrt(3.0 ** 2 + (0.95 - 0.46 - mid) ** 2)
@@ -244,85 +252,117 @@ def test_climb_both_feet_and_high_pelvis(skills):
     need = math.ceil(cfg.hold_s / DT - 1e-6)
     hist = []
     for _ in range(need + 3):
-        out = climb.step(ctx, cfg)
+        out = run(climb, ctx, cfg)
         hist.append(out.success.tolist())
         assert not out.fail.any()
     first = next(i for i, s in enumerate(hist) if s[0])
     assert need - 2 <= first <= need
     # one foot only / pelvis too low / pelvis beyond the top's footprint: never
     assert not any(any(s[1:]) for s in hist)
-    assert ctx.hold_climb[1:].tolist() == [0.0, 0.0, 0.0]
+    assert ctx.tr["hold_climb"][1:].tolist() == [0.0, 0.0, 0.0]
 
 
 def test_climb_ignores_other_slots_and_no_target(skills):
     cfg = skills.climb
     ctx = climb_ctx(1, torch.tensor([[2.0, 0.0, 1.3]]), torch.tensor([[False, False]]))
     for _ in range(30):
-        assert not climb.step(ctx, cfg).success.any()  # feet on the chair slot only
+        assert not run(climb, ctx, cfg).success.any()  # feet on the chair slot only
 
 
 def test_climb_reward(skills):
     cfg = skills.climb
     p = SLOT_ID["platform"]
     # world 0: standing on the top (feet z - 0.08 = top, pelvis at top + standing height, over the target)
-    # world 1: on the floor 1 m before the platform
+    # world 1: on the floor 1 m before the platform's centre (0.4 m before its edge)
     # world 2: on all fours on the top, hands and shins on it (pelvis over it, 0.3 m above the top, ankles at the
-    #          top's height, the feet not touching it): what the MLP learned in sessions 32 and 33
+    #          top's height, the feet not touching it)
     # world 3: the same pelvis and feet with nothing but the feet on the top (a squat on it)
     pelvis = torch.tensor([[2.0, 0.0, 0.3 + STAND], [1.0, 0.0, STAND], [2.0, 0.0, 0.6], [2.0, 0.0, 0.6]])
     ctx = climb_ctx(4, pelvis, torch.tensor([[True, True], [False, False], [False, False], [False, False]]))
     ctx.contacts.nonfoot_slot[2, p] = True
     ctx.contacts.nonfoot_slot[:, SLOT_ID["chair"]] = True  # a hand on another slot never counts
-    ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.08], [1.0, -0.1, 0.08]],
+    ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.38], [1.0, -0.1, 0.38]],
                              [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]], [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
-    out = climb.step(ctx, cfg)
+    out = run(climb, ctx, cfg)
     w = dict(cfg.weights)
     tot = sum(w.values())
-    # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09)),
-    # not on the top (stand 0)
-    r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["feet"] * math.exp(-50 * 0.09)
-          + w["reach"] * math.exp(-10 * 1.09)) / tot
+    # world 0: every term but progress is 1 (progress pays only for new ground: none on the first step)
+    r0 = (tot - w["progress"]) / tot
+    # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09)); its
+    # feet are lifted to the top's height but not over it (feet 0: TokenHSI pays it only inside the target's radius)
+    r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["reach"] * math.exp(-10 * 1.09)) / tot
     # world 2: within 0.5 m (approach 1), STAND - 0.3 below the goal; not on its feet: no feet, no stand
     r2 = (w["approach"] + w["reach"] * math.exp(-10 * (STAND - 0.3) ** 2)) / tot
     # world 3: as world 2, and feet at the top (1), stand 0.3 / STAND
     r3 = r2 + (w["feet"] + w["stand"] * 0.3 / STAND) / tot
-    assert out.reward.tolist() == pytest.approx([1.0, r1, r2, r3], abs=1e-5)
+    assert out.reward.tolist() == pytest.approx([r0, r1, r2, r3], abs=1e-5)
     assert out.terms["stand"].tolist() == pytest.approx(
         [w["stand"] / tot, 0.0, 0.0, w["stand"] * 0.3 / STAND / tot], abs=1e-6)
-    assert out.terms["feet"][2].item() == 0.0
-    assert r2 < 0.2 and r3 < 0.6  # crawling or squatting on the top is far short of standing on it
-    # walking towards it at the approach speed earns the full approach term
+    assert out.terms["feet"][1].item() == 0.0 and out.terms["feet"][2].item() == 0.0
+    assert out.fail.tolist() == [False, False, True, False]  # the crawl ends the attempt
+    assert r3 < 0.7 * r0  # squatting on the top is well short of standing on it
+    # walking towards it at the approach speed earns the full approach term and 1 of progress (0.4 m/s towards
+    # the goal, mostly along x) only for the ground gained beyond the best so far
     ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed ** 2)) / tot
-    assert climb.step(ctx, cfg).reward.tolist() == pytest.approx([1.0, r1, r2, r3], abs=1e-5)
+    assert run(climb, ctx, cfg).reward.tolist() == pytest.approx([r0, r1, r2, r3], abs=1e-5)  # no new ground
+    d_before = math.sqrt(1.0 + 0.09)
+    ctx.pelvis[1, 0] += 0.5 * cfg.progress_speed * DT  # half a step's worth of new ground (at 1 m, mostly along x)
+    d_after = math.sqrt((1.0 - 0.5 * cfg.progress_speed * DT) ** 2 + 0.09)
+    out = run(climb, ctx, cfg)
+    assert out.terms["progress"][1].item() * tot / w["progress"] == pytest.approx(
+        (d_before - d_after) / (cfg.progress_speed * DT), rel=1e-3)
     check_terms(out, w)
+
+
+def test_climb_crawl_fails_only_when_configured(skills):
+    from omegaconf import OmegaConf
+
+    p = SLOT_ID["platform"]
+    ctx = climb_ctx(1, torch.tensor([[2.0, 0.0, 0.6]]), torch.tensor([[True, False]]))
+    ctx.contacts.nonfoot_slot[0, p] = True  # a knee on the top
+    assert run(climb, ctx, skills.climb).fail.tolist() == [True]
+    assert run(climb, ctx, OmegaConf.merge(skills.climb, {"crawl_fails": False})).fail.tolist() == [False]
+
+
+def test_ratchet_pays_new_ground_only():
+    """Best-so-far progress by hand: d = 2.0, 1.99, 1.98, 2.5 (a step back), 1.97, 1.80 with 0.05 m per step = 1."""
+    best = torch.tensor([float("inf")])
+    got = []
+    for d in (2.0, 1.99, 1.98, 2.5, 1.97, 1.80):
+        r, best = ratchet(best, torch.tensor([d]), 0.05)
+        got.append(r.item())
+    assert got == pytest.approx([0.0, 0.2, 0.2, 0.0, 0.2, 1.0], abs=1e-5)
+    assert best.item() == pytest.approx(1.80)
 
 
 # ------------------------------------------------------------------------------------------ carry
 
 def carry_ctx(n):
-    """Box (0.4 m cube) starting on the floor at the origin; destination (3, 0)."""
+    """Box (0.4 m cube) resting on the floor at the origin; destination (3, 0) (its centre resting there)."""
     b = SLOT_ID["box"]
-    ctx = make_ctx(n, box=torch.tensor([0.0, 0.0, 0.2]).expand(n, 3).clone(), box_start_z=torch.full((n,), 0.2))
+    box = torch.tensor([0.0, 0.0, 0.2]).expand(n, 3).clone()
+    ctx = make_ctx(n, box=box, box_start=box.clone())
     ctx.target_slot = torch.full((n,), b)
     ctx.target_pos = torch.tensor([3.0, 0.0, 0.2]).expand(n, 3).clone()
     return ctx
 
 
 def _carry_step(ctx, cfg, box, vel, hands, support):
+    """A step with the hands on the box's sides and the pelvis 0.4 m behind it."""
     ctx.box = torch.as_tensor(box, dtype=torch.float32)
     ctx.box_vel = torch.as_tensor(vel, dtype=torch.float32)
     ctx.hands = ctx.box[:, None] + torch.tensor([[0.0, 0.2, 0.0], [0.0, -0.2, 0.0]])
     ctx.pelvis = ctx.box + torch.tensor([-0.4, 0.0, 0.75])
     ctx.contacts = flags(ctx.box.shape[0], hand_box=torch.as_tensor(hands), box_support=torch.as_tensor(support))
-    return carry.step(ctx, cfg)
+    return run(carry, ctx, cfg)
 
 
 def test_carry_lift_carry_place(skills):
-    """World 0 lifts, carries and places: success. World 1 pushes the box to the target: never."""
+    """World 0 lifts, carries and places: success. World 1 slides the box along the floor without a grasp: a
+    kick, which fails once the box is more than max_push from its start."""
     cfg = skills.carry
-    n = 2
-    ctx = carry_ctx(n)
+    ctx = carry_ctx(2)
     both, none = [True, True], [False, False]
     succ, fail = [], []
 
@@ -331,111 +371,124 @@ def test_carry_lift_carry_place(skills):
         succ.append(out.success.tolist()), fail.append(out.fail.tolist())
         return out
 
-    # 1. hands on, box still on the floor (world 0); world 1 pushes it with no hands
+    # 1. hands on, box still on the floor
     step([0, 0, 0.2], [0, 0, 0.2], [0, 0, 0], [0, 0, 0], both, none, True, True)
-    assert ctx.grasped.tolist() == [False, False]
-    # 2. world 0 raises it 3 cm (below lift = 5 cm) off the floor: not yet a grasp
+    assert ctx.tr["grasped"].tolist() == [False, False]
+    # 2. world 0 raises it 3 cm (below lift = 5 cm): not yet a grasp; world 1's box slid 0.1 m
     step([0, 0, 0.23], [0.1, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
-    assert ctx.grasped.tolist() == [False, False]
-    # 3. lifted 10 cm, both hands, no support: grasp latched
-    step([0, 0, 0.3], [0.2, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
-    assert ctx.grasped.tolist() == [True, False]
-    # 4. carried through the air to the target while world 1 slides its box there along the floor
+    assert ctx.tr["grasped"].tolist() == [False, False] and fail[-1] == [False, False]
+    # 3. lifted 10 cm, both hands, no support: grasp latched; world 1's box at 0.31 m from its start: kicked
+    step([0, 0, 0.3], [0.31, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
+    assert ctx.tr["grasped"].tolist() == [True, False]
+    assert fail[-1] == [False, True]
+    # 4. carried through the air to the target
     for i in range(1, 20):
-        x = 3.0 * i / 20
-        step([x, 0, 0.3], [0.2 + 2.8 * i / 20, 0, 0.2], [1.0, 0, 0], [1.0, 0, 0], both, none, False, True)
-    assert ctx.grasped.tolist() == [True, False]
-    assert not any(any(s) for s in succ)
+        step([3.0 * i / 20, 0, 0.3], [0.31, 0, 0.2], [1.0, 0, 0], [0, 0, 0], both, none, False, True)
+    assert ctx.tr["carry_best"][0].item() == pytest.approx(3.0 / 20, abs=1e-5)  # the closest it came
+    assert not any(s[0] for s in succ) and not any(f[0] for f in fail)
     # 5. put down on the target, hands still on it, not yet at rest (0.3 m/s): no success
-    step([3.05, 0, 0.2], [3.0, 0, 0.2], [0.3, 0, 0], [0.3, 0, 0], both, none, True, True)
+    step([3.05, 0, 0.2], [0.31, 0, 0.2], [0.3, 0, 0], [0, 0, 0], both, none, True, True)
     assert succ[-1] == [False, False]
-    # 6. at rest within tol (5 cm off): world 0 succeeds, the pushed box of world 1 does not
-    out = step([3.05, 0, 0.2], [3.0, 0, 0.2], [0, 0, 0], [0, 0, 0], none, none, True, True)
-    assert succ[-1] == [True, False]
-    assert not any(any(f) for f in fail)
-    assert ctx.pushed[0].item() == pytest.approx(0.0, abs=1e-6)  # never rested on a support without hands while moving
-    assert ctx.pushed[1].item() == 0.0  # no grasp: pushing is not tracked (and never succeeds)
-    assert out.fail.tolist() == [False, False]
+    # 6. at rest within tol (5 cm off), hands off: success; never pushed (it did not slide without hands)
+    step([3.05, 0, 0.2], [0.31, 0, 0.2], [0, 0, 0], [0, 0, 0], none, none, True, True)
+    assert succ[-1] == [True, False] and fail[-1] == [False, True]
+    assert ctx.tr["pushed"][0].item() == pytest.approx(0.0, abs=1e-6)
 
 
 def test_carry_success_needs_the_tolerance(skills):
     cfg = skills.carry
     assert cfg.tol == pytest.approx(0.2)
     ctx = carry_ctx(2)
-    ctx.grasped[:] = True
+    ctx.tr["grasped"][:] = True
     out = _carry_step(ctx, cfg, [[3.19, 0, 0.2], [3.21, 0, 0.2]], [[0, 0, 0.05]] * 2, [[False] * 2] * 2, [True, True])
     assert out.success.tolist() == [True, False]
     out = _carry_step(ctx, cfg, [[3.1, 0, 0.2]] * 2, [[0, 0, 0], [0, 0, 0]], [[False] * 2] * 2, [False, False])
     assert out.success.tolist() == [False, False]  # still in the air (no support): not resting
 
 
+def test_carry_drop_far_from_the_target_fails(skills):
+    """A grasped box back on the floor without both hands: a drop beyond drop_radius fails at once, within it not."""
+    cfg = skills.carry
+    assert cfg.drop_radius == pytest.approx(0.5)
+    ctx = carry_ctx(3)
+    ctx.tr["grasped"][:] = True
+    box = [[1.0, 0, 0.2], [3.0 - 0.49, 0, 0.2], [3.0 - 0.49, 0, 0.2]]
+    hands = [[False, False], [False, False], [True, True]]
+    out = _carry_step(ctx, cfg, box, [[0, 0, 0]] * 3, hands, [True] * 3)
+    assert out.fail.tolist() == [True, False, False]
+    assert out.success.tolist() == [False, False, False]
+
+
 def test_carry_pushed_after_the_grasp_fails(skills):
-    """After a grasp the box is dropped and slid along the floor by more than max_push: failure, no success."""
+    """After a grasp the box is set down 0.45 m short of the target and slid there along the floor without hands:
+    failure once it slid max_push, and no success when it comes to rest on the target."""
     cfg = skills.carry
     assert cfg.max_push == pytest.approx(0.3)
     ctx = carry_ctx(1)
-    _carry_step(ctx, cfg, [[0, 0, 0.3]], [[0, 0, 0]], [[True, True]], [False])
-    assert ctx.grasped.tolist() == [True]
+    ctx.tr["grasped"][:] = True
     speed = 1.0  # m/s, no hands, resting on the floor: 1/30 m per step
-    x, failed_at, out = 0.0, None, None
-    for i in range(20):
+    x, failed_at = 2.55, None
+    for i in range(12):
         x += speed * DT
         out = _carry_step(ctx, cfg, [[x, 0, 0.2]], [[speed, 0, 0]], [[False, False]], [True])
         assert not out.success.any()
         if out.fail.item() and failed_at is None:
             failed_at = i
-    assert ctx.pushed.item() == pytest.approx(20 * DT * speed, abs=1e-4)
+    assert ctx.tr["pushed"].item() == pytest.approx(12 * DT * speed, abs=1e-4)
     assert failed_at is not None and abs((failed_at + 1) * DT * speed - cfg.max_push) <= DT + 1e-6
-    # brought to rest exactly on the target afterwards: still no success, still failed
     out = _carry_step(ctx, cfg, [[3.0, 0, 0.2]], [[0, 0, 0]], [[False, False]], [True])
     assert out.success.tolist() == [False] and out.fail.tolist() == [True]
 
 
 def test_carry_reward(skills):
     cfg = skills.carry
-    ctx = carry_ctx(2)
-    # world 0: walking, pelvis 1 m from the box, hands 0.5 m beyond the box sides; world 1: holding it 0.25 m up
-    ctx.pelvis = torch.tensor([[-1.0, 0.0, 0.95], [0.5, 0.0, 0.95]])
-    ctx.box = torch.tensor([[0.0, 0.0, 0.2], [1.0, 0.0, 0.45]])
-    ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]], [[1.0, 0.2, 0.45], [1.0, -0.2, 0.45]]])
-    ctx.contacts = flags(2, hand_box=torch.tensor([[False, False], [True, True]]),
-                         box_support=torch.tensor([True, False]))
-    out = carry.step(ctx, cfg)
-    assert ctx.grasped.tolist() == [False, True]
     w = dict(cfg.weights)
     tot = sum(w.values())
-    walk_held = out.terms["walk"][1].item()
-    # world 0 stands still 1 m from the box: approach kernel exp(-2 x approach_speed^2); world 1 holds it: 1
-    r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * math.exp(-2 * cfg.approach_speed ** 2)
-          + w["hands"] * math.exp(-cfg.hands_k * 0.25)) / tot
-    r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] * 1.0 + w["carry"] * math.exp(-0.5 * 4.0)) / tot
-    assert out.reward.tolist() == pytest.approx([r0, r1], abs=1e-5)
+    ctx = carry_ctx(3)
+    # world 0: standing 1 m from the box (beyond near_box), hands hanging; world 1: holding it 0.25 m up, 2 m from
+    # the target, pelvis 0.5 m behind it; world 2: both hands on one side of the box resting on the floor, 0.45 m away
+    ctx.pelvis = torch.tensor([[-1.0, 0.0, 0.95], [0.5, 0.0, 0.95], [-0.45, 0.0, 0.95]])
+    ctx.box = torch.tensor([[0.0, 0.0, 0.2], [1.0, 0.0, 0.45], [0.0, 0.0, 0.2]])
+    ctx.hands = torch.tensor([[[-1.0, 0.2, 0.6], [-1.0, -0.2, 0.6]], [[1.0, 0.2, 0.45], [1.0, -0.2, 0.45]],
+                              [[0.0, 0.2, 0.3], [0.0, 0.2, 0.1]]])
+    ctx.contacts = flags(3, hand_box=torch.tensor([[False, False], [True, True], [True, True]]),
+                         box_support=torch.tensor([True, False, True]))
+    out = run(carry, ctx, cfg)
+    assert ctx.tr["grasped"].tolist() == [False, True, False]
+    still = math.exp(-2 * cfg.approach_speed ** 2)  # approach kernel of a standing humanoid
+    r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * still) / tot  # no hands term beyond near_box
+    r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] + w["carry"] * math.exp(-0.5 * 4.0)
+          + w["place"] * math.exp(-10 * (4.0 + 0.25 ** 2))) / tot  # no progress on the first carried step
+    # world 2: hands' midpoint 0.2 m beside the centre (exp(-k 0.04)); no lift yet (box on the floor)
+    r2 = (w["walk"] * math.exp(-0.5 * 0.45 ** 2) + w["approach"] + w["hands"] * math.exp(-cfg.hands_k * 0.04)) / tot
+    assert out.reward.tolist() == pytest.approx([r0, r1, r2], abs=1e-5)
     check_terms(out, w)
-    # world 1 drops the box 2 m away on the floor: grasped stays latched, but walk and approach track the box again
-    # and carry pays nothing (the session-32 carry MLP dropped the box and stood, paid all three for ever)
-    ctx.box = torch.tensor([[0.0, 0.0, 0.2], [2.5, 0.0, 0.1]])
-    ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]], [[0.5, 0.2, 0.9], [0.5, -0.2, 0.9]]])
-    ctx.contacts = flags(2, hand_box=torch.tensor([[False, False], [False, False]]),
-                         box_support=torch.tensor([True, True]))
-    out = carry.step(ctx, cfg)
-    assert ctx.grasped.tolist() == [False, True]
-    assert walk_held == pytest.approx(w["walk"] / tot)
-    assert out.terms["walk"][1].item() == pytest.approx(w["walk"] * math.exp(-0.5 * 4.0) / tot, abs=1e-6)
-    assert out.terms["approach"][1].item() == pytest.approx(
-        w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) / tot, abs=1e-6)
-    assert out.terms["carry"][1].item() == 0.0
+    # world 1 carries the box 2 cm closer: progress 0.02 / (carry_speed x dt)
+    ctx.box[1, 0] += 0.02
+    ctx.hands[1, :, 0] += 0.02
+    out = run(carry, ctx, cfg)
+    assert out.terms["progress"][1].item() * tot / w["progress"] == pytest.approx(0.02 / (cfg.carry_speed * DT),
+                                                                                   rel=1e-3)
+    # world 1 at the target with the box set down: lift, carry and place pay in full once grasped
+    ctx.box[1] = torch.tensor([3.1, 0.0, 0.2])
+    ctx.contacts.box_support[1] = True
+    out = run(carry, ctx, cfg)
+    for k in ("walk", "approach", "lift", "carry"):
+        assert out.terms[k][1].item() == pytest.approx(w[k] / tot, abs=1e-6), k
+    assert out.terms["place"][1].item() == pytest.approx(w["place"] * math.exp(-10 * 0.01) / tot, abs=1e-6)
 
 
 def test_carry_hands_kernel_is_the_configured_one(skills):
-    """``hands_k`` sets the hands kernel: both hands 0.5 m beyond the box's sides earn exp(-k 0.25) of the term
-    (the default k is test_carry_reward's)."""
+    """``hands_k`` sets the hands kernel: the hands' midpoint 0.5 m from the box centre earns exp(-k 0.25) of the
+    term while the pelvis is within near_box, nothing beyond."""
     from omegaconf import OmegaConf
 
     k = 20.0
     cfg = OmegaConf.merge(skills.carry, {"hands_k": k})
-    ctx = carry_ctx(1)
-    ctx.hands = torch.tensor([[[0.0, 0.7, 0.2], [0.0, -0.7, 0.2]]])  # box: 0.4 m cube centred at (0, 0, 0.2)
-    ctx.contacts = flags(1, box_support=torch.tensor([True]))
+    ctx = carry_ctx(2)
+    ctx.pelvis = torch.tensor([[-0.6, 0.0, 0.95], [-0.8, 0.0, 0.95]])
+    ctx.hands = torch.tensor([[[-0.5, 0.2, 0.2], [-0.5, -0.2, 0.2]]] * 2)  # box: 0.4 m cube at (0, 0, 0.2)
+    ctx.contacts = flags(2, box_support=torch.tensor([True, True]))
     w = dict(cfg.weights)
-    got = carry.step(ctx, cfg).terms["hands"][0].item()
-    assert got == pytest.approx(w["hands"] / sum(w.values()) * math.exp(-k * 0.25), rel=1e-5)
+    got = run(carry, ctx, cfg).terms["hands"]
+    assert got.tolist() == pytest.approx([w["hands"] / sum(w.values()) * math.exp(-k * 0.25), 0.0], rel=1e-5)

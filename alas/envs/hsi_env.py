@@ -38,7 +38,7 @@ from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_mat, yaw
 from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
                              slot_geom_affine)
 from alas.envs.sim import BatchedSim, SimCfg
-from alas.envs.tasks import SKILL_ID, SKILLS, carry, climb, follow, sit
+from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
 
 # random streams (rng.uniform's ``stream``) of one episode
@@ -106,7 +106,8 @@ class HSIEnv(VecEnv):
         sim_cfg = SimCfg(**{**sim_cfg.__dict__, "per_world_fields": per_world})
         self.sim = BatchedSim(mjm, sim_cfg)
         self.device = self.sim.device
-        self.plan = Plan(tuple(task_cfg.plan), self.device)
+        trained = _field(task_cfg, "train_subtasks", None)
+        self.plan = Plan(tuple(task_cfg.plan), self.device, None if trained is None else tuple(trained))
         self.num_envs = n = sim_cfg.num_envs
         self.num_actions = len(ACTUATED_BODIES) * 3
         self.dt = sim_cfg.timestep * sim_cfg.decimation
@@ -152,7 +153,10 @@ class HSIEnv(VecEnv):
         box_dims = self.p_slot_dims[:, SLOT_ID["box"]]  # (L, 3)
         self.p_box_kind = torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1)  # (L,)
         self._hold_q, self._hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
-        self._held_fracs = t(np.arange(8) / 8 * 0.5)[None]  # (1, F) route offsets tried for a held-box start
+        self._held_fracs = t(np.arange(8) / 8)[None]  # (1, F) offsets (fractions of a phase's stretch) tried
+        phases = self.c.reset.carry_phases
+        w = t([float(getattr(phases, k)) for k in ("approach", "at_box", "held", "at_target")])
+        self._carry_cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
         self._held_radius = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
         self._held_box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self.body_ids = t([mjm.body(b).id for b in BODY_NAMES], torch.long)
@@ -194,6 +198,8 @@ class HSIEnv(VecEnv):
         self.box_mass = torch.zeros(n, device=dev)
         self.state = self.plan.new_state(n, dev)
         self.trackers = self._new_trackers(n)
+        self.sub_t0 = torch.zeros(n, device=dev)  # s of episode time at which the current subtask started
+        self.box_start = torch.zeros(n, 3, device=dev)  # see SkillContext.box_start
         self.prev_action = torch.zeros(n, self.num_actions, device=dev)
         self.curriculum = torch.tensor(float(_field(task_cfg, "curriculum_start", 1.0)), device=dev)
         self._success_ema = torch.zeros(len(SKILLS), device=dev)
@@ -244,8 +250,8 @@ class HSIEnv(VecEnv):
         flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
         ctx = self._context(flags)
         results = {name: _SKILL_MODULES[name].step(ctx, getattr(self.c.skills, name)) for name in self._plan_skills}
-        self.trackers.update(follow_ok=ctx.follow_ok, grasped=ctx.grasped, pushed=ctx.pushed,
-                             hold_climb=ctx.hold_climb, hold_sit=ctx.hold_sit)
+        for r in results.values():
+            self.trackers.update(r.trackers)
         skill = self.plan.current_skill(self.state)  # (N,) skill id
         stack = lambda key: torch.stack([getattr(results[s], key) for s in self._plan_skills], 1)  # noqa: E731
         pick = lambda x: x.gather(1, self._skill_pos[skill][:, None]).squeeze(1)  # noqa: E731
@@ -255,7 +261,7 @@ class HSIEnv(VecEnv):
         idx = self._world
         limit = self._subtask_limit()[idx, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
         out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
-                                ctx.sub_t, limit, float(self.c.episode_s))
+                                ctx.sub_t, limit, float(self.c.episode_s), training=not self.held_out)
         rew_cfg = self.c.reward
         reward = out.reward(r_skill, float(rew_cfg.task), float(rew_cfg.alive), float(rew_cfg.subtask_bonus),
                             float(rew_cfg.completion_bonus), float(rew_cfg.success_gamma))
@@ -306,11 +312,9 @@ class HSIEnv(VecEnv):
         return self.state.k
 
     def _new_trackers(self, n):
-        z = torch.zeros(n, device=self.device)
-        return {"follow_ok": torch.ones(n, dtype=torch.bool, device=self.device),
-                "grasped": torch.zeros(n, dtype=torch.bool, device=self.device),
-                "pushed": z.clone(), "hold_climb": z.clone(), "hold_sit": z.clone(), "box_start_z": z.clone(),
-                "sub_t0": z.clone()}
+        """Skill trackers at their subtask-start values (``TRACKERS``), (N,) each."""
+        return {k: torch.full((n,), v, device=self.device, dtype=torch.bool if isinstance(v, bool) else torch.float32)
+                for k, v in TRACKERS.items()}
 
     def _context(self, flags) -> SkillContext:
         s = self.sim
@@ -319,29 +323,25 @@ class HSIEnv(VecEnv):
         box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
         ep_time = self.episode_steps.float() * self.dt
-        tr = self.trackers
         return SkillContext(
             dt=self.dt, pelvis=s.qpos[:, :3], pelvis_vel=s.qvel[:, :3], feet=s.xpos[:, self.feet_ids],
             hands=s.xpos[:, self.hand_ids], box=box_q, box_vel=box_v, box_half=self.box_half, contacts=flags,
             target_slot=self.w_target_slot[idx, k], target_pos=self.w_target_pos[idx, k],
             slot_pos=self.w_slot_pos, slot_yaw=self.w_slot_yaw, slot_dims=self.w_slot_dims,
-            sub_t=ep_time - tr["sub_t0"], path=self.w_path[idx, k], path_dt=self.path_dt,
+            sub_t=ep_time - self.sub_t0, path=self.w_path[idx, k], path_dt=self.path_dt,
             path_duration=self.w_path_duration[idx, k], standing_pelvis_height=self.standing_pelvis_height,
-            follow_ok=tr["follow_ok"], grasped=tr["grasped"], pushed=tr["pushed"], hold_climb=tr["hold_climb"],
-            hold_sit=tr["hold_sit"], box_start_z=tr["box_start_z"])
+            box_start=self.box_start, tr=self.trackers)
+
+    def _reset_trackers(self, mask: torch.Tensor) -> None:
+        """Skill trackers of worlds in ``mask`` back to their subtask-start values."""
+        self.trackers = {k: torch.where(mask, torch.full_like(v, TRACKERS[k]), v) for k, v in self.trackers.items()}
 
     def _start_subtask(self, mask: torch.Tensor) -> None:
-        """Reset the subtask trackers of worlds in ``mask`` (a new subtask starts now)."""
-        tr = self.trackers
-        ep_time = self.episode_steps.float() * self.dt
-        tr["follow_ok"] = tr["follow_ok"] | mask
-        for key in ("grasped",):
-            tr[key] = tr[key] & ~mask
-        for key in ("pushed", "hold_climb", "hold_sit"):
-            tr[key] = torch.where(mask, torch.zeros_like(tr[key]), tr[key])
-        tr["sub_t0"] = torch.where(mask, ep_time, tr["sub_t0"])
-        box_z = self.sim.qpos[:, self.ids.box_qpos + 2]
-        tr["box_start_z"] = torch.where(mask, box_z, tr["box_start_z"])
+        """Worlds in ``mask`` start their next subtask now: fresh trackers, its clock, the box's start."""
+        self._reset_trackers(mask)
+        self.sub_t0 = torch.where(mask, self.episode_steps.float() * self.dt, self.sub_t0)
+        box = self.sim.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
+        self.box_start = torch.where(mask[:, None], box, self.box_start)
 
     def _regularisers(self, a: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.c.reward
@@ -375,13 +375,14 @@ class HSIEnv(VecEnv):
         return layout, rot, start
 
     def _start_weights(self) -> torch.Tensor:
-        """(K,) probabilities of starting inside subtask k: more where success is low (LH plans)."""
+        """(K,) probabilities of starting inside subtask k: more where success is low, none in an untrained one."""
         k = self.plan.num_subtasks
         if k == 1 or not bool(_field(self.c, "mid_plan_resets", True)):
             return self._first_only
         ema = self._success_ema[self.plan.skill_ids]
         w = 1.0 - ema + float(self.c.reset.start_weight_floor)
         w[0] = w[0] + float(self.c.reset.first_subtask_bonus)
+        w = w * self.plan.trained  # never inside a subtask that training does not visit
         return w / w.sum()
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
@@ -423,11 +424,12 @@ class HSIEnv(VecEnv):
         self.sim.reset_worlds(mask, qpos, qvel, mocap_pos, mocap_quat)
         self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.episode_steps = torch.where(mask, torch.zeros_like(self.episode_steps), self.episode_steps)
-        self.trackers = {k: torch.where(mask, torch.zeros_like(v), v) for k, v in self.trackers.items()}
-        self.trackers["follow_ok"] |= mask
-        # the box's resting height at the subtask start (a held box counts as already grasped)
-        rest_z = self.p_box_pos[self.layout, start, 2]
-        self.trackers["box_start_z"] = torch.where(mask, rest_z, self.trackers["box_start_z"])
+        self._reset_trackers(mask)
+        self.sub_t0 = torch.where(mask, torch.zeros_like(self.sub_t0), self.sub_t0)
+        # where the box starts, at the height it rests at (a held box counts as already grasped)
+        box = torch.cat([qpos[:, self.ids.box_qpos:self.ids.box_qpos + 2],
+                         self.p_box_pos[self.layout, start, 2:3]], -1)
+        self.box_start = torch.where(mask[:, None], box, self.box_start)
         self.trackers["grasped"] = torch.where(mask, self.held_start, self.trackers["grasped"])
         self.prev_action = torch.where(mask[:, None], torch.zeros_like(self.prev_action), self.prev_action)
 
@@ -485,35 +487,48 @@ class HSIEnv(VecEnv):
         bq = self.ids.box_qpos
         qpos[:, bq:bq + 3] = rotate_z(self.p_box_pos[L, start], rz)
         qpos[:, bq + 3:bq + 7] = yaw_quat(self.p_box_yaw[L, start] + rz)
-        self._hold_start(qpos, start)
+        self._carry_start(qpos, start)
         qvel = torch.zeros(n, self.sim.qvel.shape[1], device=dev)
         qvel[:, 0:3] = float(rc.vel_noise) * u[:, 1:4]
         return qpos, qvel
 
-    def _hold_start(self, qpos: torch.Tensor, start: torch.Tensor) -> None:
-        """Carry starts with the box already in the hands (probability ``reset.carry_held_prob``, 0 on held-out
-        trials: an evaluation starts every carry with the box on its support), in place.
+    def _carry_start(self, qpos: torch.Tensor, start: torch.Tensor) -> None:
+        """Spread the Carry starts over its phases, in place (``reset.carry_phases``: probabilities of ``approach``
+        (the layout's start), ``at_box`` (standing 0.45-0.6 m before the box, facing it), ``held`` (the box in the
+        hands 20-70 % of the way to its destination) and ``at_target`` (in the hands, 80-95 % of the way)). Held-out
+        trials always start with ``approach``, as an evaluation does.
 
-        The humanoid stands 20-70 % of the way from the box towards its destination, facing it, arms in the
-        holding pose of that box's width, the box between the hands; ``self.held_start`` (N,) flags them.
+        A held start faces the destination with the arms in the holding pose of that box's width and the box
+        between the hands; ``self.held_start`` (N,) flags them. A phase whose spot is blocked by furniture falls back
+        to ``approach``.
         """
         idx = self._world
         if "carry" not in self.plan.skills:  # static: plans without Carry skip this work every step
             self.held_start = torch.zeros_like(start, dtype=torch.bool)
             return
-        u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 2)
+        u = rng.uniform(self.seed, idx, self.episode, _S_HELD, 3)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
-        prob = 0.0 if self.held_out else float(_field(self.c.reset, "carry_held_prob", 0.0))
-        held = is_carry & (u[:, 0] < prob)
+        phase = (u[:, 0:1] >= self._carry_cdf).sum(-1)  # (N,) 0 approach, 1 at_box, 2 held, 3 at_target
+        phase = torch.where(is_carry & (not self.held_out), phase, torch.zeros_like(phase))
         box0 = qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
         goal = self.w_target_pos[idx, start]
+        # at the box: on the line from the layout's start to the box, facing it
+        to_box = box0[:, :2] - qpos[:, :2]
+        yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
+        standoff = 0.45 + 0.15 * u[:, 2:3]
+        near_xy = box0[:, :2] - standoff * to_box / torch.linalg.norm(to_box, dim=-1, keepdim=True).clamp_min(1e-6)
+        at_box = (phase == 1) & self._clear_of_furniture(near_xy[:, None], 0.15)[:, 0]  # feet clear a pedestal
+        qpos[:, 0:2] = torch.where(at_box[:, None], near_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(at_box[:, None], yaw_quat(yaw_box), qpos[:, 3:7])
+        # in the hands: candidate spots along the route (the box, not the pelvis, sits on it); the first whose
+        # humanoid footprint and box clear every furniture slot is used
+        held = phase >= 2
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         kind = self.p_box_kind[self.layout]  # (N,) which of the carry boxes
         centre = self._hold_centre[kind]
-        # candidate spots 20-70 % of the way (the box, not the pelvis, sits on the route); the first whose
-        # humanoid footprint and box clear every furniture slot is used, a world with none starts empty-handed
-        frac = (0.2 + 0.5 * u[:, 1:2]) + self._held_fracs  # (N, F), wraps below
-        frac = 0.2 + torch.remainder(frac - 0.2, 0.5)
+        lo = torch.where(phase == 3, 0.8, 0.2)[:, None]
+        width = torch.where(phase == 3, 0.15, 0.5)[:, None]
+        frac = lo + width * torch.remainder(u[:, 1:2] + self._held_fracs, 1.0)  # (N, F)
         route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
         pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
         clear = self._clear_of_furniture(pelvis_c, self._held_radius) & self._clear_of_furniture(route, self._held_box_r[kind])
@@ -596,7 +611,7 @@ class HSIEnv(VecEnv):
         skill = self.plan.current_skill(self.state)
         one_hot = torch.nn.functional.one_hot(skill, len(SKILLS)).float()
         ep_time = self.episode_steps.float() * self.dt
-        ctx_sub_t = ep_time - self.trackers["sub_t0"]
+        ctx_sub_t = ep_time - self.sub_t0
         path = self.w_path[idx, k]
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]
         wp_w = follow.observe(path, ctx_sub_t, self.path_dt, self._wp_offsets)  # (N, W, 2)

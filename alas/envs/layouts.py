@@ -15,7 +15,7 @@ Layouts (the room is the square ``|x|, |y| < ROOM_HALF``):
   that avoids them (inflated by ``clearance``) from the humanoid's start.
 - ``carry``: humanoid 1-3 m from the box; box on the floor or on the pedestal
   (higher for easier layouts); destination 2-4.5 m from the box, on the floor.
-- ``climb``: the platform 1-3 m ahead; its height 0.1 m (easy) to 0.5 m (hard).
+- ``climb``: the platform 1.2-2 m ahead (its centre), facing it; its height 0.1 m (easy) to 0.5 m (hard).
 - ``sit``: one of chair / armchair / sofa / bed, 1-3 m ahead.
 - ``lh1``: path to the box; carry it next to a platform (0.3-0.5 m high) so it
   can serve as a step; climb the platform; sit on the chair standing on it.
@@ -279,7 +279,7 @@ def _layout_climb(rng, cfg, k):
     dims = sample_dims("platform", rng)
     dims[2] = 0.1 + 0.4 * u
     start = rng.uniform(-ROOM_HALF + 2, ROOM_HALF - 2, 2)
-    got = _free_xy(rng, lay, "platform", dims, near=start, dist=(1.2, 3.0))
+    got = _free_xy(rng, lay, "platform", dims, near=start, dist=(1.2, 2.0))  # 0.45-1.4 m from its edge
     if got is None:
         return None
     lay.add("platform", got[0], got[1], dims)

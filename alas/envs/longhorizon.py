@@ -13,6 +13,11 @@ LH plans) is a time-out, bootstrapped by PPO. Progress reward
 ``(k + r_k) / K`` grows with the plan, so idling in an early subtask never pays;
 completing the plan pays the value of staying at full progress (``StepOutcome.reward``),
 so lingering short of the last success never pays either.
+
+``trained`` marks the subtasks that training visits (the paper's protocol trains LH1 on Follow and
+Carry only and reaches Climb and Sit compositionally): in training, succeeding at the last trained
+subtask before an untrained one completes the attempt, and no world starts inside an untrained one.
+Evaluation runs the whole plan.
 """
 
 from __future__ import annotations
@@ -68,13 +73,24 @@ class StepOutcome:
 class Plan:
     """The plan of a task; ``skill_ids`` (K,) lives on ``device`` so stepping never copies from the host."""
 
-    def __init__(self, skills: tuple[str, ...], device="cpu"):
+    def __init__(self, skills: tuple[str, ...], device="cpu", trained: tuple[str, ...] | None = None):
+        """``trained``: the skills training visits (None: all); subtasks of other skills end a training attempt."""
         bad = [s for s in skills if s not in SKILL_ID]
         if not skills or bad:
             raise ValueError(f"task.plan={list(skills)}: unknown skills {bad}; expected a list of {list(SKILL_ID)}")
         self.skills = tuple(skills)
         self.num_subtasks = len(skills)
         self.skill_ids = torch.tensor([SKILL_ID[s] for s in skills], dtype=torch.long, device=device)
+        trained = self.skills if trained is None else tuple(trained)
+        if not trained or trained[0] != self.skills[0] or set(trained) - set(self.skills):
+            raise ValueError(f"task.train_subtasks={list(trained)}: expected skills of the plan {list(self.skills)} "
+                             f"starting with its first, {self.skills[0]!r}")
+        trained_k = [s in trained for s in self.skills]
+        # (K,) subtask k is trained; (K,) a success at k completes a training attempt (the plan's end or an untrained
+        # subtask next)
+        self.trained = torch.tensor(trained_k, dtype=torch.bool, device=device)
+        self.last_trained = torch.tensor([trained_k[k] and (k == self.num_subtasks - 1 or not trained_k[k + 1])
+                                          for k in range(self.num_subtasks)], dtype=torch.bool, device=device)
 
     def new_state(self, n: int, device) -> PlanState:
         k = self.num_subtasks
@@ -98,8 +114,10 @@ class Plan:
         cdf = weights.cumsum(0)
         return torch.searchsorted(cdf, (u * cdf[-1]).contiguous()[:, None]).squeeze(1).clamp(max=self.num_subtasks - 1)
 
-    def advance(self, st: PlanState, success, fail, grasped, ep_time, sub_t, limit, episode_s: float) -> StepOutcome:
-        """Apply one step's success / failure (N,) bools to the plan state (in place)."""
+    def advance(self, st: PlanState, success, fail, grasped, ep_time, sub_t, limit, episode_s: float,
+                training: bool = False) -> StepOutcome:
+        """Apply one step's success / failure (N,) bools to the plan state (in place); ``training``: a success at
+        the last trained subtask completes the attempt."""
         k0 = st.k.clone()
         n = k0.shape[0]
         idx = torch.arange(n, device=k0.device)
@@ -117,7 +135,7 @@ class Plan:
         st.outcome[idx, kc] = out_k
         st.success_time[idx, kc] = torch.where(succ, ep_time, st.success_time[idx, kc])
         st.k.copy_(k0 + succ.long())
-        completed = succ & (st.k == self.num_subtasks)
+        completed = succ & ((st.k == self.num_subtasks) | (training & self.last_trained[kc]))
         time_out = (ep_time >= episode_s) & ~completed & ~failed
         done = completed | failed | time_out
         return StepOutcome(advanced=succ, completed=completed, failed=failed, time_out=time_out, done=done,

@@ -178,11 +178,19 @@ def task_config(task: str, searchpath: Sequence[str] = ()) -> DictConfig:
     return compose(config_name="config", overrides=overrides).task
 
 
+_POLICY_INTERFACE = ("action_scale", "action_clip", "obs")  # task keys a trained policy fixes
+
+
 def env_config(train_cfg: Mapping, task_node: DictConfig, overrides: Mapping, seed: int, device: str,
                num_envs: int) -> DictConfig:
-    """The checkpoint's training config with the eval task, seed, device, num_envs and ``overrides`` (a deep merge)."""
+    """The checkpoint's training config with the eval task, seed, device, num_envs and ``overrides`` (a deep merge).
+
+    The policy's interface stays the training run's: ``task.action_scale``, ``task.action_clip`` and ``task.obs``
+    (a policy trained at one action clip or observation window is evaluated at it, whatever the eval task's default).
+    """
     cfg = OmegaConf.create(dict(train_cfg))
-    cfg.task = task_node
+    trained = cfg.get("task", {})
+    cfg.task = OmegaConf.merge(task_node, {k: trained[k] for k in _POLICY_INTERFACE if k in trained})
     cfg.seed, cfg.device, cfg.num_envs = int(seed), device, int(num_envs)
     return OmegaConf.merge(cfg, OmegaConf.create(dict(overrides)))
 

@@ -16,7 +16,7 @@ gamma: 0.99                       # ~100-step (3.3 s at 30 Hz) credit horizon
 lam: 0.95                         # GAE bias/variance trade-off
 clip_param: 0.2                   # PPO ratio clip (also the value clip)
 use_clipped_value_loss: true      # keeps the critic from jumping on a single noisy batch
-entropy_coef: 0.0                 # no bonus: at 0.005 the std rose 0.50 -> 1.28 in session 36's 1,028 Follow iterations and the noisy training success stalled the curriculum; early in training the bonus decides the std's direction (tools/std_drift.py: +1.4e-4 per update with it, -2.7e-5 without; docs/measurements.md)
+entropy_coef: 0.005               # entropy bonus on the Gaussian policy (docs/design/rewards.md)
 value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)

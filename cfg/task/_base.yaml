@@ -10,6 +10,7 @@ action_clip: 9.0         # |action| clip before scaling (Gaussian samples are un
 curriculum_start: 1.0    # fraction of the difficulty-sorted layout pool open at the start: all (the skills set less)
 curriculum: null         # {success_up, step}: widen the open fraction by `step` per control step while the first skill's success EMA > success_up; null: fixed
 mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
+train_subtasks: null     # skills training visits (null: all); e.g. [follow, carry]: LH1's Climb and Sit only at evaluation
 obs:
   history: 8             # T frames per window: 0.27 s of context at 30 Hz
   waypoints: 10          # path points in the env stream, the first at the current time (TokenHSI uses 10 from now)
@@ -41,19 +42,25 @@ skills:
     w_pos: 0.7           # position tracking dominates
     w_vel: 0.3           # velocity matching shapes a walking gait
   carry:
-    lift: 0.05           # m the box centre must rise (off its support, both hands on it) to count as grasped
-    lift_target: 0.25    # m of lift that earns the full lift reward
+    lift: 0.05           # m the box must rise off its support, both hands on it, to count as grasped
+    lift_target: 0.25    # m of lift that earns the full lift term
+    carry_height: 0.1    # m of lift above which the carry and progress terms pay
+    carry_speed: 1.0     # m/s of new box progress towards the target that earns the full progress term
     rest_speed: 0.1      # m/s, the box counts as resting below this speed
-    tol: 0.20            # m, transport success radius (TokenHSI: 0.2 m)
-    max_push: 0.3        # m of box travel on a support without a grasp after lifting = pushed/kicked
-    approach_speed: 1.0  # m/s, approach-speed kernel towards the box (as Sit's; TokenHSI's walk-to-box reward has a velocity term): exp(-0.5 d^2) alone is ~0.02 at the 2-3 m a fresh start begins from
-    hands_k: 5.0         # 1/m^2, hands kernel exp(-k mean d^2), d each hand's distance beyond the box's half width (TokenHSI's 5): it pays 0.62 of its maximum (0.28-0.80) to the session-33 MLP standing at the box with its arms hanging, hands 0.2-0.5 m off (CPU, session 34)
-    weights: {walk: 0.1, approach: 0.1, hands: 0.15, lift: 0.2, carry: 0.25, place: 0.2}
+    tol: 0.20            # m, transport success radius (TokenHSI)
+    max_push: 0.3        # m the box may slide without a grasp (a kick) or on a support after it (a push): more fails
+    drop_radius: 0.5     # m, a grasped box back on a support without both hands farther from the target is dropped
+    near_box: 0.7        # m (XY, pelvis to box) within which the hands term pays (TokenHSI)
+    approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
+    hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
+    weights: {walk: 0.1, approach: 0.1, hands: 0.2, lift: 0.1, carry: 0.1, progress: 0.1, place: 0.3}
   climb:
-    height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height (issue's success test)
+    height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height for success
     hold_s: 0.5          # s the climb test must hold
-    approach_speed: 1.0  # m/s, approach-speed kernel target while far from the climb target (as Sit's)
-    weights: {approach: 0.2, reach: 0.5, feet: 0.3, stand: 0.3}   # TokenHSI's three, plus stand (pelvis height above the top, only with the pelvis over it): with TokenHSI's alone the MLP crawled onto the platform on hands and knees and stayed (session 32, success 0); a pelvis-height term at any XY paid 76 % for standing on the floor (session 31); feet and stand pay only while nothing but the feet touches the target (alas/envs/tasks/climb.py: with stand the MLP still crawled, session 33)
+    approach_speed: 1.0  # m/s, approach-speed kernel target towards the climb target
+    progress_speed: 0.5  # m/s of new pelvis progress towards the goal that earns the full progress term
+    crawl_fails: true    # a body other than the feet touching the target ends the attempt
+    weights: {approach: 0.2, reach: 0.5, feet: 0.3, stand: 0.3, progress: 0.2}   # docs/design/rewards.md
   sit:
     band: [0.0, 0.25]    # m above the seat surface the pelvis must be (its capsule radius is 0.09)
     margin: 0.02         # m, the pelvis must be this far inside the seat footprint
@@ -78,4 +85,4 @@ reset:
   lift: 0.02             # m the root starts above its standing height: nothing starts inside the floor
   start_weight_floor: 0.1     # every subtask keeps some probability of being the start
   first_subtask_bonus: 0.5    # extra weight on starting at the beginning of the plan
-  carry_held_prob: 0.3        # carry starts with the box already in the hands: trains transport and put-down before pick-up works
+  carry_phases: {approach: 0.4, at_box: 0.2, held: 0.25, at_target: 0.15}  # where Carry starts (training only)

@@ -1,17 +1,25 @@
 """Carry: walk to the box, lift it with both hands, carry it to the target, put it down.
 
-Grasp: the box is off every support, both hands touch it and its centre rose
-``lift`` m above its start: latched in ``ctx.grasped``. Transport succeeds when,
-after a grasp, the box rests (on a support, slower than ``rest_speed``) within
-``tol`` m (XY) of the target and it was not pushed: its travel while resting on
-a support after the grasp (``ctx.pushed``) stays below ``max_push``. A carry
-subtask that ends with a grasp but no transport scores 0.5 (decided by the env).
-Reward terms: ``walk`` (pelvis to box) and ``approach`` (pelvis speed towards the box), both 1 while the
-box is carried (grasped and off every support); ``hands`` (hands to the box's sides); ``lift`` (box
-height gain, only while both hands touch it or after the grasp); ``carry`` (box to target, only while
-carried); ``place`` (box near the target, after the grasp, on a support). "While carried", not "once
-grasped": with the latch, the session-32 MLP dropped the box in every start that began with it in the
-hands and stood still, and walk, approach and carry kept paying for the rest of the episode.
+Grasp: the box is off every support, both hands touch it and its centre rose ``lift`` m above the
+height it rested at when the subtask started: latched in the ``grasped`` tracker. Transport succeeds
+when, after a grasp, the box rests (on a support, slower than ``rest_speed``) within ``tol`` m (XY) of
+the target and it was not pushed there.
+
+The attempt fails (episode or plan ends) when the box is kicked (it travelled more than ``max_push`` m
+(XY) from its start before a grasp), pushed (after the grasp it slid more than ``max_push`` m on a
+support without both hands) or dropped (after the grasp it is back on a support without both hands,
+farther than ``drop_radius`` m from the target). A carry subtask that ends with a grasp but no
+transport scores 0.5 (decided by the plan).
+
+Reward terms, each in [0, 1], phase-gated (see ``docs/design/rewards.md``):
+``walk`` exp(-0.5 d^2) pelvis to box and ``approach`` (pelvis speed towards the box): 1 once grasped;
+``hands`` exp(-k d^2) of the hands' midpoint to the box centre, only while the pelvis is within
+``near_box`` m (XY) of the box; ``lift`` the box's rise over ``lift_target`` while both hands touch it
+or it is carried, 1 once grasped near the target; ``carry`` exp(-0.5 d^2) box to target (XY) and
+``progress`` (a best-so-far ratchet on that distance, 1 for ``carry_speed`` m/s of new ground), only
+while the box is carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` 1 once
+grasped within 0.5 m of the target; ``place`` exp(-10 |box - target|^2) in 3D (the target is the box
+centre resting there), once grasped: it pays for lowering the box onto the target.
 """
 
 from __future__ import annotations
@@ -20,35 +28,45 @@ import mujoco
 import numpy as np
 import torch
 
-from alas.envs.tasks import SkillStep, approach, weighted
+from alas.envs.tasks import SkillStep, approach, ratchet, weighted
 from alas.envs.tasks.context import SkillContext
 
 
 def step(ctx: SkillContext, cfg) -> SkillStep:
     c = ctx.contacts
+    zero = torch.zeros_like(ctx.box[:, 0])
     both = c.hand_box.all(-1)
-    lifted = ctx.box[:, 2] - ctx.box_start_z
-    held = both & ~c.box_support & (lifted >= cfg.lift)
-    ctx.grasped |= held
-    resting = c.box_support & (torch.linalg.norm(ctx.box_vel, dim=-1) < cfg.rest_speed)
-    ctx.pushed += torch.where(ctx.grasped & c.box_support & ~both,
-                              torch.linalg.norm(ctx.box_vel[:, :2], dim=-1) * ctx.dt, torch.zeros_like(lifted))
+    lifted = ctx.box[:, 2] - ctx.box_start[:, 2]
+    grasped = ctx.tr["grasped"] | (both & ~c.box_support & (lifted >= cfg.lift))
+    box_speed = torch.linalg.norm(ctx.box_vel, dim=-1)
+    loose = grasped & c.box_support & ~both  # back on a support, not held
+    pushed = ctx.tr["pushed"] + torch.where(loose, torch.linalg.norm(ctx.box_vel[:, :2], dim=-1) * ctx.dt, zero)
     to_target = torch.linalg.norm(ctx.box[:, :2] - ctx.target_pos[:, :2], dim=-1)
-    success = ctx.grasped & resting & (to_target <= cfg.tol) & (ctx.pushed < cfg.max_push)
-    carried = ctx.grasped & ~c.box_support
+    kicked = ~grasped & (torch.linalg.norm(ctx.box[:, :2] - ctx.box_start[:, :2], dim=-1) > cfg.max_push)
+    dropped = loose & (to_target > cfg.drop_radius)
+    fail = kicked | dropped | (pushed >= cfg.max_push)
+    resting = c.box_support & (box_speed < cfg.rest_speed)
+    success = grasped & resting & (to_target <= cfg.tol) & ~fail
+
+    carried = grasped & ~c.box_support & (lifted >= cfg.carry_height)
+    near_target = grasped & (to_target <= 0.5)
+    gain, best = ratchet(ctx.tr["carry_best"], to_target, cfg.carry_speed * ctx.dt)
     to_box = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.box[:, :2], dim=-1)
-    hand_d = torch.linalg.norm(ctx.hands - ctx.box[:, None], dim=-1) - ctx.box_half[:, None, 1]
+    mid = torch.linalg.norm(ctx.hands.mean(1) - ctx.box, dim=-1)  # hands' midpoint to the box centre
+    one = torch.ones_like(zero)
     terms = {
-        "walk": torch.where(carried, torch.ones_like(to_box), torch.exp(-0.5 * to_box ** 2)),
-        "approach": torch.where(carried, torch.ones_like(to_box), approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
-        "hands": torch.exp(-cfg.hands_k * hand_d.clamp_min(0).pow(2).mean(-1)),
-        "lift": torch.where(both | ctx.grasped, (lifted / cfg.lift_target).clamp(0, 1), torch.zeros_like(lifted)),
-        "carry": torch.where(carried, torch.exp(-0.5 * to_target ** 2), torch.zeros_like(lifted)),
-        "place": torch.where(ctx.grasped & c.box_support, torch.exp(-10.0 * to_target ** 2), torch.zeros_like(lifted)),
+        "walk": torch.where(grasped, one, torch.exp(-0.5 * to_box ** 2)),
+        "approach": torch.where(grasped, one, approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
+        "hands": torch.where(to_box <= cfg.near_box, torch.exp(-cfg.hands_k * mid ** 2), zero),
+        "lift": torch.where(near_target, one,
+                            torch.where(both | carried, (lifted / cfg.lift_target).clamp(0, 1), zero)),
+        "carry": torch.where(near_target, one, torch.where(carried, torch.exp(-0.5 * to_target ** 2), zero)),
+        "progress": torch.where(carried, gain, zero),
+        "place": torch.where(grasped, torch.exp(-10.0 * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
     }
     reward, terms = weighted(terms, dict(cfg.weights))
-    fail = ctx.pushed >= cfg.max_push
-    return SkillStep(reward, terms, success, fail)
+    trackers = {"grasped": grasped, "pushed": pushed, "carry_best": torch.where(carried, best, ctx.tr["carry_best"])}
+    return SkillStep(reward, terms, success, fail, trackers, {"box_to_target": to_target})
 
 
 def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, squeeze: float = 0.08):

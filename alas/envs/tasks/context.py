@@ -31,13 +31,8 @@ class SkillContext:
     path_dt: float
     path_duration: torch.Tensor  # (N,) s
     standing_pelvis_height: float  # m, pelvis z of the standing pose on flat ground
-    # trackers owned by the env, reset when a subtask starts, updated by their skill only
-    follow_ok: torch.Tensor  # (N,) bool, never left the 0.30 m tube
-    grasped: torch.Tensor  # (N,) bool, latched once the box was held clear of its support
-    pushed: torch.Tensor  # (N,) m the box moved while resting on a support after the grasp
-    hold_climb: torch.Tensor  # (N,) s the climb success test has held
-    hold_sit: torch.Tensor  # (N,) s the sit success test has held
-    box_start_z: torch.Tensor  # (N,) box centre z when the subtask started
+    box_start: torch.Tensor  # (N, 3) box centre when the subtask started; z: the height it rested at (held starts too)
+    tr: dict  # tracker name -> (N,) value before this step (``alas.envs.tasks.TRACKERS``); read only
 
     def slot_frame(self, p: torch.Tensor) -> torch.Tensor:
         """(N, 3) point ``p`` in the frame of the target slot (origin on its floor, +x facing)."""

@@ -21,14 +21,14 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     t = torch.stack([ctx.sub_t, ctx.sub_t + ctx.dt, ctx.path_duration], 1)  # (N, 3): now, next step, end
     pts = path_at(ctx.path, t, ctx.path_dt)  # (N, 3, 2), one gather
     d = torch.linalg.norm(ctx.pelvis[:, :2] - pts[:, 0], dim=-1)
-    ctx.follow_ok &= d <= cfg.tube
+    ok = ctx.tr["follow_ok"] & (d <= cfg.tube)
     v_path = (pts[:, 1] - pts[:, 0]) / ctx.dt
     dv = torch.linalg.norm(ctx.pelvis_vel[:, :2] - v_path, dim=-1)
     reward, terms = weighted({"pos": torch.exp(-cfg.k_pos * d ** 2), "vel": torch.exp(-cfg.k_vel * dv ** 2)},
                              {"pos": cfg.w_pos, "vel": cfg.w_vel})
     at_end = torch.linalg.norm(ctx.pelvis[:, :2] - pts[:, 2], dim=-1) <= cfg.tube
-    success = ctx.follow_ok & (ctx.sub_t >= ctx.path_duration) & at_end
-    return SkillStep(reward, terms, success, d > cfg.max_dev, {"tracking_error": d})
+    success = ok & (ctx.sub_t >= ctx.path_duration) & at_end
+    return SkillStep(reward, terms, success, d > cfg.max_dev, {"follow_ok": ok}, {"tracking_error": d})
 
 
 def observe(path: torch.Tensor, sub_t: torch.Tensor, path_dt: float, offsets: torch.Tensor) -> torch.Tensor:

@@ -20,9 +20,9 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     seat = ctx.target_pos[:, 2]
     dz = ctx.pelvis[:, 2] - seat
     ok = over_top(ctx, ctx.pelvis, cfg.margin) & (dz >= cfg.band[0]) & (dz <= cfg.band[1])
-    ctx.hold_sit = torch.where(ok, ctx.hold_sit + ctx.dt, torch.zeros_like(ctx.hold_sit))
+    hold = torch.where(ok, ctx.tr["hold_sit"] + ctx.dt, torch.zeros_like(dz))
     goal = torch.cat([ctx.target_pos[:, :2], (seat + 0.5 * (cfg.band[0] + cfg.band[1]))[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     reward, terms = weighted({"reach": torch.exp(-10.0 * d ** 2),
                               "approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed)}, dict(cfg.weights))
-    return SkillStep(reward, terms, ctx.hold_sit >= cfg.hold_s, torch.zeros_like(ok))
+    return SkillStep(reward, terms, hold >= cfg.hold_s, torch.zeros_like(ok), {"hold_sit": hold})
