@@ -1,5 +1,4 @@
-"""The typed schemas of ``cfg/``, the one way to compose it outside the CLI (:func:`compose_config`) and to read an
-older run's saved config against it (:func:`completed_config`).
+"""The typed schemas of ``cfg/`` and the one way to compose it outside the CLI (:func:`compose_config`).
 
 Each config group's YAML lists its schema first in ``defaults`` (``task_schema``, ``mlp_schema``, ...), so Hydra
 checks every key and type at parse time: an unknown key or a wrong type stops the run before anything starts, with
@@ -358,6 +357,8 @@ class TrainConfig:
     train_budget_s: Optional[float] = MISSING
     run_dir: Optional[str] = MISSING
     resume: Optional[str] = MISSING
+    run: Optional[str] = MISSING
+    resume_dir: str = MISSING
     save_interval: int = MISSING
     log_interval: int = MISSING
     symmetry: bool = MISSING
@@ -382,26 +383,3 @@ def compose_config(overrides=()) -> DictConfig:
 
     with initialize_config_dir(config_dir=CFG_DIR, version_base="1.3"):
         return compose("config", overrides=list(overrides))
-
-
-def _leaves(node: dict, prefix: str = "") -> set[str]:
-    """Dotted keys of every non-dict value in a nested dict."""
-    out = set()
-    for k, v in node.items():
-        out |= _leaves(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
-    return out
-
-
-def completed_config(config: dict) -> DictConfig:
-    """A run's saved ``config`` (a plain dict) with every key it lacks taken from today's ``cfg/`` (its task, model
-    and scene groups); the run's own values win. Prints what was filled in, since a key added since the run (a new
-    reward term, say) then takes today's default. A config from today's code comes back unchanged and silent."""
-    from omegaconf import OmegaConf
-
-    groups = [f"{g}={config[g]['name']}" for g in ("task", "model", "scene") if "name" in config.get(g, {})]
-    today = compose_config(groups)
-    OmegaConf.set_struct(today, False)
-    filled = sorted(_leaves(OmegaConf.to_container(today, resolve=True)) - _leaves(config))
-    if filled:
-        print(f"not in the run's config, taken from today's cfg/: {', '.join(filled)}")
-    return OmegaConf.merge(today, OmegaConf.create(config))

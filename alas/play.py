@@ -39,7 +39,7 @@ from alas.eval.episodes import plan_skills
 from alas.eval.render import NO_SUBTASK, Recording, choose_gl_backend
 from alas.eval.run import env_config, inspect_policy, load_policy, task_config
 from alas.config import CFG_DIR
-from alas.train import resolve_device
+from alas.runinfo import resolve_device
 
 REPO_DIR = Path(__file__).resolve().parents[1]
 

@@ -14,7 +14,8 @@ import time
 import torch
 
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
-from alas.envs.sim import BatchedSim, SimCfg, resolve_device
+from alas.envs.sim import BatchedSim, SimCfg
+from alas.runinfo import resolve_device
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,6 +10,20 @@ A run directory holds ``config.yaml`` (resolved), ``git.json``,
 ``pip_freeze.txt``, ``device.txt``, TensorBoard events, ``model_<it>.pt``
 checkpoints, ``policy_inference.pt`` and ``summary.json``.
 
+Continuing:
+
+- ``resume=<file>`` continues from a checkpoint, full (``model_<it>.pt``) or slim
+  (:func:`alas.algos.checkpoint.slim_state`: Adam's moments restart at zero), with
+  this command's config (a different model is refused, with the file named).
+- ``run=<name>`` is a named run that one command continues until it is done, for
+  schedulers that stop and requeue jobs (Slurm, spot instances): it trains in
+  ``runs/<name>`` (or ``run_dir``) from the further of ``<resume_dir>/<name>.pt``
+  and that directory's newest ``model_<it>.pt`` (the full one on a tie; neither:
+  a fresh start), and every checkpoint (each ``save_interval``, and the last one
+  at a time limit, a budget, SIGTERM / SIGUSR1 or the end) refreshes the slim
+  ``<resume_dir>/<name>.pt`` in place. The command's config must be the run's,
+  :data:`CHUNK_KEYS` aside; a difference is an error naming each key.
+
 Several processes: ``torchrun --nproc_per_node=K -m alas.train ...`` (one GPU per rank, ``cuda:LOCAL_RANK``;
 ``device=cpu`` runs K CPU ranks over gloo). Rank r seeds python, numpy, torch and its worlds with ``seed + r``;
 only rank 0 writes the run directory; gradients, normaliser statistics and stop decisions are shared (see
@@ -26,19 +40,18 @@ import time
 
 _PROCESS_START = time.time()  # time_limit_s counts from here when run from the command line
 
-import importlib.metadata
 import json
 import os
-import subprocess
+import re
 from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from alas.config import CFG_DIR, completed_config
-
-REPO_DIR = Path(__file__).resolve().parents[1]
+from alas.algos.checkpoint import CheckpointError, load_checkpoint
+from alas.config import CFG_DIR
+from alas.runinfo import REPO_DIR, device_name, resolve_device, write_run_metadata
 
 
 _RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
@@ -67,25 +80,6 @@ def set_matmul_precision(cfg: DictConfig) -> None:
     if cfg.matmul_precision not in MATMUL_PRECISIONS:
         raise ValueError(f"matmul_precision={cfg.matmul_precision!r}: expected one of {' | '.join(MATMUL_PRECISIONS)}")
     torch.set_float32_matmul_precision(cfg.matmul_precision)
-
-
-def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda:0`` if torch sees a GPU else ``cpu``; ``cuda`` -> ``cuda:0``.
-
-    Under torchrun (WORLD_SIZE > 1) every rank owns one GPU: ``auto``, ``cuda`` and ``cuda:K`` become
-    ``cuda:LOCAL_RANK`` (``auto`` without a GPU: ``cpu``); ``cpu`` stays ``cpu`` (gloo backend).
-    """
-    if device not in ("auto", "cpu", "cuda") and not (device.startswith("cuda:") and device[5:].isdigit()):
-        raise ValueError(f"device={device!r}: expected auto, cpu, cuda or cuda:K")
-    distributed = int(os.getenv("WORLD_SIZE", "1")) > 1
-    gpu = f"cuda:{int(os.getenv('LOCAL_RANK', '0'))}" if distributed else "cuda:0"
-    if device == "auto":
-        device = gpu if torch.cuda.is_available() else "cpu"
-    elif device == "cuda" or (distributed and device != "cpu"):
-        device = gpu
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={device!r} requested but torch sees no CUDA device; use device=cpu or auto")
-    return device
 
 
 def uses_stages(cfg: DictConfig) -> bool:
@@ -150,57 +144,99 @@ def make_runner(cfg: DictConfig, env, log_dir: str | None, device: str, **kwargs
     return runner_class(env, build_train_cfg(cfg, env), log_dir=log_dir, device=device, **kwargs)
 
 
-def runner_from_checkpoint(path: str, num_envs: int, seed: int = 0, mixed_precision: bool = False):
-    """A training checkpoint's run rebuilt on CPU for analysis tools: its config (the keys it predates from today's
-    ``cfg/``, :func:`alas.config.completed_config`) with ``num_envs`` worlds of the training pool (seeded ``seed``),
-    ``algo.use_mixed_precision`` set to ``mixed_precision``, and a runner holding its weights, optimiser and stage.
-    Returns (cfg, env, runner)."""
-    from alas.algos.checkpoint import load_checkpoint
-    from alas.envs import make_env
-
-    cfg = completed_config(load_checkpoint(path)["config"])
-    cfg.device, cfg.num_envs = "cpu", num_envs
-    cfg.algo.use_mixed_precision = mixed_precision
-    torch.manual_seed(seed)
-    env = make_env(cfg, num_envs, "cpu", seed)
-    runner = make_runner(cfg, env, log_dir=None, device="cpu")
-    runner.load(path)
-    return cfg, env, runner
-
-
 def default_run_dir(cfg: DictConfig) -> str:
-    """``run_dir`` if set, else the resumed checkpoint's directory, else ``runs/<task>_<model>_<timestamp>``."""
+    """``run_dir`` if set; else ``runs/<run>`` for a named run; else the resumed checkpoint's directory when it is a
+    run directory (holds a ``config.yaml``); else ``runs/<task>_<model>_<timestamp>``."""
     if cfg.run_dir is not None:
         return str(cfg.run_dir)
-    if cfg.resume is not None:
+    if cfg.run is not None:
+        return os.path.join("runs", str(cfg.run))
+    if cfg.resume is not None and (Path(cfg.resume).resolve().parent / "config.yaml").is_file():
         return str(Path(cfg.resume).resolve().parent)
     return os.path.join("runs", f"{cfg.task.name}_{cfg.model.name}_{time.strftime('%Y-%m-%d_%H-%M-%S')}")
 
 
-def git_state() -> dict:
-    """Commit and dirty flag of the repository holding this file (``None`` outside a git checkout)."""
-    def git(*args: str) -> str:
-        return subprocess.run(["git", "-C", str(REPO_DIR), *args], capture_output=True, text=True,
-                              check=True, timeout=30).stdout.strip()
-    try:
-        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
-    except (OSError, subprocess.SubprocessError) as e:
-        return {"commit": None, "dirty": None, "error": str(e).strip()[:200]}
+CHUNK_KEYS = frozenset({
+    "run", "run_dir", "resume", "resume_dir", "device", "num_envs", "max_iterations", "time_limit_s",
+    "train_budget_s", "save_interval", "log_interval", "matmul_precision", "compile", "task.iterations",
+    "sim.num_envs_gpu", "sim.num_envs_cpu", "sim.iterations_cpu", "sim.use_cuda_graph", "sim.compile_env",
+})
+"""Config keys the chunks of one named run may set differently: where, how long and how fast a chunk trains, not
+what the run learns."""
+
+_RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
-def device_name(device: str) -> str:
-    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+def _flat(node: dict, prefix: str = "") -> dict:
+    """Dotted key -> value of every non-dict value in a nested dict."""
+    out = {}
+    for k, v in node.items():
+        out |= _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v}
+    return out
 
 
-def write_run_metadata(run_dir: Path, cfg: DictConfig, device: str) -> None:
-    """config.yaml, git.json, pip_freeze.txt (installed distributions), device.txt."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    (run_dir / "git.json").write_text(json.dumps(git_state(), indent=2) + "\n")
-    dists = sorted({f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions()
-                    if d.metadata["Name"]}, key=str.lower)
-    (run_dir / "pip_freeze.txt").write_text("\n".join(dists) + "\n")
-    (run_dir / "device.txt").write_text(device_name(device) + "\n")
+def config_differences(run: dict, now: dict) -> tuple[list[str], list[str]]:
+    """A named run's saved config against this command's, :data:`CHUNK_KEYS` left out: the keys both have with
+    different values (``"key: the run has A, this command B"``) and the keys only one has (code of another
+    version: noted, not compared)."""
+    a, b = _flat(run), _flat(now)
+    diffs = [f"{k}: the run has {a[k]!r}, this command {b[k]!r}" for k in sorted(a.keys() & b.keys())
+             if k not in CHUNK_KEYS and a[k] != b[k]]
+    return diffs, sorted((a.keys() ^ b.keys()) - CHUNK_KEYS)
+
+
+def newest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
+    """``run_dir``'s ``model_<it>.pt`` with the largest ``<it>`` (None: none, or no such directory)."""
+    found = [(int(m.group(1)), p) for p in Path(run_dir).glob("model_*.pt")
+             if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
+    return max(found)[1] if found else None
+
+
+def resume_source(cfg: DictConfig, run_dir: Path) -> tuple[str | None, str | None]:
+    """(checkpoint to continue from or None, slim resume file to refresh or None) of ``cfg``.
+
+    ``resume=<file>``: that file, checked here (readable, same model) so a bad one fails before the env is built.
+    ``run=<name>``: the further of ``<resume_dir>/<name>.pt`` and ``run_dir``'s newest checkpoint by iteration (the
+    run directory's full checkpoint on a tie), its config checked against ``cfg``; and that resume file.
+
+    Raises:
+        ValueError: ``run`` is not a plain name, or comes with ``resume``.
+        CheckpointError: naming the file that is unreadable, of another model or (``run``) of another config.
+    """
+    if cfg.run is None:
+        if cfg.resume is None:
+            return None, None
+        state = load_checkpoint(cfg.resume)
+        saved = state.get("config", {}).get("model", {}).get("name")
+        if saved is not None and saved != cfg.model.name:
+            raise CheckpointError(f"resume={cfg.resume}: a model={saved} checkpoint, but this command trains "
+                                  f"model={cfg.model.name}; pass model={saved} (and the run's other overrides)")
+        return str(cfg.resume), None
+
+    name = str(cfg.run)
+    if not _RUN_NAME.fullmatch(name):
+        raise ValueError(f"run={name!r}: expected a plain name (letters, digits, '.', '_', '-'; it names "
+                         f"{cfg.resume_dir}/<run>.pt and runs/<run>)")
+    if cfg.resume is not None:
+        raise ValueError(f"run={name} and resume={cfg.resume}: a named run finds its own checkpoint; pass one of the "
+                         "two")
+    resume_file = Path(cfg.resume_dir) / f"{name}.pt"
+    candidates = [p for p in (newest_checkpoint(run_dir), resume_file) if p is not None and p.is_file()]
+    if not candidates:
+        print(f"[alas] run {name}: no {resume_file} and no checkpoint in {run_dir}; starting it")
+        return None, str(resume_file)
+    states = {p: load_checkpoint(p) for p in candidates}
+    path = max(candidates, key=lambda p: states[p]["iteration"])  # the first (run_dir's) on a tie
+    others = ", ".join(f"{p} is at {states[p]['iteration']}" for p in candidates if p != path)
+    print(f"[alas] run {name}: continuing {path} (iteration {states[path]['iteration']}"
+          + (f"; {others})" if others else ")"))
+    diffs, unmatched = config_differences(states[path]["config"], OmegaConf.to_container(cfg, resolve=True))
+    if diffs:
+        raise CheckpointError(f"run={name}: {path} was trained with another config than this command's:\n  "
+                              + "\n  ".join(diffs) + "\ngive the run's values (its config.yaml) or another run name")
+    if unmatched:
+        print(f"[alas] run {name}: not compared (in one config only): {', '.join(unmatched)}")
+    return str(path), str(resume_file)
 
 
 def train(cfg: DictConfig, start_time: float | None = None) -> dict:
@@ -224,24 +260,30 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     torch.manual_seed(seed)
 
     run_dir = Path(default_run_dir(cfg))
+    source, resume_file = resume_source(cfg, run_dir)
     main_process = rank == 0
     if main_process:
         write_run_metadata(run_dir, cfg, device)
 
     env = make_env(cfg, int(num_envs), device, seed)
     runner = make_runner(cfg, env, log_dir=str(run_dir) if main_process else None, device=device,
-                         run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval))
+                         run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval),
+                         resume_file=resume_file)
     compile_trunk(cfg, runner.alg.actor)
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
-    if cfg.resume is not None:
-        runner.load(str(cfg.resume))
-        print(f"[alas] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
-    remaining = max(0, total_iterations(cfg, device) - runner.current_learning_iteration)
-    init_random = bool(cfg.algo.init_at_random_ep_len) and (cfg.resume is None or not main_process)  # fresh worlds
+    if source is not None:
+        runner.load(source)
+        print(f"[alas] resumed {source} at iteration {runner.current_learning_iteration}")
+    start_iteration = runner.current_learning_iteration
+    remaining = max(0, total_iterations(cfg, device) - start_iteration)
+    init_random = bool(cfg.algo.init_at_random_ep_len) and (source is None or not main_process)  # fresh worlds
     runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time,
                  train_budget_s=cfg.train_budget_s)
 
     summary = {
+        "run": cfg.run,
+        "resumed_from": source,
+        "start_iteration": start_iteration,
         "iteration": runner.current_learning_iteration,
         "total_iterations": total_iterations(cfg, device),
         "stop_reason": runner.stop_reason,
@@ -250,6 +292,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
         "num_envs": int(num_envs),
         "device": device_name(device),
         "checkpoint": runner.last_checkpoint,
+        "resume_file": resume_file,
         "mean_reward": float(np.mean(runner.logger.rewbuffer)) if runner.logger.rewbuffer else None,
         "mean_episode_length": float(np.mean(runner.logger.lenbuffer)) if runner.logger.lenbuffer else None,
     }

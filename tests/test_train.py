@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 import alas.envs
 import alas.train
@@ -108,32 +110,133 @@ def test_resume_is_bit_identical_to_a_straight_run(tmp_path):
     assert scalars(tmp_path / "c")["Loss/value"] == [2]
 
 
-def test_slim_checkpoint_continues_the_run_without_adam_moments(tmp_path):
-    """A slim checkpoint (tools/slim_checkpoint.py) drops only the optimizer's state: loaded, the runner has the
-    saved weights, iteration and learning rate and an empty Adam state; training from it continues the curve."""
+class ShapeEnv(fake_env.FakeEnv):
+    """The fake env with the real env's observation layout (``alas.envs.observations``: the self and env windows of
+    ``cfg.task.obs``, the privileged critic frame), so that models get their default sizes; observations are
+    random."""
+
+    def __init__(self, num_envs: int, cfg) -> None:
+        from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields
+
+        super().__init__(num_envs)
+        o = cfg.task.obs
+        self.obs_fields = {"self": [d for _, d in SELF_FIELDS],
+                           "env": [d for _, d in env_fields(o.waypoints, o.height_grid)]}
+        self.dims = {"self": (o.history, sum(self.obs_fields["self"])), "env": (o.history, sum(self.obs_fields["env"])),
+                     "critic": (sum(d for _, d in CRITIC_FIELDS),)}
+
+    def get_observations(self):
+        from tensordict import TensorDict
+
+        return TensorDict({k: torch.randn(self.num_envs, *d, generator=self.gen) for k, d in self.dims.items()},
+                          batch_size=[self.num_envs])
+
+
+def assert_slim_of(full: dict, slim: dict) -> None:
+    """``slim`` is ``full`` less the optimizer, with the parameters (and theta*) rounded to fp16 and every other
+    tensor (normaliser statistics and counts, env state, RNG) and value unchanged."""
+    assert "optimizer_state_dict" not in slim
+    assert slim["learning_rate"] == full["optimizer_state_dict"]["param_groups"][0]["lr"]
+    for entry in ("actor_state_dict", "critic_state_dict"):
+        params = set(full["parameter_keys"][entry])
+        assert full[entry].keys() == slim[entry].keys() and params < full[entry].keys()
+        for k, v in full[entry].items():
+            if k in params:
+                assert slim[entry][k].dtype == torch.float16 and torch.equal(slim[entry][k], v.half()), k
+            else:  # normaliser mean / var / std (fp32) and count (int64)
+                assert slim[entry][k].dtype == v.dtype and torch.equal(slim[entry][k], v), k
+    assert any("count" in k and v.dtype == torch.int64 for k, v in slim["actor_state_dict"].items())
+    for key in ("iteration", "logger", "signature", "config", "extra"):
+        assert slim[key] == full[key], key
+    assert_same(slim["env"]["state"], full["env"]["state"])
+    assert torch.equal(slim["env"]["episode_length_buf"], full["env"]["episode_length_buf"])
+    assert torch.equal(slim["rng"]["torch"], full["rng"]["torch"])
+    if "stages" in full:
+        for key in ("stage", "normalizers_frozen"):
+            assert slim["stages"][key] == full["stages"][key]
+        for enc, ref in full["stages"]["reference"].items():
+            assert_same(slim["stages"]["reference"][enc], {n: t.half() for n, t in ref.items()})
+
+
+@pytest.mark.parametrize("model", ["mlp", "alas"])
+def test_slim_file_drops_adam_and_rounds_only_the_weights(tmp_path, model):
+    """slim_checkpoint (tools/slim_checkpoint.py): no optimizer, fp16 parameters, everything else exact; a second
+    slimming is refused."""
     from alas.algos.checkpoint import slim_checkpoint
 
-    run(tmp_path / "a", "max_iterations=2")
+    staged = ("stages.iterations=[1,1,1]",) if model == "alas" else ()
+    run(tmp_path / "a", f"model={model}", "max_iterations=2", *staged)
     ck, slim = tmp_path / "a" / "model_2.pt", tmp_path / "slim.pt"
-    assert slim_checkpoint(ck, slim) < 0.7 * ck.stat().st_size
-    full, small = load_checkpoint(ck), load_checkpoint(slim)
-    assert "optimizer_state_dict" not in small
-    assert small["learning_rate"] == full["optimizer_state_dict"]["param_groups"][0]["lr"]
-    for key in ("actor_state_dict", "critic_state_dict"):
-        assert_same(full[key], small[key])
-    with pytest.raises(CheckpointError, match="already slim"):
+    assert slim_checkpoint(ck, slim) < 0.4 * ck.stat().st_size  # Adam's 2 moments and half of the weights' bytes
+    full = load_checkpoint(ck)
+    assert_slim_of(full, load_checkpoint(slim))
+    if model == "alas":
+        assert full["stages"]["stage"] == 2 and full["stages"]["reference"]
+    with pytest.raises(CheckpointError, match=rf"{slim} is already slim"):
         slim_checkpoint(slim, tmp_path / "again.pt")
 
-    cfg = make_cfg(tmp_path / "b")
-    runner = alas.train.make_runner(cfg, alas.envs.make_env(cfg, 4, "cpu", 0), log_dir=None, device="cpu")
+
+@pytest.mark.parametrize("model", ["mlp", "alas"])
+def test_slim_file_fits_3_mib_at_the_default_model_sizes(tmp_path, model):
+    """At the real observation layout and the default widths (cfg/model/*.yaml), after an update (Adam has moments)
+    and, for ALAS, in stage 3 (theta* stored beside the encoders): the slim file is at most 3 MiB."""
+    from alas.algos.checkpoint import slim_checkpoint
+
+    cfg = make_cfg(tmp_path, f"model={model}", "algo.num_steps_per_env=2", "algo.num_mini_batches=1",
+                   "algo.num_learning_epochs=1")
+    runner = alas.train.make_runner(cfg, ShapeEnv(4, cfg), log_dir=str(tmp_path), device="cpu",
+                                    run_cfg=OmegaConf.to_container(cfg, resolve=True))
+    if model == "alas":
+        runner.alg.set_stage(3)
+        runner.before_update = lambda it: None  # stay in stage 3 (the schedule would say stage 1 at iteration 0)
+    runner.learn(1)
+    full, slim = tmp_path / "model_1.pt", tmp_path / "slim.pt"
+    size = slim_checkpoint(full, slim)
+    print(f"{model}: full {full.stat().st_size / 2**20:.2f} MiB, slim {size / 2**20:.2f} MiB")
+    assert size <= 3 * 2**20
+    state = load_checkpoint(slim)
+    n_params = sum(v.numel() for e in ("actor_state_dict", "critic_state_dict") for k, v in state[e].items()
+                   if k in state["parameter_keys"][e])
+    assert n_params > (1_300_000 if model == "alas" else 600_000)  # the default sizes, not a shrunken model
+    if model == "alas":
+        assert state["stages"]["stage"] == 3 and state["stages"]["reference"]
+
+
+@pytest.mark.parametrize("model", ["mlp", "alas"])
+def test_resume_from_a_slim_file_continues_the_run(tmp_path, model):
+    """Loaded, a slim file gives the runner the saved iteration, weights (fp16-rounded, back in fp32), normaliser
+    statistics, env state (the curriculum of the real env), stage and theta*, the saved learning rate and an empty
+    Adam state; ``resume=<slim file>`` continues the curve at the next iteration."""
+    from alas.algos.checkpoint import slim_checkpoint
+
+    staged = ("stages.iterations=[1,1,2]",) if model == "alas" else ()
+    run(tmp_path / "a", f"model={model}", "max_iterations=2", *staged)
+    ck, slim = tmp_path / "a" / "model_2.pt", tmp_path / "slim.pt"
+    slim_checkpoint(ck, slim)
+    full = load_checkpoint(ck)
+
+    cfg = make_cfg(tmp_path / "b", f"model={model}", *staged)
+    runner = alas.train.make_runner(cfg, alas.envs.make_env(cfg, 16, "cpu", 1), log_dir=None, device="cpu")
     runner.alg.learning_rate = 123.0  # not the saved rate
     runner.load(str(slim))
     assert runner.current_learning_iteration == 2 and runner.alg.optimizer.state_dict()["state"] == {}
-    assert {g["lr"] for g in runner.alg.optimizer.param_groups} == {small["learning_rate"]} == {runner.alg.learning_rate}
-    assert_same(runner.alg.actor.state_dict(), small["actor_state_dict"])
+    lr = full["optimizer_state_dict"]["param_groups"][0]["lr"]
+    assert runner.alg.learning_rate == lr and runner.alg.optimizer.param_groups[0]["lr"] == lr
+    params = set(full["parameter_keys"]["actor_state_dict"])
+    for k, v in runner.alg.actor.state_dict().items():
+        want = full["actor_state_dict"][k]
+        assert v.dtype == want.dtype, k  # fp32 again
+        assert torch.equal(v, want.half().float() if k in params else want), k
+    assert_same(runner.env.state_dict(), full["env"]["state"])
+    if model == "alas":
+        assert runner.alg.stage == full["stages"]["stage"] == 2
+        assert runner.alg.actor.normalizer.frozen == full["stages"]["normalizers_frozen"]
+        for enc, ref in full["stages"]["reference"].items():
+            assert_same(runner.alg.reference[enc], {n: t.half().float() for n, t in ref.items()})
 
-    summary = run(tmp_path / "c", "max_iterations=4", f"resume={slim}")
-    assert summary["iteration"] == 4 and scalars(tmp_path / "c")["Loss/value"] == [2, 3]
+    summary = run(tmp_path / "c", f"model={model}", "max_iterations=4", f"resume={slim}", *staged)
+    assert summary["iteration"] == 4 and summary["start_iteration"] == 2 and summary["resumed_from"] == str(slim)
+    assert scalars(tmp_path / "c")["Loss/value"] == [2, 3]
 
 
 def test_time_limit_stops_cleanly_with_a_checkpoint(tmp_path):
@@ -155,6 +258,103 @@ def test_train_budget_counts_the_training_clock_across_resumes(tmp_path):
     assert again["stop_reason"] == "train_budget" and again["iteration"] == 1
     more = run(tmp_path / "c", f"train_budget_s={clock + 1e-6}", f"resume={ckpt}", "max_iterations=5")
     assert more["stop_reason"] == "train_budget" and more["iteration"] == 2
+
+
+def test_named_run_continues_the_further_of_its_two_checkpoints(tmp_path):
+    """``run=<name>`` starts fresh, then each chunk continues from whichever of the slim resume file and the run
+    directory's newest checkpoint has the higher iteration (the full one on a tie), and every checkpoint refreshes
+    the resume file."""
+    from alas.algos.checkpoint import slim_checkpoint
+
+    runs, resume = tmp_path / "runs" / "foo", tmp_path / "resume"
+    named = ("run=foo", f"resume_dir={resume}", "save_interval=1")
+    first = run(runs, *named, "max_iterations=3")
+    slim = resume / "foo.pt"
+    assert first["resumed_from"] is None and first["start_iteration"] == 0 and first["resume_file"] == str(slim)
+    assert_slim_of(load_checkpoint(runs / "model_3.pt"), load_checkpoint(slim))
+
+    (runs / "model_3.pt").unlink()  # the run directory is behind (a machine whose last checkpoint was lost)
+    second = run(runs, *named, "max_iterations=4")
+    assert second["resumed_from"] == str(slim) and second["start_iteration"] == 3 and second["iteration"] == 4
+    assert load_checkpoint(slim)["iteration"] == 4
+
+    slim_checkpoint(runs / "model_2.pt", slim)  # now the resume file is behind
+    third = run(runs, *named, "max_iterations=5")
+    assert third["resumed_from"] == str(runs / "model_4.pt") and third["start_iteration"] == 4
+    assert load_checkpoint(slim)["iteration"] == 5
+
+    fourth = run(runs, *named, "max_iterations=6")  # a tie at 5: the full checkpoint keeps Adam's moments
+    assert fourth["resumed_from"] == str(runs / "model_5.pt")
+    assert scalars(runs)["Loss/value"] == [0, 1, 2, 3, 4, 5]  # one curve across the chunks
+
+
+def test_named_run_defaults_to_runs_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    summary = alas.train.train(compose_cfg("task=follow", "model=mlp", "device=cpu", "num_envs=4", "log_interval=1000",
+                                           "run=bar", "max_iterations=1"))
+    assert summary["checkpoint"] == os.path.join("runs", "bar", "model_1.pt")
+    assert load_checkpoint(tmp_path / "data" / "resume" / "bar.pt")["iteration"] == 1
+
+
+def test_named_run_refuses_another_config_and_bad_names(tmp_path):
+    """A chunk's config must be the run's, except where, how long and how fast it trains (CHUNK_KEYS); the error
+    names the file and each differing key with both values."""
+    runs, resume = tmp_path / "runs" / "foo", tmp_path / "resume"
+    named = ("run=foo", f"resume_dir={resume}")
+    run(runs, *named, "max_iterations=1")
+    with pytest.raises(CheckpointError, match=rf"run=foo: {runs / 'model_1.pt'} was trained with another config(.|\n)*"
+                                              r"algo.clip_param: the run has 0.2, this command 0.3"):
+        run(runs, *named, "max_iterations=2", "algo.clip_param=0.3")
+    with pytest.raises(CheckpointError, match=r"model.name: the run has 'mlp', this command 'alas'"):
+        run(runs, *named, "model=alas")
+    summary = run(runs, *named, "max_iterations=2", "num_envs=8", "save_interval=7", "log_interval=3")  # chunk keys
+    assert summary["start_iteration"] == 1 and summary["iteration"] == 2
+    with pytest.raises(ValueError, match=r"run='a/b': expected a plain name"):
+        run(tmp_path / "x", "run=a/b")
+    with pytest.raises(ValueError, match=r"run=foo and resume=.*pass one of the two"):
+        run(runs, *named, f"resume={runs / 'model_2.pt'}")
+    (resume / "foo.pt").write_bytes(b"ALASCKP1 not zlib")
+    with pytest.raises(CheckpointError, match=rf"{resume / 'foo.pt'} is corrupt"):
+        run(runs, *named, "max_iterations=3")
+
+
+def test_resume_names_a_missing_file_or_another_model_before_building_the_env(tmp_path, monkeypatch):
+    run(tmp_path / "ok", "max_iterations=1")
+    monkeypatch.setattr(alas.envs, "make_env", lambda *a, **k: pytest.fail("the env was built"))
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(CheckpointError, match=rf"cannot read checkpoint {missing}"):
+        run(tmp_path / "r1", f"resume={missing}")
+    with pytest.raises(CheckpointError, match=rf"resume={tmp_path / 'ok' / 'model_1.pt'}: a model=mlp checkpoint, "
+                                              r"but this command trains model=alas"):
+        run(tmp_path / "r2", "model=alas", f"resume={tmp_path / 'ok' / 'model_1.pt'}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGUSR1])
+def test_a_stop_signal_checkpoints_and_exits_0(tmp_path, sig):
+    """SIGTERM / SIGUSR1 (a scheduler's notice before it stops the job) during training: the iteration finishes,
+    the checkpoint and the named run's resume file are written, the export and summary too, and the exit code is
+    0."""
+    run_dir, resume = tmp_path / "runs" / "sig", tmp_path / "resume"
+    cmd = [sys.executable, str(REPO / "tests" / "fake_train.py"), "task=follow", "model=mlp", "device=cpu",
+           "num_envs=4", f"run_dir={run_dir}", "run=sig", f"resume_dir={resume}", "max_iterations=100000",
+           "save_interval=100000", "log_interval=1"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"})
+    try:
+        for line in p.stdout:  # the console table of iteration 0 is printed inside the training loop
+            if "Learning iteration" in line:
+                break
+        p.send_signal(sig)
+        out = p.communicate(timeout=120)[0]
+    finally:
+        p.kill()
+    assert p.returncode == 0, out[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == sig.name and 1 <= summary["iteration"] < 100000
+    ck = load_checkpoint(summary["checkpoint"])
+    assert ck["iteration"] == summary["iteration"] and summary["checkpoint"].endswith(f"model_{ck['iteration']}.pt")
+    assert load_checkpoint(resume / "sig.pt")["iteration"] == ck["iteration"]
+    assert (run_dir / "policy_inference.pt").is_file()
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path):
@@ -268,22 +468,3 @@ def test_success_value_follows_the_ppo_discount():
     cfg = compose_cfg("task=sit", "algo.gamma=0.98")
     assert cfg.task.reward.success_gamma == 0.98
     assert _plain(cfg.task).reward.success_gamma == 0.98
-
-
-def test_completed_config_fills_only_what_an_older_run_lacks(capsys):
-    """A run's config that predates a key (here ``task.reward.alive``) gets today's value for it, named on stdout;
-    the run's own values win over today's; a config of today's code comes back silent."""
-    from omegaconf import OmegaConf
-
-    from alas.config import completed_config, compose_config
-
-    today = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
-    old = OmegaConf.to_container(compose_config(["task=follow"]), resolve=True)
-    del old["task"]["reward"]["alive"]
-    old["task"]["reward"]["action_rate"] = 0.123
-    cfg = completed_config(old)
-    assert cfg.task.reward.alive == today["task"]["reward"]["alive"]
-    assert cfg.task.reward.action_rate == 0.123 and cfg.task.name == "follow"
-    assert capsys.readouterr().out.strip() == "not in the run's config, taken from today's cfg/: task.reward.alive"
-    assert OmegaConf.to_container(completed_config(today), resolve=True) == today
-    assert capsys.readouterr().out == ""

@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import alas.config
+import alas.runinfo
 import alas.train
 
 
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
 
-    device = alas.train.resolve_device(a.device)
+    device = alas.runinfo.resolve_device(a.device)
     torch.manual_seed(a.seed)
     results, env, env_cfg = [], None, None
     for name, extra in variants:
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
 
 def _report(a, device: str, cfg: DictConfig, variants, results: list[dict]) -> dict:
     return {
-        "device": alas.train.device_name(device), "task": a.task, "num_envs": a.num_envs,
+        "device": alas.runinfo.device_name(device), "task": a.task, "num_envs": a.num_envs,
         "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
         "stage": a.stage, "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
     }

@@ -71,22 +71,66 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return state
 
 
-def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
-    """Write ``src`` without the optimizer's state to ``dst``; return the new file's size in bytes.
+WEIGHT_ENTRIES = ("actor_state_dict", "critic_state_dict")
+"""State-dict entries whose parameters a slim checkpoint stores in fp16 (``state["parameter_keys"]`` names them)."""
 
-    A slim checkpoint is small enough to commit to git, the only store that outlives a session: Adam's two moments
-    are two thirds of an ALAS checkpoint (a stage-1 one: 14.5 MiB, 4.9 MiB slim). Everything else stays: weights,
-    normalisers, stage state and stage-1 reference weights, iteration, logger clock, RNG, env state.
-    ``state["learning_rate"]`` keeps the adaptive schedule's current rate (PPO's, parameter group 0). Resuming
-    from it (:meth:`alas.algos.runner.Runner.load`) restarts Adam's moments at zero, so it continues the run but is
-    not bit-identical to one that never stopped.
+
+def slim_state(state: dict[str, Any]) -> dict[str, Any]:
+    """``state`` (a full training checkpoint's dict) as a slim resume state; ``state`` itself is left unchanged.
+
+    Dropped: the optimizers' state (Adam's moments: two thirds of a full checkpoint). Stored in fp16: the actor's
+    and critic's parameters (those ``state["parameter_keys"]`` lists; a state without that list keeps fp32 weights),
+    theta* of the stage protocol and its EMA target. Everything else stays as it was: observation normalisers
+    (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state (the curriculum), config.
+    ``"learning_rate"`` keeps the adaptive schedule's current rate (PPO's, parameter group 0).
+
+    fp16 rounds each weight to 11 significant bits (relative error <= 2**-11); a run resumed from a slim state
+    (:meth:`alas.algos.runner.Runner.load`) restarts Adam's moments at zero, so it continues the run but is not
+    bit-identical to one that never stopped.
     """
-    state = load_checkpoint(src)
-    if "optimizer_state_dict" not in state:
-        raise CheckpointError(f"checkpoint {src} is already slim (it has no optimizer state)")
+    state = dict(state)
     state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
     state.pop("rnd_optimizer_state_dict", None)
-    return save_checkpoint(dst, state)
+    for entry, keys in state.get("parameter_keys", {}).items():
+        state[entry] = {k: _half(v) if k in keys else v for k, v in state[entry].items()}
+    stages = state.get("stages")
+    if stages is not None:  # theta* and the EMA target are parameters of the encoders
+        state["stages"] = {**stages, "reference": {enc: {n: _half(t) for n, t in ref.items()}
+                                                   for enc, ref in stages["reference"].items()},
+                           "ema_encoder": None if stages["ema_encoder"] is None
+                           else {n: _half(t) for n, t in stages["ema_encoder"].items()}}
+    return state
+
+
+def widen(obj: Any) -> Any:
+    """``obj`` (a loaded checkpoint's state, or any part of it) with every fp16 tensor as fp32: a slim state's
+    weights back in the dtype training uses. Dicts are copied; other values pass through."""
+    if isinstance(obj, dict):
+        return {k: widen(v) for k, v in obj.items()}
+    if isinstance(obj, torch.Tensor) and obj.dtype == torch.float16:
+        return obj.float()
+    return obj
+
+
+def _half(t: torch.Tensor) -> torch.Tensor:
+    return t.half() if t.is_floating_point() else t
+
+
+def is_slim(state: dict[str, Any]) -> bool:
+    """Whether a loaded checkpoint is slim (:func:`slim_state`: no optimizer state)."""
+    return "optimizer_state_dict" not in state
+
+
+def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
+    """Write the slim resume state (:func:`slim_state`) of checkpoint ``src`` to ``dst``; return its size in bytes.
+
+    Raises:
+        CheckpointError: naming ``src`` when it is unreadable or already slim.
+    """
+    state = load_checkpoint(src)
+    if is_slim(state):
+        raise CheckpointError(f"checkpoint {src} is already slim (it has no optimizer state)")
+    return save_checkpoint(dst, slim_state(state))
 
 
 def rng_state() -> dict[str, Any]:

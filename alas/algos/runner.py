@@ -17,17 +17,27 @@ and ``alg.update``). Differences, all deliberate:
   such as "30 minutes of training" holds across chunks (``"train_budget"``); a
   run resumed with the budget already spent does no iteration. Counted by the
   logging process (rank 0), so it needs a log dir;
+- SIGTERM / SIGUSR1 (what Slurm and spot-instance schedulers send before they
+  stop a job) while ``learn`` runs: the current iteration finishes, the runner
+  checkpoints and returns (``stop_reason`` the signal's name, e.g.
+  ``"SIGTERM"``), so the process can exit 0; on several GPUs rank 0's signal
+  decides for all, as for the time limit;
 - checkpoints use :mod:`alas.algos.checkpoint` (atomic, compressed, with RNG
-  and env state) and are validated against the current model on load.
+  and env state) and are validated against the current model on load; with
+  ``resume_file`` set, every checkpoint also refreshes that slim resume file
+  (:func:`~alas.algos.checkpoint.slim_state`), so it is never more than one
+  ``save_interval`` behind the run.
 
 Only the main process (rank 0 with a log dir) writes files.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 
@@ -35,7 +45,8 @@ from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 
-from alas.algos.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from alas.algos.checkpoint import (CheckpointError, is_slim, load_checkpoint, rng_state, save_checkpoint,
+                                   set_rng_state, slim_state, widen)
 from alas.algos.export import export_inference as export_generic
 from alas.algos.export import rsl_rl_constructor
 from alas.algos.logger import RunLogger
@@ -49,6 +60,25 @@ def distributed_backend(device: str, local_rank: int) -> str:
         return "nccl"
     raise ValueError(f"Device '{device}' does not match expected device for local rank '{local_rank}' "
                      f"(expected 'cuda:{local_rank}' or 'cpu').")
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+"""Signals that end :meth:`Runner.learn` after the current iteration, with a checkpoint."""
+
+
+@contextlib.contextmanager
+def stop_signals(on_signal) -> Iterator[None]:
+    """While inside, :data:`STOP_SIGNALS` call ``on_signal(signum)`` instead of ending the process; the previous
+    handlers come back on exit. Outside the main thread (where Python cannot install handlers) this does nothing."""
+    try:
+        previous = {s: signal.signal(s, lambda signum, frame: on_signal(signum)) for s in STOP_SIGNALS}
+    except ValueError:  # not the main thread
+        previous = {}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _class_name(cfg: dict) -> dict:
@@ -71,8 +101,10 @@ class Runner(OnPolicyRunner):
         *,
         run_cfg: dict | None = None,
         log_interval: int = 1,
+        resume_file: str | None = None,
     ) -> None:
-        """``run_cfg`` is the resolved Hydra config, stored in every checkpoint."""
+        """``run_cfg`` is the resolved Hydra config, stored in every checkpoint; ``resume_file``: a slim resume file
+        that every checkpoint refreshes (None: none)."""
         super().__init__(env, train_cfg, log_dir, device)
         self.logger = RunLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
@@ -82,7 +114,10 @@ class Runner(OnPolicyRunner):
         self.log_dir = log_dir
         self.is_main = log_dir is not None and self.gpu_global_rank == 0
         self.run_cfg = run_cfg or {}
+        self.resume_file = resume_file
         self.stop_reason: str | None = None
+        self.signal_received: str | None = None
+        """Name of the stop signal received during :meth:`learn` (None: none)."""
         self.last_checkpoint: str | None = None
         self.signature = self._signature()
 
@@ -150,6 +185,18 @@ class Runner(OnPolicyRunner):
         self.logger.purge_step = start_it if start_it > 0 else None
         self.logger.init_logging_writer()
         self.stop_reason = "iterations"
+        self.signal_received = None
+        with stop_signals(self._on_signal):
+            self._loop(obs, start_it, total_it, time_limit_s, start_time, train_budget_s)
+        self.logger.close()
+
+    def _on_signal(self, signum: int) -> None:
+        self.signal_received = signal.Signals(signum).name
+        print(f"[alas] {self.signal_received}: checkpointing after this iteration", flush=True)
+
+    def _loop(self, obs, start_it: int, total_it: int, time_limit_s: float | None, start_time: float,
+              train_budget_s: float | None) -> None:
+        """Iterations ``start_it .. total_it - 1`` of :meth:`learn`, the stops, and the checkpoints."""
         saved_at = None
         if self._verdict(self._budget_spent(train_budget_s)):
             self.stop_reason, total_it = "train_budget", start_it
@@ -183,8 +230,9 @@ class Runner(OnPolicyRunner):
             )
             time_up = time_limit_s is not None and time.time() - start_time >= time_limit_s
             budget_spent = self._budget_spent(train_budget_s)
-            if self._verdict(time_up or budget_spent):
-                self.stop_reason = "train_budget" if budget_spent else "time_limit"
+            signalled = self.signal_received
+            if self._verdict(time_up or budget_spent or signalled is not None):
+                self.stop_reason = "train_budget" if budget_spent else signalled or "time_limit"  # rank 0's
                 break
             if self.current_learning_iteration % self.cfg["save_interval"] == 0:
                 self.save(self.checkpoint_path())
@@ -192,7 +240,6 @@ class Runner(OnPolicyRunner):
 
         if saved_at != self.current_learning_iteration:
             self.save(self.checkpoint_path())
-        self.logger.close()
 
     def _budget_spent(self, train_budget_s: float | None) -> bool:
         return train_budget_s is not None and self.logger.tot_time >= train_budget_s
@@ -212,7 +259,8 @@ class Runner(OnPolicyRunner):
         return os.path.join(self.log_dir or ".", f"model_{it}.pt")
 
     def save(self, path: str, infos: dict | None = None) -> None:
-        """Write a resume checkpoint (main process only; other ranks return)."""
+        """Write a resume checkpoint, and refresh :attr:`resume_file` from it (main process only; other ranks
+        return)."""
         if not self.is_main:
             return
         env_state: dict[str, Any] = {"episode_length_buf": self.env.episode_length_buf.detach().clone()}
@@ -228,23 +276,30 @@ class Runner(OnPolicyRunner):
             "config": self.run_cfg,
             "extra": self.extra_state(),
             "infos": infos,
+            "parameter_keys": {entry: [n for n, _ in net.named_parameters(remove_duplicate=False)]
+                               for entry, net in (("actor_state_dict", self.alg.get_policy()),
+                                                  ("critic_state_dict", self.alg._raw_critic))},  # as alg.save
         }
         save_checkpoint(path, state)
         self.last_checkpoint = path
+        if self.resume_file is not None:
+            save_checkpoint(self.resume_file, slim_state(state))
 
     def load(
         self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
     ) -> dict | None:
         """Resume from ``path``: weights, optimizer, normalisers, iteration, logger state; RNG and env on rank 0.
-        A slim checkpoint (no optimizer state) sets the saved learning rate and leaves Adam's moments empty.
+        A slim checkpoint (no optimizer state, fp16 weights) loads its weights as fp32, sets the saved learning rate
+        and leaves Adam's moments empty.
 
         Raises:
             CheckpointError: naming ``path`` when it is corrupt or was written for another model / obs layout.
         """
         state = load_checkpoint(path, map_location=map_location or self.device)
         self._check_signature(path, state["signature"])
-        slim = "optimizer_state_dict" not in state  # alas.algos.checkpoint.slim_checkpoint
+        slim = is_slim(state)
         if slim:  # rsl_rl's PPO.load loads everything when load_cfg is None: the same, less the optimizer
+            state = widen(state)
             load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True}),
                         "optimizer": False}
             print(f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "

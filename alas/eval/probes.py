@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from alas.envs import make_env
     from alas.eval.run import inspect_policy, load_policy
-    from alas.train import resolve_device
+    from alas.runinfo import resolve_device
 
     device = resolve_device(a.device)
     src = inspect_policy(a.checkpoint)

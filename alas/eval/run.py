@@ -44,7 +44,7 @@ from alas.algos.checkpoint import MAGIC, CheckpointError, load_checkpoint
 from alas.eval.episodes import EpisodeCollector, plan_skills
 from alas.eval.records import EpisodeRecord
 from alas.config import CFG_DIR
-from alas.train import git_state, resolve_device
+from alas.runinfo import git_state, resolve_device
 
 
 @dataclass
