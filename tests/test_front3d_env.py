@@ -20,8 +20,9 @@ import alas.envs  # noqa: E402
 import alas.train  # noqa: E402,F401 (registers the config schemas)
 from alas.envs.geometry import point_rect_dist  # noqa: E402
 from alas.envs.house_layouts import MissingCategoryError  # noqa: E402
-from alas.envs.scene import SLOTS, load_imported_scene  # noqa: E402
-from alas.scenes.front3d import import_house, load_scene  # noqa: E402
+from alas.envs.imported_scene import load_imported_scene, load_scene  # noqa: E402
+from alas.envs.scene import SLOTS  # noqa: E402
+from alas.scenes.front3d import import_house  # noqa: E402
 from test_front3d_import import _bed, _box, _chair  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

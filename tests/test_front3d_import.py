@@ -10,7 +10,8 @@ import pytest
 
 trimesh = pytest.importorskip("trimesh")
 
-from alas.scenes.front3d import Front3DError, import_house, load_scene  # noqa: E402
+from alas.envs.imported_scene import load_scene  # noqa: E402
+from alas.scenes.front3d import Front3DError, import_house  # noqa: E402
 
 HAS_COACD = importlib.util.find_spec("coacd") is not None
 

@@ -9,7 +9,8 @@ from alas.envs.geometry import footprint, point_rect_dist, rects_overlap, yaw_to
 from alas.envs.layouts import (PLANS, LayoutBuilder, LayoutCfg, LayoutPool, approach_point, follow_then_carry,
                                follow_walk, sample_box, seat_front, stack_layouts)
 from alas.envs.paths import plan_path
-from alas.envs.scene import CLIMB_CATEGORIES, SIT_CATEGORIES, SLOT_ID, SLOTS, park_position
+from alas.envs.imported_scene import CLIMB_CATEGORIES, SIT_CATEGORIES
+from alas.envs.scene import SLOT_ID, SLOTS, park_position
 
 # --- imported houses (scene=front3d) ---------------------------------------------------------------
 #

@@ -35,8 +35,8 @@ from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.observations import SELF_FIELDS, History, env_fields
 from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_mat, yaw_quat
-from alas.envs.scene import (SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, load_imported_scene, scene_ids,
-                             slot_geom_affine)
+from alas.envs.imported_scene import load_scene_cfg
+from alas.envs.scene import SLOT_ID, SLOTS, box_mass_inertia, build_scene_spec, scene_ids, slot_geom_affine
 from alas.envs.sim import BatchedSim, SimCfg
 from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
@@ -60,20 +60,6 @@ def _plain(node):
 
     d = OmegaConf.to_container(node, resolve=True) if not isinstance(node, dict) else node
     return SimpleNamespace(**{k: v if (k == "weights" or not isinstance(v, dict)) else _plain(v) for k, v in d.items()})
-
-
-def load_scene_cfg(scene_cfg):
-    """The ``ImportedScene`` of a ``cfg.scene`` node, or None for the procedural room (also when absent)."""
-    name = "procedural" if scene_cfg is None else str(_field(scene_cfg, "name", "procedural"))
-    if name == "procedural":
-        return None
-    if name != "front3d":
-        raise ValueError(f"scene.name={name!r}: expected 'procedural' or 'front3d'")
-    path = _field(scene_cfg, "path", None)
-    if not path:
-        raise ValueError("scene=front3d needs scene.path=DIR (a folder holding scene.json from tools/import_3dfront.py)")
-    room = _field(scene_cfg, "room", None)
-    return load_imported_scene(path, None if room is None else str(room))
 
 
 class HSIEnv(VecEnv):

@@ -23,8 +23,8 @@ Layouts (the room is the square ``|x|, |y| < ROOM_HALF``):
 - ``lh3``: path to the box; carry it beside the bed; path to the bedside; climb
   onto the bed; sit on it.
 
-Imported 3D-FRONT houses (``scene=front3d``): ``build_front3d_pool`` fills the same
-arrays from the scene's metadata; see the section at the end of this module.
+Imported 3D-FRONT houses (``scene=front3d``): ``alas.envs.house_layouts.build_front3d_pool``
+fills the same arrays from the scene's metadata.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ whose sizes and offsets are set per world from the slot's ``dims`` (metres):
 Geom groups: 0 = static scene (floor, walls, furniture), 1 = humanoid, 2 = the
 movable box. Height-map rays see groups 0 and 2.
 
-Imported houses (``scene=front3d``, see :func:`load_imported_scene`): the model
+Imported houses (``scene=front3d``, see :mod:`alas.envs.imported_scene`): the model
 additionally holds every convex OBJ piece of a 3D-FRONT import (``alas.scenes.front3d``)
 as a static mesh geom (group 0) on the world body at the identity pose (pieces are
 already in world coordinates; MuJoCo collides a mesh as its convex hull, and the
@@ -36,14 +36,13 @@ described by its oriented bounding box in its facing frame (``ImportedObject``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mujoco
 import numpy as np
 import torch
 
 from alas.envs.humanoid import HumanoidCfg, add_floor_and_options, build_humanoid_spec, disable_self_collision
-from alas.scenes.convex import hull2d
+from alas.envs.imported_scene import ImportedScene, read_obj
 
 SCENE_GROUP, BOX_GROUP = 0, 2
 ROOM_HALF = 6.0  # m: the room is a 12 x 12 m square centred at the origin
@@ -163,7 +162,7 @@ class SceneIds:
     object_ngeom: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
-def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedScene | None" = None,
+def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: ImportedScene | None = None,
                      self_collision: bool = True) -> mujoco.MjSpec:
     """Humanoid + room + every slot, with ALAS's physics options.
 
@@ -203,7 +202,7 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: "ImportedSce
     return spec
 
 
-def _add_imported(spec: mujoco.MjSpec, imp: "ImportedScene") -> None:
+def _add_imported(spec: mujoco.MjSpec, imp: ImportedScene) -> None:
     """Every piece of the house as a static mesh geom on the world body (names: see ``scene_ids``)."""
     groups = [("hfloor", imp.floor_pieces, (0.75, 0.72, 0.68, 1)), ("hwall", imp.wall_pieces, (0.85, 0.82, 0.75, 1))]
     groups += [(f"obj{j}_", o.pieces, (0.55, 0.45, 0.4, 1)) for j, o in enumerate(imp.objects)]
@@ -220,7 +219,7 @@ def _add_imported(spec: mujoco.MjSpec, imp: "ImportedScene") -> None:
                                     conaffinity=solid)
 
 
-def scene_ids(m: mujoco.MjModel, imported: "ImportedScene | None" = None) -> SceneIds:
+def scene_ids(m: mujoco.MjModel, imported: ImportedScene | None = None) -> SceneIds:
     """Look up every id ``SceneIds`` holds; raises if the model lacks a slot."""
     body = np.array([m.body(s).id for s in SLOTS])
     start = np.array([m.geom(SLOT_GEOMS[s][0]).id for s in SLOTS])
@@ -249,129 +248,3 @@ def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.T
     sq = dims ** 2
     inertia = mass[:, None] / 12.0 * torch.stack([sq[:, 1] + sq[:, 2], sq[:, 0] + sq[:, 2], sq[:, 0] + sq[:, 1]], -1)
     return mass, inertia
-
-
-# --- imported 3D-FRONT houses (scene=front3d) -------------------------------------------------------
-
-SIT_CATEGORIES = ("chair", "armchair", "sofa", "bed")  # objects a Sit subtask may target (need a sit_target)
-CLIMB_CATEGORIES = ("stool", "table", "cabinet", "bed")  # objects a Climb subtask may target (need a climb_target)
-
-
-def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float and triangle faces (F, 3) int of a plain OBJ file (``v`` / ``f`` lines)."""
-    verts, faces = [], []
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            idx = [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
-            faces += [[idx[0], idx[i], idx[i + 1]] for i in range(1, len(idx) - 1)]
-    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-
-
-def _pca_rect(xy: np.ndarray) -> np.ndarray:
-    """(4, 2) tight rectangle around points (M, 2) along their principal axes (walls are thin slabs)."""
-    c = xy.mean(0)
-    _, vec = np.linalg.eigh(np.cov((xy - c).T) + 1e-12 * np.eye(2))
-    loc = (xy - c) @ vec
-    lo, hi = loc.min(0), loc.max(0)
-    corners = np.array([[hi[0], hi[1]], [hi[0], lo[1]], [lo[0], lo[1]], [lo[0], hi[1]]])
-    return corners @ vec.T + c
-
-
-@dataclass
-class ImportedObject:
-    """One imported object as a virtual slot: its oriented bounding box in its facing frame.
-
-    ``pos`` = centre of the box's bottom face (world), ``yaw`` = heading of +x = ``facing``
-    (the procedural slot convention), ``dims`` = (depth along facing, width, height).
-    """
-
-    name: str
-    category: str
-    pos: np.ndarray  # (3,)
-    yaw: float
-    dims: np.ndarray  # (3,)
-    sit_target: np.ndarray | None  # (3,) world, from scene.json
-    climb_target: np.ndarray | None
-    pieces: list  # absolute OBJ paths
-    rect: np.ndarray  # (4, 2) floor footprint (the oriented box's)
-
-
-@dataclass
-class ImportedScene:
-    """A loaded ``scene.json`` (one room or the whole house), ready for the env and the layout pools."""
-
-    path: Path  # the scene.json file
-    room: str | None
-    objects: list[ImportedObject]
-    floor_pieces: list
-    wall_pieces: list
-    floor_polys: list  # (H, 2) CCW convex XY outlines of the floor pieces
-    wall_rects: list  # (4, 2) XY rectangles of the wall pieces
-    bounds: np.ndarray  # (2, 2) XY min / max of the floor
-    park_xy: tuple  # where unused procedural slots wait (beyond the house)
-
-    def candidates(self, categories, target: str) -> list[int]:
-        """Indices of objects of ``categories`` that have ``target`` (``sit_target`` / ``climb_target``)."""
-        return [j for j, o in enumerate(self.objects) if o.category in categories and getattr(o, target) is not None]
-
-    def counts(self) -> dict:
-        out: dict = {}
-        for o in self.objects:
-            out[o.category] = out.get(o.category, 0) + 1
-        return out
-
-
-def load_imported_scene(path, room: str | None = None) -> ImportedScene:
-    """Load ``path/scene.json`` (written by ``tools/import_3dfront.py``) for ``scene=front3d``.
-
-    ``room`` keeps only the objects, walls and floors whose ``room`` field matches it. The
-    house floor must be at z = 0 (3D-FRONT floors are at y = 0), where the plane floor is.
-    """
-    from alas.scenes.front3d import Front3DError, load_scene
-
-    root = Path(path)
-    data = load_scene(root)
-    file = root / "scene.json"
-    if room is not None:
-        rooms = sorted({str(e.get("room")) for key in ("objects", "walls", "floor") for e in data[key]})
-        if str(room) not in rooms:
-            raise Front3DError(f"{file}: scene.room={room!r} not in the scene's rooms {rooms}")
-        for key in ("objects", "walls", "floor"):
-            data[key] = [e for e in data[key] if str(e.get("room")) == str(room)]
-    if not data["floor"]:
-        raise Front3DError(f"{file}: no floor pieces{f' in room {room!r}' if room else ''}: free floor is undefined")
-    objects = []
-    for i, o in enumerate(data["objects"]):
-        pieces = [str(root / p) for p in o["pieces"]]
-        v = np.concatenate([read_obj(p)[0] for p in pieces])
-        yaw = float(np.arctan2(o["facing"][1], o["facing"][0]))
-        c, s = np.cos(yaw), np.sin(yaw)
-        loc = v[:, :2] @ np.array([[c, -s], [s, c]])  # world -> facing frame (rotate by -yaw)
-        lo, hi = loc.min(0), loc.max(0)
-        mid = (lo + hi) / 2
-        xy = np.array([c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]])
-        dims = np.array([hi[0] - lo[0], hi[1] - lo[1], v[:, 2].max() - v[:, 2].min()])
-        half = dims[:2] / 2
-        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * half
-        rect = corners @ np.array([[c, s], [-s, c]]) + xy
-        tgt = {k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64)) for k in ("sit_target", "climb_target")}
-        objects.append(ImportedObject(name=str(o.get("instanceid") or o["jid"]), category=o["category"],
-                                      pos=np.array([xy[0], xy[1], v[:, 2].min()]), yaw=yaw, dims=dims,
-                                      sit_target=tgt["sit_target"], climb_target=tgt["climb_target"],
-                                      pieces=pieces, rect=rect))
-    floor_pieces = [str(root / p) for e in data["floor"] for p in e["pieces"]]
-    wall_pieces = [str(root / p) for e in data["walls"] for p in e["pieces"]]
-    floor_v = [read_obj(p)[0] for p in floor_pieces]
-    top = max(float(v[:, 2].max()) for v in floor_v)
-    if abs(top) > 0.05:
-        raise Front3DError(f"{file}: the floor's top is at z = {top:.3f} m; scene=front3d expects it at z = 0")
-    floor_polys = [v[hull2d(v[:, :2]), :2] for v in floor_v]
-    wall_rects = [_pca_rect(read_obj(p)[0][:, :2]) for p in wall_pieces]
-    floor_xy = np.concatenate([v[:, :2] for v in floor_v])
-    bounds = np.stack([floor_xy.min(0), floor_xy.max(0)])
-    hi = np.concatenate([floor_xy] + [r for r in wall_rects] + [o.rect for o in objects]).max(0)
-    return ImportedScene(path=file, room=room, objects=objects, floor_pieces=floor_pieces, wall_pieces=wall_pieces,
-                         floor_polys=floor_polys, wall_rects=wall_rects, bounds=bounds,
-                         park_xy=(float(hi[0]) + 10.0, float(hi[1]) + 10.0))

@@ -19,7 +19,8 @@ Frames and units
 
 Outputs (``out_dir``)
 ---------------------
-* ``scene.json`` (written atomically) - see :func:`load_scene` for the validated schema.
+* ``scene.json`` (written atomically) - see :func:`alas.envs.imported_scene.load_scene` for the validated
+  schema.
 * ``pieces/*.obj`` - convex pieces in world Z-up coordinates (place them at the identity pose).
   Every piece is a closed convex hull with >= 4 non-coplanar vertices and outward winding.
 * ``cache/<sha256>.npz`` (default cache dir) - local-frame decompositions keyed by the content
@@ -127,8 +128,6 @@ class Front3DError(ValueError):
     """Bad 3D-FRONT input or scene.json; the message names the file / item at fault."""
 
 
-
-
 @dataclass
 class Summary:
     """What :func:`import_house` wrote; ``counts`` is objects per task category."""
@@ -163,7 +162,7 @@ class Summary:
 # ----------------------------------------------------------------------------- file helpers
 
 
-def _read_json(path: Path, what: str):
+def read_json(path: Path, what: str):
     """Parse a JSON file; malformed JSON raises :class:`Front3DError` with file and position."""
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -311,7 +310,7 @@ def load_model_info(models_dir: Path) -> dict[str, dict]:
     path = Path(models_dir) / "model_info.json"
     if not path.exists():
         return {}
-    data = _read_json(path, "model_info")
+    data = read_json(path, "model_info")
     if not isinstance(data, list):
         raise Front3DError(f"model_info {path}: expected a list of entries, got {type(data).__name__}")
     return {str(e["model_id"]): e for e in data if isinstance(e, dict) and "model_id" in e}
@@ -323,7 +322,7 @@ def _model_entry(jid: str, models_dir: Path, info: dict[str, dict], furniture: d
         return info[jid]
     local = Path(models_dir) / jid / "model_info.json"
     if local.exists():
-        data = _read_json(local, "model_info")
+        data = read_json(local, "model_info")
         data = data[0] if isinstance(data, list) and data else data
         if isinstance(data, dict):
             return data
@@ -632,7 +631,7 @@ def import_house(house_json, models_dir, out_dir, room_id: str | None = None,
     ``out_dir/cache``. Returns a :class:`Summary`; writes ``out_dir/scene.json`` atomically.
     """
     house_path, out_dir = Path(house_json), Path(out_dir)
-    house = _read_json(house_path, "house")
+    house = read_json(house_path, "house")
     if not isinstance(house, dict):
         raise Front3DError(f"house {house_path}: expected a JSON object at top level")
     pre_warnings: list[str] = []
@@ -670,62 +669,3 @@ def import_house(house_json, models_dir, out_dir, room_id: str | None = None,
                    counts=counts, n_walls=len(walls), n_floors=len(floor), n_pieces=imp.n_pieces,
                    n_decomposed=imp.stats["decomposed"], n_cache_hits=imp.stats["cache_hits"],
                    skipped=imp.skipped, warnings=imp.warnings)
-
-
-# ----------------------------------------------------------------------------- scene.json loading
-
-
-def _check(cond: bool, path: Path, where: str, msg: str) -> None:
-    if not cond:
-        raise Front3DError(f"{path}: {where}: {msg}")
-
-
-def _is_vec(x, n: int) -> bool:
-    return (isinstance(x, list) and len(x) == n
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x))
-
-
-def _check_pieces(entry: dict, root: Path, path: Path, where: str) -> None:
-    pieces = entry.get("pieces")
-    _check(isinstance(pieces, list) and len(pieces) > 0 and all(isinstance(p, str) for p in pieces),
-           path, f"{where}.pieces", "expected a non-empty list of relative paths")
-    for k, p in enumerate(pieces):
-        _check((root / p).is_file(), path, f"{where}.pieces[{k}]", f"file not found: {root / p}")
-
-
-def _check_object(o, root: Path, path: Path, where: str) -> None:
-    _check(isinstance(o, dict), path, where, "expected an object")
-    _check(isinstance(o.get("jid"), str), path, f"{where}.jid", "expected a string")
-    _check(o.get("category") in CATEGORIES, path, f"{where}.category", f"must be one of {CATEGORIES}")
-    for key, n in (("bbox_min", 3), ("bbox_max", 3), ("facing", 2), ("pos", 3), ("scale", 3)):
-        _check(_is_vec(o.get(key), n), path, f"{where}.{key}",
-               f"expected {n} finite numbers, got {o.get(key)!r}")
-    _check(all(a <= b for a, b in zip(o["bbox_min"], o["bbox_max"])), path, f"{where}.bbox_max",
-           "must be >= bbox_min")
-    _check(abs(math.hypot(*o["facing"]) - 1.0) < 1e-3, path, f"{where}.facing", "must be a unit XY vector")
-    _check(_is_vec([o.get("yaw")], 1), path, f"{where}.yaw", "expected a finite number")
-    for key in ("sit_target", "climb_target"):
-        _check(o.get(key) is None or _is_vec(o.get(key), 3), path, f"{where}.{key}",
-               "expected null or 3 numbers")
-    _check_pieces(o, root, path, where)
-
-
-def load_scene(scene_dir) -> dict:
-    """Load and validate ``scene_dir/scene.json``; errors name the file and the field.
-
-    All coordinates are world Z-up metres; piece paths are relative to ``scene_dir``.
-    """
-    root = Path(scene_dir)
-    path = root / "scene.json"
-    scene = _read_json(path, "scene")
-    _check(isinstance(scene, dict), path, "top level", "expected an object")
-    for key in ("objects", "walls", "floor", "skipped", "warnings"):
-        _check(isinstance(scene.get(key), list), path, key, "expected a list")
-    _check("house" in scene, path, "house", "missing")
-    for i, o in enumerate(scene["objects"]):
-        _check_object(o, root, path, f"objects[{i}]")
-    for key in ("walls", "floor"):
-        for i, e in enumerate(scene[key]):
-            _check(isinstance(e, dict), path, f"{key}[{i}]", "expected an object")
-            _check_pieces(e, root, path, f"{key}[{i}]")
-    return scene
