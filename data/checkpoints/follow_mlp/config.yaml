@@ -1,9 +1,16 @@
 task:
+  name: follow
+  plan:
+  - follow
   episode_s: 12.0
   iterations: 1500
   action_scale: 0.3
   action_clip: 5.0
   mid_plan_resets: true
+  curriculum_start: 0.3
+  curriculum:
+    success_up: 0.5
+    step: 0.0005
   obs:
     history: 8
     waypoints: 10
@@ -42,19 +49,24 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      approach_speed: 1.0
+      hands_k: 5.0
       weights:
-        walk: 0.15
-        hands: 0.2
+        walk: 0.1
+        approach: 0.1
+        hands: 0.15
         lift: 0.2
         carry: 0.25
         place: 0.2
     climb:
       height_frac: 0.75
       hold_s: 0.5
+      approach_speed: 1.0
       weights:
         approach: 0.2
+        reach: 0.5
         feet: 0.3
-        height: 0.5
+        stand: 0.3
     sit:
       band:
       - 0.0
@@ -67,6 +79,7 @@ task:
         approach: 0.3
   reward:
     task: 1.0
+    alive: 0.0
     subtask_bonus: 2.0
     completion_bonus: 5.0
     success_gamma: 0.99
@@ -83,13 +96,6 @@ task:
     start_weight_floor: 0.1
     first_subtask_bonus: 0.5
     carry_held_prob: 0.3
-  name: follow
-  plan:
-  - follow
-  curriculum_start: 0.3
-  curriculum:
-    success_up: 0.5
-    step: 0.0005
 model:
   name: mlp
   obs_groups:
@@ -100,15 +106,15 @@ model:
     - self
     - env
     - critic
+  activation: elu
+  obs_normalization: true
+  init_std: 0.5
+  critic: privileged
   hidden_dims:
   - 512
   - 256
   - 128
-  activation: elu
-  obs_normalization: true
-  init_std: 0.5
   window: current
-  critic: privileged
 algo:
   class_name: alas.algos.ppo:PPO
   num_steps_per_env: 24
@@ -144,16 +150,20 @@ stages:
   pretrain:
     data: on_policy
     env_recon: 1.0
+    env_delta: 1.0
     self_pred: 1.0
+    self_recon: 1.0
     target: stop_grad
     ema_decay: 0.9
     variance: 1.0
-    variance_target: 0.5
+    variance_target: 0.2
     covariance: 0.04
     offline_rollouts: 4
     offline_epochs: 5
     offline_mini_batches: 4
     offline_learning_rate: 0.001
+    learning_rate: 0.001
+    recon_weighting: error
   mutual_info: 0.01
   mi_shrinkage: 0.1
   fusion_quality: 0.1
@@ -173,19 +183,24 @@ sim:
   impratio: 10.0
   iterations: 10
   ls_iterations: 20
-  contact_forces: true
+  qacc_smooth: false
+  contact_forces: false
+  self_collision: true
   unstable_qvel: 500.0
   use_cuda_graph: true
+  compile_env: null
 scene:
   name: procedural
 seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 440.0
-run_dir: runs/gpu_job
-resume: .gpu/resume.pt
+time_limit_s: 435.0
+train_budget_s: null
+run_dir: runs/skills_f_old
+resume: .gpu/resume_f_old.pt
 save_interval: 50
 log_interval: 1
 symmetry: false
 matmul_precision: highest
+compile: null
