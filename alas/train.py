@@ -43,6 +43,7 @@ _PROCESS_START = time.time()  # time_limit_s counts from here when run from the 
 import json
 import os
 import re
+import signal
 from pathlib import Path
 
 import hydra
@@ -118,7 +119,7 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
     if uses_stages(cfg):
         algorithm["class_name"] = "alas.algos.stages:StagePPO"
         algorithm["stage_cfg"] = OmegaConf.to_container(cfg.stages, resolve=True)
-        fields = getattr(env, "obs_fields", None)  # field sizes of the self / env frames (recon_weighting=field | error)
+        fields = getattr(env, "obs_fields", None)  # self / env frame field sizes (recon_weighting=field | error)
         if fields is not None:
             algorithm["obs_fields"] = fields
     return {
@@ -240,14 +241,32 @@ def resume_source(cfg: DictConfig, run_dir: Path) -> tuple[str | None, str | Non
 
 
 def train(cfg: DictConfig, start_time: float | None = None) -> dict:
-    """Build env and runner, optionally resume, train, export; return the summary (also in summary.json)."""
+    """Build env and runner, optionally resume, train, export; return the summary (also in summary.json).
+
+    A SIGTERM or SIGUSR1 at any point ends the run gracefully: during set-up the run stops before its first
+    iteration, during training after the current one (:class:`alas.algos.runner.Runner`); either way the checkpoint,
+    export and summary are written and the function returns (the process exits 0). Later signals are ignored.
+    """
+    from alas.algos.runner import stop_signals
+
+    received: list[str] = []
+
+    def on_signal(signum: int) -> None:
+        received.append(signal.Signals(signum).name)
+        print(f"[alas] {received[-1]}: the run stops at its next checkpoint", flush=True)
+
+    with stop_signals(on_signal):
+        return _train(cfg, time.time() if start_time is None else start_time, received)
+
+
+def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
+    """:func:`train`'s body; ``received``: the stop signals that arrived outside the runner's training loop."""
     import random
 
     import numpy as np
 
     from alas.envs import make_env
 
-    start_time = time.time() if start_time is None else start_time
     set_matmul_precision(cfg)
     device = resolve_device(cfg.device)
     rank = int(os.getenv("RANK", "0"))
@@ -277,6 +296,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     start_iteration = runner.current_learning_iteration
     remaining = max(0, total_iterations(cfg, device) - start_iteration)
     init_random = bool(cfg.algo.init_at_random_ep_len) and (source is None or not main_process)  # fresh worlds
+    runner.signal_received = received[0] if received else None  # one during set-up: no iteration
     runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time,
                  train_budget_s=cfg.train_budget_s)
 

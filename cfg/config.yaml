@@ -17,9 +17,9 @@ device: auto           # auto | cpu | cuda | cuda:K (auto = cuda:0 when a GPU is
 max_iterations: null   # caps the total PPO iteration count (task.iterations), for smoke runs
 time_limit_s: null     # wall-clock budget from process start: checkpoint and exit 0 after the iteration that crosses it
 train_budget_s: null   # training-clock budget over all resumed chunks (rollout + update s): the gates' "N minutes of training"
-run_dir: null          # null: runs/<run> for a named run, else the resumed checkpoint's run directory, else runs/<task>_<model>_<timestamp>
+run_dir: null          # null: runs/<run>, else the resumed checkpoint's run dir, else runs/<task>_<model>_<time>
 resume: null           # path of a checkpoint (model_<it>.pt, or a slim resume file) to continue from
-run: null              # a run name: continue the further of <resume_dir>/<run>.pt and runs/<run>'s newest checkpoint, refreshing the former at every checkpoint
+run: null              # a run name: one command continues it until done (alas/train.py: named runs)
 resume_dir: data/resume  # folder of the named runs' slim resume files
 save_interval: 50      # iterations between checkpoints (a final one is always written)
 log_interval: 1        # iterations between console tables (TensorBoard gets every iteration)

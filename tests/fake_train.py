@@ -3,7 +3,8 @@
 For launches in another process (``subprocess``, ``torchrun ... tests/fake_train.py``), where monkeypatching
 ``alas.envs.make_env`` from the test cannot reach. One torch thread per process.
 
-With ``ALAS_TEST_DUMP=<dir>`` every rank writes ``<dir>/rank_<RANK>.json``: after each PPO update, digests of
+With ``ALAS_TEST_ENV_DELAY_S=<s>`` building the env takes that long (a stand-in for the real env's set-up, for
+signals that arrive before training). With ``ALAS_TEST_DUMP=<dir>`` every rank writes ``<dir>/rank_<RANK>.json``: after each PPO update, digests of
 the state that must be identical on all ranks (weights and normaliser buffers, optimizer layout and moments,
 learning rate, stage, theta*, EMA target) and of the rollout and its first observation that must not be (each rank's own worlds).
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from pathlib import Path
 
 import torch
@@ -81,6 +83,12 @@ def recording_learn(learn):
 if __name__ == "__main__":
     torch.set_num_threads(1)
     alas.envs.make_env = fake_env.make_env
+    if os.getenv("ALAS_TEST_ENV_DELAY_S"):
+        def slow_make_env(*args, delay=float(os.environ["ALAS_TEST_ENV_DELAY_S"])):
+            time.sleep(delay)
+            return fake_env.make_env(*args)
+
+        alas.envs.make_env = slow_make_env
     if os.getenv("ALAS_TEST_DUMP"):
         Runner.learn = recording_learn(Runner.learn)
     alas.train.main()

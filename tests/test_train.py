@@ -357,6 +357,28 @@ def test_a_stop_signal_checkpoints_and_exits_0(tmp_path, sig):
     assert (run_dir / "policy_inference.pt").is_file()
 
 
+def test_a_stop_signal_during_set_up_stops_before_the_first_iteration(tmp_path):
+    """A SIGTERM while the env is being built (minutes on a fresh GPU machine): no iteration, a checkpoint at the
+    start iteration, exit code 0."""
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(REPO / "tests" / "fake_train.py"), "task=follow", "model=mlp", "device=cpu",
+           "num_envs=4", f"run_dir={run_dir}", "run=early", f"resume_dir={tmp_path}", "max_iterations=5"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO), "ALAS_TEST_ENV_DELAY_S": "5"})
+    try:
+        for line in p.stdout:
+            if "run early: no" in line:  # resume_source ran: train() has its handler, the env is being built
+                break
+        p.send_signal(signal.SIGTERM)
+        out = p.communicate(timeout=120)[0]
+    finally:
+        p.kill()
+    assert p.returncode == 0, out[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "SIGTERM" and summary["iteration"] == 0
+    assert load_checkpoint(run_dir / "model_0.pt")["iteration"] == load_checkpoint(tmp_path / "early.pt")["iteration"] == 0
+
+
 def test_bad_checkpoints_fail_clearly(tmp_path):
     run(tmp_path / "ok", "max_iterations=1")
     good = (tmp_path / "ok" / "model_1.pt").read_bytes()
@@ -429,8 +451,8 @@ def test_logger_episode_windows_match_rsl_rl(tmp_path):
     from alas.algos.logger import RunLogger
 
     n, steps = 16, 120
-    kw = dict(cfg={"num_steps_per_env": 1, "algorithm": {}}, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
-              gpu_global_rank=0, device="cpu")
+    kw = dict(cfg={"num_steps_per_env": 1, "algorithm": {}}, env_cfg={}, num_envs=n, is_distributed=False,
+              gpu_world_size=1, gpu_global_rank=0, device="cpu")
     ours, ref = RunLogger(log_dir=None, **kw), Logger(log_dir=None, **kw)
     for lg in (ours, ref):
         lg.writer = object()  # a writer only gates the bookkeeping; nothing is written here

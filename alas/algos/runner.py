@@ -117,7 +117,7 @@ class Runner(OnPolicyRunner):
         self.resume_file = resume_file
         self.stop_reason: str | None = None
         self.signal_received: str | None = None
-        """Name of the stop signal received during :meth:`learn` (None: none)."""
+        """Name of the stop signal received (None: none); :meth:`learn` does no iteration once it is set."""
         self.last_checkpoint: str | None = None
         self.signature = self._signature()
 
@@ -185,7 +185,6 @@ class Runner(OnPolicyRunner):
         self.logger.purge_step = start_it if start_it > 0 else None
         self.logger.init_logging_writer()
         self.stop_reason = "iterations"
-        self.signal_received = None
         with stop_signals(self._on_signal):
             self._loop(obs, start_it, total_it, time_limit_s, start_time, train_budget_s)
         self.logger.close()
@@ -198,8 +197,9 @@ class Runner(OnPolicyRunner):
               train_budget_s: float | None) -> None:
         """Iterations ``start_it .. total_it - 1`` of :meth:`learn`, the stops, and the checkpoints."""
         saved_at = None
-        if self._verdict(self._budget_spent(train_budget_s)):
-            self.stop_reason, total_it = "train_budget", start_it
+        budget_spent = self._budget_spent(train_budget_s)
+        if self._verdict(budget_spent or self.signal_received is not None):
+            self.stop_reason, total_it = "train_budget" if budget_spent else self.signal_received or "signal", start_it
         for it in range(start_it, total_it):
             start = time.time()
             with torch.inference_mode():
@@ -348,7 +348,8 @@ class Runner(OnPolicyRunner):
             if isinstance(now, dict) and isinstance(was, dict):
                 for k in sorted(set(now) | set(was), key=str):
                     if now.get(k) != was.get(k):
-                        diffs.append(f"{key}.{k}: checkpoint {was.get(k, '<absent>')!r}, now {now.get(k, '<absent>')!r}")
+                        diffs.append(f"{key}.{k}: checkpoint {was.get(k, '<absent>')!r}, "
+                                     f"now {now.get(k, '<absent>')!r}")
             elif now != was:
                 diffs.append(f"{key}: checkpoint {was!r}, now {now!r}")
         if diffs:
