@@ -3,8 +3,8 @@
     python tools/export_policy.py runs/skills_sit/model_364.pt data/checkpoints/sit_mlp_it364/policy_inference.pt
 
 The same file ``alas.train`` writes at the end of a run (``policy_inference.pt``: fp16 weights, fp32 normalisers,
-:func:`alas.algos.export.export_checkpoint`), made from any ``model_<iteration>.pt``: e.g. one that came back from
-the GPU without its export (``tools/gpu_skills.sh`` drops them to stay within the device tool's returned files).
+:func:`alas.algos.export.export_checkpoint`), made from any ``model_<iteration>.pt``: e.g. an intermediate
+checkpoint of a run, or the last one of a run that was killed before its end.
 """
 
 from __future__ import annotations

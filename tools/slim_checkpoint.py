@@ -1,11 +1,12 @@
-"""Shrink a resume checkpoint so that it can be committed and continued in a later session.
+"""Write the slim resume file of a training checkpoint: small enough to keep in git or copy between machines.
 
-    python tools/slim_checkpoint.py runs/gpu_job/model_596.pt data/resume/follow_alas.pt
+    python tools/slim_checkpoint.py runs/follow_alas/model_596.pt data/resume/follow_alas.pt
 
-Drops the optimizer's state (Adam's moments, two thirds of an ALAS checkpoint) and keeps everything else
-(:func:`alas.algos.checkpoint.slim_checkpoint`). Continue with ``resume=`` (or ``ALAS_RESUME=`` for
-``tools/gpu_job.sh``): the run goes on from the same weights, iteration, stage and learning rate, with Adam's
-moments restarting at zero.
+Drops the optimizer's state (Adam's moments) and stores the weights in fp16; normalisers, iteration, stage, curriculum
+and config stay exact (:func:`alas.algos.checkpoint.slim_state`): 1.2 MiB for the MLP, 2.8 MiB for ALAS at the
+default sizes. Continue with ``python -m alas.train resume=<file>``, or name it ``<resume_dir>/<run>.pt`` for
+``run=<run>``: the run goes on from the same weights (to fp16 precision), iteration, stage and learning rate, with
+Adam's moments restarting at zero. Runs trained with ``run=<name>`` keep such a file up to date themselves.
 """
 
 from __future__ import annotations
