@@ -156,22 +156,25 @@ def assert_slim_of(full: dict, slim: dict) -> None:
             assert slim["stages"][key] == full["stages"][key]
         for enc, ref in full["stages"]["reference"].items():
             assert_same(slim["stages"]["reference"][enc], {n: t.half() for n, t in ref.items()})
+        if full["stages"]["ema_encoder"] is not None:
+            assert_same(slim["stages"]["ema_encoder"], {n: t.half() for n, t in full["stages"]["ema_encoder"].items()})
 
 
-@pytest.mark.parametrize("model", ["mlp", "alas"])
-def test_slim_file_drops_adam_and_rounds_only_the_weights(tmp_path, model):
-    """slim_checkpoint (tools/slim_checkpoint.py): no optimizer, fp16 parameters, everything else exact; a second
-    slimming is refused."""
+@pytest.mark.parametrize("overrides", [("model=mlp",), ("model=alas", "stages.iterations=[1,1,1]"),
+                                       ("model=alas", "stages.iterations=[1,1,1]", "stages.pretrain.target=ema")])
+def test_slim_file_drops_adam_and_rounds_only_the_weights(tmp_path, overrides):
+    """slim_checkpoint (tools/slim_checkpoint.py): no optimizer, fp16 parameters (theta* and the EMA target too),
+    everything else exact; a second slimming is refused."""
     from alas.algos.checkpoint import slim_checkpoint
 
-    staged = ("stages.iterations=[1,1,1]",) if model == "alas" else ()
-    run(tmp_path / "a", f"model={model}", "max_iterations=2", *staged)
+    run(tmp_path / "a", "max_iterations=2", *overrides)
     ck, slim = tmp_path / "a" / "model_2.pt", tmp_path / "slim.pt"
     assert slim_checkpoint(ck, slim) < 0.4 * ck.stat().st_size  # Adam's 2 moments and half of the weights' bytes
     full = load_checkpoint(ck)
     assert_slim_of(full, load_checkpoint(slim))
-    if model == "alas":
+    if "model=alas" in overrides:
         assert full["stages"]["stage"] == 2 and full["stages"]["reference"]
+        assert (full["stages"]["ema_encoder"] is not None) == ("stages.pretrain.target=ema" in overrides)
     with pytest.raises(CheckpointError, match=rf"{slim} is already slim"):
         slim_checkpoint(slim, tmp_path / "again.pt")
 

@@ -5,6 +5,11 @@ of ``torch.save(state)``. zlib's Adler-32 trailer detects truncation and bit
 flips, so a damaged file fails in :func:`load_checkpoint` with the file named
 instead of surfacing as an unpickling error deep inside torch.
 
+Two kinds, one layout: a full checkpoint (``model_<it>.pt``: everything a run needs to continue bit-identically,
+Adam's moments included) and a slim resume file (:func:`slim_state`: no optimizer state, fp16 weights; 1.2 MiB for
+the MLP and 2.8 MiB for ALAS at the default sizes, against 7 and 15 MiB), which continues the run with Adam's
+moments restarting at zero.
+
 Invariants:
     - a checkpoint on disk is always complete: it is written to a temporary file
       in the destination directory, fsynced, then renamed over the target
@@ -71,10 +76,6 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return state
 
 
-WEIGHT_ENTRIES = ("actor_state_dict", "critic_state_dict")
-"""State-dict entries whose parameters a slim checkpoint stores in fp16 (``state["parameter_keys"]`` names them)."""
-
-
 def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     """``state`` (a full training checkpoint's dict) as a slim resume state; ``state`` itself is left unchanged.
 
@@ -91,14 +92,17 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     state = dict(state)
     state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
     state.pop("rnd_optimizer_state_dict", None)
-    for entry, keys in state.get("parameter_keys", {}).items():
+    params = {entry: set(keys) for entry, keys in state.get("parameter_keys", {}).items()}
+    for entry, keys in params.items():
         state[entry] = {k: _half(v) if k in keys else v for k, v in state[entry].items()}
     stages = state.get("stages")
-    if stages is not None:  # theta* and the EMA target are parameters of the encoders
+    if stages is not None and params:  # theta* holds encoder parameters; the EMA target, the self encoder's state
+        actor = params.get("actor_state_dict", set())
+        ema = stages["ema_encoder"]
         state["stages"] = {**stages, "reference": {enc: {n: _half(t) for n, t in ref.items()}
                                                    for enc, ref in stages["reference"].items()},
-                           "ema_encoder": None if stages["ema_encoder"] is None
-                           else {n: _half(t) for n, t in stages["ema_encoder"].items()}}
+                           "ema_encoder": None if ema is None else
+                           {n: _half(t) if f"self_encoder.{n}" in actor else t for n, t in ema.items()}}
     return state
 
 
