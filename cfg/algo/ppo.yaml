@@ -20,7 +20,7 @@ entropy_coef: 0.005               # entropy bonus on the Gaussian policy (docs/d
 value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
-use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks in rollout and update (heads, values and MLP models stay fp32); off until its learning is measured
+use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks (heads, values and MLPs stay fp32)
 symmetry:                         # used only when the top-level symmetry=true
   use_data_augmentation: true     # train on mirrored samples too (doubles the mini-batch)
   use_mirror_loss: false          # augmentation alone already symmetrises the policy

@@ -17,7 +17,7 @@ env_attn_heads: 4               # 24-d heads over the 96-d env tokens
 decoder_hidden_dims: [128]      # small decoder, so reconstruction quality has to come from z_env
 env_delta_decoder_hidden_dims: [128]  # decoder of the env window's frame-to-frame change for stages.pretrain.env_delta (null: none); linear ([]) did not help
 rnn_type: gru                   # bidirectional recurrent self encoder; GRU is cheaper than LSTM at equal width
-rnn_impl: cudnn                 # cudnn: nn.GRU | unrolled: the same GRU step by step (fusable by torch.compile); with attention=math and compile=inductor 1.07x faster on an H100, eager unmeasured (docs/measurements.md)
+rnn_impl: cudnn                 # cudnn: nn.GRU | unrolled: the same GRU step by step (fusable by torch.compile)
 rnn_hidden_size: 64             # per direction -> 128-d z_self, the same width as d_model
 predictor_hidden_dims: [128]    # one hidden layer for f_pred (next-step latent)
 self_decoder_hidden_dims: [128] # decoder of the self window from z_self for stages.pretrain.self_recon (null: none), as the env decoder
@@ -29,12 +29,12 @@ transformer_layers: 2           # only T + 1 = 9 tokens: depth 2 suffices and ke
 transformer_heads: 4            # 32-d heads
 transformer_ff_dim: 256         # 2 x d_model feed-forward
 dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
-input_skip: true                # f_env/f_self add a linear map of their stream's normalised frame: cloning the MLP expert, held-out MSE 0.034 -> 0.011 (docs/measurements.md)
+input_skip: true                # not in the paper: tokens add a linear map of their stream's frame (docs/design/stages.md)
 readout: cls                    # cls: a prepended learned token (paper: "the last (or a CLS) token") | last: the current frame's token
 head_hidden_dims: [256, 128]    # policy MLP on the 128-d read-out to the 69 actions
 activation: elu                 # rsl_rl default
-attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax; same function, 8-9 tokens; see rnn_impl for its GPU speed
+attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax
 obs_normalization: true         # per-group running mean/std (shared across time): obs groups mix metres, rad, rad/s
 init_std: 0.5                   # same as mlp.yaml: rad-scale PD targets, explores without falling every step
-critic: privileged              # separate MLP as in mlp/tokenhsi; shared (the paper's value head on the trunk) let the value gradient swamp the trunk's, 20:1 (tools/grad_balance.py, docs/measurements.md)
+critic: privileged              # privileged: an MLP critic as for mlp/tokenhsi | shared: the paper's value head (docs/design/stages.md)
 critic_hidden_dims: [512, 256, 128]  # the mlp / tokenhsi critic, so the methods differ in the actor only

@@ -11,5 +11,5 @@ hidden_dims: [512, 256, 128]  # capacity that fits 69-D humanoid control; taperi
 activation: elu               # smooth, no dead units; rsl_rl default for locomotion
 obs_normalization: true       # running mean/std per input: positions and velocities differ by orders of magnitude
 init_std: 0.5                 # action noise (rad-scale PD targets) that explores without falling every step
-window: current               # the current frame only (it holds velocities): flattening T=8 frames gives 2,488 inputs and a 29 MB resume checkpoint, over the GPU tool's 16 MiB per file
+window: current               # the current frame only (it holds velocities); flatten: all T frames
 critic: privileged            # critic MLP on the current frame of self + env + critic, for the same reason

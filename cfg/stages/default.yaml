@@ -11,20 +11,20 @@ freeze_normalizers: [2, 3]      # stages with frozen actor obs normalisers: enco
 pretrain:                       # stage 1: encoders learn from L_env / L_self only; the rest from PPO
   data: on_policy               # on_policy: on every PPO mini-batch | offline: encoder epochs on the last rollouts
   env_recon: 1.0                # L_env weight (MSE on the normalised env window, ~1 at init)
-  env_delta: 1.0                # not in the paper: token t also decodes frame t minus frame t-1 (model.env_delta_decoder_hidden_dims): goal probe at t+1 0.947 -> 0.976 offline at 8,000 steps, on-policy unchanged (docs/measurements.md)
+  env_delta: 1.0                # not in the paper: each env token also decodes its frame's change (docs/design/stages.md)
   self_pred: 1.0                # L_self weight (MSE of f_pred(z_self) against the next window's latent)
-  self_recon: 1.0               # not in the paper: self decoder MSE on the self window; L_self alone keeps too little state (joint-angle probe 0.924 -> 0.978, docs/measurements.md)
+  self_recon: 1.0               # not in the paper: self decoder MSE on the self window (docs/design/stages.md)
   target: stop_grad             # L_self target encoder: stop_grad (online, snapshot per update) | ema
   ema_decay: 0.9                # per PPO update (iteration): ~10-iteration horizon for the EMA target
   variance: 1.0                 # VICReg variance hinge on z_self: without it a constant encoder minimises L_self
-  variance_target: 0.2          # std per z_self dim; z_self is bounded in (-1, 1) (tanh-GRU times a sigmoid gate): at 0.5, 7 % of GRU outputs had |h| > 0.9 (0.2: 0.1 %); with error weighting 3 of 4 probes pass offline (0.5: 2), on-policy every probe up (docs/measurements.md)
+  variance_target: 0.2          # std per z_self dimension of the variance hinge (docs/design/stages.md)
   covariance: 0.04              # VICReg covariance term (its 1:25 ratio to variance): spreads info over dims
   offline_rollouts: 4           # offline: last stage-1 rollouts kept; each costs one rollout of obs memory
   offline_epochs: 5             # offline: passes over the buffer, as PPO's num_learning_epochs
   offline_mini_batches: 4       # offline: mini-batches per rollout, as PPO's num_mini_batches
   offline_learning_rate: 1.0e-3  # offline: Adam step size of the encoder-only optimiser (PPO's starting LR)
-  learning_rate: 1.0e-3         # on_policy: encoders' Adam step in stage 1 (null: PPO's KL-adaptive 1e-5..3e-4): 22x lower L_env, every probe up (tools/stage1_offline.py, docs/measurements.md)
-  recon_weighting: error        # L_env / self recon: feature = MSE over all features (the paper) | field = every obs field weighs the same | error = each field by its share of the batch error, so root height (1 of 220 features) is not ignored: its probe 0.893 -> 0.936 offline with variance_target 0.2 (docs/measurements.md)
+  learning_rate: 1.0e-3         # on_policy: encoders' Adam step in stage 1 (null: PPO's KL-adaptive one)
+  recon_weighting: error        # feature: plain MSE (the paper) | field: fields weigh alike | error: by their share of the error
 
 mutual_info: 0.01               # lambda_d on I(z_env, z_self), stages 2-3: I is a few nats, the term ~0.05 < PPO's
 mi_shrinkage: 0.1               # correlation shrinkage of the Gaussian MI: finite log-dets on small batches

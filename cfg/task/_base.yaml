@@ -6,7 +6,7 @@ defaults:
 episode_s: 120.0         # s, the paper's overall limit; reaching it is a time-out (bootstrapped)
 iterations: 3000         # PPO iterations of a run (max_iterations caps it)
 action_scale: 0.3        # rad per unit action around the standing pose: zero action stands, exploration stays sane
-action_clip: 9.0         # |action| clip before scaling (Gaussian samples are unbounded); 9 x 0.3 rad reaches every joint limit from the standing pose (knee 150 deg): 5 capped hip flexion at 86 deg, too little to step onto a 0.5 m platform
+action_clip: 9.0         # |action| clip before scaling: 9 x 0.3 rad reaches every joint limit from the standing pose
 curriculum_start: 1.0    # fraction of the difficulty-sorted layout pool open at the start: all (the skills set less)
 curriculum: null         # {success_up, step}: widen the open fraction by `step` per control step while the first skill's success EMA > success_up; null: fixed
 mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
@@ -21,7 +21,7 @@ layout:
   pool_size: 512         # layouts generated at start-up per pool (picked by index at reset)
   path_dt: 0.1           # s between stored path points
   path_points: 160       # 16 s of path per Follow subtask
-  follow_speed: [0.5, 1.5]   # m/s (issue: 0.5-1.5 m/s)
+  follow_speed: [0.5, 1.5]   # m/s, path speeds
   follow_duration: 8.0   # s, single-skill Follow paths
   max_turn_rate: 2.0     # rad/s, path heading-rate bound (TokenHSI: <= 2 rad/s)
   ramp_s: 1.0            # s, path speed ramps up from rest and down to rest: an instant start or stop at 1.5 m/s leaves the 0.30 m tube
@@ -69,12 +69,12 @@ skills:
     weights: {reach: 0.7, approach: 0.3}   # TokenHSI's sit weights
 reward:
   task: 1.0              # weight of the plan-progress reward (k + r_k) / K
-  alive: 0.3             # per step while the episode runs: a fresh Carry/Sit start earned < 0 per step under exploration noise, so the carry MLP learned to fall 0.36 s after every fresh start (session 31); with 0.3 every skill stays > 0 at action std 1 (CPU)
+  alive: 0.3             # per step while the episode runs: surviving a fresh start pays (docs/design/rewards.md)
   subtask_bonus: 2.0     # one-off reward when a subtask succeeds
   completion_bonus: 5.0  # one-off reward when the whole plan succeeds
-  success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma), what full progress would earn forever: success ends the episode, so without it lingering short of success pays more
+  success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma): finishing beats lingering (docs/design/rewards.md)
   energy: 1.0e-6         # x sum |tau * qdot| (W): ~10 % of the task reward under random actions, negligible when walking
-  action_rate: 0.002     # x |a_t - a_{t-1}|^2: smooth targets; exploration noise alone costs 2 x 69 x std^2 x this per step (0.27 at 0.005 and std 0.63, the carry run's), more than any fresh start earned
+  action_rate: 0.002     # x |a_t - a_{t-1}|^2: smooth PD targets
   joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
   joint_limit_frac: 0.9  # start penalising at 90 % of the range
   upright: 0.2           # x (pelvis up . world up - 1): keep the trunk upright
