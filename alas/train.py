@@ -253,7 +253,7 @@ def train(cfg: DictConfig, start_time: float | None = None) -> dict:
 
     def on_signal(signum: int) -> None:
         received.append(signal.Signals(signum).name)
-        print(f"[alas] {received[-1]}: the run stops at its next checkpoint", flush=True)
+        print(f"[alas] {received[-1]}: no further iteration starts", flush=True)
 
     with stop_signals(on_signal):
         return _train(cfg, time.time() if start_time is None else start_time, received)

@@ -20,8 +20,9 @@ and ``alg.update``). Differences, all deliberate:
 - SIGTERM / SIGUSR1 (what Slurm and spot-instance schedulers send before they
   stop a job) while ``learn`` runs: the current iteration finishes, the runner
   checkpoints and returns (``stop_reason`` the signal's name, e.g.
-  ``"SIGTERM"``), so the process can exit 0; on several GPUs rank 0's signal
-  decides for all, as for the time limit;
+  ``"SIGTERM"``), so the process can exit 0; with ``signal_received`` already
+  set (a signal the caller caught earlier) no iteration starts; on several
+  GPUs rank 0's signal decides for all, as for the time limit;
 - checkpoints use :mod:`alas.algos.checkpoint` (atomic, compressed, with RNG
   and env state) and are validated against the current model on load; with
   ``resume_file`` set, every checkpoint also refreshes that slim resume file
