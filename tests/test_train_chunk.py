@@ -146,6 +146,40 @@ def test_the_evaluation_gets_the_final_checkpoint_of_each_run(tmp_path):
                     f"out_dir={out / 'carry' / 'eval'}"]
 
 
+def _sleeper(tmp_path: Path) -> str:
+    """An evaluation command that marks its start (``eval_started``) and sleeps a minute."""
+    script = tmp_path / "sleep_eval.py"
+    script.write_text(f"import pathlib, time\npathlib.Path({str(tmp_path / 'eval_started')!r}).touch()\n"
+                      "time.sleep(60)\n")
+    return f"--eval-cmd={sys.executable} {script}"
+
+
+def test_a_stop_signal_during_the_evaluation_ends_it(tmp_path):
+    p = _popen(tmp_path, tmp_path / "out", "--run", "follow", "--eval-trials", "2", _sleeper(tmp_path), *FAKE,
+               "max_iterations=1")
+    try:
+        deadline = time.time() + 120
+        while not (tmp_path / "eval_started").exists() and time.time() < deadline and p.poll() is None:
+            time.sleep(0.2)
+        started = time.time()
+        p.send_signal(signal.SIGTERM)
+        log = p.communicate(timeout=30)[0]
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0 and time.time() - started < 30, log[-3000:]
+    assert "follow: evaluation ended by SIGTERM" in log
+
+
+def test_an_evaluation_past_the_budget_is_stopped_and_named(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(tool(tmp_path, tmp_path / "out", "--run", "follow", "--budget-s", "15", "--reserve-s", "5",
+                            "--eval-trials", "2", _sleeper(tmp_path), *FAKE, "max_iterations=1"),
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "FAILED follow: evaluation past the budget" in r.stderr, r.stdout + r.stderr
+    assert (tmp_path / "eval_started").exists() and (tmp_path / "out" / "follow" / "summary.json").is_file()
+
+
 @pytest.mark.parametrize("args, message", [
     (["--run", "a/b:follow"], r"--run 'a/b:follow': expected TASK or LABEL:TASK"),
     (["--run", "follow", "--run", "follow"], r"label 'follow' appears twice"),

@@ -62,6 +62,7 @@ class Run:
     overrides: list[str] = field(default_factory=list)
     run_dir: Path | None = None
     proc: subprocess.Popen | None = None
+    eval_proc: subprocess.Popen | None = None
     returncode: int | None = None
     summary: dict = field(default_factory=dict)
     failed: list[str] = field(default_factory=list)
@@ -127,8 +128,10 @@ def collect(run: Run, out: Path) -> None:
     run.summary = json.loads(path.read_text()) if path.is_file() else {}
 
 
-def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: float | None) -> None:
-    """``python -m alas.eval`` of the run's final checkpoint on ``trials`` held-out trials of its task."""
+def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: float | None,
+             signalled: list[str]) -> None:
+    """``python -m alas.eval`` of the run's final checkpoint on ``trials`` held-out trials of its task (ended
+    early by a stop signal, which ``signalled`` then names)."""
     checkpoint = run.summary.get("checkpoint")
     if not checkpoint:
         run.failed.append("no checkpoint to evaluate")
@@ -140,12 +143,17 @@ def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: f
            f"num_envs={trials}", f"out_dir={out / run.label / 'eval'}"]
     print(f"[chunk] {run.label}: {shlex.join(cmd)}", flush=True)
     with open(out / run.label / "eval.log", "w") as log:
-        try:
-            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s).returncode
-        except subprocess.TimeoutExpired:
-            run.failed.append(f"evaluation past the budget (see {out / run.label / 'eval.log'})")
-            return
-    if rc != 0:
+        run.eval_proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        rc = run.eval_proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        run.eval_proc.kill()
+        run.eval_proc.wait()
+        run.failed.append(f"evaluation past the budget (see {out / run.label / 'eval.log'})")
+        return
+    if signalled and rc != 0:
+        print(f"[chunk] {run.label}: evaluation ended by {signalled[0]}", flush=True)
+    elif rc != 0:
         run.failed.append(f"evaluation exited with {rc} (see {out / run.label / 'eval.log'})")
 
 
@@ -187,9 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     def forward(signum, frame) -> None:
         signalled.append(signal.Signals(signum).name)
         print(f"[chunk] {signalled[-1]}: passed on to every run", flush=True)
-        for r in runs:
-            if r.proc is not None and r.proc.poll() is None:
-                r.proc.send_signal(signum)
+        for proc in (p for r in runs for p in (r.proc, r.eval_proc)):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signum)
 
     for s in (signal.SIGTERM, signal.SIGUSR1):
         signal.signal(s, forward)
@@ -212,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in runs:
         if a.eval_trials and not signalled and r.returncode == 0:
             left = None if deadline is None else max(1.0, deadline - time.time())
-            evaluate(shlex.split(a.eval_cmd), r, a.out, a.eval_trials, left)
+            evaluate(shlex.split(a.eval_cmd), r, a.out, a.eval_trials, left, signalled)
         s = r.summary
         print(f"[chunk] {r.label} (task {r.task}): iteration {s.get('iteration')}/{s.get('total_iterations')} "
               f"({s.get('stop_reason')}), resume file {a.out / (r.label + '.pt')}", flush=True)
