@@ -379,7 +379,8 @@ def test_a_stop_signal_during_set_up_stops_before_the_first_iteration(tmp_path):
     assert p.returncode == 0, out[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["stop_reason"] == "SIGTERM" and summary["iteration"] == 0
-    assert load_checkpoint(run_dir / "model_0.pt")["iteration"] == load_checkpoint(tmp_path / "early.pt")["iteration"] == 0
+    assert load_checkpoint(run_dir / "model_0.pt")["iteration"] == 0
+    assert load_checkpoint(tmp_path / "early.pt")["iteration"] == 0
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path):

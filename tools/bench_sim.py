@@ -138,7 +138,8 @@ def main() -> None:
         ours, sync_free = bench_alas(cfg, n, a.steps, noise=0.0)
         noisy, _ = bench_alas(cfg, n, a.steps, noise=a.noise)
         kin = bench_kinematics(cfg, n, a.steps)
-        print(f"  n={n}: kinematics {kin * 1e6:.0f} us/call = {kin * raw / (n * cfg.decimation):.1%} of a raw control step")
+        print(f"  n={n}: kinematics {kin * 1e6:.0f} us/call = {kin * raw / (n * cfg.decimation):.1%} of a raw "
+              "control step")
         rows.append(dict(worlds=n, raw_physics_sps=raw, kinematics_s=kin, alas_physics_sps=ours,
                          alas_control_sps=ours / cfg.decimation, ratio=ours / raw, sync_free=sync_free,
                          alas_noisy_control_sps=noisy / cfg.decimation))

@@ -109,7 +109,8 @@ class PPO(RslPPO):
         original_batch_size = batch.observations.batch_size[0]
         if self.normalize_advantage_per_mini_batch:
             with torch.no_grad():
-                batch.advantages = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)  # type: ignore
+                adv = batch.advantages
+                batch.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)  # type: ignore
         if self.symmetry:
             self.symmetry.augment_batch(batch, original_batch_size)
 
