@@ -207,10 +207,10 @@ def test_held_out_pool_and_trials(env_follow):
     assert ho.pool.seed != env_follow.pool.seed
     for name in ("slot_pos", "start_xy", "path"):
         assert not torch.equal(torch.as_tensor(getattr(ho.pool, name)), torch.as_tensor(getattr(env_follow.pool, name)))
-    torch.testing.assert_close(ho.p_slot_pos, torch.as_tensor(ho.pool.slot_pos))
+    torch.testing.assert_close(ho.layouts.slot_pos, torch.as_tensor(ho.pool.slot_pos))
     # trials: world w runs trials w, w + N, w + 2N, ...; trial t uses layout perm[t % L] at rotation (t // L) % 4,
     # perm a fixed shuffle of the difficulty-sorted pool: the first trials are not its easiest layouts
-    perm = ho._trial_layout
+    perm = ho.layouts.trial_layout
     assert sorted(perm.tolist()) == list(range(L)) and perm.tolist() != list(range(L))
     assert ho.trial.tolist() == [0, 1, 2] and ho.layout.tolist() == perm[:3].tolist()
     one = torch.tensor([False, True, False])
@@ -228,7 +228,7 @@ def test_held_out_pool_and_trials(env_follow):
     sp = torch.as_tensor(ho.pool.slot_pos[l0])
     placed = sp[:, 0] < 20
     torch.testing.assert_close(ho.w_slot_pos[1, placed, :2], torch.stack([-sp[placed, 1], sp[placed, 0]], -1))
-    torch.testing.assert_close(ho.w_slot_pos[0], ho.p_slot_pos[l0])
+    torch.testing.assert_close(ho.w_slot_pos[0], ho.layouts.slot_pos[l0])
     # the rotated furniture is where the simulator's mocap bodies are
     torch.testing.assert_close(ho.sim.mocap_pos[1], ho.w_slot_pos[1, 1:])
 
@@ -245,7 +245,7 @@ def test_rsl_rl_ppo_iteration_on_the_real_env(tmp_path):
     assert state["iteration"] == 1 and state["config"]["task"]["name"] == "follow"
     for v in state["actor_state_dict"].values():
         assert bool(torch.isfinite(v).all())
-    # the curriculum and the success EMA survive a resume (they used to restart at curriculum_start and 0)
+    # the curriculum and the success EMA survive a resume
     assert state["env"]["state"]["curriculum"].item() == pytest.approx(0.3)
     state["env"]["state"]["curriculum"].fill_(0.8)
     state["env"]["state"]["success_ema"].fill_(0.6)
@@ -343,7 +343,7 @@ def env_carry():
 def test_box_mass_constants_match_mj_setconst(env_carry):
     """Every constant MuJoCo derives from the per-world box mass/inertia is the box's own (mj_setConst's)."""
     env = env_carry
-    b = env._box_body
+    b = env.sizer.box_body
     masses = env.sim.model_field("body_mass")[:, b]
     assert (masses - 6.4).abs().min() > 0.1  # every world's box differs from the compiled reference box
     for w in range(env.num_envs):
@@ -396,11 +396,12 @@ def test_carry_can_start_with_the_box_in_the_hands():
     assert (box[:, 2] > env.w_slot_dims[:, 0, 2] / 2 + 0.3).all()  # lifted well off the floor
     # the box's resting height is the reference for "lifted", so the held box counts as lifted
     assert (box[:, 2] - env.box_start[:, 2] > env.cfg.skills.carry.lift).all()
-    kind = env.p_box_kind[env.layout]
+    kind = env.layouts.box_kind[env.layout]
     from alas.envs.layouts import BOX_SIDES
 
-    assert torch.equal(kind, torch.cdist(env.w_slot_dims[:, 0], torch.as_tensor(BOX_SIDES, dtype=torch.float32)).argmin(-1))
-    hold = (env._hold_q[kind] - env.stand_q) / env.action_map.scale  # actions whose PD targets are the hold pose
+    sides = torch.as_tensor(BOX_SIDES, dtype=torch.float32)
+    assert torch.equal(kind, torch.cdist(env.w_slot_dims[:, 0], sides).argmin(-1))
+    hold = (env.carry_start.hold_q[kind] - env.stand_q) / env.action_map.scale  # actions whose PD targets hold
     gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
     episode0 = env.episode.clone()
     for t in range(30):  # 1 s holding the pose: the grasp holds (the arms sag a little without a policy)
@@ -454,9 +455,8 @@ def test_carry_starts_at_the_box_and_next_to_the_target():
 @pytest.mark.parametrize("task", ["carry", "sit"])
 def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
     """Standing still with the initial policy's Gaussian noise (std ``model.init_std``) at a fresh start must earn
-    > 0 per step, else ending the episode by falling is the best return. Session 31: with ``reward.alive=0
-    reward.action_rate=0.005`` this mean is -0.11 (carry) and -0.15 (sit), and the carry MLP learned to fall 0.36 s
-    after every fresh start."""
+    > 0 per step, else ending the episode by falling is the best return (with ``reward.alive=0
+    reward.action_rate=0.005`` this mean is -0.11 for carry and -0.15 for sit)."""
     cfg = compose_cfg(f"task={task}", *carry_phases(approach=1.0))
     n = 8
     env = alas.envs.make_env(cfg, n, "cpu", seed=0)
@@ -469,7 +469,8 @@ def test_surviving_a_fresh_start_pays_under_exploration_noise(task):
 
 
 def test_env_stream_object_fields_in_the_heading_frame():
-    """Carry: pelvis facing +y, box 1 m along +x with yaw 0 -> box at (0, -1) to the right, its x axis pointing right."""
+    """Carry: pelvis facing +y, box 1 m along +x with yaw 0 -> box at (0, -1) to the right, its x axis pointing
+    right."""
     env = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
     s = env.sim
     everyone = torch.ones(N, dtype=torch.bool)
@@ -553,14 +554,14 @@ def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
 @pytest.mark.parametrize("k", [2, 3])
 def test_placed_box_starts_clear_of_the_platform(k):
     """LH1 started inside climb / sit: the box lies where the carry put it, turned as its destination was
-    checked, so it does not intersect the platform (it did when it kept its start yaw: up to 16 cm deep)."""
+    checked, so it does not intersect the platform (with its start yaw it would, up to 16 cm deep)."""
     n = 32
     env = alas.envs.make_env(compose_cfg("task=lh1"), n, "cpu", seed=0)
     env.plan.sample_start = lambda u, w: torch.full_like(u, k, dtype=torch.long)
     everyone = torch.ones(n, dtype=torch.bool)
     env._reset_worlds(everyone)
     torch.testing.assert_close(env.sim.qpos[:, env.ids.box_qpos + 3:env.ids.box_qpos + 7],
-                               yaw_quat(env.p_box_yaw[env.layout, k] + env.rot))
+                               yaw_quat(env.layouts.box_yaw[env.layout, k] + env.rot))
     env.step(torch.zeros(n, env.num_actions))
     s = env.sim
     rows = slice(0, int(s.nacon[0]))
@@ -613,7 +614,7 @@ def first_attempts(env, action: torch.Tensor, steps: int) -> tuple[torch.Tensor,
 def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     """Hand-built: the humanoid placed on the sit target in a seated pose (hips and knees at 85 deg, arms at its
     sides, on the armrests of an armchair) and held there by its PD targets sits: on chairs and armchairs the Sit
-    test succeeds after its hold time and no fall is flagged (forearms on armrests used to count as a fall). Sofas
+    test succeeds after its hold time and no fall is flagged (forearms may rest on armrests). Sofas
     (0.9 m deep: this fixed pose perches on the front edge, too high for the band): no fall either."""
     from alas.envs.humanoid import JOINT_NAMES
 
@@ -704,7 +705,7 @@ def test_train_subtasks_keep_training_out_of_the_other_subtasks():
     """LH1 with train_subtasks [follow, carry]: no training world starts in Climb or Sit; held-out worlds start at
     the plan's beginning and keep the whole plan."""
     env = alas.envs.make_env(compose_cfg("task=lh1", "task.train_subtasks=[follow,carry]"), 16, "cpu", seed=0)
-    w = env._start_weights()
+    w = env.resets.start_weights(env.logs.success_ema)
     assert w[2:].tolist() == [0.0, 0.0] and w[:2].sum().item() == pytest.approx(1.0)
     assert (env.state.k <= 1).all() and (env.state.k == 1).any()  # mid-plan starts inside Carry still happen
     assert env.plan.last_trained.tolist() == [False, True, False, False]

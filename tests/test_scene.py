@@ -33,7 +33,7 @@ def test_reset_writes_each_worlds_furniture_sizes_into_the_model():
     b = int(env.ids.slot_body[0])
     dims = env.w_slot_dims[:, 0]
     mass = env.sim.model_field("body_mass")[:, b]
-    assert torch.allclose(mass, env.p_density[env.layout] * dims.prod(-1))
+    assert torch.allclose(mass, env.layouts.density[env.layout] * dims.prod(-1))
     assert len(set(mass.tolist())) > 1  # worlds differ
 
 

@@ -8,7 +8,7 @@ geom the index of its SMPL body. Flags are built with scatter-adds into an
 One Warp kernel thread per contact row sets the flags (benign races: every
 writer stores 1); the outputs are zero-copy torch views.
 
-Fall rule (issue 3): a humanoid body touching the floor, a wall or furniture is
+Fall rule: a humanoid body touching the floor, a wall or furniture is
 a fall unless that body may touch it: feet and hands on anything (a hand on the
 floor is how a small box is picked up from it, and how a stumble is caught); the
 bodies a seated or climbing person rests on furniture (``REST_BODIES``: pelvis,
@@ -83,6 +83,13 @@ class ContactFlags:
     box_support: torch.Tensor  # box touching the floor or furniture
     nonfoot_slot: torch.Tensor  # (N, S) a body other than the feet (hands, shins, pelvis, ...) touching slot s
 
+    @classmethod
+    def none(cls, n: int, num_slots: int, device) -> ContactFlags:
+        """No contact in any of ``n`` worlds (``num_slots`` slots)."""
+        z = lambda *shape: torch.zeros(*shape, dtype=torch.bool, device=device)  # noqa: E731
+        return cls(fall=z(n), hand_box=z(n, 2), foot_slot=z(n, 2, num_slots), box_support=z(n),
+                   nonfoot_slot=z(n, num_slots))
+
     @property
     def body_slot(self) -> torch.Tensor:
         """(N, S) any humanoid body touching slot s: a foot or another body."""
@@ -143,7 +150,8 @@ class ContactClassifier:
 
     @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
     def __call__(self, geom: torch.Tensor, world: torch.Tensor, nacon: torch.Tensor, n: int) -> ContactFlags:
-        """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int (rows >= nacon ignored)."""
+        """Flags from contact rows: ``geom`` (R, 2) int, ``world`` (R,) int, ``nacon`` (1,) int (rows >= nacon
+        ignored)."""
         wdev = wp.device_from_torch(geom.device)
         geom32 = geom.to(torch.int32).contiguous()
         world32 = world.to(torch.int32).contiguous()

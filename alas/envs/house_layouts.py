@@ -50,7 +50,8 @@ class _House:
         on = np.zeros(len(q), dtype=bool)
         for poly in self.polys:  # CCW convex: left of every edge
             e = np.roll(poly, -1, 0) - poly
-            cross = e[None, :, 0] * (q[:, None, 1] - poly[None, :, 1]) - e[None, :, 1] * (q[:, None, 0] - poly[None, :, 0])
+            cross = (e[None, :, 0] * (q[:, None, 1] - poly[None, :, 1])
+                     - e[None, :, 1] * (q[:, None, 0] - poly[None, :, 0]))
             on |= (cross >= -1e-9).all(1)
         return on
 
@@ -288,7 +289,8 @@ def front3d_candidates(task: str, scene, max_climb_height: float) -> list[int] |
     if task in ("follow", "carry"):
         return None
     if task in ("sit", "lh2"):
-        cands, need = scene.candidates(SIT_CATEGORIES, "sit_target"), f"a seat ({'/'.join(SIT_CATEGORIES)}) with a sit_target"
+        cands = scene.candidates(SIT_CATEGORIES, "sit_target")
+        need = f"a seat ({'/'.join(SIT_CATEGORIES)}) with a sit_target"
     elif task == "climb":
         cands = [j for j in scene.candidates(CLIMB_CATEGORIES, "climb_target") if climbable(j)]
         need = f"a {'/'.join(CLIMB_CATEGORIES)} with a climb_target at most {max_climb_height} m high"

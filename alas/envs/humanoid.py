@@ -164,7 +164,8 @@ def _segment_layout(h: float) -> dict[str, dict]:
     return {
         # pos: offset from parent (left side); geoms: list of (type, params)
         "Pelvis": dict(pos=(0, 0, ankle_h + shin + thigh + hip_drop),
-                       geoms=[("capsule", dict(fromto=(0, -0.06 * f, -0.005 * f, 0, 0.06 * f, -0.005 * f), r=0.09 * f))]),
+                       geoms=[("capsule", dict(fromto=(0, -0.06 * f, -0.005 * f, 0, 0.06 * f, -0.005 * f),
+                                               r=0.09 * f))]),
         "Hip": dict(pos=(0, hip_w, -hip_drop),
                     geoms=[("capsule", dict(fromto=(0, 0, -0.06 * f, 0, 0, -(thigh - 0.04 * f)), r=0.062 * f))]),
         "Knee": dict(pos=(0, 0, -thigh),
@@ -178,7 +179,8 @@ def _segment_layout(h: float) -> dict[str, dict]:
         "Spine": dict(pos=(0, 0, 0.13 * f),
                       geoms=[("capsule", dict(fromto=(0, -0.055 * f, 0.03 * f, 0, 0.055 * f, 0.03 * f), r=0.09 * f))]),
         "Chest": dict(pos=(0, 0, 0.06 * f),
-                      geoms=[("capsule", dict(fromto=(-0.01 * f, -0.065 * f, 0.09 * f, -0.01 * f, 0.065 * f, 0.09 * f), r=0.10 * f))]),
+                      geoms=[("capsule", dict(fromto=(-0.01 * f, -0.065 * f, 0.09 * f, -0.01 * f, 0.065 * f, 0.09 * f),
+                                              r=0.10 * f))]),
         "Neck": dict(pos=(0, 0, 0.22 * f),
                      geoms=[("capsule", dict(fromto=(0, 0, 0.0, 0, 0, 0.06 * f), r=0.04 * f))]),
         "Head": dict(pos=(0, 0, 0.08 * f),

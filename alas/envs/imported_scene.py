@@ -182,7 +182,8 @@ def load_imported_scene(path, room: str | None = None) -> ImportedScene:
         half = dims[:2] / 2
         corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * half
         rect = corners @ np.array([[c, s], [-s, c]]) + xy
-        tgt = {k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64)) for k in ("sit_target", "climb_target")}
+        tgt = {k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64))
+               for k in ("sit_target", "climb_target")}
         objects.append(ImportedObject(name=str(o.get("instanceid") or o["jid"]), category=o["category"],
                                       pos=np.array([xy[0], xy[1], v[:, 2].min()]), yaw=yaw, dims=dims,
                                       sit_target=tgt["sit_target"], climb_target=tgt["climb_target"],
@@ -212,6 +213,7 @@ def load_scene_cfg(scene_cfg) -> ImportedScene | None:
     if name != "front3d":
         raise ValueError(f"scene.name={name!r}: expected 'procedural' or 'front3d'")
     if not scene_cfg.path:
-        raise ValueError("scene=front3d needs scene.path=DIR (a folder holding scene.json from tools/import_3dfront.py)")
+        raise ValueError("scene=front3d needs scene.path=DIR (a folder holding scene.json from "
+                         "tools/import_3dfront.py)")
     room = scene_cfg.room
     return load_imported_scene(scene_cfg.path, None if room is None else str(room))

@@ -452,7 +452,8 @@ def stack_layouts(task: str, lays: list, seed: int, fails: int, meta: dict | Non
 
     return LayoutPool(
         task=task, plan=PLANS[task], slot_pos=st("pos"), slot_yaw=st("yaw"), slot_dims=st("dims"),
-        start_xy=st("start_xy"), start_yaw=st("start_yaw"), start_z=st("start_z"), box_pos=st("box_pos"), box_yaw=st("box_yaw"),
+        start_xy=st("start_xy"), start_yaw=st("start_yaw"), start_z=st("start_z"), box_pos=st("box_pos"),
+        box_yaw=st("box_yaw"),
         target_slot=np.stack([x.target_slot for x in lays]).astype(np.int64), target_pos=st("target_pos"),
         path=st("path"), path_duration=st("path_duration"), box_density=st("density"),
         difficulty=st("difficulty"), seed=seed, meta={"rejections": fails, **(meta or {})})

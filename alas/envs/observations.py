@@ -45,11 +45,21 @@ SELF_FIELDS = (("root_height", 1), ("root_rot", 6), ("root_linvel", 3), ("root_a
                ("joint_pos", 69), ("joint_vel", 69), ("body_pos", 69))
 CRITIC_FIELDS = (("object_mass", 1), ("object_friction", 1), ("hand_box", 2), ("subtask_time_left", 1),
                  ("episode_time_left", 1), ("path_progress", 1))
+# raw self frame: the SELF_FIELDS in world orientation, the vec3 fields last (from root_rot on: 27 vec3)
+SELF_RAW_FIELDS = (("root_height", 1), ("joint_pos", 69), ("joint_vel", 69), ("root_rot", 6), ("root_linvel", 3),
+                   ("root_angvel", 3), ("body_pos", 69))
 
 
 def env_fields(num_waypoints: int, grid: int) -> tuple[tuple[str, int], ...]:
     return (("skill", 4), ("waypoints", 2 * num_waypoints), ("object_pos", 3), ("object_rot", 6),
             ("object_size", 3), ("object_vel", 3), ("target_pos", 3), ("height_map", grid * grid))
+
+
+def env_raw_fields(num_waypoints: int, grid: int) -> tuple[tuple[str, int], ...]:
+    """The raw env frame: ``env_fields`` in world orientation, the xy waypoints then the vec3 fields (from
+    object_pos on: 5 vec3) last."""
+    return (("skill", 4), ("height_map", grid * grid), ("object_size", 3), ("waypoints", 2 * num_waypoints),
+            ("object_pos", 3), ("object_rot", 6), ("object_vel", 3), ("target_pos", 3))
 
 
 def field_slices(fields) -> dict[str, slice]:
@@ -60,34 +70,52 @@ def field_slices(fields) -> dict[str, slice]:
     return out
 
 
+def split(x: torch.Tensor, fields) -> dict[str, torch.Tensor]:
+    """Views (..., dim) of the last axis of ``x`` per field of ``fields`` ((name, dim) pairs, in order)."""
+    return {name: x[..., sl] for name, sl in field_slices(fields).items()}
+
+
+def ordered(fields, values: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(..., sum of dims) the ``values`` (name -> (..., dim)) of exactly the fields of ``fields``, in its order."""
+    if len(values) != len(fields):
+        raise KeyError(f"fields {sorted(values)} are not those of the table {[name for name, _ in fields]}")
+    for name, dim in fields:
+        if values[name].shape[-1] != dim:
+            raise ValueError(f"field {name}: {values[name].shape[-1]} values, the table has {dim}")
+    return torch.cat([values[name] for name, _ in fields], -1)
+
+
 class History:
     """The last T raw frames per world (shifted each step; T is small), and their heading-frame views.
 
-    Raw frames keep every vector in world orientation (relative to that frame's pelvis) in one
-    contiguous block, so re-expressing all T frames in the current heading is one rotation:
-    self raw = [root_z (1), joint_pos (69), joint_vel (69), vec3 x 27: pelvis x axis, pelvis y axis
-    (the 6D rotation), linvel, angvel, 23 body offsets]; env raw = [skill (4), height_map (G^2),
-    object_size (3), waypoints (W x 2), vec3 x 5: object_pos, object x axis, object y axis,
-    object_vel, target_pos]. Build frames with ``self_frame`` / ``env_frame``.
+    Raw frames keep every vector in world orientation (relative to that frame's pelvis) in one contiguous block
+    (``SELF_RAW_FIELDS``, ``env_raw_fields``), so re-expressing all T frames in the current heading is one
+    rotation per block. Rotations are stored as their x and y axes (6D).
     """
 
     def __init__(self, n: int, t: int, num_waypoints: int, grid: int, device: str):
         self.t, self.w, self.g = t, num_waypoints, grid
-        self.self_raw = torch.zeros(n, t, 1 + 69 + 69 + 27 * 3, device=device)
-        self.env_raw = torch.zeros(n, t, 4 + grid * grid + 3 + 2 * num_waypoints + 5 * 3, device=device)
+        self.env_fields = env_fields(num_waypoints, grid)
+        self.env_raw_fields = raw = env_raw_fields(num_waypoints, grid)
+        k = [name for name, _ in SELF_RAW_FIELDS].index("root_rot")
+        self._self_plain, self._self_vec = SELF_RAW_FIELDS[:k], SELF_RAW_FIELDS[k:]  # not rotated, vec3
+        names = [name for name, _ in raw]
+        self._env_plain, self._env_vec = raw[:names.index("waypoints")], raw[names.index("object_pos"):]
+        self._self_at = field_slices(SELF_RAW_FIELDS)  # the pelvis x axis: the first 3 of root_rot
+        self._env_at = field_slices(raw)
+        self.self_raw = torch.zeros(n, t, sum(d for _, d in SELF_RAW_FIELDS), device=device)
+        self.env_raw = torch.zeros(n, t, sum(d for _, d in raw), device=device)
 
     @staticmethod
-    def self_frame(root_z, joint_pos, joint_vel, rot_w, linvel_w, angvel_w, body_rel_w) -> torch.Tensor:
-        """(N, 220) raw self frame; ``rot_w`` (N, 3, 3) pelvis rotation, ``body_rel_w`` (N, 23, 3)."""
-        vec = torch.cat([rot_w[..., :, 0:1].mT, rot_w[..., :, 1:2].mT, linvel_w[:, None], angvel_w[:, None],
-                         body_rel_w], 1)  # (N, 27, 3)
-        return torch.cat([root_z[:, None], joint_pos, joint_vel, vec.flatten(1)], -1)
+    def self_frame(values: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(N, 220) raw self frame of ``values``: every ``SELF_FIELDS`` name -> (N, dim), vectors in world
+        orientation (``root_rot``: the pelvis' x then y axis, ``body_pos``: 23 offsets from the pelvis)."""
+        return ordered(SELF_RAW_FIELDS, values)
 
-    @staticmethod
-    def env_frame(skill, heights, obj_half, waypoints_rel_w, obj_rel_w, obj_rot_w, obj_vel_w, target_rel_w):
-        """Raw env frame; ``waypoints_rel_w`` (N, W, 2), ``obj_rot_w`` (N, 3, 3), other vectors (N, 3)."""
-        vec = torch.stack([obj_rel_w, obj_rot_w[..., :, 0], obj_rot_w[..., :, 1], obj_vel_w, target_rel_w], 1)
-        return torch.cat([skill, heights, obj_half, waypoints_rel_w.flatten(1), vec.flatten(1)], -1)
+    def env_frame(self, values: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(N, d_env) raw env frame of ``values``: every ``env_fields`` name -> (N, dim), vectors in world
+        orientation relative to the pelvis (``waypoints``: W xy offsets, ``object_rot``: its x then y axis)."""
+        return ordered(self.env_raw_fields, values)
 
     def push(self, self_frame: torch.Tensor, env_frame: torch.Tensor, refill: torch.Tensor) -> None:
         """Append the current frames (N, D); worlds in ``refill`` (N,) get T copies (after a reset)."""
@@ -99,7 +127,8 @@ class History:
 
     def _heading_cs(self) -> tuple[torch.Tensor, torch.Tensor]:
         """cos, sin (N, 1, 1) of minus the current heading (yaw of the pelvis x axis)."""
-        x_axis = self.self_raw[:, -1, 139:142]
+        i = self._self_at["root_rot"].start
+        x_axis = self.self_raw[:, -1, i:i + 3]
         yaw = torch.atan2(x_axis[:, 1], x_axis[:, 0])[:, None, None]
         return torch.cos(-yaw), torch.sin(-yaw)
 
@@ -114,16 +143,17 @@ class History:
         """(N, T, 220) self window in the current heading frame, in ``SELF_FIELDS`` order."""
         r = self.self_raw
         c, s = self._heading_cs()
-        vec = self._rotate(r[..., 139:].unflatten(-1, (27, 3)), c, s)  # (N, T, 27, 3)
-        return torch.cat([r[..., 0:1], vec[..., 0:2, :].flatten(-2), vec[..., 2, :], vec[..., 3, :],
-                          r[..., 1:139], vec[..., 4:, :].flatten(-2)], -1)
+        v = self._self_at["root_rot"].start
+        values = split(r[..., :v], self._self_plain)
+        values.update(split(self._rotate(r[..., v:].unflatten(-1, (-1, 3)), c, s).flatten(-2), self._self_vec))
+        return ordered(SELF_FIELDS, values)
 
     def env_obs(self) -> torch.Tensor:
         """(N, T, d_env) env window in the current heading frame, in ``env_fields`` order."""
-        r, w, g2 = self.env_raw, self.w, self.g * self.g
+        r = self.env_raw
         c, s = self._heading_cs()
-        i = 4 + g2 + 3
-        wp = self._rotate(r[..., i:i + 2 * w].unflatten(-1, (w, 2)), c, s).flatten(-2)
-        vec = self._rotate(r[..., i + 2 * w:].unflatten(-1, (5, 3)), c, s)  # (N, T, 5, 3)
-        return torch.cat([r[..., :4], wp, vec[..., 0, :], vec[..., 1:3, :].flatten(-2), r[..., 4 + g2:i],
-                          vec[..., 3, :], vec[..., 4, :], r[..., 4:4 + g2]], -1)
+        xy, v = self._env_at["waypoints"], self._env_at["object_pos"].start
+        values = split(r[..., :xy.start], self._env_plain)
+        values["waypoints"] = self._rotate(r[..., xy].unflatten(-1, (-1, 2)), c, s).flatten(-2)
+        values.update(split(self._rotate(r[..., v:].unflatten(-1, (-1, 3)), c, s).flatten(-2), self._env_vec))
+        return ordered(self.env_fields, values)

@@ -33,7 +33,8 @@ def arc_length(t: np.ndarray, speed: float, ramp_s: float, duration: float) -> n
     r = min(ramp_s, 0.5 * duration)
     peak = a * r
     tail = np.clip(t - (duration - r), 0.0, r)
-    return 0.5 * a * np.minimum(t, r) ** 2 + peak * np.clip(t - r, 0.0, duration - 2 * r) + peak * tail - 0.5 * a * tail ** 2
+    return (0.5 * a * np.minimum(t, r) ** 2 + peak * np.clip(t - r, 0.0, duration - 2 * r) + peak * tail
+            - 0.5 * a * tail ** 2)
 
 
 def travel_time(length: float, speed: float, ramp_s: float) -> float:

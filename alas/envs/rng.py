@@ -17,6 +17,11 @@ from __future__ import annotations
 import torch
 import warp as wp
 
+# the env's streams of one episode (each use its own: equal streams draw equal numbers)
+STREAM_LAYOUT = 1  # the reset's layout, rotation and start subtask
+STREAM_POSE = 4  # the start pose's noise
+STREAM_HELD = 5  # the Carry start's phase and spot
+
 M1 = 0xBF58476D1CE4E5B9  # SplitMix64 constants
 M2 = 0x94D049BB133111EB
 GOLDEN = 0x9E3779B97F4A7C15

@@ -27,8 +27,8 @@ as a static mesh geom (group 0) on the world body at the identity pose (pieces a
 already in world coordinates; MuJoCo collides a mesh as its convex hull, and the
 pieces are convex). The procedural room walls are left out (the house has its own,
 classified as walls by the contact classifier; the house floor slabs are visual and
-seen by the height-map rays but do not collide: the plane floor at z = 0 is the ground). The procedural slots are all still
-compiled (the box carries; the rest stay parked beyond the house). Each imported
+seen by the height-map rays but do not collide: the plane floor at z = 0 is the ground). The procedural slots are all
+still compiled (the box carries; the rest stay parked beyond the house). Each imported
 object is a *virtual slot* ``len(SLOTS) + j``: fixed pose and size (never resized),
 described by its oriented bounding box in its facing frame (``ImportedObject``).
 """
@@ -88,7 +88,8 @@ def slot_geoms(slot: str, dims):
     z = torch.zeros_like(a)
 
     def v(*c):
-        return torch.stack(torch.broadcast_tensors(*[torch.as_tensor(x, dtype=d.dtype, device=d.device) for x in c]), -1)
+        parts = [torch.as_tensor(x, dtype=d.dtype, device=d.device) for x in c]
+        return torch.stack(torch.broadcast_tensors(*parts), -1)
 
     if slot == "box":
         pos, size = v(z, z, z)[:, None], (d / 2)[:, None]
@@ -175,8 +176,9 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: ImportedScen
     if not self_collision:
         disable_self_collision(spec)
     wb = spec.worldbody
-    walls = [] if imported is not None else [(ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
-                                        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]
+    walls = [] if imported is not None else [
+        (ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
+        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]
     for i, (x, y, sx, sy) in enumerate(walls):
         wb.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(x, y, WALL_HEIGHT / 2),
                     size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP,
@@ -243,7 +245,8 @@ def scene_ids(m: mujoco.MjModel, imported: ImportedScene | None = None) -> Scene
 
 
 def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mass (N,) and principal inertia (N, 3) of solid boxes with full sides ``dims`` (N, 3), kg/m^3 ``density`` (N,)."""
+    """Mass (N,) kg and principal inertia (N, 3) of solid boxes with full sides ``dims`` (N, 3) m and ``density``
+    (N,) kg/m^3."""
     mass = density * dims.prod(-1)
     sq = dims ** 2
     inertia = mass[:, None] / 12.0 * torch.stack([sq[:, 1] + sq[:, 2], sq[:, 0] + sq[:, 2], sq[:, 0] + sq[:, 1]], -1)

@@ -1,0 +1,111 @@
+"""Carry starts spread over the phases of a carry, so that training visits every phase from the first iteration.
+
+``reset.carry_phases`` gives the probabilities of ``approach`` (the layout's start), ``at_box`` (standing 0.45-0.6 m
+before the box, on the line from the layout's start, facing it), ``held`` (the box in the hands 20-70 % of the way
+to its destination) and ``at_target`` (in the hands, 80-95 % of the way). Held-out trials always start with
+``approach``, as an evaluation does.
+
+A held start faces the destination with the arms in the holding pose of that box's width
+(``tasks.carry.holding_poses``) and the box between the hands. A phase whose spot is blocked by furniture falls back
+to ``approach``. All positions are world frame, metres.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import torch
+
+from alas.envs import rng
+from alas.envs.layouts import BOX_SIDES
+from alas.envs.longhorizon import Plan
+from alas.envs.rotations import rotate_z, yaw_quat
+from alas.envs.scene import SLOTS
+from alas.envs.tasks import SKILL_ID, carry
+
+HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
+HELD_TRIES = 8  # spots along the route tried per held start (fractions of the phase's stretch)
+
+
+def clear_of_furniture(xy: torch.Tensor, radius, slot_pos: torch.Tensor, slot_yaw: torch.Tensor,
+                       slot_dims: torch.Tensor) -> torch.Tensor:
+    """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint of
+    the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3)."""
+    fur = slice(1, len(SLOTS))  # slot 0 is the box itself
+    pos, yaw, dims = slot_pos[:, fur], slot_yaw[:, fur], slot_dims[:, fur]  # (N, S', ...)
+    local = rotate_z(xy[:, :, None] - pos[:, None, :, :2], -yaw[:, None])  # (N, F, S', 2) slot frames
+    out = (local.abs() - dims[:, None, :, :2] / 2).clamp_min(0).norm(dim=-1)  # distance to each footprint
+    r = radius if isinstance(radius, float) else radius[:, None, None]
+    return (out > r).all(-1)
+
+
+class CarryStart:
+    """Moves the humanoid and the box of Carry starts to their phase's spot (see the module docstring)."""
+
+    def __init__(self, mjm: mujoco.MjModel, stand_q: np.ndarray, plan: Plan, phases, box_kind: torch.Tensor,
+                 joint_lo: torch.Tensor, joint_hi: torch.Tensor, box_qpos: int, seed: int, held_out: bool):
+        """``phases``: ``reset.carry_phases``; ``box_kind`` (L,) which of ``BOX_SIDES`` each layout's box is;
+        ``joint_lo`` / ``joint_hi`` (69,) rad joint limits; ``box_qpos`` the box's qpos address."""
+        dev = box_kind.device
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=dev)  # noqa: E731
+        hold_q, hold_c = carry.holding_poses(mjm, stand_q, BOX_SIDES[:, 1])
+        self.hold_q, self.hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
+        self.enabled = "carry" in plan.skills  # static: plans without Carry skip this work every step
+        self.plan, self.box_kind, self.seed, self.held_out = plan, box_kind, seed, held_out
+        self.lo, self.hi, self.box_qpos = joint_lo, joint_hi, box_qpos
+        self._fracs = t(np.arange(HELD_TRIES) / HELD_TRIES)[None]  # (1, F) offsets tried along the phase's stretch
+        w = t([float(getattr(phases, k)) for k in ("approach", "at_box", "held", "at_target")])
+        self._cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
+        self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
+
+    def __call__(self, qpos: torch.Tensor, start: torch.Tensor, episode: torch.Tensor, layout: torch.Tensor,
+                 slot_pos: torch.Tensor, slot_yaw: torch.Tensor, slot_dims: torch.Tensor,
+                 target_pos: torch.Tensor) -> torch.Tensor:
+        """Change the start state ``qpos`` (N, nq) in place for worlds whose start subtask ``start`` (N,) is a Carry;
+        ``episode`` (N,) and ``layout`` (N,) of each world, its placed slots and ``target_pos`` (N, K, 3).
+
+        Returns (N,) bool: the world starts with the box in its hands."""
+        if not self.enabled:
+            return torch.zeros_like(start, dtype=torch.bool)
+        n = qpos.shape[0]
+        idx = torch.arange(n, device=qpos.device)
+        u = rng.uniform(self.seed, idx, episode, rng.STREAM_HELD, 3)
+        is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
+        phase = (u[:, 0:1] >= self._cdf).sum(-1)  # (N,) 0 approach, 1 at_box, 2 held, 3 at_target
+        phase = torch.where(is_carry & (not self.held_out), phase, torch.zeros_like(phase))
+        b = self.box_qpos
+        box0 = qpos[:, b:b + 3]
+        goal = target_pos[idx, start]
+        clear = lambda xy, r: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims)  # noqa: E731
+        # at the box: on the line from the layout's start to the box, facing it
+        to_box = box0[:, :2] - qpos[:, :2]
+        yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
+        standoff = 0.45 + 0.15 * u[:, 2:3]
+        near_xy = box0[:, :2] - standoff * to_box / torch.linalg.norm(to_box, dim=-1, keepdim=True).clamp_min(1e-6)
+        at_box = (phase == 1) & clear(near_xy[:, None], 0.15)[:, 0]  # feet clear a pedestal
+        qpos[:, 0:2] = torch.where(at_box[:, None], near_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(at_box[:, None], yaw_quat(yaw_box), qpos[:, 3:7])
+        # in the hands: candidate spots along the route (the box, not the pelvis, sits on it); the first whose
+        # humanoid footprint and box clear every furniture slot is used
+        held = phase >= 2
+        yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
+        kind = self.box_kind[layout]  # (N,) which of the carry boxes
+        centre = self.hold_centre[kind]
+        lo = torch.where(phase == 3, 0.8, 0.2)[:, None]
+        width = torch.where(phase == 3, 0.15, 0.5)[:, None]
+        frac = lo + width * torch.remainder(u[:, 1:2] + self._fracs, 1.0)  # (N, F)
+        route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
+        pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
+        ok = clear(pelvis_c, HELD_RADIUS) & clear(route, self._box_r[kind])
+        held = held & ok.any(1)
+        pelvis_xy = pelvis_c[idx, ok.float().argmax(1)]  # argmax: the first clear spot
+        box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)
+        h = held[:, None]
+        na = self.hold_q.shape[1]
+        qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(h, yaw_quat(yaw), qpos[:, 3:7])
+        joints = torch.clamp(self.hold_q[kind], self.lo, self.hi)
+        qpos[:, 7:7 + na] = torch.where(h, joints, qpos[:, 7:7 + na])
+        qpos[:, b:b + 3] = torch.where(h, box, qpos[:, b:b + 3])
+        qpos[:, b + 3:b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3:b + 7])
+        return held
