@@ -26,6 +26,15 @@ def compose_cfg(*overrides: str):
     return alas.config.compose_config(["task.layout.pool_size=16", *overrides])
 
 
+def layout_cfg(**fields):
+    """The ``LayoutCfg`` of the composed ``cfg.task.layout`` with ``fields`` replaced."""
+    from omegaconf import OmegaConf
+
+    from alas.envs.layouts import LayoutCfg
+
+    return LayoutCfg(**{**OmegaConf.to_container(compose_cfg().task.layout), **fields})
+
+
 def load_tool(name: str):
     """The script ``tools/<name>.py`` imported as a module (tools are scripts, not a package)."""
     import importlib.util

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from alas.envs.geometry import footprint, point_rect_dist, rects_overlap
-from alas.envs.layouts import PLANS, LayoutCfg, build_pool
+from alas.envs.layouts import PLANS, build_pool
 from alas.envs.scene import ROOM_HALF, SLOT_ID, SLOTS
+from conftest import layout_cfg
 
 TASKS = ("follow", "carry", "climb", "sit", "lh1", "lh2", "lh3")
 SEEDS = (0, 1, 2)
 POOL = 24
-CFG = LayoutCfg(pool_size=POOL)
+CFG = layout_cfg(pool_size=POOL)
 TOL = 1e-4  # the pool stores float32
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 import importlib.util
 import math
 import os
@@ -40,9 +41,25 @@ def make_obs(n: int = N, t: int = T, seed: int = 0) -> TensorDict:
     )
 
 
+@functools.cache
+def _model_yaml(model: str) -> dict:
+    from omegaconf import OmegaConf
+
+    from conftest import compose_cfg
+
+    cfg = OmegaConf.to_container(compose_cfg(f"model={model}").model)  # as the trainer composes it
+    cfg.pop("obs_groups")  # the trainer pops obs_groups
+    return cfg
+
+
+def flat_cfg(model: str, **cfg) -> dict:
+    """The flat config of ``cfg/model/<model>.yaml`` with ``cfg`` replaced."""
+    return {**copy.deepcopy(_model_yaml(model)), **cfg}
+
+
 def build(model: str, obs: TensorDict | None = None, **cfg):
     obs = make_obs() if obs is None else obs
-    model_cfg = build_model_cfg(model, cfg)
+    model_cfg = build_model_cfg(model, flat_cfg(model, **cfg))
     actor_class, actor_kw = resolve_class(model_cfg["actor"])
     critic_class, critic_kw = resolve_class(model_cfg["critic"])
     actor = actor_class(obs, OBS_GROUPS, "actor", N_ACT, **actor_kw)
@@ -111,7 +128,7 @@ class _Env:
 def test_ppo_update(name):
     """Builds through PPO.construct_algorithm, rolls out random data and runs one update."""
     torch.manual_seed(0)
-    model_cfg = build_model_cfg(name, {})
+    model_cfg = build_model_cfg(name, flat_cfg(name))
     cfg = {
         "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2,
                       **model_cfg["algorithm"]},
@@ -390,8 +407,8 @@ def test_inference_export_round_trip(tmp_path):
     obs = make_obs(seed=7)
     actor = _trained_normalizers(build("alas", obs, input_skip=True)[0])
     path = str(tmp_path / "policy_inference.pt")
-    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {"input_skip": True})["actor"], obs,
-                                                     OBS_GROUPS, N_ACT))
+    actor_cfg = build_model_cfg("alas", flat_cfg("alas", input_skip=True))["actor"]
+    export_inference(actor, path, rsl_rl_constructor(actor_cfg, obs, OBS_GROUPS, N_ACT))
     assert os.path.getsize(path) <= 2 * 1024 * 1024
     saved = torch.load(path, weights_only=False)["state_dict"]
     assert not any(k.split(".")[0] in ALASActor.training_only for k in saved)  # decoders, predictor left out
@@ -411,7 +428,8 @@ def test_inference_export_missing_weights_is_an_error(tmp_path):
     obs = make_obs(seed=7)
     actor = build("alas", obs)[0]
     path = tmp_path / "policy_inference.pt"
-    export_inference(actor, path, rsl_rl_constructor(build_model_cfg("alas", {})["actor"], obs, OBS_GROUPS, N_ACT))
+    actor_cfg = build_model_cfg("alas", flat_cfg("alas"))["actor"]
+    export_inference(actor, path, rsl_rl_constructor(actor_cfg, obs, OBS_GROUPS, N_ACT))
     blob = torch.load(path, weights_only=False)
     del blob["state_dict"]["head.0.weight"]
     torch.save(blob, path)
@@ -454,16 +472,18 @@ def test_linear_token_decoder():
 
 def test_build_model_cfg_mlp_keys():
     cfg = build_model_cfg("mlp", {"hidden_dims": [64, 32], "activation": "elu", "obs_normalization": True,
-                                  "init_std": 0.5})
+                                  "init_std": 0.5, "critic": "window"})
     assert cfg["actor"]["class_name"] == "alas.models.mlp:WindowMLPModel"
     assert cfg["critic"]["hidden_dims"] == [64, 32] and cfg["critic"]["window"] == "flatten"
     assert cfg["actor"]["distribution_cfg"]["init_std"] == 0.5
-    actor, critic = build("mlp", hidden_dims=[64, 32], init_std=0.5)
+    actor, critic = build("mlp", hidden_dims=[64, 32], init_std=0.5, critic="window", window="flatten")
     assert actor.obs_dim == T * (D_SELF + D_ENV) and critic.obs_dim == T * (D_SELF + D_ENV) + D_CRITIC
     with pytest.raises(ValueError, match="Unknown actor keys"):
-        build_model_cfg("alas", {"d_modle": 64})
+        build_model_cfg("alas", flat_cfg("alas", d_modle=64))
     with pytest.raises(ValueError, match="not available"):
-        build_model_cfg("tokenhsi", {"critic": "shared"})
+        build_model_cfg("tokenhsi", flat_cfg("tokenhsi", critic="shared"))
+    with pytest.raises(ValueError, match=r"lacks \['critic'\]"):
+        build_model_cfg("mlp", {"init_std": 0.5})
 
 
 @pytest.mark.parametrize("name", ["mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"])

@@ -408,12 +408,11 @@ def test_alas_ppo_matches_rsl_rl_ppo_with_symmetry(tmp_path):
 
 
 def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
-    """cfg/sim's schema restates alas.envs.sim.SimCfg's fields (make_env passes them on by name) with the same types,
-    and the shipped YAML repeats SimCfg's defaults; it adds the world and iteration counts that depend on the device."""
-    import dataclasses
+    """cfg/sim's schema restates alas.envs.sim.SimCfg's fields (make_env passes them on by name) with the same types;
+    it adds the world and iteration counts that depend on the device."""
     import typing
 
-    from alas.config import SimConfig, compose_config
+    from alas.config import SimConfig
     from alas.envs.sim import SimCfg
 
     own = {"num_envs", "device", "per_world_fields"}  # set by make_env / the task, not by cfg/sim
@@ -422,10 +421,6 @@ def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
     assert set(schema_types) == set(sim_types) | {"num_envs_gpu", "num_envs_cpu", "iterations_cpu"}
     for f, t in sim_types.items():  # str | None and Optional[str] alike
         assert (typing.get_args(t) or t) == (typing.get_args(schema_types[f]) or schema_types[f]), f
-    sim = compose_config().sim
-    for f in dataclasses.fields(SimCfg):
-        if f.name not in own:
-            assert sim[f.name] == f.default, f.name
 
 
 @pytest.mark.parametrize("override, message", [

@@ -310,7 +310,7 @@ def front3d_candidates(task: str, scene, max_climb_height: float) -> list[int] |
     return cands
 
 
-def build_front3d_pool(task: str, cfg: LayoutCfg, seed: int, scene, max_climb_height: float = 0.6,
+def build_front3d_pool(task: str, cfg: LayoutCfg, seed: int, scene, max_climb_height: float,
                        max_tries_per_layout: int = 200) -> LayoutPool:
     """``cfg.pool_size`` layouts of ``task`` in an imported scene (deterministic in ``seed``)."""
     if task not in PLANS:

@@ -49,17 +49,18 @@ BOX_SIDES = np.array([[0.2, 0.2, 0.2], [0.3, 0.3, 0.3], [0.4, 0.4, 0.4], [0.5, 0
 
 @dataclass
 class LayoutCfg:
-    """Pool generation settings (the task config overrides these)."""
+    """Pool generation settings: the ``task.layout`` keys of ``cfg/task`` (``alas.config.LayoutConfig``; the values
+    and their reasons live there)."""
 
-    pool_size: int = 1024  # layouts per pool; worlds pick one at reset
-    path_dt: float = 0.1  # s between stored path points (linear interpolation in between)
-    path_points: int = 160  # stored points per path (16 s at 0.1 s)
-    follow_speed: tuple[float, float] = (0.5, 1.5)  # m/s, target speed range of paths
-    follow_duration: float = 8.0  # s, single-skill Follow path length in time
-    max_turn_rate: float = 2.0  # rad/s, bound on the path's heading rate
-    ramp_s: float = 1.0  # s over which a path's speed ramps up from rest at its start and down at its end
-    clearance: float = 0.45  # m, path-to-furniture clearance (humanoid half-width + margin)
-    wall_margin: float = 0.6  # m, keep-out band along the walls
+    pool_size: int  # layouts per pool; worlds pick one at reset
+    path_dt: float  # s between stored path points (linear interpolation in between)
+    path_points: int  # stored points per path
+    follow_speed: tuple[float, float]  # m/s, target speed range of paths
+    follow_duration: float  # s, single-skill Follow path length in time
+    max_turn_rate: float  # rad/s, bound on the path's heading rate
+    ramp_s: float  # s over which a path's speed ramps up from rest at its start and down at its end
+    clearance: float  # m, path-to-furniture clearance (humanoid half-width + margin)
+    wall_margin: float  # m, keep-out band along the walls
 
 
 @dataclass

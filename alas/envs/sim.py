@@ -25,7 +25,9 @@ Model fields named in ``SimCfg.per_world_fields`` are allocated per world
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import mujoco_warp as mjw
@@ -40,27 +42,45 @@ LOSSY_OVERFLOW = int(mjw.OverflowType.NEFC | mjw.OverflowType.NJMAX_NNZ | mjw.Ov
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
 
+@functools.cache
+def yaml_defaults() -> dict:
+    """``cfg/sim/default.yaml`` as a dict: the one place the physics settings are given (with their reasons)."""
+    from omegaconf import OmegaConf
+
+    from alas.config import CFG_DIR
+
+    values = OmegaConf.to_container(OmegaConf.load(Path(CFG_DIR) / "sim" / "default.yaml"))
+    values.pop("defaults")
+    return values
+
+
+def _from_yaml(key: str):
+    """A field whose default is ``key`` of ``cfg/sim/default.yaml``."""
+    return field(default_factory=lambda: yaml_defaults()[key])
+
+
 @dataclass
 class SimCfg:
-    """Physics settings. Field docs say why each default was chosen."""
+    """Physics settings: the keys of ``cfg/sim/default.yaml`` (``alas.config.SimConfig``), whose values are the
+    defaults, plus the world count (default: its ``num_envs_cpu``), the device and the per-world model fields."""
 
-    num_envs: int = 4
-    device: str = "auto"  # "cpu" | "cuda" | "cuda:K" | "auto" (cuda when present)
-    timestep: float = 1.0 / 120.0  # s; 120 Hz physics (hsi_facts section 3)
-    decimation: int = 4  # physics steps per control step: 30 Hz policy
-    nconmax: int = 48  # contacts per world (pooled over worlds); 75-DoF humanoid + box + furniture
-    njmax: int = 256  # constraint rows per world; elliptic contacts use 1 + 2 (condim 3) each
-    cone: str = "elliptic"  # elliptic friction cones: two-handed grasps hold without pyramid slip
-    impratio: float = 10.0  # friction-to-normal impedance ratio: stops boxes slipping from the hands
-    iterations: int = 10  # Newton iterations; early exit at tolerance, 10 suffices for PD humanoids
-    ls_iterations: int = 20  # line-search iterations per Newton step
-    qacc_smooth: bool = False  # false: mujoco_warp's run_qacc_smooth=False (Newton starts from the warm start only)
-    contact_forces: bool = False  # run rne_postconstraint in the last substep so cfrc_ext holds contact wrenches
-    self_collision: bool = True  # humanoid geoms collide with each other (read when HSIEnv builds the scene)
-    unstable_qvel: float = 500.0  # |qvel| above this (rad/s or m/s) counts as a diverged world
-    use_cuda_graph: bool = True  # capture the control step as one CUDA graph on GPU
-    compile_env: str | None = None  # torch.compile backend for the env's torch work after the physics (HSIEnv)
-    per_world_fields: tuple[str, ...] = field(default_factory=tuple)  # model fields set per world
+    device: str  # "cpu" | "cuda" | "cuda:K" | "auto" (cuda when present)
+    num_envs: int = _from_yaml("num_envs_cpu")
+    timestep: float = _from_yaml("timestep")  # s per physics step
+    decimation: int = _from_yaml("decimation")  # physics steps per control step
+    nconmax: int = _from_yaml("nconmax")  # contacts per world (pooled over worlds)
+    njmax: int = _from_yaml("njmax")  # constraint rows per world
+    cone: str = _from_yaml("cone")  # friction cones: elliptic | pyramidal
+    impratio: float = _from_yaml("impratio")  # friction-to-normal impedance ratio
+    iterations: int = _from_yaml("iterations")  # Newton iterations (early exit at tolerance)
+    ls_iterations: int = _from_yaml("ls_iterations")  # line-search iterations per Newton step
+    qacc_smooth: bool = _from_yaml("qacc_smooth")  # false: mujoco_warp's run_qacc_smooth=False
+    contact_forces: bool = _from_yaml("contact_forces")  # rne_postconstraint in the last substep: cfrc_ext valid
+    self_collision: bool = _from_yaml("self_collision")  # humanoid geoms collide with each other (HSIEnv's scene)
+    unstable_qvel: float = _from_yaml("unstable_qvel")  # |qvel| above this (rad/s or m/s): a diverged world
+    use_cuda_graph: bool = _from_yaml("use_cuda_graph")  # the control step as one CUDA graph on GPU
+    compile_env: str | None = _from_yaml("compile_env")  # torch.compile backend for HSIEnv's work after the physics
+    per_world_fields: tuple[str, ...] = ()  # model fields set per world
 
 
 def resolve_device(device: str) -> str:

@@ -1,8 +1,8 @@
 """Policy and value models for rsl_rl 5.5.1, and the registry the trainer builds them from.
 
-``MODELS[name] = ModelSpec(actor_class, default_kwargs)``; ``build_model_cfg(name, cfg)`` turns a flat
-model config (``cfg/model/<name>.yaml``) into rsl_rl's ``actor`` / ``critic`` dicts plus the ``algorithm`` keys the
-model needs. Flat config keys:
+``MODELS[name] = ModelSpec(actor_class)``; ``build_model_cfg(name, cfg)`` turns a complete flat model config
+(every key of ``cfg/model/<name>.yaml``, where the values are set) into rsl_rl's ``actor`` / ``critic`` dicts plus
+the ``algorithm`` keys the model needs. Flat config keys:
 
 - ``critic``: critic choice, one of :data:`CRITICS` ("shared": value head on the ALAS trunk; "privileged": MLP on
   the current frame of every critic group; "window": MLP on the flattened windows);
@@ -25,9 +25,9 @@ from alas.models.tokenhsi import TokenHSIActor
 
 
 class ModelSpec(NamedTuple):
+    """What a model name builds."""
+
     actor_class: type
-    default_kwargs: dict
-    """Flat config defaults, overridden by the user's config."""
 
 
 CRITICS: dict[str, tuple[type, dict]] = {
@@ -37,17 +37,15 @@ CRITICS: dict[str, tuple[type, dict]] = {
 }
 """Critic choice -> (class, fixed kwargs that user ``critic_*`` keys may override)."""
 
-_WINDOWED = {"critic": "privileged", "critic_hidden_dims": [512, 256, 128], "init_std": 0.5}
-"""Defaults shared by the windowed transformer policies (ALAS and its ablations, TokenHSI): the critic that
-cfg/model/mlp.yaml gives the MLP, so that the methods differ in the actor only."""
 MODELS: dict[str, ModelSpec] = {
-    "mlp": ModelSpec(WindowMLPModel, {"critic": "window", "init_std": 0.5}),
-    "alas": ModelSpec(ALASActor, {**_WINDOWED, "branches": "dual", "fusion": "adaptive"}),
-    "tokenhsi": ModelSpec(TokenHSIActor, dict(_WINDOWED)),
-    "alas_a1": ModelSpec(ALASActor, {**_WINDOWED, "branches": "self", "fusion": "none"}),
-    "alas_a2": ModelSpec(ALASActor, {**_WINDOWED, "branches": "env", "fusion": "none"}),
-    "alas_a3": ModelSpec(ALASActor, {**_WINDOWED, "branches": "dual", "fusion": "concat"}),
+    "mlp": ModelSpec(WindowMLPModel),
+    "alas": ModelSpec(ALASActor),
+    "tokenhsi": ModelSpec(TokenHSIActor),
+    "alas_a1": ModelSpec(ALASActor),  # the ablations differ from alas in cfg/model/alas_a*.yaml only
+    "alas_a2": ModelSpec(ALASActor),
+    "alas_a3": ModelSpec(ALASActor),
 }
+_REQUIRED = ("critic", "init_std")  # keys every model config has (alas.config.ModelConfig)
 
 
 def class_path(cls: type) -> str:
@@ -71,7 +69,7 @@ def _check_kwargs(cls: type, kwargs: dict, what: str) -> None:
         raise ValueError(f"Unknown {what} keys {sorted(unknown)} for {cls.__name__}; accepted: {sorted(accepted)}.")
 
 
-def build_model_cfg(name: str, cfg: Mapping | None = None) -> dict:
+def build_model_cfg(name: str, cfg: Mapping) -> dict:
     """Flat model config -> ``{"actor": {...}, "critic": {...}, "algorithm": {...}}`` for rsl_rl.
 
     ``actor`` / ``critic`` carry ``class_name`` ("module:Class") and the constructor kwargs; merge them into the
@@ -79,7 +77,10 @@ def build_model_cfg(name: str, cfg: Mapping | None = None) -> dict:
     popped by ``PPO.construct_algorithm`` and makes it hand ``actor.cnns`` to a shared critic).
     """
     spec = MODELS[name]
-    kw = {**spec.default_kwargs, **_plain(dict(cfg or {}))}
+    kw = _plain(dict(cfg))
+    missing = [k for k in _REQUIRED if k not in kw]
+    if missing:
+        raise ValueError(f"Model config for '{name}' lacks {missing}; cfg/model/{name}.yaml has every key.")
     if kw.pop("name", name) != name:
         raise ValueError(f"Config is for another model than '{name}'.")
     critic_name = kw.pop("critic")
