@@ -6,7 +6,8 @@ from __future__ import annotations
 def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False):
     """The ``HSIEnv`` of a composed Hydra config (``cfg.task``, ``cfg.sim``, ``cfg.scene``) on ``device``.
 
-    ``cfg.scene`` absent (configs of older runs) means the procedural room.
+    ``cfg.task`` must be complete; keys that an older run's ``cfg.sim`` lacks take ``cfg/sim/default.yaml``'s values
+    (``SimCfg``'s defaults), and ``cfg.scene`` absent means the procedural room.
     """
     from alas.envs.hsi_env import HSIEnv
     from alas.envs.sim import SimCfg
