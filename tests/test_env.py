@@ -709,3 +709,20 @@ def test_train_subtasks_keep_training_out_of_the_other_subtasks():
     assert w[2:].tolist() == [0.0, 0.0] and w[:2].sum().item() == pytest.approx(1.0)
     assert (env.state.k <= 1).all() and (env.state.k == 1).any()  # mid-plan starts inside Carry still happen
     assert env.plan.last_trained.tolist() == [False, True, False, False]
+
+
+def test_curriculum_survives_a_resume_with_another_world_count(tmp_path):
+    """The curriculum and the success EMA do not depend on the world count: a run resumed on 3 worlds from a
+    checkpoint of 2 carries them on (the episode clocks start afresh)."""
+    alas.train.train(train_cfg(tmp_path, "num_envs=2", "max_iterations=1", "task.layout.pool_size=16",
+                               "algo.num_steps_per_env=8"))
+    from alas.algos.checkpoint import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(tmp_path / "model_1.pt")
+    state["env"]["state"]["curriculum"].fill_(0.8)
+    state["env"]["state"]["success_ema"].fill_(0.6)
+    save_checkpoint(tmp_path / "edited.pt", state)
+    alas.train.train(train_cfg(tmp_path / "resumed", "num_envs=3", "max_iterations=2", "task.layout.pool_size=16",
+                               "algo.num_steps_per_env=8", f"resume={tmp_path / 'edited.pt'}"))
+    resumed = load_checkpoint(tmp_path / "resumed" / "model_2.pt")["env"]["state"]
+    assert resumed["curriculum"].item() >= 0.8 and resumed["success_ema"][0].item() > 0.3

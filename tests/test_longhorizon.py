@@ -262,3 +262,28 @@ def test_untrained_subtasks_end_a_training_attempt_but_not_an_evaluation():
 def test_bad_train_subtasks_raise(trained):
     with pytest.raises(ValueError, match="train_subtasks"):
         Plan(("follow", "carry", "climb", "sit"), trained=trained)
+
+
+def test_success_ema_skips_each_worlds_first_attempt():
+    """EnvLog: the first attempts (all worlds start them together, and only failures can end them early) leave the
+    success EMA alone; from a world's second attempt on every ended subtask moves it by 5 % towards the step's rate."""
+    from alas.envs.env_log import EnvLog
+
+    plan = Plan(("follow",))
+    log = EnvLog(plan, None, 1.0, 0.0, 2, "cpu")
+    st = plan.new_state(2, "cpu")
+    z = torch.zeros(2, dtype=torch.bool)
+
+    def step(success, fail):
+        plan.reset(st, torch.ones(2, dtype=torch.bool), torch.zeros(2, dtype=torch.long))
+        out = plan.advance(st, torch.tensor(success), torch.tensor(fail), z, torch.zeros(2), torch.zeros(2),
+                           torch.ones(2), 12.0)
+        reg = {"energy": torch.zeros(2)}
+        return log.record({}, torch.zeros(2, dtype=torch.long), reg, out, z, z, out.done)
+
+    step([True, False], [False, True])  # first attempts: one success, one failure -> not counted
+    assert log.success_ema[0].item() == 0.0
+    step([True, False], [False, True])  # second attempts: one success, one failure -> rate 0.5
+    assert log.success_ema[0].item() == pytest.approx(0.05 * 0.5)
+    step([True, True], [False, False])
+    assert log.success_ema[0].item() == pytest.approx(0.95 * 0.025 + 0.05)

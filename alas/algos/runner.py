@@ -317,17 +317,17 @@ class Runner(OnPolicyRunner):
         self.current_learning_iteration = state["iteration"]
         self.logger.load_state_dict(state["logger"])
         self.load_extra_state(state["extra"])
+        env_state = state["env"]
+        if "state" in env_state and hasattr(self.env, "load_state_dict"):  # curriculum, success EMA: any world count
+            self.env.load_state_dict(env_state["state"])
         if self.gpu_global_rank != 0:  # rank r > 0 keeps seed + r: rank 0's RNG and worlds would duplicate its data
             return state["infos"]
         set_rng_state(state["rng"])
-        env_state = state["env"]
         if env_state["episode_length_buf"].shape == self.env.episode_length_buf.shape:
             self.env.episode_length_buf.copy_(env_state["episode_length_buf"].to(self.env.episode_length_buf.device))
-            if "state" in env_state and hasattr(self.env, "load_state_dict"):
-                self.env.load_state_dict(env_state["state"])
         else:
             print(f"[alas] {path}: saved for {env_state['episode_length_buf'].shape[0]} worlds, running "
-                  f"{self.env.num_envs}; env state not restored")
+                  f"{self.env.num_envs}; the episode clocks start afresh")
         return state["infos"]
 
     def _signature(self) -> dict[str, Any]:

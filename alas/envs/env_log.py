@@ -18,12 +18,17 @@ class EnvLog:
     """State: ``success_ema`` (len(SKILLS),) per-skill success among finished subtasks (it also weighs the mid-plan
     starts) and ``curriculum`` () the open fraction of the difficulty-sorted layout pool.
 
+    A world's first attempt after the env starts (or a run resumes) is not counted: all worlds start it together,
+    and failures end it before any success can (a Follow path takes 8 s), so counting it pulls the EMA towards 0
+    for the first seconds of every chunk.
+
     ``curriculum``: the ``task.curriculum`` config (None: a fixed fraction ``curriculum_start``); ``alive``: the
     per-step survival reward (logged as is)."""
 
-    def __init__(self, plan: Plan, curriculum, curriculum_start: float, alive: float, device):
+    def __init__(self, plan: Plan, curriculum, curriculum_start: float, alive: float, num_envs: int, device):
         self.curriculum = torch.tensor(float(curriculum_start), device=device)
         self.success_ema = torch.zeros(len(SKILLS), device=device)
+        self._counted = torch.zeros(num_envs, dtype=torch.bool, device=device)  # (N,) past its first attempt
         self._step = None if curriculum is None else float(curriculum.step)
         self._success_up = None if curriculum is None else float(curriculum.success_up)
         self._first_skill = int(plan.skill_ids[0])  # host int: reading the device tensor per step would sync
@@ -47,7 +52,9 @@ class EnvLog:
         regs = torch.stack(list(reg.values()), 1).mean(0)
         log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
         log["/reward/alive"] = self._alive
-        sel = out.subtask_ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
+        ended = out.subtask_ended & self._counted
+        self._counted = self._counted | dones
+        sel = ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
         rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)
         # EMA decay 0.95 per control step that ends a subtask of the skill
         self.success_ema = torch.where(sel.any(0), 0.95 * self.success_ema + 0.05 * rate, self.success_ema)

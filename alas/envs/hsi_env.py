@@ -139,7 +139,7 @@ class HSIEnv(VecEnv):
         self.obs_builder = ObsBuilder(n, self.obs_T, self.num_wp, self.wp_spacing, self.grid, self.body_ids,
                                       self.num_actions, self.ids, self.path_dt, dev)
         self.mirror = Mirror(self.env_fields, self.grid, dev)
-        self.logs = EnvLog(self.plan, c.curriculum, c.curriculum_start, c.reward.alive, dev)
+        self.logs = EnvLog(self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev)
         self.log_buf: dict[str, torch.Tensor] = {}
 
         # per-world episode state
