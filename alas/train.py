@@ -181,9 +181,24 @@ def config_differences(run: dict, now: dict) -> tuple[list[str], list[str]]:
     different values (``"key: the run has A, this command B"``) and the keys only one has (code of another
     version: noted, not compared)."""
     a, b = _flat(run), _flat(now)
+    idle = _idle_keys(now)
     diffs = [f"{k}: the run has {a[k]!r}, this command {b[k]!r}" for k in sorted(a.keys() & b.keys())
-             if k not in CHUNK_KEYS and a[k] != b[k]]
-    return diffs, sorted((a.keys() ^ b.keys()) - CHUNK_KEYS)
+             if k not in CHUNK_KEYS and not k.startswith(idle) and a[k] != b[k]]
+    return diffs, sorted(k for k in (a.keys() ^ b.keys()) - CHUNK_KEYS if not k.startswith(idle))
+
+
+def _idle_keys(cfg: dict) -> tuple[str, ...]:
+    """Key prefixes of ``cfg`` that its run never reads: the settings of skills outside the task's plan (their
+    rewards, time limits, Carry's start phases) and the stage protocol of a model without stages."""
+    plan = set(cfg["task"]["plan"])
+    idle = [f"task.{group}.{s}." for s in ("follow", "carry", "climb", "sit") if s not in plan
+            for group in ("skills", "subtask_time_s")]
+    idle += [f"task.subtask_time_s.{s}" for s in ("follow", "carry", "climb", "sit") if s not in plan]
+    if "carry" not in plan:
+        idle.append("task.reset.carry_phases.")
+    if not str(cfg["model"]["name"]).startswith("alas"):
+        idle.append("stages.")
+    return tuple(idle)
 
 
 def newest_checkpoint(run_dir: str | os.PathLike) -> Path | None:

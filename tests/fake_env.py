@@ -100,6 +100,8 @@ class FakeEnv(VecEnv):
                 "target": self.target.clone(), "hist_self": self.hist_self.clone(), "hist_env": self.hist_env.clone()}
 
     def load_state_dict(self, s: dict) -> None:
+        if s["pos"].shape[0] != self.num_envs:  # per-world state of another world count: keep the fresh worlds
+            return
         self.gen.set_state(s["gen"])
         for k in ("pos", "vel", "target", "hist_self", "hist_env"):
             setattr(self, k, s[k].to(self.device).clone())

@@ -310,7 +310,12 @@ def test_named_run_refuses_another_config_and_bad_names(tmp_path):
         run(runs, *named, "max_iterations=2", "algo.clip_param=0.3")
     with pytest.raises(CheckpointError, match=r"model.name: the run has 'mlp', this command 'alas'"):
         run(runs, *named, "model=alas")
-    summary = run(runs, *named, "max_iterations=2", "num_envs=8", "save_interval=7", "log_interval=3")  # chunk keys
+    with pytest.raises(CheckpointError, match=r"task.skills.follow.tube: the run has 0.3, this command 0.4"):
+        run(runs, *named, "max_iterations=2", "task.skills.follow.tube=0.4")
+    # settings this Follow run never reads (another skill's reward, Carry's starts, the stage protocol) may differ
+    summary = run(runs, *named, "max_iterations=2", "num_envs=8", "save_interval=7", "log_interval=3",  # chunk keys
+                  "task.skills.carry.weights.place=0.5", "task.reset.carry_phases.held=0.9",
+                  "task.subtask_time_s.climb=3.0", "stages.mutual_info=0.5")
     assert summary["start_iteration"] == 1 and summary["iteration"] == 2
     with pytest.raises(ValueError, match=r"run='a/b': expected a plain name"):
         run(tmp_path / "x", "run=a/b")

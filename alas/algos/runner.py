@@ -318,7 +318,8 @@ class Runner(OnPolicyRunner):
         self.logger.load_state_dict(state["logger"])
         self.load_extra_state(state["extra"])
         env_state = state["env"]
-        if "state" in env_state and hasattr(self.env, "load_state_dict"):  # curriculum, success EMA: any world count
+        # the env gets its state at any world count (HSIEnv's, the curriculum and success EMA, has no per-world part)
+        if "state" in env_state and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(env_state["state"])
         if self.gpu_global_rank != 0:  # rank r > 0 keeps seed + r: rank 0's RNG and worlds would duplicate its data
             return state["infos"]
