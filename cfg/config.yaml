@@ -24,8 +24,8 @@ resume_dir: data/resume  # folder of the named runs' slim resume files
 save_interval: 50      # iterations between checkpoints (a final one is always written)
 log_interval: 1        # iterations between console tables (TensorBoard gets every iteration)
 symmetry: false        # left-right mirror augmentation through rsl_rl's symmetry extension (algo.symmetry)
-matmul_precision: highest  # torch float32 matmuls: highest (fp32) | high (TF32 on H100: faster, ~1e-3 relative) | medium; on an H100 TF32 gave ALAS 1.07x (docs/measurements.md, session 5)
-compile: null          # null: eager | a torch.compile backend (inductor) for the ALAS trunk; fewer kernels per update: bf16 ALAS 1.17x on an H100 (docs/measurements.md, session 5)
+matmul_precision: highest  # torch float32 matmuls: highest (fp32) | high (TF32: faster, ~1e-3 relative) | medium
+compile: null          # null: eager | a torch.compile backend (inductor) for the ALAS trunk
 
 hydra:
   run:

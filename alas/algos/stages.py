@@ -109,7 +109,7 @@ class StagePPO(PPO):
         pre = stage_cfg["pretrain"]
         if pre["data"] not in ("on_policy", "offline") or pre["target"] not in ("stop_grad", "ema"):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
-        # keys absent from configs saved before they existed (tools rebuild old runs from them) mean "off"
+        # keys absent from configs saved before they existed mean "off"
         pre.setdefault("self_recon", 0.0)
         pre.setdefault("env_delta", 0.0)
         pre.setdefault("learning_rate", None)

@@ -35,6 +35,8 @@ import numpy as np
 import torch
 import warp as wp
 
+from alas.runinfo import resolve_device
+
 # Overflows that lose contacts or constraint rows (solver iteration caps are not losses).
 LOSSY_OVERFLOW = int(mjw.OverflowType.NEFC | mjw.OverflowType.NJMAX_NNZ | mjw.OverflowType.BROADPHASE
                      | mjw.OverflowType.NARROWPHASE | mjw.OverflowType.CCD)
@@ -81,19 +83,6 @@ class SimCfg:
     use_cuda_graph: bool = _from_yaml("use_cuda_graph")  # the control step as one CUDA graph on GPU
     compile_env: str | None = _from_yaml("compile_env")  # torch.compile backend for HSIEnv's work after the physics
     per_world_fields: tuple[str, ...] = ()  # model fields set per world
-
-
-def resolve_device(device: str) -> str:
-    """Map ``auto`` to ``cuda:0`` when torch and warp both see a GPU, else ``cpu``."""
-    if device == "auto":
-        return "cuda:0" if torch.cuda.is_available() and wp.get_cuda_device_count() > 0 else "cpu"
-    if device == "cuda":
-        device = "cuda:0"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={device!r} requested but torch sees no CUDA device; use device=cpu or auto")
-    if device != "cpu" and not device.startswith("cuda:"):
-        raise ValueError(f"device={device!r}: expected cpu, cuda, cuda:K or auto")
-    return device
 
 
 def apply_options(mjm: mujoco.MjModel, cfg: SimCfg) -> None:
