@@ -357,6 +357,7 @@ class TrainConfig:
     train_budget_s: Optional[float] = MISSING
     run_dir: Optional[str] = MISSING
     resume: Optional[str] = MISSING
+    init_from: Optional[str] = MISSING
     run: Optional[str] = MISSING
     resume_dir: str = MISSING
     save_interval: int = MISSING

@@ -51,6 +51,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from alas.algos.checkpoint import CheckpointError, load_checkpoint
+from alas.algos.warm_start import warm_start
 from alas.config import CFG_DIR
 from alas.runinfo import REPO_DIR, device_name, resolve_device, write_run_metadata
 
@@ -303,6 +304,9 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
     runner = make_runner(cfg, env, log_dir=str(run_dir) if main_process else None, device=device,
                          run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval),
                          resume_file=resume_file)
+    if source is None and cfg.init_from is not None:
+        reset = warm_start(runner.alg.actor, cfg.init_from)
+        print(f"[alas] actor from {cfg.init_from} ({reset} normaliser features it never saw vary reset to 0 / 1)")
     compile_trunk(cfg, runner.alg.actor)
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)
     if source is not None:

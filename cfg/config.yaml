@@ -19,6 +19,7 @@ time_limit_s: null     # wall-clock budget from process start: checkpoint and ex
 train_budget_s: null   # training-clock budget over all resumed chunks (rollout + update s): the gates' "N minutes of training"
 run_dir: null          # null: runs/<run>, else the resumed checkpoint's run dir, else runs/<task>_<model>_<time>
 resume: null           # path of a checkpoint (model_<it>.pt, or a slim resume file) to continue from
+init_from: null        # an export or checkpoint whose actor starts a fresh run (alas/algos/warm_start.py)
 run: null              # a run name: one command continues it until done (alas/train.py: named runs)
 resume_dir: data/resume  # folder of the named runs' slim resume files
 save_interval: 50      # iterations between checkpoints (a final one is always written)
