@@ -34,7 +34,7 @@ NAN = float("nan")
 
 @pytest.fixture(scope="module")
 def cfg_dir(tmp_path_factory) -> Path:
-    """Stand-ins for the lead's task/ and sim/ groups (searched after cfg/)."""
+    """Stand-ins for the task/ and sim/ groups (searched after cfg/)."""
     d = tmp_path_factory.mktemp("cfg")
     (d / "task").mkdir()
     (d / "sim").mkdir()

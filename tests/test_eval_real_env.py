@@ -56,9 +56,9 @@ def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
 
 
 @pytest.mark.parametrize("model", ["mlp", "alas", "tokenhsi"])
-def test_default_checkpoints_fit_the_gpu_tool_and_exports_fit_the_repo(model, tmp_path):
-    """Real observation shapes: resume checkpoints <= 16 MiB (device tool's per-file limit), exports <= 2 MiB. ALAS
-    saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
+def test_default_checkpoints_and_exports_stay_small(model, tmp_path):
+    """Real observation shapes: full checkpoints (written every save_interval) <= 16 MiB, exports (committed) <= 2 MiB.
+    ALAS saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
     stages = (["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"] if model == "alas"
               else ["max_iterations=1"])
     cfg = alas.config.compose_config([

@@ -1,8 +1,8 @@
 """Multi-head attention and the recurrent self encoder's GRU, each in two implementations of one function.
 
 The ALAS and TokenHSI networks attend over 8-9 tokens and recur over 8 steps with batches of ~25k windows. On an
-H100 the fused library kernels spend much of the update there (profile in ``docs/bench/2026-12-12_h100_dcc2892``):
-flash / cuDNN attention and cuDNN's GRU are built for long sequences. The alternatives here compute the same
+H100 the fused library kernels spend much of the update there: flash / cuDNN attention and cuDNN's GRU are built for
+long sequences. The alternatives here compute the same
 function from the same parameters with plain matmuls and elementwise ops, which ``torch.compile`` can fuse:
 
 - :func:`multihead_attention`: ``impl="sdpa"`` calls the ``nn.MultiheadAttention`` module (PyTorch picks a fused

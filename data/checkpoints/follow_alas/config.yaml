@@ -217,8 +217,8 @@ device: auto
 max_iterations: null
 time_limit_s: 512.0
 train_budget_s: 1800.0
-run_dir: runs/follow_alas_priv
-resume: .gpu/resume_follow_alas_priv.pt
+run_dir: runs/follow_alas
+resume: runs/follow_alas/model_444.pt
 save_interval: 25
 log_interval: 1
 symmetry: false

@@ -197,8 +197,8 @@ device: auto
 max_iterations: null
 time_limit_s: 435.0
 train_budget_s: null
-run_dir: runs/skills_f_old
-resume: .gpu/resume_f_old.pt
+run_dir: runs/follow_mlp
+resume: runs/follow_mlp/model_525.pt
 save_interval: 50
 log_interval: 1
 symmetry: false

@@ -193,8 +193,8 @@ device: auto
 max_iterations: null
 time_limit_s: 360.0
 train_budget_s: 900.0
-run_dir: runs/skills_sit
-resume: .gpu/resume_sit.pt
+run_dir: runs/sit_mlp
+resume: runs/sit_mlp/model_275.pt
 save_interval: 50
 log_interval: 1
 symmetry: false
