@@ -20,7 +20,10 @@ RAY_TOP = 3.0  # m, where the rays start
 
 
 class HeightScan:
-    """``scan(yaw)`` -> (N, G^2) surface height minus pelvis z around every world's pelvis."""
+    """``scan(yaw)`` -> (N, G^2) surface height minus pelvis z around every world's pelvis.
+
+    The kernel path (``alas.envs.kernels.height``) writes the ray origins ``pnt`` itself, then calls :meth:`cast`
+    and reads ``dist``."""
 
     def __init__(self, sim: BatchedSim, grid: int, spacing: float):
         self.sim = sim
@@ -42,6 +45,8 @@ class HeightScan:
         self._groups = wp.types.vector(6, wp.uint8)(*mask)
         self._pnt_t = wp.to_torch(self._pnt)  # (N, G^2, 3) ray origins
         self._dist_t = wp.to_torch(self._dist)  # (N, G^2) m to the hit, -1: none
+        self.grid = wp.from_torch(self._grid_l, dtype=wp.vec2)  # (G^2,) m, heading-frame grid points
+        self.pnt, self.dist = self._pnt, self._dist  # (N, G^2) ray origins (world frame), m to the hit (-1: none)
 
     def __call__(self, yaw: torch.Tensor) -> torch.Tensor:
         """(N, G^2) surface height minus pelvis z on the grid aligned with heading ``yaw`` (N,) rad."""
@@ -50,14 +55,14 @@ class HeightScan:
         pts = rotate_z(self._grid_l[None].expand(n, -1, -1), yaw[:, None]) + s.qpos[:, None, :2]
         self._pnt_t[..., :2] = pts
         self._pnt_t[..., 2] = RAY_TOP
-        self._cast()
+        self.cast()
         dist = self._dist_t
         surface = torch.where(dist >= 0, RAY_TOP - dist, torch.zeros_like(dist))
         return surface - s.qpos[:, 2:3]
 
     @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
-    def _cast(self) -> None:
-        """mujoco_warp's ray casts from ``_pnt`` along ``_vec`` into ``_dist`` (-1: no hit)."""
+    def cast(self) -> None:
+        """mujoco_warp's ray casts from ``pnt`` straight down into ``dist`` (-1: no hit); capturable in a graph."""
         s = self.sim
         with wp.ScopedDevice(s.wp_device):
             mjw.rays(s.m, s.d, self._pnt, self._vec, self._groups, True, self._exclude, self._dist, self._geom,

@@ -49,23 +49,40 @@ def _unit(key: wp.uint64, j: int) -> wp.float64:
     return wp.float64(bits >> wp.uint64(11)) * wp.float64(1.1102230246251565e-16)  # 2^-53
 
 
+@wp.func
+def stream_key(seed: wp.uint64, stream: wp.uint64, world: wp.int64, episode: wp.int64) -> wp.uint64:
+    """The key of one world's episode in one stream (for kernels that draw in place: ``uniform_at``,
+    ``normal_at``)."""
+    return _key(seed, stream, world, episode)
+
+
+@wp.func
+def uniform_at(key: wp.uint64, j: int) -> wp.float32:
+    """Value ``j`` of :func:`uniform` for the stream ``key``."""
+    return wp.min(wp.float32(_unit(key, j)), _BELOW_ONE)
+
+
+@wp.func
+def normal_at(key: wp.uint64, j: int, count: int) -> wp.float32:
+    """Value ``j`` of :func:`normal` with ``count`` values for the stream ``key``."""
+    u1 = wp.max(_unit(key, j), wp.float64(1e-300))
+    u2 = _unit(key, count + j)
+    r = wp.sqrt(wp.float64(-2.0) * wp.log(u1)) * wp.cos(wp.float64(6.283185307179586) * u2)
+    return wp.float32(r)
+
+
 @wp.kernel
 def _uniform_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
                     episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
     i, j = wp.tid()
-    u = wp.float32(_unit(_key(seed, stream, world[i], episode[i]), j))
-    out[i, j] = wp.min(u, _BELOW_ONE)
+    out[i, j] = uniform_at(_key(seed, stream, world[i], episode[i]), j)
 
 
 @wp.kernel
 def _normal_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
                    episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
     i, j = wp.tid()
-    key = _key(seed, stream, world[i], episode[i])
-    u1 = wp.max(_unit(key, j), wp.float64(1e-300))
-    u2 = _unit(key, out.shape[1] + j)
-    r = wp.sqrt(wp.float64(-2.0) * wp.log(u1)) * wp.cos(wp.float64(6.283185307179586) * u2)
-    out[i, j] = wp.float32(r)
+    out[i, j] = normal_at(_key(seed, stream, world[i], episode[i]), j, out.shape[1])
 
 
 @torch.compiler.disable  # a warp launch: one clean graph break when a caller runs under torch.compile

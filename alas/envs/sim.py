@@ -323,6 +323,18 @@ class BatchedSim:
             else:
                 self._reset()
 
+    @property
+    def reset_staging(self) -> tuple[wp.array, wp.array, wp.array, wp.array, wp.array]:
+        """The arrays a masked reset reads: mask (N,) bool, qpos (N, nq), qvel (N, nv), mocap pos (N, max(nmocap, 1))
+        vec3 and quat (w, x, y, z); :meth:`reset_worlds` copies its arguments there."""
+        return (self._reset_mask_wp, self._reset_qpos_wp, self._reset_qvel_wp, self._reset_mpos_wp,
+                self._reset_mquat_wp)
+
+    def launch_reset(self) -> None:
+        """Issue the launches of a masked reset from the staging arrays (:attr:`reset_staging`), without a graph of
+        its own: for callers whose kernels fill the staging arrays and capture this in their graph."""
+        self._reset()
+
     def overflow_report(self) -> dict:
         """Host-side summary of overflows so far (synchronises; call when logging).
 
