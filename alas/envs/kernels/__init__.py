@@ -1,0 +1,13 @@
+"""Warp kernels for the env's stable maths after the physics (``sim.env_kernels``), each the counterpart of torch
+code that stays the reference:
+
+- ``obs``: the self / env observation windows (history shift with refill, current heading frame) and the critic
+  (``obs_builder``, ``observations.History``);
+- ``height``: the height map's ray origins and surface-minus-pelvis heights around ``mjw.rays`` (``height_scan``);
+- ``reset`` with ``sizing`` and ``carry_start``: the masked reset maths (``HSIEnv._reset_worlds``, ``resets``,
+  ``sizing``, ``carry_start``);
+- ``plan``: the plan state machine and its reward (``longhorizon.Plan.advance``, ``StepOutcome.reward``);
+- ``rotations``: the rotation helpers they share; ``replay``: bound tensors and captured launch sequences.
+
+``alas.envs.env_kernels.EnvKernels`` binds them to one env and launches them, a captured graph per sequence.
+"""

@@ -1,0 +1,120 @@
+"""Carry starts spread over a carry's phases, as Warp functions of the reset kernel: the counterpart of
+``alas.envs.carry_start`` (torch, the reference; its module docstring gives the phases). World frame, metres, radians.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from alas.envs import rng
+from alas.envs.kernels.rotations import yaw_quat
+
+
+@wp.func
+def clear_of_furniture(xy: wp.vec2, radius: float, w: int, slot_pos: wp.array2d[wp.vec3],
+                       slot_yaw: wp.array2d[float], slot_dims: wp.array2d[wp.vec3], num_slots: int) -> bool:
+    """Whether a disc at ``xy`` of ``radius`` m clears the footprint of every furniture slot (1 .. ``num_slots`` - 1,
+    slot 0 is the box) of world ``w``."""
+    clear = bool(True)
+    for s in range(1, num_slots):
+        p, d = slot_pos[w, s], slot_dims[w, s]
+        c, sn = wp.cos(-slot_yaw[w, s]), wp.sin(-slot_yaw[w, s])
+        dx, dy = xy[0] - p[0], xy[1] - p[1]
+        lx, ly = c * dx - sn * dy, sn * dx + c * dy  # the slot's frame
+        ox = wp.max(wp.abs(lx) - d[0] / 2.0, 0.0)
+        oy = wp.max(wp.abs(ly) - d[1] / 2.0, 0.0)
+        if not (wp.sqrt(ox * ox + oy * oy) > radius):
+            clear = False
+    return clear
+
+
+@wp.func
+def _set_pose(qpos: wp.array2d[float], w: int, xy: wp.vec2, q: wp.quat):
+    qpos[w, 0] = xy[0]
+    qpos[w, 1] = xy[1]
+    for i in range(4):
+        qpos[w, 3 + i] = q[i]
+
+
+@wp.func
+def carry_start(
+    w: int,
+    start: int,  # the world's start subtask
+    episode: wp.int64,
+    layout: int,
+    seed: wp.uint64,
+    held_out: bool,  # held-out trials always start at the layout's start (approach)
+    is_carry: bool,  # the start subtask is a Carry
+    phase_cdf: wp.array[float],  # (3,) upper bounds of the approach, at_box and held phases
+    box_kind: wp.array[wp.int64],  # (L,) which carry box each layout's box is
+    hold_q: wp.array2d[float],  # (B, 69) rad, the arms' holding pose per box
+    hold_centre: wp.array[wp.vec3],  # (B,) m, the held box's centre, pelvis heading frame
+    box_r: wp.array[float],  # (B,) m, the box's footprint radius
+    joint_lo: wp.array[float],  # (69,) rad
+    joint_hi: wp.array[float],
+    held_tries: int,  # spots along the route tried
+    held_radius: float,  # m, the humanoid's footprint that must clear furniture
+    box_qpos: int,
+    target_pos: wp.array2d[wp.vec3],  # (N, K) m, the placed goal points
+    slot_pos: wp.array2d[wp.vec3],  # (N, S) placed slots
+    slot_yaw: wp.array2d[float],
+    slot_dims: wp.array2d[wp.vec3],
+    num_slots: int,  # procedural slots (imported objects are no furniture footprint here)
+    qpos: wp.array2d[float],  # (N, nq) the standing start state, changed in place
+) -> bool:
+    """Move world ``w``'s humanoid and box to its Carry phase's spot (``carry_start.CarryStart``); True: the world
+    starts with the box in its hands."""
+    key = rng.stream_key(seed, wp.uint64(rng.STREAM_HELD), wp.int64(w), episode)
+    u0, u1, u2 = rng.uniform_at(key, 0), rng.uniform_at(key, 1), rng.uniform_at(key, 2)
+    phase = int(0)
+    for i in range(3):
+        if u0 >= phase_cdf[i]:
+            phase += 1
+    if not (is_carry and not held_out):
+        phase = 0
+    box0 = wp.vec3(qpos[w, box_qpos], qpos[w, box_qpos + 1], qpos[w, box_qpos + 2])
+    goal = target_pos[w, start]
+    # at the box: on the line from the layout's start to the box, facing it
+    to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])
+    yaw_box = wp.atan2(to_box[1], to_box[0])
+    standoff = 0.45 + 0.15 * u2
+    norm = wp.max(wp.sqrt(to_box[0] * to_box[0] + to_box[1] * to_box[1]), 1e-6)
+    near = wp.vec2(box0[0] - standoff * to_box[0] / norm, box0[1] - standoff * to_box[1] / norm)
+    if phase == 1:
+        if clear_of_furniture(near, 0.15, w, slot_pos, slot_yaw, slot_dims, num_slots):  # feet clear a pedestal
+            _set_pose(qpos, w, near, yaw_quat(yaw_box))
+    # in the hands: the first spot along the route whose footprint and box clear every furniture slot
+    yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
+    kind = int(box_kind[layout])
+    centre = hold_centre[kind]
+    c, s = wp.cos(yaw), wp.sin(yaw)
+    offset = wp.vec2(c * centre[0] - s * centre[1], s * centre[0] + c * centre[1])  # centre turned by yaw
+    lo, width = 0.2, 0.5
+    if phase == 3:
+        lo, width = 0.8, 0.15
+    held = bool(False)
+    pelvis = wp.vec2(0.0, 0.0)
+    found = bool(False)
+    for f in range(held_tries):
+        x = u1 + float(f) / float(held_tries)
+        frac = lo + width * (x - wp.floor(x))
+        route = wp.vec2(box0[0] + frac * (goal[0] - box0[0]), box0[1] + frac * (goal[1] - box0[1]))
+        pelvis_c = route - offset
+        ok = clear_of_furniture(pelvis_c, held_radius, w, slot_pos, slot_yaw, slot_dims, num_slots)
+        ok = ok and clear_of_furniture(route, box_r[kind], w, slot_pos, slot_yaw, slot_dims, num_slots)
+        if f == 0 or (ok and not found):  # argmax: the first clear spot, else the first spot
+            pelvis = pelvis_c
+        if ok:
+            found = True
+    held = phase >= 2 and found
+    if held:
+        box = wp.vec3(pelvis[0] + offset[0], pelvis[1] + offset[1], qpos[w, 2] + centre[2])
+        q = yaw_quat(yaw)
+        _set_pose(qpos, w, pelvis, q)
+        for j in range(hold_q.shape[1]):
+            qpos[w, 7 + j] = wp.clamp(hold_q[kind, j], joint_lo[j], joint_hi[j])
+        for i in range(3):
+            qpos[w, box_qpos + i] = box[i]
+        for i in range(4):
+            qpos[w, box_qpos + 3 + i] = q[i]
+    return held
