@@ -363,6 +363,24 @@ def bundled_clips() -> list[Clip]:
     return load_bundle(BUNDLED_PATH)
 
 
+def load_clips(source: str | Path, fps: float = DEFAULT_FPS, cfg: HumanoidCfg | None = None) -> list[Clip]:
+    """A clip set by name: ``bundled`` (:func:`bundled_clips`; their frame rate must be ``fps``) or a folder / file
+    of clips for :func:`load_clip_set` (AMASS files are resampled to ``fps``)."""
+    if str(source) == "bundled":
+        bundled_clips()  # names the missing file
+        return load_clip_set(BUNDLED_PATH, fps, cfg)
+    return load_clip_set(source, fps, cfg)
+
+
+def feet_only_on_floor(clip: Clip, clearance: float, model: mujoco.MjModel | None = None) -> np.ndarray:
+    """(F,) bool: the frames in which every geom of the bodies other than the feet (``FOOT_GEOM_BODIES``) is at
+    least ``clearance`` m above z = 0, i.e. nothing but the feet can touch the floor."""
+    model = humanoid_model() if model is None else model
+    feet = {b for pair in FOOT_GEOM_BODIES for b in pair}
+    rest = _body_geoms(model, [b for b in BODY_NAMES if b not in feet])
+    return _lowest(clip.qpos(), model, [rest])[:, 0] >= clearance
+
+
 def load_clip_set(dir_or_files: str | Path | Iterable[str | Path], fps: float = DEFAULT_FPS,
                   cfg: HumanoidCfg | None = None) -> list[Clip]:
     """Clips from a directory (every ``*.npz`` below it, sorted, except AMASS's per-subject ``shape.npz``), one
