@@ -79,9 +79,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     """``state`` (a full training checkpoint's dict) as a slim resume state; ``state`` itself is left unchanged.
 
-    Dropped: the optimizers' state (Adam's moments: two thirds of a full checkpoint). Stored in fp16: the actor's
-    and critic's parameters (those ``state["parameter_keys"]`` lists; a state without that list keeps fp32 weights),
-    theta* of the stage protocol and its EMA target. Everything else stays as it was: observation normalisers
+    Dropped: the optimizers' state (Adam's moments: two thirds of a full checkpoint; the RND predictor's and the AMP
+    discriminator's too). Stored in fp16: the parameters of the actor, the critic and the AMP discriminator (those
+    ``state["parameter_keys"]`` lists; a state without that list keeps fp32 weights), theta* of the stage protocol
+    and its EMA target. Everything else stays as it was: observation normalisers
     (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state (the curriculum), config.
     ``"learning_rate"`` keeps the adaptive schedule's current rate (PPO's, parameter group 0).
 
@@ -92,6 +93,7 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     state = dict(state)
     state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
     state.pop("rnd_optimizer_state_dict", None)
+    state.pop("amp_optimizer_state_dict", None)
     params = {entry: set(keys) for entry, keys in state.get("parameter_keys", {}).items()}
     for entry, keys in params.items():
         state[entry] = {k: _half(v) if k in keys else v for k, v in state[entry].items()}

@@ -1,4 +1,4 @@
-"""PPO with an extension point for extra loss terms.
+"""PPO with an extension point for extra loss terms, and an optional adversarial motion prior.
 
 :class:`PPO` is rsl_rl 5.5.1's PPO whose ``update`` is split so that subclasses
 add loss terms without copying the optimisation loop: override
@@ -6,7 +6,14 @@ add loss terms without copying the optimisation loop: override
 PPO loss (already weighted) and its mini-batch mean is reported in the loss
 dict as ``Loss/<name>``.
 
-Invariant: with ``extra_losses`` returning ``{}``, ``update`` performs exactly
+``amp_cfg`` (None: off) adds the adversarial motion prior of :mod:`alas.algos.amp` the way rsl_rl adds RND:
+:meth:`PPO.construct_algorithm` binds it to the env, :meth:`PPO.process_env_step` mixes its style reward into the
+reward, every mini-batch of :meth:`PPO.update` also takes one discriminator step with its own optimiser, and the
+update's dict gains ``amp_discriminator``, ``amp_grad_penalty`` (logged as ``Loss/<name>``) and the tags
+``AMP/expert_output``, ``AMP/policy_output``, ``Reward/task``, ``Reward/style`` (keys with a ``/``, written as they
+are by the runner). Checkpoints gain ``amp_state_dict`` and ``amp_optimizer_state_dict``.
+
+Invariant: with ``extra_losses`` returning ``{}`` and no ``amp_cfg``, ``update`` performs exactly
 the floating-point operations of ``rsl_rl.algorithms.PPO.update`` in the same
 order (tested in ``tests/test_train.py``), so adaptive learning rate, symmetry
 augmentation / mirror loss, RND, mixed precision and multi-GPU gradient
@@ -20,8 +27,11 @@ import torch.nn as nn
 from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO as RslPPO
+from rsl_rl.env import VecEnv
 from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
+
+from alas.algos.amp import AMP
 
 
 class PPO(RslPPO):
@@ -35,6 +45,22 @@ class PPO(RslPPO):
 
     batch_features: dict[str, torch.Tensor] | None = None
     """The actor's features of the current mini-batch (its rows first, then any symmetry-augmented ones)."""
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, storage: RolloutStorage, amp_cfg: dict | None = None,
+                 **kwargs) -> None:
+        """``amp_cfg``: :class:`~alas.algos.amp.AMP`'s arguments (the ``prior`` node of ``cfg/prior/amp.yaml``) or
+        None for no motion prior; the rest as rsl_rl's PPO."""
+        super().__init__(actor, critic, storage, **kwargs)
+        self.amp = (AMP(storage.num_envs, storage.num_transitions_per_env, device=self.device, **amp_cfg)
+                    if amp_cfg else None)
+
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
+        """rsl_rl's construction; the motion prior, if any, is then bound to ``env`` (:meth:`AMP.attach`)."""
+        alg = RslPPO.construct_algorithm(obs, env, cfg, device)
+        if getattr(alg, "amp", None) is not None:
+            alg.amp.attach(env)
+        return alg
 
     def take_actor_features(self) -> dict[str, torch.Tensor] | None:
         """The features the actor kept from its latest forward (None for actors that keep none), released there so
@@ -69,6 +95,13 @@ class PPO(RslPPO):
         self.transition.distribution_params = tuple(p.detach() for p in self.actor.output_distribution_params)
         self.transition.observations = obs
         return self.transition.actions
+
+    def process_env_step(self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict) -> None:
+        """rsl_rl's step record; with the motion prior the stored reward is ``task_weight rewards + style_weight
+        r_style`` (:meth:`AMP.observe`, which reads the env's frame after this step)."""
+        if self.amp is not None:
+            rewards = self.amp.observe(rewards, dones)
+        super().process_env_step(obs, rewards, dones, extras)
 
     def extra_losses(self, batch: RolloutStorage.Batch, original_batch_size: int) -> dict[str, torch.Tensor]:
         """Additional weighted loss terms for one mini-batch (after symmetry augmentation); none by default."""
@@ -165,6 +198,9 @@ class PPO(RslPPO):
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
 
         sums: dict[str, torch.Tensor] = {}
+        amp_batch = self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches
+        if self.amp is not None:
+            self.amp.update_normalization(min(amp_batch, self.amp.batch_size) * self.num_mini_batches)
         for batch in generator:
             loss, terms = self._minibatch_loss(batch)
             self.optimizer.zero_grad()
@@ -179,6 +215,8 @@ class PPO(RslPPO):
             self.optimizer.step()
             if self.rnd:
                 self.rnd.optimizer.step()
+            if self.amp is not None:
+                terms.update(self.amp.discriminator_step(amp_batch, self.reduce_gradients))
             for name, term in terms.items():  # summed on the device: no host sync per mini-batch
                 sums[name] = sums[name] + term.detach() if name in sums else term.detach()
 
@@ -193,4 +231,53 @@ class PPO(RslPPO):
         if not sums:
             return {}
         means = torch.stack([v.float() for v in sums.values()]) / num_updates
-        return dict(zip(sums, means.tolist()))  # one host sync per update
+        if self.amp is None:
+            return dict(zip(sums, means.tolist()))  # one host sync per update
+        rollout = self.amp.finish_update()  # already means over the rollout's steps
+        values = torch.cat([means, torch.stack(list(rollout.values()))]).tolist()
+        return dict(zip([*sums, *rollout], values))
+
+    # ------------------------------------------------------------------ modes, checkpoints, ranks
+    def train_mode(self) -> None:
+        super().train_mode()
+        if self.amp is not None:
+            self.amp.train()
+
+    def eval_mode(self) -> None:
+        super().eval_mode()
+        if self.amp is not None:
+            self.amp.eval()
+
+    def save(self) -> dict:
+        """rsl_rl's dict plus, with the motion prior, ``amp_state_dict`` (discriminator and normaliser) and
+        ``amp_optimizer_state_dict``."""
+        state = super().save()
+        if self.amp is not None:
+            state["amp_state_dict"] = self.amp.state_dict()
+            state["amp_optimizer_state_dict"] = self.amp.optimizer.state_dict()
+        return state
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """rsl_rl's load, then the motion prior's state: the discriminator and its normaliser (``load_cfg["amp"]``,
+        default on), its Adam state where the optimizer is loaded. A checkpoint without a discriminator leaves this
+        run's untrained one; one with a discriminator loaded into a run without the prior keeps it unused."""
+        result = super().load(loaded_dict, load_cfg, strict)
+        saved = loaded_dict.get("amp_state_dict")
+        if self.amp is None or (load_cfg is not None and not load_cfg.get("amp", True)):
+            if saved is not None and self.amp is None:
+                print("[alas] the checkpoint's AMP discriminator is not used: this run has prior=none")
+            return result
+        if saved is None:
+            print("[alas] the checkpoint has no AMP discriminator: it starts untrained")
+            return result
+        self.amp.load_state_dict(saved, strict=strict)
+        if (load_cfg is None or load_cfg.get("optimizer")) and "amp_optimizer_state_dict" in loaded_dict:
+            self.amp.optimizer.load_state_dict(loaded_dict["amp_optimizer_state_dict"])
+        return result
+
+    def broadcast_parameters(self) -> None:
+        """rsl_rl's broadcast of rank 0's models, plus the discriminator and its normaliser."""
+        super().broadcast_parameters()
+        if self.amp is not None:
+            for tensor in self.amp.state_dict().values():
+                torch.distributed.broadcast(tensor, src=0)

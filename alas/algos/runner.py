@@ -27,7 +27,11 @@ and ``alg.update``). Differences, all deliberate:
   and env state) and are validated against the current model on load; with
   ``resume_file`` set, every checkpoint also refreshes that slim resume file
   (:func:`~alas.algos.checkpoint.slim_state`), so it is never more than one
-  ``save_interval`` behind the run.
+  ``save_interval`` behind the run;
+- the motion prior: ``run_cfg["prior"]`` (``cfg/prior/*.yaml``) other than ``none`` becomes the algorithm's
+  ``amp_cfg`` (:mod:`alas.algos.amp`; the algorithm must be :class:`alas.algos.ppo.PPO` or a subclass); the
+  update's entries whose names hold a ``/`` (``Reward/style``, ``Reward/task``, ``AMP/expert_output``,
+  ``AMP/policy_output``) are written to TensorBoard under those names, the others as ``Loss/<name>``.
 
 Only the main process (rank 0 with a log dir) writes files.
 """
@@ -46,6 +50,7 @@ from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 
+from alas.algos.amp import amp_config
 from alas.algos.checkpoint import (CheckpointError, is_slim, load_checkpoint, rng_state, save_checkpoint,
                                    set_rng_state, slim_state, widen)
 from alas.algos.export import export_inference as export_generic
@@ -104,8 +109,18 @@ class Runner(OnPolicyRunner):
         log_interval: int = 1,
         resume_file: str | None = None,
     ) -> None:
-        """``run_cfg`` is the resolved Hydra config, stored in every checkpoint; ``resume_file``: a slim resume file
-        that every checkpoint refreshes (None: none)."""
+        """``run_cfg`` is the resolved Hydra config, stored in every checkpoint (its ``prior`` node switches the
+        motion prior on); ``resume_file``: a slim resume file that every checkpoint refreshes (None: none)."""
+        amp_cfg = amp_config(run_cfg)
+        if amp_cfg is not None:
+            from rsl_rl.utils import resolve_callable
+
+            from alas.algos.ppo import PPO
+
+            if not issubclass(resolve_callable(train_cfg["algorithm"]["class_name"]), PPO):
+                raise ValueError(f"prior={run_cfg['prior']['name']} needs algo.class_name=alas.algos.ppo:PPO (or a "
+                                 f"subclass), got {train_cfg['algorithm']['class_name']}")
+            train_cfg = {**train_cfg, "algorithm": {**train_cfg["algorithm"], "amp_cfg": amp_cfg}}
         super().__init__(env, train_cfg, log_dir, device)
         self.logger = RunLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
@@ -223,12 +238,16 @@ class Runner(OnPolicyRunner):
             learn_time = time.time() - start
             self.current_learning_iteration = it + 1
 
+            tags = {k: loss_dict.pop(k) for k in [k for k in loss_dict if "/" in k]}
             self.logger.log(
                 it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
                 loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
                 action_std=self.alg.get_policy().output_std,
                 rnd_weight=self.alg.rnd.weight if self.cfg["algorithm"].get("rnd_cfg") else None,
             )
+            if self.logger.writer is not None:
+                for tag, value in tags.items():
+                    self.logger.writer.add_scalar(tag, value, it)
             time_up = time_limit_s is not None and time.time() - start_time >= time_limit_s
             budget_spent = self._budget_spent(train_budget_s)
             signalled = self.signal_received
@@ -267,6 +286,9 @@ class Runner(OnPolicyRunner):
         env_state: dict[str, Any] = {"episode_length_buf": self.env.episode_length_buf.detach().clone()}
         if hasattr(self.env, "state_dict"):
             env_state["state"] = self.env.state_dict()
+        nets = [("actor_state_dict", self.alg.get_policy()), ("critic_state_dict", self.alg._raw_critic)]  # as alg.save
+        if getattr(self.alg, "amp", None) is not None:
+            nets.append(("amp_state_dict", self.alg.amp))
         state = {
             **self.alg.save(),
             "iteration": self.current_learning_iteration,
@@ -278,8 +300,7 @@ class Runner(OnPolicyRunner):
             "extra": self.extra_state(),
             "infos": infos,
             "parameter_keys": {entry: [n for n, _ in net.named_parameters(remove_duplicate=False)]
-                               for entry, net in (("actor_state_dict", self.alg.get_policy()),
-                                                  ("critic_state_dict", self.alg._raw_critic))},  # as alg.save
+                               for entry, net in nets},
         }
         save_checkpoint(path, state)
         self.last_checkpoint = path
@@ -291,7 +312,7 @@ class Runner(OnPolicyRunner):
     ) -> dict | None:
         """Resume from ``path``: weights, optimizer, normalisers, iteration, logger state; RNG and env on rank 0.
         A slim checkpoint (no optimizer state, fp16 weights) loads its weights as fp32, sets the saved learning rate
-        and leaves Adam's moments empty.
+        and leaves Adam's moments empty (the discriminator's too).
 
         Raises:
             CheckpointError: naming ``path`` when it is corrupt or was written for another model / obs layout.
@@ -301,7 +322,7 @@ class Runner(OnPolicyRunner):
         slim = is_slim(state)
         if slim:  # rsl_rl's PPO.load loads everything when load_cfg is None: the same, less the optimizer
             state = widen(state)
-            load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True}),
+            load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True, "amp": True}),
                         "optimizer": False}
             print(f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "
                   f"learning rate {state['learning_rate']:g}")
