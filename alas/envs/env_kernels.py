@@ -7,7 +7,8 @@ Per control step, each a ``Replay`` (one captured graph when ``sim.use_cuda_grap
 - ``plan``: the current skill's result, the plan state machine, the plan reward, the next subtask's clock and box
   start, dones and time-outs (``kernels.plan``);
 - ``reset``: the masked reset maths (``kernels.reset``: draws, placement, plan restart, sizes, start state, Carry
-  starts) then the simulator's masked reset (``BatchedSim.launch_reset``) from the staging rows it wrote;
+  starts) then the simulator's masked reset (``BatchedSim.launch_reset``) from the staging rows it wrote (two
+  sequences with torch in between where the motion prior's reference starts change the drawn start states);
 - ``observe``: ray origins (``kernels.height``) -> ``mjw.rays`` -> the observation windows (``kernels.obs``).
 
 The kernels read and write the env's per-world state through ``Bindings``; while the switch is on nothing re-binds
@@ -211,7 +212,7 @@ class EnvKernels:
             self.sim_reset_replay()
         env._reset_trackers(mask)
         env.trackers["grasped"] = torch.where(mask, env.held_start, env.trackers["grasped"])
-        env.prev_action = torch.where(mask[:, None], torch.zeros_like(env.prev_action), env.prev_action)
+        env.prev_action = env.prev_action.masked_fill(mask[:, None], 0.0)
 
     # ------------------------------------------------------------------ observations
     def _issue_observe(self, a: dict) -> None:
