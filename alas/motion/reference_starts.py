@@ -8,7 +8,8 @@ the layout's start XY. Only frames in which nothing but the feet can touch the f
 fall. Held-out trials never start from a clip frame.
 
 The env calls :func:`apply` once where it builds its start states (``HSIEnv._reset_worlds``, right after
-``Resets.standing_state``); it changes nothing unless :func:`attach` gave the env its :class:`ReferenceStarts`
+``Resets.standing_state``; with ``sim.env_kernels``, ``EnvKernels.reset`` between its draws and the simulator's
+reset); it changes nothing unless :func:`attach` gave the env its :class:`ReferenceStarts`
 (``prior.reference_starts`` > 0 with ``prior=amp``). Draws are counter-based (``alas.envs.rng``, stream
 ``STREAM_REFERENCE``): a world's choice depends on (seed, world, episode) only, with no host sync.
 
@@ -91,16 +92,13 @@ class ReferenceStarts:
 def attach(env, clips, fraction: float) -> None:
     """Give ``env`` (an ``HSIEnv``) reference starts from ``clips`` for ``fraction`` of its fresh walking starts. A
     held-out env, or a plan that does not start with Follow, gets none. Raises ``ValueError`` for an env that is no
-    ``HSIEnv`` or resets in Warp kernels (``sim.env_kernels``), whose reset path has no hook."""
+    ``HSIEnv``."""
     for attr in ("plan", "held_out", "seed", "standing_pelvis_height", "action_map", "_world", "episode"):
         if not hasattr(env, attr):
             raise ValueError(f"prior.reference_starts > 0 needs an HSIEnv (alas.envs.hsi_env); {type(env).__name__} "
                              f"has no '{attr}' (set prior.reference_starts=0)")
     if env.held_out or env.plan.skills[0] != "follow":
         return
-    if getattr(env, "kernels", None) is not None:
-        raise ValueError("prior.reference_starts > 0: the env's Warp-kernel resets (sim.env_kernels=true) do not call "
-                         "alas.motion.reference_starts.apply; use sim.env_kernels=false or prior.reference_starts=0")
     dev = env.device
     lo = torch.as_tensor(env.action_map.lo, dtype=torch.float32, device=dev)
     hi = torch.as_tensor(env.action_map.hi, dtype=torch.float32, device=dev)
