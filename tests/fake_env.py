@@ -9,7 +9,8 @@ reward (-distance - effort) depends on every action. Episodes end on leaving
 the 4 m box (terminal) or after ``max_episode_length`` steps (time-out).
 Randomness comes from the env's own ``torch.Generator``, so a run is a pure
 function of the seed, and ``state_dict`` captures everything for exact resume.
-``mirror_obs`` / ``mirror_actions`` reflect y -> -y.
+``mirror_obs`` / ``mirror_actions`` reflect y -> -y. ``amp_frame`` gives the AMP features (``alas.motion.amp_obs``) of
+the humanoid standing with its pelvis at the point mass (its XY and velocity), for motion-prior runs.
 
 ``EpisodeFakeEnv`` / ``make_eval_env``: the same env plus the evaluation contract of
 ``alas.envs.make_env(..., held_out=True)`` (``extras["records"]``, trial indices, the play attributes),
@@ -94,6 +95,20 @@ class FakeEnv(VecEnv):
         self._reset(dones)
         return self.get_observations(), reward, dones.long(), {"time_outs": time_outs, "log": log}
 
+    # -- motion prior
+    def amp_frame(self) -> torch.Tensor:
+        """(N, 166) AMP features of the standing humanoid translated to the point mass and moving with it."""
+        from alas.motion.amp_obs import frame_from_sim
+
+        qpos0, body0 = _standing()
+        n = self.num_envs
+        shift = torch.cat([self.pos, torch.zeros(n, 1, device=self.device)], -1)  # (N, 3)
+        qpos = qpos0.to(self.device).repeat(n, 1)
+        qpos[:, :3] += shift
+        qvel = torch.zeros(n, qpos.shape[1] - 1, device=self.device)
+        qvel[:, :2] = self.vel
+        return frame_from_sim(qpos, qvel, body0.to(self.device) + shift[:, None])
+
     # -- exact resume
     def state_dict(self) -> dict:
         return {"gen": self.gen.get_state(), "pos": self.pos.clone(), "vel": self.vel.clone(),
@@ -121,6 +136,22 @@ class FakeEnv(VecEnv):
         out = actions.clone()
         out[:, 1] = -out[:, 1]
         return out
+
+
+@functools.cache
+def _standing() -> tuple[torch.Tensor, torch.Tensor]:
+    """The humanoid's standing ``qpos`` (76,) and its 24 body positions (24, 3) by MuJoCo FK."""
+    import mujoco
+
+    from alas.envs.humanoid import BODY_NAMES
+    from alas.motion.clips import humanoid_model
+
+    model = humanoid_model()
+    d = mujoco.MjData(model)
+    d.qpos[:] = model.key_qpos[0] if model.nkey else model.qpos0
+    mujoco.mj_kinematics(model, d)
+    ids = [model.body(b).id for b in BODY_NAMES]
+    return torch.tensor(d.qpos, dtype=torch.float32), torch.tensor(d.xpos[ids], dtype=torch.float32)
 
 
 def make_env(cfg, num_envs: int, device: str, seed: int) -> FakeEnv:
