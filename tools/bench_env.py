@@ -8,12 +8,17 @@ compiled scene with the same worlds, without the env's torch work.
 
     python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
     python tools/bench_env.py --worlds 4096 --variant ref --variant it5 sim.iterations=5   # same run, two settings
+    python tools/bench_env.py --worlds 4096 8192 16384 --variant torch --variant kernels sim.env_kernels=true
     python tools/bench_env.py --worlds 4096 --policy data/checkpoints/follow_mlp/policy_inference.pt
 
 Actions: random (Gaussian, std 0.3, the default), or with ``--policy`` an inference export's deterministic action.
 Random actions load the solver and reset far more than a trained policy does. With ``--policy`` each env step is
 timed between device syncs (the policy's own inference is outside the timer) and physics is ``BatchedSim.step``
 inside those same steps, also between syncs: both see the policy's states and resets.
+
+Every row times the env and its own physics in the same process, so ``env/physics`` is a ratio of the same run. The
+closing table puts them side by side per world count: physics alone, then each variant's env (env ctrl/s, its ratio
+to that row's physics, and its speed relative to the first variant's env at that world count).
 """
 
 from __future__ import annotations
@@ -155,10 +160,16 @@ def _sync_points(env, a) -> dict[str, int]:
 
 
 def _phase_targets(env) -> list[tuple[object, str, str]]:
-    """(object, attribute, label) of each env phase that ``phase_times`` / ``phase_ops`` attribute work to."""
-    return [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
-            (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
-            (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe")]
+    """(object, attribute, label) of each env phase that ``phase_times`` / ``phase_ops`` attribute work to (with
+    ``sim.env_kernels`` the kernel paths nest inside plan, reset and observe)."""
+    targets = [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
+               (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
+               (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe")]
+    kernels = getattr(env, "kernels", None)
+    if kernels is not None:
+        targets += [(kernels, "plan_step", "plan (kernels)"), (kernels, "reset", "reset (kernels)"),
+                    (kernels, "observe", "observe (kernels)")]
+    return targets
 
 
 @contextlib.contextmanager
@@ -305,6 +316,31 @@ def main() -> None:
         print(_line(r))
     for site, k in sorted(rows[0].get("sync_sites", {}).items(), key=lambda x: -x[1])[:10]:
         print(f"  sync x{k}: {site}")
+    print()
+    print(side_by_side(rows, [name for name, _ in variants]))
+
+
+def side_by_side(rows: list[dict], names: list[str]) -> str:
+    """Per world count: physics ctrl/s (the first variant's row), then for each variant its env ctrl/s, env/physics
+    (both of that variant's row, one run) and env speed relative to the first variant's env."""
+    head = f"{'worlds':>7} {'physics ctrl/s':>15}" + "".join(
+        f" | {name[:12] + ' env/s':>18} {'env/phys':>8} {'vs ' + names[0][:8]:>11}" for name in names)
+    lines = [head]
+    for n in dict.fromkeys(r["worlds"] for r in rows):
+        got = {r["variant"]: r for r in rows if r["worlds"] == n and "error" not in r}
+        first = got.get(names[0])
+        phys = f"{first['physics_control_sps']:>15,.0f}" if first else f"{'-':>15}"
+        cells = []
+        for name in names:
+            r = got.get(name)
+            if r is None:
+                cells.append(f" | {'failed':>18} {'':>8} {'':>11}")
+                continue
+            ratio = r["env_control_sps"] / r["physics_control_sps"]
+            rel = f"{r['env_control_sps'] / first['env_control_sps']:>10.2f}x" if first else f"{'-':>11}"
+            cells.append(f" | {r['env_control_sps']:>18,.0f} {ratio:>8.2f} {rel}")
+        lines.append(f"{n:>7} {phys}" + "".join(cells))
+    return "\n".join(lines)
 
 
 def _line(r: dict) -> str:

@@ -7,7 +7,8 @@ to its destination) and ``at_target`` (in the hands, 80-95 % of the way). Held-o
 
 A held start faces the destination with the arms in the holding pose of that box's width
 (``tasks.carry.holding_poses``) and the box between the hands. A phase whose spot is blocked by furniture falls back
-to ``approach``. All positions are world frame, metres.
+to ``approach``. All positions are world frame, metres. ``alas.envs.kernels.carry_start`` is the Warp counterpart
+(``sim.env_kernels``); this module is its reference.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ so lingering short of the last success never pays either.
 Carry only and reaches Climb and Sit compositionally): in training, succeeding at the last trained
 subtask before an untrained one completes the attempt, and no world starts inside an untrained one.
 Evaluation runs the whole plan.
+
+With ``sim.env_kernels`` the Warp kernel ``alas.envs.kernels.plan`` runs the env's plan step (``advance`` and
+``StepOutcome.reward``); this module is its reference.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 ``self`` and ``env`` are T-frame windows (``History``, current heading frame), ``critic`` the current frame only.
 Every frame is a field name -> tensor dict that the field tables of ``alas.envs.observations`` order
-(``SELF_FIELDS``, ``env_fields``, ``CRITIC_FIELDS``; units and frames are listed there).
+(``SELF_FIELDS``, ``env_fields``, ``CRITIC_FIELDS``; units and frames are listed there). With ``sim.env_kernels`` the
+Warp kernel ``alas.envs.kernels.obs`` builds the same windows; this module is its reference.
 """
 
 from __future__ import annotations

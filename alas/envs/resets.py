@@ -5,7 +5,8 @@ the other worlds or on when they happen, and nothing syncs with the host. Traini
 ``curriculum`` fraction of the difficulty-sorted pool, a quarter-turn rotation about the room's centre (none in an
 imported house) and a start subtask with probabilities ``start_weights``. Held-out trial ``t`` plays layout
 ``trial_layout[t % L]`` at rotation ``(t // L) % 4`` from the plan's first subtask. Positions are world frame,
-metres; yaws radians about +z.
+metres; yaws radians about +z. With ``sim.env_kernels`` the Warp kernel ``alas.envs.kernels.reset`` draws and builds
+the same resets in place; this module is its reference.
 """
 
 from __future__ import annotations

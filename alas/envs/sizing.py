@@ -5,7 +5,8 @@ With the box's mass and inertia go the constants ``mj_setConst`` derives from th
 ``body_subtreemass`` (the box's, and the world body's total), ``body_invweight0`` (1/m, mean 1/I) and
 ``dof_invweight0`` (1/m x3, mean 1/I x3). mujoco_warp takes the subtree centre of mass from ``body_subtreemass``:
 left at the compiled 6.4 kg reference box's, a lighter box's rotation gains energy in free flight (|omega| 14 ->
-NaN within 1 s). The solver scales each contact's regularisation by the inverse weights.
+NaN within 1 s). The solver scales each contact's regularisation by the inverse weights. ``alas.envs.kernels.sizing``
+is the Warp counterpart (``sim.env_kernels``); this module is its reference.
 """
 
 from __future__ import annotations
