@@ -112,6 +112,7 @@ class SimConfig:
     unstable_qvel: float = MISSING
     use_cuda_graph: bool = MISSING
     compile_env: Optional[str] = MISSING
+    env_kernels: bool = MISSING
 
 
 @dataclass

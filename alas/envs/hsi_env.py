@@ -10,7 +10,9 @@ An rsl_rl 5.5.1 ``VecEnv``. One control step (1 / 30 s) of :meth:`HSIEnv.step`:
    phases (``carry_start``), the world's furniture and box sizes (``sizing``);
 6. observation windows (``obs_builder``, with the ``height_scan``).
 
-Everything is batched torch on the simulator's device; nothing loops over worlds or syncs with the host.
+Everything is batched torch on the simulator's device; nothing loops over worlds or syncs with the host. With
+``sim.env_kernels`` the plan step (3), the resets (5) and the observations (6) run in Warp kernels instead
+(``env_kernels``, one captured graph each); the torch code is their reference.
 
 Returns of ``step``: observations (TensorDict ``self`` (N, T, 220), ``env`` (N, T, d_env), ``critic`` (N, 7)),
 rewards (N,), dones (N,), extras with ``time_outs`` (N,), ``log`` (scalar tensors: reward terms, per-skill success,
@@ -32,6 +34,7 @@ from rsl_rl.env import VecEnv
 
 from alas.envs.carry_start import CarryStart
 from alas.envs.contacts import ContactClassifier, ContactFlags
+from alas.envs.env_kernels import EnvKernels
 from alas.envs.env_log import EnvLog
 from alas.envs.height_scan import HeightScan
 from alas.envs.house_layouts import front3d_candidates
@@ -172,6 +175,8 @@ class HSIEnv(VecEnv):
                                         for name in SKILLS], device=dev)
         self._subtask_time = t([float(getattr(c.subtask_time_s, s)) for s in self.plan.skills])  # (K,) s
         self._follow_slack = float(c.skills.follow.slack_s)
+        # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
+        self.kernels = EnvKernels(self) if sim_cfg.env_kernels else None
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
         self._obs = self._observe(everyone)
@@ -202,24 +207,15 @@ class HSIEnv(VecEnv):
         results = {name: _SKILL_MODULES[name].step(ctx, getattr(self.cfg.skills, name)) for name in self._plan_skills}
         for r in results.values():
             self.trackers.update(r.trackers)
-        skill = self.plan.current_skill(self.state)  # (N,) skill id
-        stack = lambda key: torch.stack([getattr(results[s], key) for s in self._plan_skills], 1)  # noqa: E731
-        pick = lambda x: x.gather(1, self._skill_pos[skill][:, None]).squeeze(1)  # noqa: E731
-        r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
         fall = flags.fall | sim.unstable
         ep_time = self.episode_steps.float() * self.dt
-        limit = self._subtask_limit()[self._world, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
-        out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
-                                ctx.sub_t, limit, self.episode_s, training=not self.held_out)
-        rew = self.cfg.reward
-        reward = out.reward(r_skill, float(rew.task), float(rew.alive), float(rew.subtask_bonus),
-                            float(rew.completion_bonus), float(rew.success_gamma))
+        if self.kernels is not None:
+            skill, out, reward, dones, time_outs = self.kernels.plan_step(results, fall)
+        else:
+            skill, out, reward, dones, time_outs = self._plan_step(results, ctx, fall, ep_time)
         reg = self._regularisers(a)
         reward = reward + sum(reg.values())
         self.prev_action = a
-        self._start_subtask(out.advanced & ~out.done)  # fresh trackers, the new subtask's clock and box start
-        dones = out.done | (self.episode_length_buf >= self.max_episode_length)
-        time_outs = out.time_out | ((self.episode_length_buf >= self.max_episode_length) & ~out.done)
         extras = {"time_outs": time_outs, "records": self.plan.episode_extras(self.state, out, dones, fall, self.layout,
                                                                                self.trial, self.episode, ep_time)}
         self._log(results, skill, reg, out, flags, sim.unstable, dones)
@@ -286,6 +282,26 @@ class HSIEnv(VecEnv):
         return torch.where(is_follow[None], self.w_path_duration + self._follow_slack,
                            self._subtask_time[None].expand_as(self.w_path_duration))
 
+    def _plan_step(self, results: dict, ctx: SkillContext, fall: torch.Tensor, ep_time: torch.Tensor):
+        """The plan's step after the skills' ``results`` (name -> ``SkillStep``), with ``fall`` (N,) bool and the
+        episode time ``ep_time`` (N,) s: the active skill (N,), the ``StepOutcome``, the plan reward (N,), dones (N,)
+        and time-outs (N,); the next subtask starts where one succeeded without ending the attempt. The reference of
+        ``EnvKernels.plan_step``."""
+        skill = self.plan.current_skill(self.state)  # (N,) skill id
+        stack = lambda key: torch.stack([getattr(results[s], key) for s in self._plan_skills], 1)  # noqa: E731
+        pick = lambda x: x.gather(1, self._skill_pos[skill][:, None]).squeeze(1)  # noqa: E731
+        r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
+        limit = self._subtask_limit()[self._world, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
+        out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
+                                ctx.sub_t, limit, self.episode_s, training=not self.held_out)
+        rew = self.cfg.reward
+        reward = out.reward(r_skill, float(rew.task), float(rew.alive), float(rew.subtask_bonus),
+                            float(rew.completion_bonus), float(rew.success_gamma))
+        self._start_subtask(out.advanced & ~out.done)  # fresh trackers, the new subtask's clock and box start
+        dones = out.done | (self.episode_length_buf >= self.max_episode_length)
+        time_outs = out.time_out | ((self.episode_length_buf >= self.max_episode_length) & ~out.done)
+        return skill, out, reward, dones, time_outs
+
     def _regularisers(self, a: torch.Tensor) -> dict[str, torch.Tensor]:
         """(N,) reward of each regulariser of ``task.reward`` for the clipped actions ``a`` (N, 69)."""
         c = self.cfg.reward
@@ -309,7 +325,7 @@ class HSIEnv(VecEnv):
     # ------------------------------------------------------------------ subtasks and resets
     def _reset_trackers(self, mask: torch.Tensor) -> None:
         """Skill trackers of worlds in ``mask`` back to their subtask-start values."""
-        self.trackers = {k: torch.where(mask, torch.full_like(v, TRACKERS[k]), v) for k, v in self.trackers.items()}
+        self.trackers = {k: v.masked_fill(mask, TRACKERS[k]) for k, v in self.trackers.items()}
 
     def _start_subtask(self, mask: torch.Tensor) -> None:
         """Worlds in ``mask`` start their next subtask now: fresh trackers, its clock, the box's start."""
@@ -320,7 +336,10 @@ class HSIEnv(VecEnv):
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
         """Worlds in ``mask`` (N,) start a new episode: a layout, rotation and start subtask (``Resets.sample``), that
-        layout placed and sized in the world, the standing (or Carry phase) start state, fresh subtask state."""
+        layout placed and sized in the world, the standing (or Carry phase) start state, fresh subtask state. The
+        reference of ``EnvKernels.reset``."""
+        if self.kernels is not None:
+            return self.kernels.reset(mask)
         n = self.num_envs
         m2, m3 = mask[:, None], mask[:, None, None]
         self.episode = torch.where(mask, self.episode + 1, self.episode)
@@ -362,6 +381,8 @@ class HSIEnv(VecEnv):
     def _observe(self, refill: torch.Tensor) -> TensorDict:
         """The observations of the current state (``obs_builder.ObsBuilder``); worlds in ``refill`` (N,) fill their
         windows with the current frame."""
+        if self.kernels is not None:
+            return self.kernels.observe(refill)
         ctx = self._context(self._last_flags)
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         ep_time = self.episode_steps.float() * self.dt

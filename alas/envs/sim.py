@@ -82,6 +82,7 @@ class SimCfg:
     unstable_qvel: float = _from_yaml("unstable_qvel")  # |qvel| above this (rad/s or m/s): a diverged world
     use_cuda_graph: bool = _from_yaml("use_cuda_graph")  # the control step as one CUDA graph on GPU
     compile_env: str | None = _from_yaml("compile_env")  # torch.compile backend for HSIEnv's work after the physics
+    env_kernels: bool = _from_yaml("env_kernels")  # HSIEnv's stable maths after the physics in Warp kernels
     per_world_fields: tuple[str, ...] = ()  # model fields set per world
 
 
