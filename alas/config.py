@@ -341,6 +341,33 @@ class Front3dSceneConfig(SceneConfig):
 
 
 @dataclass
+class PriorConfig:
+    """``cfg/prior/none.yaml``: no motion prior; each prior's schema below adds its keys."""
+
+    name: str = MISSING
+
+
+@dataclass
+class AmpPriorConfig(PriorConfig):
+    """``cfg/prior/amp.yaml``: the adversarial motion prior (:mod:`alas.algos.amp`)."""
+
+    clips: str = MISSING
+    window: int = MISSING
+    hidden_dims: list[int] = MISSING
+    activation: str = MISSING
+    learning_rate: float = MISSING
+    batch_size: int = MISSING
+    grad_penalty: float = MISSING
+    logit_reg: float = MISSING
+    weight_decay: float = MISSING
+    replay_size: int = MISSING
+    replay_keep: float = MISSING
+    task_weight: float = MISSING
+    style_weight: float = MISSING
+    reference_starts: float = MISSING
+
+
+@dataclass
 class TrainConfig:
     """``cfg/config.yaml`` (see the comments there for what each key does)."""
 
@@ -350,6 +377,7 @@ class TrainConfig:
     stages: StagesConfig = MISSING
     sim: SimConfig = MISSING
     scene: SceneConfig = MISSING
+    prior: PriorConfig = MISSING
     seed: int = MISSING
     num_envs: Optional[int] = MISSING
     device: str = MISSING
@@ -374,7 +402,8 @@ for _group, _name, _node in [("task", "task_schema", TaskConfig), ("model", "mlp
                              ("model", "tokenhsi_schema", TokenHsiConfig), ("model", "alas_schema", AlasModelConfig),
                              ("algo", "ppo_schema", PpoConfig), ("stages", "stages_schema", StagesConfig),
                              ("sim", "sim_schema", SimConfig), ("scene", "procedural_schema", SceneConfig),
-                             ("scene", "front3d_schema", Front3dSceneConfig)]:
+                             ("scene", "front3d_schema", Front3dSceneConfig), ("prior", "none_schema", PriorConfig),
+                             ("prior", "amp_schema", AmpPriorConfig)]:
     _STORE.store(group=_group, name=_name, node=_node)
 
 

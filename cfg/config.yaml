@@ -8,6 +8,7 @@ defaults:
   - stages: default    # three-stage protocol of the ALAS models (cfg/stages/default.yaml); others ignore it
   - sim: default
   - scene: procedural  # procedural room (default) | front3d: an imported house, scene.path=DIR (cfg/scene/front3d.yaml)
+  - prior: none        # motion prior: none | amp, the adversarial motion prior on motion clips (cfg/prior/amp.yaml)
   - _self_
   - override hydra/job_logging: stdout  # console only: no <job>.log file in the working directory
 
