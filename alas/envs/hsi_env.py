@@ -52,6 +52,7 @@ from alas.envs.sim import BatchedSim, SimCfg
 from alas.envs.sizing import PER_WORLD_FIELDS, WorldSizer
 from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
+from alas.motion import reference_starts
 
 _SKILL_MODULES = {"follow": follow, "carry": carry, "climb": climb, "sit": sit}
 
@@ -224,6 +225,12 @@ class HSIEnv(VecEnv):
         self._obs = self._observe(dones)
         return self._obs, reward, dones, extras
 
+    def amp_frame(self) -> torch.Tensor:
+        """(N, 166) AMP features of every world's current state (``alas.motion.amp_obs.frame_from_sim``)."""
+        from alas.motion.amp_obs import frame_from_sim
+
+        return frame_from_sim(self.sim.qpos, self.sim.qvel, self.sim.xpos[:, self.body_ids])
+
     def mirror_obs(self, obs: TensorDict) -> TensorDict:
         """Left/right mirror image of an observation batch (rsl_rl symmetry extension)."""
         return self.mirror.obs(obs)
@@ -362,6 +369,7 @@ class HSIEnv(VecEnv):
         self.box_half = torch.where(m2, box_half, self.box_half)
         self.box_mass = torch.where(mask, box_mass, self.box_mass)
         qpos, qvel = self.resets.standing_state(self._world, self.episode, self.layout, self.rot, start)
+        qpos, qvel = reference_starts.apply(self, qpos, qvel, start)  # clip-frame starts with prior=amp (else none)
         self.held_start = self.carry_start(qpos, start, self.episode, self.layout, self.w_slot_pos, self.w_slot_yaw,
                                            self.w_slot_dims, self.w_target_pos)
         s = len(SLOTS)  # slots 1..s-1 are the mocap furniture, in mocap id order (imported objects: static)
