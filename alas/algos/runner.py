@@ -338,13 +338,13 @@ class Runner(OnPolicyRunner):
         self.current_learning_iteration = state["iteration"]
         self.logger.load_state_dict(state["logger"])
         self.load_extra_state(state["extra"])
+        if self.gpu_global_rank != 0:  # rank r > 0 keeps seed + r: rank 0's RNG and worlds would duplicate its data
+            return state["infos"]
+        set_rng_state(state["rng"])
         env_state = state["env"]
         # the env gets its state at any world count (HSIEnv's, the curriculum and success EMA, has no per-world part)
         if "state" in env_state and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(env_state["state"])
-        if self.gpu_global_rank != 0:  # rank r > 0 keeps seed + r: rank 0's RNG and worlds would duplicate its data
-            return state["infos"]
-        set_rng_state(state["rng"])
         if env_state["episode_length_buf"].shape == self.env.episode_length_buf.shape:
             self.env.episode_length_buf.copy_(env_state["episode_length_buf"].to(self.env.episode_length_buf.device))
         else:
