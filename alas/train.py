@@ -162,6 +162,7 @@ CHUNK_KEYS = frozenset({
     "run", "run_dir", "resume", "resume_dir", "device", "num_envs", "max_iterations", "time_limit_s",
     "train_budget_s", "save_interval", "log_interval", "matmul_precision", "compile", "task.iterations",
     "sim.num_envs_gpu", "sim.num_envs_cpu", "sim.iterations_cpu", "sim.use_cuda_graph", "sim.compile_env",
+    "sim.env_kernels",
 })
 """Config keys the chunks of one named run may set differently: where, how long and how fast a chunk trains, not
 what the run learns."""
