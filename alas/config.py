@@ -398,12 +398,19 @@ class TrainConfig:
 
 _STORE = ConfigStore.instance()
 _STORE.store(name="train_schema", node=TrainConfig)
-for _group, _name, _node in [("task", "task_schema", TaskConfig), ("model", "mlp_schema", MlpConfig),
-                             ("model", "tokenhsi_schema", TokenHsiConfig), ("model", "alas_schema", AlasModelConfig),
-                             ("algo", "ppo_schema", PpoConfig), ("stages", "stages_schema", StagesConfig),
-                             ("sim", "sim_schema", SimConfig), ("scene", "procedural_schema", SceneConfig),
-                             ("scene", "front3d_schema", Front3dSceneConfig), ("prior", "none_schema", PriorConfig),
-                             ("prior", "amp_schema", AmpPriorConfig)]:
+for _group, _name, _node in [
+    ("task", "task_schema", TaskConfig),
+    ("model", "mlp_schema", MlpConfig),
+    ("model", "tokenhsi_schema", TokenHsiConfig),
+    ("model", "alas_schema", AlasModelConfig),
+    ("algo", "ppo_schema", PpoConfig),
+    ("stages", "stages_schema", StagesConfig),
+    ("sim", "sim_schema", SimConfig),
+    ("scene", "procedural_schema", SceneConfig),
+    ("scene", "front3d_schema", Front3dSceneConfig),
+    ("prior", "none_schema", PriorConfig),
+    ("prior", "amp_schema", AmpPriorConfig),
+]:
     _STORE.store(group=_group, name=_name, node=_node)
 
 

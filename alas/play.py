@@ -35,10 +35,10 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
+from alas.config import CFG_DIR
 from alas.eval.episodes import plan_skills
 from alas.eval.render import NO_SUBTASK, Recording, choose_gl_backend
 from alas.eval.run import env_config, inspect_policy, load_policy, task_config
-from alas.config import CFG_DIR
 from alas.runinfo import resolve_device
 
 REPO_DIR = Path(__file__).resolve().parents[1]
@@ -100,11 +100,19 @@ def record(env, policy: torch.nn.Module, world: int, num_frames: int, checkpoint
             if bool(extras["records"]["done"][world]):
                 break
             grab()
-    return Recording(qpos=np.stack(frames["qpos"]), subtask=np.array(frames["subtask"]),
-                     subtask_names=list(plan_skills(env)), task=env.task_name, fps=1.0 / float(env.dt),
-                     mocap_pos=np.stack(frames["mocap_pos"]) if mocap else None,
-                     mocap_quat=np.stack(frames["mocap_quat"]) if mocap else None,
-                     model_fields=fields, checkpoint=checkpoint, seed=int(env.seed), world=world)
+    return Recording(
+        qpos=np.stack(frames["qpos"]),
+        subtask=np.array(frames["subtask"]),
+        subtask_names=list(plan_skills(env)),
+        task=env.task_name,
+        fps=1.0 / float(env.dt),
+        mocap_pos=np.stack(frames["mocap_pos"]) if mocap else None,
+        mocap_quat=np.stack(frames["mocap_quat"]) if mocap else None,
+        model_fields=fields,
+        checkpoint=checkpoint,
+        seed=int(env.seed),
+        world=world,
+    )
 
 
 def scene_xml(env) -> str:
@@ -123,32 +131,59 @@ def scene_xml(env) -> str:
         try:
             mujoco.mj_saveLastXML(path, m)
         except Exception as e:  # mujoco.FatalError / ValueError: no XML parsed, or a different model
-            raise RuntimeError(f"the env has no scene_xml() and mj_saveLastXML failed ({e}); the model was "
-                               "probably compiled from an MjSpec: expose env.scene_xml() (spec.to_xml())") from e
+            raise RuntimeError(
+                f"the env has no scene_xml() and mj_saveLastXML failed ({e}); the model was "
+                "probably compiled from an MjSpec: expose env.scene_xml() (spec.to_xml())"
+            ) from e
         xml = Path(path).read_text()
     back = mujoco.MjModel.from_xml_string(xml)
     sizes = ("nq", "nbody", "ngeom", "nmocap")
     if any(getattr(back, s) != getattr(m, s) for s in sizes):
-        raise RuntimeError("mj_saveLastXML returned another model than env.mj_model "
-                           f"({[(s, getattr(back, s), getattr(m, s)) for s in sizes]}); expose env.scene_xml()")
+        raise RuntimeError(
+            "mj_saveLastXML returned another model than env.mj_model "
+            f"({[(s, getattr(back, s), getattr(m, s)) for s in sizes]}); expose env.scene_xml()"
+        )
     return xml
 
 
-def render_subprocess(xml_path: Path, rec_path: Path, out: Path, width: int, height: int, camera: str,
-                      timeout_s: float | None = None) -> subprocess.CompletedProcess:
+def render_subprocess(
+    xml_path: Path, rec_path: Path, out: Path, width: int, height: int, camera: str, timeout_s: float | None = None
+) -> subprocess.CompletedProcess:
     """Run ``python -m alas.eval.render`` with MUJOCO_GL (and PYOPENGL_PLATFORM) set; RuntimeError on failure."""
     backend = choose_gl_backend()
-    env = {**os.environ, "MUJOCO_GL": backend,
-           "PYTHONPATH": os.pathsep.join(p for p in (str(REPO_DIR), os.environ.get("PYTHONPATH")) if p)}
+    env = {
+        **os.environ,
+        "MUJOCO_GL": backend,
+        "PYTHONPATH": os.pathsep.join(p for p in (str(REPO_DIR), os.environ.get("PYTHONPATH")) if p),
+    }
     if backend in ("egl", "osmesa"):
         env.setdefault("PYOPENGL_PLATFORM", backend)
-    cmd = [sys.executable, "-m", "alas.eval.render", "--model-xml", str(xml_path), "--recording", str(rec_path),
-           "--out", str(out), "--width", str(width), "--height", str(height), "--camera", camera]
+    cmd = [
+        sys.executable,
+        "-m",
+        "alas.eval.render",
+        "--model-xml",
+        str(xml_path),
+        "--recording",
+        str(rec_path),
+        "--out",
+        str(out),
+        "--width",
+        str(width),
+        "--height",
+        str(height),
+        "--camera",
+        camera,
+    ]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s)
     if res.returncode != 0:
-        raise RuntimeError(f"rendering failed (exit {res.returncode}, MUJOCO_GL={backend}); the recording "
-                           f"{rec_path} and scene {xml_path} are kept, rerun with:\n  MUJOCO_GL={backend} "
-                           + " ".join(cmd) + "\n" + res.stderr[-3000:])
+        raise RuntimeError(
+            f"rendering failed (exit {res.returncode}, MUJOCO_GL={backend}); the recording "
+            f"{rec_path} and scene {xml_path} are kept, rerun with:\n  MUJOCO_GL={backend} "
+            + " ".join(cmd)
+            + "\n"
+            + res.stderr[-3000:]
+        )
     return res
 
 
@@ -161,15 +196,22 @@ def play(cfg: DictConfig, searchpath=()) -> dict[str, Path]:
     task = str(task_node.name)
     device = resolve_device(cfg.device)
     num_envs = int(cfg.num_envs or cfg.world + 1)
-    env = envs.make_env(env_config(src.config, task_node, cfg.env_overrides, cfg.seed, device, num_envs),
-                        num_envs, device, int(cfg.seed), held_out=True)
+    env = envs.make_env(
+        env_config(src.config, task_node, cfg.env_overrides, cfg.seed, device, num_envs),
+        num_envs,
+        device,
+        int(cfg.seed),
+        held_out=True,
+    )
     policy = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {task}")
     rec = record(env, policy, int(cfg.world), int(cfg.num_frames), checkpoint=str(src.path))
     out = Path(cfg.out) if cfg.out else src.path.parent / f"play_{task}_w{cfg.world}.mp4"
     paths = {"recording": rec.save(out.with_suffix(".npz")), "xml": out.with_suffix(".xml")}
     paths["xml"].write_text(scene_xml(env))
-    print(f"[alas.play] {rec.num_frames} frames of world {cfg.world} on {task} ({rec.fps:g} fps): "
-          f"{paths['recording']}, {paths['xml']}")
+    print(
+        f"[alas.play] {rec.num_frames} frames of world {cfg.world} on {task} ({rec.fps:g} fps): "
+        f"{paths['recording']}, {paths['xml']}"
+    )
     if cfg.viewer:
         from alas.eval.render import view
 

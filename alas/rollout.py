@@ -32,8 +32,10 @@ def main(argv: list[str] | None = None) -> None:
     mjm = add_floor_and_options(build_humanoid_spec()).compile()
     t0 = time.perf_counter()
     sim = BatchedSim(mjm, SimCfg(num_envs=n, device=device))
-    print(f"alas rollout: {n} worlds on {device}, model nq={mjm.nq} nv={mjm.nv} nu={mjm.nu}; "
-          f"set-up + kernel load {time.perf_counter() - t0:.1f} s")
+    print(
+        f"alas rollout: {n} worlds on {device}, model nq={mjm.nq} nv={mjm.nv} nu={mjm.nu}; "
+        f"set-up + kernel load {time.perf_counter() - t0:.1f} s"
+    )
     amap = ActionMap(mjm, HumanoidCfg(), scale=a.action_scale)
     stand = torch.as_tensor(mjm.key_qpos[0], dtype=torch.float32, device=sim.device).repeat(n, 1)
     everyone = torch.ones(n, dtype=torch.bool, device=sim.device)
@@ -54,10 +56,14 @@ def main(argv: list[str] | None = None) -> None:
     if gpu:
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
-    print(f"{steps} control steps x {n} worlds in {dt:.2f} s: {steps * n / dt:,.0f} control steps/s, "
-          f"{steps * n * sim.cfg.decimation / dt:,.0f} physics steps/s")
-    print(f"falls reset: {int(falls)}, unstable worlds reset: {int(sim.unstable_count.sum())}, "
-          f"contacts: {sim.overflow_report()}")
+    print(
+        f"{steps} control steps x {n} worlds in {dt:.2f} s: {steps * n / dt:,.0f} control steps/s, "
+        f"{steps * n * sim.cfg.decimation / dt:,.0f} physics steps/s"
+    )
+    print(
+        f"falls reset: {int(falls)}, unstable worlds reset: {int(sim.unstable_count.sum())}, "
+        f"contacts: {sim.overflow_report()}"
+    )
 
 
 if __name__ == "__main__":

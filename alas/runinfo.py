@@ -57,9 +57,12 @@ def device_name(device: str) -> str:
 
 def git_state() -> dict:
     """Commit and dirty flag of the repository holding this file (``None`` outside a git checkout)."""
+
     def git(*args: str) -> str:
-        return subprocess.run(["git", "-C", str(REPO_DIR), *args], capture_output=True, text=True,
-                              check=True, timeout=30).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(REPO_DIR), *args], capture_output=True, text=True, check=True, timeout=30
+        ).stdout.strip()
+
     try:
         return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
     except (OSError, subprocess.SubprocessError) as e:
@@ -68,8 +71,10 @@ def git_state() -> dict:
 
 def installed_distributions() -> list[str]:
     """``name==version`` of every installed distribution, sorted by name (what ``pip freeze`` lists)."""
-    return sorted({f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions()
-                   if d.metadata["Name"]}, key=str.lower)
+    return sorted(
+        {f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions() if d.metadata["Name"]},
+        key=str.lower,
+    )
 
 
 def write_run_metadata(run_dir: Path, cfg: DictConfig, device: str) -> None:

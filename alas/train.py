@@ -55,7 +55,6 @@ from alas.algos.warm_start import warm_start
 from alas.config import CFG_DIR
 from alas.runinfo import REPO_DIR, device_name, resolve_device, write_run_metadata
 
-
 _RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 
@@ -67,13 +66,15 @@ def compile_trunk(cfg: DictConfig, actor: torch.nn.Module) -> None:
     if cfg.compile is None:
         return
     if not hasattr(actor, "encode"):
-        raise ValueError(f"compile={cfg.compile}: model={cfg.model.name} has no trunk to compile (ALAS models do); "
-                         "use compile=null")
+        raise ValueError(
+            f"compile={cfg.compile}: model={cfg.model.name} has no trunk to compile (ALAS models do); use compile=null"
+        )
     from torch._dynamo import list_backends
 
     if str(cfg.compile) not in list_backends(exclude_tags=()):
-        raise ValueError(f"compile={cfg.compile}: not a torch.compile backend; expected null or one of "
-                         f"{' | '.join(list_backends())}")
+        raise ValueError(
+            f"compile={cfg.compile}: not a torch.compile backend; expected null or one of {' | '.join(list_backends())}"
+        )
     actor.encode = torch.compile(actor.encode, backend=str(cfg.compile))
 
 
@@ -111,8 +112,10 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
         missing = [m for m in ("mirror_obs", "mirror_actions") if not callable(getattr(env, m, None))]
         if missing:
             raise ValueError(f"symmetry=true but the env {type(env).__name__} has no {', '.join(missing)}")
-        algorithm["symmetry_cfg"] = {**algo["symmetry"],
-                                     "data_augmentation_func": "alas.algos.symmetry:mirror_augmentation"}
+        algorithm["symmetry_cfg"] = {
+            **algo["symmetry"],
+            "data_augmentation_func": "alas.algos.symmetry:mirror_augmentation",
+        }
     model = OmegaConf.to_container(cfg.model, resolve=True)
     name, obs_groups = model.pop("name"), model.pop("obs_groups")
     nets = alas.models.build_model_cfg(name, model)
@@ -158,12 +161,30 @@ def default_run_dir(cfg: DictConfig) -> str:
     return os.path.join("runs", f"{cfg.task.name}_{cfg.model.name}_{time.strftime('%Y-%m-%d_%H-%M-%S')}")
 
 
-CHUNK_KEYS = frozenset({
-    "run", "run_dir", "resume", "resume_dir", "device", "num_envs", "max_iterations", "time_limit_s",
-    "train_budget_s", "save_interval", "log_interval", "matmul_precision", "compile", "task.iterations",
-    "sim.num_envs_gpu", "sim.num_envs_cpu", "sim.iterations_cpu", "sim.use_cuda_graph", "sim.compile_env",
-    "sim.env_kernels",
-})
+CHUNK_KEYS = frozenset(
+    {
+        "run",
+        "run_dir",
+        "resume",
+        "resume_dir",
+        "device",
+        "num_envs",
+        "max_iterations",
+        "time_limit_s",
+        "train_budget_s",
+        "save_interval",
+        "log_interval",
+        "matmul_precision",
+        "compile",
+        "task.iterations",
+        "sim.num_envs_gpu",
+        "sim.num_envs_cpu",
+        "sim.iterations_cpu",
+        "sim.use_cuda_graph",
+        "sim.compile_env",
+        "sim.env_kernels",
+    }
+)
 """Config keys the chunks of one named run may set differently: where, how long and how fast a chunk trains, not
 what the run learns."""
 
@@ -184,8 +205,11 @@ def config_differences(run: dict, now: dict) -> tuple[list[str], list[str]]:
     version: noted, not compared)."""
     a, b = _flat(run), _flat(now)
     idle = _idle_keys(now)
-    diffs = [f"{k}: the run has {a[k]!r}, this command {b[k]!r}" for k in sorted(a.keys() & b.keys())
-             if k not in CHUNK_KEYS and not k.startswith(idle) and a[k] != b[k]]
+    diffs = [
+        f"{k}: the run has {a[k]!r}, this command {b[k]!r}"
+        for k in sorted(a.keys() & b.keys())
+        if k not in CHUNK_KEYS and not k.startswith(idle) and a[k] != b[k]
+    ]
     return diffs, sorted(k for k in (a.keys() ^ b.keys()) - CHUNK_KEYS if not k.startswith(idle))
 
 
@@ -193,8 +217,12 @@ def _idle_keys(cfg: dict) -> tuple[str, ...]:
     """Key prefixes of ``cfg`` that its run never reads: the settings of skills outside the task's plan (their
     rewards, time limits, Carry's start phases) and the stage protocol of a model without stages."""
     plan = set(cfg["task"]["plan"])
-    idle = [f"task.{group}.{s}." for s in ("follow", "carry", "climb", "sit") if s not in plan
-            for group in ("skills", "subtask_time_s")]
+    idle = [
+        f"task.{group}.{s}."
+        for s in ("follow", "carry", "climb", "sit")
+        if s not in plan
+        for group in ("skills", "subtask_time_s")
+    ]
     idle += [f"task.subtask_time_s.{s}" for s in ("follow", "carry", "climb", "sit") if s not in plan]
     if "carry" not in plan:
         idle.append("task.reset.carry_phases.")
@@ -205,8 +233,11 @@ def _idle_keys(cfg: dict) -> tuple[str, ...]:
 
 def newest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
     """``run_dir``'s ``model_<it>.pt`` with the largest ``<it>`` (None: none, or no such directory)."""
-    found = [(int(m.group(1)), p) for p in Path(run_dir).glob("model_*.pt")
-             if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
+    found = [
+        (int(m.group(1)), p)
+        for p in Path(run_dir).glob("model_*.pt")
+        if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))
+    ]
     return max(found)[1] if found else None
 
 
@@ -227,17 +258,22 @@ def resume_source(cfg: DictConfig, run_dir: Path) -> tuple[str | None, str | Non
         state = load_checkpoint(cfg.resume)
         saved = state.get("config", {}).get("model", {}).get("name")
         if saved is not None and saved != cfg.model.name:
-            raise CheckpointError(f"resume={cfg.resume}: a model={saved} checkpoint, but this command trains "
-                                  f"model={cfg.model.name}; pass model={saved} (and the run's other overrides)")
+            raise CheckpointError(
+                f"resume={cfg.resume}: a model={saved} checkpoint, but this command trains "
+                f"model={cfg.model.name}; pass model={saved} (and the run's other overrides)"
+            )
         return str(cfg.resume), None
 
     name = str(cfg.run)
     if not _RUN_NAME.fullmatch(name):
-        raise ValueError(f"run={name!r}: expected a plain name (letters, digits, '.', '_', '-'; it names "
-                         f"{cfg.resume_dir}/<run>.pt and runs/<run>)")
+        raise ValueError(
+            f"run={name!r}: expected a plain name (letters, digits, '.', '_', '-'; it names "
+            f"{cfg.resume_dir}/<run>.pt and runs/<run>)"
+        )
     if cfg.resume is not None:
-        raise ValueError(f"run={name} and resume={cfg.resume}: a named run finds its own checkpoint; pass one of the "
-                         "two")
+        raise ValueError(
+            f"run={name} and resume={cfg.resume}: a named run finds its own checkpoint; pass one of the two"
+        )
     resume_file = Path(cfg.resume_dir) / f"{name}.pt"
     candidates = [p for p in (newest_checkpoint(run_dir), resume_file) if p is not None and p.is_file()]
     if not candidates:
@@ -246,12 +282,17 @@ def resume_source(cfg: DictConfig, run_dir: Path) -> tuple[str | None, str | Non
     states = {p: load_checkpoint(p) for p in candidates}
     path = max(candidates, key=lambda p: states[p]["iteration"])  # the first (run_dir's) on a tie
     others = ", ".join(f"{p} is at {states[p]['iteration']}" for p in candidates if p != path)
-    print(f"[alas] run {name}: continuing {path} (iteration {states[path]['iteration']}"
-          + (f"; {others})" if others else ")"))
+    print(
+        f"[alas] run {name}: continuing {path} (iteration {states[path]['iteration']}"
+        + (f"; {others})" if others else ")")
+    )
     diffs, unmatched = config_differences(states[path]["config"], OmegaConf.to_container(cfg, resolve=True))
     if diffs:
-        raise CheckpointError(f"run={name}: {path} was trained with another config than this command's:\n  "
-                              + "\n  ".join(diffs) + "\ngive the run's values (its config.yaml) or another run name")
+        raise CheckpointError(
+            f"run={name}: {path} was trained with another config than this command's:\n  "
+            + "\n  ".join(diffs)
+            + "\ngive the run's values (its config.yaml) or another run name"
+        )
     if unmatched:
         print(f"[alas] run {name}: not compared (in one config only): {', '.join(unmatched)}")
     return str(path), str(resume_file)
@@ -302,9 +343,15 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
         write_run_metadata(run_dir, cfg, device)
 
     env = make_env(cfg, int(num_envs), device, seed)
-    runner = make_runner(cfg, env, log_dir=str(run_dir) if main_process else None, device=device,
-                         run_cfg=OmegaConf.to_container(cfg, resolve=True), log_interval=int(cfg.log_interval),
-                         resume_file=resume_file)
+    runner = make_runner(
+        cfg,
+        env,
+        log_dir=str(run_dir) if main_process else None,
+        device=device,
+        run_cfg=OmegaConf.to_container(cfg, resolve=True),
+        log_interval=int(cfg.log_interval),
+        resume_file=resume_file,
+    )
     if source is None and cfg.init_from is not None:
         reset = warm_start(runner.alg.actor, cfg.init_from)
         print(f"[alas] actor from {cfg.init_from} ({reset} normaliser features it never saw vary reset to 0 / 1)")
@@ -317,8 +364,13 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
     remaining = max(0, total_iterations(cfg, device) - start_iteration)
     init_random = bool(cfg.algo.init_at_random_ep_len) and (source is None or not main_process)  # fresh worlds
     runner.signal_received = received[0] if received else None  # one during set-up: no iteration
-    runner.learn(remaining, init_at_random_ep_len=init_random, time_limit_s=cfg.time_limit_s, start_time=start_time,
-                 train_budget_s=cfg.train_budget_s)
+    runner.learn(
+        remaining,
+        init_at_random_ep_len=init_random,
+        time_limit_s=cfg.time_limit_s,
+        start_time=start_time,
+        train_budget_s=cfg.train_budget_s,
+    )
 
     summary = {
         "run": cfg.run,
@@ -340,8 +392,10 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
         runner.export_inference(str(run_dir / "policy_inference.pt"))
         summary["inference_export"] = str(run_dir / "policy_inference.pt")
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"[alas] {summary['stop_reason']}: {summary['iteration']}/{summary['total_iterations']} iterations, "
-          f"run dir {run_dir}")
+    print(
+        f"[alas] {summary['stop_reason']}: {summary['iteration']}/{summary['total_iterations']} iterations, "
+        f"run dir {run_dir}"
+    )
     if torch.distributed.is_initialized():  # created by the runner (torchrun); every rank gets here
         torch.distributed.destroy_process_group()
     return summary

@@ -50,15 +50,17 @@ def train_cfg(run_dir, *overrides: str):
     """The training config for short CPU runs (Follow, MLP, 16 worlds, no console tables) plus ``overrides``."""
     import alas.config
 
-    return alas.config.compose_config(["task=follow", "model=mlp", "device=cpu", "num_envs=16", f"run_dir={run_dir}",
-                                      "log_interval=1000", *overrides])
+    return alas.config.compose_config(
+        ["task=follow", "model=mlp", "device=cpu", "num_envs=16", f"run_dir={run_dir}", "log_interval=1000", *overrides]
+    )
 
 
 @pytest.fixture
 def fake_make_env(monkeypatch):
     """``alas.envs.make_env`` builds the fake env of tests/fake_env.py (fast trainer tests)."""
-    import alas.envs
     import fake_env
+
+    import alas.envs
 
     monkeypatch.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
 

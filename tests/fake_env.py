@@ -23,17 +23,17 @@ import functools
 import types
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 T = 3  # history frames
 _DT = 0.1
 
 
 class FakeEnv(VecEnv):
-    def __init__(self, num_envs: int, device: str = "cpu", seed: int = 0, num_actions: int = 69,
-                 max_episode_length: int = 40) -> None:
+    def __init__(
+        self, num_envs: int, device: str = "cpu", seed: int = 0, num_actions: int = 69, max_episode_length: int = 40
+    ) -> None:
         self.num_envs = num_envs
         self.num_actions = num_actions
         self.max_episode_length = max_episode_length
@@ -70,8 +70,11 @@ class FakeEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         d = self.target - self.pos
         critic = torch.cat([d, d.norm(dim=-1, keepdim=True)], dim=-1)
-        return TensorDict({"self": self.hist_self.clone(), "env": self.hist_env.clone(), "critic": critic},
-                          batch_size=[self.num_envs], device=self.device)
+        return TensorDict(
+            {"self": self.hist_self.clone(), "env": self.hist_env.clone(), "critic": critic},
+            batch_size=[self.num_envs],
+            device=self.device,
+        )
 
     def step(self, actions: torch.Tensor):
         a = actions.clamp(-3, 3)
@@ -111,8 +114,14 @@ class FakeEnv(VecEnv):
 
     # -- exact resume
     def state_dict(self) -> dict:
-        return {"gen": self.gen.get_state(), "pos": self.pos.clone(), "vel": self.vel.clone(),
-                "target": self.target.clone(), "hist_self": self.hist_self.clone(), "hist_env": self.hist_env.clone()}
+        return {
+            "gen": self.gen.get_state(),
+            "pos": self.pos.clone(),
+            "vel": self.vel.clone(),
+            "target": self.target.clone(),
+            "hist_self": self.hist_self.clone(),
+            "hist_env": self.hist_env.clone(),
+        }
 
     def load_state_dict(self, s: dict) -> None:
         if s["pos"].shape[0] != self.num_envs:  # per-world state of another world count: keep the fresh worlds
@@ -165,7 +174,10 @@ PLANS = {
     "lh1": ("follow", "carry", "climb", "sit"),
     "lh2": ("follow", "carry", "follow", "sit"),
     "lh3": ("follow", "carry", "follow", "climb", "sit"),
-    "follow": ("follow",), "carry": ("carry",), "climb": ("climb",), "sit": ("sit",),
+    "follow": ("follow",),
+    "carry": ("carry",),
+    "climb": ("climb",),
+    "sit": ("sit",),
 }
 TRAIN_TRIAL_OFFSET = 1_000_000  # non-held-out trial indices start here (never the evaluated ones)
 
@@ -182,8 +194,15 @@ def scheduled_trial(trial: int, plan: tuple[str, ...]) -> dict:
     if k < k_plan and plan[k] == "carry" and trial % 2:
         outcome[k] = 0.5
     times = [total * (i + 1) / k_plan if i < k else None for i in range(k_plan)]
-    return {"steps": steps, "outcome": outcome, "success_time_s": times, "fall": k < k_plan and trial % 2 == 0,
-            "timeout": k < k_plan and trial % 2 == 1, "total_time_s": total, "layout": 100 + trial % 7}
+    return {
+        "steps": steps,
+        "outcome": outcome,
+        "success_time_s": times,
+        "fall": k < k_plan and trial % 2 == 0,
+        "timeout": k < k_plan and trial % 2 == 1,
+        "total_time_s": total,
+        "layout": 100 + trial % 7,
+    }
 
 
 @functools.cache
@@ -204,8 +223,16 @@ class EpisodeFakeEnv(FakeEnv):
     scheduled subtask and ``per_world_fields`` a per-world geom colour.
     """
 
-    def __init__(self, num_envs: int, task: str, device: str = "cpu", seed: int = 0, held_out: bool = False,
-                 num_actions: int = 69, extra_env_dims: int = 0) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        task: str,
+        device: str = "cpu",
+        seed: int = 0,
+        held_out: bool = False,
+        num_actions: int = 69,
+        extra_env_dims: int = 0,
+    ) -> None:
         super().__init__(num_envs, device=device, seed=seed, num_actions=num_actions)
         import mujoco
 
@@ -216,9 +243,11 @@ class EpisodeFakeEnv(FakeEnv):
         self.t_in = torch.zeros(num_envs, dtype=torch.long, device=device)
         self.mj_model = mujoco.MjModel.from_xml_string(_humanoid_xml())
         stand = torch.as_tensor(self.mj_model.key_qpos[0], dtype=torch.float32, device=device)
-        self.sim = types.SimpleNamespace(qpos=stand.repeat(num_envs, 1),
-                                         mocap_pos=torch.zeros(num_envs, 0, 3, device=device),
-                                         mocap_quat=torch.zeros(num_envs, 0, 4, device=device))
+        self.sim = types.SimpleNamespace(
+            qpos=stand.repeat(num_envs, 1),
+            mocap_pos=torch.zeros(num_envs, 0, 3, device=device),
+            mocap_quat=torch.zeros(num_envs, 0, 4, device=device),
+        )
         self.current_subtask = torch.zeros(num_envs, dtype=torch.long, device=device)
 
     def get_observations(self) -> TensorDict:
@@ -241,12 +270,17 @@ class EpisodeFakeEnv(FakeEnv):
         f = lambda key, dtype: torch.tensor([s[key] for s in sched], dtype=dtype, device=self.device)  # noqa: E731
         nan = float("nan")
         extras["records"] = {
-            "done": done, "outcome": f("outcome", torch.float32),
-            "success_time": torch.tensor([[nan if t is None else t for t in s["success_time_s"]] for s in sched],
-                                         device=self.device),
-            "fall": f("fall", torch.bool), "timeout": f("timeout", torch.bool),
-            "total_time": f("total_time_s", torch.float32), "layout": f("layout", torch.long),
-            "trial": self.trial.clone(), "episode": self.attempt.clone(),
+            "done": done,
+            "outcome": f("outcome", torch.float32),
+            "success_time": torch.tensor(
+                [[nan if t is None else t for t in s["success_time_s"]] for s in sched], device=self.device
+            ),
+            "fall": f("fall", torch.bool),
+            "timeout": f("timeout", torch.bool),
+            "total_time": f("total_time_s", torch.float32),
+            "layout": f("layout", torch.long),
+            "trial": self.trial.clone(),
+            "episode": self.attempt.clone(),
         }
         self._reset(done)
         self.sim.qpos[:, 0] = torch.where(done, 0.0, self.sim.qpos[:, 0] + 0.01)
@@ -261,6 +295,12 @@ class EpisodeFakeEnv(FakeEnv):
 def make_eval_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False) -> EpisodeFakeEnv:
     """Stand-in for ``alas.envs.make_env`` with the evaluation contract; ``cfg.task.name`` picks the plan,
     ``cfg.fake_num_actions`` / ``cfg.fake_extra_env_dims`` (optional) change the action / observation layout."""
-    return EpisodeFakeEnv(num_envs, str(cfg.task.name), device=device, seed=seed, held_out=held_out,
-                          num_actions=int(cfg.get("fake_num_actions", 69)),
-                          extra_env_dims=int(cfg.get("fake_extra_env_dims", 0)))
+    return EpisodeFakeEnv(
+        num_envs,
+        str(cfg.task.name),
+        device=device,
+        seed=seed,
+        held_out=held_out,
+        num_actions=int(cfg.get("fake_num_actions", 69)),
+        extra_env_dims=int(cfg.get("fake_extra_env_dims", 0)),
+    )

@@ -4,9 +4,10 @@ For launches in another process (``subprocess``, ``torchrun ... tests/fake_train
 ``alas.envs.make_env`` from the test cannot reach. One torch thread per process.
 
 With ``ALAS_TEST_ENV_DELAY_S=<s>`` building the env takes that long (a stand-in for the real env's set-up, for
-signals that arrive before training). With ``ALAS_TEST_DUMP=<dir>`` every rank writes ``<dir>/rank_<RANK>.json``: after each PPO update, digests of
-the state that must be identical on all ranks (weights and normaliser buffers, optimizer layout and moments,
-learning rate, stage, theta*, EMA target) and of the rollout and its first observation that must not be (each rank's own worlds).
+signals that arrive before training). With ``ALAS_TEST_DUMP=<dir>`` every rank writes ``<dir>/rank_<RANK>.json``:
+after each PPO update, digests of the state that must be identical on all ranks (weights and normaliser buffers,
+optimizer layout and moments, learning rate, stage, theta*, EMA target) and of the rollout and its first observation
+that must not be (each rank's own worlds).
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ import os
 import time
 from pathlib import Path
 
+import fake_env
 import torch
 
 import alas.envs
 import alas.train
-import fake_env
 from alas.algos.runner import Runner
 
 
@@ -54,13 +55,18 @@ def snapshot(runner: Runner) -> dict:
     if hasattr(alg, "stage"):
         reference = {f"{e}.{n}": t for e, ref in alg.reference.items() for n, t in ref.items()}
         ema = {} if alg.ema_encoder is None else alg.ema_encoder.state_dict()
-        out |= {"stage": alg.stage, "reference": digest(reference) if reference else None,
-                "ema": digest(ema) if ema else None, "normalizers_frozen": alg.actor.normalizer.frozen}
+        out |= {
+            "stage": alg.stage,
+            "reference": digest(reference) if reference else None,
+            "ema": digest(ema) if ema else None,
+            "normalizers_frozen": alg.actor.normalizer.frozen,
+        }
     return out
 
 
 def recording_learn(learn):
     """``Runner.learn`` that appends a :func:`snapshot` after every update and writes them when it returns."""
+
     def wrapped(self: Runner, *args, **kwargs):
         records: list[dict] = []
         update = self.alg.update
@@ -77,6 +83,7 @@ def recording_learn(learn):
             out = Path(os.environ["ALAS_TEST_DUMP"])
             out.mkdir(parents=True, exist_ok=True)
             (out / f"rank_{os.getenv('RANK', '0')}.json").write_text(json.dumps(records, indent=1))
+
     return wrapped
 
 
@@ -84,6 +91,7 @@ if __name__ == "__main__":
     torch.set_num_threads(1)
     alas.envs.make_env = fake_env.make_env
     if os.getenv("ALAS_TEST_ENV_DELAY_S"):
+
         def slow_make_env(*args, delay=float(os.environ["ALAS_TEST_ENV_DELAY_S"])):
             time.sleep(delay)
             return fake_env.make_env(*args)

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from conftest import compose_cfg, train_cfg
 from omegaconf import OmegaConf
 
 import alas.envs
@@ -21,7 +22,6 @@ from alas.motion import reference_starts
 from alas.motion.amp_obs import FIELDS, FRAME_DIM, KEY_BODIES, FrameWindow, clip_features, frame_from_sim
 from alas.motion.clips import bundled_clips, humanoid_model
 from alas.motion.retarget import mat_to_quat, quat_conj, quat_mul, quat_to_axis_angle
-from conftest import compose_cfg, train_cfg
 
 AMP_CPU = ("prior=amp", "prior.batch_size=64", "prior.hidden_dims=[64,32]")  # a small discriminator for CPU runs
 
@@ -38,7 +38,7 @@ def _field(feat: torch.Tensor, name: str) -> torch.Tensor:
     start = 0
     for n, d in FIELDS:
         if n == name:
-            return feat[..., start:start + d]
+            return feat[..., start : start + d]
         start += d
     raise KeyError(name)
 
@@ -51,8 +51,14 @@ def scalars(run_dir: Path) -> dict[str, list[float]]:
     return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
 
 
-NEW_TAGS = ("Loss/amp_discriminator", "Loss/amp_grad_penalty", "Reward/style", "Reward/task", "AMP/expert_output",
-            "AMP/policy_output")
+NEW_TAGS = (
+    "Loss/amp_discriminator",
+    "Loss/amp_grad_penalty",
+    "Reward/style",
+    "Reward/task",
+    "AMP/expert_output",
+    "AMP/policy_output",
+)
 
 
 # --------------------------------------------------------------------------- features
@@ -77,8 +83,9 @@ def test_features_of_a_hand_built_state():
     t = lambda a: torch.tensor(a, dtype=torch.float32)[None]  # noqa: E731
     feat = frame_from_sim(t(qpos), t(qvel), t(xpos))[0]
     assert feat.shape == (FRAME_DIM,) == (166,)
-    expected = np.concatenate([[0.9], _ry(pitch)[:, 0], _ry(pitch)[:, 2], v_heading, _ry(pitch) @ w_body, dof,
-                               dof_vel, offsets.reshape(-1)])
+    expected = np.concatenate(
+        [[0.9], _ry(pitch)[:, 0], _ry(pitch)[:, 2], v_heading, _ry(pitch) @ w_body, dof, dof_vel, offsets.reshape(-1)]
+    )
     np.testing.assert_allclose(feat.numpy(), expected, atol=2e-6)
 
 
@@ -122,7 +129,7 @@ def test_a_clip_frame_has_the_same_features_in_the_env_and_in_the_clip(env_follo
     qpos[:, :76] = cq
     qvel[:, 0:3] = torch.tensor(clip.root_lin_vel[frames])
     qvel[:, 3:6] = torch.tensor(w_body, dtype=torch.float32)
-    qvel[:, 6:6 + NUM_DOF] = torch.tensor(clip.dof_vel[frames])
+    qvel[:, 6 : 6 + NUM_DOF] = torch.tensor(clip.dof_vel[frames])
     saved = env.sim.qpos.clone(), env.sim.qvel.clone()
     try:
         env.sim.reset_worlds(torch.ones(3, dtype=torch.bool), qpos, qvel)
@@ -173,9 +180,24 @@ def test_a_discriminator_step_is_the_gradient_of_the_documented_loss():
     """With a linear discriminator, a frozen normaliser, SGD and constant samples, one step moves the weights by
     the closed-form gradient of E_e[(D-1)^2] + E_p[(D+1)^2] + (grad_penalty + logit_reg + weight_decay) |w|^2."""
     torch.manual_seed(0)
-    amp = AMP(num_envs=2, num_steps=3, clips="bundled", window=2, hidden_dims=[8], activation="elu",
-              learning_rate=0.1, batch_size=4, grad_penalty=5.0, logit_reg=0.05, weight_decay=1e-4, replay_size=8,
-              replay_keep=0.5, task_weight=0.5, style_weight=0.5, reference_starts=0.0)
+    amp = AMP(
+        num_envs=2,
+        num_steps=3,
+        clips="bundled",
+        window=2,
+        hidden_dims=[8],
+        activation="elu",
+        learning_rate=0.1,
+        batch_size=4,
+        grad_penalty=5.0,
+        logit_reg=0.05,
+        weight_decay=1e-4,
+        replay_size=8,
+        replay_keep=0.5,
+        task_weight=0.5,
+        style_weight=0.5,
+        reference_starts=0.0,
+    )
     dim = 2 * FRAME_DIM
     amp.discriminator = torch.nn.Sequential(torch.nn.Linear(dim, 1))
     amp.optimizer = torch.optim.SGD(amp.discriminator.parameters(), lr=0.01)
@@ -224,8 +246,10 @@ def test_expert_windows_stay_inside_one_clip_and_weigh_clips_by_their_windows():
     """Frames encode (clip, frame index); a window is K consecutive frames of one clip, clips come in proportion to
     their F - K + 1 windows, and a clip shorter than K is never drawn."""
     k, lengths = 4, [10, 30, 3, 20]
-    clips = [torch.stack([torch.full((f,), float(c)), torch.arange(f, dtype=torch.float32)], -1)
-             for c, f in enumerate(lengths)]
+    clips = [
+        torch.stack([torch.full((f,), float(c)), torch.arange(f, dtype=torch.float32)], -1)
+        for c, f in enumerate(lengths)
+    ]
     ex = ExpertWindows(clips, k, ["a", "b", "short", "d"])
     assert ex.num_windows == 7 + 27 + 17 and ex.names == ["a", "b", "d"]
     w = ex.sample(60_000, generator=torch.Generator().manual_seed(0)).view(-1, k, 2)
@@ -259,19 +283,35 @@ def test_without_the_prior_the_update_is_rsl_rls(tmp_path):
 @pytest.mark.usefixtures("fake_make_env")
 def test_the_prior_needs_alas_ppo(tmp_path):
     with pytest.raises(ValueError, match=r"prior=amp needs algo.class_name=alas.algos.ppo:PPO"):
-        alas.train.train(train_cfg(tmp_path, "max_iterations=1", "algo.class_name=rsl_rl.algorithms:PPO", *AMP_CPU,
-                                   "prior.reference_starts=0"))
+        alas.train.train(
+            train_cfg(
+                tmp_path,
+                "max_iterations=1",
+                "algo.class_name=rsl_rl.algorithms:PPO",
+                *AMP_CPU,
+                "prior.reference_starts=0",
+            )
+        )
 
 
 @pytest.mark.usefixtures("fake_make_env")
-@pytest.mark.parametrize("overrides", [("model=mlp",), ("model=alas", "stages.iterations=[1,1,1]"),
-                                       ("model=tokenhsi",)])
+@pytest.mark.parametrize(
+    "overrides", [("model=mlp",), ("model=alas", "stages.iterations=[1,1,1]"), ("model=tokenhsi",)]
+)
 def test_every_model_trains_with_the_prior_and_logs_it(tmp_path, overrides):
     """mlp, tokenhsi and the staged ALAS model (one iteration in each stage) train with the prior on the fake env;
     every iteration logs the discriminator's losses and outputs and both rewards."""
     iters = 3 if "model=alas" in overrides else 1
-    summary = alas.train.train(train_cfg(tmp_path, f"max_iterations={iters}", "algo.num_steps_per_env=8", *AMP_CPU,
-                                         "prior.reference_starts=0", *overrides))
+    summary = alas.train.train(
+        train_cfg(
+            tmp_path,
+            f"max_iterations={iters}",
+            "algo.num_steps_per_env=8",
+            *AMP_CPU,
+            "prior.reference_starts=0",
+            *overrides,
+        )
+    )
     assert summary["iteration"] == iters
     tags = scalars(tmp_path)
     for tag in NEW_TAGS:
@@ -285,8 +325,16 @@ def test_every_model_trains_with_the_prior_and_logs_it(tmp_path, overrides):
 def test_one_training_iteration_on_the_real_env_with_the_prior(tmp_path):
     """Follow on the real env with the default prior config (reference starts on): one iteration runs and logs
     the new scalars; the discriminator's state is in the checkpoint."""
-    summary = alas.train.train(train_cfg(tmp_path, "num_envs=2", "max_iterations=1", "task.layout.pool_size=16",
-                                         "algo.num_steps_per_env=8", "prior=amp"))
+    summary = alas.train.train(
+        train_cfg(
+            tmp_path,
+            "num_envs=2",
+            "max_iterations=1",
+            "task.layout.pool_size=16",
+            "algo.num_steps_per_env=8",
+            "prior=amp",
+        )
+    )
     assert summary["iteration"] == 1
     tags = scalars(tmp_path)
     for tag in NEW_TAGS:
@@ -302,8 +350,9 @@ def test_checkpoints_restore_the_discriminator(tmp_path):
     its weights in fp16 (normaliser exact) and no Adam state, and loads as fp32 with Adam restarting."""
     from test_train import assert_same
 
-    cfg = train_cfg(tmp_path / "a", "max_iterations=2", "algo.num_steps_per_env=8", *AMP_CPU,
-                    "prior.reference_starts=0")
+    cfg = train_cfg(
+        tmp_path / "a", "max_iterations=2", "algo.num_steps_per_env=8", *AMP_CPU, "prior.reference_starts=0"
+    )
     alas.train.train(cfg)
     ck, slim = tmp_path / "a" / "model_2.pt", tmp_path / "slim.pt"
     full = load_checkpoint(ck)
@@ -311,12 +360,18 @@ def test_checkpoints_restore_the_discriminator(tmp_path):
     assert int(full["amp_state_dict"]["normalizer.count"]) > 0
 
     def fresh():
-        return alas.train.make_runner(cfg, alas.envs.make_env(cfg, 16, "cpu", 1), log_dir=None, device="cpu",
-                                      run_cfg=OmegaConf.to_container(cfg, resolve=True))
+        return alas.train.make_runner(
+            cfg,
+            alas.envs.make_env(cfg, 16, "cpu", 1),
+            log_dir=None,
+            device="cpu",
+            run_cfg=OmegaConf.to_container(cfg, resolve=True),
+        )
 
     runner = fresh()
-    assert not torch.equal(runner.alg.amp.state_dict()["discriminator.0.weight"],
-                           full["amp_state_dict"]["discriminator.0.weight"])
+    assert not torch.equal(
+        runner.alg.amp.state_dict()["discriminator.0.weight"], full["amp_state_dict"]["discriminator.0.weight"]
+    )
     runner.load(str(ck))
     assert_same(runner.alg.amp.state_dict(), full["amp_state_dict"])
     saved, now = full["amp_optimizer_state_dict"], runner.alg.amp.optimizer.state_dict()
@@ -343,8 +398,15 @@ def test_checkpoints_restore_the_discriminator(tmp_path):
 @pytest.mark.usefixtures("fake_make_env")
 def test_a_checkpoint_without_the_prior_loads_into_a_run_with_it(tmp_path, capsys):
     alas.train.train(train_cfg(tmp_path / "plain", "max_iterations=1"))
-    summary = alas.train.train(train_cfg(tmp_path / "amp", "max_iterations=2", *AMP_CPU, "prior.reference_starts=0",
-                                         f"resume={tmp_path / 'plain' / 'model_1.pt'}"))
+    summary = alas.train.train(
+        train_cfg(
+            tmp_path / "amp",
+            "max_iterations=2",
+            *AMP_CPU,
+            "prior.reference_starts=0",
+            f"resume={tmp_path / 'plain' / 'model_1.pt'}",
+        )
+    )
     assert summary["iteration"] == 2
     assert "has no AMP discriminator: it starts untrained" in capsys.readouterr().out
 
@@ -354,11 +416,13 @@ def test_a_rollout_step_with_the_prior_does_not_sync_with_the_host(tmp_path):
     included)."""
     from test_env import _SyncRecorder
 
-    cfg = train_cfg(tmp_path, "task=follow", "num_envs=4", "task.layout.pool_size=16", *AMP_CPU,
-                    "prior.reference_starts=1.0")
+    cfg = train_cfg(
+        tmp_path, "task=follow", "num_envs=4", "task.layout.pool_size=16", *AMP_CPU, "prior.reference_starts=1.0"
+    )
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
-    runner = alas.train.make_runner(cfg, env, log_dir=None, device="cpu",
-                                    run_cfg=OmegaConf.to_container(cfg, resolve=True))
+    runner = alas.train.make_runner(
+        cfg, env, log_dir=None, device="cpu", run_cfg=OmegaConf.to_container(cfg, resolve=True)
+    )
     assert runner.alg.amp is not None and env.reference_starts is not None
     runner.alg.train_mode()
     obs = env.get_observations()
@@ -379,11 +443,13 @@ def test_an_update_with_the_prior_syncs_with_the_host_once(tmp_path):
     (apart from rsl_rl's adaptive learning rate and torch's CPU Adam, as without the prior)."""
     from test_env import _SyncRecorder
 
-    cfg = train_cfg(tmp_path, "task=follow", "num_envs=4", "task.layout.pool_size=16", "algo.num_steps_per_env=4",
-                    *AMP_CPU)
+    cfg = train_cfg(
+        tmp_path, "task=follow", "num_envs=4", "task.layout.pool_size=16", "algo.num_steps_per_env=4", *AMP_CPU
+    )
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
-    runner = alas.train.make_runner(cfg, env, log_dir=None, device="cpu",
-                                    run_cfg=OmegaConf.to_container(cfg, resolve=True))
+    runner = alas.train.make_runner(
+        cfg, env, log_dir=None, device="cpu", run_cfg=OmegaConf.to_container(cfg, resolve=True)
+    )
     runner.alg.train_mode()
     obs = env.get_observations()
     for _ in range(2):  # the second update also samples the replay buffer
@@ -415,8 +481,9 @@ def test_reference_starts_take_a_clip_frame_at_the_layouts_start():
     assert ref.num_frames == 39 + 25 + 5 * 38 + 50 + 24  # the frames with only the feet near the floor
     everyone = torch.ones(n, dtype=torch.bool)
     env._reset_worlds(everyone)
-    stand_q, _ = env.resets.standing_state(env._world, env.episode, env.layout, env.rot,
-                                           torch.zeros(n, dtype=torch.long))
+    stand_q, _ = env.resets.standing_state(
+        env._world, env.episode, env.layout, env.rot, torch.zeros(n, dtype=torch.long)
+    )
     q, v = env.sim.qpos[:, :76], env.sim.qvel[:, :75]
     dist = (q[:, None, 7:] - ref.dof_pos[None]).abs().amax(-1)  # (n, M)
     frame = dist.argmin(1)
@@ -429,18 +496,27 @@ def test_reference_starts_take_a_clip_frame_at_the_layouts_start():
     torch.testing.assert_close(q[:, 2], floor + ref.root_z[frame])
     yaw = reference_starts.twist_heading(stand_q[:, 3:7])
     turn = yaw - reference_starts.twist_heading(ref.root_quat[frame])
-    torch.testing.assert_close(torch.remainder(reference_starts.twist_heading(q[:, 3:7]) - yaw + np.pi, 2 * np.pi),
-                               torch.full((n,), np.pi), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        torch.remainder(reference_starts.twist_heading(q[:, 3:7]) - yaw + np.pi, 2 * np.pi),
+        torch.full((n,), np.pi),
+        atol=1e-5,
+        rtol=0,
+    )
     c, s = torch.cos(turn), torch.sin(turn)
     lin = ref.lin_vel[frame]
-    torch.testing.assert_close(v[:, :2], torch.stack([c * lin[:, 0] - s * lin[:, 1], s * lin[:, 0] + c * lin[:, 1]],
-                                                     -1))
+    torch.testing.assert_close(
+        v[:, :2], torch.stack([c * lin[:, 0] - s * lin[:, 1], s * lin[:, 0] + c * lin[:, 1]], -1)
+    )
     # the world-frame angular velocity (pelvis frame in qvel) is the clip's, turned by the same yaw
     mats = torch.tensor(np.stack([_quat_mat(x) for x in q[:, 3:7].double().numpy()]), dtype=torch.float32)
     w_world = (mats @ v[:, 3:6, None])[..., 0]
     ang = ref.ang_vel[frame]
-    torch.testing.assert_close(w_world[:, :2], torch.stack([c * ang[:, 0] - s * ang[:, 1],
-                                                            s * ang[:, 0] + c * ang[:, 1]], -1), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        w_world[:, :2],
+        torch.stack([c * ang[:, 0] - s * ang[:, 1], s * ang[:, 0] + c * ang[:, 1]], -1),
+        atol=1e-5,
+        rtol=0,
+    )
     torch.testing.assert_close(w_world[:, 2], ang[:, 2], atol=1e-5, rtol=0)
 
 
@@ -469,8 +545,9 @@ def test_held_out_trials_never_start_from_a_clip_frame():
     lo, hi = (torch.as_tensor(x, dtype=torch.float32) for x in (env.action_map.lo, env.action_map.hi))
     env.reference_starts = reference_starts.ReferenceStarts(clips, 1.0, 0, env.standing_pelvis_height, lo, hi)
     env._reset_worlds(torch.ones(n, dtype=torch.bool))
-    stand_q, stand_v = env.resets.standing_state(env._world, env.episode, env.layout, env.rot,
-                                                 torch.zeros(n, dtype=torch.long))
+    stand_q, stand_v = env.resets.standing_state(
+        env._world, env.episode, env.layout, env.rot, torch.zeros(n, dtype=torch.long)
+    )
     torch.testing.assert_close(env.sim.qpos[:, :76], stand_q[:, :76])
 
 

@@ -30,8 +30,14 @@ def test_square_2d_hull_is_its_corners_counter_clockwise():
     assert hull2d(corners[:2]).tolist() == [0, 1]
 
 
-@pytest.mark.parametrize("pts", [np.zeros((3, 3)), np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]),
-                                 np.array([[0, 0, 0], [1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]])])
+@pytest.mark.parametrize(
+    "pts",
+    [
+        np.zeros((3, 3)),
+        np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]),
+        np.array([[0, 0, 0], [1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]]),
+    ],
+)
 def test_degenerate_pieces_raise(pts):
     with pytest.raises(DegenerateMeshError):
         valid_piece(pts)

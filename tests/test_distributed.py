@@ -21,8 +21,17 @@ from alas.algos.runner import distributed_backend
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCHER = REPO / "tests" / "fake_train.py"
-SHARED = ("weights", "normalizer_counts", "optimizer_groups", "adam", "learning_rate", "stage", "reference",
-          "ema", "normalizers_frozen")
+SHARED = (
+    "weights",
+    "normalizer_counts",
+    "optimizer_groups",
+    "adam",
+    "learning_rate",
+    "stage",
+    "reference",
+    "ema",
+    "normalizers_frozen",
+)
 """Snapshot fields (tests/fake_train.py) that must be equal on every rank."""
 
 pytestmark = pytest.mark.skipif(
@@ -32,8 +41,7 @@ pytestmark = pytest.mark.skipif(
 
 
 def overrides(*extra: str) -> list[str]:
-    return ["task=follow", "device=cpu", "num_envs=8", "log_interval=1000",
-            *extra]
+    return ["task=follow", "device=cpu", "num_envs=8", "log_interval=1000", *extra]
 
 
 def train(cwd: Path, dump: Path, args: list[str], nproc: int = 1) -> None:
@@ -72,8 +80,12 @@ def test_backend_follows_the_device():
 
 def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
     run = tmp_path / "run"
-    train(tmp_path, tmp_path / "dump2", overrides("model=mlp", f"run_dir={run}", "max_iterations=3",
-                                                  "save_interval=2"), nproc=2)
+    train(
+        tmp_path,
+        tmp_path / "dump2",
+        overrides("model=mlp", f"run_dir={run}", "max_iterations=3", "save_interval=2"),
+        nproc=2,
+    )
     ranks = records(tmp_path / "dump2", 2)
     assert_ranks_agree(ranks, updates=3)
     assert ranks[0][0]["normalizer_counts"]["actor.obs_normalizer.count"] == 2 * ranks[0][0]["samples_per_update"]
@@ -85,8 +97,11 @@ def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
     assert summary["iteration"] == 3 and summary["env_steps"] == 3 * 2 * ranks[0][0]["samples_per_update"]
 
     resumed = tmp_path / "resumed"
-    train(tmp_path, tmp_path / "dump1", overrides("model=mlp", f"run_dir={resumed}", "max_iterations=5",
-                                                  f"resume={run / 'model_3.pt'}"))
+    train(
+        tmp_path,
+        tmp_path / "dump1",
+        overrides("model=mlp", f"run_dir={resumed}", "max_iterations=5", f"resume={run / 'model_3.pt'}"),
+    )
     one = records(tmp_path / "dump1", 1)[0]
     assert len(one) == 2  # iterations 3 and 4
     assert json.loads((resumed / "summary.json").read_text())["iteration"] == 5
@@ -96,11 +111,15 @@ def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
 def test_staged_ranks_identical_across_stage_switches(tmp_path):
     """Offline stage-1 pre-training (own Adam) and the EMA target: the paths with state outside PPO's optimizer."""
     run = tmp_path / "run"
-    staged = ("model=alas", "stages.iterations=[1,1,1]", "stages.pretrain.data=offline",
-              "stages.pretrain.target=ema", "stages.pretrain.offline_epochs=2")
+    staged = (
+        "model=alas",
+        "stages.iterations=[1,1,1]",
+        "stages.pretrain.data=offline",
+        "stages.pretrain.target=ema",
+        "stages.pretrain.offline_epochs=2",
+    )
     train(tmp_path, tmp_path / "dump1", overrides(*staged, f"run_dir={run}", "max_iterations=1"))
-    train(tmp_path, tmp_path / "dump2", overrides(*staged, f"run_dir={run}",
-                                                  f"resume={run / 'model_1.pt'}"), nproc=2)
+    train(tmp_path, tmp_path / "dump2", overrides(*staged, f"run_dir={run}", f"resume={run / 'model_1.pt'}"), nproc=2)
     ranks = records(tmp_path / "dump2", 2)
     assert_ranks_agree(ranks, updates=2)
     assert [r["stage"] for r in ranks[0]] == [2, 3]
@@ -117,8 +136,18 @@ def test_staged_ranks_identical_across_stage_switches(tmp_path):
 
 def test_launch_seeds_collects_summaries_and_names_failures(tmp_path):
     train_cmd = f"{shlex.quote(sys.executable)} {shlex.quote(str(LAUNCHER))}"
-    cmd = [sys.executable, str(REPO / "tools" / "launch_seeds.py"), "--name", "demo", "--seeds", "0", "1",
-           "--train-cmd", train_cmd, *overrides("model=mlp", "max_iterations=1")]
+    cmd = [
+        sys.executable,
+        str(REPO / "tools" / "launch_seeds.py"),
+        "--name",
+        "demo",
+        "--seeds",
+        "0",
+        "1",
+        "--train-cmd",
+        train_cmd,
+        *overrides("model=mlp", "max_iterations=1"),
+    ]
     env = {**os.environ, "PYTHONPATH": str(REPO), "CUDA_VISIBLE_DEVICES": ""}
     p = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=110)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -129,7 +158,6 @@ def test_launch_seeds_collects_summaries_and_names_failures(tmp_path):
 
     failing = f"{shlex.quote(sys.executable)} -c \"import sys; sys.exit(int('seed=1' in sys.argv))\""
     cmd[cmd.index("--train-cmd") + 1] = failing
-    p = subprocess.run([*cmd[:3], "fails", *cmd[4:]], cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run([*cmd[:3], "fails", *cmd[4:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 1
     assert "seed 0 (exit 0" in p.stderr and "seed 1 (exit 1" in p.stderr  # seed 0 wrote no summary.json

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from conftest import compose_cfg, train_cfg
+from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 import alas.envs
@@ -22,13 +24,10 @@ from alas.envs.longhorizon import EPISODE_KEYS
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import SLOT_ID
-from conftest import compose_cfg, train_cfg
-from rsl_rl.env import VecEnv
 
 REPO = Path(__file__).resolve().parents[1]
 N = 3
 SELF = field_slices(SELF_FIELDS)
-
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +131,7 @@ def test_self_stream_ignores_moving_objects(env_lh1):
         before = env._observe(everyone)
         bq = env.ids.box_qpos
         pelvis = s.qpos[:, :3].clone()
-        s.qpos[0, bq:bq + 3] = pelvis[0] + torch.tensor([0.3, 0.0, -0.6])  # box in front of world 0's pelvis
+        s.qpos[0, bq : bq + 3] = pelvis[0] + torch.tensor([0.3, 0.0, -0.6])  # box in front of world 0's pelvis
         m = int(env.ids.slot_mocap[SLOT_ID["platform"]])
         s.mocap_pos[1:, m] = torch.cat([pelvis[1:, :2] + torch.tensor([0.0, 0.4]), torch.zeros(N - 1, 1)], -1)
         with wp.ScopedDevice(s.wp_device):
@@ -175,11 +174,13 @@ def test_root_linear_velocity_is_in_the_heading_frame(env_follow):
         qvel[:, 0:3] = torch.tensor([0.0, 1.0, 0.0])  # world +y = the heading's forward
         s.reset_worlds(everyone, qpos, qvel)
         obs = env._observe(everyone)
-        torch.testing.assert_close(obs["self"][:, -1, SELF["root_linvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N),
-                                   atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            obs["self"][:, -1, SELF["root_linvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N), atol=1e-5, rtol=0
+        )
         # root_rot: yaw-only rotation is the identity relative to the heading
-        torch.testing.assert_close(obs["self"][:, -1, SELF["root_rot"]],
-                                   torch.tensor([[1.0, 0, 0, 0, 1.0, 0]] * N), atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            obs["self"][:, -1, SELF["root_rot"]], torch.tensor([[1.0, 0, 0, 0, 1.0, 0]] * N), atol=1e-5, rtol=0
+        )
     finally:
         s.reset_worlds(everyone, saved[0], saved[1])
         env._obs = env._observe(everyone)
@@ -193,8 +194,9 @@ def test_root_angular_velocity_is_in_the_heading_frame(env_follow):
     saved = (s.qpos.clone(), s.qvel.clone())
     try:
         obs = _set_root(env, math.pi / 2, [1.0, 0.0, 0.0])
-        torch.testing.assert_close(obs["self"][:, -1, SELF["root_angvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N),
-                                   atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            obs["self"][:, -1, SELF["root_angvel"]], torch.tensor([[1.0, 0.0, 0.0]] * N), atol=1e-5, rtol=0
+        )
     finally:
         s.reset_worlds(everyone, saved[0], saved[1])
         env._obs = env._observe(everyone)
@@ -252,8 +254,16 @@ def test_rsl_rl_ppo_iteration_on_the_real_env(tmp_path):
     from alas.algos.checkpoint import save_checkpoint
 
     save_checkpoint(tmp_path / "edited.pt", state)
-    alas.train.train(train_cfg(tmp_path / "resumed", "num_envs=2", "max_iterations=2", "task.layout.pool_size=16",
-                               "algo.num_steps_per_env=8", f"resume={tmp_path / 'edited.pt'}"))
+    alas.train.train(
+        train_cfg(
+            tmp_path / "resumed",
+            "num_envs=2",
+            "max_iterations=2",
+            "task.layout.pool_size=16",
+            "algo.num_steps_per_env=8",
+            f"resume={tmp_path / 'edited.pt'}",
+        )
+    )
     resumed = load_checkpoint(tmp_path / "resumed" / "model_2.pt")["env"]["state"]
     assert resumed["curriculum"].item() >= 0.8  # the cap only grows; 0.6 > success_up lets it
     assert resumed["success_ema"][0].item() > 0.3  # EMA steps from 0.6 (at most 0.05 each), not from 0
@@ -273,18 +283,18 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     plat = int(env.ids.slot_geom_start[SLOT_ID["platform"]])
     chair = int(env.ids.slot_geom_start[SLOT_ID["chair"]])
     rows = [
-        (0, geom_of("Pelvis"), floor),       # world 0: pelvis on the floor = fall
-        (1, geom_of("L_Ankle"), plat),       # world 1: both feet on the platform, pelvis on the chair
+        (0, geom_of("Pelvis"), floor),  # world 0: pelvis on the floor = fall
+        (1, geom_of("L_Ankle"), plat),  # world 1: both feet on the platform, pelvis on the chair
         (1, plat, geom_of("R_Toe")),
         (1, geom_of("Pelvis"), chair),
-        (1, geom_of("L_Hand"), wall),        #          a hand on the wall is allowed
-        (1, geom_of("L_Elbow"), chair),      #          a forearm on an armrest and the back against the
-        (1, chair, geom_of("Spine")),        #          backrest are how people sit
-        (2, box, floor),                     # world 2: box on the floor held by both hands, a hand on the floor
-        (2, geom_of("L_Hand"), box),         #          (picking a small box up from it): no fall
+        (1, geom_of("L_Hand"), wall),  #          a hand on the wall is allowed
+        (1, geom_of("L_Elbow"), chair),  #          a forearm on an armrest and the back against the
+        (1, chair, geom_of("Spine")),  #          backrest are how people sit
+        (2, box, floor),  # world 2: box on the floor held by both hands, a hand on the floor
+        (2, geom_of("L_Hand"), box),  #          (picking a small box up from it): no fall
         (2, box, geom_of("R_Wrist")),
         (2, geom_of("R_Hand"), floor),
-        (0, geom_of("Head"), wall),          # beyond nacon: ignored
+        (0, geom_of("Head"), wall),  # beyond nacon: ignored
     ]
     nacon = torch.tensor([len(rows) - 1], dtype=torch.int32)
     world = torch.tensor([r[0] for r in rows], dtype=torch.int32)
@@ -301,8 +311,12 @@ def test_contact_flags_from_hand_built_rows(env_lh1):
     assert [r.nonzero().flatten().tolist() for r in fl.nonfoot_slot] == [[], [c], [SLOT_ID["box"]]]
     # what a seated person does not rest on furniture, and the resting bodies on the floor, are falls
     rows = [(0, geom_of("Head"), chair), (1, geom_of("L_Elbow"), floor), (2, geom_of("Torso"), floor)]
-    fl = env.contacts(torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32),
-                      torch.tensor([r[0] for r in rows], dtype=torch.int32), torch.tensor([3], dtype=torch.int32), N)
+    fl = env.contacts(
+        torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.int32),
+        torch.tensor([r[0] for r in rows], dtype=torch.int32),
+        torch.tensor([3], dtype=torch.int32),
+        N,
+    )
     assert fl.fall.tolist() == [True, True, True]
     # the same rows with nacon = 0: nothing
     fl0 = env.contacts(geom, world, torch.tensor([0], dtype=torch.int32), N)
@@ -349,8 +363,13 @@ def test_box_mass_constants_match_mj_setconst(env_carry):
     for w in range(env.num_envs):
         m, _ = _c_model_of_world(env, w)
         for f in ("body_subtreemass", "body_invweight0", "dof_invweight0"):
-            torch.testing.assert_close(env.sim.model_field(f)[w].double(), torch.as_tensor(getattr(m, f)),
-                                       rtol=1e-5, atol=1e-6, msg=lambda e: f"world {w} {f}: {e}")
+            torch.testing.assert_close(
+                env.sim.model_field(f)[w].double(),
+                torch.as_tensor(getattr(m, f)),
+                rtol=1e-5,
+                atol=1e-6,
+                msg=lambda e: f"world {w} {f}: {e}",
+            )
 
 
 def test_box_in_free_flight_matches_the_c_engine(env_carry):
@@ -362,8 +381,8 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
     s, bp, bv = env.sim, env.ids.box_qpos, env.ids.box_qvel
     env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool))
     s.qpos[:, bp + 2] = 4.0  # 4 m up: 0.5 s of falling ends 2.8 m up, above the humanoid
-    s.qvel[:, bv:bv + 3] = 0.0
-    s.qvel[:, bv + 3:bv + 6] = torch.tensor([10.0, -8.0, 6.0])
+    s.qvel[:, bv : bv + 3] = 0.0
+    s.qvel[:, bv + 3 : bv + 6] = torch.tensor([10.0, -8.0, 6.0])
     start_q, start_v = s.qpos.clone(), s.qvel.clone()
     steps = 60
     for _ in range(steps):
@@ -375,14 +394,17 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
         d.ctrl[:] = s.ctrl[w].numpy()
         for _ in range(steps):
             mujoco.mj_step(m, d)
-        torch.testing.assert_close(s.qvel[w, bv:bv + 6].double(), torch.as_tensor(d.qvel[bv:bv + 6]),
-                                   rtol=0.0, atol=0.05)
+        torch.testing.assert_close(
+            s.qvel[w, bv : bv + 6].double(), torch.as_tensor(d.qvel[bv : bv + 6]), rtol=0.0, atol=0.05
+        )
 
 
 def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0) -> list[str]:
     """Overrides of ``task.reset.carry_phases``."""
-    return [f"task.reset.carry_phases.{k}={v}" for k, v in
-            dict(approach=approach, at_box=at_box, held=held, at_target=at_target).items()]
+    return [
+        f"task.reset.carry_phases.{k}={v}"
+        for k, v in dict(approach=approach, at_box=at_box, held=held, at_target=at_target).items()
+    ]
 
 
 def test_carry_can_start_with_the_box_in_the_hands():
@@ -390,7 +412,7 @@ def test_carry_can_start_with_the_box_in_the_hands():
     env = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0)
     s, m = env.sim, env.mj_model
     assert env.held_start.all() and env.trackers["grasped"].all()
-    box = s.qpos[:, env.ids.box_qpos:env.ids.box_qpos + 3]
+    box = s.qpos[:, env.ids.box_qpos : env.ids.box_qpos + 3]
     gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
     torch.testing.assert_close(box, 0.5 * (s.geom_xpos[:, gl] + s.geom_xpos[:, gr]))
     assert (box[:, 2] > env.w_slot_dims[:, 0, 2] / 2 + 0.3).all()  # lifted well off the floor
@@ -416,8 +438,7 @@ def test_carry_can_start_with_the_box_in_the_hands():
     plain = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
     assert not plain.held_start.any() and not plain.trackers["grasped"].any()
     # held-out trials (evaluation) start every carry with the box on its support, whatever the training phases
-    held_out = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0,
-                                  held_out=True)
+    held_out = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0, held_out=True)
     assert not held_out.held_start.any() and not held_out.trackers["grasped"].any()
 
 
@@ -429,8 +450,8 @@ def test_carry_starts_at_the_box_and_next_to_the_target():
     fresh = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(approach=1.0)), N, "cpu", seed=0)
     near = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(at_box=1.0)), N, "cpu", seed=0)
     b = near.ids.box_qpos
-    box = near.sim.qpos[:, b:b + 3]
-    torch.testing.assert_close(box, fresh.sim.qpos[:, b:b + 3])  # the box is where the layout put it
+    box = near.sim.qpos[:, b : b + 3]
+    torch.testing.assert_close(box, fresh.sim.qpos[:, b : b + 3])  # the box is where the layout put it
     to_box = box[:, :2] - near.sim.qpos[:, :2]
     dist = torch.linalg.norm(to_box, dim=-1)
     assert ((dist >= 0.45 - 1e-5) & (dist <= 0.6 + 1e-5)).all()
@@ -446,9 +467,9 @@ def test_carry_starts_at_the_box_and_next_to_the_target():
     assert not near.held_start.any() and not near.trackers["grasped"].any()
     end = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(at_target=1.0)), N, "cpu", seed=0)
     assert end.held_start.all() and end.trackers["grasped"].all()
-    origin = fresh.sim.qpos[:, b:b + 2]
+    origin = fresh.sim.qpos[:, b : b + 2]
     goal = end.w_target_pos[:, 0, :2]
-    frac = torch.linalg.norm(end.sim.qpos[:, b:b + 2] - origin, dim=-1) / torch.linalg.norm(goal - origin, dim=-1)
+    frac = torch.linalg.norm(end.sim.qpos[:, b : b + 2] - origin, dim=-1) / torch.linalg.norm(goal - origin, dim=-1)
     assert ((frac >= 0.8 - 1e-4) & (frac <= 0.95 + 1e-4)).all()
 
 
@@ -478,23 +499,33 @@ def test_env_stream_object_fields_in_the_heading_frame():
     q[:, 0:3] = torch.tensor([0.0, 0.0, 0.96])
     q[:, 3:7] = yaw_quat(torch.full((N,), math.pi / 2))
     b = env.ids.box_qpos
-    q[:, b:b + 3] = torch.tensor([1.0, 0.0, 0.96 + 0.3])
-    q[:, b + 3:b + 7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    q[:, b : b + 3] = torch.tensor([1.0, 0.0, 0.96 + 0.3])
+    q[:, b + 3 : b + 7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
     qv = torch.zeros_like(s.qvel)
-    qv[:, env.ids.box_qvel:env.ids.box_qvel + 3] = torch.tensor([0.5, 0.0, 0.0])  # box moving along +x
+    qv[:, env.ids.box_qvel : env.ids.box_qvel + 3] = torch.tensor([0.5, 0.0, 0.0])  # box moving along +x
     s.reset_worlds(everyone, q, qv)
     e = field_slices(env_fields(env.num_wp, env.grid))
     cur = env._observe(everyone)["env"][:, -1]
     torch.testing.assert_close(cur[:, e["object_pos"]], torch.tensor([[0.0, -1.0, 0.3]] * N), atol=1e-5, rtol=0)
-    torch.testing.assert_close(cur[:, e["object_rot"]], torch.tensor([[0.0, -1.0, 0.0, 1.0, 0.0, 0.0]] * N),
-                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        cur[:, e["object_rot"]], torch.tensor([[0.0, -1.0, 0.0, 1.0, 0.0, 0.0]] * N), atol=1e-5, rtol=0
+    )
     torch.testing.assert_close(cur[:, e["object_vel"]], torch.tensor([[0.0, -0.5, 0.0]] * N), atol=1e-5, rtol=0)
     torch.testing.assert_close(cur[:, e["object_size"]], env.box_half)
     assert torch.equal(cur[:, e["skill"]], torch.tensor([[0.0, 1.0, 0.0, 0.0]] * N))  # carry one-hot
 
 
-_SYNCING_OPS = ("item", "_local_scalar_dense", "nonzero", "masked_select", "unique", "is_nonzero", "equal", "allclose",
-                "repeat_interleave")
+_SYNCING_OPS = (
+    "item",
+    "_local_scalar_dense",
+    "nonzero",
+    "masked_select",
+    "unique",
+    "is_nonzero",
+    "equal",
+    "allclose",
+    "repeat_interleave",
+)
 
 
 class _SyncRecorder:
@@ -513,8 +544,14 @@ class _SyncRecorder:
                     import traceback
 
                     stack = traceback.extract_stack()
-                    site = next((f"{f.filename}:{f.lineno} in {f.name}" for f in reversed(stack)
-                                 if "/alas/" in f.filename or "/rsl_rl/" in f.filename), "?")
+                    site = next(
+                        (
+                            f"{f.filename}:{f.lineno} in {f.name}"
+                            for f in reversed(stack)
+                            if "/alas/" in f.filename or "/rsl_rl/" in f.filename
+                        ),
+                        "?",
+                    )
                     via = " via torch.optim" if any("/torch/optim/" in f.filename for f in stack) else ""
                     found.append(f"{func.__name__} at {site}{via}")
                 return func(*args, **(kwargs or {}))
@@ -560,8 +597,10 @@ def test_placed_box_starts_clear_of_the_platform(k):
     env.plan.sample_start = lambda u, w: torch.full_like(u, k, dtype=torch.long)
     everyone = torch.ones(n, dtype=torch.bool)
     env._reset_worlds(everyone)
-    torch.testing.assert_close(env.sim.qpos[:, env.ids.box_qpos + 3:env.ids.box_qpos + 7],
-                               yaw_quat(env.layouts.box_yaw[env.layout, k] + env.rot))
+    torch.testing.assert_close(
+        env.sim.qpos[:, env.ids.box_qpos + 3 : env.ids.box_qpos + 7],
+        yaw_quat(env.layouts.box_yaw[env.layout, k] + env.rot),
+    )
     env.step(torch.zeros(n, env.num_actions))
     s = env.sim
     rows = slice(0, int(s.nacon[0]))
@@ -577,8 +616,9 @@ def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
     """The update's mini-batches wait for the device only where rsl_rl's adaptive schedule decides the learning rate
     from the KL (a Python float); loss sums stay on the device and come back in one transfer at the end. (torch's
     CPU Adam reads its step counts with .item(); on CUDA they stay on the host.)"""
-    cfg = train_cfg(tmp_path, "task=follow", f"model={model}", "num_envs=4", "task.layout.pool_size=16",
-                    "algo.num_steps_per_env=4")
+    cfg = train_cfg(
+        tmp_path, "task=follow", f"model={model}", "num_envs=4", "task.layout.pool_size=16", "algo.num_steps_per_env=4"
+    )
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
     runner = alas.train.make_runner(cfg, env, log_dir=None, device="cpu")
     runner.alg.train_mode()
@@ -631,7 +671,7 @@ def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     qpos = s.qpos.clone()
     qpos[:, 0:2], qpos[:, 2] = target[:, :2], target[:, 2] + 0.12
     qpos[:, 3:7] = yaw_quat(env.w_slot_yaw[w, slot])  # facing the way the seat faces
-    qpos[:, 7:7 + env.num_actions] = pose
+    qpos[:, 7 : 7 + env.num_actions] = pose
     everyone = torch.ones(n, dtype=torch.bool)
     s.reset_worlds(everyone, qpos, torch.zeros_like(s.qvel))
     env._obs = env._observe(everyone)
@@ -683,8 +723,9 @@ def test_compiled_env_steps_like_the_eager_env():
     before = counters["stats"]["unique_graphs"]
     envs = {}
     for backend in ("aot_eager", None):
-        envs[backend] = alas.envs.make_env(compose_cfg("task=lh1", f"sim.compile_env={backend or 'null'}"), 8,
-                                           "cpu", seed=0)
+        envs[backend] = alas.envs.make_env(
+            compose_cfg("task=lh1", f"sim.compile_env={backend or 'null'}"), 8, "cpu", seed=0
+        )
         envs[backend].episode_length_buf[:3] = envs[backend].max_episode_length - 2  # three worlds time out
     g = torch.Generator().manual_seed(0)
     resets = 0
@@ -714,15 +755,24 @@ def test_train_subtasks_keep_training_out_of_the_other_subtasks():
 def test_curriculum_survives_a_resume_with_another_world_count(tmp_path):
     """The curriculum and the success EMA do not depend on the world count: a run resumed on 3 worlds from a
     checkpoint of 2 carries them on (the episode clocks start afresh)."""
-    alas.train.train(train_cfg(tmp_path, "num_envs=2", "max_iterations=1", "task.layout.pool_size=16",
-                               "algo.num_steps_per_env=8"))
+    alas.train.train(
+        train_cfg(tmp_path, "num_envs=2", "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8")
+    )
     from alas.algos.checkpoint import load_checkpoint, save_checkpoint
 
     state = load_checkpoint(tmp_path / "model_1.pt")
     state["env"]["state"]["curriculum"].fill_(0.8)
     state["env"]["state"]["success_ema"].fill_(0.6)
     save_checkpoint(tmp_path / "edited.pt", state)
-    alas.train.train(train_cfg(tmp_path / "resumed", "num_envs=3", "max_iterations=2", "task.layout.pool_size=16",
-                               "algo.num_steps_per_env=8", f"resume={tmp_path / 'edited.pt'}"))
+    alas.train.train(
+        train_cfg(
+            tmp_path / "resumed",
+            "num_envs=3",
+            "max_iterations=2",
+            "task.layout.pool_size=16",
+            "algo.num_steps_per_env=8",
+            f"resume={tmp_path / 'edited.pt'}",
+        )
+    )
     resumed = load_checkpoint(tmp_path / "resumed" / "model_2.pt")["env"]["state"]
     assert resumed["curriculum"].item() >= 0.8 and resumed["success_ema"][0].item() > 0.3

@@ -19,29 +19,59 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from conftest import compose_cfg
 
 import alas.envs
 from alas.envs.kernels import obs as obs_kernel
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, \
-    field_slices
 from alas.envs.mirror import joint_map
+from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
 from alas.envs.rotations import quat_mul, yaw_quat
 from alas.envs.scene import SLOT_ID, SLOTS, park_position
 from alas.envs.tasks import SKILL_ID, SkillStep
-from conftest import compose_cfg
 
 N = 6
-STATE = ("episode", "trial", "layout", "rot", "w_slot_pos", "w_slot_yaw", "w_slot_dims", "w_target_pos",
-         "w_target_slot", "w_path", "w_path_duration", "box_half", "box_mass", "held_start", "episode_length_buf",
-         "episode_steps", "sub_t0", "box_start", "prev_action")
-FIELDS = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia", "body_subtreemass",
-          "body_invweight0", "dof_invweight0")
+STATE = (
+    "episode",
+    "trial",
+    "layout",
+    "rot",
+    "w_slot_pos",
+    "w_slot_yaw",
+    "w_slot_dims",
+    "w_target_pos",
+    "w_target_slot",
+    "w_path",
+    "w_path_duration",
+    "box_half",
+    "box_mass",
+    "held_start",
+    "episode_length_buf",
+    "episode_steps",
+    "sub_t0",
+    "box_start",
+    "prev_action",
+)
+FIELDS = (
+    "geom_size",
+    "geom_pos",
+    "geom_aabb",
+    "geom_rbound",
+    "body_mass",
+    "body_inertia",
+    "body_subtreemass",
+    "body_invweight0",
+    "dof_invweight0",
+)
 
 
 def make_pair(task: str, *overrides: str, n: int = N, held_out: bool = False, device: str = "cpu"):
     """(torch reference env, kernel env) of ``task`` with the same seed and ``overrides``."""
-    return tuple(alas.envs.make_env(compose_cfg(f"task={task}", f"sim.env_kernels={on}", *overrides), n, device,
-                                    seed=0, held_out=held_out) for on in ("false", "true"))
+    return tuple(
+        alas.envs.make_env(
+            compose_cfg(f"task={task}", f"sim.env_kernels={on}", *overrides), n, device, seed=0, held_out=held_out
+        )
+        for on in ("false", "true")
+    )
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +100,11 @@ def close(a: torch.Tensor, b: torch.Tensor, what: str, atol: float = 1e-5, rtol:
 
 def assert_obs_close(a, b, env, atol: float = 1e-5, height_flips: int = 0) -> None:
     """Every field of every observation group; up to ``height_flips`` height-map entries may differ (edge rays)."""
-    groups = {"self": field_slices(SELF_FIELDS), "env": field_slices(env.env_fields),
-              "critic": field_slices(CRITIC_FIELDS)}
+    groups = {
+        "self": field_slices(SELF_FIELDS),
+        "env": field_slices(env.env_fields),
+        "critic": field_slices(CRITIC_FIELDS),
+    }
     for group, fields in groups.items():
         for name, sl in fields.items():
             x, y = a[group][..., sl], b[group][..., sl]
@@ -96,15 +129,20 @@ def assert_states_close(ref, ker, atol: float = 1e-5, sim_atol: float = 1e-5) ->
         close(ref.sim.model_field(name), ker.sim.model_field(name), f"model.{name}", atol=atol, rtol=1e-6)
     hr, hk = ref.obs_builder.history, ker.obs_builder.history
     close(hr.self_raw, hk.self_raw, "history.self_raw", atol=max(atol, sim_atol))
-    close(hr.env_raw[..., _no_heights(ref)], hk.env_raw[..., _no_heights(ref)], "history.env_raw",
-          atol=max(atol, sim_atol))
+    close(
+        hr.env_raw[..., _no_heights(ref)],
+        hk.env_raw[..., _no_heights(ref)],
+        "history.env_raw",
+        atol=max(atol, sim_atol),
+    )
 
 
 def sync(ref, ker) -> None:
     """``ker`` takes ``ref``'s whole per-world state, in place (tests share the envs of a pair)."""
     s = ref.sim
-    ker.sim.reset_worlds(torch.ones(ref.num_envs, dtype=torch.bool), s.qpos, s.qvel, s.mocap_pos.clone(),
-                         s.mocap_quat.clone())
+    ker.sim.reset_worlds(
+        torch.ones(ref.num_envs, dtype=torch.bool), s.qpos, s.qvel, s.mocap_pos.clone(), s.mocap_quat.clone()
+    )
     for name in STATE:
         getattr(ker, name).copy_(getattr(ref, name))
     for name in ("k", "outcome", "success_time"):
@@ -155,11 +193,11 @@ def random_state(env, seed: int) -> None:
     qpos[:, 0:2] = 3.0 * u(n, 2) - 1.5
     qpos[:, 2] = 0.6 + 0.5 * u(n)
     qpos[:, 3:7] = torch.nn.functional.normalize(nrm(n, 4), dim=-1)
-    qpos[:, 7:7 + env.num_actions] = env.stand_q + 0.3 * nrm(n, env.num_actions)
+    qpos[:, 7 : 7 + env.num_actions] = env.stand_q + 0.3 * nrm(n, env.num_actions)
     b = env.ids.box_qpos
-    qpos[:, b:b + 2] = 3.0 * u(n, 2) - 1.5
+    qpos[:, b : b + 2] = 3.0 * u(n, 2) - 1.5
     qpos[:, b + 2] = 0.1 + u(n)
-    qpos[:, b + 3:b + 7] = torch.nn.functional.normalize(nrm(n, 4), dim=-1)
+    qpos[:, b + 3 : b + 7] = torch.nn.functional.normalize(nrm(n, 4), dim=-1)
     s.reset_worlds(torch.ones(n, dtype=torch.bool), qpos, qvel)
     env.state.k.copy_(torch.randint(0, k + 1, (n,), generator=g))  # K: the plan is complete
     env.episode_steps.copy_(torch.randint(0, 400, (n,), generator=g))
@@ -182,13 +220,16 @@ def random_state(env, seed: int) -> None:
 
 # ---------------------------------------------------------------------------------- the item table
 
+
 def test_item_table_covers_every_column_once():
     """Every raw and output column of the self and env frames and every critic column is written by one item."""
     w, g = 10, 7
     items = obs_kernel.item_table(w, g)
-    for grp, raw, out in ((obs_kernel.SELF_GROUP, SELF_RAW_FIELDS, SELF_FIELDS),
-                          (obs_kernel.ENV_GROUP, env_raw_fields(w, g), env_fields(w, g)),
-                          (obs_kernel.CRITIC_GROUP, None, CRITIC_FIELDS)):
+    for grp, raw, out in (
+        (obs_kernel.SELF_GROUP, SELF_RAW_FIELDS, SELF_FIELDS),
+        (obs_kernel.ENV_GROUP, env_raw_fields(w, g), env_fields(w, g)),
+        (obs_kernel.CRITIC_GROUP, None, CRITIC_FIELDS),
+    ):
         rows = items[items[:, obs_kernel.GROUP] == grp]
         for col, fields in ((obs_kernel.RAW_COL, raw), (obs_kernel.OUT_COL, out)):
             if fields is None:
@@ -198,6 +239,7 @@ def test_item_table_covers_every_column_once():
 
 
 # ---------------------------------------------------------------------------------- observations
+
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_observations_match_the_reference_on_random_states(lh1, seed):
@@ -226,13 +268,18 @@ def _place(env, yaw: float) -> None:
     qpos, qvel = s.qpos.clone(), torch.zeros_like(s.qvel)
     qpos[:, :3] = torch.tensor([1.0, 0.8, 0.9])
     qpos[:, 3:7] = yaw_quat(torch.full((n,), yaw))
-    qpos[:, 7:7 + env.num_actions] = env.stand_q
+    qpos[:, 7 : 7 + env.num_actions] = env.stand_q
     b = env.ids.box_qpos
-    qpos[:, b:b + 7] = torch.tensor([6.0, 6.0, 0.2, 1.0, 0.0, 0.0, 0.0])
+    qpos[:, b : b + 7] = torch.tensor([6.0, 6.0, 0.2, 1.0, 0.0, 0.0, 0.0])
     qvel[:, 0], qvel[:, 5] = 1.0, 0.5
     parked = torch.as_tensor(np.stack([park_position(x) for x in SLOTS[1:]]), dtype=torch.float32)
-    s.reset_worlds(torch.ones(n, dtype=torch.bool), qpos, qvel, parked[None].expand(n, -1, -1).clone(),
-                   torch.tensor([1.0, 0, 0, 0]).expand(n, len(SLOTS) - 1, 4).clone())
+    s.reset_worlds(
+        torch.ones(n, dtype=torch.bool),
+        qpos,
+        qvel,
+        parked[None].expand(n, -1, -1).clone(),
+        torch.tensor([1.0, 0, 0, 0]).expand(n, len(SLOTS) - 1, 4).clone(),
+    )
 
 
 def test_observations_of_a_hand_built_pose(lh1):
@@ -276,7 +323,7 @@ def test_observations_of_a_hand_built_pose(lh1):
         torch.testing.assert_close(env_cur[:, ef["target_pos"]], expect([1.0, 0.0, 0.0]), atol=1e-5, rtol=0)
         torch.testing.assert_close(env_cur[:, ef["object_pos"]], expect([0.0] * 3))  # Follow: no object
         torch.testing.assert_close(env_cur[:, ef["object_rot"]], expect([0.0, -1.0, 0, 1.0, 0, 0]))  # world axes
-        torch.testing.assert_close(env_cur[:, ef["height_map"]], expect([-0.9] * ker.grid ** 2), atol=1e-5, rtol=0)
+        torch.testing.assert_close(env_cur[:, ef["height_map"]], expect([-0.9] * ker.grid**2), atol=1e-5, rtol=0)
         crit, t = o["critic"], 30 * ker.dt
         torch.testing.assert_close(crit[:, cf["object_mass"]], expect([4.0]))
         torch.testing.assert_close(crit[:, cf["hand_box"]], expect([1.0, 0.0]))
@@ -288,8 +335,9 @@ def test_observations_of_a_hand_built_pose(lh1):
         torch.testing.assert_close(past[:, sf["root_linvel"]], expect([-1.0, 0.0, 0.0]), atol=1e-6, rtol=0)
         torch.testing.assert_close(cur[:, sf["root_linvel"]], expect([-1.0, 0.0, 0.0]), atol=1e-6, rtol=0)
         torch.testing.assert_close(cur[:, sf["root_rot"]], expect([1.0, 0, 0, 0, 1, 0]), atol=1e-6, rtol=0)
-        torch.testing.assert_close(o2["env"][:, -1, ef["waypoints"]], expect([0.0, -2.0] * ker.num_wp), atol=1e-5,
-                                   rtol=0)
+        torch.testing.assert_close(
+            o2["env"][:, -1, ef["waypoints"]], expect([0.0, -2.0] * ker.num_wp), atol=1e-5, rtol=0
+        )
     assert_obs_close(first[0], first[1], lh1[0])
     assert_obs_close(second[0], second[1], lh1[0])
 
@@ -310,27 +358,33 @@ def test_kernel_observation_of_a_mirrored_state_is_the_mirrored_observation(lh1)
     qpos, qvel = torch.zeros_like(s.qpos), torch.zeros_like(s.qvel)
     even, odd = torch.arange(0, N, 2), torch.arange(1, N, 2)
     m = len(even)
-    tilt = torch.nn.functional.normalize(torch.tensor([1.0, 0.08, -0.05, 0.0]) + 0.05 * torch.randn(m, 4, generator=g),
-                                         dim=-1)
+    tilt = torch.nn.functional.normalize(
+        torch.tensor([1.0, 0.08, -0.05, 0.0]) + 0.05 * torch.randn(m, 4, generator=g), dim=-1
+    )
     qpos[even, :3] = torch.tensor([1.0, 0.8, 0.92]) + 0.1 * torch.randn(m, 3, generator=g)
     qpos[even, 3:7] = quat_mul(yaw_quat(0.7 + torch.randn(m, generator=g)), tilt)
-    qpos[even, 7:7 + na] = env.stand_q + 0.2 * torch.randn(m, na, generator=g)
-    qpos[even, bq:bq + 3] = torch.tensor([1.25, 1.25, 0.2])
-    qpos[even, bq + 3:bq + 7] = yaw_quat(torch.full((m,), 0.3))
-    qvel[even, :6 + na] = torch.randn(m, 6 + na, generator=g)
+    qpos[even, 7 : 7 + na] = env.stand_q + 0.2 * torch.randn(m, na, generator=g)
+    qpos[even, bq : bq + 3] = torch.tensor([1.25, 1.25, 0.2])
+    qpos[even, bq + 3 : bq + 7] = yaw_quat(torch.full((m,), 0.3))
+    qvel[even, : 6 + na] = torch.randn(m, 6 + na, generator=g)
     flip = torch.tensor([1.0, -1.0, 1.0])
     qpos[odd] = qpos[even]
     qpos[odd, :3] *= flip
     qpos[odd, 3:7] = _mirror_quat(qpos[even, 3:7])
-    qpos[odd, 7:7 + na] = sign * qpos[even, 7:7 + na][:, perm]
-    qpos[odd, bq:bq + 3] *= flip
-    qpos[odd, bq + 3:bq + 7] = _mirror_quat(qpos[even, bq + 3:bq + 7])
+    qpos[odd, 7 : 7 + na] = sign * qpos[even, 7 : 7 + na][:, perm]
+    qpos[odd, bq : bq + 3] *= flip
+    qpos[odd, bq + 3 : bq + 7] = _mirror_quat(qpos[even, bq + 3 : bq + 7])
     qvel[odd, 0:3] = qvel[even, 0:3] * flip
     qvel[odd, 3:6] = qvel[even, 3:6] * torch.tensor([-1.0, 1.0, -1.0])
-    qvel[odd, 6:6 + na] = sign * qvel[even, 6:6 + na][:, perm]
+    qvel[odd, 6 : 6 + na] = sign * qvel[even, 6 : 6 + na][:, perm]
     parked = torch.as_tensor(np.stack([park_position(x) for x in SLOTS[1:]]), dtype=torch.float32)
-    s.reset_worlds(torch.ones(N, dtype=torch.bool), qpos, qvel, parked[None].expand(N, -1, -1).clone(),
-                   torch.tensor([1.0, 0, 0, 0]).expand(N, len(SLOTS) - 1, 4).clone())
+    s.reset_worlds(
+        torch.ones(N, dtype=torch.bool),
+        qpos,
+        qvel,
+        parked[None].expand(N, -1, -1).clone(),
+        torch.tensor([1.0, 0, 0, 0]).expand(N, len(SLOTS) - 1, 4).clone(),
+    )
     for name in ("geom_size", "geom_pos", "geom_aabb", "geom_rbound"):  # the same box (the rays see its geom)
         field = s.model_field(name)
         field[odd] = field[even]
@@ -349,19 +403,32 @@ def test_kernel_observation_of_a_mirrored_state_is_the_mirrored_observation(lh1)
         o = env._observe(torch.ones(N, dtype=torch.bool))
         mirrored = env.mirror.obs(o)
         assert (o["self"][odd] - o["self"][even]).abs().max() > 0.1  # not vacuous
-        for group, fields in (("self", field_slices(SELF_FIELDS)), ("env", field_slices(env.env_fields)),
-                              ("critic", field_slices(CRITIC_FIELDS))):
+        for group, fields in (
+            ("self", field_slices(SELF_FIELDS)),
+            ("env", field_slices(env.env_fields)),
+            ("critic", field_slices(CRITIC_FIELDS)),
+        ):
             for name, sl in fields.items():
-                torch.testing.assert_close(o[group][odd][..., sl], mirrored[group][even][..., sl], atol=1e-4, rtol=0,
-                                           msg=lambda msg, f=f"{group}.{name}", k=kk: f"k={k} {f}: {msg}")
+                torch.testing.assert_close(
+                    o[group][odd][..., sl],
+                    mirrored[group][even][..., sl],
+                    atol=1e-4,
+                    rtol=0,
+                    msg=lambda msg, f=f"{group}.{name}", k=kk: f"k={k} {f}: {msg}",
+                )
 
 
 # ---------------------------------------------------------------------------------- the plan
 
+
 def _random_results(env, g) -> tuple[dict, torch.Tensor]:
     n = env.num_envs
-    results = {name: SkillStep(torch.rand(n, generator=g), {}, torch.rand(n, generator=g) < 0.35,
-                               torch.rand(n, generator=g) < 0.15) for name in env._plan_skills}
+    results = {
+        name: SkillStep(
+            torch.rand(n, generator=g), {}, torch.rand(n, generator=g) < 0.35, torch.rand(n, generator=g) < 0.15
+        )
+        for name in env._plan_skills
+    }
     return results, torch.rand(n, generator=g) < 0.15
 
 
@@ -377,8 +444,9 @@ def random_plan_state(env, seed: int) -> None:
     env.episode_steps[: n // 2] = torch.randint(0, 400, (n // 2,), generator=g)
     env.sub_t0.copy_(env.episode_steps.float() * env.dt - 40 * torch.rand(n, generator=g))  # some past the limit
     env.w_path_duration.copy_(20 * torch.rand(*env.w_path_duration.shape, generator=g))
-    env.episode_length_buf.copy_(torch.randint(env.max_episode_length - 3, env.max_episode_length + 1, (n,),
-                                               generator=g))
+    env.episode_length_buf.copy_(
+        torch.randint(env.max_episode_length - 3, env.max_episode_length + 1, (n,), generator=g)
+    )
     env.episode_length_buf[: n // 2] = 5
     env.trackers["grasped"] = torch.rand(n, generator=g) < 0.5
     env.box_start.copy_(torch.randn(n, 3, generator=g))
@@ -456,15 +524,19 @@ def test_plan_step_of_hand_built_states(lh1):
     assert ker.state.k.tolist() == [4, 1, 1, 0, 0, 0]
     t = 300 * ker.dt
     assert ker.state.success_time[0, 3] == pytest.approx(t) and ker.sub_t0[2] == pytest.approx(t)
-    torch.testing.assert_close(ker.box_start[2], ker.sim.qpos[2, ker.ids.box_qpos:ker.ids.box_qpos + 3])
+    torch.testing.assert_close(ker.box_start[2], ker.sim.qpos[2, ker.ids.box_qpos : ker.ids.box_qpos + 3])
     rew = ker.cfg.reward
     pay = rew.completion_bonus + (rew.task + rew.alive) / (1 - rew.success_gamma)
-    expect = [rew.task * (3 + 0.25) / 4 + rew.alive + rew.subtask_bonus + pay, rew.task * (1 + 0.25) / 4 + rew.alive,
-              rew.task * 0.25 / 4 + rew.alive + rew.subtask_bonus] + [rew.task * 0.25 / 4 + rew.alive] * 3
+    expect = [
+        rew.task * (3 + 0.25) / 4 + rew.alive + rew.subtask_bonus + pay,
+        rew.task * (1 + 0.25) / 4 + rew.alive,
+        rew.task * 0.25 / 4 + rew.alive + rew.subtask_bonus,
+    ] + [rew.task * 0.25 / 4 + rew.alive] * 3
     torch.testing.assert_close(reward, torch.tensor(expect))
 
 
 # ---------------------------------------------------------------------------------- resets
+
 
 def random_reset_state(env, seed: int) -> torch.Tensor:
     """Random episode counters, curriculum and success EMA (the draws' inputs) and a random reset mask."""
@@ -497,7 +569,7 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
         held += int(ker.held_start[mask].sum())
         if ker.carry_start.enabled:
             b = ker.ids.box_qpos
-            dist = torch.linalg.norm(ker.sim.qpos[:, b:b + 2] - ker.sim.qpos[:, :2], dim=-1)
+            dist = torch.linalg.norm(ker.sim.qpos[:, b : b + 2] - ker.sim.qpos[:, :2], dim=-1)
             at_box += int(((dist > 0.44) & (dist < 0.61) & ~ker.held_start & mask).sum())
     if pair == "carry":
         assert held > 0 and at_box > 0  # the Carry phases were exercised
@@ -514,24 +586,23 @@ def test_held_out_resets_place_known_layouts(lh1_held_out):
     mask[-1] = False
     ker._reset_worlds(mask)
     assert ker.trial[:-1].tolist() == [L + w for w in range(N - 1)] and ker.episode[:-1].tolist() == [4] * (N - 1)
-    lay = ker.layouts.trial_layout[:N - 1]
+    lay = ker.layouts.trial_layout[: N - 1]
     assert ker.layout[:-1].tolist() == lay.tolist() and ker.state.k[:-1].tolist() == [0] * (N - 1)
     torch.testing.assert_close(ker.rot[:-1], torch.full((N - 1,), math.pi / 2))
     sp = ker.layouts.slot_pos[lay]
     turned = torch.stack([-sp[..., 1], sp[..., 0], sp[..., 2]], -1)
     parked = sp[..., 0:1] > 20
     torch.testing.assert_close(ker.w_slot_pos[:-1], torch.where(parked, sp, turned), atol=1e-5, rtol=0)
-    torch.testing.assert_close(ker.sim.mocap_pos[:-1], ker.w_slot_pos[:-1, 1:len(SLOTS)])
+    torch.testing.assert_close(ker.sim.mocap_pos[:-1], ker.w_slot_pos[:-1, 1 : len(SLOTS)])
     start = ker.layouts.start_xy[lay, 0]
-    torch.testing.assert_close(ker.sim.qpos[:-1, :2], torch.stack([-start[:, 1], start[:, 0]], -1), atol=1e-4,
-                               rtol=0)
+    torch.testing.assert_close(ker.sim.qpos[:-1, :2], torch.stack([-start[:, 1], start[:, 0]], -1), atol=1e-4, rtol=0)
     assert ker.episode_steps[:-1].tolist() == [0] * (N - 1) and not ker.held_start.any()
 
 
 # ---------------------------------------------------------------------------------- whole control steps
 
-@pytest.mark.parametrize("task,held_out,graph", [("lh1", False, True), ("carry", False, False),
-                                                 ("follow", True, True)])
+
+@pytest.mark.parametrize("task,held_out,graph", [("lh1", False, True), ("carry", False, False), ("follow", True, True)])
 def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
     """Same seed and actions, 10 control steps with time-outs, falls and auto-resets: the same observations,
     rewards, dones, time-outs, records, logs and states with the kernels (captured graphs, or eager launches) as
@@ -602,9 +673,10 @@ def test_rebound_tensors_are_followed():
 
 def test_training_step_with_kernels_has_no_host_syncing_ops(tmp_path):
     """The switch on: a rollout step of training still never needs a value on the host (see test_env)."""
-    import alas.train
     from conftest import train_cfg
     from test_env import _SyncRecorder
+
+    import alas.train
 
     cfg = train_cfg(tmp_path, "task=lh1", "num_envs=4", "task.layout.pool_size=16", "sim.env_kernels=true")
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)

@@ -12,6 +12,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import fake_env
 import numpy as np
 import pytest
 import torch
@@ -20,7 +21,6 @@ from hydra import compose, initialize_config_dir
 import alas.config
 import alas.envs
 import alas.train
-import fake_env
 from alas.algos.checkpoint import CheckpointError
 from alas.eval import read_jsonl, run
 from alas.eval.episodes import EpisodeCollector, episode_records
@@ -29,7 +29,6 @@ from alas.eval.render import Recording
 REPO = Path(__file__).resolve().parents[1]
 TASKS = ("lh1", "lh2", "lh3", "follow", "carry", "climb", "sit")
 NAN = float("nan")
-
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +51,19 @@ def runs(cfg_dir, tmp_path_factory) -> dict[int, Path]:
         mp.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
         for seed in (0, 1):
             d = tmp_path_factory.mktemp(f"run_s{seed}")
-            cfg = alas.config.compose_config([
-                f"hydra.searchpath=[file://{cfg_dir}]", "task=lh1", "model=mlp", "device=cpu", "num_envs=8",
-                f"run_dir={d}", "log_interval=1000", "max_iterations=1", f"seed={seed}"])
+            cfg = alas.config.compose_config(
+                [
+                    f"hydra.searchpath=[file://{cfg_dir}]",
+                    "task=lh1",
+                    "model=mlp",
+                    "device=cpu",
+                    "num_envs=8",
+                    f"run_dir={d}",
+                    "log_interval=1000",
+                    "max_iterations=1",
+                    f"seed={seed}",
+                ]
+            )
             alas.train.train(cfg)
             out[seed] = d
     return out
@@ -67,9 +76,18 @@ def eval_env(monkeypatch):
 
 def eval_cfg(cfg_dir, tmp_path, *overrides):
     with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
-        return compose("eval", overrides=["device=cpu", "trials_per_seed=5", "num_envs=3", "tasks=[lh1,lh2,follow]",
-                                          f"out_dir={tmp_path / 'out'}", "learning_curve_tags=[Loss/value]",
-                                          *overrides])
+        return compose(
+            "eval",
+            overrides=[
+                "device=cpu",
+                "trials_per_seed=5",
+                "num_envs=3",
+                "tasks=[lh1,lh2,follow]",
+                f"out_dir={tmp_path / 'out'}",
+                "learning_curve_tags=[Loss/value]",
+                *overrides,
+            ],
+        )
 
 
 def evaluate(cfg_dir, cfg):
@@ -133,19 +151,39 @@ def test_bad_extras_fail_clearly():
 def test_evaluation_writes_every_output_with_known_numbers(cfg_dir, runs, tmp_path):
     ck = {s: d / "model_1.pt" for s, d in runs.items()}
     export = runs[0] / "policy_inference.pt"
-    cfg = eval_cfg(cfg_dir, tmp_path, "tasks=[lh1,lh2,lh3,follow]", f"methods={{MLP:['{ck[0]}','{ck[1]}'],MLPX:['{export}']}}",
-                   "+paper_names.MLP=ALAS", "+ablation_names.MLP=Full")
+    cfg = eval_cfg(
+        cfg_dir,
+        tmp_path,
+        "tasks=[lh1,lh2,lh3,follow]",
+        f"methods={{MLP:['{ck[0]}','{ck[1]}'],MLPX:['{export}']}}",
+        "+paper_names.MLP=ALAS",
+        "+ablation_names.MLP=Full",
+    )
     records, sources = evaluate(cfg_dir, cfg)
     files = run.write_outputs(records, cfg, sources, cfg.out_dir)
     out = Path(cfg.out_dir)
-    for name in ("episodes.jsonl", "cells.csv", "table1.md", "table1.tex", "table2.md", "table2.tex", "table3.md",
-                 "table3.tex", "success_bars.png", "generalisation.png", "learning_curves.png", "summary.md",
-                 "eval_config.yaml"):
+    for name in (
+        "episodes.jsonl",
+        "cells.csv",
+        "table1.md",
+        "table1.tex",
+        "table2.md",
+        "table2.tex",
+        "table3.md",
+        "table3.tex",
+        "success_bars.png",
+        "generalisation.png",
+        "learning_curves.png",
+        "summary.md",
+        "eval_config.yaml",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
         assert files[name] == out / name
     recs = read_jsonl(out / "episodes.jsonl")
     counts = Counter((r.method, r.train_seed, r.task) for r in recs)
-    assert counts == {(m, s, t): 5 for m, s in (("MLP", 0), ("MLP", 1), ("MLPX", 0)) for t in ("lh1", "lh2", "lh3", "follow")}
+    assert counts == {
+        (m, s, t): 5 for m, s in (("MLP", 0), ("MLP", 1), ("MLPX", 0)) for t in ("lh1", "lh2", "lh3", "follow")
+    }
     for r in recs:
         want = fake_env.scheduled_trial(r.trial, tuple(r.plan))
         assert (r.world, r.episode, r.seed, r.scene_id) == (r.trial % 3, r.trial // 3, 0, want["layout"])
@@ -210,9 +248,14 @@ def test_bad_checkpoints_fail_clearly(cfg_dir, runs, tmp_path):
         evaluate(cfg_dir, eval_cfg(cfg_dir, tmp_path, f"methods={{MLP:['{ck}','{missing}']}}"))
     with pytest.raises(CheckpointError, match=rf"{ck} is a 'mlp' model, but models.ALAS is 'alas'"):
         evaluate(cfg_dir, eval_cfg(cfg_dir, tmp_path, f"methods={{ALAS:['{ck}']}}"))
-    with pytest.raises(CheckpointError, match=rf"{ck} does not fit the env of task lh1:\n  obs group 'env': "
-                                              r"checkpoint \[3, 4\], env \[3, 6\]"):
-        evaluate(cfg_dir, eval_cfg(cfg_dir, tmp_path, f"methods={{MLP:['{ck}']}}", "+env_overrides.fake_extra_env_dims=2"))
+    with pytest.raises(
+        CheckpointError,
+        match=rf"{ck} does not fit the env of task lh1:\n  obs group 'env': "
+        r"checkpoint \[3, 4\], env \[3, 6\]",
+    ):
+        evaluate(
+            cfg_dir, eval_cfg(cfg_dir, tmp_path, f"methods={{MLP:['{ck}']}}", "+env_overrides.fake_extra_env_dims=2")
+        )
     foreign = tmp_path / "foreign.pt"
     torch.save({"iter": 3}, foreign)
     with pytest.raises(CheckpointError, match=rf"{foreign} is neither an ALAS training checkpoint nor an inference"):
@@ -222,11 +265,19 @@ def test_bad_checkpoints_fail_clearly(cfg_dir, runs, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("module, override", [("alas.eval", "methods={MLP:[/nonexistent/model_1.pt]}"),
-                                              ("alas.play", "checkpoint=/nonexistent/model_1.pt")])
+@pytest.mark.parametrize(
+    "module, override",
+    [("alas.eval", "methods={MLP:[/nonexistent/model_1.pt]}"), ("alas.play", "checkpoint=/nonexistent/model_1.pt")],
+)
 def test_cli_names_a_missing_checkpoint(tmp_path, module, override):
-    p = subprocess.run([sys.executable, "-m", module, override], cwd=tmp_path, capture_output=True, text=True,
-                       timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    p = subprocess.run(
+        [sys.executable, "-m", module, override],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     assert p.returncode != 0
     assert "checkpoint /nonexistent/model_1.pt does not exist" in p.stderr
     assert not any(tmp_path.iterdir())
@@ -240,8 +291,21 @@ def test_play_records_and_renders(cfg_dir, runs, tmp_path):
 
     ck = runs[0] / "model_1.pt"
     with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
-        cfg = compose("play", overrides=[f"hydra.searchpath=[file://{cfg_dir}]", f"checkpoint={ck}", "task=lh1", "world=1", "num_envs=3", "num_frames=50",
-                                         f"out={tmp_path / 'v.mp4'}", "width=64", "height=48", "device=cpu"])
+        cfg = compose(
+            "play",
+            overrides=[
+                f"hydra.searchpath=[file://{cfg_dir}]",
+                f"checkpoint={ck}",
+                "task=lh1",
+                "world=1",
+                "num_envs=3",
+                "num_frames=50",
+                f"out={tmp_path / 'v.mp4'}",
+                "width=64",
+                "height=48",
+                "device=cpu",
+            ],
+        )
         try:
             play.play(cfg, searchpath=[f"file://{cfg_dir}"])
             render_error = None
@@ -249,7 +313,9 @@ def test_play_records_and_renders(cfg_dir, runs, tmp_path):
             render_error = str(e)
     # trial 1 of lh1 lasts 3 steps: frames before steps 1, 2, 3 (step 3 ends the attempt)
     rec = Recording.load(tmp_path / "v.npz")
-    assert rec.num_frames == 3 and rec.subtask.tolist() == [0, 1, 2] and rec.subtask_names == list(fake_env.PLANS["lh1"])
+    assert (
+        rec.num_frames == 3 and rec.subtask.tolist() == [0, 1, 2] and rec.subtask_names == list(fake_env.PLANS["lh1"])
+    )
     assert rec.fps == pytest.approx(10.0) and rec.world == 1 and rec.task == "lh1" and rec.checkpoint == str(ck)
     assert np.diff(rec.qpos[:, 0]) == pytest.approx([0.01, 0.01], abs=1e-6)
     assert np.all(rec.model_fields["geom_rgba"][:, 0] == 0.25)
@@ -280,8 +346,9 @@ def test_eval_keeps_the_policys_action_interface():
     windows stay the training run's: a policy trained at clip 5 is evaluated at clip 5."""
     from omegaconf import OmegaConf
 
-    train = OmegaConf.to_container(alas.config.compose_config(["task=follow", "task.action_clip=3.5",
-                                                               "task.obs.history=4"]), resolve=True)
+    train = OmegaConf.to_container(
+        alas.config.compose_config(["task=follow", "task.action_clip=3.5", "task.obs.history=4"]), resolve=True
+    )
     with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
         node = run.task_config("lh2")
     assert float(node.action_clip) != 3.5  # the eval task's own default differs

@@ -21,9 +21,21 @@ def rec(task, plan, outcome, total, fall=False, timeout=False, method="m", train
     """A record whose success times are spread evenly up to ``total``."""
     n_ok = sum(o == 1.0 for o in outcome)
     times = [total * (i + 1) / max(n_ok, 1) if o == 1.0 else None for i, o in enumerate(outcome)]
-    return EpisodeRecord(task=task, plan=list(plan), outcome=list(outcome), success_time_s=times,
-                         fall=fall, timeout=timeout, total_time_s=total, seed=episode, scene_id=0,
-                         world=episode, episode=episode, method=method, train_seed=train_seed)
+    return EpisodeRecord(
+        task=task,
+        plan=list(plan),
+        outcome=list(outcome),
+        success_time_s=times,
+        fall=fall,
+        timeout=timeout,
+        total_time_s=total,
+        seed=episode,
+        scene_id=0,
+        world=episode,
+        episode=episode,
+        method=method,
+        train_seed=train_seed,
+    )
 
 
 def lh1_seed0(method="m"):
@@ -190,8 +202,9 @@ def test_single_skill_task_and_skill_rates():
 
 
 def _check(task, method, quantity, table="table2"):
-    return next(c for c in paper.check_paper()
-                if (c.table, c.task, c.method, c.quantity) == (table, task, method, quantity))
+    return next(
+        c for c in paper.check_paper() if (c.table, c.task, c.method, c.quantity) == (table, task, method, quantity)
+    )
 
 
 def test_paper_lh_and_egr_recomputed():
@@ -254,8 +267,11 @@ def test_table2_and_table3(cells):
     assert r[2] == "1.00 (1.00±0.01)" and r[4] == "0.67 (0.67±0.05)" and r[5] == "-"
     assert r[7] == "73.3 (85.0±6.2)"  # (60 + 90 + 70) / 3
     assert r[9] == "0.17 (0.08±0.02)" and r[10] == "1.60 (0.97±0.02)"
-    t3 = _md_rows(tables.table3(cells, ["alas"], task="lh2", labels={"alas": "ALAS (Full)"},
-                                with_paper=True, paper_names={"alas": "Full"}))
+    t3 = _md_rows(
+        tables.table3(
+            cells, ["alas"], task="lh2", labels={"alas": "ALAS (Full)"}, with_paper=True, paper_names={"alas": "Full"}
+        )
+    )
     assert t3[2] == ["alas", "ALAS (Full)", "1.60 (0.81)", "0.17 (0.13)", "0.75 (0.58)"]
     with pytest.raises(ValueError, match="does not fit"):
         tables.align(["sit", "follow"])
@@ -263,7 +279,7 @@ def test_table2_and_table3(cells):
 
 def _check_latex(tex, ncols):
     assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}") == 1
-    body = tex[tex.index(r"\begin{tabular}"):tex.index(r"\end{tabular}")].splitlines()[1:]
+    body = tex[tex.index(r"\begin{tabular}") : tex.index(r"\end{tabular}")].splitlines()[1:]
     rows = [line for line in body if line != r"\hline"]
     assert rows, "no rows"
     for line in rows:
@@ -278,8 +294,7 @@ def test_latex_structure(cells):
     _check_latex(t1, 3)
     assert r"0.67$\pm$0.29" in t1
     _check_latex(tables.table2(cells, ["alas"], tasks=("lh1", "lh2"), fmt="latex"), 11)
-    _check_latex(tables.table3(cells, ["alas", "base"], task="lh1", labels={"base": "w/o x_y & z"},
-                               fmt="latex"), 5)
+    _check_latex(tables.table3(cells, ["alas", "base"], task="lh1", labels={"base": "w/o x_y & z"}, fmt="latex"), 5)
     assert r"x\_y \& z" in tables.table3(cells, ["base"], task="lh1", labels={"base": "x_y & z"}, fmt="latex")
     with pytest.raises(ValueError):
         tables.table1(cells, ["alas"], fmt="html")

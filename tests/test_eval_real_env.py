@@ -17,9 +17,19 @@ import alas.train
 def checkpoint(tmp_path_factory):
     torch.set_num_threads(1)
     run = tmp_path_factory.mktemp("run")
-    cfg = alas.config.compose_config([
-        "task=follow", "model=mlp", "device=cpu", "num_envs=2", f"run_dir={run}", "log_interval=1000",
-        "max_iterations=1", "task.layout.pool_size=16", "algo.num_steps_per_env=8"])
+    cfg = alas.config.compose_config(
+        [
+            "task=follow",
+            "model=mlp",
+            "device=cpu",
+            "num_envs=2",
+            f"run_dir={run}",
+            "log_interval=1000",
+            "max_iterations=1",
+            "task.layout.pool_size=16",
+            "algo.num_steps_per_env=8",
+        ]
+    )
     alas.train.train(cfg)
     return run / "model_1.pt"
 
@@ -33,10 +43,28 @@ def _run(args, cwd):
 
 def test_eval_of_a_fresh_policy_writes_every_output(checkpoint, tmp_path):
     out = tmp_path / "res"
-    _run(["alas.eval", f"methods={{MLP:[{checkpoint}]}}", "tasks=[follow,sit]", "trials_per_seed=2", "num_envs=2",
-          f"out_dir={out}", "+env_overrides={task:{layout:{pool_size:16}}}", "device=cpu"], tmp_path)
-    for name in ("episodes.jsonl", "cells.csv", "table1.md", "table1.tex", "table2.md", "summary.md",
-                 "success_bars.png"):
+    _run(
+        [
+            "alas.eval",
+            f"methods={{MLP:[{checkpoint}]}}",
+            "tasks=[follow,sit]",
+            "trials_per_seed=2",
+            "num_envs=2",
+            f"out_dir={out}",
+            "+env_overrides={task:{layout:{pool_size:16}}}",
+            "device=cpu",
+        ],
+        tmp_path,
+    )
+    for name in (
+        "episodes.jsonl",
+        "cells.csv",
+        "table1.md",
+        "table1.tex",
+        "table2.md",
+        "summary.md",
+        "success_bars.png",
+    ):
         assert (out / name).is_file(), name
     recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert sorted((r["task"], r["trial"]) for r in recs) == [("follow", 0), ("follow", 1), ("sit", 0), ("sit", 1)]
@@ -46,8 +74,18 @@ def test_eval_of_a_fresh_policy_writes_every_output(checkpoint, tmp_path):
 
 def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
     video = tmp_path / "lh1.mp4"
-    p = _run(["alas.play", f"checkpoint={checkpoint}", "task=lh1", "num_frames=3", f"out={video}",
-              "width=160", "height=120"], tmp_path)
+    p = _run(
+        [
+            "alas.play",
+            f"checkpoint={checkpoint}",
+            "task=lh1",
+            "num_frames=3",
+            f"out={video}",
+            "width=160",
+            "height=120",
+        ],
+        tmp_path,
+    )
     if "no GL backend" in p.stdout + p.stderr:
         pytest.skip("no offscreen GL backend (install libosmesa6)")
     assert video.is_file() and video.stat().st_size > 0
@@ -59,17 +97,30 @@ def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
 def test_default_checkpoints_and_exports_stay_small(model, tmp_path):
     """Real observation shapes: full checkpoints (written every save_interval) <= 16 MiB, exports (committed) <= 2 MiB.
     ALAS saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""
-    stages = (["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"] if model == "alas"
-              else ["max_iterations=1"])
-    cfg = alas.config.compose_config([
-        "task=follow", f"model={model}", "device=cpu", "num_envs=2", f"run_dir={tmp_path}", "log_interval=1000",
-        "task.layout.pool_size=16", "algo.num_steps_per_env=4", *stages])
+    stages = (
+        ["max_iterations=3", "stages.iterations=[1,1,1]", "save_interval=1"]
+        if model == "alas"
+        else ["max_iterations=1"]
+    )
+    cfg = alas.config.compose_config(
+        [
+            "task=follow",
+            f"model={model}",
+            "device=cpu",
+            "num_envs=2",
+            f"run_dir={tmp_path}",
+            "log_interval=1000",
+            "task.layout.pool_size=16",
+            "algo.num_steps_per_env=4",
+            *stages,
+        ]
+    )
     alas.train.train(cfg)
     checkpoints = sorted(tmp_path.glob("model_*.pt"))
     assert len(checkpoints) == (3 if model == "alas" else 1)
     for ckpt in checkpoints:
-        assert ckpt.stat().st_size <= 16 * 2 ** 20, f"{ckpt.name}: {ckpt.stat().st_size} bytes"
-    assert (tmp_path / "policy_inference.pt").stat().st_size <= 2 * 2 ** 20
+        assert ckpt.stat().st_size <= 16 * 2**20, f"{ckpt.name}: {ckpt.stat().st_size} bytes"
+    assert (tmp_path / "policy_inference.pt").stat().st_size <= 2 * 2**20
 
 
 COMMITTED = sorted(Path(__file__).resolve().parents[1].glob("data/checkpoints/*/policy_inference.pt"))
@@ -80,9 +131,9 @@ def test_committed_exports_load_and_act(export):
     """Every committed policy (data/checkpoints/<name>/): an export <= 2 MiB with its config.yaml and PROVENANCE.md
     beside it, whose model is the config's and which maps observations of its recorded shapes to finite actions."""
     import yaml
+    from tensordict import TensorDict
 
     from alas.algos.export import load_inference
-    from tensordict import TensorDict
 
     assert export.stat().st_size <= 2 * 1024 * 1024, f"{export}: {export.stat().st_size} bytes"
     assert (export.parent / "PROVENANCE.md").is_file() and (export.parent / "config.yaml").is_file()

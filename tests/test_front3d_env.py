@@ -3,6 +3,7 @@
 The house (Y-up in the files, Z-up in ALAS): a 10 x 10 m floor, one wall, a chair at the origin
 (facing world -Y), a bed at (-2.5, -2.5) and a desk (a climbable table) at (2.5, 2.5).
 """
+
 from __future__ import annotations
 
 import json
@@ -15,6 +16,7 @@ import torch
 trimesh = pytest.importorskip("trimesh")
 
 from hydra import compose, initialize_config_dir  # noqa: E402
+from test_front3d_import import _bed, _box, _chair  # noqa: E402
 
 import alas.envs  # noqa: E402
 import alas.train  # noqa: E402,F401 (registers the config schemas)
@@ -23,7 +25,6 @@ from alas.envs.house_layouts import MissingCategoryError  # noqa: E402
 from alas.envs.imported_scene import load_imported_scene, load_scene  # noqa: E402
 from alas.envs.scene import SLOTS  # noqa: E402
 from alas.scenes.front3d import import_house  # noqa: E402
-from test_front3d_import import _bed, _box, _chair  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 N = 2
@@ -31,8 +32,11 @@ HALF = 5.0  # m, half side of the floor
 
 
 def _write_house(root: Path, with_seats: bool = True) -> Path:
-    models = {"chair-jid": (_chair, "Dining Chair", "Chair"), "bed-jid": (_bed, "King-size Bed", "Bed"),
-              "desk-jid": (lambda: _box([1.2, 0.5, 0.6], [0, 0.25, 0]), "Desk", "Table")}
+    models = {
+        "chair-jid": (_chair, "Dining Chair", "Chair"),
+        "bed-jid": (_bed, "King-size Bed", "Bed"),
+        "desk-jid": (lambda: _box([1.2, 0.5, 0.6], [0, 0.25, 0]), "Desk", "Table"),
+    }
     mdir = root / "3D-FUTURE-model"
     info = []
     for jid, (make, cat, sup) in models.items():
@@ -41,19 +45,37 @@ def _write_house(root: Path, with_seats: bool = True) -> Path:
         info.append({"model_id": jid, "super-category": sup, "category": cat, "style": "Modern"})
     (mdir / "model_info.json").write_text(json.dumps(info))
     h = HALF
-    floor = {"uid": "m-floor", "jid": "", "type": "Floor",
-             "xyz": [-h, 0, -h, -h, 0, h, h, 0, h, h, 0, -h], "faces": [0, 1, 2, 0, 2, 3]}
-    wall = {"uid": "m-wall", "jid": "", "type": "WallInner",
-            "xyz": [-h, 0, -h, h, 0, -h, h, 2.8, -h, -h, 2.8, -h], "faces": [0, 1, 2, 0, 2, 3]}
-    child = lambda ref, iid, pos: {"ref": ref, "instanceid": iid, "pos": pos, "rot": [0, 0, 0, 1],  # noqa: E731
-                                   "scale": [1, 1, 1]}
-    children = [child("u-desk-jid", "desk/0", [2.5, 0, -2.5]), child("m-floor", "floor/0", [0, 0, 0]),
-                child("m-wall", "wall/0", [0, 0, 0])]
+    floor = {
+        "uid": "m-floor",
+        "jid": "",
+        "type": "Floor",
+        "xyz": [-h, 0, -h, -h, 0, h, h, 0, h, h, 0, -h],
+        "faces": [0, 1, 2, 0, 2, 3],
+    }
+    wall = {
+        "uid": "m-wall",
+        "jid": "",
+        "type": "WallInner",
+        "xyz": [-h, 0, -h, h, 0, -h, h, 2.8, -h, -h, 2.8, -h],
+        "faces": [0, 1, 2, 0, 2, 3],
+    }
+
+    def child(ref, iid, pos):
+        return {"ref": ref, "instanceid": iid, "pos": pos, "rot": [0, 0, 0, 1], "scale": [1, 1, 1]}
+
+    children = [
+        child("u-desk-jid", "desk/0", [2.5, 0, -2.5]),
+        child("m-floor", "floor/0", [0, 0, 0]),
+        child("m-wall", "wall/0", [0, 0, 0]),
+    ]
     if with_seats:
         children += [child("u-chair-jid", "chair/0", [0, 0, 0]), child("u-bed-jid", "bed/0", [-2.5, 0, 2.5])]
-    house = {"uid": "house-env", "furniture": [{"uid": f"u-{j}", "jid": j, "title": j} for j in models],
-             "mesh": [floor, wall], "scene": {"room": [{"type": "Bedroom", "instanceid": "Bedroom-1",
-                                                        "children": children}]}}
+    house = {
+        "uid": "house-env",
+        "furniture": [{"uid": f"u-{j}", "jid": j, "title": j} for j in models],
+        "mesh": [floor, wall],
+        "scene": {"room": [{"type": "Bedroom", "instanceid": "Bedroom-1", "children": children}]},
+    }
     (root / "house.json").write_text(json.dumps(house))
     out = root / "scene"
     import_house(root / "house.json", mdir, out, room_id="Bedroom-1", decompose="hull")
@@ -93,7 +115,9 @@ def test_default_scene_is_procedural():
 def test_steps_finite(name, request):
     env = request.getfixturevalue(name)
     scene = env.imported
-    assert env.mj_model.nmesh == len(scene.floor_pieces) + len(scene.wall_pieces) + sum(len(o.pieces) for o in scene.objects)
+    assert env.mj_model.nmesh == len(scene.floor_pieces) + len(scene.wall_pieces) + sum(
+        len(o.pieces) for o in scene.objects
+    )
     assert env.w_slot_pos.shape[1] == len(SLOTS) + len(scene.objects)
     assert env.contacts.num_slots == len(SLOTS) + len(scene.objects)
     g = torch.Generator().manual_seed(0)

@@ -1,4 +1,5 @@
 """3D-FRONT importer on a tiny house written in the real file format (Y-up, metres)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -20,7 +21,7 @@ HAS_COACD = importlib.util.find_spec("coacd") is not None
 SEAT_W, SEAT_D, SEAT_TOP, BACK_T, BACK_TOP = 0.50, 0.44, 0.46, 0.05, 0.96
 BED_W, BED_L, BED_TOP = 1.6, 2.0, 0.5
 STOOL_R, STOOL_H = 0.18, 0.45
-Q90_Y = [0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)]   # +90 deg about Y-up
+Q90_Y = [0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)]  # +90 deg about Y-up
 
 
 def _box(extents, center):
@@ -28,19 +29,25 @@ def _box(extents, center):
 
 
 def _chair():
-    parts = [_box([SEAT_W, 0.05, SEAT_D], [0, SEAT_TOP - 0.025, 0]),
-             _box([SEAT_W, BACK_TOP - SEAT_TOP, BACK_T],
-                  [0, (SEAT_TOP + BACK_TOP) / 2, -SEAT_D / 2 + BACK_T / 2])]
+    parts = [
+        _box([SEAT_W, 0.05, SEAT_D], [0, SEAT_TOP - 0.025, 0]),
+        _box([SEAT_W, BACK_TOP - SEAT_TOP, BACK_T], [0, (SEAT_TOP + BACK_TOP) / 2, -SEAT_D / 2 + BACK_T / 2]),
+    ]
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(_box([0.04, SEAT_TOP - 0.05, 0.04],
-                              [sx * (SEAT_W / 2 - 0.02), (SEAT_TOP - 0.05) / 2, sz * (SEAT_D / 2 - 0.02)]))
+            parts.append(
+                _box(
+                    [0.04, SEAT_TOP - 0.05, 0.04],
+                    [sx * (SEAT_W / 2 - 0.02), (SEAT_TOP - 0.05) / 2, sz * (SEAT_D / 2 - 0.02)],
+                )
+            )
     return trimesh.util.concatenate(parts)
 
 
 def _bed():
-    return trimesh.util.concatenate([_box([BED_W, BED_TOP, BED_L], [0, BED_TOP / 2, 0]),
-                                     _box([BED_W, 1.1, 0.08], [0, 0.55, -BED_L / 2 - 0.04])])
+    return trimesh.util.concatenate(
+        [_box([BED_W, BED_TOP, BED_L], [0, BED_TOP / 2, 0]), _box([BED_W, 1.1, 0.08], [0, 0.55, -BED_L / 2 - 0.04])]
+    )
 
 
 def _stool():
@@ -51,8 +58,9 @@ def _stool():
 
 
 def _flat():
-    return trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]],
-                           faces=[[0, 1, 2], [0, 2, 3]], process=False)
+    return trimesh.Trimesh(
+        vertices=[[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]], faces=[[0, 1, 2], [0, 2, 3]], process=False
+    )
 
 
 MODELS = {  # jid -> (mesh factory, 3D-FUTURE category, super-category)
@@ -80,21 +88,37 @@ def _child(ref, iid, pos, rot=(0, 0, 0, 1), scale=(1, 1, 1)):
 def _house_dict():
     furniture = [{"uid": f"u-{jid}", "jid": jid, "title": jid} for jid in MODELS]
     furniture.append({"uid": "u-gone", "jid": "gone-jid", "title": "missing chair"})
-    floor = {"uid": "m-floor", "jid": "", "type": "Floor",
-             "xyz": [-3, 0, -3, -3, 0, 3, 3, 0, 3, 3, 0, -3], "faces": [0, 1, 2, 0, 2, 3]}
-    wall = {"uid": "m-wall", "jid": "", "type": "WallInner",
-            "xyz": [-3, 0, -3, 3, 0, -3, 3, 2.8, -3, -3, 2.8, -3], "faces": [0, 1, 2, 0, 2, 3]}
-    children = [_child("u-chair-jid", "chair/a", [0, 0, 0]),
-                _child("u-chair-jid", "chair/b", [2.0, 0, 1.0], Q90_Y, [1.2, 1.2, 1.2]),
-                _child("u-bed-jid", "bed/0", [-2.0, 0, 2.0]),
-                _child("u-stool-jid", "stool/0", [1.0, 0, -1.0]),
-                _child("u-ufo-jid", "ufo/0", [-1.0, 0, -2.0]),
-                _child("u-flat-jid", "flat/0", [0, 0, 2.5]),
-                _child("u-gone", "gone/0", [0, 0, -2.5]),
-                _child("m-floor", "floor/0", [0, 0, 0]),
-                _child("m-wall", "wall/0", [0, 0, 0])]
-    return {"uid": "house-test", "furniture": furniture, "mesh": [floor, wall],
-            "scene": {"room": [{"type": "LivingRoom", "instanceid": "LivingRoom-1", "children": children}]}}
+    floor = {
+        "uid": "m-floor",
+        "jid": "",
+        "type": "Floor",
+        "xyz": [-3, 0, -3, -3, 0, 3, 3, 0, 3, 3, 0, -3],
+        "faces": [0, 1, 2, 0, 2, 3],
+    }
+    wall = {
+        "uid": "m-wall",
+        "jid": "",
+        "type": "WallInner",
+        "xyz": [-3, 0, -3, 3, 0, -3, 3, 2.8, -3, -3, 2.8, -3],
+        "faces": [0, 1, 2, 0, 2, 3],
+    }
+    children = [
+        _child("u-chair-jid", "chair/a", [0, 0, 0]),
+        _child("u-chair-jid", "chair/b", [2.0, 0, 1.0], Q90_Y, [1.2, 1.2, 1.2]),
+        _child("u-bed-jid", "bed/0", [-2.0, 0, 2.0]),
+        _child("u-stool-jid", "stool/0", [1.0, 0, -1.0]),
+        _child("u-ufo-jid", "ufo/0", [-1.0, 0, -2.0]),
+        _child("u-flat-jid", "flat/0", [0, 0, 2.5]),
+        _child("u-gone", "gone/0", [0, 0, -2.5]),
+        _child("m-floor", "floor/0", [0, 0, 0]),
+        _child("m-wall", "wall/0", [0, 0, 0]),
+    ]
+    return {
+        "uid": "house-test",
+        "furniture": furniture,
+        "mesh": [floor, wall],
+        "scene": {"room": [{"type": "LivingRoom", "instanceid": "LivingRoom-1", "children": children}]},
+    }
 
 
 @pytest.fixture
@@ -125,8 +149,9 @@ def test_positions_yaw_and_seat_heights(imported):
     # (x, y, z)_yup -> (x, -z, y)_zup; chair bbox spans y in [0, 0.96] (scaled by 1.2 for chair b)
     np.testing.assert_allclose(_centre(a), [0, 0, BACK_TOP / 2], atol=0.01)
     np.testing.assert_allclose(_centre(b), [2.0, -1.0, 1.2 * BACK_TOP / 2], atol=0.01)
-    np.testing.assert_allclose(np.array(b["bbox_max"]) - b["bbox_min"],
-                               [1.2 * SEAT_D, 1.2 * SEAT_W, 1.2 * BACK_TOP], atol=0.01)
+    np.testing.assert_allclose(
+        np.array(b["bbox_max"]) - b["bbox_min"], [1.2 * SEAT_D, 1.2 * SEAT_W, 1.2 * BACK_TOP], atol=0.01
+    )
     assert a["yaw"] == pytest.approx(0.0, abs=1e-6)
     assert b["yaw"] == pytest.approx(math.pi / 2, abs=1e-6)
     np.testing.assert_allclose(b["pos"], [2.0, -1.0, 0.0])
@@ -143,8 +168,8 @@ def test_positions_yaw_and_seat_heights(imported):
 
 def test_facing_of_rotated_chair(imported):
     _, _, objs, _ = imported
-    np.testing.assert_allclose(objs["chair/a"]["facing"], [0.0, -1.0], atol=1e-6)   # local +Z -> world -Y
-    np.testing.assert_allclose(objs["chair/b"]["facing"], [1.0, 0.0], atol=1e-6)    # rotated 90 deg
+    np.testing.assert_allclose(objs["chair/a"]["facing"], [0.0, -1.0], atol=1e-6)  # local +Z -> world -Y
+    np.testing.assert_allclose(objs["chair/b"]["facing"], [1.0, 0.0], atol=1e-6)  # rotated 90 deg
     b = objs["chair/b"]
     # chairs face away from the backrest: the backrest lies on the -X side of chair b
     assert _centre(b)[0] < b["sit_target"][0]
@@ -177,7 +202,7 @@ def test_walls_floor_and_pieces_are_mujoco_meshes(imported):
     assert len(floor["pieces"]) == 1 and len(wall["pieces"]) == 1
     fl = trimesh.load(out / floor["pieces"][0], force="mesh")
     np.testing.assert_allclose(fl.bounds, [[-3, -3, -0.05], [3, 3, 0]], atol=1e-6)
-    wl = trimesh.load(out / wall["pieces"][0], force="mesh")      # wall at z=-3 (Y-up) -> y=+3
+    wl = trimesh.load(out / wall["pieces"][0], force="mesh")  # wall at z=-3 (Y-up) -> y=+3
     np.testing.assert_allclose(wl.bounds, [[-3, 3, 0], [3, 3.05, 2.8]], atol=1e-6)
     pieces = [p for e in scene["objects"] + scene["floor"] + scene["walls"] for p in e["pieces"]]
     assert len(pieces) == summary.n_pieces
@@ -193,7 +218,7 @@ def test_walls_floor_and_pieces_are_mujoco_meshes(imported):
 
 def test_cache_reused_on_second_import(imported):
     summary, _, _, (house, models, out) = imported
-    assert summary.n_decomposed == 4 and summary.n_cache_hits == 1   # two chairs share one model
+    assert summary.n_decomposed == 4 and summary.n_cache_hits == 1  # two chairs share one model
     cache = sorted((out / "cache").glob("*.npz"))
     mtimes = [c.stat().st_mtime_ns for c in cache]
     again = import_house(house, models, out, room_id="LivingRoom-1", decompose="hull")
@@ -218,8 +243,9 @@ def test_missing_obj_strict_raises(dataset):
 def test_nothing_usable_raises(dataset):
     house, models, out = dataset
     data = json.loads(house.read_text())
-    data["scene"]["room"][0]["children"] = [c for c in data["scene"]["room"][0]["children"]
-                                            if c["ref"] in ("u-gone", "m-floor")]
+    data["scene"]["room"][0]["children"] = [
+        c for c in data["scene"]["room"][0]["children"] if c["ref"] in ("u-gone", "m-floor")
+    ]
     house.write_text(json.dumps(data))
     with pytest.raises(Front3DError, match="no usable furniture.*gone-jid"):
         import_house(house, models, out, decompose="hull")
@@ -240,13 +266,14 @@ def test_unknown_room_and_bad_scene_json(imported):
 def test_coacd_decomposition_of_chair(dataset):
     house, models, out = dataset
     data = json.loads(house.read_text())
-    data["scene"]["room"][0]["children"] = [c for c in data["scene"]["room"][0]["children"]
-                                            if c["instanceid"] == "chair/b"]
+    data["scene"]["room"][0]["children"] = [
+        c for c in data["scene"]["room"][0]["children"] if c["instanceid"] == "chair/b"
+    ]
     house.write_text(json.dumps(data))
     summary = import_house(house, models, out, decompose="coacd")
     assert summary.decompose == "coacd" and summary.n_decomposed == 1
     (chair,) = load_scene(out)["objects"]
-    assert len(chair["pieces"]) >= 2                     # seat and backrest are not one hull
+    assert len(chair["pieces"]) >= 2  # seat and backrest are not one hull
     assert chair["sit_target"][2] == pytest.approx(1.2 * SEAT_TOP, abs=0.01)
     for p in chair["pieces"]:
         m = trimesh.load(out / p, force="mesh")

@@ -5,8 +5,17 @@ import numpy as np
 import pytest
 
 from alas.envs.humanoid import (
-    ACTUATED_BODIES, BODY_NAMES, HUMANOID_GEOM_GROUP, JOINT_NAMES, ActionMap, HumanoidCfg,
-    add_floor_and_options, build_humanoid_spec, disable_self_collision, load_humanoid_spec, stand_pose,
+    ACTUATED_BODIES,
+    BODY_NAMES,
+    HUMANOID_GEOM_GROUP,
+    JOINT_NAMES,
+    ActionMap,
+    HumanoidCfg,
+    add_floor_and_options,
+    build_humanoid_spec,
+    disable_self_collision,
+    load_humanoid_spec,
+    stand_pose,
 )
 
 
@@ -87,8 +96,11 @@ def test_no_self_contacts_in_rest_and_stand_pose(humanoid_model, pose):
     if pose == "stand":
         mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
     mujoco.mj_forward(m, d)
-    self_contacts = [(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[:d.ncon]
-                     if m.geom_bodyid[c.geom1] > 0 and m.geom_bodyid[c.geom2] > 0]
+    self_contacts = [
+        (m.geom(c.geom1).name, m.geom(c.geom2).name)
+        for c in d.contact[: d.ncon]
+        if m.geom_bodyid[c.geom1] > 0 and m.geom_bodyid[c.geom2] > 0
+    ]
     assert self_contacts == []
 
 
@@ -181,7 +193,7 @@ def _contact_pairs(m, qpos):
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)
     hum = m.geom_group == HUMANOID_GEOM_GROUP
-    pairs = [(c.geom1, c.geom2) for c in d.contact[:d.ncon]]
+    pairs = [(c.geom1, c.geom2) for c in d.contact[: d.ncon]]
     names = lambda ps: sorted((m.geom(a).name, m.geom(b).name) for a, b in ps)  # noqa: E731
     return names([p for p in pairs if hum[p[0]] and hum[p[1]]]), names([p for p in pairs if hum[p[0]] != hum[p[1]]])
 

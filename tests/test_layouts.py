@@ -6,11 +6,11 @@ import functools
 
 import numpy as np
 import pytest
+from conftest import layout_cfg
 
 from alas.envs.geometry import footprint, point_rect_dist, rects_overlap
 from alas.envs.layouts import PLANS, build_pool
 from alas.envs.scene import ROOM_HALF, SLOT_ID, SLOTS
-from conftest import layout_cfg
 
 TASKS = ("follow", "carry", "climb", "sit", "lh1", "lh2", "lh3")
 SEEDS = (0, 1, 2)
@@ -104,8 +104,8 @@ def test_box_destination_is_free_floor(task, seed):
                 continue
             assert not rects_overlap(fp, ofp), (task, seed, i, slot)
         # later subtasks see the box where it was put down
-        assert np.allclose(p.box_pos[i, k + 1:], dest, atol=TOL)
-        assert np.allclose(p.box_pos[i, :k + 1], p.slot_pos[i, b], atol=TOL)
+        assert np.allclose(p.box_pos[i, k + 1 :], dest, atol=TOL)
+        assert np.allclose(p.box_pos[i, : k + 1], p.slot_pos[i, b], atol=TOL)
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -175,8 +175,21 @@ def test_pools_are_deterministic_and_sorted(task):
     a = pool(task, 0)
     again = build_pool(task, CFG, 0)
     other = pool(task, 1)
-    for name in ("slot_pos", "slot_yaw", "slot_dims", "start_xy", "start_yaw", "start_z", "box_pos",
-                 "target_slot", "target_pos", "path", "path_duration", "box_density", "difficulty"):
+    for name in (
+        "slot_pos",
+        "slot_yaw",
+        "slot_dims",
+        "start_xy",
+        "start_yaw",
+        "start_z",
+        "box_pos",
+        "target_slot",
+        "target_pos",
+        "path",
+        "path_duration",
+        "box_density",
+        "difficulty",
+    ):
         assert np.array_equal(getattr(a, name), getattr(again, name)), name
     assert not np.array_equal(a.slot_pos, other.slot_pos)
     assert np.all(np.diff(a.difficulty) >= 0)

@@ -15,7 +15,6 @@ EPISODE_S = 120.0
 LIMIT = 10.0  # s, subtask limit used by these tests
 
 
-
 def b(*v):
     return torch.tensor(v, dtype=torch.bool)
 
@@ -27,10 +26,16 @@ def f(*v):
 def advance(plan, st, success, fail=None, grasped=None, ep_time=None, sub_t=None, limit=None, episode_s=EPISODE_S):
     n = st.k.shape[0]
     z = torch.zeros(n, dtype=torch.bool)
-    return plan.advance(st, success, z if fail is None else fail, z if grasped is None else grasped,
-                        torch.full((n,), 1.0) if ep_time is None else ep_time,
-                        torch.full((n,), 0.5) if sub_t is None else sub_t,
-                        torch.full((n,), LIMIT) if limit is None else limit, episode_s)
+    return plan.advance(
+        st,
+        success,
+        z if fail is None else fail,
+        z if grasped is None else grasped,
+        torch.full((n,), 1.0) if ep_time is None else ep_time,
+        torch.full((n,), 0.5) if sub_t is None else sub_t,
+        torch.full((n,), LIMIT) if limit is None else limit,
+        episode_s,
+    )
 
 
 def test_unknown_skill_raises():
@@ -109,10 +114,21 @@ def test_carry_failure_after_a_grasp_scores_half_and_ends():
     # worlds 0-2 in carry, world 3 still in follow
     advance(plan, st, b(True, True, True, False))
     grasped = b(True, True, False, True)
-    out = advance(plan, st, b(False, False, False, False), fail=b(True, False, True, True), grasped=grasped,
-                  sub_t=f(1.0, LIMIT + 1, 1.0, 1.0))
+    out = advance(
+        plan,
+        st,
+        b(False, False, False, False),
+        fail=b(True, False, True, True),
+        grasped=grasped,
+        sub_t=f(1.0, LIMIT + 1, 1.0, 1.0),
+    )
     assert out.failed.tolist() == [True, True, True, True] and out.done.all()
-    assert st.outcome[:, 1].tolist() == [0.5, 0.5, 0.0, 0.0]  # grasp + failure / grasp + time-out / no grasp / not carry
+    assert st.outcome[:, 1].tolist() == [
+        0.5,
+        0.5,
+        0.0,
+        0.0,
+    ]  # grasp + failure / grasp + time-out / no grasp / not carry
     assert st.outcome[:, 0].tolist() == [1, 1, 1, 0]  # a grasped flag in follow never scores
     assert st.k.tolist() == [1, 1, 1, 0]  # the sequence ends there: nothing later is credited
     assert st.outcome[:, 2:].sum().item() == 0
@@ -186,11 +202,14 @@ def test_reset_into_a_later_subtask_marks_earlier_ones_done():
     assert bool(st.success_time[2].isnan().all())
 
 
-@pytest.mark.parametrize("weights, u, expect", [
-    ((0.1, 0.2, 0.3, 0.4), (0.05, 0.15, 0.29, 0.31, 0.59, 0.61, 0.99, 0.0), (0, 1, 1, 2, 2, 3, 3, 0)),
-    ((1.0, 0.0, 0.0, 0.0), (0.0, 0.5, 0.999999), (0, 0, 0)),  # single-start plans never start mid-plan
-    ((0.0, 0.0, 2.0, 2.0), (0.01, 0.49, 0.51, 0.999999), (2, 2, 3, 3)),  # unnormalised weights
-])
+@pytest.mark.parametrize(
+    "weights, u, expect",
+    [
+        ((0.1, 0.2, 0.3, 0.4), (0.05, 0.15, 0.29, 0.31, 0.59, 0.61, 0.99, 0.0), (0, 1, 1, 2, 2, 3, 3, 0)),
+        ((1.0, 0.0, 0.0, 0.0), (0.0, 0.5, 0.999999), (0, 0, 0)),  # single-start plans never start mid-plan
+        ((0.0, 0.0, 2.0, 2.0), (0.01, 0.49, 0.51, 0.999999), (2, 2, 3, 3)),  # unnormalised weights
+    ],
+)
 def test_sample_start_respects_weights(weights, u, expect):
     plan = Plan(LH1)
     got = plan.sample_start(torch.tensor(u), torch.tensor(weights))
@@ -209,11 +228,25 @@ def test_episode_extras():
     plan = Plan(LH1)
     st = plan.new_state(3, "cpu")
     advance(plan, st, b(True, True, False))
-    out = advance(plan, st, b(False, False, False), fail=b(True, False, False), grasped=b(True, False, False),
-                  ep_time=f(5.0, 120.0, 2.0))
+    out = advance(
+        plan,
+        st,
+        b(False, False, False),
+        fail=b(True, False, False),
+        grasped=b(True, False, False),
+        ep_time=f(5.0, 120.0, 2.0),
+    )
     fall = b(True, False, False)
-    ext = plan.episode_extras(st, out, out.done, fall, torch.tensor([4, 5, 6]), torch.tensor([0, 1, 2]),
-                              torch.tensor([1, 1, 1]), f(5.0, 120.0, 2.0))
+    ext = plan.episode_extras(
+        st,
+        out,
+        out.done,
+        fall,
+        torch.tensor([4, 5, 6]),
+        torch.tensor([0, 1, 2]),
+        torch.tensor([1, 1, 1]),
+        f(5.0, 120.0, 2.0),
+    )
     assert set(ext) == set(EPISODE_KEYS)
     assert ext["done"].tolist() == [True, True, False]
     assert ext["fall"].tolist() == [True, False, False]
@@ -229,8 +262,16 @@ def test_carry_grasped_when_the_episode_limit_ends_it_scores_half():
     attempt ends by the episode limit (a time-out, not a failure) and must still score 0.5."""
     plan = Plan(("carry",))
     st = plan.new_state(3, "cpu")
-    out = advance(plan, st, b(False, False, True), grasped=b(True, False, True), ep_time=f(20.0, 20.0, 20.0),
-                  sub_t=f(20.0, 20.0, 20.0), limit=f(20.0, 20.0, 20.0), episode_s=20.0)
+    out = advance(
+        plan,
+        st,
+        b(False, False, True),
+        grasped=b(True, False, True),
+        ep_time=f(20.0, 20.0, 20.0),
+        sub_t=f(20.0, 20.0, 20.0),
+        limit=f(20.0, 20.0, 20.0),
+        episode_s=20.0,
+    )
     assert out.time_out.tolist() == [True, True, False] and not out.failed.any()
     assert st.outcome[:, 0].tolist() == [0.5, 0.0, 1.0]
     # before the limit nothing is scored yet
@@ -251,8 +292,9 @@ def test_untrained_subtasks_end_a_training_attempt_but_not_an_evaluation():
         plan.reset(st, torch.ones(2, dtype=torch.bool), torch.tensor([0, 1]))
         succ = torch.tensor([True, True])  # world 0 finishes follow, world 1 carry
         z = torch.zeros(2, dtype=torch.bool)
-        outs[training] = plan.advance(st, succ, z, z, torch.zeros(2), torch.zeros(2), torch.ones(2), 120.0,
-                                      training=training)
+        outs[training] = plan.advance(
+            st, succ, z, z, torch.zeros(2), torch.zeros(2), torch.ones(2), 120.0, training=training
+        )
         assert st.k.tolist() == [1, 2]
     assert outs[True].completed.tolist() == [False, True] and outs[True].done.tolist() == [False, True]
     assert outs[False].completed.tolist() == [False, False] and not outs[False].done.any()
@@ -276,8 +318,9 @@ def test_success_ema_skips_each_worlds_first_attempt():
 
     def step(success, fail):
         plan.reset(st, torch.ones(2, dtype=torch.bool), torch.zeros(2, dtype=torch.long))
-        out = plan.advance(st, torch.tensor(success), torch.tensor(fail), z, torch.zeros(2), torch.zeros(2),
-                           torch.ones(2), 12.0)
+        out = plan.advance(
+            st, torch.tensor(success), torch.tensor(fail), z, torch.zeros(2), torch.zeros(2), torch.ones(2), 12.0
+        )
         reg = {"energy": torch.zeros(2)}
         return log.record({}, torch.zeros(2, dtype=torch.long), reg, out, z, z, out.done)
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import compose_cfg
 from tensordict import TensorDict
 
 import alas.envs
-from conftest import compose_cfg
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES
 from alas.envs.mirror import Mirror, joint_map
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields, field_slices
@@ -26,7 +26,6 @@ D_SELF = sum(d for _, d in SELF_FIELDS)
 D_CRIT = sum(d for _, d in CRITIC_FIELDS)
 
 
-
 @pytest.fixture(scope="module")
 def mirror():
     return Mirror(FIELDS, G, "cpu")
@@ -34,13 +33,23 @@ def mirror():
 
 def random_obs(n=5, t=8, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return TensorDict({"self": torch.randn(n, t, D_SELF, generator=g), "env": torch.randn(n, t, D_ENV, generator=g),
-                       "critic": torch.randn(n, D_CRIT, generator=g)}, batch_size=[n])
+    return TensorDict(
+        {
+            "self": torch.randn(n, t, D_SELF, generator=g),
+            "env": torch.randn(n, t, D_ENV, generator=g),
+            "critic": torch.randn(n, D_CRIT, generator=g),
+        },
+        batch_size=[n],
+    )
 
 
 def test_maps_are_signed_permutations(mirror):
-    for perm, sign, d in ((mirror.self_perm, mirror.self_sign, D_SELF), (mirror.env_perm, mirror.env_sign, D_ENV),
-                          (mirror.critic_perm, mirror.critic_sign, D_CRIT), (mirror.act_perm, mirror.act_sign, 69)):
+    for perm, sign, d in (
+        (mirror.self_perm, mirror.self_sign, D_SELF),
+        (mirror.env_perm, mirror.env_sign, D_ENV),
+        (mirror.critic_perm, mirror.critic_sign, D_CRIT),
+        (mirror.act_perm, mirror.act_sign, 69),
+    ):
         assert perm.shape == (d,) and sorted(perm.tolist()) == list(range(d))
         assert set(sign.abs().tolist()) == {1.0}
         # an involution: perm o perm = id and the signs agree along each pair
@@ -65,11 +74,20 @@ def unit(name):
     return a
 
 
-@pytest.mark.parametrize("src, dst, sign", [
-    ("L_Hip_y", "R_Hip_y", 1.0), ("L_Hip_x", "R_Hip_x", -1.0), ("L_Hip_z", "R_Hip_z", -1.0),
-    ("R_Knee_y", "L_Knee_y", 1.0), ("L_Shoulder_z", "R_Shoulder_z", -1.0), ("L_Elbow_x", "R_Elbow_x", -1.0),
-    ("Torso_y", "Torso_y", 1.0), ("Torso_x", "Torso_x", -1.0), ("Head_z", "Head_z", -1.0),
-])
+@pytest.mark.parametrize(
+    "src, dst, sign",
+    [
+        ("L_Hip_y", "R_Hip_y", 1.0),
+        ("L_Hip_x", "R_Hip_x", -1.0),
+        ("L_Hip_z", "R_Hip_z", -1.0),
+        ("R_Knee_y", "L_Knee_y", 1.0),
+        ("L_Shoulder_z", "R_Shoulder_z", -1.0),
+        ("L_Elbow_x", "R_Elbow_x", -1.0),
+        ("Torso_y", "Torso_y", 1.0),
+        ("Torso_x", "Torso_x", -1.0),
+        ("Head_z", "Head_z", -1.0),
+    ],
+)
 def test_action_mirror_pairs_left_and_right(mirror, src, dst, sign):
     out = mirror.actions(unit(src))
     expect = sign * unit(dst)
@@ -101,15 +119,18 @@ def test_field_maps(mirror):
     so, sm = obs["self"][0, 0], m["self"][0, 0]
     assert sm[s["root_height"]].item() == so[s["root_height"]].item()
     lin, ang = s["root_linvel"].start, s["root_angvel"].start
-    assert sm[lin:lin + 3].tolist() == [so[lin].item(), -so[lin + 1].item(), so[lin + 2].item()]
-    assert sm[ang:ang + 3].tolist() == [-so[ang].item(), so[ang + 1].item(), -so[ang + 2].item()]
+    assert sm[lin : lin + 3].tolist() == [so[lin].item(), -so[lin + 1].item(), so[lin + 2].item()]
+    assert sm[ang : ang + 3].tolist() == [-so[ang].item(), so[ang + 1].item(), -so[ang + 2].item()]
     names = BODY_NAMES[1:]
     b0 = s["body_pos"].start
     lh, rh = names.index("L_Hand"), names.index("R_Hand")
-    assert sm[b0 + 3 * rh:b0 + 3 * rh + 3].tolist() == (so[b0 + 3 * lh:b0 + 3 * lh + 3] * torch.tensor([1, -1, 1.0])).tolist()
+    assert (
+        sm[b0 + 3 * rh : b0 + 3 * rh + 3].tolist()
+        == (so[b0 + 3 * lh : b0 + 3 * lh + 3] * torch.tensor([1, -1, 1.0])).tolist()
+    )
     eo, em = obs["env"][0, 0], m["env"][0, 0]
     w0 = e["waypoints"].start
-    assert em[w0:w0 + 4].tolist() == [eo[w0].item(), -eo[w0 + 1].item(), eo[w0 + 2].item(), -eo[w0 + 3].item()]
+    assert em[w0 : w0 + 4].tolist() == [eo[w0].item(), -eo[w0 + 1].item(), eo[w0 + 2].item(), -eo[w0 + 3].item()]
     hm = e["height_map"]
     grid = eo[hm].view(G, G)  # rows: x index, columns: y index
     assert torch.equal(em[hm].view(G, G), grid.flip(1))
@@ -119,6 +140,7 @@ def test_field_maps(mirror):
 
 
 # ---------------------------------------------------------------------------------- against the simulator
+
 
 @pytest.fixture(scope="module")
 def env():
@@ -149,15 +171,15 @@ def test_mirrored_world_state_observes_as_the_mirrored_observation(env):
     qpos[0, :3] = torch.tensor([1.0, 0.8, 0.92])
     qpos[0, 3:7] = quat_mul(yaw_quat(torch.tensor(0.7)), tilt)
     qpos[0, 7:76] = env.stand_q + 0.2 * torch.randn(69, generator=g)
-    qpos[0, bq:bq + 3] = torch.tensor([1.0 + 0.25, 0.8 + 0.45, 0.2])
-    qpos[0, bq + 3:bq + 7] = yaw_quat(torch.tensor(0.3))
+    qpos[0, bq : bq + 3] = torch.tensor([1.0 + 0.25, 0.8 + 0.45, 0.2])
+    qpos[0, bq + 3 : bq + 7] = yaw_quat(torch.tensor(0.3))
     qvel[0, :75] = torch.randn(75, generator=g)
     qpos[1] = qpos[0]
     qpos[1, :3] *= torch.tensor([1.0, -1.0, 1.0])
     qpos[1, 3:7] = _mirror_quat(qpos[0, 3:7])
     qpos[1, 7:76] = sign * qpos[0, 7:76][perm]
-    qpos[1, bq:bq + 3] *= torch.tensor([1.0, -1.0, 1.0])
-    qpos[1, bq + 3:bq + 7] = _mirror_quat(qpos[0, bq + 3:bq + 7])
+    qpos[1, bq : bq + 3] *= torch.tensor([1.0, -1.0, 1.0])
+    qpos[1, bq + 3 : bq + 7] = _mirror_quat(qpos[0, bq + 3 : bq + 7])
     qvel[1, 0:3] = qvel[0, 0:3] * torch.tensor([1.0, -1.0, 1.0])
     qvel[1, 3:6] = qvel[0, 3:6] * torch.tensor([-1.0, 1.0, -1.0])
     qvel[1, 6:75] = sign * qvel[0, 6:75][perm]
@@ -185,9 +207,19 @@ def test_mirrored_world_state_observes_as_the_mirrored_observation(env):
     assert obs["env"][0, -1, hm].max() - obs["env"][0, -1, hm].min() > 0.2  # the box shows in the height map
     s_sl = field_slices(SELF_FIELDS)
     for name, sl in s_sl.items():
-        torch.testing.assert_close(obs["self"][1, :, sl], mirrored["self"][0, :, sl], atol=1e-4, rtol=0,
-                                   msg=lambda m, name=name: f"self.{name}: {m}")
+        torch.testing.assert_close(
+            obs["self"][1, :, sl],
+            mirrored["self"][0, :, sl],
+            atol=1e-4,
+            rtol=0,
+            msg=lambda m, name=name: f"self.{name}: {m}",
+        )
     for name, sl in field_slices(env.env_fields).items():
-        torch.testing.assert_close(obs["env"][1, :, sl], mirrored["env"][0, :, sl], atol=1e-4, rtol=0,
-                                   msg=lambda m, name=name: f"env.{name}: {m}")
+        torch.testing.assert_close(
+            obs["env"][1, :, sl],
+            mirrored["env"][0, :, sl],
+            atol=1e-4,
+            rtol=0,
+            msg=lambda m, name=name: f"env.{name}: {m}",
+        )
     torch.testing.assert_close(obs["critic"][1], mirrored["critic"][0], atol=1e-4, rtol=0)

@@ -15,11 +15,11 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 
-from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
 from alas.algos.export import export_inference, load_inference, rsl_rl_constructor
-from alas.models.export import export_onnx, export_torchscript
+from alas.models import MODELS, ALASActor, ALASSharedCritic, WindowMLPModel, build_model_cfg
 from alas.models.attention import ATTENTION_IMPLS, multihead_attention, unrolled_bidirectional_gru
 from alas.models.base import ReadoutTransformer
+from alas.models.export import export_onnx, export_torchscript
 from alas.models.fusion import AdaptiveFusion, MoEFusion
 from alas.models.mutual_info import gaussian_mutual_information, paired_mutual_information
 
@@ -43,9 +43,8 @@ def make_obs(n: int = N, t: int = T, seed: int = 0) -> TensorDict:
 
 @functools.cache
 def _model_yaml(model: str) -> dict:
-    from omegaconf import OmegaConf
-
     from conftest import compose_cfg
+    from omegaconf import OmegaConf
 
     cfg = OmegaConf.to_container(compose_cfg(f"model={model}").model)  # as the trainer composes it
     cfg.pop("obs_groups")  # the trainer pops obs_groups
@@ -95,8 +94,12 @@ def test_alas_features(name):
         assert f["env_recon"].shape == f["env_input"].shape
     if "z_self" in f:
         assert f["z_self"].shape == (N, T, 128) and f["self_pred"].shape == (N, T, 128)
-    expected = {"alas": {"z_env", "z_self", "f_cross", "f_gate", "f_moe"}, "alas_a1": {"z_self"},
-                "alas_a2": {"z_env"}, "alas_a3": {"z_env", "z_self"}}[name]
+    expected = {
+        "alas": {"z_env", "z_self", "f_cross", "f_gate", "f_moe"},
+        "alas_a1": {"z_self"},
+        "alas_a2": {"z_env"},
+        "alas_a3": {"z_env", "z_self"},
+    }[name]
     assert expected <= set(f)
     assert not ({"f_cross", "f_gate", "f_moe"} & set(f)) or name == "alas"
     if name == "alas_a1":
@@ -130,8 +133,7 @@ def test_ppo_update(name):
     torch.manual_seed(0)
     model_cfg = build_model_cfg(name, flat_cfg(name))
     cfg = {
-        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2,
-                      **model_cfg["algorithm"]},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2, **model_cfg["algorithm"]},
         "actor": model_cfg["actor"],
         "critic": model_cfg["critic"],
         "obs_groups": copy.deepcopy(OBS_GROUPS),
@@ -210,10 +212,10 @@ def test_moe_is_the_routed_sum_of_separate_expert_mlps():
     x = torch.cat([f_env, f_self], dim=-1)
     expect = torch.zeros(5, 4, 16)
     for i in range(3):
-        w1, b1 = moe.w1[8 * i:8 * (i + 1)], moe.b1[8 * i:8 * (i + 1)]
-        w2, b2 = moe.w2[:, 8 * i:8 * (i + 1)], moe.b2[i]
+        w1, b1 = moe.w1[8 * i : 8 * (i + 1)], moe.b1[8 * i : 8 * (i + 1)]
+        w2, b2 = moe.w2[:, 8 * i : 8 * (i + 1)], moe.b2[i]
         hidden = torch.nn.functional.elu(x @ w1.T + b1)
-        expect += w[..., i:i + 1] * (hidden @ w2.T + b2)
+        expect += w[..., i : i + 1] * (hidden @ w2.T + b2)
     torch.testing.assert_close(out, expect)
     torch.testing.assert_close(w, torch.softmax(x @ moe.router.weight.T + moe.router.bias, dim=-1))
     torch.testing.assert_close(w.sum(-1), torch.ones(5, 4))
@@ -229,16 +231,22 @@ def test_readout_transformer_is_the_full_encoder_at_its_token(layers, attention,
     its gradients."""
     torch.manual_seed(layers)
     rt = ReadoutTransformer(32, layers, 4, 64, 0.0, attention)
-    ref = torch.nn.TransformerEncoder(copy.deepcopy(rt.layers[0]), layers, norm=copy.deepcopy(rt.norm),
-                                      enable_nested_tensor=False)
+    ref = torch.nn.TransformerEncoder(
+        copy.deepcopy(rt.layers[0]), layers, norm=copy.deepcopy(rt.norm), enable_nested_tensor=False
+    )
     ref.layers = copy.deepcopy(rt.layers)
     tokens = torch.randn(7, 9, 32, requires_grad=True)
     for train in (True, False):  # eval: nn.TransformerEncoderLayer may take its fused fast path
         rt.train(train), ref.train(train)
         with torch.set_grad_enabled(train):
             torch.testing.assert_close(rt(tokens, index), ref(tokens)[:, index], rtol=1e-5, atol=1e-5)
-    g, g_ref = (torch.autograd.grad(m(tokens, index).square().sum() if m is rt else m(tokens)[:, index].square().sum(),
-                                    [tokens, *m.parameters()]) for m in (rt, ref))
+    g, g_ref = (
+        torch.autograd.grad(
+            m(tokens, index).square().sum() if m is rt else m(tokens)[:, index].square().sum(),
+            [tokens, *m.parameters()],
+        )
+        for m in (rt, ref)
+    )
     for a, b in zip(g, g_ref):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     assert [n for n, _ in rt.named_parameters()] == [n for n, _ in ref.named_parameters()]
@@ -267,8 +275,10 @@ def test_unrolled_gru_is_nn_gru():
     x = torch.randn(6, 8, 20, requires_grad=True)
     ours, ref = unrolled_bidirectional_gru(gru, x), gru(x)[0]
     torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6)
-    for a, b in zip(torch.autograd.grad(ours.square().sum(), [x, *gru.parameters()]),
-                    torch.autograd.grad(ref.square().sum(), [x, *gru.parameters()])):
+    for a, b in zip(
+        torch.autograd.grad(ours.square().sum(), [x, *gru.parameters()]),
+        torch.autograd.grad(ref.square().sum(), [x, *gru.parameters()]),
+    ):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="one-layer GRU only"):
         build("alas", rnn_type="lstm", rnn_impl="unrolled")
@@ -333,10 +343,10 @@ def test_mutual_information_matches_closed_form():
 
 def test_alas_parameter_budget():
     """The issue's budget, <= 1.5M actor parameters, for the shipped config at the env's real observation widths."""
+    from conftest import compose_cfg
     from omegaconf import OmegaConf
 
     from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields
-    from conftest import compose_cfg
 
     cfg = compose_cfg("model=alas")
     obs_cfg = cfg.task.obs
@@ -345,9 +355,14 @@ def test_alas_parameter_budget():
     assert (width(SELF_FIELDS), d_env) == (220, 91)  # the widths the README's diagram states
     model = OmegaConf.to_container(cfg.model)
     model.pop("obs_groups")
-    obs = TensorDict({"self": torch.zeros(N, obs_cfg.history, width(SELF_FIELDS)),
-                      "env": torch.zeros(N, obs_cfg.history, d_env),
-                      "critic": torch.zeros(N, width(CRITIC_FIELDS))}, batch_size=[N])
+    obs = TensorDict(
+        {
+            "self": torch.zeros(N, obs_cfg.history, width(SELF_FIELDS)),
+            "env": torch.zeros(N, obs_cfg.history, d_env),
+            "critic": torch.zeros(N, width(CRITIC_FIELDS)),
+        },
+        batch_size=[N],
+    )
     actor, _ = build("alas", obs, **model)
     assert actor.env_skip is not None and actor.self_decoder is not None  # the shipped config's extras are counted
     assert sum(p.numel() for p in actor.parameters()) <= 1_500_000
@@ -388,8 +403,10 @@ def test_torchscript_parity(name, kw, tmp_path):
         assert torch.jit.script(actor.as_jit())(obs["self"], obs["env"]).shape == (N, N_ACT)  # runner path
 
 
-@pytest.mark.skipif(importlib.util.find_spec("onnx") is None or importlib.util.find_spec("onnxruntime") is None,
-                    reason="onnx / onnxruntime not installed")
+@pytest.mark.skipif(
+    importlib.util.find_spec("onnx") is None or importlib.util.find_spec("onnxruntime") is None,
+    reason="onnx / onnxruntime not installed",
+)
 def test_onnx_parity(tmp_path):
     import onnxruntime
 
@@ -471,8 +488,10 @@ def test_linear_token_decoder():
 
 
 def test_build_model_cfg_mlp_keys():
-    cfg = build_model_cfg("mlp", {"hidden_dims": [64, 32], "activation": "elu", "obs_normalization": True,
-                                  "init_std": 0.5, "critic": "window"})
+    cfg = build_model_cfg(
+        "mlp",
+        {"hidden_dims": [64, 32], "activation": "elu", "obs_normalization": True, "init_std": 0.5, "critic": "window"},
+    )
     assert cfg["actor"]["class_name"] == "alas.models.mlp:WindowMLPModel"
     assert cfg["critic"]["hidden_dims"] == [64, 32] and cfg["critic"]["window"] == "flatten"
     assert cfg["actor"]["distribution_cfg"]["init_std"] == 0.5
@@ -488,9 +507,8 @@ def test_build_model_cfg_mlp_keys():
 
 @pytest.mark.parametrize("name", ["mlp", "alas", "tokenhsi", "alas_a1", "alas_a2", "alas_a3"])
 def test_config_files(name):
-    from omegaconf import OmegaConf
-
     from conftest import compose_cfg
+    from omegaconf import OmegaConf
 
     text = (CFG_DIR / f"{name}.yaml").read_text()
     for line in text.splitlines():  # every value carries its reason

@@ -8,8 +8,17 @@ from conftest import load_tool
 
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES
 from alas.motion import clips as mc
-from alas.motion.retarget import (axis_angle_to_quat, euler_xyz_to_mat, fit_euler_xyz, mat_to_euler_xyz, quat_mul,
-                                  quat_to_axis_angle, quat_to_mat, resample_linear, resample_times)
+from alas.motion.retarget import (
+    axis_angle_to_quat,
+    euler_xyz_to_mat,
+    fit_euler_xyz,
+    mat_to_euler_xyz,
+    quat_mul,
+    quat_to_axis_angle,
+    quat_to_mat,
+    resample_linear,
+    resample_times,
+)
 
 MODEL = mc.humanoid_model()
 RANGES = MODEL.jnt_range[1:]  # (69, 2): hinges in JOINT_NAMES order after the free joint
@@ -43,16 +52,19 @@ def test_hinge_composition_matches_mujoco_and_decomposition_round_trips():
         d.qpos[:] = np.concatenate([[0, 0, 1, 1, 0, 0, 0], q])
         mujoco.mj_kinematics(MODEL, d)
         for i, body in enumerate(ACTUATED_BODIES):
-            a, b, c = q[3 * i:3 * i + 3]
+            a, b, c = q[3 * i : 3 * i + 3]
             closed = _rx(a) @ _ry(b) @ _rz(c)
             local = d.body(parent[body]).xmat.reshape(3, 3).T @ d.body(body).xmat.reshape(3, 3)
             np.testing.assert_allclose(local, closed, atol=1e-9)  # MuJoCo composes the hinges x, then y, then z
-            np.testing.assert_allclose(euler_xyz_to_mat(q[3 * i:3 * i + 3]), closed, atol=1e-12)
+            np.testing.assert_allclose(euler_xyz_to_mat(q[3 * i : 3 * i + 3]), closed, atol=1e-12)
             # the limits pick the branch: hip flexion past -90 deg and knee flexion past 90 deg come back too
-            back = mat_to_euler_xyz(closed, RANGES[3 * i:3 * i + 3, 0], RANGES[3 * i:3 * i + 3, 1])
-            np.testing.assert_allclose(back, q[3 * i:3 * i + 3], atol=1e-9, err_msg=body)
-            np.testing.assert_allclose(fit_euler_xyz(closed, RANGES[3 * i:3 * i + 3, 0],
-                                                     RANGES[3 * i:3 * i + 3, 1]), q[3 * i:3 * i + 3], atol=1e-9)
+            back = mat_to_euler_xyz(closed, RANGES[3 * i : 3 * i + 3, 0], RANGES[3 * i : 3 * i + 3, 1])
+            np.testing.assert_allclose(back, q[3 * i : 3 * i + 3], atol=1e-9, err_msg=body)
+            np.testing.assert_allclose(
+                fit_euler_xyz(closed, RANGES[3 * i : 3 * i + 3, 0], RANGES[3 * i : 3 * i + 3, 1]),
+                q[3 * i : 3 * i + 3],
+                atol=1e-9,
+            )
 
 
 def test_unlimited_decomposition_is_exact_for_any_rotation():
@@ -71,7 +83,7 @@ def test_unlimited_decomposition_is_exact_for_any_rotation():
 def test_fit_stays_inside_limits_and_beats_clamping():
     rng = np.random.default_rng(2)
     i = 3 * ACTUATED_BODIES.index("L_Hip")
-    lo, hi = RANGES[i:i + 3, 0], RANGES[i:i + 3, 1]
+    lo, hi = RANGES[i : i + 3, 0], RANGES[i : i + 3, 1]
     m = quat_to_mat(rng.normal(size=(300, 4)))  # mostly outside the hip's range
     fit = fit_euler_xyz(m, lo, hi)
     clamped = np.clip(mat_to_euler_xyz(m, lo, hi), lo, hi)
@@ -98,8 +110,19 @@ def _aa(q):
     return quat_to_axis_angle(q)
 
 
-def _synthetic_amass(path, rate=120.0, seconds=1.0, speed=1.2, direction=0.4, yaw0=0.7, yaw_rate=0.5,
-                     knee=0.8, elbow=-0.6, width=72, rate_key="mocap_framerate"):
+def _synthetic_amass(
+    path,
+    rate=120.0,
+    seconds=1.0,
+    speed=1.2,
+    direction=0.4,
+    yaw0=0.7,
+    yaw_rate=0.5,
+    knee=0.8,
+    elbow=-0.6,
+    width=72,
+    rate_key="mocap_framerate",
+):
     """An AMASS-like clip: upright SMPL body (global orientation Rz(yaw) Rx(90 deg), SMPL's canonical Y-up to
     Z-up), translating at ``speed`` m/s along world ``direction``, turning at ``yaw_rate``, left knee and left
     elbow rotated about SMPL's x and y axes."""
@@ -136,8 +159,9 @@ def test_amass_clip_loads_resampled_and_normalised(tmp_path, width, rate_key):
     expect_q = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], -1)
     np.testing.assert_allclose(np.abs(np.sum(clip.root_quat * expect_q, -1)), 1.0, atol=1e-6)
     # velocities by finite differences: the known speed along the (rotated) direction, the known yaw rate
-    np.testing.assert_allclose(clip.root_lin_vel[:, :2], spec["speed"] * np.array([np.cos(rel), np.sin(rel)])[None]
-                               + 0 * t[:, None], atol=1e-4)
+    np.testing.assert_allclose(
+        clip.root_lin_vel[:, :2], spec["speed"] * np.array([np.cos(rel), np.sin(rel)])[None] + 0 * t[:, None], atol=1e-4
+    )
     np.testing.assert_allclose(clip.root_lin_vel[:, 2], 0.0, atol=1e-4)
     np.testing.assert_allclose(clip.root_ang_vel, np.array([[0, 0, spec["yaw_rate"]]]).repeat(31, 0), atol=1e-4)
     # SMPL x (left) is our y: knee flexion; SMPL y (up) is our z: the elbow's z hinge
@@ -159,15 +183,18 @@ def _bad(path, **fields):
     return path
 
 
-@pytest.mark.parametrize("fields,needle", [
-    (dict(trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
-    (dict(poses=np.zeros((5, 70)), trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
-    (dict(poses=np.zeros((5, 72)), mocap_framerate=60.0), "'trans'"),
-    (dict(poses=np.zeros((5, 72)), trans=np.zeros((4, 3)), mocap_framerate=60.0), "'trans'"),
-    (dict(poses=np.zeros((5, 72)), trans=np.zeros((5, 3))), "mocap_framerate"),
-    (dict(poses=np.zeros((5, 72)), trans=np.zeros((5, 3)), mocap_framerate=0.0), "'mocap_framerate'"),
-    (dict(poses=np.full((5, 72), np.nan), trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
-])
+@pytest.mark.parametrize(
+    "fields,needle",
+    [
+        (dict(trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
+        (dict(poses=np.zeros((5, 70)), trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
+        (dict(poses=np.zeros((5, 72)), mocap_framerate=60.0), "'trans'"),
+        (dict(poses=np.zeros((5, 72)), trans=np.zeros((4, 3)), mocap_framerate=60.0), "'trans'"),
+        (dict(poses=np.zeros((5, 72)), trans=np.zeros((5, 3))), "mocap_framerate"),
+        (dict(poses=np.zeros((5, 72)), trans=np.zeros((5, 3)), mocap_framerate=0.0), "'mocap_framerate'"),
+        (dict(poses=np.full((5, 72), np.nan), trans=np.zeros((5, 3)), mocap_framerate=60.0), "'poses'"),
+    ],
+)
 def test_bad_amass_input_names_file_and_field(tmp_path, fields, needle):
     path = _bad(tmp_path / "bad.npz", **fields)
     with pytest.raises(ValueError, match=needle) as e:
@@ -242,8 +269,17 @@ def test_deepmimic_conversion_of_known_poses():
     assert right[2] < -0.4 and right[0] > 0.05  # hanging, forearm bent forward by the flexed elbow
 
 
-EXPECTED = {"walk": 39, "run": 25, "walk_forward": 38, "turn_left0": 38, "turn_left1": 38, "turn_right0": 38,
-            "turn_right1": 38, "getup_faceup": 114, "getup_facedown": 92}
+EXPECTED = {
+    "walk": 39,
+    "run": 25,
+    "walk_forward": 38,
+    "turn_left0": 38,
+    "turn_left1": 38,
+    "turn_right0": 38,
+    "turn_right1": 38,
+    "getup_faceup": 114,
+    "getup_facedown": 92,
+}
 WALKING = ("walk", "walk_forward", "turn_left0", "turn_left1", "turn_right0", "turn_right1")
 
 

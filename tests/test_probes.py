@@ -7,10 +7,10 @@ import math
 
 import pytest
 import torch
+from conftest import train_cfg
 
 import alas.train
 from alas.eval import probes
-from conftest import train_cfg
 
 
 def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
@@ -27,8 +27,12 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     sst = float(((y - y.mean(0)) ** 2).sum())
     assert probes.r2(y + 1.0, y) == pytest.approx(1.0 - y.numel() / sst, rel=1e-6)
     noise = torch.randn(400, 3, generator=g)
-    data = probes.ProbeData({"z_self": x, "z_env": x}, {k: noise for k in probes.PROBES},
-                            {k: noise for k in probes.PROBES}, torch.arange(400) % 8)
+    data = probes.ProbeData(
+        {"z_self": x, "z_env": x},
+        {k: noise for k in probes.PROBES},
+        {k: noise for k in probes.PROBES},
+        torch.arange(400) % 8,
+    )
     report = probes.probe(data)
     assert all(r["r2_probe"] < 0.1 for r in report.values())  # nothing to find in independent noise
     assert all(r["r2_copy_current_frame"] == pytest.approx(1.0) for r in report.values())
@@ -36,21 +40,30 @@ def test_ridge_recovers_a_linear_map_and_r2_matches_its_definition():
     assert all("r2_raw_frame" not in r for r in report.values())  # no raw frames collected: no reference
     # the raw-frame reference is the same ridge probe on the stream's raw frame: equal when the frame is the latent
     target = {k: y + 0.1 * noise for k in probes.PROBES}
-    data = probes.ProbeData({"z_self": x, "z_env": noise, "x_self": x, "x_env": x}, target, target,
-                            torch.arange(400) % 8)
+    data = probes.ProbeData(
+        {"z_self": x, "z_env": noise, "x_self": x, "x_env": x}, target, target, torch.arange(400) % 8
+    )
     report = probes.probe(data)
     for r in report.values():
         assert r["r2_raw_frame"] > 0.95
     assert report["root_height"]["r2_raw_frame"] == pytest.approx(report["root_height"]["r2_probe"], abs=1e-12)
     assert report["target_position"]["r2_probe"] < 0.1  # z_env is noise here, its raw frame is not
     # the current-frame diagnostic fits frame t: a latent that holds x_t exactly but says nothing about t+1
-    data = probes.ProbeData({"z_self": x, "z_env": x}, {k: y for k in probes.PROBES},
-                            {k: noise for k in probes.PROBES}, torch.arange(400) % 8)
+    data = probes.ProbeData(
+        {"z_self": x, "z_env": x},
+        {k: y for k in probes.PROBES},
+        {k: noise for k in probes.PROBES},
+        torch.arange(400) % 8,
+    )
     for r in probes.probe(data, lam=1e-9).values():  # not 0: [z_self, z_env] = [x, x] is singular unshrunk
         assert r["r2_probe_current_frame"] == pytest.approx(1.0, abs=1e-9) and r["r2_probe"] < 0.1
     # both latents side by side: a target that needs the two halves of x is exact from both, partial from either
-    data = probes.ProbeData({"z_self": x[:, :3], "z_env": x[:, 3:]}, {k: y for k in probes.PROBES},
-                            {k: y for k in probes.PROBES}, torch.arange(400) % 8)
+    data = probes.ProbeData(
+        {"z_self": x[:, :3], "z_env": x[:, 3:]},
+        {k: y for k in probes.PROBES},
+        {k: y for k in probes.PROBES},
+        torch.arange(400) % 8,
+    )
     for r in probes.probe(data, lam=0.0).values():
         assert r["r2_both_latents"] == pytest.approx(1.0, abs=1e-9) and r["r2_probe"] < 0.95
 
@@ -63,9 +76,13 @@ def test_field_window_reference_extrapolates_where_copying_cannot():
     cur = prev + step
     nxt = cur + step
     noise = torch.randn(800, 8, generator=g)
-    data = probes.ProbeData({"z_self": noise[:, :4], "z_env": noise[:, 4:]}, {k: cur for k in probes.PROBES},
-                            {k: nxt for k in probes.PROBES}, torch.arange(800) % 8,
-                            {k: torch.cat([prev, cur], 1) for k in probes.PROBES})
+    data = probes.ProbeData(
+        {"z_self": noise[:, :4], "z_env": noise[:, 4:]},
+        {k: cur for k in probes.PROBES},
+        {k: nxt for k in probes.PROBES},
+        torch.arange(800) % 8,
+        {k: torch.cat([prev, cur], 1) for k in probes.PROBES},
+    )
     for r in probes.probe(data, lam=0.0).values():
         assert r["r2_field_window"] == pytest.approx(1.0, abs=1e-9)
         assert r["r2_probe_current_frame"] < 0.1  # noise latents hold nothing of frame t either
@@ -73,14 +90,34 @@ def test_field_window_reference_extrapolates_where_copying_cannot():
 
 
 def test_probe_cli_on_an_alas_checkpoint(tmp_path):
-    cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=1", "stages.iterations=[1,1,1]",
-                    "task.layout.pool_size=16", "algo.num_steps_per_env=4")
+    cfg = train_cfg(
+        tmp_path,
+        "model=alas",
+        "num_envs=4",
+        "max_iterations=1",
+        "stages.iterations=[1,1,1]",
+        "task.layout.pool_size=16",
+        "algo.num_steps_per_env=4",
+    )
     alas.train.train(cfg)
     out = tmp_path / "probes.json"
     rows = {}
     for tokens in ("last", "all"):
-        probes.main([str(tmp_path / "model_1.pt"), "--steps", "12", "--num-envs", "4", "--device", "cpu",
-                     "--tokens", tokens, "--out", str(out)])
+        probes.main(
+            [
+                str(tmp_path / "model_1.pt"),
+                "--steps",
+                "12",
+                "--num-envs",
+                "4",
+                "--device",
+                "cpu",
+                "--tokens",
+                tokens,
+                "--out",
+                str(out),
+            ]
+        )
         saved = json.loads(out.read_text())
         report = saved["probes"]
         assert saved["tokens"] == tokens and set(report) == set(probes.PROBES)
@@ -140,8 +177,10 @@ def test_decoder_diagnostic_reads_the_streams_own_decoder_on_the_last_token():
         num_envs, num_wp, grid = 8, 1, 1
 
         def get_observations(self):
-            return TensorDict({"self": torch.randn(8, 3, d_self, generator=g),
-                               "env": torch.randn(8, 3, d_env, generator=g)}, batch_size=[8])
+            return TensorDict(
+                {"self": torch.randn(8, 3, d_self, generator=g), "env": torch.randn(8, 3, d_env, generator=g)},
+                batch_size=[8],
+            )
 
         def step(self, action):
             return self.get_observations(), None, torch.zeros(8), None
@@ -166,7 +205,7 @@ def test_decoder_diagnostic_reads_the_streams_own_decoder_on_the_last_token():
     assert "r2_decoder_current_frame" not in report["target_position"]
     data = probes.collect(Env(), Actor(exact=False), 6)  # predicts 0: R^2 = 1 - sum y^2 / sum (y - mean)^2
     y = data.decoded_target["joint_angles"][data.world >= 6].double()  # worlds 6, 7 are the held-out quarter
-    expect = 1 - float((y ** 2).sum() / ((y - y.mean(0)) ** 2).sum())
+    expect = 1 - float((y**2).sum() / ((y - y.mean(0)) ** 2).sum())
     assert probes.probe(data)["joint_angles"]["r2_decoder_current_frame"] == pytest.approx(expect, rel=1e-9)
     assert expect < 0  # any constant but the held-out mean scores below 0
     a1 = Actor(exact=True)
@@ -179,8 +218,16 @@ def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
     from alas.envs import make_env
     from alas.eval.run import inspect_policy, load_policy
 
-    cfg = train_cfg(tmp_path, "model=alas", "num_envs=4", "max_iterations=2", "stages.iterations=[1,1,1]",
-                    "task.layout.pool_size=16", "algo.num_steps_per_env=4", "save_interval=1")
+    cfg = train_cfg(
+        tmp_path,
+        "model=alas",
+        "num_envs=4",
+        "max_iterations=2",
+        "stages.iterations=[1,1,1]",
+        "task.layout.pool_size=16",
+        "algo.num_steps_per_env=4",
+        "save_interval=1",
+    )
     alas.train.train(cfg)
     with pytest.raises(SystemExit, match="has not left stage 1"):  # saved after stage 1's only iteration
         probes.stage1_encoders(None, str(tmp_path / "model_1.pt"), "cpu")

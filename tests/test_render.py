@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from alas.eval import recording, render
+from alas.eval import render
 from alas.eval.recording import NO_SUBTASK, Recording, RecordingError
 from alas.eval.render import frame_lines, prepare_model, smooth
 from alas.eval.video import BOX_RGB, TEXT_RGB, open_sink, overlay_text
@@ -29,8 +29,10 @@ def _gl_env(backend: str) -> dict:
 
 def _gl_backend() -> str | None:
     """The first of osmesa/egl that creates an offscreen context in a fresh process, else None."""
-    probe = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
-             "r = mujoco.Renderer(m, 16, 16); r.render(); r.close()")
+    probe = (
+        "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
+        "r = mujoco.Renderer(m, 16, 16); r.render(); r.close()"
+    )
     for backend in ("osmesa", "egl"):
         res = subprocess.run([sys.executable, "-c", probe], env=_gl_env(backend), capture_output=True, timeout=60)
         if res.returncode == 0:
@@ -52,8 +54,17 @@ def _standing_recording(model) -> Recording:
     qpos = np.repeat(key[None], N_FRAMES, axis=0)
     qpos[:, 2] -= 0.02 * np.arange(N_FRAMES)
     subtask = np.array([0] * 3 + [1] * (N_FRAMES - 3))
-    return Recording(qpos=qpos, subtask=subtask, subtask_names=LABELS, task="carry_box", fps=30,
-                     model_fields={"geom_rgba": model.geom_rgba.copy()}, checkpoint="ckpt.pt", seed=3, world=7)
+    return Recording(
+        qpos=qpos,
+        subtask=subtask,
+        subtask_names=LABELS,
+        task="carry_box",
+        fps=30,
+        model_fields={"geom_rgba": model.geom_rgba.copy()},
+        checkpoint="ckpt.pt",
+        seed=3,
+        world=7,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +81,22 @@ def scene(tmp_path_factory, humanoid_model):
 
 
 def _cli(backend, xml, rec, out, *extra) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "alas.eval.render", "--model-xml", str(xml), "--recording", str(rec),
-           "--out", str(out), "--width", str(W), "--height", str(H), *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "alas.eval.render",
+        "--model-xml",
+        str(xml),
+        "--recording",
+        str(rec),
+        "--out",
+        str(out),
+        "--width",
+        str(W),
+        "--height",
+        str(H),
+        *extra,
+    ]
     res = subprocess.run(cmd, env=_gl_env(backend), capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr, res.stderr  # e.g. an unclosed GL context at exit
@@ -162,7 +187,7 @@ def test_overlay_text_draws_opaque_box_only(scale):
     box = frame[rows, cols].astype(int)
     assert (box[..., 0] == box[..., 1]).all() and (box[..., 1] == box[..., 2]).all()  # opaque grey, no noise
     assert ((box >= BOX_RGB[0]) & (box <= TEXT_RGB[0])).all()
-    assert (frame[:2 * scale, cols] == BOX_RGB).all()  # padding above the first line
+    assert (frame[: 2 * scale, cols] == BOX_RGB).all()  # padding above the first line
     for x0, y0, x1, y1 in regions:
         line = frame[y0:y1, x0:x1]
         assert (line > 200).all(axis=-1).any() and (line == BOX_RGB).all(axis=-1).any()  # antialiased text on the box
@@ -199,7 +224,8 @@ def _frames(n: int, h: int = 24, w: int = 32) -> list[np.ndarray]:
     """``n`` distinct (h, w, 3) uint8 frames: a random image, then solid colours."""
     rng = np.random.default_rng(1)
     return [rng.integers(0, 256, (h, w, 3), dtype=np.uint8)] + [
-        np.full((h, w, 3), (40 * k, 255 - 40 * k, 100), np.uint8) for k in range(1, n)]
+        np.full((h, w, 3), (40 * k, 255 - 40 * k, 100), np.uint8) for k in range(1, n)
+    ]
 
 
 def test_png_sink_is_lossless(tmp_path):
@@ -319,14 +345,28 @@ def test_render_png_frames_show_subtask(gl_backend, scene, tmp_path):
     same, changed = frames[1][y0:y1, x0:x1], frames[4][y0:y1, x0:x1]
     np.testing.assert_array_equal(frames[0][y0:y1, x0:x1], same)  # same label, pelvis moved
     assert not np.array_equal(same, changed)  # "follow" -> "carry"
-    assert not np.array_equal(frames[0][H // 2:], frames[5][H // 2:])  # the humanoid moved (fixed camera)
+    assert not np.array_equal(frames[0][H // 2 :], frames[5][H // 2 :])  # the humanoid moved (fixed camera)
 
 
 def test_cli_errors(tmp_path, scene):
     xml, _ = scene
-    res = subprocess.run([sys.executable, "-m", "alas.eval.render", "--model-xml", str(xml), "--recording",
-                          str(tmp_path / "missing.npz"), "--out", str(tmp_path / "v.mp4")],
-                         env=_gl_env("osmesa"), capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "alas.eval.render",
+            "--model-xml",
+            str(xml),
+            "--recording",
+            str(tmp_path / "missing.npz"),
+            "--out",
+            str(tmp_path / "v.mp4"),
+        ],
+        env=_gl_env("osmesa"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode != 0 and "does not exist" in res.stderr
     assert not Path(tmp_path / "v.mp4").exists()
 
@@ -334,11 +374,14 @@ def test_cli_errors(tmp_path, scene):
 def test_mp4_falls_back_to_png_without_encoder(gl_backend, scene, tmp_path):
     xml, rec = scene
     out = tmp_path / "video.mp4"
-    code = ("import sys; sys.modules['imageio_ffmpeg'] = None; from alas.eval.render import main; "
-            f"main(['--model-xml', {str(xml)!r}, '--recording', {str(rec)!r}, '--out', {str(out)!r}, "
-            f"'--width', '{W}', '--height', '{H}', '--max-frames', '2'])")
-    res = subprocess.run([sys.executable, "-c", code], env=_gl_env(gl_backend), capture_output=True, text=True,
-                         timeout=120)
+    code = (
+        "import sys; sys.modules['imageio_ffmpeg'] = None; from alas.eval.render import main; "
+        f"main(['--model-xml', {str(xml)!r}, '--recording', {str(rec)!r}, '--out', {str(out)!r}, "
+        f"'--width', '{W}', '--height', '{H}', '--max-frames', '2'])"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], env=_gl_env(gl_backend), capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 0, res.stderr
     assert "no MP4 encoder" in res.stderr and "video_frames" in res.stdout
     assert not out.exists() and len(list((tmp_path / "video_frames").glob("frame_*.png"))) == 2

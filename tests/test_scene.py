@@ -2,10 +2,10 @@
 
 import numpy as np
 import torch
+from conftest import compose_cfg
 
 import alas.envs
 from alas.envs.scene import SLOT_GEOMS, SLOTS, slot_geom_affine, slot_geoms
-from conftest import compose_cfg
 
 
 def test_affine_slot_geoms_match_the_formulas():
@@ -26,9 +26,11 @@ def test_reset_writes_each_worlds_furniture_sizes_into_the_model():
     for s, slot in enumerate(SLOTS):
         g0, k = int(env.ids.slot_geom_start[s]), int(env.ids.slot_ngeom[s])
         pos, size = slot_geoms(slot, env.w_slot_dims[:, s].numpy())
-        torch.testing.assert_close(gsize[:, g0:g0 + k], torch.as_tensor(size, dtype=torch.float32))
-        torch.testing.assert_close(gpos[:, g0:g0 + k], torch.as_tensor(pos, dtype=torch.float32))
-        torch.testing.assert_close(rbound[:, g0:g0 + k], torch.linalg.norm(torch.as_tensor(size, dtype=torch.float32), dim=-1))
+        torch.testing.assert_close(gsize[:, g0 : g0 + k], torch.as_tensor(size, dtype=torch.float32))
+        torch.testing.assert_close(gpos[:, g0 : g0 + k], torch.as_tensor(pos, dtype=torch.float32))
+        torch.testing.assert_close(
+            rbound[:, g0 : g0 + k], torch.linalg.norm(torch.as_tensor(size, dtype=torch.float32), dim=-1)
+        )
     # the box's mass and inertia follow its per-world size
     b = int(env.ids.slot_body[0])
     dims = env.w_slot_dims[:, 0]

@@ -70,7 +70,7 @@ def test_open_loop_without_contacts_matches_c_engine():
 
 
 def _contact_pairs(d) -> frozenset:
-    return frozenset(tuple(sorted(c.geom)) for c in d.contact[:d.ncon])
+    return frozenset(tuple(sorted(c.geom)) for c in d.contact[: d.ncon])
 
 
 @pytest.mark.parametrize("qacc_smooth,contact_forces", [(True, False), (False, False), (True, True)])
@@ -126,8 +126,9 @@ def test_one_control_step_with_contacts_matches_c_engine(qacc_smooth, contact_fo
         np.testing.assert_allclose(sim.qvel[w].numpy(), dc.qvel, atol=2e-2, err_msg=f"world {w}")
         if contact_forces:
             assert np.abs(cfrc_ext).max() > 10.0  # the floor really pushes (N, N m)
-            np.testing.assert_allclose(sim.cfrc_ext[w].numpy(), cfrc_ext, atol=1e-2 * np.abs(cfrc_ext).max(),
-                                       err_msg=f"world {w}")
+            np.testing.assert_allclose(
+                sim.cfrc_ext[w].numpy(), cfrc_ext, atol=1e-2 * np.abs(cfrc_ext).max(), err_msg=f"world {w}"
+            )
     if not contact_forces:
         assert not sim.cfrc_ext.any()
     assert ncontact >= N and int(sim.nacon[0]) >= N  # both engines really had floor contacts
@@ -257,7 +258,7 @@ def _ref_unit(seed, world, episode, stream, j):
     k = mix(k ^ ((world * GOLDEN) & mask))
     k = mix(k ^ ((episode * M1) & mask))
     bits = mix(k ^ mix((j * GOLDEN + 1) & mask))
-    return (bits >> 11) * 2.0 ** -53
+    return (bits >> 11) * 2.0**-53
 
 
 def test_random_streams_match_a_python_reference():
@@ -268,9 +269,14 @@ def test_random_streams_match_a_python_reference():
     ref = np.array([[_ref_unit(11, int(wi), int(ei), 5, j) for j in range(4)] for wi, ei in zip(w, e)])
     np.testing.assert_array_equal(u.numpy(), np.minimum(ref.astype(np.float32), np.float32(1 - 2**-24)))
     g = normal(11, w, e, stream=5, count=3)
-    ref_g = [[math.sqrt(-2 * math.log(_ref_unit(11, int(wi), int(ei), 5, j)))
-              * math.cos(2 * math.pi * _ref_unit(11, int(wi), int(ei), 5, 3 + j)) for j in range(3)]
-             for wi, ei in zip(w, e)]
+    ref_g = [
+        [
+            math.sqrt(-2 * math.log(_ref_unit(11, int(wi), int(ei), 5, j)))
+            * math.cos(2 * math.pi * _ref_unit(11, int(wi), int(ei), 5, 3 + j))
+            for j in range(3)
+        ]
+        for wi, ei in zip(w, e)
+    ]
     np.testing.assert_allclose(g.numpy(), np.array(ref_g, dtype=np.float32), rtol=1e-6, atol=1e-6)
 
 

@@ -23,7 +23,6 @@ STAND = 0.95  # m, standing pelvis height used by the hand-built contexts
 S = len(SLOTS)
 
 
-
 @pytest.fixture(scope="module")
 def skills():
     from conftest import compose_cfg
@@ -37,7 +36,8 @@ def flags(n, hand_box=None, foot_slot=None, box_support=None, nonfoot_slot=None)
         hand_box=torch.zeros(n, 2, dtype=torch.bool) if hand_box is None else hand_box,
         foot_slot=torch.zeros(n, 2, S, dtype=torch.bool) if foot_slot is None else foot_slot,
         box_support=torch.zeros(n, dtype=torch.bool) if box_support is None else box_support,
-        nonfoot_slot=torch.zeros(n, S, dtype=torch.bool) if nonfoot_slot is None else nonfoot_slot)
+        nonfoot_slot=torch.zeros(n, S, dtype=torch.bool) if nonfoot_slot is None else nonfoot_slot,
+    )
 
 
 def make_ctx(n, **kw) -> SkillContext:
@@ -45,14 +45,31 @@ def make_ctx(n, **kw) -> SkillContext:
     z3 = torch.zeros(n, 3)
     p = 160
     base = dict(
-        dt=DT, pelvis=z3.clone(), pelvis_vel=z3.clone(), feet=torch.zeros(n, 2, 3), hands=torch.zeros(n, 2, 3),
-        box=z3.clone(), box_vel=z3.clone(), box_half=torch.full((n, 3), 0.2), contacts=flags(n),
-        target_slot=torch.full((n,), -1, dtype=torch.long), target_pos=z3.clone(),
+        dt=DT,
+        pelvis=z3.clone(),
+        pelvis_vel=z3.clone(),
+        feet=torch.zeros(n, 2, 3),
+        hands=torch.zeros(n, 2, 3),
+        box=z3.clone(),
+        box_vel=z3.clone(),
+        box_half=torch.full((n, 3), 0.2),
+        contacts=flags(n),
+        target_slot=torch.full((n,), -1, dtype=torch.long),
+        target_pos=z3.clone(),
         slot_pos=torch.tensor([[30.0 + 3 * i, 30.0, 0.0] for i in range(S)]).expand(n, S, 3).clone(),
-        slot_yaw=torch.zeros(n, S), slot_dims=torch.full((n, S, 3), 0.5), sub_t=torch.zeros(n),
-        path=torch.zeros(n, p, 2), path_dt=0.1, path_duration=torch.zeros(n), standing_pelvis_height=STAND,
-        box_start=z3.clone(), tr={k: torch.full((n,), v, dtype=torch.bool if isinstance(v, bool) else torch.float32)
-                                  for k, v in TRACKERS.items()})
+        slot_yaw=torch.zeros(n, S),
+        slot_dims=torch.full((n, S, 3), 0.5),
+        sub_t=torch.zeros(n),
+        path=torch.zeros(n, p, 2),
+        path_dt=0.1,
+        path_duration=torch.zeros(n),
+        standing_pelvis_height=STAND,
+        box_start=z3.clone(),
+        tr={
+            k: torch.full((n,), v, dtype=torch.bool if isinstance(v, bool) else torch.float32)
+            for k, v in TRACKERS.items()
+        },
+    )
     base.update(kw)
     return SkillContext(**base)
 
@@ -73,6 +90,7 @@ def check_terms(out, weights: dict):
 
 
 # ------------------------------------------------------------------------------------------ follow
+
 
 def straight_path(n, speed=1.0, duration=8.0, p=160, dt=0.1):
     """(n, P, 2) path along +x from the origin at ``speed`` m/s, held at its end after ``duration`` s."""
@@ -116,8 +134,13 @@ def test_follow_success_needs_the_end_of_the_path(skills):
     out = run(follow, ctx, cfg)
     assert out.success.tolist() == [True, False]
     # while sub_t < duration the same on-target pelvis does not succeed
-    ctx2 = make_ctx(1, path=straight_path(1), path_duration=torch.full((1,), 8.0), sub_t=torch.tensor([7.9]),
-                    pelvis=torch.tensor([[7.9, 0.0, STAND]]))
+    ctx2 = make_ctx(
+        1,
+        path=straight_path(1),
+        path_duration=torch.full((1,), 8.0),
+        sub_t=torch.tensor([7.9]),
+        pelvis=torch.tensor([[7.9, 0.0, STAND]]),
+    )
     assert not follow.step(ctx2, cfg).success.any()
 
 
@@ -131,7 +154,7 @@ def test_follow_reward_is_the_weighted_kernel(skills):
     d = torch.tensor([0.29, 0.0, 0.5])
     dv = torch.tensor([0.0, 1.0, 1.0])  # path velocity (1, 0) m/s
     w = cfg.w_pos + cfg.w_vel
-    expect = (cfg.w_pos * torch.exp(-cfg.k_pos * d ** 2) + cfg.w_vel * torch.exp(-cfg.k_vel * dv ** 2)) / w
+    expect = (cfg.w_pos * torch.exp(-cfg.k_pos * d**2) + cfg.w_vel * torch.exp(-cfg.k_vel * dv**2)) / w
     torch.testing.assert_close(out.reward, expect, atol=1e-5, rtol=1e-5)
     # the 0.29 m case by hand: 0.7 exp(-2 * 0.0841) + 0.3
     assert out.reward[0].item() == pytest.approx(0.7 * math.exp(-2 * 0.0841) + 0.3, abs=1e-5)
@@ -152,6 +175,7 @@ def test_follow_observe_gives_future_points(skills):
 
 # ------------------------------------------------------------------------------------------ sit
 
+
 def seat_ctx(n, pelvis, yaw=0.0):
     """Worlds with a chair at (1, 2) yawed by ``yaw``, dims (0.5, 0.5, 0.46); target over its seat."""
     c = SLOT_ID["chair"]
@@ -168,12 +192,14 @@ def seat_ctx(n, pelvis, yaw=0.0):
 def test_sit_on_vs_beside_the_seat(skills):
     cfg = skills.sit
     assert cfg.hold_s == pytest.approx(0.5)
-    pelvis = torch.tensor([
-        [1.04, 2.0, 0.46 + 0.1],   # on the seat, 0.1 m above its surface
-        [1.04, 2.0 + 0.25 + 0.3, 0.46 + 0.1],  # 0.3 m beside the seat's side edge
-        [1.04, 2.0, 0.46 + 0.3],   # over the seat but 0.3 m above it (beyond band[1] = 0.25)
-        [1.04, 2.0, 0.46 - 0.05],  # below the surface
-    ])
+    pelvis = torch.tensor(
+        [
+            [1.04, 2.0, 0.46 + 0.1],  # on the seat, 0.1 m above its surface
+            [1.04, 2.0 + 0.25 + 0.3, 0.46 + 0.1],  # 0.3 m beside the seat's side edge
+            [1.04, 2.0, 0.46 + 0.3],  # over the seat but 0.3 m above it (beyond band[1] = 0.25)
+            [1.04, 2.0, 0.46 - 0.05],  # below the surface
+        ]
+    )
     ctx = seat_ctx(4, pelvis)
     need = math.ceil(cfg.hold_s / DT - 1e-6)
     hist = []
@@ -184,7 +210,7 @@ def test_sit_on_vs_beside_the_seat(skills):
     torch.testing.assert_close(ctx.tr["hold_sit"], torch.tensor([(need + 5) * DT, 0.0, 0.0, 0.0]))
     first = next(i for i, s in enumerate(hist) if s[0])
     assert need - 2 <= first <= need  # after ~hold_s of holding, not before
-    assert not any(s[0] for s in hist[:need - 2])
+    assert not any(s[0] for s in hist[: need - 2])
     assert not any(any(s[1:]) for s in hist)
 
 
@@ -216,15 +242,18 @@ def test_sit_reward(skills):
     out = run(sit, ctx, cfg)
     wr, wa = cfg.weights.reach, cfg.weights.approach
     mid = 0.5 * (cfg.band[0] + cfg.band[1])
-    d1 = math.sqrt(3.0 ** 2 + (0.95 - 0.46 - mid) ** 2)
-    expect = [1.0,  # on the goal point, within 0.5 m: both kernels 1
-              (wr * math.exp(-10 * d1 ** 2) + wa * 1.0) / (wr + wa),  # approaching at the target speed
-              (wr * math.exp(-10 * d1 ** 2) + wa * math.exp(-2.0 * cfg.approach_speed ** 2)) / (wr + wa)]
+    d1 = math.sqrt(3.0**2 + (0.95 - 0.46 - mid) ** 2)
+    expect = [
+        1.0,  # on the goal point, within 0.5 m: both kernels 1
+        (wr * math.exp(-10 * d1**2) + wa * 1.0) / (wr + wa),  # approaching at the target speed
+        (wr * math.exp(-10 * d1**2) + wa * math.exp(-2.0 * cfg.approach_speed**2)) / (wr + wa),
+    ]
     assert out.reward.tolist() == pytest.approx(expect, abs=1e-5)
     check_terms(out, dict(cfg.weights))
 
 
 # ------------------------------------------------------------------------------------------ climb
+
 
 def climb_ctx(n, pelvis, feet_on):
     """Platform at (2, 0), 1.2 x 1.2 x 0.3 m; ``feet_on`` (n, 2) bools of each foot touching it."""
@@ -245,8 +274,14 @@ def climb_ctx(n, pelvis, feet_on):
 def test_climb_both_feet_and_high_pelvis(skills):
     cfg = skills.climb
     top_h = 0.3 + cfg.height_frac * STAND
-    pelvis = torch.tensor([[2.0, 0.0, 0.3 + 0.9 * STAND], [2.0, 0.0, 0.3 + 0.9 * STAND],
-                           [2.0, 0.0, top_h - 0.05], [2.0 + 0.7, 0.0, 0.3 + 0.9 * STAND]])
+    pelvis = torch.tensor(
+        [
+            [2.0, 0.0, 0.3 + 0.9 * STAND],
+            [2.0, 0.0, 0.3 + 0.9 * STAND],
+            [2.0, 0.0, top_h - 0.05],
+            [2.0 + 0.7, 0.0, 0.3 + 0.9 * STAND],
+        ]
+    )
     feet_on = torch.tensor([[True, True], [True, False], [True, True], [True, True]])
     ctx = climb_ctx(4, pelvis, feet_on)
     need = math.ceil(cfg.hold_s / DT - 1e-6)
@@ -281,8 +316,14 @@ def test_climb_reward(skills):
     ctx = climb_ctx(4, pelvis, torch.tensor([[True, True], [False, False], [False, False], [False, False]]))
     ctx.contacts.nonfoot_slot[2, p] = True
     ctx.contacts.nonfoot_slot[:, SLOT_ID["chair"]] = True  # a hand on another slot never counts
-    ctx.feet = torch.tensor([[[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]], [[1.0, 0.1, 0.38], [1.0, -0.1, 0.38]],
-                             [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]], [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]]])
+    ctx.feet = torch.tensor(
+        [
+            [[2.0, 0.1, 0.38], [2.0, -0.1, 0.38]],
+            [[1.0, 0.1, 0.38], [1.0, -0.1, 0.38]],
+            [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]],
+            [[1.7, 0.1, 0.38], [1.7, -0.1, 0.38]],
+        ]
+    )
     out = run(climb, ctx, cfg)
     w = dict(cfg.weights)
     tot = sum(w.values())
@@ -290,28 +331,30 @@ def test_climb_reward(skills):
     r0 = (tot - w["progress"]) / tot
     # world 1 stands still (approach exp(-2 x speed^2)), 1 m and 0.3 m below the goal (reach exp(-10 x 1.09)); its
     # feet are lifted to the top's height but not over it (feet 0: TokenHSI pays it only inside the target's radius)
-    r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed ** 2) + w["reach"] * math.exp(-10 * 1.09)) / tot
+    r1 = (w["approach"] * math.exp(-2 * cfg.approach_speed**2) + w["reach"] * math.exp(-10 * 1.09)) / tot
     # world 2: within 0.5 m (approach 1), STAND - 0.3 below the goal; not on its feet: no feet, no stand
     r2 = (w["approach"] + w["reach"] * math.exp(-10 * (STAND - 0.3) ** 2)) / tot
     # world 3: as world 2, and feet at the top (1), stand 0.3 / STAND
     r3 = r2 + (w["feet"] + w["stand"] * 0.3 / STAND) / tot
     assert out.reward.tolist() == pytest.approx([r0, r1, r2, r3], abs=1e-5)
     assert out.terms["stand"].tolist() == pytest.approx(
-        [w["stand"] / tot, 0.0, 0.0, w["stand"] * 0.3 / STAND / tot], abs=1e-6)
+        [w["stand"] / tot, 0.0, 0.0, w["stand"] * 0.3 / STAND / tot], abs=1e-6
+    )
     assert out.terms["feet"][1].item() == 0.0 and out.terms["feet"][2].item() == 0.0
     assert out.fail.tolist() == [False, False, True, False]  # the crawl ends the attempt
     assert r3 < 0.7 * r0  # squatting on the top is well short of standing on it
     # walking towards it at the approach speed earns the full approach term and 1 of progress (0.4 m/s towards
     # the goal, mostly along x) only for the ground gained beyond the best so far
     ctx.pelvis_vel = torch.tensor([[0.0, 0.0, 0.0], [cfg.approach_speed, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed ** 2)) / tot
+    r1 += w["approach"] * (1 - math.exp(-2 * cfg.approach_speed**2)) / tot
     assert run(climb, ctx, cfg).reward.tolist() == pytest.approx([r0, r1, r2, r3], abs=1e-5)  # no new ground
     d_before = math.sqrt(1.0 + 0.09)
     ctx.pelvis[1, 0] += 0.5 * cfg.progress_speed * DT  # half a step's worth of new ground (at 1 m, mostly along x)
     d_after = math.sqrt((1.0 - 0.5 * cfg.progress_speed * DT) ** 2 + 0.09)
     out = run(climb, ctx, cfg)
     assert out.terms["progress"][1].item() * tot / w["progress"] == pytest.approx(
-        (d_before - d_after) / (cfg.progress_speed * DT), rel=1e-3)
+        (d_before - d_after) / (cfg.progress_speed * DT), rel=1e-3
+    )
     check_terms(out, w)
 
 
@@ -337,6 +380,7 @@ def test_ratchet_pays_new_ground_only():
 
 
 # ------------------------------------------------------------------------------------------ carry
+
 
 def carry_ctx(n):
     """Box (0.4 m cube) resting on the floor at the origin; destination (3, 0) (its centre resting there)."""
@@ -449,26 +493,41 @@ def test_carry_reward(skills):
     # the target, pelvis 0.5 m behind it; world 2: both hands on one side of the box resting on the floor, 0.45 m away
     ctx.pelvis = torch.tensor([[-1.0, 0.0, 0.95], [0.5, 0.0, 0.95], [-0.45, 0.0, 0.95]])
     ctx.box = torch.tensor([[0.0, 0.0, 0.2], [1.0, 0.0, 0.45], [0.0, 0.0, 0.2]])
-    ctx.hands = torch.tensor([[[-1.0, 0.2, 0.6], [-1.0, -0.2, 0.6]], [[1.0, 0.2, 0.45], [1.0, -0.2, 0.45]],
-                              [[0.0, 0.2, 0.3], [0.0, 0.2, 0.1]]])
-    ctx.contacts = flags(3, hand_box=torch.tensor([[False, False], [True, True], [True, True]]),
-                         box_support=torch.tensor([True, False, True]))
+    ctx.hands = torch.tensor(
+        [
+            [[-1.0, 0.2, 0.6], [-1.0, -0.2, 0.6]],
+            [[1.0, 0.2, 0.45], [1.0, -0.2, 0.45]],
+            [[0.0, 0.2, 0.3], [0.0, 0.2, 0.1]],
+        ]
+    )
+    ctx.contacts = flags(
+        3,
+        hand_box=torch.tensor([[False, False], [True, True], [True, True]]),
+        box_support=torch.tensor([True, False, True]),
+    )
     out = run(carry, ctx, cfg)
     assert ctx.tr["grasped"].tolist() == [False, True, False]
-    still = math.exp(-2 * cfg.approach_speed ** 2)  # approach kernel of a standing humanoid
+    still = math.exp(-2 * cfg.approach_speed**2)  # approach kernel of a standing humanoid
     r0 = (w["walk"] * math.exp(-0.5) + w["approach"] * still) / tot  # no hands term beyond near_box
-    r1 = (w["walk"] + w["approach"] + w["hands"] + w["lift"] + w["carry"] * math.exp(-0.5 * 4.0)
-          + w["place"] * math.exp(-10 * (4.0 + 0.25 ** 2))) / tot  # no progress on the first carried step
+    r1 = (
+        w["walk"]
+        + w["approach"]
+        + w["hands"]
+        + w["lift"]
+        + w["carry"] * math.exp(-0.5 * 4.0)
+        + w["place"] * math.exp(-10 * (4.0 + 0.25**2))
+    ) / tot  # no progress on the first carried step
     # world 2: hands' midpoint 0.2 m beside the centre (exp(-k 0.04)); no lift yet (box on the floor)
-    r2 = (w["walk"] * math.exp(-0.5 * 0.45 ** 2) + w["approach"] + w["hands"] * math.exp(-cfg.hands_k * 0.04)) / tot
+    r2 = (w["walk"] * math.exp(-0.5 * 0.45**2) + w["approach"] + w["hands"] * math.exp(-cfg.hands_k * 0.04)) / tot
     assert out.reward.tolist() == pytest.approx([r0, r1, r2], abs=1e-5)
     check_terms(out, w)
     # world 1 carries the box 2 cm closer: progress 0.02 / (carry_speed x dt)
     ctx.box[1, 0] += 0.02
     ctx.hands[1, :, 0] += 0.02
     out = run(carry, ctx, cfg)
-    assert out.terms["progress"][1].item() * tot / w["progress"] == pytest.approx(0.02 / (cfg.carry_speed * DT),
-                                                                                   rel=1e-3)
+    assert out.terms["progress"][1].item() * tot / w["progress"] == pytest.approx(
+        0.02 / (cfg.carry_speed * DT), rel=1e-3
+    )
     # world 1 at the target with the box set down: lift, carry and place pay in full once grasped
     ctx.box[1] = torch.tensor([3.1, 0.0, 0.2])
     ctx.contacts.box_support[1] = True

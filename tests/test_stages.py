@@ -5,19 +5,18 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import fake_env
 import pytest
 import torch
+from conftest import train_cfg
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 import alas.envs
 import alas.train
-import fake_env
-from conftest import train_cfg
 from alas.algos import stage_losses as L
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.stages import StagePPO, StageRunner, pretrained_modules, stage_of, stream_inputs
-
 
 pytestmark = pytest.mark.usefixtures("fake_make_env")
 
@@ -55,8 +54,11 @@ def grads_of(alg: StagePPO) -> dict[str, torch.Tensor]:
 
 
 def pretrained_state(alg: StagePPO) -> dict[str, torch.Tensor]:
-    return {f"{m}.{k}": v.detach().clone() for m, mod in pretrained_modules(alg.actor).items()
-            for k, v in mod.state_dict().items()}
+    return {
+        f"{m}.{k}": v.detach().clone()
+        for m, mod in pretrained_modules(alg.actor).items()
+        for k, v in mod.state_dict().items()
+    }
 
 
 def normalizer_state(alg: StagePPO) -> dict[str, torch.Tensor]:
@@ -91,9 +93,14 @@ def test_stage_schedule_and_model_selection(tmp_path):
     assert alas.train.total_iterations(make_cfg(tmp_path, "max_iterations=4")) == 4
 
 
-@pytest.mark.parametrize("model,routing", [("alas", {"env_input": ["env"], "self_input": ["self"]}),
-                                           ("alas_a1", {"self_input": ["self", "env"]}),
-                                           ("alas_a2", {"env_input": ["env", "self"]})])
+@pytest.mark.parametrize(
+    "model,routing",
+    [
+        ("alas", {"env_input": ["env"], "self_input": ["self"]}),
+        ("alas_a1", {"self_input": ["self", "env"]}),
+        ("alas_a2", {"env_input": ["env", "self"]}),
+    ],
+)
 def test_stream_inputs_route_the_normalised_groups_as_the_variant_says(model, routing):
     """A1 reads [self, env] in its one stream, A2 [env, self]; the actor's forward encodes the same inputs."""
     alg = make_runner(f"model={model}").alg
@@ -110,8 +117,14 @@ def test_stream_inputs_route_the_normalised_groups_as_the_variant_says(model, ro
 
 # ---------------------------------------------------------------------------------------------- stage 1
 def test_stage1_encoders_learn_only_from_the_pretraining_losses():
-    off = ("stages.pretrain.env_recon=0", "stages.pretrain.self_pred=0", "stages.pretrain.variance=0",
-           "stages.pretrain.covariance=0", "stages.pretrain.self_recon=0", "stages.pretrain.env_delta=0")
+    off = (
+        "stages.pretrain.env_recon=0",
+        "stages.pretrain.self_pred=0",
+        "stages.pretrain.variance=0",
+        "stages.pretrain.covariance=0",
+        "stages.pretrain.self_recon=0",
+        "stages.pretrain.env_delta=0",
+    )
     runner = make_runner("stages.iterations=[5,0,0]", *off)
     enc, fusion = pretrained_state(runner.alg), runner.alg.actor.fusion.weights.detach().clone()
     runner.learn(1)
@@ -132,8 +145,13 @@ def test_stage1_encoder_step_size(pretrain_lr):
     rest (null: PPO's); from stage 3 on every group has PPO's step size. Checked on the weights: Adam's first step
     with fresh moments moves every weight that has a gradient by lr (up to eps / |g|)."""
     lr = "null" if pretrain_lr is None else pretrain_lr
-    runner = make_runner("stages.iterations=[2,1,1]", f"stages.pretrain.learning_rate={lr}", "algo.num_learning_epochs=1",
-                         "algo.num_mini_batches=2", "algo.desired_kl=1e-9")  # the 2nd mini-batch's KL: LR / 1.5
+    runner = make_runner(
+        "stages.iterations=[2,1,1]",
+        f"stages.pretrain.learning_rate={lr}",
+        "algo.num_learning_epochs=1",
+        "algo.num_mini_batches=2",
+        "algo.desired_kl=1e-9",
+    )  # the 2nd mini-batch's KL: LR / 1.5
     alg = runner.alg
     enc = alg.actor.env_encoder.convs[0].weight
     snapshots = [enc.detach().clone()]
@@ -146,8 +164,9 @@ def test_stage1_encoder_step_size(pretrain_lr):
     assert groups[0]["lr"] == alg.learning_rate
     assert groups[1]["lr"] == pytest.approx(alg.learning_rate if pretrain_lr is None else pretrain_lr)
     first = (snapshots[1] - snapshots[0]).abs()
-    torch.testing.assert_close(first[first > 0].max(), torch.tensor(1e-3 if pretrain_lr is None else pretrain_lr),
-                               rtol=1e-3, atol=0)
+    torch.testing.assert_close(
+        first[first > 0].max(), torch.tensor(1e-3 if pretrain_lr is None else pretrain_lr), rtol=1e-3, atol=0
+    )
     alg.set_stage(2)
     alg.set_stage(3)
     assert [g["lr"] for g in alg.optimizer.param_groups] == [alg.learning_rate] * 2
@@ -190,8 +209,11 @@ def test_env_delta_term():
     """``pretrain.env_delta``: weight x the MSE of the env delta decoder at tokens 1..T-1 against the normalised env
     window's frame-to-frame change x[t] - x[t-1] (``recon_weighting=feature``), from the modules directly; it trains
     in stage 1 and is frozen with the encoders; no decoder with a positive weight is a configuration error."""
-    alg = make_runner("stages.pretrain.env_delta=0.5", "model.env_delta_decoder_hidden_dims=[16]",
-                      "stages.pretrain.recon_weighting=feature").alg
+    alg = make_runner(
+        "stages.pretrain.env_delta=0.5",
+        "model.env_delta_decoder_hidden_dims=[16]",
+        "stages.pretrain.recon_weighting=feature",
+    ).alg
     obs = fake_env.FakeEnv(16, seed=3).get_observations()
     terms = alg._pretrain_terms(obs, None)
     a = alg.actor
@@ -220,7 +242,7 @@ def test_reconstruction_modes_closed_form():
     torch.testing.assert_close(L.reconstruction_loss(r, x, "feature"), sq.mean())
     r.requires_grad_(True)
     loss = L.reconstruction_loss(r, x, "error", m)
-    torch.testing.assert_close(loss, (e1 ** 2 + e2 ** 2) / (e1 + e2))
+    torch.testing.assert_close(loss, (e1**2 + e2**2) / (e1 + e2))
     loss.backward()  # d loss / d r = w_f * d e_f / d r, with w_f = e_f / (e1 + e2) held constant
     n = sq[..., 0].numel()
     w1, w2 = e1 / (e1 + e2), e2 / (e1 + e2)
@@ -238,8 +260,9 @@ def test_reconstruction_modes_closed_form():
 def test_field_balanced_reconstruction(model, weighted):
     """``recon_weighting=field``: each stream's reconstruction weighs the env's fields alike, in the stream's routing
     (A1 reads [self, env] in its one stream); an env without field sizes is a configuration error."""
-    cfg = make_cfg(Path("unused"), f"model={model}", "stages.pretrain.recon_weighting=field",
-                   "stages.pretrain.self_recon=1.0")
+    cfg = make_cfg(
+        Path("unused"), f"model={model}", "stages.pretrain.recon_weighting=field", "stages.pretrain.self_recon=1.0"
+    )
     env = fake_env.FakeEnv(16)
     env.obs_fields = {"self": [1, 2, 3], "env": [1, 3]}  # uneven splits of the fake 6-wide self / 4-wide env frames
     alg = StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu").alg
@@ -252,8 +275,11 @@ def test_field_balanced_reconstruction(model, weighted):
         expect = ((a.env_decoder(a.env_encoder(x["env_input"])) - x["env_input"]) ** 2 * w).mean()
         torch.testing.assert_close(terms["env_recon"], expect)
     # self stream: 3 fields of 1, 2, 3 (dual) or, for A1, self then env fields, 5 fields of 1, 2, 3, 1, 3
-    w = (torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3]) if model == "alas" else
-         torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3, 2.0, 2 / 3, 2 / 3, 2 / 3]))
+    w = (
+        torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3])
+        if model == "alas"
+        else torch.tensor([2.0, 1.0, 1.0, 2 / 3, 2 / 3, 2 / 3, 2.0, 2 / 3, 2 / 3, 2 / 3])
+    )
     expect = ((a.self_decoder(a.self_encoder(x["self_input"])) - x["self_input"]) ** 2 * w).mean()
     torch.testing.assert_close(terms["self_recon"], expect)
     # recon_weighting=error: the same fields, each weighed by its share of the error (sum_f e_f^2 / sum_f e_f)
@@ -263,7 +289,7 @@ def test_field_balanced_reconstruction(model, weighted):
     sizes = [1, 2, 3] if model == "alas" else [1, 2, 3, 1, 3]
     sq = (a.self_decoder(a.self_encoder(x["self_input"])) - x["self_input"]) ** 2
     e = torch.stack([c.mean() for c in sq.split(sizes, dim=-1)])
-    torch.testing.assert_close(alg._pretrain_terms(obs, None)["self_recon"], (e ** 2).sum() / e.sum())
+    torch.testing.assert_close(alg._pretrain_terms(obs, None)["self_recon"], (e**2).sum() / e.sum())
     env.obs_fields = {"self": [1, 2, 2], "env": [1, 3]}  # sums to 5, the frame is 6 wide
     with pytest.raises(ValueError, match="self: fields sum to 5, frame has 6"):
         StageRunner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device="cpu")
@@ -304,8 +330,12 @@ def test_constant_self_encoder_is_penalised_by_the_variance_term():
 
 
 def test_offline_pretraining_runs_after_the_last_stage1_rollout():
-    runner = make_runner("stages.iterations=[2,1,0]", "stages.pretrain.data=offline",
-                         "stages.pretrain.offline_rollouts=2", "stages.pretrain.offline_epochs=1")
+    runner = make_runner(
+        "stages.iterations=[2,1,0]",
+        "stages.pretrain.data=offline",
+        "stages.pretrain.offline_rollouts=2",
+        "stages.pretrain.offline_epochs=1",
+    )
     enc = pretrained_state(runner.alg)
     runner.learn(1)  # first rollout buffered, encoders untouched
     assert same(enc, pretrained_state(runner.alg)) and len(runner.alg._offline_buffer) == 1
@@ -378,18 +408,21 @@ def test_diversity_modes():
         L.diversity_loss([f, f, f], "off")
 
 
-@pytest.mark.parametrize("model, stage, expect", [
-    ("alas", 1, {"env_recon", "env_delta", "self_variance", "self_covariance", "self_recon"}),
-    ("alas", 2, {"fusion_consistency", "mutual_info"}),
-    ("alas", 3, {"mutual_info", "preserve_env", "preserve_self", "diversity"}),
-    ("alas_a1", 1, {"self_variance", "self_covariance", "self_recon"}),
-    ("alas_a1", 2, set()),
-    ("alas_a1", 3, {"preserve_self"}),
-    ("alas_a2", 1, {"env_recon", "env_delta"}),
-    ("alas_a2", 3, {"preserve_env"}),
-    ("alas_a3", 2, {"mutual_info"}),
-    ("alas_a3", 3, {"mutual_info", "preserve_env", "preserve_self"}),
-])
+@pytest.mark.parametrize(
+    "model, stage, expect",
+    [
+        ("alas", 1, {"env_recon", "env_delta", "self_variance", "self_covariance", "self_recon"}),
+        ("alas", 2, {"fusion_consistency", "mutual_info"}),
+        ("alas", 3, {"mutual_info", "preserve_env", "preserve_self", "diversity"}),
+        ("alas_a1", 1, {"self_variance", "self_covariance", "self_recon"}),
+        ("alas_a1", 2, set()),
+        ("alas_a1", 3, {"preserve_self"}),
+        ("alas_a2", 1, {"env_recon", "env_delta"}),
+        ("alas_a2", 3, {"preserve_env"}),
+        ("alas_a3", 2, {"mutual_info"}),
+        ("alas_a3", 3, {"mutual_info", "preserve_env", "preserve_self"}),
+    ],
+)
 def test_terms_per_variant_and_stage(model, stage, expect):
     """Terms without their inputs (one branch: no MI, no fusion terms; concat fusion: no f_cross) are skipped."""
     alg = make_runner(f"model={model}").alg
@@ -452,8 +485,16 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
     tags = scalars(tmp_path / "full")
     assert tags["Train/stage"] == [1, 1, 2, 2, 3, 3]
     assert all(len(tags[f"Fusion/{w}"]) == 6 for w in ("alpha", "beta", "gamma"))
-    for term, n in (("env_recon", 2), ("self_pred", 2), ("self_variance", 2), ("fusion_consistency", 2),
-                    ("mutual_info", 4), ("preserve_env", 2), ("preserve_self", 2), ("diversity", 2)):
+    for term, n in (
+        ("env_recon", 2),
+        ("self_pred", 2),
+        ("self_variance", 2),
+        ("fusion_consistency", 2),
+        ("mutual_info", 4),
+        ("preserve_env", 2),
+        ("preserve_self", 2),
+        ("diversity", 2),
+    ):
         assert len(tags[f"Loss/{term}"]) == n, term
 
     mid = load_checkpoint(tmp_path / "full" / "model_3.pt")  # after iterations 0, 1 (stage 1) and 2 (stage 2)
@@ -461,8 +502,9 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
     assert set(mid["stages"]["reference"]) == {"env", "self"}
     assert len(mid["optimizer_state_dict"]["param_groups"]) == 1
 
-    resumed = alas.train.train(make_cfg(tmp_path / "resumed", "save_interval=1",
-                                        f"resume={tmp_path / 'full' / 'model_3.pt'}"))
+    resumed = alas.train.train(
+        make_cfg(tmp_path / "resumed", "save_interval=1", f"resume={tmp_path / 'full' / 'model_3.pt'}")
+    )
     assert resumed["iteration"] == 6
     end, end_resumed = load_checkpoint(full["checkpoint"]), load_checkpoint(resumed["checkpoint"])
     for key in ("actor_state_dict", "critic_state_dict"):  # resuming mid-stage 2 is bit-identical to the straight run
@@ -471,8 +513,11 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
     assert after["stages"]["stage"] == 2 and after["stages"]["normalizers_frozen"]
     for k in ("env", "self"):
         assert same(mid["stages"]["reference"][k], after["stages"]["reference"][k])
-    frozen = [k for k in mid["actor_state_dict"] if k.split(".")[0] in ("env_encoder", "self_encoder",
-                                                                      "env_decoder", "self_predictor")]
+    frozen = [
+        k
+        for k in mid["actor_state_dict"]
+        if k.split(".")[0] in ("env_encoder", "self_encoder", "env_decoder", "self_predictor")
+    ]
     frozen += [k for k in mid["actor_state_dict"] if k.startswith("normalizer.")]
     assert frozen and all(torch.equal(mid["actor_state_dict"][k], after["actor_state_dict"][k]) for k in frozen)
 
@@ -528,7 +573,9 @@ def test_compile_needs_a_trunk(tmp_path):
     with pytest.raises(ValueError, match=r"compile=inductor: model=mlp has no trunk to compile"):
         alas.train.compile_trunk(runner_cfg, runner.alg.actor)
     alas_runner = make_runner("stages.iterations=[1,1,1]")
-    with pytest.raises(ValueError, match=r"compile=fast: not a torch.compile backend; expected null or one of .*inductor"):
+    with pytest.raises(
+        ValueError, match=r"compile=fast: not a torch.compile backend; expected null or one of .*inductor"
+    ):
         alas.train.compile_trunk(make_cfg(Path("unused"), "compile=fast"), alas_runner.alg.actor)
 
 

@@ -9,17 +9,17 @@ import subprocess
 import sys
 from pathlib import Path
 
+import fake_env
 import pytest
 import torch
+from conftest import compose_cfg, train_cfg
 from omegaconf import OmegaConf
 
 import alas.envs
 import alas.train
-import fake_env
 from alas.algos.checkpoint import CheckpointError, load_checkpoint
 from alas.algos.export import load_inference
 from alas.envs.hsi_env import _plain
-from conftest import compose_cfg, train_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,16 +58,35 @@ def assert_same(a: dict, b: dict) -> None:
 def test_smoke_run_writes_everything(tmp_path):
     summary = run(tmp_path, "max_iterations=3", "save_interval=2")
     assert summary["iteration"] == 3 and summary["stop_reason"] == "iterations"
-    for name in ("config.yaml", "git.json", "pip_freeze.txt", "device.txt", "summary.json",
-                 "model_2.pt", "model_3.pt", "policy_inference.pt"):
+    for name in (
+        "config.yaml",
+        "git.json",
+        "pip_freeze.txt",
+        "device.txt",
+        "summary.json",
+        "model_2.pt",
+        "model_3.pt",
+        "policy_inference.pt",
+    ):
         assert (tmp_path / name).is_file(), name
     assert "torch==" in (tmp_path / "pip_freeze.txt").read_text()
     assert (tmp_path / "device.txt").read_text().strip() == "cpu"
     assert set(json.loads((tmp_path / "git.json").read_text())) >= {"commit", "dirty"}
     tags = scalars(tmp_path)
-    for tag in ("Loss/value", "Loss/surrogate", "Loss/entropy", "Loss/learning_rate", "/reward/track",
-                "/reward/effort", "/success/reach", "/episode_length", "Perf/total_fps", "Perf/collection_fps",
-                "Perf/collection_time", "Perf/learning_time"):
+    for tag in (
+        "Loss/value",
+        "Loss/surrogate",
+        "Loss/entropy",
+        "Loss/learning_rate",
+        "/reward/track",
+        "/reward/effort",
+        "/success/reach",
+        "/episode_length",
+        "Perf/total_fps",
+        "Perf/collection_fps",
+        "Perf/collection_time",
+        "Perf/learning_time",
+    ):
         assert tags.get(tag) == [0, 1, 2], tag
     assert (tmp_path / "model_3.pt").stat().st_size < 16 * 2**20
     assert (tmp_path / "policy_inference.pt").stat().st_size < 2 * 2**20
@@ -87,8 +106,10 @@ def test_export_of_a_checkpoint_matches_the_runs_own_export(tmp_path):
     run(tmp_path / "run", "max_iterations=2")
     dst = tmp_path / "out" / "policy_inference.pt"
     export_checkpoint(tmp_path / "run" / "model_2.pt", dst)
-    ours, theirs = torch.load(dst, weights_only=False), torch.load(tmp_path / "run" / "policy_inference.pt",
-                                                                   weights_only=False)
+    ours, theirs = (
+        torch.load(dst, weights_only=False),
+        torch.load(tmp_path / "run" / "policy_inference.pt", weights_only=False),
+    )
     assert ours["constructor"] == theirs["constructor"]
     assert_same(ours["state_dict"], theirs["state_dict"])
     obs = fake_env.FakeEnv(4).get_observations()
@@ -120,16 +141,23 @@ class ShapeEnv(fake_env.FakeEnv):
 
         super().__init__(num_envs)
         o = cfg.task.obs
-        self.obs_fields = {"self": [d for _, d in SELF_FIELDS],
-                           "env": [d for _, d in env_fields(o.waypoints, o.height_grid)]}
-        self.dims = {"self": (o.history, sum(self.obs_fields["self"])), "env": (o.history, sum(self.obs_fields["env"])),
-                     "critic": (sum(d for _, d in CRITIC_FIELDS),)}
+        self.obs_fields = {
+            "self": [d for _, d in SELF_FIELDS],
+            "env": [d for _, d in env_fields(o.waypoints, o.height_grid)],
+        }
+        self.dims = {
+            "self": (o.history, sum(self.obs_fields["self"])),
+            "env": (o.history, sum(self.obs_fields["env"])),
+            "critic": (sum(d for _, d in CRITIC_FIELDS),),
+        }
 
     def get_observations(self):
         from tensordict import TensorDict
 
-        return TensorDict({k: torch.randn(self.num_envs, *d, generator=self.gen) for k, d in self.dims.items()},
-                          batch_size=[self.num_envs])
+        return TensorDict(
+            {k: torch.randn(self.num_envs, *d, generator=self.gen) for k, d in self.dims.items()},
+            batch_size=[self.num_envs],
+        )
 
 
 def assert_slim_of(full: dict, slim: dict) -> None:
@@ -160,8 +188,14 @@ def assert_slim_of(full: dict, slim: dict) -> None:
             assert_same(slim["stages"]["ema_encoder"], {n: t.half() for n, t in full["stages"]["ema_encoder"].items()})
 
 
-@pytest.mark.parametrize("overrides", [("model=mlp",), ("model=alas", "stages.iterations=[1,1,1]"),
-                                       ("model=alas", "stages.iterations=[1,1,1]", "stages.pretrain.target=ema")])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("model=mlp",),
+        ("model=alas", "stages.iterations=[1,1,1]"),
+        ("model=alas", "stages.iterations=[1,1,1]", "stages.pretrain.target=ema"),
+    ],
+)
 def test_slim_file_drops_adam_and_rounds_only_the_weights(tmp_path, overrides):
     """slim_checkpoint (tools/slim_checkpoint.py): no optimizer, fp16 parameters (theta* and the EMA target too),
     everything else exact; a second slimming is refused."""
@@ -185,10 +219,12 @@ def test_slim_file_fits_3_mib_at_the_default_model_sizes(tmp_path, model):
     and, for ALAS, in stage 3 (theta* stored beside the encoders): the slim file is at most 3 MiB."""
     from alas.algos.checkpoint import slim_checkpoint
 
-    cfg = make_cfg(tmp_path, f"model={model}", "algo.num_steps_per_env=2", "algo.num_mini_batches=1",
-                   "algo.num_learning_epochs=1")
-    runner = alas.train.make_runner(cfg, ShapeEnv(4, cfg), log_dir=str(tmp_path), device="cpu",
-                                    run_cfg=OmegaConf.to_container(cfg, resolve=True))
+    cfg = make_cfg(
+        tmp_path, f"model={model}", "algo.num_steps_per_env=2", "algo.num_mini_batches=1", "algo.num_learning_epochs=1"
+    )
+    runner = alas.train.make_runner(
+        cfg, ShapeEnv(4, cfg), log_dir=str(tmp_path), device="cpu", run_cfg=OmegaConf.to_container(cfg, resolve=True)
+    )
     if model == "alas":
         runner.alg.set_stage(3)
         runner.before_update = lambda it: None  # stay in stage 3 (the schedule would say stage 1 at iteration 0)
@@ -198,8 +234,12 @@ def test_slim_file_fits_3_mib_at_the_default_model_sizes(tmp_path, model):
     print(f"{model}: full {full.stat().st_size / 2**20:.2f} MiB, slim {size / 2**20:.2f} MiB")
     assert size <= 3 * 2**20
     state = load_checkpoint(slim)
-    n_params = sum(v.numel() for e in ("actor_state_dict", "critic_state_dict") for k, v in state[e].items()
-                   if k in state["parameter_keys"][e])
+    n_params = sum(
+        v.numel()
+        for e in ("actor_state_dict", "critic_state_dict")
+        for k, v in state[e].items()
+        if k in state["parameter_keys"][e]
+    )
     assert n_params > (1_300_000 if model == "alas" else 600_000)  # the default sizes, not a shrunken model
     if model == "alas":
         assert state["stages"]["stage"] == 3 and state["stages"]["reference"]
@@ -293,8 +333,11 @@ def test_named_run_continues_the_further_of_its_two_checkpoints(tmp_path):
 
 def test_named_run_defaults_to_runs_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    summary = alas.train.train(compose_cfg("task=follow", "model=mlp", "device=cpu", "num_envs=4", "log_interval=1000",
-                                           "run=bar", "max_iterations=1"))
+    summary = alas.train.train(
+        compose_cfg(
+            "task=follow", "model=mlp", "device=cpu", "num_envs=4", "log_interval=1000", "run=bar", "max_iterations=1"
+        )
+    )
     assert summary["checkpoint"] == os.path.join("runs", "bar", "model_1.pt")
     assert load_checkpoint(tmp_path / "data" / "resume" / "bar.pt")["iteration"] == 1
 
@@ -305,17 +348,29 @@ def test_named_run_refuses_another_config_and_bad_names(tmp_path):
     runs, resume = tmp_path / "runs" / "foo", tmp_path / "resume"
     named = ("run=foo", f"resume_dir={resume}")
     run(runs, *named, "max_iterations=1")
-    with pytest.raises(CheckpointError, match=rf"run=foo: {runs / 'model_1.pt'} was trained with another config(.|\n)*"
-                                              r"algo.clip_param: the run has 0.2, this command 0.3"):
+    with pytest.raises(
+        CheckpointError,
+        match=rf"run=foo: {runs / 'model_1.pt'} was trained with another config(.|\n)*"
+        r"algo.clip_param: the run has 0.2, this command 0.3",
+    ):
         run(runs, *named, "max_iterations=2", "algo.clip_param=0.3")
     with pytest.raises(CheckpointError, match=r"model.name: the run has 'mlp', this command 'alas'"):
         run(runs, *named, "model=alas")
     with pytest.raises(CheckpointError, match=r"task.skills.follow.tube: the run has 0.3, this command 0.4"):
         run(runs, *named, "max_iterations=2", "task.skills.follow.tube=0.4")
     # settings this Follow run never reads (another skill's reward, Carry's starts, the stage protocol) may differ
-    summary = run(runs, *named, "max_iterations=2", "num_envs=8", "save_interval=7", "log_interval=3",  # chunk keys
-                  "task.skills.carry.weights.place=0.5", "task.reset.carry_phases.held=0.9",
-                  "task.subtask_time_s.climb=3.0", "stages.mutual_info=0.5")
+    summary = run(
+        runs,
+        *named,
+        "max_iterations=2",
+        "num_envs=8",
+        "save_interval=7",
+        "log_interval=3",  # chunk keys
+        "task.skills.carry.weights.place=0.5",
+        "task.reset.carry_phases.held=0.9",
+        "task.subtask_time_s.climb=3.0",
+        "stages.mutual_info=0.5",
+    )
     assert summary["start_iteration"] == 1 and summary["iteration"] == 2
     with pytest.raises(ValueError, match=r"run='a/b': expected a plain name"):
         run(tmp_path / "x", "run=a/b")
@@ -332,8 +387,11 @@ def test_resume_names_a_missing_file_or_another_model_before_building_the_env(tm
     missing = tmp_path / "nope.pt"
     with pytest.raises(CheckpointError, match=rf"cannot read checkpoint {missing}"):
         run(tmp_path / "r1", f"resume={missing}")
-    with pytest.raises(CheckpointError, match=rf"resume={tmp_path / 'ok' / 'model_1.pt'}: a model=mlp checkpoint, "
-                                              r"but this command trains model=alas"):
+    with pytest.raises(
+        CheckpointError,
+        match=rf"resume={tmp_path / 'ok' / 'model_1.pt'}: a model=mlp checkpoint, "
+        r"but this command trains model=alas",
+    ):
         run(tmp_path / "r2", "model=alas", f"resume={tmp_path / 'ok' / 'model_1.pt'}")
 
 
@@ -343,11 +401,28 @@ def test_a_stop_signal_checkpoints_and_exits_0(tmp_path, sig):
     the checkpoint and the named run's resume file are written, the export and summary too, and the exit code is
     0."""
     run_dir, resume = tmp_path / "runs" / "sig", tmp_path / "resume"
-    cmd = [sys.executable, str(REPO / "tests" / "fake_train.py"), "task=follow", "model=mlp", "device=cpu",
-           "num_envs=4", f"run_dir={run_dir}", "run=sig", f"resume_dir={resume}", "max_iterations=100000",
-           "save_interval=100000", "log_interval=1"]
-    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"})
+    cmd = [
+        sys.executable,
+        str(REPO / "tests" / "fake_train.py"),
+        "task=follow",
+        "model=mlp",
+        "device=cpu",
+        "num_envs=4",
+        f"run_dir={run_dir}",
+        "run=sig",
+        f"resume_dir={resume}",
+        "max_iterations=100000",
+        "save_interval=100000",
+        "log_interval=1",
+    ]
+    p = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"},
+    )
     try:
         for line in p.stdout:  # the console table of iteration 0 is printed inside the training loop
             if "Learning iteration" in line:
@@ -369,10 +444,26 @@ def test_a_stop_signal_during_set_up_stops_before_the_first_iteration(tmp_path):
     """A SIGTERM while the env is being built (minutes on a fresh GPU machine): no iteration, a checkpoint at the
     start iteration, exit code 0."""
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(REPO / "tests" / "fake_train.py"), "task=follow", "model=mlp", "device=cpu",
-           "num_envs=4", f"run_dir={run_dir}", "run=early", f"resume_dir={tmp_path}", "max_iterations=5"]
-    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         env={**os.environ, "PYTHONPATH": str(REPO), "ALAS_TEST_ENV_DELAY_S": "5"})
+    cmd = [
+        sys.executable,
+        str(REPO / "tests" / "fake_train.py"),
+        "task=follow",
+        "model=mlp",
+        "device=cpu",
+        "num_envs=4",
+        f"run_dir={run_dir}",
+        "run=early",
+        f"resume_dir={tmp_path}",
+        "max_iterations=5",
+    ]
+    p = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO), "ALAS_TEST_ENV_DELAY_S": "5"},
+    )
     try:
         for line in p.stdout:
             if "run early: no" in line:  # resume_source ran: train() has its handler, the env is being built
@@ -428,21 +519,29 @@ def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
         assert (typing.get_args(t) or t) == (typing.get_args(schema_types[f]) or schema_types[f]), f
 
 
-@pytest.mark.parametrize("override, message", [
-    ("bogus_key=1", "Key 'bogus_key' not in 'TrainConfig'"),
-    ("num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer"),
-    ("algo.learning_rat=1", "Key 'learning_rat' not in 'PpoConfig'"),
-    ("sim.iterations=oops", "Value 'oops' of type 'str' could not be converted to Integer"),
-    ("sim.iteration=5", "Key 'iteration' not in 'SimConfig'"),
-    ("task.skills.follow.tube=wide", "Value 'wide' of type 'str' could not be converted to Float"),
-    ("model.hidden_dims=abc", "str is not a ListConfig, list or tuple"),
-    ("model=alas model.hidden_dims=[64]", "Key 'hidden_dims' not in 'AlasModelConfig'"),
-    ("scene=front3d scene.max_climb_height=high", "Value 'high' of type 'str' could not be converted to Float"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("bogus_key=1", "Key 'bogus_key' not in 'TrainConfig'"),
+        ("num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer"),
+        ("algo.learning_rat=1", "Key 'learning_rat' not in 'PpoConfig'"),
+        ("sim.iterations=oops", "Value 'oops' of type 'str' could not be converted to Integer"),
+        ("sim.iteration=5", "Key 'iteration' not in 'SimConfig'"),
+        ("task.skills.follow.tube=wide", "Value 'wide' of type 'str' could not be converted to Float"),
+        ("model.hidden_dims=abc", "str is not a ListConfig, list or tuple"),
+        ("model=alas model.hidden_dims=[64]", "Key 'hidden_dims' not in 'AlasModelConfig'"),
+        ("scene=front3d scene.max_climb_height=high", "Value 'high' of type 'str' could not be converted to Float"),
+    ],
+)
 def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
-    p = subprocess.run([sys.executable, "-m", "alas.train", "--config-dir", str(), *override.split()],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "PYTHONPATH": str(REPO)})
+    p = subprocess.run(
+        [sys.executable, "-m", "alas.train", "--config-dir", str(), *override.split()],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     assert p.returncode != 0
     assert message in p.stderr
     assert not any(tmp_path.iterdir())  # nothing written, no outputs/ folder
@@ -455,8 +554,15 @@ def test_logger_episode_windows_match_rsl_rl(tmp_path):
     from alas.algos.logger import RunLogger
 
     n, steps = 16, 120
-    kw = dict(cfg={"num_steps_per_env": 1, "algorithm": {}}, env_cfg={}, num_envs=n, is_distributed=False,
-              gpu_world_size=1, gpu_global_rank=0, device="cpu")
+    kw = dict(
+        cfg={"num_steps_per_env": 1, "algorithm": {}},
+        env_cfg={},
+        num_envs=n,
+        is_distributed=False,
+        gpu_world_size=1,
+        gpu_global_rank=0,
+        device="cpu",
+    )
     ours, ref = RunLogger(log_dir=None, **kw), Logger(log_dir=None, **kw)
     for lg in (ours, ref):
         lg.writer = object()  # a writer only gates the bookkeeping; nothing is written here

@@ -28,14 +28,22 @@ REAL = ["model=mlp", "device=cpu", "num_envs=2", "task.layout.pool_size=16", "lo
 def tool(root: Path, out: Path, *args: str, fake: bool = True) -> list[str]:
     """The tool's command line, run in ``root`` (the runs go to ``root/runs``)."""
     train = [f"--train-cmd={shlex.quote(sys.executable)} {REPO / 'tests' / 'fake_train.py'}"] if fake else []
-    return [sys.executable, str(REPO / "tools" / "train_chunk.py"), str(out), "--runs-dir", str(root / "runs"),
-            *train, *args]
+    return [
+        sys.executable,
+        str(REPO / "tools" / "train_chunk.py"),
+        str(out),
+        "--runs-dir",
+        str(root / "runs"),
+        *train,
+        *args,
+    ]
 
 
 def call(root: Path, out: Path, *args: str, fake: bool = True) -> str:
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    r = subprocess.run(tool(root, out, *args, fake=fake), cwd=root, env=env, capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run(
+        tool(root, out, *args, fake=fake), cwd=root, env=env, capture_output=True, text=True, timeout=600
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return r.stdout
 
@@ -51,8 +59,18 @@ def steps(folder: Path) -> list[int]:
 
 def test_runs_side_by_side_with_their_own_overrides_and_continue_on_a_fresh_machine(tmp_path):
     out = tmp_path / "out"
-    log = call(tmp_path, out, "--run", "sit", "--run", "climb_b:climb", "--args", "climb_b=algo.clip_param=0.3 seed=4",
-               *FAKE, "max_iterations=1")
+    log = call(
+        tmp_path,
+        out,
+        "--run",
+        "sit",
+        "--run",
+        "climb_b:climb",
+        "--args",
+        "climb_b=algo.clip_param=0.3 seed=4",
+        *FAKE,
+        "max_iterations=1",
+    )
     assert "sit (task sit): iteration 1/1 (iterations)" in log and "climb_b (task climb): iteration 1/1" in log
     for label, task, own in (("sit", "sit", False), ("climb_b", "climb", True)):
         ck = load_checkpoint(out / f"{label}.pt")
@@ -76,8 +94,15 @@ def test_runs_side_by_side_with_their_own_overrides_and_continue_on_a_fresh_mach
 
 def _popen(root: Path, out: Path, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen(tool(root, out, *args), cwd=root, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    return subprocess.Popen(
+        tool(root, out, *args),
+        cwd=root,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _wait_for(path: Path, iteration: int, p: subprocess.Popen, timeout_s: float = 300) -> None:
@@ -109,8 +134,19 @@ def test_a_stop_signal_reaches_every_run_which_checkpoints(tmp_path, sig):
     """The tool passes SIGTERM / SIGUSR1 on; each run checkpoints after its iteration, the outputs are copied, no
     evaluation starts, and the exit status is 0."""
     out = tmp_path / "out"
-    p = _popen(tmp_path, out, "--run", "follow", "--run", "b:follow", "--eval-trials", "3", *FAKE,
-               "max_iterations=100000", "save_interval=2")
+    p = _popen(
+        tmp_path,
+        out,
+        "--run",
+        "follow",
+        "--run",
+        "b:follow",
+        "--eval-trials",
+        "3",
+        *FAKE,
+        "max_iterations=100000",
+        "save_interval=2",
+    )
     try:
         _wait_for(out / "follow.pt", 2, p)
         _wait_for(out / "b.pt", 2, p)
@@ -132,31 +168,57 @@ def test_the_evaluation_gets_the_final_checkpoint_of_each_run(tmp_path):
     """``--eval-trials N`` calls the evaluation command with the run's model, final checkpoint and task, N trials
     in N worlds, and ``OUT/<label>/eval`` (a stand-in command records its arguments)."""
     recorder = tmp_path / "record_eval.py"
-    recorder.write_text("import json, sys\n"
-                        "out = next(a.split('=', 1)[1] for a in sys.argv[1:] if a.startswith('out_dir='))\n"
-                        "import pathlib; pathlib.Path(out).mkdir(parents=True)\n"
-                        "pathlib.Path(out, 'args.json').write_text(json.dumps(sys.argv[1:]))\n")
+    recorder.write_text(
+        "import json, sys\n"
+        "out = next(a.split('=', 1)[1] for a in sys.argv[1:] if a.startswith('out_dir='))\n"
+        "import pathlib; pathlib.Path(out).mkdir(parents=True)\n"
+        "pathlib.Path(out, 'args.json').write_text(json.dumps(sys.argv[1:]))\n"
+    )
     out = tmp_path / "out"
-    call(tmp_path, out, "--run", "carry", "--eval-trials", "3", f"--eval-cmd={sys.executable} {recorder}", *FAKE,
-         "max_iterations=1")
+    call(
+        tmp_path,
+        out,
+        "--run",
+        "carry",
+        "--eval-trials",
+        "3",
+        f"--eval-cmd={sys.executable} {recorder}",
+        *FAKE,
+        "max_iterations=1",
+    )
     args = json.loads((out / "carry" / "eval" / "args.json").read_text())
     ck = json.loads((out / "carry" / "summary.json").read_text())["checkpoint"]
     assert ck == str(tmp_path / "runs" / "carry" / "model_1.pt")
-    assert args == [f"methods={{mlp:[{ck}]}}", "tasks=[carry]", "trials_per_seed=3", "num_envs=3",
-                    f"out_dir={out / 'carry' / 'eval'}"]
+    assert args == [
+        f"methods={{mlp:[{ck}]}}",
+        "tasks=[carry]",
+        "trials_per_seed=3",
+        "num_envs=3",
+        f"out_dir={out / 'carry' / 'eval'}",
+    ]
 
 
 def _sleeper(tmp_path: Path) -> str:
     """An evaluation command that marks its start (``eval_started``) and sleeps a minute."""
     script = tmp_path / "sleep_eval.py"
-    script.write_text(f"import pathlib, time\npathlib.Path({str(tmp_path / 'eval_started')!r}).touch()\n"
-                      "time.sleep(60)\n")
+    script.write_text(
+        f"import pathlib, time\npathlib.Path({str(tmp_path / 'eval_started')!r}).touch()\ntime.sleep(60)\n"
+    )
     return f"--eval-cmd={sys.executable} {script}"
 
 
 def test_a_stop_signal_during_the_evaluation_ends_it(tmp_path):
-    p = _popen(tmp_path, tmp_path / "out", "--run", "follow", "--eval-trials", "2", _sleeper(tmp_path), *FAKE,
-               "max_iterations=1")
+    p = _popen(
+        tmp_path,
+        tmp_path / "out",
+        "--run",
+        "follow",
+        "--eval-trials",
+        "2",
+        _sleeper(tmp_path),
+        *FAKE,
+        "max_iterations=1",
+    )
     try:
         deadline = time.time() + 120
         while not (tmp_path / "eval_started").exists() and time.time() < deadline and p.poll() is None:
@@ -173,25 +235,55 @@ def test_a_stop_signal_during_the_evaluation_ends_it(tmp_path):
 
 def test_an_evaluation_past_the_budget_is_stopped_and_named(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    r = subprocess.run(tool(tmp_path, tmp_path / "out", "--run", "follow", "--budget-s", "15", "--reserve-s", "5",
-                            "--eval-trials", "2", _sleeper(tmp_path), *FAKE, "max_iterations=1"),
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        tool(
+            tmp_path,
+            tmp_path / "out",
+            "--run",
+            "follow",
+            "--budget-s",
+            "15",
+            "--reserve-s",
+            "5",
+            "--eval-trials",
+            "2",
+            _sleeper(tmp_path),
+            *FAKE,
+            "max_iterations=1",
+        ),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 1 and "FAILED follow: evaluation past the budget" in r.stderr, r.stdout + r.stderr
     assert (tmp_path / "eval_started").exists() and (tmp_path / "out" / "follow" / "summary.json").is_file()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--run", "a/b:follow"], r"--run 'a/b:follow': expected TASK or LABEL:TASK"),
-    (["--run", "follow", "--run", "follow"], r"label 'follow' appears twice"),
-    (["--run", "follow", "--args", "sit=seed=1"], r"--args 'sit=seed=1': expected LABEL=OVERRIDES with LABEL one of"),
-    (["--run", "follow", "task=sit"], r"task=sit: set per run by this tool"),
-    (["--run", "follow", "--args", "follow=run_dir=x"], r"run_dir=x: set per run by this tool"),
-    (["--run", "follow", "--budget-s", "100", "time_limit_s=5"], r"time_limit_s=5: set per run by this tool"),
-    (["--run", "follow", "--budget-s", "20"], r"--budget-s 20 leaves no training time after --reserve-s 30"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--run", "a/b:follow"], r"--run 'a/b:follow': expected TASK or LABEL:TASK"),
+        (["--run", "follow", "--run", "follow"], r"label 'follow' appears twice"),
+        (
+            ["--run", "follow", "--args", "sit=seed=1"],
+            r"--args 'sit=seed=1': expected LABEL=OVERRIDES with LABEL one of",
+        ),
+        (["--run", "follow", "task=sit"], r"task=sit: set per run by this tool"),
+        (["--run", "follow", "--args", "follow=run_dir=x"], r"run_dir=x: set per run by this tool"),
+        (["--run", "follow", "--budget-s", "100", "time_limit_s=5"], r"time_limit_s=5: set per run by this tool"),
+        (["--run", "follow", "--budget-s", "20"], r"--budget-s 20 leaves no training time after --reserve-s 30"),
+    ],
+)
 def test_bad_arguments_fail_before_anything_starts(tmp_path, args, message):
-    r = subprocess.run([sys.executable, str(REPO / "tools" / "train_chunk.py"), str(tmp_path / "out"), *args],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(REPO / "tools" / "train_chunk.py"), str(tmp_path / "out"), *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode != 0 and re.search(message, r.stderr), r.stderr
     assert not any(tmp_path.iterdir())  # nothing written, nothing started
 

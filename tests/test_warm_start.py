@@ -6,13 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import train_cfg
 from rsl_rl.utils import resolve_callable
 from tensordict import TensorDict
 
 import alas.train
 from alas.algos.checkpoint import CheckpointError
 from alas.algos.warm_start import COUNT_CAP, DEAD_STD, source_actor_state, warm_start
-from conftest import train_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 FOLLOW = REPO / "data/checkpoints/follow_mlp/policy_inference.pt"
@@ -61,8 +61,15 @@ def test_a_run_started_from_a_checkpoint_begins_with_its_actor(tmp_path, fake_ma
     its first update begins from the source's weights: with learning_rate 0 its export equals the source actor."""
     alas.train.train(train_cfg(tmp_path / "a", "max_iterations=2"))
     src = source_actor_state(tmp_path / "a" / "model_2.pt")
-    summary = alas.train.train(train_cfg(tmp_path / "b", "max_iterations=1", f"init_from={tmp_path / 'a' / 'model_2.pt'}",
-                                         "algo.learning_rate=0.0", "algo.schedule=fixed"))
+    summary = alas.train.train(
+        train_cfg(
+            tmp_path / "b",
+            "max_iterations=1",
+            f"init_from={tmp_path / 'a' / 'model_2.pt'}",
+            "algo.learning_rate=0.0",
+            "algo.schedule=fixed",
+        )
+    )
     assert summary["start_iteration"] == 0 and summary["iteration"] == 1
     got = source_actor_state(tmp_path / "b" / "model_1.pt")
     for k, v in got.items():

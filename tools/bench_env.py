@@ -38,8 +38,7 @@ def _cfg(task: str, overrides=()):
     return alas.config.compose_config([f"task={task}", "task.layout.pool_size=256", *overrides])
 
 
-def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "",
-          overrides=()) -> dict:
+def bench(task: str, n: int, steps: int, device: str, profile: str | None = None, gpu: str = "", overrides=()) -> dict:
     """One row; with ``profile`` (a path) the same env then writes per-phase times and the top GPU kernels there."""
     from alas.envs import make_env
 
@@ -75,16 +74,24 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
         print(text)
         with open(profile, "w") as f:
             f.write(text + "\n")
-    return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps,
-                overhead=phys_sps / env_sps - 1.0, resets_per_step=float(dones) / steps,
-                host_syncs_per_step=sum(syncs.values()) / 3, sync_sites=syncs, **niter)
+    return dict(
+        worlds=n,
+        env_control_sps=env_sps,
+        physics_control_sps=phys_sps,
+        overhead=phys_sps / env_sps - 1.0,
+        resets_per_step=float(dones) / steps,
+        host_syncs_per_step=sum(syncs.values()) / 3,
+        sync_sites=syncs,
+        **niter,
+    )
 
 
 def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, overrides=()) -> dict:
     """One row with a trained policy acting (deterministic): env and physics time of the same env steps."""
+    import warp as wp
+
     from alas.algos.export import load_inference
     from alas.envs import make_env
-    import warp as wp
 
     env = make_env(_cfg(task, overrides), n, device, seed=0)
     policy = load_inference(policy_path, device)
@@ -117,10 +124,19 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
                 mean_it, worst_it = mean_it + float(it.mean()) / steps, worst_it + float(it.max()) / steps
                 rows += float(wp.to_torch(env.sim.d.nefc).float().mean()) / steps
     env_sps, phys_sps = n * steps / env_time, n * steps / physics[0]
-    return dict(worlds=n, env_control_sps=env_sps, physics_control_sps=phys_sps, overhead=phys_sps / env_sps - 1.0,
-                resets_per_step=dones / steps, host_syncs_per_step=float("nan"), sync_sites={},
-                solver_iterations_mean=mean_it, solver_iterations_max=worst_it, constraint_rows_mean=rows,
-                actions=f"policy {policy_path}")
+    return dict(
+        worlds=n,
+        env_control_sps=env_sps,
+        physics_control_sps=phys_sps,
+        overhead=phys_sps / env_sps - 1.0,
+        resets_per_step=dones / steps,
+        host_syncs_per_step=float("nan"),
+        sync_sites={},
+        solver_iterations_mean=mean_it,
+        solver_iterations_max=worst_it,
+        constraint_rows_mean=rows,
+        actions=f"policy {policy_path}",
+    )
 
 
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
@@ -162,13 +178,24 @@ def _sync_points(env, a) -> dict[str, int]:
 def _phase_targets(env) -> list[tuple[object, str, str]]:
     """(object, attribute, label) of each env phase that ``phase_times`` / ``phase_ops`` attribute work to (with
     ``sim.env_kernels`` the kernel paths nest inside plan, reset and observe)."""
-    targets = [(env.sim, "step", "physics"), (env, "contacts", "contacts"), (env, "_context", "context"),
-               (env, "_regularisers", "regularisers"), (env.plan, "advance", "plan"), (env, "_log", "log"),
-               (env, "_reset_worlds", "reset"), (env, "height_map", "rays"), (env, "_observe", "observe")]
+    targets = [
+        (env.sim, "step", "physics"),
+        (env, "contacts", "contacts"),
+        (env, "_context", "context"),
+        (env, "_regularisers", "regularisers"),
+        (env.plan, "advance", "plan"),
+        (env, "_log", "log"),
+        (env, "_reset_worlds", "reset"),
+        (env, "height_map", "rays"),
+        (env, "_observe", "observe"),
+    ]
     kernels = getattr(env, "kernels", None)
     if kernels is not None:
-        targets += [(kernels, "plan_step", "plan (kernels)"), (kernels, "reset", "reset (kernels)"),
-                    (kernels, "observe", "observe (kernels)")]
+        targets += [
+            (kernels, "plan_step", "plan (kernels)"),
+            (kernels, "reset", "reset (kernels)"),
+            (kernels, "observe", "observe (kernels)"),
+        ]
     return targets
 
 
@@ -228,9 +255,29 @@ def phase_times(env, a, steps: int) -> dict[str, float]:
     return out
 
 
-_VIEW_OPS = {"alias", "as_strided", "chunk", "detach", "expand", "lift_fresh", "permute", "reshape", "select",
-             "slice", "split", "split_with_sizes", "squeeze", "t", "transpose", "unbind", "unflatten", "unsqueeze",
-             "view", "_reshape_alias", "_unsafe_view"}
+_VIEW_OPS = {
+    "alias",
+    "as_strided",
+    "chunk",
+    "detach",
+    "expand",
+    "lift_fresh",
+    "permute",
+    "reshape",
+    "select",
+    "slice",
+    "split",
+    "split_with_sizes",
+    "squeeze",
+    "t",
+    "transpose",
+    "unbind",
+    "unflatten",
+    "unsqueeze",
+    "view",
+    "_reshape_alias",
+    "_unsafe_view",
+}
 
 
 def phase_ops(env, a, steps: int) -> dict[str, float]:
@@ -277,20 +324,33 @@ def main() -> None:
     p.add_argument("--device", default="cuda:0", help="cuda:K (cpu only for a smoke run)")
     p.add_argument("--out", default="bench_env.json")
     p.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. sim.iterations=6")
-    p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
-                   help="a named set of extra overrides (e.g. fast sim.iterations=5); repeat for several, each run at "
-                        "every --worlds in the same process (default: one variant, no overrides)")
-    p.add_argument("--policy", default=None, help="an inference export whose deterministic actions drive the env "
-                   "(default: random actions, std 0.3)")
-    p.add_argument("--profile", default=None, help="also write per-phase times and the top GPU kernels "
-                   "(first --worlds value) to this text file")
+    p.add_argument(
+        "--variant",
+        nargs="+",
+        action="append",
+        metavar=("NAME", "OVERRIDE"),
+        help="a named set of extra overrides (e.g. fast sim.iterations=5); repeat for several, each run at "
+        "every --worlds in the same process (default: one variant, no overrides)",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        help="an inference export whose deterministic actions drive the env (default: random actions, std 0.3)",
+    )
+    p.add_argument(
+        "--profile",
+        default=None,
+        help="also write per-phase times and the top GPU kernels (first --worlds value) to this text file",
+    )
     a = p.parse_args()
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("bench_env.py needs a CUDA GPU (or --device cpu for a smoke run)")
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
-    header = (f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} "
-              f"{'resets/step':>12} {'syncs/step':>11} {'solver its mean/max':>20}")
+    header = (
+        f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} "
+        f"{'resets/step':>12} {'syncs/step':>11} {'solver its mean/max':>20}"
+    )
     rows = []
     for j, (name, extra) in enumerate(variants):
         for i, n in enumerate(a.worlds):
@@ -308,8 +368,9 @@ def main() -> None:
             rows.append({"variant": name, **row})
             print(f"bench_env row: {_line(rows[-1])}", flush=True)  # each row as soon as measured, and the JSON:
             with open(a.out, "w") as f:  # a run cut short by a time limit keeps what it measured
-                json.dump(dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f,
-                          indent=1)
+                json.dump(
+                    dict(gpu=gpu, task=a.task, overrides=a.override, variants=dict(variants), rows=rows), f, indent=1
+                )
     print(f"\nGPU: {gpu}; task {a.task}")
     print(header)
     for r in rows:
@@ -324,7 +385,8 @@ def side_by_side(rows: list[dict], names: list[str]) -> str:
     """Per world count: physics ctrl/s (the first variant's row), then for each variant its env ctrl/s, env/physics
     (both of that variant's row, one run) and env speed relative to the first variant's env."""
     head = f"{'worlds':>7} {'physics ctrl/s':>15}" + "".join(
-        f" | {name[:12] + ' env/s':>18} {'env/phys':>8} {'vs ' + names[0][:8]:>11}" for name in names)
+        f" | {name[:12] + ' env/s':>18} {'env/phys':>8} {'vs ' + names[0][:8]:>11}" for name in names
+    )
     lines = [head]
     for n in dict.fromkeys(r["worlds"] for r in rows):
         got = {r["variant"]: r for r in rows if r["worlds"] == n and "error" not in r}
@@ -346,9 +408,12 @@ def side_by_side(rows: list[dict], names: list[str]) -> str:
 def _line(r: dict) -> str:
     if "error" in r:
         return f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}"
-    return (f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
-            f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
-            f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}")
+    return (
+        f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
+        f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
+        f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}"
+    )
+
 
 if __name__ == "__main__":
     main()

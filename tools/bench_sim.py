@@ -138,22 +138,48 @@ def main() -> None:
         ours, sync_free = bench_alas(cfg, n, a.steps, noise=0.0)
         noisy, _ = bench_alas(cfg, n, a.steps, noise=a.noise)
         kin = bench_kinematics(cfg, n, a.steps)
-        print(f"  n={n}: kinematics {kin * 1e6:.0f} us/call = {kin * raw / (n * cfg.decimation):.1%} of a raw "
-              "control step")
-        rows.append(dict(worlds=n, raw_physics_sps=raw, kinematics_s=kin, alas_physics_sps=ours,
-                         alas_control_sps=ours / cfg.decimation, ratio=ours / raw, sync_free=sync_free,
-                         alas_noisy_control_sps=noisy / cfg.decimation))
-    print(f"\nGPU: {gpu}; mujoco_warp {mjw.__version__}, warp {wp.__version__}; "
-          f"decimation {cfg.decimation}, nconmax {cfg.nconmax}, njmax {cfg.njmax}, cone {cfg.cone}")
-    print(f"{'worlds':>7} {'raw phys/s':>12} {'alas phys/s':>12} {'alas ctrl/s':>12} {'ratio':>6} {'no sync':>7}"
-          f" {'ctrl/s, random a':>17}")
+        print(
+            f"  n={n}: kinematics {kin * 1e6:.0f} us/call = {kin * raw / (n * cfg.decimation):.1%} of a raw "
+            "control step"
+        )
+        rows.append(
+            dict(
+                worlds=n,
+                raw_physics_sps=raw,
+                kinematics_s=kin,
+                alas_physics_sps=ours,
+                alas_control_sps=ours / cfg.decimation,
+                ratio=ours / raw,
+                sync_free=sync_free,
+                alas_noisy_control_sps=noisy / cfg.decimation,
+            )
+        )
+    print(
+        f"\nGPU: {gpu}; mujoco_warp {mjw.__version__}, warp {wp.__version__}; "
+        f"decimation {cfg.decimation}, nconmax {cfg.nconmax}, njmax {cfg.njmax}, cone {cfg.cone}"
+    )
+    print(
+        f"{'worlds':>7} {'raw phys/s':>12} {'alas phys/s':>12} {'alas ctrl/s':>12} {'ratio':>6} {'no sync':>7}"
+        f" {'ctrl/s, random a':>17}"
+    )
     for r in rows:
-        print(f"{r['worlds']:>7} {r['raw_physics_sps']:>12,.0f} {r['alas_physics_sps']:>12,.0f} "
-              f"{r['alas_control_sps']:>12,.0f} {r['ratio']:>6.3f} {str(r['sync_free']):>7}"
-              f" {r['alas_noisy_control_sps']:>17,.0f}")
+        print(
+            f"{r['worlds']:>7} {r['raw_physics_sps']:>12,.0f} {r['alas_physics_sps']:>12,.0f} "
+            f"{r['alas_control_sps']:>12,.0f} {r['ratio']:>6.3f} {str(r['sync_free']):>7}"
+            f" {r['alas_noisy_control_sps']:>17,.0f}"
+        )
     with open(a.out, "w") as f:
-        json.dump(dict(gpu=gpu, mujoco_warp=mjw.__version__, warp=wp.__version__,
-                       cfg={k: v for k, v in cfg.__dict__.items() if k != "per_world_fields"}, rows=rows), f, indent=1)
+        json.dump(
+            dict(
+                gpu=gpu,
+                mujoco_warp=mjw.__version__,
+                warp=wp.__version__,
+                cfg={k: v for k, v in cfg.__dict__.items() if k != "per_world_fields"},
+                rows=rows,
+            ),
+            f,
+            indent=1,
+        )
 
 
 if __name__ == "__main__":

@@ -74,8 +74,16 @@ def profile_update(runner, device: str, path: str, title: str, rows: int = 30) -
         f.write("\n")
 
 
-def bench_model(cfg: DictConfig, env, device: str, warmup: int, iterations: int, variant: str = "default",
-                stage: int = 1, profile_path: str | None = None) -> dict:
+def bench_model(
+    cfg: DictConfig,
+    env,
+    device: str,
+    warmup: int,
+    iterations: int,
+    variant: str = "default",
+    stage: int = 1,
+    profile_path: str | None = None,
+) -> dict:
     from alas.algos.runner import Runner
 
     runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
@@ -115,10 +123,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. algo.num_mini_batches=8")
     p.add_argument("--stage", type=int, default=1, choices=(1, 2, 3), help="ALAS models: benchmark this stage")
-    p.add_argument("--variant", nargs="+", action="append", metavar=("NAME", "OVERRIDE"),
-                   help="a named set of extra overrides; repeat for several (default: one variant, no overrides)")
-    p.add_argument("--profile", default=None, metavar="TXT",
-                   help="after timing, profile one more update per model/variant; append its op table to TXT")
+    p.add_argument(
+        "--variant",
+        nargs="+",
+        action="append",
+        metavar=("NAME", "OVERRIDE"),
+        help="a named set of extra overrides; repeat for several (default: one variant, no overrides)",
+    )
+    p.add_argument(
+        "--profile",
+        default=None,
+        metavar="TXT",
+        help="after timing, profile one more update per model/variant; append its op table to TXT",
+    )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
@@ -128,48 +145,76 @@ def main(argv: list[str] | None = None) -> None:
     results, env, env_cfg = [], None, None
     for name, extra in variants:
         for model in a.model:
-            cfg = alas.config.compose_config([f"task={a.task}", f"model={model}", f"device={device}",
-                                             f"num_envs={a.num_envs}", f"seed={a.seed}", *a.override, *extra])
-            shared = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
-                      for k in ("task", "sim", "scene", "num_envs", "seed")}
+            cfg = alas.config.compose_config(
+                [
+                    f"task={a.task}",
+                    f"model={model}",
+                    f"device={device}",
+                    f"num_envs={a.num_envs}",
+                    f"seed={a.seed}",
+                    *a.override,
+                    *extra,
+                ]
+            )
+            shared = {
+                k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k]) else cfg[k]
+                for k in ("task", "sim", "scene", "num_envs", "seed")
+            }
             if env is None:
                 from alas.envs import make_env
 
                 env, env_cfg = make_env(cfg, a.num_envs, device, a.seed), shared
             elif shared != env_cfg:
                 changed = [k for k in shared if shared[k] != env_cfg[k]]
-                raise SystemExit(f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
-                                 "was built from; benchmark it in its own run")
+                raise SystemExit(
+                    f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
+                    "was built from; benchmark it in its own run"
+                )
             alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
             if device.startswith("cuda"):
                 torch.cuda.reset_peak_memory_stats()
             results.append(bench_model(cfg, env, device, a.warmup, a.iterations, name, a.stage, a.profile))
             r = results[-1]  # each result as soon as measured (a run cut short keeps what it measured)
-            print(f"bench_train result: {r['model']}/{r['variant']}: {r['env_steps_per_s']:,.0f} env steps/s, "
-                  f"update {r['update_s_per_it']:.3f} s/it, rollout {r['rollout_steps_per_s']:,.0f} steps/s",
-                  flush=True)
+            print(
+                f"bench_train result: {r['model']}/{r['variant']}: {r['env_steps_per_s']:,.0f} env steps/s, "
+                f"update {r['update_s_per_it']:.3f} s/it, rollout {r['rollout_steps_per_s']:,.0f} steps/s",
+                flush=True,
+            )
             if a.out:
                 _write(a.out, _report(a, device, cfg, variants, results))
 
     report = _report(a, device, cfg, variants, results)
-    print(f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
-          f"ALAS stage {a.stage}, "
-          f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}")
-    print(f"{'model':<20}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
-          f"{'update %':>10}{'actor params':>14}{'peak GiB':>10}")
+    print(
+        f"\nPPO training throughput: task={a.task}, {a.num_envs} worlds, {report['num_steps_per_env']} steps/iter, "
+        f"ALAS stage {a.stage}, "
+        f"{a.iterations} iterations after {a.warmup} warm-up, on {report['device']}"
+    )
+    print(
+        f"{'model':<20}{'env steps/s':>14}{'rollout st/s':>14}{'rollout s/it':>14}{'update s/it':>13}"
+        f"{'update %':>10}{'actor params':>14}{'peak GiB':>10}"
+    )
     for r in results:
         mem = f"{r['peak_gpu_mem_gib']:.1f}" if r["peak_gpu_mem_gib"] is not None else "-"
         label = r["model"] if len(variants) == 1 else f"{r['model']}/{r['variant']}"
-        print(f"{label:<20}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
-              f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
-              f"{r['actor_params']:>14,}{mem:>10}")
+        print(
+            f"{label:<20}{r['env_steps_per_s']:>14,.0f}{r['rollout_steps_per_s']:>14,.0f}"
+            f"{r['rollout_s_per_it']:>14.3f}{r['update_s_per_it']:>13.3f}{100 * r['update_fraction']:>9.1f}%"
+            f"{r['actor_params']:>14,}{mem:>10}"
+        )
 
 
 def _report(a, device: str, cfg: DictConfig, variants, results: list[dict]) -> dict:
     return {
-        "device": alas.runinfo.device_name(device), "task": a.task, "num_envs": a.num_envs,
-        "num_steps_per_env": int(cfg.algo.num_steps_per_env), "warmup": a.warmup, "iterations": a.iterations,
-        "stage": a.stage, "overrides": a.override, "variants": {n: e for n, e in variants}, "results": results,
+        "device": alas.runinfo.device_name(device),
+        "task": a.task,
+        "num_envs": a.num_envs,
+        "num_steps_per_env": int(cfg.algo.num_steps_per_env),
+        "warmup": a.warmup,
+        "iterations": a.iterations,
+        "stage": a.stage,
+        "overrides": a.override,
+        "variants": {n: e for n, e in variants},
+        "results": results,
     }
 
 

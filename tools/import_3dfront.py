@@ -18,19 +18,28 @@ from alas.scenes.front3d import DECOMPOSE_METHODS, Front3DError, import_house
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--house", required=True, help="3D-FRONT house JSON")
-    p.add_argument("--models", required=True,
-                   help="3D-FUTURE-model folder (<jid>/raw_model.obj, model_info.json)")
+    p.add_argument("--models", required=True, help="3D-FUTURE-model folder (<jid>/raw_model.obj, model_info.json)")
     p.add_argument("--out", required=True, help="output scene folder")
     p.add_argument("--room", default=None, help="room instanceid (default: all rooms)")
-    p.add_argument("--decompose", choices=DECOMPOSE_METHODS, default="coacd",
-                   help="convex decomposition (coacd falls back to hull when not installed)")
-    p.add_argument("--strict", action="store_true",
-                   help="error on missing model folders/OBJs instead of skipping them")
+    p.add_argument(
+        "--decompose",
+        choices=DECOMPOSE_METHODS,
+        default="coacd",
+        help="convex decomposition (coacd falls back to hull when not installed)",
+    )
+    p.add_argument("--strict", action="store_true", help="error on missing model folders/OBJs instead of skipping them")
     p.add_argument("--cache", default=None, help="decomposition cache folder (default: OUT/cache)")
     args = p.parse_args(argv)
     try:
-        summary = import_house(args.house, args.models, args.out, room_id=args.room,
-                               decompose=args.decompose, strict=args.strict, cache_dir=args.cache)
+        summary = import_house(
+            args.house,
+            args.models,
+            args.out,
+            room_id=args.room,
+            decompose=args.decompose,
+            strict=args.strict,
+            cache_dir=args.cache,
+        )
     except Front3DError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

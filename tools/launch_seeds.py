@@ -71,8 +71,9 @@ def start(job: Job, cmd: list[str]) -> None:
     job.run_dir.mkdir(parents=True, exist_ok=True)
     with open(job.run_dir / "train.log", "w") as log:
         job.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    print(f"[seeds] seed {job.seed} on {'cpu' if job.slot is None else 'GPU ' + job.slot}: {shlex.join(cmd)}",
-          flush=True)
+    print(
+        f"[seeds] seed {job.seed} on {'cpu' if job.slot is None else 'GPU ' + job.slot}: {shlex.join(cmd)}", flush=True
+    )
 
 
 def run_all(jobs: list[Job], free: list[str | None], train_cmd: list[str], overrides: list[str]) -> None:
@@ -104,8 +105,15 @@ def collect(jobs: list[Job]) -> list[dict]:
         path = job.run_dir / "summary.json"
         summary = json.loads(path.read_text()) if path.is_file() else {}
         ok = job.returncode == 0 and bool(summary)
-        rows.append({"seed": job.seed, "status": "ok" if ok else "failed", "returncode": job.returncode,
-                     "run_dir": str(job.run_dir), **summary})
+        rows.append(
+            {
+                "seed": job.seed,
+                "status": "ok" if ok else "failed",
+                "returncode": job.returncode,
+                "run_dir": str(job.run_dir),
+                **summary,
+            }
+        )
     return rows
 
 
@@ -133,18 +141,21 @@ def eval_override(method: str, rows: list[dict]) -> str:
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, list[str]]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                epilog="Every other argument is a Hydra override passed to each run.")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="Every other argument is a Hydra override passed to each run."
+    )
     p.add_argument("--name", required=True, help="runs go to <runs-dir>/<name>/seed_<s>")
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("-k", "--num-seeds", type=int, default=3, help="seeds 0 .. K-1 (default 3)")
     seeds.add_argument("--seeds", type=int, nargs="+", help="explicit seeds (e.g. to re-run failed ones)")
-    p.add_argument("--parallel", type=int, default=None,
-                   help="concurrent runs (default: one per GPU; 1 on CPU)")
+    p.add_argument("--parallel", type=int, default=None, help="concurrent runs (default: one per GPU; 1 on CPU)")
     p.add_argument("--runs-dir", default="runs", type=Path)
     p.add_argument("--method", default=None, help="method name in the printed eval override (default: --name)")
-    p.add_argument("--train-cmd", default=f"{shlex.quote(sys.executable)} -m alas.train",
-                   help="training command the overrides are appended to (default: this python -m alas.train)")
+    p.add_argument(
+        "--train-cmd",
+        default=f"{shlex.quote(sys.executable)} -m alas.train",
+        help="training command the overrides are appended to (default: this python -m alas.train)",
+    )
     return p.parse_known_args(argv)
 
 
@@ -168,8 +179,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[seeds] evaluate: python -m alas.eval '{eval_override(args.method or args.name, rows)}'")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
-        print("[seeds] FAILED: " + ", ".join(f"seed {r['seed']} (exit {r['returncode']}, log {r['run_dir']}/train.log)"
-                                            for r in failed), file=sys.stderr)
+        print(
+            "[seeds] FAILED: "
+            + ", ".join(f"seed {r['seed']} (exit {r['returncode']}, log {r['run_dir']}/train.log)" for r in failed),
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -34,10 +34,26 @@ from pathlib import Path
 import numpy as np
 
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES, HumanoidCfg, stand_pose
-from alas.motion.clips import (DEFAULT_FPS, Clip, body_positions, foot_heights, humanoid_model,
-                               local_rotations_to_dof, lowest_point, normalise_root, save_bundle)
-from alas.motion.retarget import (euler_xyz_to_mat, mat_power, mat_to_quat, quat_to_axis_angle, quat_to_mat,
-                                  resample_linear, resample_quat)
+from alas.motion.clips import (
+    DEFAULT_FPS,
+    Clip,
+    body_positions,
+    foot_heights,
+    humanoid_model,
+    local_rotations_to_dof,
+    lowest_point,
+    normalise_root,
+    save_bundle,
+)
+from alas.motion.retarget import (
+    euler_xyz_to_mat,
+    mat_power,
+    mat_to_quat,
+    quat_to_axis_angle,
+    quat_to_mat,
+    resample_linear,
+    resample_quat,
+)
 
 # clip name -> (file under pybullet_data/data/motions, grounding): the humanoid3d clips of walking, turning, running
 # and getting up. Grounding "clip": one vertical shift per clip (:func:`alas.motion.clips.normalise_root`);
@@ -55,9 +71,20 @@ CLIPS = {
 }
 
 # (name, number of values) after the root, in frame order
-DM_JOINTS = (("chest", 4), ("neck", 4), ("right_hip", 4), ("right_knee", 1), ("right_ankle", 4),
-             ("right_shoulder", 4), ("right_elbow", 1), ("left_hip", 4), ("left_knee", 1), ("left_ankle", 4),
-             ("left_shoulder", 4), ("left_elbow", 1))
+DM_JOINTS = (
+    ("chest", 4),
+    ("neck", 4),
+    ("right_hip", 4),
+    ("right_knee", 1),
+    ("right_ankle", 4),
+    ("right_shoulder", 4),
+    ("right_elbow", 1),
+    ("left_hip", 4),
+    ("left_knee", 1),
+    ("left_ankle", 4),
+    ("left_shoulder", 4),
+    ("left_elbow", 1),
+)
 FRAME_SIZE = 1 + 3 + 4 + sum(n for _, n in DM_JOINTS)  # 44
 
 DM_TO_OURS = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # x -> x, y (up) -> z, z (right) -> -y
@@ -85,7 +112,7 @@ def read_deepmimic(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict
     times = np.concatenate([[0.0], np.cumsum(frames[:-1, 0])])
     joints, i = {}, 8
     for name, n in DM_JOINTS:
-        joints[name] = frames[:, i] if n == 1 else frames[:, i:i + 4]
+        joints[name] = frames[:, i] if n == 1 else frames[:, i : i + 4]
         i += n
     return times, frames[:, 1:4], frames[:, 4:8], joints, data.get("Loop", "none") == "wrap"
 
@@ -117,20 +144,26 @@ def dm_lowest_heights(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(times (N,), height (N,)) of the lowest point of DeepMimic's own character (pybullet_data's humanoid.urdf,
     collision shapes, at pybullet's DeepMimic scale 0.25) above DeepMimic's floor y = 0, per source frame; by
     pybullet's forward kinematics and closest points to a plane."""
-    import pybullet as pb  # noqa: PLC0415 (only this one-off script needs pybullet)
-    import pybullet_data  # noqa: PLC0415
+    import pybullet as pb  # only this one-off script needs pybullet
+    import pybullet_data
 
     times, pos, quat, joints, _ = read_deepmimic(path)
     client = pb.connect(pb.DIRECT)
     try:
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
-        h = pb.loadURDF("humanoid/humanoid.urdf", globalScaling=0.25, flags=pb.URDF_MAINTAIN_LINK_ORDER,
-                        physicsClientId=client)
-        plane = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE, planeNormal=[0, 1, 0],
-                                                              physicsClientId=client),
-                                   basePosition=[0, -2, 0], physicsClientId=client)
-        ids = {pb.getJointInfo(h, j, physicsClientId=client)[1].decode(): j
-               for j in range(pb.getNumJoints(h, physicsClientId=client))}
+        h = pb.loadURDF(
+            "humanoid/humanoid.urdf", globalScaling=0.25, flags=pb.URDF_MAINTAIN_LINK_ORDER, physicsClientId=client
+        )
+        plane = pb.createMultiBody(
+            0,
+            pb.createCollisionShape(pb.GEOM_PLANE, planeNormal=[0, 1, 0], physicsClientId=client),
+            basePosition=[0, -2, 0],
+            physicsClientId=client,
+        )
+        ids = {
+            pb.getJointInfo(h, j, physicsClientId=client)[1].decode(): j
+            for j in range(pb.getNumJoints(h, physicsClientId=client))
+        }
         low = np.empty(len(times))
         for f in range(len(times)):
             pb.resetBasePositionAndOrientation(h, pos[f], np.roll(quat[f], -1), physicsClientId=client)  # xyzw
@@ -161,8 +194,9 @@ def ground_per_frame(clip: Clip, times: np.ndarray, dm_low: np.ndarray, model, s
     return Clip(clip.name, clip.fps, pos, clip.root_quat, clip.dof_pos, loop=clip.loop)
 
 
-def retarget(name: str, path: Path, ground: str = "clip", fps: float = DEFAULT_FPS,
-             cfg: HumanoidCfg | None = None) -> tuple[Clip, dict]:
+def retarget(
+    name: str, path: Path, ground: str = "clip", fps: float = DEFAULT_FPS, cfg: HumanoidCfg | None = None
+) -> tuple[Clip, dict]:
     """One DeepMimic clip as a normalised :class:`Clip` at ``fps``, and its conversion numbers (joint limits, fit).
 
     ``ground``: "clip" (one vertical shift, :func:`alas.motion.clips.normalise_root`) or "frame"
@@ -197,12 +231,17 @@ def retarget(name: str, path: Path, ground: str = "clip", fps: float = DEFAULT_F
     fit = {}
     for b, rot in local.items():
         i = 3 * ACTUATED_BODIES.index(b)
-        err = quat_to_axis_angle(mat_to_quat(np.swapaxes(rot, -1, -2) @ euler_xyz_to_mat(dof[:, i:i + 3])))
+        err = quat_to_axis_angle(mat_to_quat(np.swapaxes(rot, -1, -2) @ euler_xyz_to_mat(dof[:, i : i + 3])))
         fit[b] = np.rad2deg(np.linalg.norm(err, axis=-1))  # (F,)
     worst = max(fit, key=lambda b: fit[b].max())
-    info.update(max_outside_deg=float(np.rad2deg(out.max())), max_outside_joint=JOINT_NAMES[int(np.argmax(out.max(0)))],
-                frames_outside=float((out.max(1) > 1e-6).mean()), worst_fit_deg=float(fit[worst].max()),
-                worst_fit_body=worst, mean_fit_deg=float(np.mean([f.mean() for f in fit.values()])))
+    info.update(
+        max_outside_deg=float(np.rad2deg(out.max())),
+        max_outside_joint=JOINT_NAMES[int(np.argmax(out.max(0)))],
+        frames_outside=float((out.max(1) > 1e-6).mean()),
+        worst_fit_deg=float(fit[worst].max()),
+        worst_fit_body=worst,
+        mean_fit_deg=float(np.mean([f.mean() for f in fit.values()])),
+    )
     return clip, info
 
 
@@ -217,12 +256,17 @@ def sanity(clip: Clip, model=None) -> dict:
     xy = body_positions(clip, model)[:, idx, :2]  # (F, 2 feet, 2 bodies, 2)
     speed = np.linalg.norm(np.gradient(xy, 1.0 / clip.fps, axis=0), axis=-1).min(-1)  # (F, 2)
     slide = speed[np.arange(clip.num_frames), lower][low < FOOT_CONTACT]
-    return dict(frames=clip.num_frames, duration=clip.duration, lower_foot_max=float(low.max()),
-                frames_foot_down=float((low < FOOT_CONTACT).mean()), foot_min=float(feet.min()),
-                body_min=float(lowest_point(clip, model).min()),
-                slide=float(np.median(slide)) if slide.size else float("nan"),
-                root_speed=float(np.linalg.norm(clip.root_lin_vel[:, :2], axis=-1).mean()),
-                pelvis_z=(float(clip.root_pos[:, 2].min()), float(clip.root_pos[:, 2].max())))
+    return dict(
+        frames=clip.num_frames,
+        duration=clip.duration,
+        lower_foot_max=float(low.max()),
+        frames_foot_down=float((low < FOOT_CONTACT).mean()),
+        foot_min=float(feet.min()),
+        body_min=float(lowest_point(clip, model).min()),
+        slide=float(np.median(slide)) if slide.size else float("nan"),
+        root_speed=float(np.linalg.norm(clip.root_lin_vel[:, :2], axis=-1).mean()),
+        pelvis_z=(float(clip.root_pos[:, 2].min()), float(clip.root_pos[:, 2].max())),
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -230,13 +274,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default="data/motions/deepmimic", help="output folder for clips.npz")
     p.add_argument("--fps", type=float, default=DEFAULT_FPS)
     a = p.parse_args(argv)
-    import pybullet_data  # noqa: PLC0415 (only this one-off script needs pybullet)
+    import pybullet_data  # only this one-off script needs pybullet
 
     src = Path(pybullet_data.getDataPath()) / "data" / "motions"
     clips = []
-    print("| clip | source frames | frames | s | lower foot max cm | frames with a foot < 3 cm | foot min cm "
-          "| body min cm | slide m/s | root speed m/s | pelvis z m | ground gap cm | max outside range deg (joint) "
-          "| frames outside | worst fit deg (body) | mean fit deg |")
+    print(
+        "| clip | source frames | frames | s | lower foot max cm | frames with a foot < 3 cm | foot min cm "
+        "| body min cm | slide m/s | root speed m/s | pelvis z m | ground gap cm | max outside range deg (joint) "
+        "| frames outside | worst fit deg (body) | mean fit deg |"
+    )
     print("|---" * 16 + "|")
     for name, (rel, ground) in CLIPS.items():
         clip, info = retarget(name, src / rel, ground, a.fps)
@@ -244,17 +290,21 @@ def main(argv: list[str] | None = None) -> None:
         clips.append(clip)
         gap = info.get("ground_gap")
         gap = f"{100 * gap[0]:.1f} to {100 * gap[1]:.1f}" if gap else "-"
-        print(f"| {name} | {info['source_frames']} | {s['frames']} | {s['duration']:.2f} | "
-              f"{100 * s['lower_foot_max']:.1f} | {100 * s['frames_foot_down']:.0f} % | {100 * s['foot_min']:.1f} | "
-              f"{100 * s['body_min']:.1f} | {s['slide']:.2f} | {s['root_speed']:.2f} | "
-              f"{s['pelvis_z'][0]:.2f}-{s['pelvis_z'][1]:.2f} | {gap} | {info['max_outside_deg']:.0f} "
-              f"({info['max_outside_joint']}) | {100 * info['frames_outside']:.0f} % | {info['worst_fit_deg']:.0f} "
-              f"({info['worst_fit_body']}) | {info['mean_fit_deg']:.2f} |")
+        print(
+            f"| {name} | {info['source_frames']} | {s['frames']} | {s['duration']:.2f} | "
+            f"{100 * s['lower_foot_max']:.1f} | {100 * s['frames_foot_down']:.0f} % | {100 * s['foot_min']:.1f} | "
+            f"{100 * s['body_min']:.1f} | {s['slide']:.2f} | {s['root_speed']:.2f} | "
+            f"{s['pelvis_z'][0]:.2f}-{s['pelvis_z'][1]:.2f} | {gap} | {info['max_outside_deg']:.0f} "
+            f"({info['max_outside_joint']}) | {100 * info['frames_outside']:.0f} % | {info['worst_fit_deg']:.0f} "
+            f"({info['worst_fit_body']}) | {info['mean_fit_deg']:.2f} |"
+        )
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     save_bundle(out / "clips.npz", clips)
-    print(f"leg scale {info['leg_scale']:.4f}; wrote {out / 'clips.npz'} ({(out / 'clips.npz').stat().st_size} bytes, "
-          f"{sum(c.num_frames for c in clips)} frames)")
+    print(
+        f"leg scale {info['leg_scale']:.4f}; wrote {out / 'clips.npz'} ({(out / 'clips.npz').stat().st_size} bytes, "
+        f"{sum(c.num_frames for c in clips)} frames)"
+    )
 
 
 if __name__ == "__main__":

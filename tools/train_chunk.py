@@ -79,8 +79,9 @@ def parse_runs(entries: list[str], args: list[str]) -> list[Run]:
         label, _, task = entry.rpartition(":")
         label = label or task
         if not LABEL.fullmatch(label) or not task:
-            raise SystemExit(f"--run {entry!r}: expected TASK or LABEL:TASK, the label of letters, digits, '.', '_', "
-                             "'-'")
+            raise SystemExit(
+                f"--run {entry!r}: expected TASK or LABEL:TASK, the label of letters, digits, '.', '_', '-'"
+            )
         if label in runs:
             raise SystemExit(f"--run {entry!r}: label {label!r} appears twice")
         runs[label] = Run(label, task)
@@ -96,12 +97,14 @@ def check_overrides(overrides: list[str], budget: bool) -> None:
     """Refuse the overrides this tool sets itself."""
     own = [o for o in overrides if _key(o) in PER_RUN_KEYS + (("time_limit_s",) if budget else ())]
     if own:
-        raise SystemExit(f"{' '.join(own)}: set per run by this tool (--run, OUT, --runs-dir, --budget-s); leave "
-                         "them out")
+        raise SystemExit(
+            f"{' '.join(own)}: set per run by this tool (--run, OUT, --runs-dir, --budget-s); leave them out"
+        )
 
 
-def train_command(train_cmd: list[str], run: Run, shared: list[str], out: Path, time_limit_s: float | None
-                  ) -> list[str]:
+def train_command(
+    train_cmd: list[str], run: Run, shared: list[str], out: Path, time_limit_s: float | None
+) -> list[str]:
     """Run ``run``'s training command line: the shared overrides, its own, then the ones this tool sets."""
     tool = [f"task={run.task}", f"run={run.label}", f"resume_dir={out}", f"run_dir={run.run_dir}"]
     if time_limit_s is not None:
@@ -128,8 +131,9 @@ def collect(run: Run, out: Path) -> None:
     run.summary = json.loads(path.read_text()) if path.is_file() else {}
 
 
-def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: float | None,
-             signalled: list[str]) -> None:
+def evaluate(
+    eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: float | None, signalled: list[str]
+) -> None:
     """``python -m alas.eval`` of the run's final checkpoint on ``trials`` held-out trials of its task (ended
     early by a stop signal, which ``signalled`` then names)."""
     checkpoint = run.summary.get("checkpoint")
@@ -139,8 +143,14 @@ def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: f
     from omegaconf import OmegaConf
 
     model = OmegaConf.load(run.run_dir / "config.yaml").model.name
-    cmd = [*eval_cmd, f"methods={{{model}:[{checkpoint}]}}", f"tasks=[{run.task}]", f"trials_per_seed={trials}",
-           f"num_envs={trials}", f"out_dir={out / run.label / 'eval'}"]
+    cmd = [
+        *eval_cmd,
+        f"methods={{{model}:[{checkpoint}]}}",
+        f"tasks=[{run.task}]",
+        f"trials_per_seed={trials}",
+        f"num_envs={trials}",
+        f"out_dir={out / run.label / 'eval'}",
+    ]
     print(f"[chunk] {run.label}: {shlex.join(cmd)}", flush=True)
     with open(out / run.label / "eval.log", "w") as log:
         run.eval_proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
@@ -158,22 +168,44 @@ def evaluate(eval_cmd: list[str], run: Run, out: Path, trials: int, timeout_s: f
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, list[str]]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                epilog="Every other argument is a Hydra override passed to each run.")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="Every other argument is a Hydra override passed to each run."
+    )
     p.add_argument("out", type=Path, help="output folder: OUT/<label>.pt resume files, OUT/<label>/ logs and results")
-    p.add_argument("--run", dest="runs", action="append", required=True, metavar="TASK|LABEL:TASK",
-                   help="a run of this chunk (repeatable: the runs train side by side)")
-    p.add_argument("--args", action="append", default=[], metavar="LABEL=OVERRIDES",
-                   help="space-separated Hydra overrides for run LABEL only (repeatable)")
+    p.add_argument(
+        "--run",
+        dest="runs",
+        action="append",
+        required=True,
+        metavar="TASK|LABEL:TASK",
+        help="a run of this chunk (repeatable: the runs train side by side)",
+    )
+    p.add_argument(
+        "--args",
+        action="append",
+        default=[],
+        metavar="LABEL=OVERRIDES",
+        help="space-separated Hydra overrides for run LABEL only (repeatable)",
+    )
     p.add_argument("--budget-s", type=float, default=None, help="wall-clock seconds for the whole chunk")
-    p.add_argument("--reserve-s", type=float, default=None,
-                   help="seconds of the budget kept for evaluation and copying (default 30; 120 with --eval-trials)")
+    p.add_argument(
+        "--reserve-s",
+        type=float,
+        default=None,
+        help="seconds of the budget kept for evaluation and copying (default 30; 120 with --eval-trials)",
+    )
     p.add_argument("--eval-trials", type=int, default=None, help="evaluate each run on this many held-out trials")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="run L trains in RUNS_DIR/L (default runs)")
-    p.add_argument("--train-cmd", default=f"{shlex.quote(sys.executable)} -m alas.train",
-                   help="training command the overrides are appended to (default: this python -m alas.train)")
-    p.add_argument("--eval-cmd", default=f"{shlex.quote(sys.executable)} -m alas.eval",
-                   help="evaluation command (default: this python -m alas.eval)")
+    p.add_argument(
+        "--train-cmd",
+        default=f"{shlex.quote(sys.executable)} -m alas.train",
+        help="training command the overrides are appended to (default: this python -m alas.train)",
+    )
+    p.add_argument(
+        "--eval-cmd",
+        default=f"{shlex.quote(sys.executable)} -m alas.eval",
+        help="evaluation command (default: this python -m alas.eval)",
+    )
     return p.parse_known_args(argv)
 
 
@@ -222,8 +254,11 @@ def main(argv: list[str] | None = None) -> int:
             left = None if deadline is None else max(1.0, deadline - time.time())
             evaluate(shlex.split(a.eval_cmd), r, a.out, a.eval_trials, left, signalled)
         s = r.summary
-        print(f"[chunk] {r.label} (task {r.task}): iteration {s.get('iteration')}/{s.get('total_iterations')} "
-              f"({s.get('stop_reason')}), resume file {a.out / (r.label + '.pt')}", flush=True)
+        print(
+            f"[chunk] {r.label} (task {r.task}): iteration {s.get('iteration')}/{s.get('total_iterations')} "
+            f"({s.get('stop_reason')}), resume file {a.out / (r.label + '.pt')}",
+            flush=True,
+        )
     failed = [r for r in runs if r.failed]
     for r in failed:
         print(f"[chunk] FAILED {r.label}: {'; '.join(r.failed)}", file=sys.stderr)

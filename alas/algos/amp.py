@@ -37,7 +37,6 @@ from collections.abc import Callable
 
 import torch
 import torch.nn as nn
-
 from rsl_rl.modules import MLP, EmpiricalNormalization
 
 from alas.motion.amp_obs import FRAME_DIM, FrameWindow, clip_features
@@ -90,7 +89,7 @@ class ReplayBuffer:
 
     def insert(self, x: torch.Tensor) -> None:
         """Append the rows of ``x`` (B, dim), oldest first; beyond ``capacity`` the oldest rows are overwritten."""
-        x = x[-self.capacity:]
+        x = x[-self.capacity :]
         idx = (self.head + torch.arange(x.shape[0], device=self.data.device)) % self.capacity
         self.data[idx] = x
         self.head = (self.head + x.shape[0]) % self.capacity
@@ -113,12 +112,15 @@ class ExpertWindows:
         names = names or [str(i) for i in range(len(clips))]
         kept = [(n, c) for n, c in zip(names, clips) if c.shape[0] >= window]
         if not kept:
-            raise ValueError(f"no motion clip has the {window} frames of an AMP window (clips: "
-                             f"{', '.join(f'{n} ({c.shape[0]})' for n, c in zip(names, clips))})")
+            raise ValueError(
+                f"no motion clip has the {window} frames of an AMP window (clips: "
+                f"{', '.join(f'{n} ({c.shape[0]})' for n, c in zip(names, clips))})"
+            )
         self.frames = torch.cat([c for _, c in kept])  # (F, d), the clips back to back
         ends = torch.cumsum(torch.tensor([c.shape[0] for _, c in kept]), 0)
-        self.starts = torch.cat([torch.arange(e - c.shape[0], e - window + 1) for (_, c), e in zip(kept, ends)]
-                                ).to(self.frames.device)  # (W,) valid first frames
+        self.starts = torch.cat([torch.arange(e - c.shape[0], e - window + 1) for (_, c), e in zip(kept, ends)]).to(
+            self.frames.device
+        )  # (W,) valid first frames
         self.window = window
         self.names = [n for n, _ in kept]
 
@@ -143,14 +145,32 @@ class AMP(nn.Module):
     refills them).
     """
 
-    def __init__(self, num_envs: int, num_steps: int, clips: str, window: int, hidden_dims: list[int],
-                 activation: str, learning_rate: float, batch_size: int, grad_penalty: float, logit_reg: float,
-                 weight_decay: float, replay_size: int, replay_keep: float, task_weight: float, style_weight: float,
-                 reference_starts: float, device: str = "cpu"):
+    def __init__(
+        self,
+        num_envs: int,
+        num_steps: int,
+        clips: str,
+        window: int,
+        hidden_dims: list[int],
+        activation: str,
+        learning_rate: float,
+        batch_size: int,
+        grad_penalty: float,
+        logit_reg: float,
+        weight_decay: float,
+        replay_size: int,
+        replay_keep: float,
+        task_weight: float,
+        style_weight: float,
+        reference_starts: float,
+        device: str = "cpu",
+    ):
         super().__init__()
         if not 0.0 <= replay_keep <= 1.0 or not 0.0 <= reference_starts <= 1.0 or batch_size < 1:
-            raise ValueError(f"prior.replay_keep and prior.reference_starts must lie in [0, 1] and prior.batch_size "
-                             f"be >= 1, got {replay_keep}, {reference_starts}, {batch_size}")
+            raise ValueError(
+                f"prior.replay_keep and prior.reference_starts must lie in [0, 1] and prior.batch_size "
+                f"be >= 1, got {replay_keep}, {reference_starts}, {batch_size}"
+            )
         self.device = device
         self.num_envs, self.num_steps, self.window_size = num_envs, num_steps, window
         self.clip_source, self.reference_fraction = clips, float(reference_starts)
@@ -178,12 +198,14 @@ class AMP(nn.Module):
         from alas.motion.clips import DEFAULT_FPS, load_clips
 
         if not callable(getattr(env, "amp_frame", None)):
-            raise ValueError(f"prior=amp needs an env with amp_frame() (alas.envs.hsi_env.HSIEnv); "
-                             f"{type(env).__name__} has none")
+            raise ValueError(
+                f"prior=amp needs an env with amp_frame() (alas.envs.hsi_env.HSIEnv); {type(env).__name__} has none"
+            )
         dt = getattr(env, "dt", None)
         clips = load_clips(self.clip_source, DEFAULT_FPS if dt is None else 1.0 / float(dt))
-        self.expert = ExpertWindows([clip_features(c, device=self.device) for c in clips], self.window_size,
-                                    [c.name for c in clips])
+        self.expert = ExpertWindows(
+            [clip_features(c, device=self.device) for c in clips], self.window_size, [c.name for c in clips]
+        )
         self.frame_source = env.amp_frame
         self.window.reset(env.amp_frame().to(self.device))
         if self.reference_fraction > 0:
@@ -219,8 +241,9 @@ class AMP(nn.Module):
         policy = flat[torch.randperm(flat.shape[0], device=flat.device)[:n]]
         self.normalizer.update(torch.cat([policy, self.expert.sample(n)]))
 
-    def discriminator_step(self, mini_batch_size: int,
-                           reduce: Callable[[list[nn.Parameter]], None] | None = None) -> dict[str, torch.Tensor]:
+    def discriminator_step(
+        self, mini_batch_size: int, reduce: Callable[[list[nn.Parameter]], None] | None = None
+    ) -> dict[str, torch.Tensor]:
         """One optimiser step of the discriminator on fresh samples (module docstring); ``reduce`` averages the
         gradients over ranks. Returns the detached terms: ``amp_discriminator`` (the least-squares loss),
         ``amp_grad_penalty`` (E_e |dD/dx|^2, unweighted) and the mean outputs ``AMP/expert_output`` and
@@ -237,15 +260,23 @@ class AMP(nn.Module):
         disc = lsgan_loss(d_e, d_p)
         gp = gradient_penalty(d_e, x_e)
         weights = [m.weight for m in self.discriminator if isinstance(m, nn.Linear)]
-        loss = (disc + self.grad_penalty * gp + self.logit_reg * weights[-1].square().sum()
-                + self.weight_decay * sum(w.square().sum() for w in weights))
+        loss = (
+            disc
+            + self.grad_penalty * gp
+            + self.logit_reg * weights[-1].square().sum()
+            + self.weight_decay * sum(w.square().sum() for w in weights)
+        )
         self.optimizer.zero_grad()
         loss.backward()
         if reduce is not None:
             reduce(list(self.discriminator.parameters()))
         self.optimizer.step()
-        return {"amp_discriminator": disc.detach(), "amp_grad_penalty": gp.detach(),
-                "AMP/expert_output": d_e.detach().mean(), "AMP/policy_output": d_p.detach().mean()}
+        return {
+            "amp_discriminator": disc.detach(),
+            "amp_grad_penalty": gp.detach(),
+            "AMP/expert_output": d_e.detach().mean(),
+            "AMP/policy_output": d_p.detach().mean(),
+        }
 
     def finish_update(self) -> dict[str, torch.Tensor]:
         """After the update's discriminator steps: a random ``replay_keep`` fraction of the rollout's windows enters

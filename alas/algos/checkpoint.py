@@ -66,7 +66,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
             "it may be corrupt or a plain torch.save file"
         )
     try:
-        data = zlib.decompress(raw[len(MAGIC):])
+        data = zlib.decompress(raw[len(MAGIC) :])
         state = torch.load(io.BytesIO(data), map_location=map_location, weights_only=False)
     except Exception as e:  # zlib.error on truncation / bit flips, pickle errors on a forged payload
         raise CheckpointError(f"checkpoint {path} is corrupt ({type(e).__name__}: {e})") from e
@@ -101,10 +101,13 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     if stages is not None and params:  # theta* holds encoder parameters; the EMA target, the self encoder's state
         actor = params.get("actor_state_dict", set())
         ema = stages["ema_encoder"]
-        state["stages"] = {**stages, "reference": {enc: {n: _half(t) for n, t in ref.items()}
-                                                   for enc, ref in stages["reference"].items()},
-                           "ema_encoder": None if ema is None else
-                           {n: _half(t) if f"self_encoder.{n}" in actor else t for n, t in ema.items()}}
+        state["stages"] = {
+            **stages,
+            "reference": {enc: {n: _half(t) for n, t in ref.items()} for enc, ref in stages["reference"].items()},
+            "ema_encoder": None
+            if ema is None
+            else {n: _half(t) if f"self_encoder.{n}" in actor else t for n, t in ema.items()},
+        }
     return state
 
 

@@ -22,9 +22,8 @@ from typing import Any
 
 import torch
 import torch.nn as nn
-from tensordict import TensorDict
-
 from rsl_rl.utils import resolve_callable, resolve_class
+from tensordict import TensorDict
 
 EXPORT_VERSION = 1
 
@@ -39,13 +38,15 @@ def export_inference(actor: nn.Module, path: str | os.PathLike, constructor: dic
     params = {name for name, _ in actor.named_parameters()}
     state = {
         k: (v.detach().to("cpu", torch.float16) if k in params and v.is_floating_point() else v.detach().cpu())
-        for k, v in actor.state_dict().items() if not _training_only(actor, k)
+        for k, v in actor.state_dict().items()
+        if not _training_only(actor, k)
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"format": "alas-inference", "version": EXPORT_VERSION, "constructor": constructor,
-                "state_dict": state}, tmp)
+    torch.save(
+        {"format": "alas-inference", "version": EXPORT_VERSION, "constructor": constructor, "state_dict": state}, tmp
+    )
     os.replace(tmp, path)
     return path.stat().st_size
 
@@ -76,11 +77,13 @@ def load_inference(path: str | os.PathLike, device: str = "cpu") -> nn.Module:
     )
     actor = resolve_callable(c["class_name"])(obs, c["obs_groups"], "actor", c["output_dim"], **c["kwargs"])
     missing, unexpected = actor.load_state_dict(
-        {k: v.float() if v.dtype == torch.float16 else v for k, v in blob["state_dict"].items()}, strict=False)
+        {k: v.float() if v.dtype == torch.float16 else v for k, v in blob["state_dict"].items()}, strict=False
+    )
     missing = [k for k in missing if not _training_only(actor, k)]
     if missing or unexpected:
-        raise ValueError(f"{path} does not fit {c['class_name']}: missing weights {missing[:5]}, unexpected "
-                         f"{unexpected[:5]}")
+        raise ValueError(
+            f"{path} does not fit {c['class_name']}: missing weights {missing[:5]}, unexpected {unexpected[:5]}"
+        )
     return actor.to(device).eval()
 
 
@@ -115,7 +118,8 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     actor = actor_from_checkpoint(state, obs, src)
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    size = export_inference(actor.eval(), dst, rsl_rl_constructor(sig["actor"], obs, sig["obs_groups"],
-                                                                 sig["num_actions"]))
+    size = export_inference(
+        actor.eval(), dst, rsl_rl_constructor(sig["actor"], obs, sig["obs_groups"], sig["num_actions"])
+    )
     OmegaConf.save(OmegaConf.create(state["config"]), dst.parent / "config.yaml")
     return size

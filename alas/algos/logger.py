@@ -27,10 +27,8 @@ import io
 from collections import deque
 
 import torch
-
-from torch.utils.tensorboard import SummaryWriter
-
 from rsl_rl.utils.logger import Logger
+from torch.utils.tensorboard import SummaryWriter
 
 
 class RunLogger(Logger):
@@ -46,8 +44,9 @@ class RunLogger(Logger):
         self._ptr = torch.zeros((), dtype=torch.long, device=self.device)
         self._filled = torch.zeros((), dtype=torch.long, device=self.device)
 
-    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict,
-                         intrinsic_rewards: torch.Tensor | None = None) -> None:
+    def process_env_step(
+        self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict, intrinsic_rewards: torch.Tensor | None = None
+    ) -> None:
         """rsl_rl's bookkeeping without host syncs (intrinsic rewards, unused by ALAS, take rsl_rl's path)."""
         if self.writer is None or intrinsic_rewards is not None:
             return super().process_env_step(rewards, dones, extras, intrinsic_rewards)

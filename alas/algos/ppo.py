@@ -24,12 +24,11 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import PPO as RslPPO
 from rsl_rl.env import VecEnv
 from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
+from tensordict import TensorDict
 
 from alas.algos.amp import AMP
 
@@ -46,13 +45,15 @@ class PPO(RslPPO):
     batch_features: dict[str, torch.Tensor] | None = None
     """The actor's features of the current mini-batch (its rows first, then any symmetry-augmented ones)."""
 
-    def __init__(self, actor: nn.Module, critic: nn.Module, storage: RolloutStorage, amp_cfg: dict | None = None,
-                 **kwargs) -> None:
+    def __init__(
+        self, actor: nn.Module, critic: nn.Module, storage: RolloutStorage, amp_cfg: dict | None = None, **kwargs
+    ) -> None:
         """``amp_cfg``: :class:`~alas.algos.amp.AMP`'s arguments (the ``prior`` node of ``cfg/prior/amp.yaml``) or
         None for no motion prior; the rest as rsl_rl's PPO."""
         super().__init__(actor, critic, storage, **kwargs)
-        self.amp = (AMP(storage.num_envs, storage.num_transitions_per_env, device=self.device, **amp_cfg)
-                    if amp_cfg else None)
+        self.amp = (
+            AMP(storage.num_envs, storage.num_transitions_per_env, device=self.device, **amp_cfg) if amp_cfg else None
+        )
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
@@ -77,8 +78,9 @@ class PPO(RslPPO):
 
     def _autocast(self):
         """bf16 autocast of the networks' forward passes when ``use_mixed_precision`` is on (off: a no-op)."""
-        return torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
-                                  dtype=torch.bfloat16)
+        return torch.amp.autocast(
+            device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
+        )
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         """rsl_rl's ``act``, with the critic reading the actor's trunk output where it can.
@@ -148,12 +150,14 @@ class PPO(RslPPO):
             self.symmetry.augment_batch(batch, original_batch_size)
 
         with self._autocast():
-            self.actor(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0],
-                       stochastic_output=True)
+            self.actor(
+                batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0], stochastic_output=True
+            )
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
             self.batch_features = self.take_actor_features()
-            values = self._values(batch.observations, self.batch_features, masks=batch.masks,
-                                  hidden_state=batch.hidden_states[1])
+            values = self._values(
+                batch.observations, self.batch_features, masks=batch.masks, hidden_state=batch.hidden_states[1]
+            )
             distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
             entropy = self.actor.output_entropy[:original_batch_size]
 

@@ -45,14 +45,21 @@ import time
 from typing import Any, Iterator
 
 import torch
-
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 
 from alas.algos.amp import amp_config
-from alas.algos.checkpoint import (CheckpointError, is_slim, load_checkpoint, rng_state, save_checkpoint,
-                                   set_rng_state, slim_state, widen)
+from alas.algos.checkpoint import (
+    CheckpointError,
+    is_slim,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    slim_state,
+    widen,
+)
 from alas.algos.export import export_inference as export_generic
 from alas.algos.export import rsl_rl_constructor
 from alas.algos.logger import RunLogger
@@ -64,8 +71,10 @@ def distributed_backend(device: str, local_rank: int) -> str:
         return "gloo"
     if device == f"cuda:{local_rank}":
         return "nccl"
-    raise ValueError(f"Device '{device}' does not match expected device for local rank '{local_rank}' "
-                     f"(expected 'cuda:{local_rank}' or 'cpu').")
+    raise ValueError(
+        f"Device '{device}' does not match expected device for local rank '{local_rank}' "
+        f"(expected 'cuda:{local_rank}' or 'cpu')."
+    )
 
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
@@ -118,14 +127,22 @@ class Runner(OnPolicyRunner):
             from alas.algos.ppo import PPO
 
             if not issubclass(resolve_callable(train_cfg["algorithm"]["class_name"]), PPO):
-                raise ValueError(f"prior={run_cfg['prior']['name']} needs algo.class_name=alas.algos.ppo:PPO (or a "
-                                 f"subclass), got {train_cfg['algorithm']['class_name']}")
+                raise ValueError(
+                    f"prior={run_cfg['prior']['name']} needs algo.class_name=alas.algos.ppo:PPO (or a "
+                    f"subclass), got {train_cfg['algorithm']['class_name']}"
+                )
             train_cfg = {**train_cfg, "algorithm": {**train_cfg["algorithm"], "amp_cfg": amp_cfg}}
         super().__init__(env, train_cfg, log_dir, device)
         self.logger = RunLogger(
-            log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
-            is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
-            gpu_global_rank=self.gpu_global_rank, device=self.device, log_interval=log_interval,
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
+            log_interval=log_interval,
         )
         self.log_dir = log_dir
         self.is_main = log_dir is not None and self.gpu_global_rank == 0
@@ -150,16 +167,21 @@ class Runner(OnPolicyRunner):
             return
         self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
         self.gpu_global_rank = int(os.getenv("RANK", "0"))
-        self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
-                                 "world_size": self.gpu_world_size}
+        self.cfg["multi_gpu"] = {
+            "global_rank": self.gpu_global_rank,
+            "local_rank": self.gpu_local_rank,
+            "world_size": self.gpu_world_size,
+        }
         for name, rank in (("Local", self.gpu_local_rank), ("Global", self.gpu_global_rank)):
             if rank >= self.gpu_world_size:
-                raise ValueError(f"{name} rank '{rank}' is greater than or equal to world size "
-                                 f"'{self.gpu_world_size}'.")
+                raise ValueError(
+                    f"{name} rank '{rank}' is greater than or equal to world size '{self.gpu_world_size}'."
+                )
         backend = distributed_backend(self.device, self.gpu_local_rank)
         if not torch.distributed.is_initialized():
-            torch.distributed.init_process_group(backend=backend, rank=self.gpu_global_rank,
-                                                 world_size=self.gpu_world_size)
+            torch.distributed.init_process_group(
+                backend=backend, rank=self.gpu_global_rank, world_size=self.gpu_world_size
+            )
         if backend == "nccl":
             torch.cuda.set_device(self.gpu_local_rank)
 
@@ -209,8 +231,15 @@ class Runner(OnPolicyRunner):
         self.signal_received = signal.Signals(signum).name
         print(f"[alas] {self.signal_received}: checkpointing after this iteration", flush=True)
 
-    def _loop(self, obs, start_it: int, total_it: int, time_limit_s: float | None, start_time: float,
-              train_budget_s: float | None) -> None:
+    def _loop(
+        self,
+        obs,
+        start_it: int,
+        total_it: int,
+        time_limit_s: float | None,
+        start_time: float,
+        train_budget_s: float | None,
+    ) -> None:
         """Iterations ``start_it .. total_it - 1`` of :meth:`learn`, the stops, and the checkpoints."""
         saved_at = None
         budget_spent = self._budget_spent(train_budget_s)
@@ -240,8 +269,13 @@ class Runner(OnPolicyRunner):
 
             tags = {k: loss_dict.pop(k) for k in [k for k in loss_dict if "/" in k]}
             self.logger.log(
-                it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
-                loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
+                it=it,
+                start_it=start_it,
+                total_it=total_it,
+                collect_time=collect_time,
+                learn_time=learn_time,
+                loss_dict=loss_dict,
+                learning_rate=self.alg.learning_rate,
                 action_std=self.alg.get_policy().output_std,
                 rnd_weight=self.alg.rnd.weight if self.cfg["algorithm"].get("rnd_cfg") else None,
             )
@@ -299,8 +333,9 @@ class Runner(OnPolicyRunner):
             "config": self.run_cfg,
             "extra": self.extra_state(),
             "infos": infos,
-            "parameter_keys": {entry: [n for n, _ in net.named_parameters(remove_duplicate=False)]
-                               for entry, net in nets},
+            "parameter_keys": {
+                entry: [n for n, _ in net.named_parameters(remove_duplicate=False)] for entry, net in nets
+            },
         }
         save_checkpoint(path, state)
         self.last_checkpoint = path
@@ -322,10 +357,14 @@ class Runner(OnPolicyRunner):
         slim = is_slim(state)
         if slim:  # rsl_rl's PPO.load loads everything when load_cfg is None: the same, less the optimizer
             state = widen(state)
-            load_cfg = {**(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True, "amp": True}),
-                        "optimizer": False}
-            print(f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "
-                  f"learning rate {state['learning_rate']:g}")
+            load_cfg = {
+                **(load_cfg or {"actor": True, "critic": True, "iteration": True, "rnd": True, "amp": True}),
+                "optimizer": False,
+            }
+            print(
+                f"[alas] {path} is a slim checkpoint: Adam's moments restart at zero, "
+                f"learning rate {state['learning_rate']:g}"
+            )
         try:
             load_iteration = self.alg.load(state, load_cfg, strict)
         except (RuntimeError, KeyError, ValueError) as e:
@@ -348,8 +387,10 @@ class Runner(OnPolicyRunner):
         if env_state["episode_length_buf"].shape == self.env.episode_length_buf.shape:
             self.env.episode_length_buf.copy_(env_state["episode_length_buf"].to(self.env.episode_length_buf.device))
         else:
-            print(f"[alas] {path}: saved for {env_state['episode_length_buf'].shape[0]} worlds, running "
-                  f"{self.env.num_envs}; the episode clocks start afresh")
+            print(
+                f"[alas] {path}: saved for {env_state['episode_length_buf'].shape[0]} worlds, running "
+                f"{self.env.num_envs}; the episode clocks start afresh"
+            )
         return state["infos"]
 
     def _signature(self) -> dict[str, Any]:
@@ -371,18 +412,21 @@ class Runner(OnPolicyRunner):
             if isinstance(now, dict) and isinstance(was, dict):
                 for k in sorted(set(now) | set(was), key=str):
                     if now.get(k) != was.get(k):
-                        diffs.append(f"{key}.{k}: checkpoint {was.get(k, '<absent>')!r}, "
-                                     f"now {now.get(k, '<absent>')!r}")
+                        diffs.append(
+                            f"{key}.{k}: checkpoint {was.get(k, '<absent>')!r}, now {now.get(k, '<absent>')!r}"
+                        )
             elif now != was:
                 diffs.append(f"{key}: checkpoint {was!r}, now {now!r}")
         if diffs:
-            raise CheckpointError(f"checkpoint {path} was written for another model or observation layout:\n  "
-                                  + "\n  ".join(diffs))
+            raise CheckpointError(
+                f"checkpoint {path} was written for another model or observation layout:\n  " + "\n  ".join(diffs)
+            )
 
     # ------------------------------------------------------------------ export
     def export_inference(self, path: str) -> None:
         """Write the deterministic actor for inference (fp16 weights, fp32 normalisers): :mod:`alas.algos.export`."""
         actor = self.alg.get_policy()
         obs = self.env.get_observations()
-        export_generic(actor, path, rsl_rl_constructor(self.cfg["actor"], obs, self.cfg["obs_groups"],
-                                                      self.env.num_actions))
+        export_generic(
+            actor, path, rsl_rl_constructor(self.cfg["actor"], obs, self.cfg["obs_groups"], self.env.num_actions)
+        )

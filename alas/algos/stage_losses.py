@@ -23,12 +23,17 @@ def field_average(sizes: list[int] | tuple[int, ...]) -> torch.Tensor:
     1 / sizes[f] on the features of field f (fields are consecutive, in order) and 0 elsewhere."""
     m = torch.zeros(sum(sizes), len(sizes))
     for f, (start, n) in enumerate(zip(itertools.accumulate([0, *sizes[:-1]]), sizes)):
-        m[start:start + n, f] = 1.0 / n
+        m[start : start + n, f] = 1.0 / n
     return m
 
 
-def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, mode: str = "feature",
-                        field_avg: torch.Tensor | None = None, eps: float = 1e-12) -> torch.Tensor:
+def reconstruction_loss(
+    recon: torch.Tensor,
+    target: torch.Tensor,
+    mode: str = "feature",
+    field_avg: torch.Tensor | None = None,
+    eps: float = 1e-12,
+) -> torch.Tensor:
     """Squared error between a decoder's output and the normalised window it reconstructs, both (B, T, d): L_env
     (Decoder_env(z_env) against the env window), the optional env delta term (its decoder at tokens 1..T-1 against
     the window's frame-to-frame change) and the optional self term (the self decoder against the self window).
@@ -81,8 +86,9 @@ def covariance_loss(z: torch.Tensor) -> torch.Tensor:
     return off.pow(2).sum() / z.shape[-1]
 
 
-def fusion_consistency_loss(f_cross: torch.Tensor, f_env: torch.Tensor, f_self: torch.Tensor,
-                            eps: float = 1e-6) -> torch.Tensor:
+def fusion_consistency_loss(
+    f_cross: torch.Tensor, f_env: torch.Tensor, f_self: torch.Tensor, eps: float = 1e-6
+) -> torch.Tensor:
     """||f_cross - sg(f_env + f_self)||^2 per token, averaged, divided by the mean ||sg(f_env + f_self)||^2.
 
     All inputs (B, T, d_model). The division makes the term scale-free (1.0 = an all-zero f_cross), so its weight

@@ -92,8 +92,15 @@ class StagePPO(PPO):
     the first transition out of stage 1 on.
     """
 
-    def __init__(self, actor: ALASActor, critic: nn.Module, storage: RolloutStorage, stage_cfg: dict,
-                 obs_fields: dict[str, list[int]] | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        actor: ALASActor,
+        critic: nn.Module,
+        storage: RolloutStorage,
+        stage_cfg: dict,
+        obs_fields: dict[str, list[int]] | None = None,
+        **kwargs: Any,
+    ) -> None:
         """``stage_cfg``: ``cfg/stages/default.yaml`` as a dict; ``obs_fields``: the field sizes of the ``self`` and
         ``env`` observation frames in order (``alas.envs.observations``), needed by ``recon_weighting: field |
         error``; other arguments as :class:`~alas.algos.ppo.PPO`."""
@@ -104,8 +111,10 @@ class StagePPO(PPO):
             raise ValueError(f"stages.diversity must be one of {L.DIVERSITY_MODES}, got '{stage_cfg['diversity']}'.")
         budgets, frozen = stage_cfg["iterations"], stage_cfg["freeze_normalizers"]
         if len(budgets) != 3 or min(budgets) < 0 or not set(frozen) <= set(STAGES):
-            raise ValueError(f"stages.iterations must be 3 budgets >= 0 and stages.freeze_normalizers a subset of "
-                             f"{STAGES}, got {budgets} / {frozen}.")
+            raise ValueError(
+                f"stages.iterations must be 3 budgets >= 0 and stages.freeze_normalizers a subset of "
+                f"{STAGES}, got {budgets} / {frozen}."
+            )
         pre = stage_cfg["pretrain"]
         if pre["data"] not in ("on_policy", "offline") or pre["target"] not in ("stop_grad", "ema"):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
@@ -116,11 +125,15 @@ class StagePPO(PPO):
         pre.setdefault("recon_weighting", "feature")
         self._recon_fields = self._reconstruction_fields(pre["recon_weighting"], obs_fields)
         if pre["self_recon"] > 0 and hasattr(self.actor, "self_encoder") and not hasattr(self.actor, "self_decoder"):
-            raise ValueError("stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
-                             "(e.g. [128]) or stages.pretrain.self_recon=0.")
+            raise ValueError(
+                "stages.pretrain.self_recon > 0 needs a self decoder: set model.self_decoder_hidden_dims "
+                "(e.g. [128]) or stages.pretrain.self_recon=0."
+            )
         if pre["env_delta"] > 0 and hasattr(self.actor, "env_encoder") and not hasattr(self.actor, "env_delta_decoder"):
-            raise ValueError("stages.pretrain.env_delta > 0 needs an env delta decoder: set "
-                             "model.env_delta_decoder_hidden_dims (e.g. [128]) or stages.pretrain.env_delta=0.")
+            raise ValueError(
+                "stages.pretrain.env_delta > 0 needs an env delta decoder: set "
+                "model.env_delta_decoder_hidden_dims (e.g. [128]) or stages.pretrain.env_delta=0."
+            )
         self.stage_cfg = stage_cfg
         self.stage = 1
         self.reference: dict[str, dict[str, torch.Tensor]] = {}
@@ -142,8 +155,10 @@ class StagePPO(PPO):
         if stage == self.stage:
             return
         if not self.reference:
-            self.reference = {k: {n: p.detach().clone() for n, p in enc.named_parameters()}
-                              for k, enc in self.actor.encoders().items()}
+            self.reference = {
+                k: {n: p.detach().clone() for n, p in enc.named_parameters()}
+                for k, enc in self.actor.encoders().items()
+            }
         self._apply_stage(stage)
 
     def _apply_stage(self, stage: int) -> None:
@@ -199,21 +214,29 @@ class StagePPO(PPO):
         if mode == "feature":
             return {}
         if not obs_fields or not {"self", "env"} <= set(obs_fields):
-            raise ValueError(f"stages.pretrain.recon_weighting={mode} needs the env's observation field sizes "
-                             "(obs_fields with 'self' and 'env'); this env gives none: use recon_weighting=feature.")
+            raise ValueError(
+                f"stages.pretrain.recon_weighting={mode} needs the env's observation field sizes "
+                "(obs_fields with 'self' and 'env'); this env gives none: use recon_weighting=feature."
+            )
         a = self.actor
-        dims = {"self": self.storage.observations[a.self_group].shape[-1],
-                "env": self.storage.observations[a.env_group].shape[-1]}  # per-frame widths of the two groups
+        dims = {
+            "self": self.storage.observations[a.self_group].shape[-1],
+            "env": self.storage.observations[a.env_group].shape[-1],
+        }  # per-frame widths of the two groups
         bad = {g: (sum(obs_fields[g]), dims[g]) for g in dims if sum(obs_fields[g]) != dims[g]}
         if bad:
             sums = ", ".join(f"{g}: fields sum to {n}, frame has {d}" for g, (n, d) in bad.items())
-            raise ValueError(f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its "
-                             f"frames ({sums})")
-        return {k: L.field_average([n for g in gs for n in obs_fields[g]]).to(self.device)
-                for k, gs in STREAMS[a.branches].items()}
+            raise ValueError(
+                f"stages.pretrain.recon_weighting={mode}: the env's obs_fields do not add up to its frames ({sums})"
+            )
+        return {
+            k: L.field_average([n for g in gs for n in obs_fields[g]]).to(self.device)
+            for k, gs in STREAMS[a.branches].items()
+        }
 
-    def _pretrain_terms(self, obs: TensorDict, aux: TensorDict | None,
-                        feats: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    def _pretrain_terms(
+        self, obs: TensorDict, aux: TensorDict | None, feats: dict[str, torch.Tensor] | None = None
+    ) -> dict[str, torch.Tensor]:
         """Weighted L_env and L_self (prediction, variance, covariance) of a batch ``obs`` (B,) with targets ``aux``.
 
         ``feats``: the actor's features of a forward whose first B rows are ``obs`` (the PPO mini-batch, before any
@@ -230,20 +253,24 @@ class StagePPO(PPO):
         z = lambda k, enc: latent[k] if k in latent else enc(inputs[k])  # noqa: E731
         terms: dict[str, torch.Tensor] = {}
         recon = lambda k, dec, lat, target: L.reconstruction_loss(  # noqa: E731  (target: a view of stream k)
-            dec(lat), target, cfg["recon_weighting"], self._recon_fields.get(k))
+            dec(lat), target, cfg["recon_weighting"], self._recon_fields.get(k)
+        )
         if "env_input" in inputs and (cfg["env_recon"] > 0 or cfg["env_delta"] > 0):
             x, z_env = inputs["env_input"], z("env_input", self.actor.env_encoder)
             if cfg["env_recon"] > 0:
                 terms["env_recon"] = cfg["env_recon"] * recon("env_input", self.actor.env_decoder, z_env, x)
             if cfg["env_delta"] > 0:  # token t decodes frame t minus frame t-1 (t >= 1): the scene's motion
-                terms["env_delta"] = cfg["env_delta"] * recon("env_input", self.actor.env_delta_decoder, z_env[:, 1:],
-                                                              x[:, 1:] - x[:, :-1])
-        if "self_input" in inputs and (cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0
-                                       or cfg["self_recon"] > 0):
+                terms["env_delta"] = cfg["env_delta"] * recon(
+                    "env_input", self.actor.env_delta_decoder, z_env[:, 1:], x[:, 1:] - x[:, :-1]
+                )
+        if "self_input" in inputs and (
+            cfg["self_pred"] > 0 or cfg["variance"] > 0 or cfg["covariance"] > 0 or cfg["self_recon"] > 0
+        ):
             z_self = z("self_input", self.actor.self_encoder)
             if cfg["self_recon"] > 0:
-                terms["self_recon"] = cfg["self_recon"] * recon("self_input", self.actor.self_decoder, z_self,
-                                                                inputs["self_input"])
+                terms["self_recon"] = cfg["self_recon"] * recon(
+                    "self_input", self.actor.self_decoder, z_self, inputs["self_input"]
+                )
             if cfg["self_pred"] > 0 and aux is not None:
                 pred = self.actor.self_predictor(z_self[:, -1])
                 terms["self_pred"] = cfg["self_pred"] * L.prediction_loss(pred, aux["target"], aux["valid"])
@@ -320,9 +347,10 @@ class StagePPO(PPO):
         offline = self.stage_cfg["pretrain"]["data"] == "offline"
         if self.stage == 1 and offline:
             groups = list(self.actor.input_groups)
-            self._offline_buffer.append((st.observations.select(*groups).clone(),
-                                         self._last_obs.select(*groups).clone(), st.dones.clone()))
-            del self._offline_buffer[:-self.stage_cfg["pretrain"]["offline_rollouts"]]
+            self._offline_buffer.append(
+                (st.observations.select(*groups).clone(), self._last_obs.select(*groups).clone(), st.dones.clone())
+            )
+            del self._offline_buffer[: -self.stage_cfg["pretrain"]["offline_rollouts"]]
         else:
             self.attach_self_targets()
         try:
@@ -361,15 +389,16 @@ class StagePPO(PPO):
         mi_weight = cfg["mutual_info"] * (cfg["fusion_quality"] if self.stage == 2 else 1.0)
         if self.stage == 2 and cfg["fusion_quality"] > 0 and "f_cross" in f:
             terms["fusion_consistency"] = cfg["fusion_quality"] * L.fusion_consistency_loss(
-                f["f_cross"], f["f_env"], f["f_self"])
+                f["f_cross"], f["f_env"], f["f_self"]
+            )
         if mi_weight > 0 and "z_env" in f and "z_self" in f:
-            terms["mutual_info"] = mi_weight * gaussian_mutual_information(f["z_env"], f["z_self"],
-                                                                           cfg["mi_shrinkage"])
+            terms["mutual_info"] = mi_weight * gaussian_mutual_information(f["z_env"], f["z_self"], cfg["mi_shrinkage"])
         if self.stage == 3:
             terms.update(self.regularizers())
             if cfg["diversity"] != "off" and cfg["diversity_weight"] > 0 and "f_cross" in f:
                 terms["diversity"] = cfg["diversity_weight"] * L.diversity_loss(
-                    [f["f_cross"], f["f_gate"], f["f_moe"]], cfg["diversity"])
+                    [f["f_cross"], f["f_gate"], f["f_moe"]], cfg["diversity"]
+                )
         return terms
 
     def regularizers(self) -> dict[str, torch.Tensor]:

@@ -10,9 +10,8 @@ and ``env.mirror_actions(Tensor) -> Tensor``.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 
 def mirror_augmentation(

@@ -64,7 +64,8 @@ def warm_start(actor: nn.Module, path: str | os.PathLike) -> int:
         raise CheckpointError(
             f"init_from={path}: its actor does not fit this run's: missing {missing[:5]}, unexpected "
             f"{unexpected[:5]}, other shapes {[(k, tuple(src[k].shape), tuple(own[k].shape)) for k in wrong[:5]]}"
-            " (the same model and observation settings are needed)")
+            " (the same model and observation settings are needed)"
+        )
     merged = {k: (src[k] if k in src else v) for k, v in own.items()}
     reset = 0
     for name, module in actor.named_modules():

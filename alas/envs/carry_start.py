@@ -28,8 +28,9 @@ HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must c
 HELD_TRIES = 8  # spots along the route tried per held start (fractions of the phase's stretch)
 
 
-def clear_of_furniture(xy: torch.Tensor, radius, slot_pos: torch.Tensor, slot_yaw: torch.Tensor,
-                       slot_dims: torch.Tensor) -> torch.Tensor:
+def clear_of_furniture(
+    xy: torch.Tensor, radius, slot_pos: torch.Tensor, slot_yaw: torch.Tensor, slot_dims: torch.Tensor
+) -> torch.Tensor:
     """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint of
     the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3)."""
     fur = slice(1, len(SLOTS))  # slot 0 is the box itself
@@ -43,8 +44,19 @@ def clear_of_furniture(xy: torch.Tensor, radius, slot_pos: torch.Tensor, slot_ya
 class CarryStart:
     """Moves the humanoid and the box of Carry starts to their phase's spot (see the module docstring)."""
 
-    def __init__(self, mjm: mujoco.MjModel, stand_q: np.ndarray, plan: Plan, phases, box_kind: torch.Tensor,
-                 joint_lo: torch.Tensor, joint_hi: torch.Tensor, box_qpos: int, seed: int, held_out: bool):
+    def __init__(
+        self,
+        mjm: mujoco.MjModel,
+        stand_q: np.ndarray,
+        plan: Plan,
+        phases,
+        box_kind: torch.Tensor,
+        joint_lo: torch.Tensor,
+        joint_hi: torch.Tensor,
+        box_qpos: int,
+        seed: int,
+        held_out: bool,
+    ):
         """``phases``: ``reset.carry_phases``; ``box_kind`` (L,) which of ``BOX_SIDES`` each layout's box is;
         ``joint_lo`` / ``joint_hi`` (69,) rad joint limits; ``box_qpos`` the box's qpos address."""
         dev = box_kind.device
@@ -59,9 +71,17 @@ class CarryStart:
         self._cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
 
-    def __call__(self, qpos: torch.Tensor, start: torch.Tensor, episode: torch.Tensor, layout: torch.Tensor,
-                 slot_pos: torch.Tensor, slot_yaw: torch.Tensor, slot_dims: torch.Tensor,
-                 target_pos: torch.Tensor) -> torch.Tensor:
+    def __call__(
+        self,
+        qpos: torch.Tensor,
+        start: torch.Tensor,
+        episode: torch.Tensor,
+        layout: torch.Tensor,
+        slot_pos: torch.Tensor,
+        slot_yaw: torch.Tensor,
+        slot_dims: torch.Tensor,
+        target_pos: torch.Tensor,
+    ) -> torch.Tensor:
         """Change the start state ``qpos`` (N, nq) in place for worlds whose start subtask ``start`` (N,) is a Carry;
         ``episode`` (N,) and ``layout`` (N,) of each world, its placed slots and ``target_pos`` (N, K, 3).
 
@@ -75,7 +95,7 @@ class CarryStart:
         phase = (u[:, 0:1] >= self._cdf).sum(-1)  # (N,) 0 approach, 1 at_box, 2 held, 3 at_target
         phase = torch.where(is_carry & (not self.held_out), phase, torch.zeros_like(phase))
         b = self.box_qpos
-        box0 = qpos[:, b:b + 3]
+        box0 = qpos[:, b : b + 3]
         goal = target_pos[idx, start]
         clear = lambda xy, r: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims)  # noqa: E731
         # at the box: on the line from the layout's start to the box, facing it
@@ -106,7 +126,7 @@ class CarryStart:
         qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
         qpos[:, 3:7] = torch.where(h, yaw_quat(yaw), qpos[:, 3:7])
         joints = torch.clamp(self.hold_q[kind], self.lo, self.hi)
-        qpos[:, 7:7 + na] = torch.where(h, joints, qpos[:, 7:7 + na])
-        qpos[:, b:b + 3] = torch.where(h, box, qpos[:, b:b + 3])
-        qpos[:, b + 3:b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3:b + 7])
+        qpos[:, 7 : 7 + na] = torch.where(h, joints, qpos[:, 7 : 7 + na])
+        qpos[:, b : b + 3] = torch.where(h, box, qpos[:, b : b + 3])
+        qpos[:, b + 3 : b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3 : b + 7])
         return held

@@ -32,20 +32,40 @@ from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES, HAND_BODIES
 from alas.envs.scene import SLOTS, SceneIds
 
 FLOOR, WALL, FURNITURE, BOX, HUMAN = 0, 1, 2, 3, 4
-REST_BODIES = ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee",  # seat: pelvis, thighs, shins
-               "Torso", "Spine", "Chest",  # back against a backrest
-               "L_Shoulder", "R_Shoulder", "L_Elbow", "R_Elbow")  # upper arms, forearms on armrests
+REST_BODIES = (
+    "Pelvis",
+    "L_Hip",
+    "R_Hip",
+    "L_Knee",
+    "R_Knee",  # seat: pelvis, thighs, shins
+    "Torso",
+    "Spine",
+    "Chest",  # back against a backrest
+    "L_Shoulder",
+    "R_Shoulder",
+    "L_Elbow",
+    "R_Elbow",
+)  # upper arms, forearms on armrests
 _FLOOR, _FURNITURE, _BOX, _HUMAN = wp.constant(FLOOR), wp.constant(FURNITURE), wp.constant(BOX), wp.constant(HUMAN)
 
 
 @wp.kernel
 def _classify(
-    geom: wp.array2d(dtype=wp.int32), world: wp.array(dtype=wp.int32), nacon: wp.array(dtype=wp.int32),
-    cls: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32), hbody: wp.array(dtype=wp.int32),
-    allowed: wp.array2d(dtype=wp.int32), is_foot: wp.array(dtype=wp.int32), is_hand: wp.array(dtype=wp.int32),
+    geom: wp.array2d(dtype=wp.int32),
+    world: wp.array(dtype=wp.int32),
+    nacon: wp.array(dtype=wp.int32),
+    cls: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    hbody: wp.array(dtype=wp.int32),
+    allowed: wp.array2d(dtype=wp.int32),
+    is_foot: wp.array(dtype=wp.int32),
+    is_hand: wp.array(dtype=wp.int32),
     side: wp.array(dtype=wp.int32),
-    fall: wp.array(dtype=wp.int32), hand_box: wp.array2d(dtype=wp.int32), foot_slot: wp.array3d(dtype=wp.int32),
-    nonfoot_slot: wp.array2d(dtype=wp.int32), box_support: wp.array(dtype=wp.int32),
+    fall: wp.array(dtype=wp.int32),
+    hand_box: wp.array2d(dtype=wp.int32),
+    foot_slot: wp.array3d(dtype=wp.int32),
+    nonfoot_slot: wp.array2d(dtype=wp.int32),
+    box_support: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
     if i >= nacon[0]:
@@ -87,8 +107,9 @@ class ContactFlags:
     def none(cls, n: int, num_slots: int, device) -> ContactFlags:
         """No contact in any of ``n`` worlds (``num_slots`` slots)."""
         z = lambda *shape: torch.zeros(*shape, dtype=torch.bool, device=device)  # noqa: E731
-        return cls(fall=z(n), hand_box=z(n, 2), foot_slot=z(n, 2, num_slots), box_support=z(n),
-                   nonfoot_slot=z(n, num_slots))
+        return cls(
+            fall=z(n), hand_box=z(n, 2), foot_slot=z(n, 2, num_slots), box_support=z(n), nonfoot_slot=z(n, num_slots)
+        )
 
     @property
     def body_slot(self) -> torch.Tensor:
@@ -105,11 +126,11 @@ class ContactClassifier:
         slot = np.full(ng, -1, dtype=np.int64)
         hbody = np.full(ng, -1, dtype=np.int64)  # index into BODY_NAMES
         for s, (g0, k) in enumerate(zip(ids.slot_geom_start, ids.slot_ngeom)):
-            slot[g0:g0 + k] = s
-            cls[g0:g0 + k] = BOX if SLOTS[s] == "box" else FURNITURE
+            slot[g0 : g0 + k] = s
+            cls[g0 : g0 + k] = BOX if SLOTS[s] == "box" else FURNITURE
         # imported objects are virtual slots len(SLOTS) + j (scene=front3d; none otherwise)
         for j, (g0, k) in enumerate(zip(ids.object_geom_start, ids.object_ngeom)):
-            slot[g0:g0 + k] = len(SLOTS) + j
+            slot[g0 : g0 + k] = len(SLOTS) + j
         cls[ids.floor_geom] = FLOOR
         cls[ids.extra_floor_geoms] = FLOOR
         cls[ids.wall_geoms] = WALL
@@ -134,8 +155,15 @@ class ContactClassifier:
         self.num_slots = len(SLOTS) + len(ids.object_geom_start)
         with wp.ScopedDevice(wp.device_from_torch(torch.device(device))):
             i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
-            self._tables = [i32(cls), i32(slot), i32(hbody), i32(allowed), i32(np.isin(BODY_NAMES, FOOT_BODIES)),
-                            i32(np.isin(BODY_NAMES, HAND_BODIES)), i32(side.clip(min=0))]
+            self._tables = [
+                i32(cls),
+                i32(slot),
+                i32(hbody),
+                i32(allowed),
+                i32(np.isin(BODY_NAMES, FOOT_BODIES)),
+                i32(np.isin(BODY_NAMES, HAND_BODIES)),
+                i32(side.clip(min=0)),
+            ]
         self._out: dict[int, list] = {}
 
     def _outputs(self, n: int, wdev) -> list:
@@ -143,9 +171,13 @@ class ContactClassifier:
         if n not in self._out:
             with wp.ScopedDevice(wdev):
                 s = self.num_slots
-                self._out[n] = [wp.zeros(n, dtype=wp.int32), wp.zeros((n, 2), dtype=wp.int32),
-                                wp.zeros((n, 2, s), dtype=wp.int32), wp.zeros((n, s), dtype=wp.int32),
-                                wp.zeros(n, dtype=wp.int32)]
+                self._out[n] = [
+                    wp.zeros(n, dtype=wp.int32),
+                    wp.zeros((n, 2), dtype=wp.int32),
+                    wp.zeros((n, 2, s), dtype=wp.int32),
+                    wp.zeros((n, s), dtype=wp.int32),
+                    wp.zeros(n, dtype=wp.int32),
+                ]
         return self._out[n]
 
     @torch.compiler.disable  # a warp launch: one clean graph break when the env runs under torch.compile
@@ -160,9 +192,13 @@ class ContactClassifier:
         with wp.ScopedDevice(wdev):
             for o in out:
                 o.zero_()
-            wp.launch(_classify, dim=geom32.shape[0],
-                      inputs=[wp.from_torch(geom32), wp.from_torch(world32), wp.from_torch(nacon32), *self._tables],
-                      outputs=out)
+            wp.launch(
+                _classify,
+                dim=geom32.shape[0],
+                inputs=[wp.from_torch(geom32), wp.from_torch(world32), wp.from_torch(nacon32), *self._tables],
+                outputs=out,
+            )
         fall, hand_box, foot_slot, nonfoot_slot, box_support = (wp.to_torch(o) > 0 for o in out)
-        return ContactFlags(fall=fall, hand_box=hand_box, foot_slot=foot_slot, box_support=box_support,
-                            nonfoot_slot=nonfoot_slot)
+        return ContactFlags(
+            fall=fall, hand_box=hand_box, foot_slot=foot_slot, box_support=box_support, nonfoot_slot=nonfoot_slot
+        )

@@ -58,8 +58,17 @@ class EnvKernels:
         # outputs, read or copied out each step
         self.skill, self.k_before = zeros(n, dtype=torch.long), zeros(n, dtype=torch.long)  # (N,)
         self.start = zeros(n, dtype=torch.long)  # (N,) the start subtask drawn at the last reset
-        flags = ("advanced", "completed", "failed", "time_out", "done", "subtask_ended", "started", "dones",
-                 "time_outs")
+        flags = (
+            "advanced",
+            "completed",
+            "failed",
+            "time_out",
+            "done",
+            "subtask_ended",
+            "started",
+            "dones",
+            "time_outs",
+        )
         for name in flags:
             setattr(self, name, zeros(n, dtype=torch.bool))  # (N,)
         self.plan_reward = zeros(n)  # (N,)
@@ -68,21 +77,51 @@ class EnvKernels:
         self.critic = zeros(n, sum(d for _, d in obs.CRITIC_FIELDS))  # (N, 7)
 
         b = self.bindings = Bindings()
-        own = ("skill_reward", "skill_success", "skill_fail", "fall", "grasped", "curriculum", "success_ema",
-               "refill", "hand_box", "skill", "k_before", "start", *flags, "plan_reward", "self_obs", "env_obs",
-               "critic")
+        own = (
+            "skill_reward",
+            "skill_success",
+            "skill_fail",
+            "fall",
+            "grasped",
+            "curriculum",
+            "success_ema",
+            "refill",
+            "hand_box",
+            "skill",
+            "k_before",
+            "start",
+            *flags,
+            "plan_reward",
+            "self_obs",
+            "env_obs",
+            "critic",
+        )
         for name in own:
             b.add(name, lambda name=name: getattr(self, name))
         st = lambda: env.state  # noqa: E731
         b.add("k", lambda: st().k)
         b.add("outcome", lambda: st().outcome)
         b.add("success_time", lambda: st().success_time)
-        for name, dtype in (("episode", None), ("trial", None), ("layout", None), ("rot", None),
-                            ("episode_length_buf", None), ("episode_steps", None), ("sub_t0", None),
-                            ("box_start", wp.vec3), ("box_half", wp.vec3), ("box_mass", None), ("held_start", None),
-                            ("w_slot_pos", wp.vec3), ("w_slot_yaw", None), ("w_slot_dims", wp.vec3),
-                            ("w_target_pos", wp.vec3), ("w_target_slot", None), ("w_path", wp.vec2),
-                            ("w_path_duration", None)):
+        for name, dtype in (
+            ("episode", None),
+            ("trial", None),
+            ("layout", None),
+            ("rot", None),
+            ("episode_length_buf", None),
+            ("episode_steps", None),
+            ("sub_t0", None),
+            ("box_start", wp.vec3),
+            ("box_half", wp.vec3),
+            ("box_mass", None),
+            ("held_start", None),
+            ("w_slot_pos", wp.vec3),
+            ("w_slot_yaw", None),
+            ("w_slot_dims", wp.vec3),
+            ("w_target_pos", wp.vec3),
+            ("w_target_slot", None),
+            ("w_path", wp.vec2),
+            ("w_path_duration", None),
+        ):
             b.add(name, lambda name=name: getattr(env, name), dtype)
         b.add("self_raw", lambda: hist.self_raw)
         b.add("env_raw", lambda: hist.env_raw)
@@ -102,20 +141,38 @@ class EnvKernels:
         geom_slot, a_pos, b_pos, a_size, b_size = sz._geom_affine
         # torch tensors kept alive with their views: (name, tensor, Warp vector type)
         tables = [
-            ("skill_ids", pl.skill_ids, None), ("trained", pl.trained, None), ("last_trained", pl.last_trained, None),
-            ("skill_col", env._skill_pos, None), ("subtask_time", env._subtask_time, None),
-            ("pool_slot_pos", lay.slot_pos, wp.vec3), ("pool_slot_yaw", lay.slot_yaw, None),
-            ("pool_slot_dims", lay.slot_dims, wp.vec3), ("pool_start_xy", lay.start_xy, wp.vec2),
-            ("pool_start_yaw", lay.start_yaw, None), ("pool_start_z", lay.start_z, None),
-            ("pool_box_pos", lay.box_pos, wp.vec3), ("pool_box_yaw", lay.box_yaw, None),
-            ("pool_target_pos", lay.target_pos, wp.vec3), ("pool_target_slot", lay.target_slot, None),
-            ("pool_path", lay.path, wp.vec2), ("pool_path_duration", lay.path_duration, None),
-            ("pool_density", lay.density, None), ("trial_layout", lay.trial_layout, None),
-            ("box_kind", lay.box_kind, None), ("stand_q", res.stand_q, None), ("joint_lo", res.lo, None),
-            ("joint_hi", res.hi, None), ("phase_cdf", cs._cdf, None), ("hold_q", cs.hold_q, None),
-            ("hold_centre", cs.hold_centre, wp.vec3), ("box_r", cs._box_r, None),
-            ("geom_slot", i32(geom_slot), None), ("a_pos", f32(a_pos), wp.mat33), ("b_pos", f32(b_pos), wp.vec3),
-            ("a_size", f32(a_size), wp.mat33), ("b_size", f32(b_size), wp.vec3),
+            ("skill_ids", pl.skill_ids, None),
+            ("trained", pl.trained, None),
+            ("last_trained", pl.last_trained, None),
+            ("skill_col", env._skill_pos, None),
+            ("subtask_time", env._subtask_time, None),
+            ("pool_slot_pos", lay.slot_pos, wp.vec3),
+            ("pool_slot_yaw", lay.slot_yaw, None),
+            ("pool_slot_dims", lay.slot_dims, wp.vec3),
+            ("pool_start_xy", lay.start_xy, wp.vec2),
+            ("pool_start_yaw", lay.start_yaw, None),
+            ("pool_start_z", lay.start_z, None),
+            ("pool_box_pos", lay.box_pos, wp.vec3),
+            ("pool_box_yaw", lay.box_yaw, None),
+            ("pool_target_pos", lay.target_pos, wp.vec3),
+            ("pool_target_slot", lay.target_slot, None),
+            ("pool_path", lay.path, wp.vec2),
+            ("pool_path_duration", lay.path_duration, None),
+            ("pool_density", lay.density, None),
+            ("trial_layout", lay.trial_layout, None),
+            ("box_kind", lay.box_kind, None),
+            ("stand_q", res.stand_q, None),
+            ("joint_lo", res.lo, None),
+            ("joint_hi", res.hi, None),
+            ("phase_cdf", cs._cdf, None),
+            ("hold_q", cs.hold_q, None),
+            ("hold_centre", cs.hold_centre, wp.vec3),
+            ("box_r", cs._box_r, None),
+            ("geom_slot", i32(geom_slot), None),
+            ("a_pos", f32(a_pos), wp.mat33),
+            ("b_pos", f32(b_pos), wp.vec3),
+            ("a_size", f32(a_size), wp.mat33),
+            ("b_size", f32(b_size), wp.vec3),
             ("items", i32(obs.item_table(env.num_wp, env.grid)), None),
             ("body_ids", i32(env.body_ids[1:]), None),
         ]
@@ -128,15 +185,56 @@ class EnvKernels:
         rew = env.cfg.reward
         task, alive = float(rew.task), float(rew.alive)
         completion_pay = float(rew.completion_bonus) + (task + alive) / (1.0 - float(rew.success_gamma))
-        wp.launch(plan.plan_step, dim=env.num_envs, inputs=[
-            c["skill_ids"], c["skill_col"], c["last_trained"], c["subtask_time"], SKILL_ID["follow"],
-            SKILL_ID["carry"], float(env._follow_slack), not env.held_out, float(env.dt), float(env.episode_s),
-            int(env.max_episode_length), task, alive, float(rew.subtask_bonus), completion_pay,
-            a["skill_reward"], a["skill_success"], a["skill_fail"], a["fall"], a["grasped"], a["episode_steps"],
-            a["episode_length_buf"], a["w_path_duration"], env.sim.d.qpos, int(env.ids.box_qpos),
-            a["k"], a["outcome"], a["success_time"], a["sub_t0"], a["box_start"],
-        ], outputs=[a["skill"], a["k_before"], a["advanced"], a["completed"], a["failed"], a["time_out"], a["done"],
-                    a["subtask_ended"], a["started"], a["plan_reward"], a["dones"], a["time_outs"]])
+        wp.launch(
+            plan.plan_step,
+            dim=env.num_envs,
+            inputs=[
+                c["skill_ids"],
+                c["skill_col"],
+                c["last_trained"],
+                c["subtask_time"],
+                SKILL_ID["follow"],
+                SKILL_ID["carry"],
+                float(env._follow_slack),
+                not env.held_out,
+                float(env.dt),
+                float(env.episode_s),
+                int(env.max_episode_length),
+                task,
+                alive,
+                float(rew.subtask_bonus),
+                completion_pay,
+                a["skill_reward"],
+                a["skill_success"],
+                a["skill_fail"],
+                a["fall"],
+                a["grasped"],
+                a["episode_steps"],
+                a["episode_length_buf"],
+                a["w_path_duration"],
+                env.sim.d.qpos,
+                int(env.ids.box_qpos),
+                a["k"],
+                a["outcome"],
+                a["success_time"],
+                a["sub_t0"],
+                a["box_start"],
+            ],
+            outputs=[
+                a["skill"],
+                a["k_before"],
+                a["advanced"],
+                a["completed"],
+                a["failed"],
+                a["time_out"],
+                a["done"],
+                a["subtask_ended"],
+                a["started"],
+                a["plan_reward"],
+                a["dones"],
+                a["time_outs"],
+            ],
+        )
 
     def plan_step(self, results: dict, fall: torch.Tensor):
         """The plan's step after the skills' ``results`` (name -> ``SkillStep``) with ``fall`` (N,) bool: returns the
@@ -150,10 +248,18 @@ class EnvKernels:
         self.fall.copy_(fall)
         self.grasped.copy_(env.trackers["grasped"])
         self.plan_replay()
-        out = StepOutcome(advanced=self.advanced, completed=self.completed, failed=self.failed,
-                          time_out=self.time_out, done=self.done, subtask_ended=self.subtask_ended,
-                          subtask_succeeded=self.advanced, ended_skill=self.skill, k_before=self.k_before,
-                          num_subtasks=env.plan.num_subtasks)
+        out = StepOutcome(
+            advanced=self.advanced,
+            completed=self.completed,
+            failed=self.failed,
+            time_out=self.time_out,
+            done=self.done,
+            subtask_ended=self.subtask_ended,
+            subtask_succeeded=self.advanced,
+            ended_skill=self.skill,
+            k_before=self.k_before,
+            num_subtasks=env.plan.num_subtasks,
+        )
         env._reset_trackers(self.started)
         return self.skill, out, self.plan_reward, self.dones.clone(), self.time_outs.clone()
 
@@ -161,30 +267,105 @@ class EnvKernels:
     def _issue_draws(self, a: dict) -> None:
         env, c, sim = self.env, self.c, self.env.sim
         res, cs, sz = env.resets, env.carry_start, env.sizer
-        m, d = sim.m, sim.d
+        m = sim.m
         mask, qpos, qvel, mpos, mquat = sim.reset_staging
-        wp.launch(reset.reset_worlds, dim=env.num_envs, inputs=[
-            wp.uint64(res.seed % 2**64), bool(res.held_out), int(res.turns), bool(res.mid_plan_resets),
-            float(res.floor), float(res.first_bonus), float(res.yaw_noise), float(res.joint_noise),
-            float(res.vel_noise), float(res.pelvis_height), float(res.lift), float(PARKED_X),
-            c["stand_q"], c["joint_lo"], c["joint_hi"], int(res.box_qpos), c["skill_ids"], c["trained"],
-            c["pool_slot_pos"], c["pool_slot_yaw"], c["pool_slot_dims"], c["pool_start_xy"], c["pool_start_yaw"],
-            c["pool_start_z"], c["pool_box_pos"], c["pool_box_yaw"], c["pool_target_pos"], c["pool_target_slot"],
-            c["pool_path"], c["pool_path_duration"], c["pool_density"], c["trial_layout"],
-            bool(cs.enabled), SKILL_ID["carry"], c["phase_cdf"], c["box_kind"], c["hold_q"], c["hold_centre"],
-            c["box_r"], int(carry_start_ref.HELD_TRIES), float(carry_start_ref.HELD_RADIUS), len(SLOTS),
-            c["geom_slot"], c["a_pos"], c["b_pos"], c["a_size"], c["b_size"], int(sz._geom_range.start),
-            int(sz.box_body), int(sz._box_dof), SLOT_ID["box"],
-            mask, a["curriculum"], a["success_ema"],
-        ], outputs=[
-            a["episode"], a["trial"], a["layout"], a["rot"], a["w_slot_pos"], a["w_slot_yaw"], a["w_slot_dims"],
-            a["w_target_pos"], a["w_target_slot"], a["w_path"], a["w_path_duration"], a["k"], a["outcome"],
-            a["success_time"], a["box_half"], a["box_mass"], a["episode_length_buf"], a["episode_steps"],
-            a["sub_t0"], a["box_start"],
-            m.geom_size, m.geom_pos, m.geom_aabb, m.geom_rbound, m.body_mass, m.body_inertia, m.body_subtreemass,
-            m.body_invweight0, m.dof_invweight0,
-            a["start"], a["held_start"], qpos, qvel, mpos, mquat,
-        ])
+        wp.launch(
+            reset.reset_worlds,
+            dim=env.num_envs,
+            inputs=[
+                wp.uint64(res.seed % 2**64),
+                bool(res.held_out),
+                int(res.turns),
+                bool(res.mid_plan_resets),
+                float(res.floor),
+                float(res.first_bonus),
+                float(res.yaw_noise),
+                float(res.joint_noise),
+                float(res.vel_noise),
+                float(res.pelvis_height),
+                float(res.lift),
+                float(PARKED_X),
+                c["stand_q"],
+                c["joint_lo"],
+                c["joint_hi"],
+                int(res.box_qpos),
+                c["skill_ids"],
+                c["trained"],
+                c["pool_slot_pos"],
+                c["pool_slot_yaw"],
+                c["pool_slot_dims"],
+                c["pool_start_xy"],
+                c["pool_start_yaw"],
+                c["pool_start_z"],
+                c["pool_box_pos"],
+                c["pool_box_yaw"],
+                c["pool_target_pos"],
+                c["pool_target_slot"],
+                c["pool_path"],
+                c["pool_path_duration"],
+                c["pool_density"],
+                c["trial_layout"],
+                bool(cs.enabled),
+                SKILL_ID["carry"],
+                c["phase_cdf"],
+                c["box_kind"],
+                c["hold_q"],
+                c["hold_centre"],
+                c["box_r"],
+                int(carry_start_ref.HELD_TRIES),
+                float(carry_start_ref.HELD_RADIUS),
+                len(SLOTS),
+                c["geom_slot"],
+                c["a_pos"],
+                c["b_pos"],
+                c["a_size"],
+                c["b_size"],
+                int(sz._geom_range.start),
+                int(sz.box_body),
+                int(sz._box_dof),
+                SLOT_ID["box"],
+                mask,
+                a["curriculum"],
+                a["success_ema"],
+            ],
+            outputs=[
+                a["episode"],
+                a["trial"],
+                a["layout"],
+                a["rot"],
+                a["w_slot_pos"],
+                a["w_slot_yaw"],
+                a["w_slot_dims"],
+                a["w_target_pos"],
+                a["w_target_slot"],
+                a["w_path"],
+                a["w_path_duration"],
+                a["k"],
+                a["outcome"],
+                a["success_time"],
+                a["box_half"],
+                a["box_mass"],
+                a["episode_length_buf"],
+                a["episode_steps"],
+                a["sub_t0"],
+                a["box_start"],
+                m.geom_size,
+                m.geom_pos,
+                m.geom_aabb,
+                m.geom_rbound,
+                m.body_mass,
+                m.body_inertia,
+                m.body_subtreemass,
+                m.body_invweight0,
+                m.dof_invweight0,
+                a["start"],
+                a["held_start"],
+                qpos,
+                qvel,
+                mpos,
+                mquat,
+            ],
+        )
 
     def _issue_reset(self, a: dict) -> None:
         self._issue_draws(a)
@@ -219,18 +400,55 @@ class EnvKernels:
         env, c = self.env, self.c
         s, scan = env.sim, env.height_map
         n = env.num_envs
-        wp.launch(height.ray_origins, dim=(n, scan.grid.shape[0]),
-                  inputs=[s.d.qpos, s.d.xquat, scan.grid, self.PELVIS_BODY, RAY_TOP], outputs=[scan.pnt])
+        wp.launch(
+            height.ray_origins,
+            dim=(n, scan.grid.shape[0]),
+            inputs=[s.d.qpos, s.d.xquat, scan.grid, self.PELVIS_BODY, RAY_TOP],
+            outputs=[scan.pnt],
+        )
         scan.cast()
-        wp.launch(obs.observe, dim=(n, c["items"].shape[0]), inputs=[
-            c["items"], s.d.qpos, s.d.qvel, s.d.xpos, s.d.xquat, scan.dist,
-            c["body_ids"], self.PELVIS_BODY, int(env.sizer.box_body), int(env.ids.box_qpos), int(env.ids.box_qvel),
-            SLOT_ID["box"], SKILL_ID["follow"], c["skill_ids"], c["subtask_time"], float(env._follow_slack),
-            float(env.dt), float(env.episode_s), float(env.path_dt), float(env.wp_spacing), RAY_TOP,
-            a["k"], a["episode_steps"], a["sub_t0"], a["w_path"], a["w_path_duration"], a["w_target_slot"],
-            a["w_target_pos"], a["w_slot_pos"], a["w_slot_yaw"], a["w_slot_dims"], a["box_half"], a["box_mass"],
-            a["hand_box"], a["refill"],
-        ], outputs=[a["self_raw"], a["env_raw"], a["self_obs"], a["env_obs"], a["critic"]])
+        wp.launch(
+            obs.observe,
+            dim=(n, c["items"].shape[0]),
+            inputs=[
+                c["items"],
+                s.d.qpos,
+                s.d.qvel,
+                s.d.xpos,
+                s.d.xquat,
+                scan.dist,
+                c["body_ids"],
+                self.PELVIS_BODY,
+                int(env.sizer.box_body),
+                int(env.ids.box_qpos),
+                int(env.ids.box_qvel),
+                SLOT_ID["box"],
+                SKILL_ID["follow"],
+                c["skill_ids"],
+                c["subtask_time"],
+                float(env._follow_slack),
+                float(env.dt),
+                float(env.episode_s),
+                float(env.path_dt),
+                float(env.wp_spacing),
+                RAY_TOP,
+                a["k"],
+                a["episode_steps"],
+                a["sub_t0"],
+                a["w_path"],
+                a["w_path_duration"],
+                a["w_target_slot"],
+                a["w_target_pos"],
+                a["w_slot_pos"],
+                a["w_slot_yaw"],
+                a["w_slot_dims"],
+                a["box_half"],
+                a["box_mass"],
+                a["hand_box"],
+                a["refill"],
+            ],
+            outputs=[a["self_raw"], a["env_raw"], a["self_obs"], a["env_obs"], a["critic"]],
+        )
 
     def observe(self, refill: torch.Tensor) -> TensorDict:
         """The observations of the current state, as ``ObsBuilder`` builds them; worlds in ``refill`` (N,) fill their
@@ -239,5 +457,8 @@ class EnvKernels:
         self.refill.copy_(refill)
         self.hand_box.copy_(env._last_flags.hand_box)
         self.observe_replay()
-        return TensorDict({"self": self.self_obs.clone(), "env": self.env_obs.clone(), "critic": self.critic.clone()},
-                          batch_size=[env.num_envs], device=env.device)
+        return TensorDict(
+            {"self": self.self_obs.clone(), "env": self.env_obs.clone(), "critic": self.critic.clone()},
+            batch_size=[env.num_envs],
+            device=env.device,
+        )

@@ -35,8 +35,16 @@ class EnvLog:
         self._skill_range = torch.arange(len(SKILLS), device=device)
         self._alive = torch.tensor(float(alive), device=device)
 
-    def record(self, results: dict, skill: torch.Tensor, reg: dict, out: StepOutcome, fall: torch.Tensor,
-               unstable: torch.Tensor, dones: torch.Tensor) -> dict[str, torch.Tensor]:
+    def record(
+        self,
+        results: dict,
+        skill: torch.Tensor,
+        reg: dict,
+        out: StepOutcome,
+        fall: torch.Tensor,
+        unstable: torch.Tensor,
+        dones: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
         """The logs of one control step, updating the success EMA and the curriculum: ``results`` skill name ->
         ``SkillStep``, ``skill`` (N,) the active skill, ``reg`` regulariser -> (N,) reward, ``out`` the plan's step,
         ``fall`` / ``unstable`` / ``dones`` (N,) bool."""
@@ -47,7 +55,7 @@ class EnvLog:
             if name not in results:
                 continue
             terms = results[name].terms
-            means = (torch.stack(list(terms.values()), 1) * active[:, i:i + 1]).sum(0) / count[i]
+            means = (torch.stack(list(terms.values()), 1) * active[:, i : i + 1]).sum(0) / count[i]
             log.update({f"/reward/{name}_{t}": v for t, v in zip(terms, means.unbind())})
         regs = torch.stack(list(reg.values()), 1).mean(0)
         log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
@@ -59,7 +67,7 @@ class EnvLog:
         # EMA decay 0.95 per control step that ends a subtask of the skill
         self.success_ema = torch.where(sel.any(0), 0.95 * self.success_ema + 0.05 * rate, self.success_ema)
         log.update({f"/success/{name}": v for name, v in zip(SKILLS, self.success_ema.unbind())})
-        log["/success/plan"] = (out.completed.float().sum() / dones.float().sum().clamp_min(1))
+        log["/success/plan"] = out.completed.float().sum() / dones.float().sum().clamp_min(1)
         if "follow" in results:
             active_f = (skill == SKILL_ID["follow"]).float()
             err = results["follow"].metrics["tracking_error"]

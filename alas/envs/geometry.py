@@ -63,5 +63,3 @@ def inside_room(pts: np.ndarray, margin: float) -> bool:
 def yaw_to(a, b) -> float:
     d = np.asarray(b, dtype=float)[:2] - np.asarray(a, dtype=float)[:2]
     return float(np.arctan2(d[1], d[0]))
-
-

@@ -65,5 +65,6 @@ class HeightScan:
         """mujoco_warp's ray casts from ``pnt`` straight down into ``dist`` (-1: no hit); capturable in a graph."""
         s = self.sim
         with wp.ScopedDevice(s.wp_device):
-            mjw.rays(s.m, s.d, self._pnt, self._vec, self._groups, True, self._exclude, self._dist, self._geom,
-                     self._normal)
+            mjw.rays(
+                s.m, s.d, self._pnt, self._vec, self._groups, True, self._exclude, self._dist, self._geom, self._normal
+            )

@@ -6,10 +6,20 @@ from __future__ import annotations
 import numpy as np
 
 from alas.envs.geometry import footprint, point_rect_dist, rects_overlap, yaw_to
-from alas.envs.layouts import (PLANS, LayoutBuilder, LayoutCfg, LayoutPool, approach_point, follow_then_carry,
-                               follow_walk, sample_box, seat_front, stack_layouts)
-from alas.envs.paths import plan_path
 from alas.envs.imported_scene import CLIMB_CATEGORIES, SIT_CATEGORIES
+from alas.envs.layouts import (
+    PLANS,
+    LayoutBuilder,
+    LayoutCfg,
+    LayoutPool,
+    approach_point,
+    follow_then_carry,
+    follow_walk,
+    sample_box,
+    seat_front,
+    stack_layouts,
+)
+from alas.envs.paths import plan_path
 from alas.envs.scene import SLOT_ID, SLOTS, park_position
 
 # --- imported houses (scene=front3d) ---------------------------------------------------------------
@@ -32,7 +42,6 @@ from alas.envs.scene import SLOT_ID, SLOTS, park_position
 # - lh3: box carried past the foot of a bed; path to a bedside; climb onto it; sit on it.
 
 
-
 class MissingCategoryError(ValueError):
     """The imported scene lacks an object a task needs."""
 
@@ -50,8 +59,9 @@ class _House:
         on = np.zeros(len(q), dtype=bool)
         for poly in self.polys:  # CCW convex: left of every edge
             e = np.roll(poly, -1, 0) - poly
-            cross = (e[None, :, 0] * (q[:, None, 1] - poly[None, :, 1])
-                     - e[None, :, 1] * (q[:, None, 0] - poly[None, :, 0]))
+            cross = e[None, :, 0] * (q[:, None, 1] - poly[None, :, 1]) - e[None, :, 1] * (
+                q[:, None, 0] - poly[None, :, 0]
+            )
             on |= (cross >= -1e-9).all(1)
         return on
 
@@ -65,12 +75,16 @@ class _House:
         return all(point_rect_dist(pts, w).min() >= margin for w in self.walls)
 
     def rect_free(self, rect, others, gap) -> bool:
-        return (self.inside(rect, gap) and not any(rects_overlap(rect, w, gap) for w in self.walls)
-                and not any(rects_overlap(rect, o, gap) for o in others))
+        return (
+            self.inside(rect, gap)
+            and not any(rects_overlap(rect, w, gap) for w in self.walls)
+            and not any(rects_overlap(rect, o, gap) for o in others)
+        )
 
     def human_ok(self, xy, rects) -> bool:
-        return self.inside(np.asarray(xy)[None], 0.5) and all(point_rect_dist(np.asarray(xy)[None], r)[0] > 0.45
-                                                              for r in rects)
+        return self.inside(np.asarray(xy)[None], 0.5) and all(
+            point_rect_dist(np.asarray(xy)[None], r)[0] > 0.45 for r in rects
+        )
 
     def sample(self, rng, margin=0.5) -> np.ndarray:
         return rng.uniform(self.lo + margin, self.hi - margin)
@@ -108,6 +122,7 @@ def _first_free(house, rects, draw, tries=50):
 
 def _near(rng, house, rects, center, dist, tries=50):
     """A free humanoid position ``dist`` (lo, hi) m from ``center``."""
+
     def draw():
         a = rng.uniform(-np.pi, np.pi)
         return np.asarray(center)[:2] + rng.uniform(*dist) * np.array([np.cos(a), np.sin(a)])
@@ -127,8 +142,9 @@ def _free_box(rng, house, lay, dims, near, dist, gap=0.3, tries=200):
 
 def _h_follow(rng, cfg, k, house, scene):
     lay = _house_layout(k, cfg, scene)
-    return follow_walk(lay, rng, cfg, lambda: house.sample(rng), lambda p: house.human_ok(p, lay.rects),
-                       inside=house.inside)
+    return follow_walk(
+        lay, rng, cfg, lambda: house.sample(rng), lambda p: house.human_ok(p, lay.rects), inside=house.inside
+    )
 
 
 def _h_carry(rng, cfg, k, house, scene):
@@ -160,6 +176,7 @@ def _h_climb(rng, cfg, k, house, scene, cands):
     lay = _house_layout(k, cfg, scene)
     j = int(cands[rng.integers(len(cands))])
     o = scene.objects[j]
+
     def draw():
         a = rng.uniform(-np.pi, np.pi)
         d = np.array([np.cos(a), np.sin(a)])
@@ -179,6 +196,7 @@ def _h_sit(rng, cfg, k, house, scene, cands):
     lay = _house_layout(k, cfg, scene)
     j = int(cands[rng.integers(len(cands))])
     o = scene.objects[j]
+
     def draw():
         a = o.yaw + rng.normal(0, 0.8)  # mostly in front of the seat
         d = np.array([np.cos(a), np.sin(a)])
@@ -213,7 +231,8 @@ def _h_lh(rng, cfg, task, house, scene, cands):
         dests = [gxy + s * side * (gdims[1] / 2 + 0.35 + box[1] / 2) + f * 0.2 for s in (sgn, -sgn)]
     else:  # past the foot of the bed, else beside it
         dests = [gxy + f * (gdims[0] / 2 + 0.4 + box[0] / 2)] + [
-            gxy + s * side * (gdims[1] / 2 + 0.4 + box[1] / 2) for s in (1.0, -1.0)]
+            gxy + s * side * (gdims[1] / 2 + 0.4 + box[1] / 2) for s in (1.0, -1.0)
+        ]
     dest = dest_rect = None
     for cand in dests:
         r = footprint("box", cand, gyaw, box)
@@ -233,8 +252,9 @@ def _h_lh(rng, cfg, task, house, scene, cands):
     start = _near(rng, house, others + [box_rect, dest_rect], bxy, (2.5, 5.0), tries=100)
     if start is None:
         return None
-    if not follow_then_carry(lay, rng, start, bxy, dest, gyaw, box, others + [dest_rect], cfg, speed,
-                             inside=house.inside):
+    if not follow_then_carry(
+        lay, rng, start, bxy, dest, gyaw, box, others + [dest_rect], cfg, speed, inside=house.inside
+    ):
         return None
     rects = others + [dest_rect]  # the box now stands at ``dest``
     after_carry = None
@@ -283,6 +303,7 @@ def front3d_candidates(task: str, scene, max_climb_height: float) -> list[int] |
 
     Raises ``MissingCategoryError`` naming the task, the categories and the scene file when empty.
     """
+
     def climbable(j):
         return scene.objects[j].climb_target[2] <= max_climb_height
 
@@ -295,23 +316,33 @@ def front3d_candidates(task: str, scene, max_climb_height: float) -> list[int] |
         cands = [j for j in scene.candidates(CLIMB_CATEGORIES, "climb_target") if climbable(j)]
         need = f"a {'/'.join(CLIMB_CATEGORIES)} with a climb_target at most {max_climb_height} m high"
     elif task == "lh1":
-        cands = [j for j in scene.candidates(CLIMB_CATEGORIES, "climb_target")
-                 if climbable(j) and scene.objects[j].sit_target is not None]
-        need = (f"a {'/'.join(CLIMB_CATEGORIES)} with a climb_target at most {max_climb_height} m high "
-                "and a sit_target (climbed, then sat on)")
+        cands = [
+            j
+            for j in scene.candidates(CLIMB_CATEGORIES, "climb_target")
+            if climbable(j) and scene.objects[j].sit_target is not None
+        ]
+        need = (
+            f"a {'/'.join(CLIMB_CATEGORIES)} with a climb_target at most {max_climb_height} m high "
+            "and a sit_target (climbed, then sat on)"
+        )
     else:
-        cands = [j for j in scene.candidates(("bed",), "climb_target")
-                 if climbable(j) and scene.objects[j].sit_target is not None]
+        cands = [
+            j
+            for j in scene.candidates(("bed",), "climb_target")
+            if climbable(j) and scene.objects[j].sit_target is not None
+        ]
         need = f"a bed with a sit_target and a climb_target at most {max_climb_height} m high"
     if not cands:
         room = f" (room {scene.room!r})" if scene.room else ""
-        raise MissingCategoryError(f"task={task}: scene {scene.path}{room} has no {need}; "
-                                   f"its objects by category: {scene.counts()}")
+        raise MissingCategoryError(
+            f"task={task}: scene {scene.path}{room} has no {need}; its objects by category: {scene.counts()}"
+        )
     return cands
 
 
-def build_front3d_pool(task: str, cfg: LayoutCfg, seed: int, scene, max_climb_height: float,
-                       max_tries_per_layout: int = 200) -> LayoutPool:
+def build_front3d_pool(
+    task: str, cfg: LayoutCfg, seed: int, scene, max_climb_height: float, max_tries_per_layout: int = 200
+) -> LayoutPool:
     """``cfg.pool_size`` layouts of ``task`` in an imported scene (deterministic in ``seed``)."""
     if task not in PLANS:
         raise ValueError(f"task={task!r}: expected one of {sorted(PLANS)}")
@@ -334,9 +365,11 @@ def build_front3d_pool(task: str, cfg: LayoutCfg, seed: int, scene, max_climb_he
         if lay is None:
             fails += 1
             if fails > max_tries_per_layout * cfg.pool_size:
-                raise RuntimeError(f"layout pool for {task} in {scene.path}: too many rejections ({fails}); the free "
-                                   "floor may be too small (lower task.layout.follow_speed / follow_duration, "
-                                   "or pick a larger scene.room)")
+                raise RuntimeError(
+                    f"layout pool for {task} in {scene.path}: too many rejections ({fails}); the free "
+                    "floor may be too small (lower task.layout.follow_speed / follow_duration, "
+                    "or pick a larger scene.room)"
+                )
             continue
         lays.append(lay)
     return stack_layouts(task, lays, seed, fails, {"scene": str(scene.path)})

@@ -28,9 +28,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 from alas.envs.carry_start import CarryStart
 from alas.envs.contacts import ContactClassifier, ContactFlags
@@ -74,8 +73,15 @@ class HSIEnv(VecEnv):
     imported house, see ``alas.envs.imported_scene``). An imported house is not rotated by quarter turns at reset.
     """
 
-    def __init__(self, task_cfg, sim_cfg: SimCfg, seed: int = 0, held_out: bool = False,
-                 humanoid: HumanoidCfg | None = None, scene=None):
+    def __init__(
+        self,
+        task_cfg,
+        sim_cfg: SimCfg,
+        seed: int = 0,
+        held_out: bool = False,
+        humanoid: HumanoidCfg | None = None,
+        scene=None,
+    ):
         self.cfg = c = _plain(task_cfg)
         self.task_name = str(c.name)
         self.seed = int(seed)
@@ -108,8 +114,9 @@ class HSIEnv(VecEnv):
         layout_cfg = LayoutCfg(**vars(c.layout))
         self.pool = layout_pool(self.task_name, layout_cfg, self.seed, held_out, self.imported, max_climb)
         if self.pool.plan != self.plan.skills:
-            raise ValueError(f"task {self.task_name}: plan {self.plan.skills} does not match the layout's "
-                             f"{self.pool.plan}")
+            raise ValueError(
+                f"task {self.task_name}: plan {self.plan.skills} does not match the layout's {self.pool.plan}"
+            )
         self.layouts = DeviceLayouts.from_pool(self.pool, dev)
         self.path_dt = layout_cfg.path_dt
 
@@ -126,11 +133,34 @@ class HSIEnv(VecEnv):
         self.contacts = ContactClassifier(mjm, self.ids, dev)
         self.sizer = WorldSizer(self.sim, self.ids)
         lo, hi = self._amap["lo"], self._amap["hi"]
-        self.resets = Resets(self.seed, self.plan, self.layouts, held_out, self.imported is None, c.reset,
-                             c.mid_plan_resets, self.stand_q, lo, hi, self.standing_pelvis_height,
-                             int(self.ids.box_qpos), self.sim.qpos.shape[1], self.sim.qvel.shape[1])
-        self.carry_start = CarryStart(mjm, stand_pose(humanoid), self.plan, c.reset.carry_phases, self.layouts.box_kind,
-                                      lo, hi, int(self.ids.box_qpos), self.seed, held_out)
+        self.resets = Resets(
+            self.seed,
+            self.plan,
+            self.layouts,
+            held_out,
+            self.imported is None,
+            c.reset,
+            c.mid_plan_resets,
+            self.stand_q,
+            lo,
+            hi,
+            self.standing_pelvis_height,
+            int(self.ids.box_qpos),
+            self.sim.qpos.shape[1],
+            self.sim.qvel.shape[1],
+        )
+        self.carry_start = CarryStart(
+            mjm,
+            stand_pose(humanoid),
+            self.plan,
+            c.reset.carry_phases,
+            self.layouts.box_kind,
+            lo,
+            hi,
+            int(self.ids.box_qpos),
+            self.seed,
+            held_out,
+        )
 
         # observations
         o = c.obs
@@ -140,8 +170,18 @@ class HSIEnv(VecEnv):
         # field sizes of the self and env frames, in order (stage 1's recon_weighting=field | error weighs by field)
         self.obs_fields = {"self": [d for _, d in SELF_FIELDS], "env": [d for _, d in self.env_fields]}
         self.height_map = HeightScan(self.sim, self.grid, self.grid_spacing)
-        self.obs_builder = ObsBuilder(n, self.obs_T, self.num_wp, self.wp_spacing, self.grid, self.body_ids,
-                                      self.num_actions, self.ids, self.path_dt, dev)
+        self.obs_builder = ObsBuilder(
+            n,
+            self.obs_T,
+            self.num_wp,
+            self.wp_spacing,
+            self.grid,
+            self.body_ids,
+            self.num_actions,
+            self.ids,
+            self.path_dt,
+            dev,
+        )
         self.mirror = Mirror(self.env_fields, self.grid, dev)
         self.logs = EnvLog(self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev)
         self.log_buf: dict[str, torch.Tensor] = {}
@@ -172,8 +212,9 @@ class HSIEnv(VecEnv):
         self._last_flags = ContactFlags.none(n, self.contacts.num_slots, dev)  # the last step's contacts
         # only the plan's skills are evaluated each step; _skill_pos maps a skill id to its column
         self._plan_skills = tuple(name for name in SKILLS if name in self.plan.skills)
-        self._skill_pos = torch.tensor([self._plan_skills.index(name) if name in self._plan_skills else 0
-                                        for name in SKILLS], device=dev)
+        self._skill_pos = torch.tensor(
+            [self._plan_skills.index(name) if name in self._plan_skills else 0 for name in SKILLS], device=dev
+        )
         self._subtask_time = t([float(getattr(c.subtask_time_s, s)) for s in self.plan.skills])  # (K,) s
         self._follow_slack = float(c.skills.follow.slack_s)
         # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
@@ -217,8 +258,12 @@ class HSIEnv(VecEnv):
         reg = self._regularisers(a)
         reward = reward + sum(reg.values())
         self.prev_action = a
-        extras = {"time_outs": time_outs, "records": self.plan.episode_extras(self.state, out, dones, fall, self.layout,
-                                                                               self.trial, self.episode, ep_time)}
+        extras = {
+            "time_outs": time_outs,
+            "records": self.plan.episode_extras(
+                self.state, out, dones, fall, self.layout, self.trial, self.episode, ep_time
+            ),
+        }
         self._log(results, skill, reg, out, flags, sim.unstable, dones)
         extras["log"] = self.log_buf
         self._reset_worlds(dones)
@@ -263,31 +308,51 @@ class HSIEnv(VecEnv):
 
     def _new_trackers(self, n):
         """Skill trackers at their subtask-start values (``TRACKERS``), (N,) each."""
-        return {k: torch.full((n,), v, device=self.device, dtype=torch.bool if isinstance(v, bool) else torch.float32)
-                for k, v in TRACKERS.items()}
+        return {
+            k: torch.full((n,), v, device=self.device, dtype=torch.bool if isinstance(v, bool) else torch.float32)
+            for k, v in TRACKERS.items()
+        }
 
     def _context(self, flags: ContactFlags) -> SkillContext:
         """The state of every world's current subtask that the skills and the observations read."""
         s = self.sim
         idx = self._world
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
-        box_q = s.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
-        box_v = s.qvel[:, self.ids.box_qvel:self.ids.box_qvel + 3]
+        box_q = s.qpos[:, self.ids.box_qpos : self.ids.box_qpos + 3]
+        box_v = s.qvel[:, self.ids.box_qvel : self.ids.box_qvel + 3]
         ep_time = self.episode_steps.float() * self.dt
         return SkillContext(
-            dt=self.dt, pelvis=s.qpos[:, :3], pelvis_vel=s.qvel[:, :3], feet=s.xpos[:, self.feet_ids],
-            hands=s.xpos[:, self.hand_ids], box=box_q, box_vel=box_v, box_half=self.box_half, contacts=flags,
-            target_slot=self.w_target_slot[idx, k], target_pos=self.w_target_pos[idx, k],
-            slot_pos=self.w_slot_pos, slot_yaw=self.w_slot_yaw, slot_dims=self.w_slot_dims,
-            sub_t=ep_time - self.sub_t0, path=self.w_path[idx, k], path_dt=self.path_dt,
-            path_duration=self.w_path_duration[idx, k], standing_pelvis_height=self.standing_pelvis_height,
-            box_start=self.box_start, tr=self.trackers)
+            dt=self.dt,
+            pelvis=s.qpos[:, :3],
+            pelvis_vel=s.qvel[:, :3],
+            feet=s.xpos[:, self.feet_ids],
+            hands=s.xpos[:, self.hand_ids],
+            box=box_q,
+            box_vel=box_v,
+            box_half=self.box_half,
+            contacts=flags,
+            target_slot=self.w_target_slot[idx, k],
+            target_pos=self.w_target_pos[idx, k],
+            slot_pos=self.w_slot_pos,
+            slot_yaw=self.w_slot_yaw,
+            slot_dims=self.w_slot_dims,
+            sub_t=ep_time - self.sub_t0,
+            path=self.w_path[idx, k],
+            path_dt=self.path_dt,
+            path_duration=self.w_path_duration[idx, k],
+            standing_pelvis_height=self.standing_pelvis_height,
+            box_start=self.box_start,
+            tr=self.trackers,
+        )
 
     def _subtask_limit(self) -> torch.Tensor:
         """(N, K) s, time limit of each subtask of each world (Follow: path duration + slack)."""
         is_follow = self.plan.skill_ids == SKILL_ID["follow"]
-        return torch.where(is_follow[None], self.w_path_duration + self._follow_slack,
-                           self._subtask_time[None].expand_as(self.w_path_duration))
+        return torch.where(
+            is_follow[None],
+            self.w_path_duration + self._follow_slack,
+            self._subtask_time[None].expand_as(self.w_path_duration),
+        )
 
     def _plan_step(self, results: dict, ctx: SkillContext, fall: torch.Tensor, ep_time: torch.Tensor):
         """The plan's step after the skills' ``results`` (name -> ``SkillStep``), with ``fall`` (N,) bool and the
@@ -299,11 +364,26 @@ class HSIEnv(VecEnv):
         pick = lambda x: x.gather(1, self._skill_pos[skill][:, None]).squeeze(1)  # noqa: E731
         r_skill, success, skill_fail = pick(stack("reward")), pick(stack("success")), pick(stack("fail"))
         limit = self._subtask_limit()[self._world, self.state.k.clamp(max=self.plan.num_subtasks - 1)]
-        out = self.plan.advance(self.state, success, skill_fail | fall, self.trackers["grasped"], ep_time,
-                                ctx.sub_t, limit, self.episode_s, training=not self.held_out)
+        out = self.plan.advance(
+            self.state,
+            success,
+            skill_fail | fall,
+            self.trackers["grasped"],
+            ep_time,
+            ctx.sub_t,
+            limit,
+            self.episode_s,
+            training=not self.held_out,
+        )
         rew = self.cfg.reward
-        reward = out.reward(r_skill, float(rew.task), float(rew.alive), float(rew.subtask_bonus),
-                            float(rew.completion_bonus), float(rew.success_gamma))
+        reward = out.reward(
+            r_skill,
+            float(rew.task),
+            float(rew.alive),
+            float(rew.subtask_bonus),
+            float(rew.completion_bonus),
+            float(rew.success_gamma),
+        )
         self._start_subtask(out.advanced & ~out.done)  # fresh trackers, the new subtask's clock and box start
         dones = out.done | (self.episode_length_buf >= self.max_episode_length)
         time_outs = out.time_out | ((self.episode_length_buf >= self.max_episode_length) & ~out.done)
@@ -313,17 +393,19 @@ class HSIEnv(VecEnv):
         """(N,) reward of each regulariser of ``task.reward`` for the clipped actions ``a`` (N, 69)."""
         c = self.cfg.reward
         s = self.sim
-        qd = s.qvel[:, 6:6 + self.num_actions]
-        q = s.qpos[:, 7:7 + self.num_actions]
+        qd = s.qvel[:, 6 : 6 + self.num_actions]
+        q = s.qpos[:, 7 : 7 + self.num_actions]
         tau = self.kp * (s.ctrl - q) - self.kd * qd
         lo, hi = self._amap["lo"], self._amap["hi"]
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         excess = ((q - mid).abs() / half - float(c.joint_limit_frac)).clamp_min(0)
         up = 1 - 2 * (s.xquat[:, 1, 1] ** 2 + s.xquat[:, 1, 2] ** 2)  # pelvis z-axis . world z
-        return {"energy": -float(c.energy) * (tau * qd).abs().sum(-1),
-                "action_rate": -float(c.action_rate) * (a - self.prev_action).pow(2).sum(-1),
-                "joint_limit": -float(c.joint_limit) * excess.sum(-1),
-                "upright": float(c.upright) * (up - 1.0)}
+        return {
+            "energy": -float(c.energy) * (tau * qd).abs().sum(-1),
+            "action_rate": -float(c.action_rate) * (a - self.prev_action).pow(2).sum(-1),
+            "joint_limit": -float(c.joint_limit) * excess.sum(-1),
+            "upright": float(c.upright) * (up - 1.0),
+        }
 
     def _log(self, results, skill, reg, out, flags: ContactFlags, unstable, dones) -> None:
         """This step's scalar logs (``env_log.EnvLog.record``) into ``log_buf``."""
@@ -338,7 +420,7 @@ class HSIEnv(VecEnv):
         """Worlds in ``mask`` start their next subtask now: fresh trackers, its clock, the box's start."""
         self._reset_trackers(mask)
         self.sub_t0 = torch.where(mask, self.episode_steps.float() * self.dt, self.sub_t0)
-        box = self.sim.qpos[:, self.ids.box_qpos:self.ids.box_qpos + 3]
+        box = self.sim.qpos[:, self.ids.box_qpos : self.ids.box_qpos + 3]
         self.box_start = torch.where(mask[:, None], box, self.box_start)
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
@@ -352,8 +434,9 @@ class HSIEnv(VecEnv):
         self.episode = torch.where(mask, self.episode + 1, self.episode)
         if self.held_out:
             self.trial = torch.where(mask & (self.episode > 1), self.trial + n, self.trial)
-        layout, turns, start = self.resets.sample(self._world, self.episode, self.trial, self.logs.curriculum,
-                                                  self.logs.success_ema)
+        layout, turns, start = self.resets.sample(
+            self._world, self.episode, self.trial, self.logs.curriculum, self.logs.success_ema
+        )
         self.layout = torch.where(mask, layout, self.layout)
         self.rot = torch.where(mask, turns.float() * (math.pi / 2), self.rot)
         placed = self.layouts.placed(self.layout, self.rot)  # recomputed for all: cheap, keeps the rest untouched
@@ -370,8 +453,16 @@ class HSIEnv(VecEnv):
         self.box_mass = torch.where(mask, box_mass, self.box_mass)
         qpos, qvel = self.resets.standing_state(self._world, self.episode, self.layout, self.rot, start)
         qpos, qvel = reference_starts.apply(self, qpos, qvel, start)  # clip-frame starts with prior=amp (else none)
-        self.held_start = self.carry_start(qpos, start, self.episode, self.layout, self.w_slot_pos, self.w_slot_yaw,
-                                           self.w_slot_dims, self.w_target_pos)
+        self.held_start = self.carry_start(
+            qpos,
+            start,
+            self.episode,
+            self.layout,
+            self.w_slot_pos,
+            self.w_slot_yaw,
+            self.w_slot_dims,
+            self.w_target_pos,
+        )
         s = len(SLOTS)  # slots 1..s-1 are the mocap furniture, in mocap id order (imported objects: static)
         self.sim.reset_worlds(mask, qpos, qvel, self.w_slot_pos[:, 1:s].clone(), yaw_quat(self.w_slot_yaw[:, 1:s]))
         self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
@@ -379,8 +470,9 @@ class HSIEnv(VecEnv):
         self._reset_trackers(mask)
         self.sub_t0 = torch.where(mask, torch.zeros_like(self.sub_t0), self.sub_t0)
         # where the box starts, at the height it rests at (a held box counts as already grasped)
-        box = torch.cat([qpos[:, self.ids.box_qpos:self.ids.box_qpos + 2],
-                         self.layouts.box_pos[self.layout, start, 2:3]], -1)
+        box = torch.cat(
+            [qpos[:, self.ids.box_qpos : self.ids.box_qpos + 2], self.layouts.box_pos[self.layout, start, 2:3]], -1
+        )
         self.box_start = torch.where(m2, box, self.box_start)
         self.trackers["grasped"] = torch.where(mask, self.held_start, self.trackers["grasped"])
         self.prev_action = torch.where(m2, torch.zeros_like(self.prev_action), self.prev_action)
@@ -395,5 +487,13 @@ class HSIEnv(VecEnv):
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
         ep_time = self.episode_steps.float() * self.dt
         subtask_left = self._subtask_limit()[self._world, k] - ctx.sub_t
-        return self.obs_builder(self.sim, ctx, self.plan.current_skill(self.state), subtask_left,
-                                self.episode_s - ep_time, self.box_mass, self.height_map, refill)
+        return self.obs_builder(
+            self.sim,
+            ctx,
+            self.plan.current_skill(self.state),
+            subtask_left,
+            self.episode_s - ep_time,
+            self.box_mass,
+            self.height_map,
+            refill,
+        )

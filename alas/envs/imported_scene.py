@@ -32,14 +32,21 @@ def _check(cond: bool, path: Path, where: str, msg: str) -> None:
 
 
 def _is_vec(x, n: int) -> bool:
-    return (isinstance(x, list) and len(x) == n
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x))
+    return (
+        isinstance(x, list)
+        and len(x) == n
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x)
+    )
 
 
 def _check_pieces(entry: dict, root: Path, path: Path, where: str) -> None:
     pieces = entry.get("pieces")
-    _check(isinstance(pieces, list) and len(pieces) > 0 and all(isinstance(p, str) for p in pieces),
-           path, f"{where}.pieces", "expected a non-empty list of relative paths")
+    _check(
+        isinstance(pieces, list) and len(pieces) > 0 and all(isinstance(p, str) for p in pieces),
+        path,
+        f"{where}.pieces",
+        "expected a non-empty list of relative paths",
+    )
     for k, p in enumerate(pieces):
         _check((root / p).is_file(), path, f"{where}.pieces[{k}]", f"file not found: {root / p}")
 
@@ -49,15 +56,12 @@ def _check_object(o, root: Path, path: Path, where: str) -> None:
     _check(isinstance(o.get("jid"), str), path, f"{where}.jid", "expected a string")
     _check(o.get("category") in CATEGORIES, path, f"{where}.category", f"must be one of {CATEGORIES}")
     for key, n in (("bbox_min", 3), ("bbox_max", 3), ("facing", 2), ("pos", 3), ("scale", 3)):
-        _check(_is_vec(o.get(key), n), path, f"{where}.{key}",
-               f"expected {n} finite numbers, got {o.get(key)!r}")
-    _check(all(a <= b for a, b in zip(o["bbox_min"], o["bbox_max"])), path, f"{where}.bbox_max",
-           "must be >= bbox_min")
+        _check(_is_vec(o.get(key), n), path, f"{where}.{key}", f"expected {n} finite numbers, got {o.get(key)!r}")
+    _check(all(a <= b for a, b in zip(o["bbox_min"], o["bbox_max"])), path, f"{where}.bbox_max", "must be >= bbox_min")
     _check(abs(math.hypot(*o["facing"]) - 1.0) < 1e-3, path, f"{where}.facing", "must be a unit XY vector")
     _check(_is_vec([o.get("yaw")], 1), path, f"{where}.yaw", "expected a finite number")
     for key in ("sit_target", "climb_target"):
-        _check(o.get(key) is None or _is_vec(o.get(key), 3), path, f"{where}.{key}",
-               "expected null or 3 numbers")
+        _check(o.get(key) is None or _is_vec(o.get(key), 3), path, f"{where}.{key}", "expected null or 3 numbers")
     _check_pieces(o, root, path, where)
 
 
@@ -182,12 +186,23 @@ def load_imported_scene(path, room: str | None = None) -> ImportedScene:
         half = dims[:2] / 2
         corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * half
         rect = corners @ np.array([[c, s], [-s, c]]) + xy
-        tgt = {k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64))
-               for k in ("sit_target", "climb_target")}
-        objects.append(ImportedObject(name=str(o.get("instanceid") or o["jid"]), category=o["category"],
-                                      pos=np.array([xy[0], xy[1], v[:, 2].min()]), yaw=yaw, dims=dims,
-                                      sit_target=tgt["sit_target"], climb_target=tgt["climb_target"],
-                                      pieces=pieces, rect=rect))
+        tgt = {
+            k: (None if o.get(k) is None else np.asarray(o[k], dtype=np.float64))
+            for k in ("sit_target", "climb_target")
+        }
+        objects.append(
+            ImportedObject(
+                name=str(o.get("instanceid") or o["jid"]),
+                category=o["category"],
+                pos=np.array([xy[0], xy[1], v[:, 2].min()]),
+                yaw=yaw,
+                dims=dims,
+                sit_target=tgt["sit_target"],
+                climb_target=tgt["climb_target"],
+                pieces=pieces,
+                rect=rect,
+            )
+        )
     floor_pieces = [str(root / p) for e in data["floor"] for p in e["pieces"]]
     wall_pieces = [str(root / p) for e in data["walls"] for p in e["pieces"]]
     floor_v = [read_obj(p)[0] for p in floor_pieces]
@@ -199,9 +214,17 @@ def load_imported_scene(path, room: str | None = None) -> ImportedScene:
     floor_xy = np.concatenate([v[:, :2] for v in floor_v])
     bounds = np.stack([floor_xy.min(0), floor_xy.max(0)])
     hi = np.concatenate([floor_xy] + [r for r in wall_rects] + [o.rect for o in objects]).max(0)
-    return ImportedScene(path=file, room=room, objects=objects, floor_pieces=floor_pieces, wall_pieces=wall_pieces,
-                         floor_polys=floor_polys, wall_rects=wall_rects, bounds=bounds,
-                         park_xy=(float(hi[0]) + 10.0, float(hi[1]) + 10.0))
+    return ImportedScene(
+        path=file,
+        room=room,
+        objects=objects,
+        floor_pieces=floor_pieces,
+        wall_pieces=wall_pieces,
+        floor_polys=floor_polys,
+        wall_rects=wall_rects,
+        bounds=bounds,
+        park_xy=(float(hi[0]) + 10.0, float(hi[1]) + 10.0),
+    )
 
 
 def load_scene_cfg(scene_cfg) -> ImportedScene | None:
@@ -213,7 +236,8 @@ def load_scene_cfg(scene_cfg) -> ImportedScene | None:
     if name != "front3d":
         raise ValueError(f"scene.name={name!r}: expected 'procedural' or 'front3d'")
     if not scene_cfg.path:
-        raise ValueError("scene=front3d needs scene.path=DIR (a folder holding scene.json from "
-                         "tools/import_3dfront.py)")
+        raise ValueError(
+            "scene=front3d needs scene.path=DIR (a folder holding scene.json from tools/import_3dfront.py)"
+        )
     room = scene_cfg.room
     return load_imported_scene(scene_cfg.path, None if room is None else str(room))

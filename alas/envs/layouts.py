@@ -38,13 +38,27 @@ from alas.envs.paths import plan_path, random_walk_path
 from alas.envs.scene import BACKREST_THICK, DEFAULT_DIMS, ROOM_HALF, SLOT_ID, SLOTS, park_position
 
 PLANS: dict[str, tuple[str, ...]] = {
-    "follow": ("follow",), "carry": ("carry",), "climb": ("climb",), "sit": ("sit",),
+    "follow": ("follow",),
+    "carry": ("carry",),
+    "climb": ("climb",),
+    "sit": ("sit",),
     "lh1": ("follow", "carry", "climb", "sit"),
     "lh2": ("follow", "carry", "follow", "sit"),
     "lh3": ("follow", "carry", "follow", "climb", "sit"),
 }
-BOX_SIDES = np.array([[0.2, 0.2, 0.2], [0.3, 0.3, 0.3], [0.4, 0.4, 0.4], [0.5, 0.5, 0.5], [0.6, 0.6, 0.6],
-                      [0.4, 0.3, 0.2], [0.5, 0.4, 0.3], [0.6, 0.4, 0.3], [0.3, 0.3, 0.5]])  # the 9 carry boxes, m
+BOX_SIDES = np.array(
+    [
+        [0.2, 0.2, 0.2],
+        [0.3, 0.3, 0.3],
+        [0.4, 0.4, 0.4],
+        [0.5, 0.5, 0.5],
+        [0.6, 0.6, 0.6],
+        [0.4, 0.3, 0.2],
+        [0.5, 0.4, 0.3],
+        [0.6, 0.4, 0.3],
+        [0.3, 0.3, 0.5],
+    ]
+)  # the 9 carry boxes, m
 
 
 @dataclass
@@ -92,6 +106,7 @@ class LayoutPool:
 
 # --- furniture dimension samplers (hsi_facts section 5) ------------------------------------------
 
+
 def sample_dims(slot: str, rng: np.random.Generator) -> np.ndarray:
     """(3,) dims of one piece of furniture within the facts' ranges."""
     u = rng.uniform
@@ -111,6 +126,7 @@ def sample_dims(slot: str, rng: np.random.Generator) -> np.ndarray:
 
 
 # --- per-task layout samplers ----------------------------------------------------------------------
+
 
 class LayoutBuilder:
     """One layout under construction (numpy, world frame)."""
@@ -164,7 +180,8 @@ def _free_xy(rng, lay: LayoutBuilder, slot, dims, tries=200, near=None, dist=(1.
 
 def _human_ok(lay: LayoutBuilder, xy) -> bool:
     return inside_room(np.asarray(xy)[None], 0.5) and all(
-        point_rect_dist(np.asarray(xy)[None], r)[0] > 0.45 for r in lay.rects)
+        point_rect_dist(np.asarray(xy)[None], r)[0] > 0.45 for r in lay.rects
+    )
 
 
 def sample_box(rng):
@@ -193,8 +210,19 @@ def _sit_target(slot, pos, yaw, dims, seat_z) -> np.ndarray:
     return np.array([xy[0], xy[1], seat_z])
 
 
-def follow_then_carry(lay: LayoutBuilder, rng, start, bxy, dest, dest_yaw: float, box, obstacles, cfg: LayoutCfg,
-                      speed: float, inside=None) -> bool:
+def follow_then_carry(
+    lay: LayoutBuilder,
+    rng,
+    start,
+    bxy,
+    dest,
+    dest_yaw: float,
+    box,
+    obstacles,
+    cfg: LayoutCfg,
+    speed: float,
+    inside=None,
+) -> bool:
     """Fill subtasks 0 (a path from ``start`` to 0.7 m before the box at ``bxy``) and 1 (carry the box to
     ``dest``) of an LH layout; later subtasks start with the box at ``dest``, turned to ``dest_yaw`` (the yaw its
     destination footprint was checked at). False if no path was found."""
@@ -221,8 +249,9 @@ def _layout_follow(rng, cfg, k):
         got = _free_xy(rng, lay, slot, dims)
         if got:
             lay.add(slot, got[0], got[1], dims)
-    return follow_walk(lay, rng, cfg, lambda: rng.uniform(-ROOM_HALF + 1.5, ROOM_HALF - 1.5, 2),
-                       lambda p: _human_ok(lay, p))
+    return follow_walk(
+        lay, rng, cfg, lambda: rng.uniform(-ROOM_HALF + 1.5, ROOM_HALF - 1.5, 2), lambda p: _human_ok(lay, p)
+    )
 
 
 def follow_walk(lay: LayoutBuilder, rng, cfg: LayoutCfg, sample_start, start_ok, inside=None):
@@ -360,8 +389,9 @@ def _layout_lh(rng, cfg, task):
     if start is None:
         return None
     box_rect = lay.rects[-2]  # the path ends 0.7 m before the box: only it may be near
-    if not follow_then_carry(lay, rng, start, bxy, dest, gyaw, box, [r for r in lay.rects if r is not box_rect], cfg,
-                             speed):
+    if not follow_then_carry(
+        lay, rng, start, bxy, dest, gyaw, box, [r for r in lay.rects if r is not box_rect], cfg, speed
+    ):
         return None
     lay.rects = [r for r in lay.rects if r is not box_rect]  # the box has moved to ``dest``
     after_carry = None
@@ -452,11 +482,22 @@ def stack_layouts(task: str, lays: list, seed: int, fails: int, meta: dict | Non
         return np.stack([getattr(x, attr) for x in lays]).astype(np.float32)
 
     return LayoutPool(
-        task=task, plan=PLANS[task], slot_pos=st("pos"), slot_yaw=st("yaw"), slot_dims=st("dims"),
-        start_xy=st("start_xy"), start_yaw=st("start_yaw"), start_z=st("start_z"), box_pos=st("box_pos"),
+        task=task,
+        plan=PLANS[task],
+        slot_pos=st("pos"),
+        slot_yaw=st("yaw"),
+        slot_dims=st("dims"),
+        start_xy=st("start_xy"),
+        start_yaw=st("start_yaw"),
+        start_z=st("start_z"),
+        box_pos=st("box_pos"),
         box_yaw=st("box_yaw"),
-        target_slot=np.stack([x.target_slot for x in lays]).astype(np.int64), target_pos=st("target_pos"),
-        path=st("path"), path_duration=st("path_duration"), box_density=st("density"),
-        difficulty=st("difficulty"), seed=seed, meta={"rejections": fails, **(meta or {})})
-
-
+        target_slot=np.stack([x.target_slot for x in lays]).astype(np.int64),
+        target_pos=st("target_pos"),
+        path=st("path"),
+        path_duration=st("path_duration"),
+        box_density=st("density"),
+        difficulty=st("difficulty"),
+        seed=seed,
+        meta={"rejections": fails, **(meta or {})},
+    )

@@ -58,8 +58,15 @@ class StepOutcome:
         """(k + r_k) / K with the subtask index before this step's advance."""
         return (self.k_before.float() + r_skill) / self.num_subtasks
 
-    def reward(self, r_skill: torch.Tensor, task: float, alive: float, subtask_bonus: float, completion_bonus: float,
-               success_gamma: float) -> torch.Tensor:
+    def reward(
+        self,
+        r_skill: torch.Tensor,
+        task: float,
+        alive: float,
+        subtask_bonus: float,
+        completion_bonus: float,
+        success_gamma: float,
+    ) -> torch.Tensor:
         """(N,) plan reward of this step: ``task * (k + r_k) / K + alive``, ``subtask_bonus`` when a subtask
         succeeds and, when the plan completes, ``completion_bonus + (task + alive) / (1 - success_gamma)``.
 
@@ -69,8 +76,12 @@ class StepOutcome:
         (~``(task + alive) / (1 - gamma)`` discounted), which pays more than finishing; with it, finishing is worth
         at least as much as staying at full progress forever.
         """
-        return task * self.progress_reward(r_skill) + alive + subtask_bonus * self.advanced.float() \
+        return (
+            task * self.progress_reward(r_skill)
+            + alive
+            + subtask_bonus * self.advanced.float()
             + (completion_bonus + (task + alive) / (1.0 - success_gamma)) * self.completed.float()
+        )
 
 
 class Plan:
@@ -86,19 +97,27 @@ class Plan:
         self.skill_ids = torch.tensor([SKILL_ID[s] for s in skills], dtype=torch.long, device=device)
         trained = self.skills if trained is None else tuple(trained)
         if not trained or trained[0] != self.skills[0] or set(trained) - set(self.skills):
-            raise ValueError(f"task.train_subtasks={list(trained)}: expected skills of the plan {list(self.skills)} "
-                             f"starting with its first, {self.skills[0]!r}")
+            raise ValueError(
+                f"task.train_subtasks={list(trained)}: expected skills of the plan {list(self.skills)} "
+                f"starting with its first, {self.skills[0]!r}"
+            )
         trained_k = [s in trained for s in self.skills]
         # (K,) subtask k is trained; (K,) a success at k completes a training attempt (the plan's end or an untrained
         # subtask next)
         self.trained = torch.tensor(trained_k, dtype=torch.bool, device=device)
-        self.last_trained = torch.tensor([trained_k[k] and (k == self.num_subtasks - 1 or not trained_k[k + 1])
-                                          for k in range(self.num_subtasks)], dtype=torch.bool, device=device)
+        self.last_trained = torch.tensor(
+            [trained_k[k] and (k == self.num_subtasks - 1 or not trained_k[k + 1]) for k in range(self.num_subtasks)],
+            dtype=torch.bool,
+            device=device,
+        )
 
     def new_state(self, n: int, device) -> PlanState:
         k = self.num_subtasks
-        return PlanState(torch.zeros(n, dtype=torch.long, device=device), torch.zeros(n, k, device=device),
-                         torch.full((n, k), float("nan"), device=device))
+        return PlanState(
+            torch.zeros(n, dtype=torch.long, device=device),
+            torch.zeros(n, k, device=device),
+            torch.full((n, k), float("nan"), device=device),
+        )
 
     def current_skill(self, st: PlanState) -> torch.Tensor:
         """(N,) skill id of the current subtask (the last one once complete)."""
@@ -117,8 +136,9 @@ class Plan:
         cdf = weights.cumsum(0)
         return torch.searchsorted(cdf, (u * cdf[-1]).contiguous()[:, None]).squeeze(1).clamp(max=self.num_subtasks - 1)
 
-    def advance(self, st: PlanState, success, fail, grasped, ep_time, sub_t, limit, episode_s: float,
-                training: bool = False) -> StepOutcome:
+    def advance(
+        self, st: PlanState, success, fail, grasped, ep_time, sub_t, limit, episode_s: float, training: bool = False
+    ) -> StepOutcome:
         """Apply one step's success / failure (N,) bools to the plan state (in place); ``training``: a success at
         the last trained subtask completes the attempt."""
         k0 = st.k.clone()
@@ -141,12 +161,29 @@ class Plan:
         completed = succ & ((st.k == self.num_subtasks) | (training & self.last_trained[kc]))
         time_out = (ep_time >= episode_s) & ~completed & ~failed
         done = completed | failed | time_out
-        return StepOutcome(advanced=succ, completed=completed, failed=failed, time_out=time_out, done=done,
-                           subtask_ended=succ | failed, subtask_succeeded=succ, ended_skill=skill, k_before=k0,
-                           num_subtasks=self.num_subtasks)
+        return StepOutcome(
+            advanced=succ,
+            completed=completed,
+            failed=failed,
+            time_out=time_out,
+            done=done,
+            subtask_ended=succ | failed,
+            subtask_succeeded=succ,
+            ended_skill=skill,
+            k_before=k0,
+            num_subtasks=self.num_subtasks,
+        )
 
     def episode_extras(self, st: PlanState, out: StepOutcome, done, fall, layout, trial, episode, ep_time) -> dict:
         """Episode-record tensors for all worlds; rows where ``done`` is false are not finished attempts."""
-        return {"done": done.clone(), "outcome": st.outcome.clone(), "success_time": st.success_time.clone(),
-                "fall": fall & done & ~out.completed, "timeout": out.time_out & done, "total_time": ep_time.clone(),
-                "layout": layout.clone(), "trial": trial.clone(), "episode": episode.clone()}
+        return {
+            "done": done.clone(),
+            "outcome": st.outcome.clone(),
+            "success_time": st.success_time.clone(),
+            "fall": fall & done & ~out.completed,
+            "timeout": out.time_out & done,
+            "total_time": ep_time.clone(),
+            "layout": layout.clone(),
+            "trial": trial.clone(),
+            "episode": episode.clone(),
+        }

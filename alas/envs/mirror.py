@@ -70,8 +70,10 @@ class _Builder:
         self.sign += [1.0, 1.0]
 
     def tensors(self, device):
-        return (torch.tensor(self.perm, dtype=torch.long, device=device),
-                torch.tensor(self.sign, dtype=torch.float32, device=device))
+        return (
+            torch.tensor(self.perm, dtype=torch.long, device=device),
+            torch.tensor(self.sign, dtype=torch.float32, device=device),
+        )
 
 
 ROT6D = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
@@ -109,7 +111,9 @@ class Mirror:
 
     def obs(self, obs: TensorDict) -> TensorDict:
         """Mirror every group of an observation TensorDict (``self``, ``env``, ``critic``)."""
-        out = {"self": obs["self"][..., self.self_perm] * self.self_sign,
-               "env": obs["env"][..., self.env_perm] * self.env_sign,
-               "critic": obs["critic"][..., self.critic_perm] * self.critic_sign}
+        out = {
+            "self": obs["self"][..., self.self_perm] * self.self_sign,
+            "env": obs["env"][..., self.env_perm] * self.env_sign,
+            "critic": obs["critic"][..., self.critic_perm] * self.critic_sign,
+        }
         return TensorDict(out, batch_size=obs.batch_size, device=obs.device)

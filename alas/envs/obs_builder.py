@@ -26,8 +26,19 @@ class ObsBuilder:
     apart, a ``grid`` x ``grid`` height map. ``body_ids`` (24,) the SMPL bodies (pelvis first), ``num_joints`` the
     hinges (qpos from 7, qvel from 6), ``path_dt`` s between stored path points."""
 
-    def __init__(self, n: int, history: int, waypoints: int, waypoint_spacing: float, grid: int,
-                 body_ids: torch.Tensor, num_joints: int, ids: SceneIds, path_dt: float, device):
+    def __init__(
+        self,
+        n: int,
+        history: int,
+        waypoints: int,
+        waypoint_spacing: float,
+        grid: int,
+        body_ids: torch.Tensor,
+        num_joints: int,
+        ids: SceneIds,
+        path_dt: float,
+        device,
+    ):
         self.history = History(n, history, waypoints, grid, device)
         self.body_ids, self.num_joints, self.path_dt = body_ids, num_joints, path_dt
         # bodies whose rotation matrices are read (pelvis, box); a device tensor, so no host copy per step
@@ -38,9 +49,17 @@ class ObsBuilder:
         self._half_up = torch.tensor([0.0, 0.0, 0.5], device=device)
         self._friction = torch.ones(n, 1, device=device)  # every object's friction coefficient
 
-    def __call__(self, sim: BatchedSim, ctx: SkillContext, skill: torch.Tensor, subtask_left: torch.Tensor,
-                 episode_left: torch.Tensor, box_mass: torch.Tensor, height_map: Callable[[torch.Tensor], torch.Tensor],
-                 refill: torch.Tensor) -> TensorDict:
+    def __call__(
+        self,
+        sim: BatchedSim,
+        ctx: SkillContext,
+        skill: torch.Tensor,
+        subtask_left: torch.Tensor,
+        episode_left: torch.Tensor,
+        box_mass: torch.Tensor,
+        height_map: Callable[[torch.Tensor], torch.Tensor],
+        refill: torch.Tensor,
+    ) -> TensorDict:
         """The observations after this step: ``ctx`` the current subtask's state, ``skill`` (N,) its skill id,
         ``subtask_left`` / ``episode_left`` (N,) s of time left, ``box_mass`` (N,) kg, ``height_map(yaw)`` -> (N, G^2);
         worlds in ``refill`` (N,) (just reset) fill their windows with the current frame."""
@@ -49,15 +68,17 @@ class ObsBuilder:
         root = ctx.pelvis
         rots_w = quat_to_mat(s.xquat[:, self._rot_bodies])  # (N, 2, 3, 3) pelvis and box, world frame
         rot = rots_w[:, 0]  # (N, 3, 3) pelvis
-        self_frame = self.history.self_frame({
-            "root_height": root[:, 2:3],
-            "joint_pos": s.qpos[:, 7:7 + na],
-            "joint_vel": s.qvel[:, 6:6 + na],
-            "root_rot": mat_to_6d(rot),
-            "root_linvel": s.qvel[:, 0:3],
-            "root_angvel": (rot @ s.qvel[:, 3:6, None]).squeeze(-1),  # free joint: body frame -> world
-            "body_pos": (s.xpos[:, self.body_ids[1:]] - root[:, None]).flatten(1),  # (N, 23 x 3)
-        })
+        self_frame = self.history.self_frame(
+            {
+                "root_height": root[:, 2:3],
+                "joint_pos": s.qpos[:, 7 : 7 + na],
+                "joint_vel": s.qvel[:, 6 : 6 + na],
+                "root_rot": mat_to_6d(rot),
+                "root_linvel": s.qvel[:, 0:3],
+                "root_angvel": (rot @ s.qvel[:, 3:6, None]).squeeze(-1),  # free joint: body frame -> world
+                "body_pos": (s.xpos[:, self.body_ids[1:]] - root[:, None]).flatten(1),  # (N, 23 x 3)
+            }
+        )
         idx = self._world
         wp_w = follow.observe(ctx.path, ctx.sub_t, self.path_dt, self._wp_offsets)  # (N, W, 2)
         is_follow = (skill == SKILL_ID["follow"])[:, None, None]
@@ -71,24 +92,32 @@ class ObsBuilder:
         obj_half = torch.where(b3, ctx.box_half, ctx.slot_dims[idx, tsc] / 2)
         obj_vel = torch.where(b3, ctx.box_vel, torch.zeros_like(ctx.box_vel))
         has_obj = (tslot >= 0)[:, None]
-        env_frame = self.history.env_frame({
-            "skill": torch.nn.functional.one_hot(skill, len(SKILLS)).float(),
-            "waypoints": wp_rel.flatten(1),
-            "object_pos": torch.where(has_obj, obj_pos - root, torch.zeros_like(root)),
-            "object_rot": mat_to_6d(torch.where(has_obj[..., None], obj_rot, self._eye3)),
-            "object_size": torch.where(has_obj, obj_half, torch.zeros_like(obj_half)),
-            "object_vel": obj_vel,
-            "target_pos": ctx.target_pos - root,
-            "height_map": height_map(mat_heading(rot)),
-        })
+        env_frame = self.history.env_frame(
+            {
+                "skill": torch.nn.functional.one_hot(skill, len(SKILLS)).float(),
+                "waypoints": wp_rel.flatten(1),
+                "object_pos": torch.where(has_obj, obj_pos - root, torch.zeros_like(root)),
+                "object_rot": mat_to_6d(torch.where(has_obj[..., None], obj_rot, self._eye3)),
+                "object_size": torch.where(has_obj, obj_half, torch.zeros_like(obj_half)),
+                "object_vel": obj_vel,
+                "target_pos": ctx.target_pos - root,
+                "height_map": height_map(mat_heading(rot)),
+            }
+        )
         self.history.push(self_frame, env_frame, refill)
-        critic = ordered(CRITIC_FIELDS, {
-            "object_mass": box_mass[:, None],
-            "object_friction": self._friction,
-            "hand_box": ctx.contacts.hand_box.float(),
-            "subtask_time_left": subtask_left[:, None],
-            "episode_time_left": episode_left[:, None],
-            "path_progress": (ctx.sub_t / ctx.path_duration.clamp_min(1e-3)).clamp(0, 1)[:, None],
-        })
-        return TensorDict({"self": self.history.self_obs(), "env": self.history.env_obs(), "critic": critic},
-                          batch_size=[n], device=s.device)
+        critic = ordered(
+            CRITIC_FIELDS,
+            {
+                "object_mass": box_mass[:, None],
+                "object_friction": self._friction,
+                "hand_box": ctx.contacts.hand_box.float(),
+                "subtask_time_left": subtask_left[:, None],
+                "episode_time_left": episode_left[:, None],
+                "path_progress": (ctx.sub_t / ctx.path_duration.clamp_min(1e-3)).clamp(0, 1)[:, None],
+            },
+        )
+        return TensorDict(
+            {"self": self.history.self_obs(), "env": self.history.env_obs(), "critic": critic},
+            batch_size=[n],
+            device=s.device,
+        )

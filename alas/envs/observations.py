@@ -40,26 +40,61 @@ from __future__ import annotations
 
 import torch
 
-
-SELF_FIELDS = (("root_height", 1), ("root_rot", 6), ("root_linvel", 3), ("root_angvel", 3),
-               ("joint_pos", 69), ("joint_vel", 69), ("body_pos", 69))
-CRITIC_FIELDS = (("object_mass", 1), ("object_friction", 1), ("hand_box", 2), ("subtask_time_left", 1),
-                 ("episode_time_left", 1), ("path_progress", 1))
+SELF_FIELDS = (
+    ("root_height", 1),
+    ("root_rot", 6),
+    ("root_linvel", 3),
+    ("root_angvel", 3),
+    ("joint_pos", 69),
+    ("joint_vel", 69),
+    ("body_pos", 69),
+)
+CRITIC_FIELDS = (
+    ("object_mass", 1),
+    ("object_friction", 1),
+    ("hand_box", 2),
+    ("subtask_time_left", 1),
+    ("episode_time_left", 1),
+    ("path_progress", 1),
+)
 # raw self frame: the SELF_FIELDS in world orientation, the vec3 fields last (from root_rot on: 27 vec3)
-SELF_RAW_FIELDS = (("root_height", 1), ("joint_pos", 69), ("joint_vel", 69), ("root_rot", 6), ("root_linvel", 3),
-                   ("root_angvel", 3), ("body_pos", 69))
+SELF_RAW_FIELDS = (
+    ("root_height", 1),
+    ("joint_pos", 69),
+    ("joint_vel", 69),
+    ("root_rot", 6),
+    ("root_linvel", 3),
+    ("root_angvel", 3),
+    ("body_pos", 69),
+)
 
 
 def env_fields(num_waypoints: int, grid: int) -> tuple[tuple[str, int], ...]:
-    return (("skill", 4), ("waypoints", 2 * num_waypoints), ("object_pos", 3), ("object_rot", 6),
-            ("object_size", 3), ("object_vel", 3), ("target_pos", 3), ("height_map", grid * grid))
+    return (
+        ("skill", 4),
+        ("waypoints", 2 * num_waypoints),
+        ("object_pos", 3),
+        ("object_rot", 6),
+        ("object_size", 3),
+        ("object_vel", 3),
+        ("target_pos", 3),
+        ("height_map", grid * grid),
+    )
 
 
 def env_raw_fields(num_waypoints: int, grid: int) -> tuple[tuple[str, int], ...]:
     """The raw env frame: ``env_fields`` in world orientation, the xy waypoints then the vec3 fields (from
     object_pos on: 5 vec3) last."""
-    return (("skill", 4), ("height_map", grid * grid), ("object_size", 3), ("waypoints", 2 * num_waypoints),
-            ("object_pos", 3), ("object_rot", 6), ("object_vel", 3), ("target_pos", 3))
+    return (
+        ("skill", 4),
+        ("height_map", grid * grid),
+        ("object_size", 3),
+        ("waypoints", 2 * num_waypoints),
+        ("object_pos", 3),
+        ("object_rot", 6),
+        ("object_vel", 3),
+        ("target_pos", 3),
+    )
 
 
 def field_slices(fields) -> dict[str, slice]:
@@ -100,7 +135,7 @@ class History:
         k = [name for name, _ in SELF_RAW_FIELDS].index("root_rot")
         self._self_plain, self._self_vec = SELF_RAW_FIELDS[:k], SELF_RAW_FIELDS[k:]  # not rotated, vec3
         names = [name for name, _ in raw]
-        self._env_plain, self._env_vec = raw[:names.index("waypoints")], raw[names.index("object_pos"):]
+        self._env_plain, self._env_vec = raw[: names.index("waypoints")], raw[names.index("object_pos") :]
         self._self_at = field_slices(SELF_RAW_FIELDS)  # the pelvis x axis: the first 3 of root_rot
         self._env_at = field_slices(raw)
         self.self_raw = torch.zeros(n, t, sum(d for _, d in SELF_RAW_FIELDS), device=device)
@@ -128,7 +163,7 @@ class History:
     def _heading_cs(self) -> tuple[torch.Tensor, torch.Tensor]:
         """cos, sin (N, 1, 1) of minus the current heading (yaw of the pelvis x axis)."""
         i = self._self_at["root_rot"].start
-        x_axis = self.self_raw[:, -1, i:i + 3]
+        x_axis = self.self_raw[:, -1, i : i + 3]
         yaw = torch.atan2(x_axis[:, 1], x_axis[:, 0])[:, None, None]
         return torch.cos(-yaw), torch.sin(-yaw)
 
@@ -153,7 +188,7 @@ class History:
         r = self.env_raw
         c, s = self._heading_cs()
         xy, v = self._env_at["waypoints"], self._env_at["object_pos"].start
-        values = split(r[..., :xy.start], self._env_plain)
+        values = split(r[..., : xy.start], self._env_plain)
         values["waypoints"] = self._rotate(r[..., xy].unflatten(-1, (-1, 2)), c, s).flatten(-2)
         values.update(split(self._rotate(r[..., v:].unflatten(-1, (-1, 3)), c, s).flatten(-2), self._env_vec))
         return ordered(self.env_fields, values)

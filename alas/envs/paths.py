@@ -33,8 +33,9 @@ def arc_length(t: np.ndarray, speed: float, ramp_s: float, duration: float) -> n
     r = min(ramp_s, 0.5 * duration)
     peak = a * r
     tail = np.clip(t - (duration - r), 0.0, r)
-    return (0.5 * a * np.minimum(t, r) ** 2 + peak * np.clip(t - r, 0.0, duration - 2 * r) + peak * tail
-            - 0.5 * a * tail ** 2)
+    return (
+        0.5 * a * np.minimum(t, r) ** 2 + peak * np.clip(t - r, 0.0, duration - 2 * r) + peak * tail - 0.5 * a * tail**2
+    )
 
 
 def travel_time(length: float, speed: float, ramp_s: float) -> float:
@@ -64,8 +65,10 @@ def _smooth_curve(ctrl: np.ndarray, n: int = 200) -> np.ndarray:
     for i in range(segs):
         p0, p1, p2, p3 = p[i], p[i + 1], p[i + 2], p[i + 3]
         t = np.linspace(0, 1, max(n // segs, 2), endpoint=(i == segs - 1))[:, None]
-        out.append(0.5 * ((2 * p1) + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t ** 2
-                          + (-p0 + 3 * p1 - 3 * p2 + p3) * t ** 3))
+        out.append(
+            0.5
+            * ((2 * p1) + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2 + (-p0 + 3 * p1 - 3 * p2 + p3) * t**3)
+        )
     return np.concatenate(out)
 
 
@@ -80,7 +83,7 @@ def _max_curvature(curve: np.ndarray) -> float:
     # over ~10 cm windows: single-sample kinks of the spline joints are not turns
     w = max(1, int(0.1 / max(np.median(ds[keep]), 1e-6)))
     dh = np.abs(h[w:] - h[:-w])
-    arc = np.convolve(ds[keep], np.ones(w), mode="valid")[1:len(dh) + 1]
+    arc = np.convolve(ds[keep], np.ones(w), mode="valid")[1 : len(dh) + 1]
     return float((dh / np.maximum(arc, 1e-6)).max()) if len(dh) else 0.0
 
 
@@ -129,10 +132,10 @@ def random_walk_path(rng, start, yaw, obstacles, cfg: LayoutCfg, speed: float, t
     inside = inside or inside_room
     n = int(round(cfg.follow_duration / cfg.path_dt))
     for _ in range(tries):
-        w = np.convolve(rng.normal(0, 1.0, n + 20), np.ones(10) / 10, mode="same")[10:10 + n]
+        w = np.convolve(rng.normal(0, 1.0, n + 20), np.ones(10) / 10, mode="same")[10 : 10 + n]
         if rng.uniform() < 0.3:  # an occasional sharp turn
             k = rng.integers(n // 4, 3 * n // 4)
-            w[k:k + 5] += rng.choice([-1, 1]) * cfg.max_turn_rate * 0.9
+            w[k : k + 5] += rng.choice([-1, 1]) * cfg.max_turn_rate * 0.9
         w = np.clip(w, -cfg.max_turn_rate, cfg.max_turn_rate)
         h = yaw + np.cumsum(w) * cfg.path_dt
         ds = np.diff(arc_length(np.arange(n + 1) * cfg.path_dt, speed, cfg.ramp_s, cfg.follow_duration))  # (n,) m
@@ -140,8 +143,6 @@ def random_walk_path(rng, start, yaw, obstacles, cfg: LayoutCfg, speed: float, t
         pts = np.concatenate([[start], start + np.cumsum(step, axis=0)])
         if inside(pts, cfg.wall_margin) and _clear(pts, obstacles, cfg.clearance):
             out = np.repeat(pts[-1:], cfg.path_points, axis=0)
-            out[:len(pts)] = pts[:cfg.path_points]
+            out[: len(pts)] = pts[: cfg.path_points]
             return out, cfg.follow_duration
     return None
-
-

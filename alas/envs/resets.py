@@ -28,8 +28,9 @@ HELD_OUT_SEED_OFFSET = 7_919_000  # held-out pools use seed + this: training nev
 PARKED_X = 20.0  # m, slots beyond this x are parked (never rotated with the room)
 
 
-def layout_pool(task: str, cfg: LayoutCfg, seed: int, held_out: bool, imported: ImportedScene | None,
-                max_climb_height: float | None) -> LayoutPool:
+def layout_pool(
+    task: str, cfg: LayoutCfg, seed: int, held_out: bool, imported: ImportedScene | None, max_climb_height: float | None
+) -> LayoutPool:
     """The task's pool of the procedural room or of the ``imported`` house (``max_climb_height`` m: its highest
     climb target), seeded by ``seed`` (held-out pools by ``seed + HELD_OUT_SEED_OFFSET``)."""
     pool_seed = seed + (HELD_OUT_SEED_OFFSET if held_out else 0)
@@ -66,14 +67,24 @@ class DeviceLayouts:
         t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=device)  # noqa: E731
         slot_dims = t(pool.slot_dims)
         box_dims = slot_dims[:, SLOT_ID["box"]]  # (L, 3)
-        return cls(slot_pos=t(pool.slot_pos), slot_yaw=t(pool.slot_yaw), slot_dims=slot_dims,
-                   start_xy=t(pool.start_xy), start_yaw=t(pool.start_yaw), start_z=t(pool.start_z),
-                   box_pos=t(pool.box_pos), box_yaw=t(pool.box_yaw), target_pos=t(pool.target_pos),
-                   target_slot=t(pool.target_slot, torch.long), path=t(pool.path),
-                   path_duration=t(pool.path_duration), density=t(pool.box_density),
-                   box_kind=torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1),
-                   trial_layout=t(np.random.default_rng(pool.seed).permutation(len(pool)), torch.long),
-                   size=len(pool))
+        return cls(
+            slot_pos=t(pool.slot_pos),
+            slot_yaw=t(pool.slot_yaw),
+            slot_dims=slot_dims,
+            start_xy=t(pool.start_xy),
+            start_yaw=t(pool.start_yaw),
+            start_z=t(pool.start_z),
+            box_pos=t(pool.box_pos),
+            box_yaw=t(pool.box_yaw),
+            target_pos=t(pool.target_pos),
+            target_slot=t(pool.target_slot, torch.long),
+            path=t(pool.path),
+            path_duration=t(pool.path_duration),
+            density=t(pool.box_density),
+            box_kind=torch.cdist(box_dims, t(BOX_SIDES)).argmin(-1),
+            trial_layout=t(np.random.default_rng(pool.seed).permutation(len(pool)), torch.long),
+            size=len(pool),
+        )
 
     def placed(self, layout: torch.Tensor, rot: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per world (N, ...): the slots, targets and paths of layout ``layout`` (N,) turned by ``rot`` (N,) rad about
@@ -81,13 +92,15 @@ class DeviceLayouts:
         sp = self.slot_pos[layout]
         parked = sp[..., 0] > PARKED_X
         rz = rot[:, None]
-        return {"slot_pos": torch.where(parked[..., None], sp, rotate_z(sp, rz)),
-                "slot_yaw": self.slot_yaw[layout] + rz,
-                "slot_dims": self.slot_dims[layout],
-                "target_pos": rotate_z(self.target_pos[layout], rz),
-                "target_slot": self.target_slot[layout],
-                "path": rotate_z(self.path[layout], rz[..., None]),
-                "path_duration": self.path_duration[layout]}
+        return {
+            "slot_pos": torch.where(parked[..., None], sp, rotate_z(sp, rz)),
+            "slot_yaw": self.slot_yaw[layout] + rz,
+            "slot_dims": self.slot_dims[layout],
+            "target_pos": rotate_z(self.target_pos[layout], rz),
+            "target_slot": self.target_slot[layout],
+            "path": rotate_z(self.path[layout], rz[..., None]),
+            "path_duration": self.path_duration[layout],
+        }
 
 
 class Resets:
@@ -97,9 +110,23 @@ class Resets:
     ``stand_q`` / ``joint_lo`` / ``joint_hi`` (69,) rad; ``pelvis_height`` m of the standing pose on flat ground.
     """
 
-    def __init__(self, seed: int, plan: Plan, layouts: DeviceLayouts, held_out: bool, rotate: bool, reset,
-                 mid_plan_resets: bool, stand_q: torch.Tensor, joint_lo: torch.Tensor, joint_hi: torch.Tensor,
-                 pelvis_height: float, box_qpos: int, nq: int, nv: int):
+    def __init__(
+        self,
+        seed: int,
+        plan: Plan,
+        layouts: DeviceLayouts,
+        held_out: bool,
+        rotate: bool,
+        reset,
+        mid_plan_resets: bool,
+        stand_q: torch.Tensor,
+        joint_lo: torch.Tensor,
+        joint_hi: torch.Tensor,
+        pelvis_height: float,
+        box_qpos: int,
+        nq: int,
+        nv: int,
+    ):
         self.seed, self.plan, self.layouts, self.held_out = seed, plan, layouts, held_out
         self.turns = 4 if rotate else 1
         self.mid_plan_resets = bool(mid_plan_resets)
@@ -113,8 +140,14 @@ class Resets:
         # a constant built once: creating small tensors per step would copy from the host every step
         self._first_only = torch.nn.functional.one_hot(torch.tensor(0), plan.num_subtasks).float().to(dev)
 
-    def sample(self, world: torch.Tensor, episode: torch.Tensor, trial: torch.Tensor, curriculum: torch.Tensor,
-               success_ema: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def sample(
+        self,
+        world: torch.Tensor,
+        episode: torch.Tensor,
+        trial: torch.Tensor,
+        curriculum: torch.Tensor,
+        success_ema: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Layout index (N,), rotation (N,) in quarter turns and start subtask (N,) for every world ``world`` (N,) at
         its ``episode`` (N,) (held-out: its ``trial`` (N,)); ``curriculum`` () the open fraction of the pool."""
         n_layouts, turns = self.layouts.size, self.turns
@@ -139,8 +172,9 @@ class Resets:
         w = w * plan.trained
         return w / w.sum()
 
-    def standing_state(self, world: torch.Tensor, episode: torch.Tensor, layout: torch.Tensor, rot: torch.Tensor,
-                       start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def standing_state(
+        self, world: torch.Tensor, episode: torch.Tensor, layout: torch.Tensor, rot: torch.Tensor, start: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """qpos (N, nq), qvel (N, nv) at the start of subtask ``start`` (N,) of ``layout`` (N,) turned by ``rot``
         (N,) rad: the humanoid standing at the layout's start (noisy heading, joints and root velocity), the box
         where the layout puts it."""
@@ -154,10 +188,10 @@ class Resets:
         qpos[:, 0:2], qpos[:, 2] = xy, z
         qpos[:, 3:7] = yaw_quat(yaw)
         q = self.stand_q + self.joint_noise * u[:, 8:]
-        qpos[:, 7:7 + q.shape[1]] = torch.clamp(q, self.lo, self.hi)
+        qpos[:, 7 : 7 + q.shape[1]] = torch.clamp(q, self.lo, self.hi)
         bq = self.box_qpos
-        qpos[:, bq:bq + 3] = rotate_z(lay.box_pos[layout, start], rot)
-        qpos[:, bq + 3:bq + 7] = yaw_quat(lay.box_yaw[layout, start] + rot)
+        qpos[:, bq : bq + 3] = rotate_z(lay.box_pos[layout, start], rot)
+        qpos[:, bq + 3 : bq + 7] = yaw_quat(lay.box_yaw[layout, start] + rot)
         qvel = torch.zeros(n, self.nv, device=dev)
         qvel[:, 0:3] = self.vel_noise * u[:, 1:4]
         return qpos, qvel

@@ -72,15 +72,25 @@ def normal_at(key: wp.uint64, j: int, count: int) -> wp.float32:
 
 
 @wp.kernel
-def _uniform_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
-                    episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
+def _uniform_kernel(
+    seed: wp.uint64,
+    stream: wp.uint64,
+    world: wp.array(dtype=wp.int64),
+    episode: wp.array(dtype=wp.int64),
+    out: wp.array2d(dtype=wp.float32),
+):
     i, j = wp.tid()
     out[i, j] = uniform_at(_key(seed, stream, world[i], episode[i]), j)
 
 
 @wp.kernel
-def _normal_kernel(seed: wp.uint64, stream: wp.uint64, world: wp.array(dtype=wp.int64),
-                   episode: wp.array(dtype=wp.int64), out: wp.array2d(dtype=wp.float32)):
+def _normal_kernel(
+    seed: wp.uint64,
+    stream: wp.uint64,
+    world: wp.array(dtype=wp.int64),
+    episode: wp.array(dtype=wp.int64),
+    out: wp.array2d(dtype=wp.float32),
+):
     i, j = wp.tid()
     out[i, j] = normal_at(_key(seed, stream, world[i], episode[i]), j, out.shape[1])
 
@@ -93,10 +103,18 @@ def _draw(kernel, seed: int, world: torch.Tensor, episode: torch.Tensor, stream:
     wp.init()  # no-op once Warp is up; device_from_torch needs it
     w = world.to(torch.int64).contiguous()
     e = episode.to(torch.int64).contiguous()
-    wp.launch(kernel, dim=(w.shape[0], count), device=wp.device_from_torch(world.device),
-              inputs=[wp.uint64(seed % 2**64), wp.uint64(stream % 2**64), wp.from_torch(w, dtype=wp.int64),
-                      wp.from_torch(e, dtype=wp.int64)],
-              outputs=[wp.from_torch(out, dtype=wp.float32)])
+    wp.launch(
+        kernel,
+        dim=(w.shape[0], count),
+        device=wp.device_from_torch(world.device),
+        inputs=[
+            wp.uint64(seed % 2**64),
+            wp.uint64(stream % 2**64),
+            wp.from_torch(w, dtype=wp.int64),
+            wp.from_torch(e, dtype=wp.int64),
+        ],
+        outputs=[wp.from_torch(out, dtype=wp.float32)],
+    )
     return out
 
 

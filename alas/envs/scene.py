@@ -56,8 +56,15 @@ HEADBOARD_THICK, HEADBOARD_HEIGHT = 0.08, 0.45  # above the mattress
 FURNITURE = ("pedestal", "platform", "chair", "armchair", "sofa", "bed")
 SLOTS = ("box",) + FURNITURE
 SLOT_ID = {s: i for i, s in enumerate(SLOTS)}
-CATEGORY = {"box": "box", "pedestal": "pedestal", "platform": "platform", "chair": "chair",
-            "armchair": "armchair", "sofa": "sofa", "bed": "bed"}
+CATEGORY = {
+    "box": "box",
+    "pedestal": "pedestal",
+    "platform": "platform",
+    "chair": "chair",
+    "armchair": "armchair",
+    "sofa": "sofa",
+    "bed": "bed",
+}
 # geom names of each slot, in the order ``slot_geoms`` lays them out
 SLOT_GEOMS = {
     "box": ("box",),
@@ -127,8 +134,13 @@ def slot_geom_affine() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
         b_pos.append(pos[0]), b_size.append(size[0])
         a_pos.append(np.stack([pos[j + 1] - pos[0] for j in range(3)], -1))  # (G_s, 3, 3)
         a_size.append(np.stack([size[j + 1] - size[0] for j in range(3)], -1))
-    return (np.array(slots), np.concatenate(a_pos), np.concatenate(b_pos), np.concatenate(a_size),
-            np.concatenate(b_size))
+    return (
+        np.array(slots),
+        np.concatenate(a_pos),
+        np.concatenate(b_pos),
+        np.concatenate(a_size),
+        np.concatenate(b_size),
+    )
 
 
 def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
@@ -138,8 +150,12 @@ def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
 
 # Reference dims (hsi_facts section 5 medians) used to compile the model; worlds override them.
 DEFAULT_DIMS = {
-    "box": (0.4, 0.4, 0.4), "pedestal": (0.5, 0.5, 0.4), "platform": (1.2, 1.2, 0.3),
-    "chair": (0.5, 0.5, 0.46), "armchair": (0.6, 0.6, 0.45), "sofa": (0.9, 2.1, 0.42),
+    "box": (0.4, 0.4, 0.4),
+    "pedestal": (0.5, 0.5, 0.4),
+    "platform": (1.2, 1.2, 0.3),
+    "chair": (0.5, 0.5, 0.46),
+    "armchair": (0.6, 0.6, 0.45),
+    "sofa": (0.9, 2.1, 0.42),
     "bed": (2.05, 1.4, 0.5),
 }
 
@@ -163,8 +179,9 @@ class SceneIds:
     object_ngeom: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
-def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: ImportedScene | None = None,
-                     self_collision: bool = True) -> mujoco.MjSpec:
+def build_scene_spec(
+    humanoid: HumanoidCfg | None = None, imported: ImportedScene | None = None, self_collision: bool = True
+) -> mujoco.MjSpec:
     """Humanoid + room + every slot, with ALAS's physics options.
 
     ``self_collision=False``: the humanoid's geoms do not collide with each other (``disable_self_collision``).
@@ -176,15 +193,33 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: ImportedScen
     if not self_collision:
         disable_self_collision(spec)
     wb = spec.worldbody
-    walls = [] if imported is not None else [
-        (ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF), (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
-        (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2), (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2)]
+    walls = (
+        []
+        if imported is not None
+        else [
+            (ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
+            (-ROOM_HALF, 0, WALL_THICK / 2, ROOM_HALF),
+            (0, ROOM_HALF, ROOM_HALF, WALL_THICK / 2),
+            (0, -ROOM_HALF, ROOM_HALF, WALL_THICK / 2),
+        ]
+    )
     for i, (x, y, sx, sy) in enumerate(walls):
-        wb.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(x, y, WALL_HEIGHT / 2),
-                    size=(sx, sy, WALL_HEIGHT / 2), group=SCENE_GROUP,
-                    rgba=(0.85, 0.82, 0.75, 0.25))  # translucent: cameras outside the room still see in
-    colors = {"pedestal": (0.5, 0.5, 0.55, 1), "platform": (0.45, 0.35, 0.25, 1), "chair": (0.6, 0.3, 0.2, 1),
-              "armchair": (0.3, 0.45, 0.6, 1), "sofa": (0.35, 0.5, 0.35, 1), "bed": (0.7, 0.7, 0.85, 1)}
+        wb.add_geom(
+            name=f"wall{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=(x, y, WALL_HEIGHT / 2),
+            size=(sx, sy, WALL_HEIGHT / 2),
+            group=SCENE_GROUP,
+            rgba=(0.85, 0.82, 0.75, 0.25),
+        )  # translucent: cameras outside the room still see in
+    colors = {
+        "pedestal": (0.5, 0.5, 0.55, 1),
+        "platform": (0.45, 0.35, 0.25, 1),
+        "chair": (0.6, 0.3, 0.2, 1),
+        "armchair": (0.3, 0.45, 0.6, 1),
+        "sofa": (0.35, 0.5, 0.35, 1),
+        "bed": (0.7, 0.7, 0.85, 1),
+    }
     park = PARK_XY if imported is None else imported.park_xy
     for slot in SLOTS:
         pos, size = slot_geoms(slot, np.asarray([DEFAULT_DIMS[slot]]))
@@ -192,13 +227,29 @@ def build_scene_spec(humanoid: HumanoidCfg | None = None, imported: ImportedScen
         if slot == "box":
             body = wb.add_body(name="box", pos=park_position("box", park) + (0, 0, DEFAULT_DIMS["box"][2] / 2))
             body.add_freejoint(name="box_root")
-            body.add_geom(name="box", type=mujoco.mjtGeom.mjGEOM_BOX, size=size[0], group=BOX_GROUP,
-                          density=BOX_DENSITY, condim=3, friction=(1.0, 0.005, 0.0001), rgba=(0.8, 0.6, 0.3, 1))
+            body.add_geom(
+                name="box",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=size[0],
+                group=BOX_GROUP,
+                density=BOX_DENSITY,
+                condim=3,
+                friction=(1.0, 0.005, 0.0001),
+                rgba=(0.8, 0.6, 0.3, 1),
+            )
             continue
         body = wb.add_body(name=slot, pos=park_position(slot, park), mocap=True)
         for name, p, s in zip(SLOT_GEOMS[slot], pos, size):
-            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=p, size=s, group=SCENE_GROUP,
-                          condim=3, friction=(1.0, 0.005, 0.0001), rgba=colors[slot])
+            body.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=p,
+                size=s,
+                group=SCENE_GROUP,
+                condim=3,
+                friction=(1.0, 0.005, 0.0001),
+                rgba=colors[slot],
+            )
     if imported is not None:
         _add_imported(spec, imported)
     return spec
@@ -216,9 +267,17 @@ def _add_imported(spec: mujoco.MjSpec, imp: ImportedScene) -> None:
             # the house floor is seen by the height-map rays but does not collide: the plane floor (z = 0) is the
             # ground, and a second coplanar floor would double every foot contact
             solid = 0 if prefix == "hfloor" else 1
-            spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, group=SCENE_GROUP,
-                                    condim=3, friction=(1.0, 0.005, 0.0001), rgba=rgba, contype=solid,
-                                    conaffinity=solid)
+            spec.worldbody.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=name,
+                group=SCENE_GROUP,
+                condim=3,
+                friction=(1.0, 0.005, 0.0001),
+                rgba=rgba,
+                contype=solid,
+                conaffinity=solid,
+            )
 
 
 def scene_ids(m: mujoco.MjModel, imported: ImportedScene | None = None) -> SceneIds:
@@ -234,20 +293,30 @@ def scene_ids(m: mujoco.MjModel, imported: ImportedScene | None = None) -> Scene
         walls = np.array([m.geom(f"wall{i}").id for i in range(4)])
     else:
         walls = np.array([m.geom(f"hwall{k}").id for k in range(len(imported.wall_pieces))], dtype=np.int64)
-        extra["extra_floor_geoms"] = np.array([m.geom(f"hfloor{k}").id for k in range(len(imported.floor_pieces))],
-                                              dtype=np.int64)
-        extra["object_geom_start"] = np.array([m.geom(f"obj{j}_0").id for j in range(len(imported.objects))],
-                                              dtype=np.int64)
+        extra["extra_floor_geoms"] = np.array(
+            [m.geom(f"hfloor{k}").id for k in range(len(imported.floor_pieces))], dtype=np.int64
+        )
+        extra["object_geom_start"] = np.array(
+            [m.geom(f"obj{j}_0").id for j in range(len(imported.objects))], dtype=np.int64
+        )
         extra["object_ngeom"] = np.array([len(o.pieces) for o in imported.objects], dtype=np.int64)
-    return SceneIds(slot_body=body, slot_mocap=m.body_mocapid[body].copy(), slot_geom_start=start, slot_ngeom=n,
-                    box_qpos=int(m.jnt_qposadr[jnt]), box_qvel=int(m.jnt_dofadr[jnt]),
-                    floor_geom=m.geom("floor").id, wall_geoms=walls, **extra)
+    return SceneIds(
+        slot_body=body,
+        slot_mocap=m.body_mocapid[body].copy(),
+        slot_geom_start=start,
+        slot_ngeom=n,
+        box_qpos=int(m.jnt_qposadr[jnt]),
+        box_qvel=int(m.jnt_dofadr[jnt]),
+        floor_geom=m.geom("floor").id,
+        wall_geoms=walls,
+        **extra,
+    )
 
 
 def box_mass_inertia(dims: torch.Tensor, density: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Mass (N,) kg and principal inertia (N, 3) of solid boxes with full sides ``dims`` (N, 3) m and ``density``
     (N,) kg/m^3."""
     mass = density * dims.prod(-1)
-    sq = dims ** 2
+    sq = dims**2
     inertia = mass[:, None] / 12.0 * torch.stack([sq[:, 1] + sq[:, 2], sq[:, 0] + sq[:, 2], sq[:, 0] + sq[:, 1]], -1)
     return mass, inertia

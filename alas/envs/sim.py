@@ -38,8 +38,13 @@ import warp as wp
 from alas.runinfo import resolve_device
 
 # Overflows that lose contacts or constraint rows (solver iteration caps are not losses).
-LOSSY_OVERFLOW = int(mjw.OverflowType.NEFC | mjw.OverflowType.NJMAX_NNZ | mjw.OverflowType.BROADPHASE
-                     | mjw.OverflowType.NARROWPHASE | mjw.OverflowType.CCD)
+LOSSY_OVERFLOW = int(
+    mjw.OverflowType.NEFC
+    | mjw.OverflowType.NJMAX_NNZ
+    | mjw.OverflowType.BROADPHASE
+    | mjw.OverflowType.NARROWPHASE
+    | mjw.OverflowType.CCD
+)
 
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
@@ -111,10 +116,16 @@ def put_model(mjm: mujoco.MjModel, cfg: SimCfg, batch_sizes: dict[str, int] | No
 
 @wp.kernel
 def _check_worlds(
-    qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), vmax: float,
-    overflow: wp.array(dtype=int), lossy: int,
-    bad: wp.array(dtype=bool), any_bad: wp.array(dtype=int), unstable_count: wp.array(dtype=int),
-    overflow_count: wp.array(dtype=int), overflow_bits: wp.array(dtype=int),
+    qpos: wp.array2d(dtype=float),
+    qvel: wp.array2d(dtype=float),
+    vmax: float,
+    overflow: wp.array(dtype=int),
+    lossy: int,
+    bad: wp.array(dtype=bool),
+    any_bad: wp.array(dtype=int),
+    unstable_count: wp.array(dtype=int),
+    overflow_count: wp.array(dtype=int),
+    overflow_bits: wp.array(dtype=int),
 ):
     w = wp.tid()
     ok = bool(True)
@@ -139,8 +150,10 @@ def _check_worlds(
 @wp.kernel
 def _restore_state(
     mask: wp.array(dtype=bool),
-    src_qpos: wp.array2d(dtype=float), src_qvel: wp.array2d(dtype=float),
-    qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
+    src_qpos: wp.array2d(dtype=float),
+    src_qvel: wp.array2d(dtype=float),
+    qpos: wp.array2d(dtype=float),
+    qvel: wp.array2d(dtype=float),
 ):
     w = wp.tid()
     if not mask[w]:
@@ -154,8 +167,10 @@ def _restore_state(
 @wp.kernel
 def _restore_mocap(
     mask: wp.array(dtype=bool),
-    src_pos: wp.array2d(dtype=wp.vec3), src_quat: wp.array2d(dtype=wp.quat),
-    pos: wp.array2d(dtype=wp.vec3), quat: wp.array2d(dtype=wp.quat),
+    src_pos: wp.array2d(dtype=wp.vec3),
+    src_quat: wp.array2d(dtype=wp.quat),
+    pos: wp.array2d(dtype=wp.vec3),
+    quat: wp.array2d(dtype=wp.quat),
 ):
     w, k = wp.tid()
     if mask[w]:
@@ -236,10 +251,18 @@ class BatchedSim:
             self.m.opt.run_rne_postconstraint = self.cfg.contact_forces and k == last
             mjw.step(self.m, self.d)
         self._any_bad_wp.zero_()
-        wp.launch(_check_worlds, dim=self.num_envs,
-                  inputs=[self.d.qpos, self.d.qvel, float(self.cfg.unstable_qvel), self.d.overflow, LOSSY_OVERFLOW],
-                  outputs=[self._bad_wp, self._any_bad_wp, self._unstable_count_wp,
-                           self._overflow_count_wp, self._overflow_bits_wp])
+        wp.launch(
+            _check_worlds,
+            dim=self.num_envs,
+            inputs=[self.d.qpos, self.d.qvel, float(self.cfg.unstable_qvel), self.d.overflow, LOSSY_OVERFLOW],
+            outputs=[
+                self._bad_wp,
+                self._any_bad_wp,
+                self._unstable_count_wp,
+                self._overflow_count_wp,
+                self._overflow_bits_wp,
+            ],
+        )
         if self.use_cuda_graph and wp.is_conditional_graph_supported():
             wp.capture_if(self._any_bad_wp, on_true=self._reset_unstable)
         elif self.use_cuda_graph:  # old driver: reset (a no-op for healthy worlds) unconditionally
@@ -253,13 +276,19 @@ class BatchedSim:
 
     def _reset(self) -> None:
         mjw.reset_data(self.m, self.d, reset=self._reset_mask_wp)
-        wp.launch(_restore_state, dim=self.num_envs,
-                  inputs=[self._reset_mask_wp, self._reset_qpos_wp, self._reset_qvel_wp],
-                  outputs=[self.d.qpos, self.d.qvel])
+        wp.launch(
+            _restore_state,
+            dim=self.num_envs,
+            inputs=[self._reset_mask_wp, self._reset_qpos_wp, self._reset_qvel_wp],
+            outputs=[self.d.qpos, self.d.qvel],
+        )
         if self.mj_model.nmocap:
-            wp.launch(_restore_mocap, dim=(self.num_envs, self.mj_model.nmocap),
-                      inputs=[self._reset_mask_wp, self._reset_mpos_wp, self._reset_mquat_wp],
-                      outputs=[self.d.mocap_pos, self.d.mocap_quat])
+            wp.launch(
+                _restore_mocap,
+                dim=(self.num_envs, self.mj_model.nmocap),
+                inputs=[self._reset_mask_wp, self._reset_mpos_wp, self._reset_mquat_wp],
+                outputs=[self.d.mocap_pos, self.d.mocap_quat],
+            )
         mjw.kinematics(self.m, self.d)
 
     def _capture(self) -> None:
@@ -296,8 +325,14 @@ class BatchedSim:
                 self._physics()
 
     @torch.compiler.disable  # warp launches: one clean graph break when a caller runs under torch.compile
-    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor | None = None,
-                     mocap_pos: torch.Tensor | None = None, mocap_quat: torch.Tensor | None = None) -> None:
+    def reset_worlds(
+        self,
+        mask: torch.Tensor,
+        qpos: torch.Tensor,
+        qvel: torch.Tensor | None = None,
+        mocap_pos: torch.Tensor | None = None,
+        mocap_quat: torch.Tensor | None = None,
+    ) -> None:
         """Reset the worlds where ``mask`` (N,) is true to ``qpos`` (N, nq) / ``qvel`` (N, nv).
 
         Rows of unmasked worlds in the given tensors are ignored. ``ctrl``, warm
@@ -307,8 +342,10 @@ class BatchedSim:
         """
         n = self.num_envs
         if mask.shape != (n,) or qpos.shape != self.qpos.shape:
-            raise ValueError(f"reset_worlds: mask {tuple(mask.shape)} / qpos {tuple(qpos.shape)}; "
-                             f"expected ({n},) / {tuple(self.qpos.shape)}")
+            raise ValueError(
+                f"reset_worlds: mask {tuple(mask.shape)} / qpos {tuple(qpos.shape)}; "
+                f"expected ({n},) / {tuple(self.qpos.shape)}"
+            )
         self._reset_mask.copy_(mask)
         self._reset_qpos.copy_(qpos)
         if qvel is None:
@@ -328,8 +365,13 @@ class BatchedSim:
     def reset_staging(self) -> tuple[wp.array, wp.array, wp.array, wp.array, wp.array]:
         """The arrays a masked reset reads: mask (N,) bool, qpos (N, nq), qvel (N, nv), mocap pos (N, max(nmocap, 1))
         vec3 and quat (w, x, y, z); :meth:`reset_worlds` copies its arguments there."""
-        return (self._reset_mask_wp, self._reset_qpos_wp, self._reset_qvel_wp, self._reset_mpos_wp,
-                self._reset_mquat_wp)
+        return (
+            self._reset_mask_wp,
+            self._reset_qpos_wp,
+            self._reset_qvel_wp,
+            self._reset_mpos_wp,
+            self._reset_mquat_wp,
+        )
 
     def launch_reset(self) -> None:
         """Issue the launches of a masked reset from the staging arrays (:attr:`reset_staging`), without a graph of
@@ -346,5 +388,10 @@ class BatchedSim:
         cnt = self.overflow_count.cpu().numpy()
         bits = int(np.bitwise_or.reduce(self.overflow_bits.cpu().numpy()))
         names = [t.name for t in mjw.OverflowType if t.value and t.name != "ALL" and bits & t.value]
-        return {"worlds_lost_contacts": int((cnt > 0).sum()), "lossy_steps": int(cnt.sum()),
-                "types": names, "nconmax": self.cfg.nconmax, "njmax": self.cfg.njmax}
+        return {
+            "worlds_lost_contacts": int((cnt > 0).sum()),
+            "lossy_steps": int(cnt.sum()),
+            "types": names,
+            "nconmax": self.cfg.nconmax,
+            "njmax": self.cfg.njmax,
+        }

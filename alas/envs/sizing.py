@@ -16,8 +16,17 @@ import torch
 from alas.envs.scene import SLOT_ID, SLOTS, SceneIds, box_mass_inertia, slot_geom_affine
 from alas.envs.sim import BatchedSim
 
-PER_WORLD_FIELDS = ("geom_size", "geom_pos", "geom_aabb", "geom_rbound", "body_mass", "body_inertia",
-                    "body_subtreemass", "body_invweight0", "dof_invweight0")
+PER_WORLD_FIELDS = (
+    "geom_size",
+    "geom_pos",
+    "geom_aabb",
+    "geom_rbound",
+    "body_mass",
+    "body_inertia",
+    "body_subtreemass",
+    "body_invweight0",
+    "dof_invweight0",
+)
 
 
 class WorldSizer:
@@ -31,16 +40,19 @@ class WorldSizer:
         self._fields = {f: sim.model_field(f) for f in PER_WORLD_FIELDS}  # (N, ...) writable views
         g0 = int(ids.slot_geom_start[0])
         g1 = int(ids.slot_geom_start[len(SLOTS) - 1] + ids.slot_ngeom[len(SLOTS) - 1])
-        if g1 - g0 != int(ids.slot_ngeom[:len(SLOTS)].sum()):
+        if g1 - g0 != int(ids.slot_ngeom[: len(SLOTS)].sum()):
             raise AssertionError("slot geoms are not contiguous in the compiled model")
         self._geom_range = slice(g0, g1)
-        self._geom_affine = tuple(torch.as_tensor(x, device=sim.device, dtype=torch.long if i == 0 else torch.float32)
-                                  for i, x in enumerate(slot_geom_affine()))
+        self._geom_affine = tuple(
+            torch.as_tensor(x, device=sim.device, dtype=torch.long if i == 0 else torch.float32)
+            for i, x in enumerate(slot_geom_affine())
+        )
         self.box_body = int(ids.slot_body[SLOT_ID["box"]])
         self._box_dof = int(ids.box_qvel)
 
-    def apply(self, mask: torch.Tensor, slot_dims: torch.Tensor,
-              density: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def apply(
+        self, mask: torch.Tensor, slot_dims: torch.Tensor, density: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Size the worlds in ``mask`` (N,) by their slots' ``slot_dims`` (N, S, 3) m and box ``density`` (N,) kg/m^3.
 
         Returns every world's box half sizes (N, 3) m and mass (N,) kg for these dims (valid where ``mask``).
@@ -68,5 +80,5 @@ class WorldSizer:
         bw = self._fields["body_invweight0"]  # (N, nbody, 2)
         bw[:, b] = torch.where(mask[:, None], torch.stack([inv_m, inv_i], -1), bw[:, b])
         dw, d0 = self._fields["dof_invweight0"], self._box_dof  # (N, nv)
-        dw[:, d0:d0 + 6] = torch.where(mask[:, None], torch.stack([inv_m] * 3 + [inv_i] * 3, -1), dw[:, d0:d0 + 6])
+        dw[:, d0 : d0 + 6] = torch.where(mask[:, None], torch.stack([inv_m] * 3 + [inv_i] * 3, -1), dw[:, d0 : d0 + 6])
         return dims / 2, mass

@@ -6,5 +6,15 @@
 from alas.eval.metrics import CellMetrics, SeedMetrics, Stat, aggregate, per_seed, summarize
 from alas.eval.records import EpisodeRecord, RecordError, read_jsonl, write_jsonl
 
-__all__ = ["CellMetrics", "EpisodeRecord", "RecordError", "SeedMetrics", "Stat", "aggregate",
-           "per_seed", "read_jsonl", "summarize", "write_jsonl"]
+__all__ = [
+    "CellMetrics",
+    "EpisodeRecord",
+    "RecordError",
+    "SeedMetrics",
+    "Stat",
+    "aggregate",
+    "per_seed",
+    "read_jsonl",
+    "summarize",
+    "write_jsonl",
+]

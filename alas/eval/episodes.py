@@ -32,8 +32,9 @@ def plan_skills(env) -> tuple[str, ...]:
     return tuple(getattr(env.plan, "skills", env.plan))
 
 
-def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: str, seed: int,
-                    method: str = "", train_seed: int = -1) -> list[EpisodeRecord]:
+def episode_records(
+    ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: str, seed: int, method: str = "", train_seed: int = -1
+) -> list[EpisodeRecord]:
     """One record per world with ``ep["done"]``, in world order (one host transfer when any is done).
 
     Raises ``KeyError`` naming a missing key, ``ValueError`` when ``outcome`` /
@@ -50,22 +51,36 @@ def episode_records(ep: Mapping[str, torch.Tensor], plan: Sequence[str], task: s
     rows = {k: ep[k][ids].detach().cpu() for k in EPISODE_KEYS if k != "done"}
     for k in ("outcome", "success_time"):
         if rows[k].ndim != 2 or rows[k].shape[1] != len(plan):
-            raise ValueError(f"extras['records']['{k}'] has shape {tuple(ep[k].shape)}, expected (N, {len(plan)}) "
-                             f"for the plan {list(plan)}")
+            raise ValueError(
+                f"extras['records']['{k}'] has shape {tuple(ep[k].shape)}, expected (N, {len(plan)}) "
+                f"for the plan {list(plan)}"
+            )
     cols = {k: v.tolist() for k, v in rows.items()}
     out = []
     for i, w in enumerate(ids.tolist()):
         try:
-            out.append(EpisodeRecord(
-                task=task, plan=list(plan), outcome=cols["outcome"][i],
-                success_time_s=[None if math.isnan(t) else t for t in cols["success_time"][i]],
-                fall=bool(cols["fall"][i]), timeout=bool(cols["timeout"][i]), total_time_s=cols["total_time"][i],
-                seed=int(seed), scene_id=int(cols["layout"][i]), world=int(w), episode=int(cols["episode"][i]),
-                method=method, train_seed=int(train_seed), trial=int(cols["trial"][i]),
-            ))
+            out.append(
+                EpisodeRecord(
+                    task=task,
+                    plan=list(plan),
+                    outcome=cols["outcome"][i],
+                    success_time_s=[None if math.isnan(t) else t for t in cols["success_time"][i]],
+                    fall=bool(cols["fall"][i]),
+                    timeout=bool(cols["timeout"][i]),
+                    total_time_s=cols["total_time"][i],
+                    seed=int(seed),
+                    scene_id=int(cols["layout"][i]),
+                    world=int(w),
+                    episode=int(cols["episode"][i]),
+                    method=method,
+                    train_seed=int(train_seed),
+                    trial=int(cols["trial"][i]),
+                )
+            )
         except RecordError as e:
-            raise ValueError(f"extras['records'] of world {w} (trial {cols['trial'][i]}) is not a valid "
-                             f"episode record: {e}") from e
+            raise ValueError(
+                f"extras['records'] of world {w} (trial {cols['trial'][i]}) is not a valid episode record: {e}"
+            ) from e
     return out
 
 
@@ -77,8 +92,9 @@ class EpisodeCollector:
     trial-index contract). ``records()`` is sorted by trial index.
     """
 
-    def __init__(self, num_trials: int, plan: Sequence[str], task: str, seed: int, method: str = "",
-                 train_seed: int = -1):
+    def __init__(
+        self, num_trials: int, plan: Sequence[str], task: str, seed: int, method: str = "", train_seed: int = -1
+    ):
         if num_trials < 1:
             raise ValueError(f"num_trials must be >= 1, got {num_trials}")
         self.num_trials = num_trials
@@ -94,8 +110,10 @@ class EpisodeCollector:
             if rec.trial < 0:
                 raise ValueError(f"world {rec.world} reported trial index {rec.trial}")
             if rec.trial in self._by_trial:
-                raise ValueError(f"trial {rec.trial} finished twice (worlds {self._by_trial[rec.trial].world} and "
-                                 f"{rec.world}): the env must give world w the trials w + j * num_envs")
+                raise ValueError(
+                    f"trial {rec.trial} finished twice (worlds {self._by_trial[rec.trial].world} and "
+                    f"{rec.world}): the env must give world w the trials w + j * num_envs"
+                )
             self._by_trial[rec.trial] = rec
             added += 1
         return added

@@ -184,8 +184,17 @@ class CellMetrics:
     egr_strict: Stat
 
 
-_SEED_STATS = ("carry_grasp", "carry_transport", "lh_mean", "lh_strict", "time_all",
-               "time_success", "fall_rate", "timeout_rate", "sgr")
+_SEED_STATS = (
+    "carry_grasp",
+    "carry_transport",
+    "lh_mean",
+    "lh_strict",
+    "time_all",
+    "time_success",
+    "fall_rate",
+    "timeout_rate",
+    "sgr",
+)
 
 
 def aggregate(
@@ -209,17 +218,19 @@ def aggregate(
                     egr.append(ratio(s.lh_mean, ref.lh_mean))
                     egr_strict.append(ratio(s.lh_strict, ref.lh_strict))
         plan = group[0].plan
-        out.append(CellMetrics(
-            method=method,
-            task=task,
-            plan=plan,
-            train_seeds=tuple(s.train_seed for s in group),
-            n_trials=sum(s.n for s in group),
-            subtask_rates=tuple(mean_std([s.subtask_rates[i] for s in group], ddof) for i in range(len(plan))),
-            egr=mean_std(egr, ddof),
-            egr_strict=mean_std(egr_strict, ddof),
-            **{f: mean_std([getattr(s, f) for s in group], ddof) for f in _SEED_STATS},
-        ))
+        out.append(
+            CellMetrics(
+                method=method,
+                task=task,
+                plan=plan,
+                train_seeds=tuple(s.train_seed for s in group),
+                n_trials=sum(s.n for s in group),
+                subtask_rates=tuple(mean_std([s.subtask_rates[i] for s in group], ddof) for i in range(len(plan))),
+                egr=mean_std(egr, ddof),
+                egr_strict=mean_std(egr_strict, ddof),
+                **{f: mean_std([getattr(s, f) for s in group], ddof) for f in _SEED_STATS},
+            )
+        )
     return out
 
 
@@ -247,8 +258,11 @@ def skill_rates(cells: Sequence[CellMetrics], method: str, source: str = REFEREN
     single-skill task cell (task name == skill). Missing skills are absent.
     """
     if source == "single":
-        return {k: c.subtask_rates[0] for k in ("follow", "carry", "climb", "sit")
-                if (c := find_cell(cells, method, k)) is not None}
+        return {
+            k: c.subtask_rates[0]
+            for k in ("follow", "carry", "climb", "sit")
+            if (c := find_cell(cells, method, k)) is not None
+        }
     cell = find_cell(cells, method, source)
     if cell is None:
         return {}

@@ -47,12 +47,27 @@ def _pv(mean: float, std: float | None = None) -> PaperValue:
 
 # Table 1: success rates, LH1 task, 10 seeds.
 TABLE1: dict[str, dict[str, PaperValue]] = {
-    "CML": {"follow": _pv(0.95, 0.03), "carry": _pv(0.25, 0.08), "climb": _pv(0.00, 0.00),
-            "sit": _pv(0.00, 0.00), "lh1": _pv(0.30, 0.07)},
-    "TokenHSI": {"follow": _pv(1.00, 0.01), "carry": _pv(1.00, 0.02), "climb": _pv(0.19, 0.06),
-                 "sit": _pv(0.01, 0.02), "lh1": _pv(0.55, 0.09)},
-    "ALAS": {"follow": _pv(0.98, 0.02), "carry": _pv(0.97, 0.03), "climb": _pv(0.51, 0.04),
-             "sit": _pv(0.42, 0.05), "lh1": _pv(0.72, 0.04)},
+    "CML": {
+        "follow": _pv(0.95, 0.03),
+        "carry": _pv(0.25, 0.08),
+        "climb": _pv(0.00, 0.00),
+        "sit": _pv(0.00, 0.00),
+        "lh1": _pv(0.30, 0.07),
+    },
+    "TokenHSI": {
+        "follow": _pv(1.00, 0.01),
+        "carry": _pv(1.00, 0.02),
+        "climb": _pv(0.19, 0.06),
+        "sit": _pv(0.01, 0.02),
+        "lh1": _pv(0.55, 0.09),
+    },
+    "ALAS": {
+        "follow": _pv(0.98, 0.02),
+        "carry": _pv(0.97, 0.03),
+        "climb": _pv(0.51, 0.04),
+        "sit": _pv(0.42, 0.05),
+        "lh1": _pv(0.72, 0.04),
+    },
 }
 
 
@@ -69,24 +84,64 @@ class Table2Row:
 
 TABLE2: dict[str, dict[str, Table2Row]] = {
     "lh2": {
-        "HLR": Table2Row((_pv(0.91, 0.05), _pv(0.42, 0.09), _pv(0.10, 0.03), None, _pv(0.00, 0.00)),
-                         _pv(115.2, 12.4), _pv(0.28, 0.08), _pv(0.00, 0.00), _pv(0.62, 0.10)),
-        "PULSE": Table2Row((_pv(0.88, 0.06), _pv(0.35, 0.11), _pv(0.08, 0.04), None, _pv(0.00, 0.00)),
-                           _pv(128.5, 15.1), _pv(0.21, 0.07), _pv(0.00, 0.00), _pv(0.55, 0.12)),
-        "TokenHSI": Table2Row((_pv(1.00, 0.01), _pv(0.56, 0.08), _pv(0.13, 0.03), None, _pv(0.01, 0.02)),
-                              _pv(99.0, 8.5), _pv(0.42, 0.09), _pv(0.01, 0.02), _pv(0.76, 0.07)),
-        "ALAS": Table2Row((_pv(1.00, 0.01), _pv(0.96, 0.03), _pv(0.67, 0.05), None, _pv(0.16, 0.05)),
-                          _pv(85.0, 6.2), _pv(0.70, 0.05), _pv(0.08, 0.02), _pv(0.97, 0.02)),
+        "HLR": Table2Row(
+            (_pv(0.91, 0.05), _pv(0.42, 0.09), _pv(0.10, 0.03), None, _pv(0.00, 0.00)),
+            _pv(115.2, 12.4),
+            _pv(0.28, 0.08),
+            _pv(0.00, 0.00),
+            _pv(0.62, 0.10),
+        ),
+        "PULSE": Table2Row(
+            (_pv(0.88, 0.06), _pv(0.35, 0.11), _pv(0.08, 0.04), None, _pv(0.00, 0.00)),
+            _pv(128.5, 15.1),
+            _pv(0.21, 0.07),
+            _pv(0.00, 0.00),
+            _pv(0.55, 0.12),
+        ),
+        "TokenHSI": Table2Row(
+            (_pv(1.00, 0.01), _pv(0.56, 0.08), _pv(0.13, 0.03), None, _pv(0.01, 0.02)),
+            _pv(99.0, 8.5),
+            _pv(0.42, 0.09),
+            _pv(0.01, 0.02),
+            _pv(0.76, 0.07),
+        ),
+        "ALAS": Table2Row(
+            (_pv(1.00, 0.01), _pv(0.96, 0.03), _pv(0.67, 0.05), None, _pv(0.16, 0.05)),
+            _pv(85.0, 6.2),
+            _pv(0.70, 0.05),
+            _pv(0.08, 0.02),
+            _pv(0.97, 0.02),
+        ),
     },
     "lh3": {
-        "HLR": Table2Row((_pv(0.89, 0.06), _pv(0.38, 0.10), _pv(0.15, 0.04), _pv(0.05, 0.03), _pv(0.00, 0.00)),
-                         _pv(120.8, 14.2), _pv(0.25, 0.07), _pv(0.45, 0.08), _pv(0.58, 0.11)),
-        "PULSE": Table2Row((_pv(0.85, 0.08), _pv(0.31, 0.09), _pv(0.12, 0.05), _pv(0.02, 0.02), _pv(0.00, 0.00)),
-                           _pv(135.2, 18.3), _pv(0.18, 0.08), _pv(0.38, 0.09), _pv(0.50, 0.13)),
-        "TokenHSI": Table2Row((_pv(1.00, 0.01), _pv(0.50, 0.07), _pv(0.21, 0.03), _pv(0.20, 0.06), _pv(0.00, 0.00)),
-                              _pv(102.9, 9.2), _pv(0.38, 0.09), _pv(0.67, 0.07), _pv(0.69, 0.08)),
-        "ALAS": Table2Row((_pv(1.00, 0.01), _pv(0.95, 0.03), _pv(0.50, 0.06), _pv(0.40, 0.06), _pv(0.10, 0.04)),
-                          _pv(97.6, 7.1), _pv(0.59, 0.06), _pv(0.13, 0.03), _pv(0.81, 0.05)),
+        "HLR": Table2Row(
+            (_pv(0.89, 0.06), _pv(0.38, 0.10), _pv(0.15, 0.04), _pv(0.05, 0.03), _pv(0.00, 0.00)),
+            _pv(120.8, 14.2),
+            _pv(0.25, 0.07),
+            _pv(0.45, 0.08),
+            _pv(0.58, 0.11),
+        ),
+        "PULSE": Table2Row(
+            (_pv(0.85, 0.08), _pv(0.31, 0.09), _pv(0.12, 0.05), _pv(0.02, 0.02), _pv(0.00, 0.00)),
+            _pv(135.2, 18.3),
+            _pv(0.18, 0.08),
+            _pv(0.38, 0.09),
+            _pv(0.50, 0.13),
+        ),
+        "TokenHSI": Table2Row(
+            (_pv(1.00, 0.01), _pv(0.50, 0.07), _pv(0.21, 0.03), _pv(0.20, 0.06), _pv(0.00, 0.00)),
+            _pv(102.9, 9.2),
+            _pv(0.38, 0.09),
+            _pv(0.67, 0.07),
+            _pv(0.69, 0.08),
+        ),
+        "ALAS": Table2Row(
+            (_pv(1.00, 0.01), _pv(0.95, 0.03), _pv(0.50, 0.06), _pv(0.40, 0.06), _pv(0.10, 0.04)),
+            _pv(97.6, 7.1),
+            _pv(0.59, 0.06),
+            _pv(0.13, 0.03),
+            _pv(0.81, 0.05),
+        ),
     },
 }
 
@@ -169,13 +224,23 @@ def check_paper(time_limit_s: float = DEFAULT_TIME_CAP_S) -> list[PaperCheck]:
     out = []
     for method, rows in TABLE1.items():
         skills = [rows[k].mean for k in ("follow", "carry", "climb", "sit")]
-        out.append(_check("table1", "lh1", method, "lh", rows["lh1"].mean, sum(skills) / 4,
-                          _mean_iv([_iv(x) for x in skills])))
+        out.append(
+            _check("table1", "lh1", method, "lh", rows["lh1"].mean, sum(skills) / 4, _mean_iv([_iv(x) for x in skills]))
+        )
     for task, methods in TABLE2.items():
         for method, row in methods.items():
             present = [v.mean for v in row.subtasks if v is not None]
-            out.append(_check("table2", task, method, "lh", row.lh.mean, sum(present) / len(present),
-                              _mean_iv([_iv(x) for x in present])))
+            out.append(
+                _check(
+                    "table2",
+                    task,
+                    method,
+                    "lh",
+                    row.lh.mean,
+                    sum(present) / len(present),
+                    _mean_iv([_iv(x) for x in present]),
+                )
+            )
             first: dict[str, float | None] = {"climb": None, "sit": None}
             for slot, v in zip(TABLE2_SLOTS, row.subtasks):
                 if v is not None and first.get(slot) is None:
@@ -184,18 +249,40 @@ def check_paper(time_limit_s: float = DEFAULT_TIME_CAP_S) -> list[PaperCheck]:
             out.append(_check("table2", task, method, "sgr", row.sgr.mean, point, bounds))
             if method in TABLE1:
                 lh1 = TABLE1[method]["lh1"].mean
-                out.append(_check("table2", task, method, "egr", row.egr.mean, row.lh.mean / lh1,
-                                  _div_iv(_iv(row.lh.mean), _iv(lh1))))
+                out.append(
+                    _check(
+                        "table2",
+                        task,
+                        method,
+                        "egr",
+                        row.egr.mean,
+                        row.lh.mean / lh1,
+                        _div_iv(_iv(row.lh.mean), _iv(lh1)),
+                    )
+                )
             t = row.time_s.mean
-            out.append(PaperCheck("table2", task, method, "time_within_limit", t, min(t, time_limit_s),
-                                  0.0, time_limit_s, t <= time_limit_s))
+            out.append(
+                PaperCheck(
+                    "table2",
+                    task,
+                    method,
+                    "time_within_limit",
+                    t,
+                    min(t, time_limit_s),
+                    0.0,
+                    time_limit_s,
+                    t <= time_limit_s,
+                )
+            )
     full, alas3 = TABLE3["Full"], TABLE2[TABLE3_TASK]["ALAS"]
-    for q, pub, other in (("egr", full.egr, alas3.egr.mean), ("sgr", full.sgr, alas3.sgr.mean),
-                          ("lh", full.lh, alas3.lh.mean)):
+    for q, pub, other in (
+        ("egr", full.egr, alas3.egr.mean),
+        ("sgr", full.sgr, alas3.sgr.mean),
+        ("lh", full.lh, alas3.lh.mean),
+    ):
         out.append(_check("table3", TABLE3_TASK, "Full", f"{q}_equals_table2", pub, other, (other, other)))
     lh1 = TABLE1["ALAS"]["lh1"].mean
-    out.append(_check("table3", TABLE3_TASK, "Full", "egr", full.egr, full.lh / lh1,
-                      _div_iv(_iv(full.lh), _iv(lh1))))
+    out.append(_check("table3", TABLE3_TASK, "Full", "egr", full.egr, full.lh / lh1, _div_iv(_iv(full.lh), _iv(lh1))))
     return out
 
 

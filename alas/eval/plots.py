@@ -47,8 +47,9 @@ def _grouped_bars(ax, groups: Sequence[str], series: dict[str, list[Stat | None]
     ax.legend(fontsize="small")
 
 
-def plot_skill_bars(cells: Sequence[CellMetrics], methods: Sequence[str], path: str | Path,
-                    skill_source: str = REFERENCE_TASK) -> Path:
+def plot_skill_bars(
+    cells: Sequence[CellMetrics], methods: Sequence[str], path: str | Path, skill_source: str = REFERENCE_TASK
+) -> Path:
     """Grouped bars: Follow, Carry, Climb, Sit (``metrics.skill_rates``) and LH1 (``lh_mean``)."""
     plt = _pyplot()
     groups = ["Follow", "Carry", "Climb", "Sit", "LH1"]
@@ -67,14 +68,14 @@ def plot_skill_bars(cells: Sequence[CellMetrics], methods: Sequence[str], path: 
     return Path(path)
 
 
-def plot_generalisation(cells: Sequence[CellMetrics], methods: Sequence[str], path: str | Path,
-                        tasks: Sequence[str] = ("lh2", "lh3")) -> Path:
+def plot_generalisation(
+    cells: Sequence[CellMetrics], methods: Sequence[str], path: str | Path, tasks: Sequence[str] = ("lh2", "lh3")
+) -> Path:
     """Two panels (EGR, SGR), groups = tasks, bars = methods, error bars = std."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4))
     for ax, metric in zip(axes, ("egr", "sgr")):
-        series = {m: [getattr(c, metric) if (c := find_cell(cells, m, t)) else None for t in tasks]
-                  for m in methods}
+        series = {m: [getattr(c, metric) if (c := find_cell(cells, m, t)) else None for t in tasks] for m in methods}
         _grouped_bars(ax, [t.upper() for t in tasks], series)
         ax.set_title(metric.upper())
     fig.tight_layout()
@@ -102,8 +103,12 @@ def read_scalars(logdir: str | Path, tags: Sequence[str]) -> dict[str, tuple[lis
     return out
 
 
-def plot_learning_curves(logdirs: str | Path | Sequence[str | Path], tags: Sequence[str],
-                         path: str | Path, labels: Sequence[str] | None = None) -> Path:
+def plot_learning_curves(
+    logdirs: str | Path | Sequence[str | Path],
+    tags: Sequence[str],
+    path: str | Path,
+    labels: Sequence[str] | None = None,
+) -> Path:
     """One subplot per tag (stacked vertically), one line per run directory."""
     plt = _pyplot()
     runs = [logdirs] if isinstance(logdirs, (str, Path)) else list(logdirs)

@@ -50,9 +50,14 @@ from alas.envs.observations import SELF_FIELDS, env_fields, field_slices
 from alas.models.alas_policy import STREAMS
 
 RAW_FRAME = {"z_self": ("x_self", "self"), "z_env": ("x_env", "env")}  # latent -> (raw frame's name, its obs group)
-REFERENCES = (("r2_copy_current_frame", "R2 copy t"), ("r2_raw_frame", "R2 raw frame"),  # report key -> column label,
-              ("r2_field_window", "R2 own window"), ("r2_probe_current_frame", "R2 probe of t"),  # in print order
-              ("r2_decoder_current_frame", "R2 decoder of t"), ("r2_both_latents", "R2 both latents"))
+REFERENCES = (
+    ("r2_copy_current_frame", "R2 copy t"),
+    ("r2_raw_frame", "R2 raw frame"),  # report key -> column label,
+    ("r2_field_window", "R2 own window"),
+    ("r2_probe_current_frame", "R2 probe of t"),  # in print order
+    ("r2_decoder_current_frame", "R2 decoder of t"),
+    ("r2_both_latents", "R2 both latents"),
+)
 DECODERS = {"z_self": ("self_decoder", "self_input"), "z_env": ("env_decoder", "env_input")}  # latent -> (decoder,
 # the normalised encoder input it reconstructs); read only where that input is the probed group alone (STREAMS)
 
@@ -114,8 +119,11 @@ def collect(env, actor, steps: int, probed=None, tokens: str = "last") -> ProbeD
     dec, dec_y = {k: [] for k in PROBES}, {k: [] for k in PROBES}
     routing = STREAMS.get(getattr(probed, "branches", None), {})
     # target -> (decoder, its latent, the input it reconstructs, the field's slice of that input)
-    decoders = {t: (getattr(probed, DECODERS[z][0]), z, DECODERS[z][1], pick[g][f]) for t, (z, g, f) in PROBES.items()
-                if routing.get(DECODERS[z][1]) == (g,) and hasattr(probed, DECODERS[z][0])}
+    decoders = {
+        t: (getattr(probed, DECODERS[z][0]), z, DECODERS[z][1], pick[g][f])
+        for t, (z, g, f) in PROBES.items()
+        if routing.get(DECODERS[z][1]) == (g,) and hasattr(probed, DECODERS[z][0])
+    }
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(steps):
@@ -159,16 +167,23 @@ def probe(data: ProbeData, train_frac: float = 0.75, lam: float = 1e-3) -> dict[
     if train.all() or not train.any():
         raise ValueError(f"probe split: need worlds on both sides (have {n_worlds}, train_frac={train_frac})")
     out = {}
-    both = (torch.cat([data.latents["z_self"], data.latents["z_env"]], 1)  # (M, d_self + d_env)
-            if "z_self" in data.latents and "z_env" in data.latents else None)
+    both = (
+        torch.cat([data.latents["z_self"], data.latents["z_env"]], 1)  # (M, d_self + d_env)
+        if "z_self" in data.latents and "z_env" in data.latents
+        else None
+    )
     for t, (z, _, _) in PROBES.items():
         if z not in data.latents:  # ablations without that encoder
             continue
         y = data.next[t].float()
-        out[t] = {"latent": z, "r2_probe": _fit_r2(data.latents[z], y, train, lam),
-                  "r2_probe_current_frame": _fit_r2(data.latents[z], data.now[t].float(), train, lam),
-                  "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
-                  "train_rows": int(train.sum()), "test_rows": int((~train).sum())}
+        out[t] = {
+            "latent": z,
+            "r2_probe": _fit_r2(data.latents[z], y, train, lam),
+            "r2_probe_current_frame": _fit_r2(data.latents[z], data.now[t].float(), train, lam),
+            "r2_copy_current_frame": r2(data.now[t][~train], y[~train]),
+            "train_rows": int(train.sum()),
+            "test_rows": int((~train).sum()),
+        }
         raw = RAW_FRAME[z][0]
         if raw in data.latents:
             out[t]["r2_raw_frame"] = _fit_r2(data.latents[raw], y, train, lam)
@@ -200,8 +215,10 @@ def stage1_encoders(actor, checkpoint: str, device: str):
         res = enc.load_state_dict(ref.get(key, {}), strict=False)  # the reference holds parameters, not buffers
         missing = set(res.missing_keys) & {n for n, _ in enc.named_parameters()}
         if missing or res.unexpected_keys:
-            raise SystemExit(f"{checkpoint}: stage-1 reference of the {key} encoder does not fit it (missing "
-                             f"{sorted(missing)}, unexpected {res.unexpected_keys})")
+            raise SystemExit(
+                f"{checkpoint}: stage-1 reference of the {key} encoder does not fit it (missing "
+                f"{sorted(missing)}, unexpected {res.unexpected_keys})"
+            )
     return probed
 
 
@@ -213,11 +230,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lam", type=float, default=1e-3, help="ridge penalty on standardised latents")
-    p.add_argument("--encoders", choices=("current", "stage1"), default="current",
-                   help="current: the checkpoint's encoders; stage1: the weights saved at the end of stage 1 (the "
-                        "checkpoint's stage reference theta*, the stage-1 acceptance test from any later checkpoint)")
-    p.add_argument("--tokens", choices=("last", "all"), default="last",
-                   help="last: probe each latent's current-frame token; all: the window's T tokens, flattened")
+    p.add_argument(
+        "--encoders",
+        choices=("current", "stage1"),
+        default="current",
+        help="current: the checkpoint's encoders; stage1: the weights saved at the end of stage 1 (the "
+        "checkpoint's stage reference theta*, the stage-1 acceptance test from any later checkpoint)",
+    )
+    p.add_argument(
+        "--tokens",
+        choices=("last", "all"),
+        default="last",
+        help="last: probe each latent's current-frame token; all: the window's T tokens, flattened",
+    )
     p.add_argument("--out", default=None, help="write the report as JSON here")
     a = p.parse_args(argv)
 
@@ -240,17 +265,35 @@ def main(argv: list[str] | None = None) -> None:
     if a.encoders == "stage1":
         probed = stage1_encoders(actor, a.checkpoint, device)
     report = probe(collect(env, actor, a.steps, probed, a.tokens), lam=a.lam)
-    print(f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
-          f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):")
-    print(f"{'target':<18}{'latent':<8}{'R2 probe':>10}" + "".join(f"{lab:>{len(lab) + 2}}" for _, lab in REFERENCES)
-          + "  accepted")
+    print(
+        f"linear probes on {a.checkpoint}, {a.encoders} encoders, {a.tokens} tokens ({cfg.task.name}, "
+        f"{a.num_envs} worlds x {a.steps} steps, held-out worlds):"
+    )
+    print(
+        f"{'target':<18}{'latent':<8}{'R2 probe':>10}"
+        + "".join(f"{lab:>{len(lab) + 2}}" for _, lab in REFERENCES)
+        + "  accepted"
+    )
     for t, r in report.items():
-        print(f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}"
-              + "".join(f"{r.get(k, float('nan')):>{len(lab) + 2}.3f}" for k, lab in REFERENCES) + f"  {r['accepted']}")
+        print(
+            f"{t:<18}{r['latent']:<8}{r['r2_probe']:>10.3f}"
+            + "".join(f"{r.get(k, float('nan')):>{len(lab) + 2}.3f}" for k, lab in REFERENCES)
+            + f"  {r['accepted']}"
+        )
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"checkpoint": a.checkpoint, "encoders": a.encoders, "tokens": a.tokens, "steps": a.steps,
-                       "num_envs": a.num_envs, "probes": report}, f, indent=2)
+            json.dump(
+                {
+                    "checkpoint": a.checkpoint,
+                    "encoders": a.encoders,
+                    "tokens": a.tokens,
+                    "steps": a.steps,
+                    "num_envs": a.num_envs,
+                    "probes": report,
+                },
+                f,
+                indent=2,
+            )
 
 
 if __name__ == "__main__":

@@ -68,8 +68,10 @@ class Recording:
         if self.subtask.shape != (n,):
             raise RecordingError("subtask", f"expected shape ({n},), got {self.subtask.shape}")
         if np.any(self.subtask < NO_SUBTASK) or np.any(self.subtask >= len(self.subtask_names)):
-            raise RecordingError("subtask", f"indices must lie in [{NO_SUBTASK}, {len(self.subtask_names)}) "
-                                            f"(subtask_names={self.subtask_names})")
+            raise RecordingError(
+                "subtask",
+                f"indices must lie in [{NO_SUBTASK}, {len(self.subtask_names)}) (subtask_names={self.subtask_names})",
+            )
         if not (self.fps > 0):
             raise RecordingError("fps", f"must be positive, got {self.fps}")
         self.fps = float(self.fps)
@@ -90,8 +92,15 @@ class Recording:
         """Write a compressed npz at exactly ``path`` (no suffix is appended)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        header = {"format_version": FORMAT_VERSION, "fps": self.fps, "subtask_names": self.subtask_names,
-                  "task": self.task, "checkpoint": self.checkpoint, "seed": self.seed, "world": self.world}
+        header = {
+            "format_version": FORMAT_VERSION,
+            "fps": self.fps,
+            "subtask_names": self.subtask_names,
+            "task": self.task,
+            "checkpoint": self.checkpoint,
+            "seed": self.seed,
+            "world": self.world,
+        }
         arrays = {"header": np.array(json.dumps(header)), "qpos": self.qpos, "subtask": self.subtask}
         if self.mocap_pos is not None:
             arrays["mocap_pos"] = self.mocap_pos
@@ -118,11 +127,19 @@ class Recording:
         for key in ("qpos", "subtask"):
             if key not in arrays:
                 raise RecordingError(key, f"{path} has no '{key}' array (has {sorted(arrays)})")
-        return cls(qpos=arrays["qpos"], subtask=arrays["subtask"], subtask_names=header["subtask_names"],
-                   task=header["task"], fps=header["fps"], mocap_pos=arrays.get("mocap_pos"),
-                   mocap_quat=arrays.get("mocap_quat"),
-                   model_fields={k[len(MODEL_PREFIX):]: v for k, v in arrays.items() if k.startswith(MODEL_PREFIX)},
-                   checkpoint=header.get("checkpoint", ""), seed=header.get("seed"), world=header.get("world", 0))
+        return cls(
+            qpos=arrays["qpos"],
+            subtask=arrays["subtask"],
+            subtask_names=header["subtask_names"],
+            task=header["task"],
+            fps=header["fps"],
+            mocap_pos=arrays.get("mocap_pos"),
+            mocap_quat=arrays.get("mocap_quat"),
+            model_fields={k[len(MODEL_PREFIX) :]: v for k, v in arrays.items() if k.startswith(MODEL_PREFIX)},
+            checkpoint=header.get("checkpoint", ""),
+            seed=header.get("seed"),
+            world=header.get("world", 0),
+        )
 
 
 def _mocap_array(name: str, a, n: int, width: int) -> np.ndarray | None:
@@ -147,6 +164,7 @@ def _load_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
         if key not in header:
             raise RecordingError(key, f"{path}: header lacks '{key}' (has {sorted(header)})")
     if header["format_version"] > FORMAT_VERSION:
-        raise RecordingError("format_version", f"{path} has version {header['format_version']}, "
-                                               f"this code reads <= {FORMAT_VERSION}")
+        raise RecordingError(
+            "format_version", f"{path} has version {header['format_version']}, this code reads <= {FORMAT_VERSION}"
+        )
     return header

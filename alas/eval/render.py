@@ -43,8 +43,20 @@ from alas.eval.video import fallback_frames_dir, open_sink, overlay_text
 if TYPE_CHECKING:
     import mujoco
 
-__all__ = ["NO_SUBTASK", "CameraCfg", "Recording", "RecordingError", "choose_gl_backend", "configure_gl_env",
-           "frame_lines", "main", "prepare_model", "render_mp4", "smooth", "view"]
+__all__ = [
+    "NO_SUBTASK",
+    "CameraCfg",
+    "Recording",
+    "RecordingError",
+    "choose_gl_backend",
+    "configure_gl_env",
+    "frame_lines",
+    "main",
+    "prepare_model",
+    "render_mp4",
+    "smooth",
+    "view",
+]
 
 
 # --------------------------------------------------------------------------- GL backend
@@ -65,8 +77,10 @@ def configure_gl_env() -> str:
     """
     backend = choose_gl_backend()
     if "mujoco" in sys.modules and os.environ.get("MUJOCO_GL") != backend:
-        warnings.warn(f"mujoco was imported before configure_gl_env(); MUJOCO_GL={backend} will not take "
-                      "effect in this process", stacklevel=2)
+        warnings.warn(
+            f"mujoco was imported before configure_gl_env(); MUJOCO_GL={backend} will not take effect in this process",
+            stacklevel=2,
+        )
     os.environ["MUJOCO_GL"] = backend
     if backend in ("egl", "osmesa"):
         os.environ.setdefault("PYOPENGL_PLATFORM", backend)
@@ -84,7 +98,8 @@ def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Ren
             f"could not create an offscreen OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): {e}. "
             "Set MUJOCO_GL=egl (NVIDIA GPU) or MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa (CPU, needs Debian "
             "libosmesa6: tools/setup_render.sh) in the environment before mujoco is first imported, or call "
-            "alas.eval.render.configure_gl_env() before importing mujoco") from e
+            "alas.eval.render.configure_gl_env() before importing mujoco"
+        ) from e
 
 
 # --------------------------------------------------------------------------- scene state and camera
@@ -186,8 +201,16 @@ def frame_lines(rec: Recording, i: int) -> list[str]:
     return [rec.label(i), f"t = {i / rec.fps:.2f} s"]
 
 
-def render_mp4(model: mujoco.MjModel, rec: Recording, out_path: str | Path, width: int = 640, height: int = 480,
-               camera: str = "track", max_frames: int | None = None, cam_cfg: CameraCfg | None = None) -> int:
+def render_mp4(
+    model: mujoco.MjModel,
+    rec: Recording,
+    out_path: str | Path,
+    width: int = 640,
+    height: int = 480,
+    camera: str = "track",
+    max_frames: int | None = None,
+    cam_cfg: CameraCfg | None = None,
+) -> int:
     """Render ``rec`` at its ``fps`` to ``out_path``; return the number of frames written.
 
     ``out_path``: ``.mp4`` (H.264; falls back to PNGs in ``<stem>_frames/``
@@ -242,8 +265,10 @@ def render_mp4(model: mujoco.MjModel, rec: Recording, out_path: str | Path, widt
 def view(model: mujoco.MjModel, rec: Recording, loop: bool = True, cam_cfg: CameraCfg | None = None) -> None:
     """Play ``rec`` in MuJoCo's interactive viewer at real time (needs a display; blocks until closed)."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise RuntimeError("mujoco.viewer needs a display but DISPLAY/WAYLAND_DISPLAY is unset; on a headless "
-                           "machine render a video instead (render_mp4, or --out video.mp4)")
+        raise RuntimeError(
+            "mujoco.viewer needs a display but DISPLAY/WAYLAND_DISPLAY is unset; on a headless "
+            "machine render a video instead (render_mp4, or --out video.mp4)"
+        )
     import mujoco
     import mujoco.viewer
 

@@ -41,9 +41,9 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from alas.algos.checkpoint import MAGIC, CheckpointError, load_checkpoint
+from alas.config import CFG_DIR
 from alas.eval.episodes import EpisodeCollector, plan_skills
 from alas.eval.records import EpisodeRecord
-from alas.config import CFG_DIR
 from alas.runinfo import git_state, resolve_device
 
 
@@ -105,8 +105,10 @@ def inspect_policy(path: str | Path) -> PolicySource:
         kind = _export_kind(path, _torch_load(path))
         run_cfg = path.parent / "config.yaml"
         if not run_cfg.is_file():
-            raise CheckpointError(f"inference export {path} has no config.yaml beside it: the training config of "
-                                  "its run directory is needed to build the env")
+            raise CheckpointError(
+                f"inference export {path} has no config.yaml beside it: the training config of "
+                "its run directory is needed to build the env"
+            )
         config = OmegaConf.to_container(OmegaConf.load(run_cfg), resolve=True)
     model = (config.get("model") or {}).get("name")
     seed = config.get("seed")
@@ -119,8 +121,9 @@ def _torch_load(path: Path) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # pickle / zip errors of a foreign or damaged file
-        raise CheckpointError(f"{path} is neither an ALAS training checkpoint nor an inference export "
-                              f"({type(e).__name__}: {e})") from e
+        raise CheckpointError(
+            f"{path} is neither an ALAS training checkpoint nor an inference export ({type(e).__name__}: {e})"
+        ) from e
 
 
 def _export_kind(path: Path, blob: Any) -> str:
@@ -129,8 +132,9 @@ def _export_kind(path: Path, blob: Any) -> str:
     raise CheckpointError(f"{path} is neither an ALAS training checkpoint nor an inference export")
 
 
-def _check_fit(path: Path, shapes: Mapping[str, Sequence[int]], num_actions: int, obs, env_actions: int,
-               where: str) -> None:
+def _check_fit(
+    path: Path, shapes: Mapping[str, Sequence[int]], num_actions: int, obs, env_actions: int, where: str
+) -> None:
     """``CheckpointError`` listing every actor group whose shape differs from ``obs``, and the action count."""
     diffs = []
     for g, shape in shapes.items():
@@ -151,8 +155,14 @@ def load_policy(src: PolicySource, obs, num_actions: int, device: str, where: st
         state = load_checkpoint(src.path, map_location=device)
         sig = state["signature"]
         groups = sig["obs_groups"]["actor"]
-        _check_fit(src.path, {g: sig["obs_shapes"].get(g, "<absent>") for g in groups}, sig["num_actions"],
-                   obs, num_actions, where)
+        _check_fit(
+            src.path,
+            {g: sig["obs_shapes"].get(g, "<absent>") for g in groups},
+            sig["num_actions"],
+            obs,
+            num_actions,
+            where,
+        )
         return actor_from_checkpoint(state, obs, src.path).to(device).eval()
 
     c = _torch_load(src.path)["constructor"]
@@ -181,8 +191,9 @@ def task_config(task: str, searchpath: Sequence[str] = ()) -> DictConfig:
 _POLICY_INTERFACE = ("action_scale", "action_clip", "obs")  # task keys a trained policy fixes
 
 
-def env_config(train_cfg: Mapping, task_node: DictConfig, overrides: Mapping, seed: int, device: str,
-               num_envs: int) -> DictConfig:
+def env_config(
+    train_cfg: Mapping, task_node: DictConfig, overrides: Mapping, seed: int, device: str, num_envs: int
+) -> DictConfig:
     """The checkpoint's training config with the eval task, seed, device, num_envs and ``overrides`` (a deep merge).
 
     The policy's interface stays the training run's: ``task.action_scale``, ``task.action_clip`` and ``task.obs``
@@ -227,8 +238,9 @@ ACTIONS = ("mean", "sample")
 """``actions`` of cfg/eval.yaml: the policy's deterministic action mean, or a sample of its Gaussian."""
 
 
-def rollout(env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials=lambda n: None,
-            sample: bool = False) -> None:
+def rollout(
+    env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials=lambda n: None, sample: bool = False
+) -> None:
     """Step ``env`` with the policy's deterministic action (``sample``: a draw from its action distribution, as in
     training) until the collector is complete.
 
@@ -245,8 +257,10 @@ def rollout(env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials
             on_trials(collector.add(extras["records"]))
             if collector.complete:
                 return
-    raise RuntimeError(f"trials {collector.missing()} did not finish within {max_steps} steps "
-                       f"({attempts} attempts of <= {env.max_episode_length} steps per world)")
+    raise RuntimeError(
+        f"trials {collector.missing()} did not finish within {max_steps} steps "
+        f"({attempts} attempts of <= {env.max_episode_length} steps per world)"
+    )
 
 
 def _make_env(cfg, num_envs: int, device: str, seed: int):
@@ -255,18 +269,30 @@ def _make_env(cfg, num_envs: int, device: str, seed: int):
     return envs.make_env(cfg, num_envs, device, seed, held_out=True)
 
 
-def evaluate_cell(src: PolicySource, method: str, task: str, task_node: DictConfig, cfg: DictConfig, device: str,
-                  on_trials=lambda n: None) -> list[EpisodeRecord]:
+def evaluate_cell(
+    src: PolicySource,
+    method: str,
+    task: str,
+    task_node: DictConfig,
+    cfg: DictConfig,
+    device: str,
+    on_trials=lambda n: None,
+) -> list[EpisodeRecord]:
     """The ``trials_per_seed`` records of one checkpoint on one task (module docstring, steps 1-4)."""
     num_envs = int(cfg.num_envs or min(cfg.trials_per_seed, cfg.max_num_envs))
-    env = _make_env(env_config(src.config, task_node, cfg.env_overrides, cfg.seed, device, num_envs),
-                    num_envs, device, int(cfg.seed))
+    env = _make_env(
+        env_config(src.config, task_node, cfg.env_overrides, cfg.seed, device, num_envs),
+        num_envs,
+        device,
+        int(cfg.seed),
+    )
     try:
         if env.task_name != task:
             raise ValueError(f"make_env built task {env.task_name!r} for task={task!r}")
         policy = load_policy(src, env.get_observations(), env.num_actions, device, where=f"task {task}")
-        collector = EpisodeCollector(int(cfg.trials_per_seed), plan_skills(env), task, int(cfg.seed), method,
-                                     src.train_seed)
+        collector = EpisodeCollector(
+            int(cfg.trials_per_seed), plan_skills(env), task, int(cfg.seed), method, src.train_seed
+        )
         rollout(env, policy, collector, on_trials, sample=cfg.actions == "sample")
     finally:
         if callable(getattr(env, "close", None)):
@@ -277,8 +303,10 @@ def evaluate_cell(src: PolicySource, method: str, task: str, task_node: DictConf
 def inspect_methods(cfg: DictConfig) -> dict[str, list[PolicySource]]:
     """Every checkpoint of ``cfg.methods``, checked before any rollout (see the module docstring)."""
     if not cfg.methods or not OmegaConf.is_dict(cfg.methods):
-        raise ValueError(f"methods={cfg.methods!r}: pass a mapping of method name -> checkpoints, e.g. "
-                         "'methods={ALAS:[runs/a/model_10000.pt,runs/b/model_10000.pt]}'")
+        raise ValueError(
+            f"methods={cfg.methods!r}: pass a mapping of method name -> checkpoints, e.g. "
+            "'methods={ALAS:[runs/a/model_10000.pt,runs/b/model_10000.pt]}'"
+        )
     out = {}
     for method, paths in cfg.methods.items():
         if not OmegaConf.is_list(paths) or not paths:
@@ -287,22 +315,28 @@ def inspect_methods(cfg: DictConfig) -> dict[str, list[PolicySource]]:
         expected = cfg.models.get(method)
         for s in srcs:
             if expected is not None and s.model != expected:
-                raise CheckpointError(f"checkpoint {s.path} is a '{s.model}' model, but models.{method} is "
-                                      f"'{expected}'")
+                raise CheckpointError(
+                    f"checkpoint {s.path} is a '{s.model}' model, but models.{method} is '{expected}'"
+                )
         if len({s.model for s in srcs}) > 1:
-            raise CheckpointError(f"method {method!r} mixes model types: "
-                                  + ", ".join(f"{s.path} ({s.model})" for s in srcs))
+            raise CheckpointError(
+                f"method {method!r} mixes model types: " + ", ".join(f"{s.path} ({s.model})" for s in srcs)
+            )
         seen: dict[int, Path] = {}
         for s in srcs:
             if s.train_seed in seen:
-                raise ValueError(f"method {method!r}: {seen[s.train_seed]} and {s.path} both have training seed "
-                                 f"{s.train_seed}; give one checkpoint per training seed")
+                raise ValueError(
+                    f"method {method!r}: {seen[s.train_seed]} and {s.path} both have training seed "
+                    f"{s.train_seed}; give one checkpoint per training seed"
+                )
             seen[s.train_seed] = s.path
         out[method] = srcs
     return out
 
 
-def evaluate(cfg: DictConfig, searchpath: Sequence[str] = ()) -> tuple[list[EpisodeRecord], dict[str, list[PolicySource]]]:
+def evaluate(
+    cfg: DictConfig, searchpath: Sequence[str] = ()
+) -> tuple[list[EpisodeRecord], dict[str, list[PolicySource]]]:
     """All records of ``cfg`` (method order, then checkpoint, then task) and the inspected checkpoints."""
     if cfg.trials_per_seed < 1:
         raise ValueError(f"trials_per_seed must be >= 1, got {cfg.trials_per_seed}")
@@ -331,8 +365,12 @@ def evaluate(cfg: DictConfig, searchpath: Sequence[str] = ()) -> tuple[list[Epis
 
 def _event_dirs(sources: dict[str, list[PolicySource]]) -> list[tuple[str, Path]]:
     """(label, run directory) of every checkpoint whose directory holds TensorBoard event files."""
-    return [(f"{m} s{s.train_seed}", s.path.parent) for m, srcs in sources.items() for s in srcs
-            if any(s.path.parent.glob("events.out.tfevents.*"))]
+    return [
+        (f"{m} s{s.train_seed}", s.path.parent)
+        for m, srcs in sources.items()
+        for s in srcs
+        if any(s.path.parent.glob("events.out.tfevents.*"))
+    ]
 
 
 def _common_tags(runs: Sequence[Path], wanted: Sequence[str]) -> list[str]:
@@ -348,27 +386,41 @@ def _common_tags(runs: Sequence[Path], wanted: Sequence[str]) -> list[str]:
 
 
 def _cells_overview(cells) -> str:
-    header = "| method | task | seeds | trials | LH success (mean of subtasks) | LH strict | time (s) | fall | " \
-             "timeout | SGR | EGR |\n|" + "---|" * 11 + "\n"
-    rows = [f"| {c.method} | {c.task} | {len(c.train_seeds)} | {c.n_trials} | {c.lh_mean.fmt()} | "
-            f"{c.lh_strict.fmt()} | {c.time_all.fmt(1)} | {c.fall_rate.fmt()} | {c.timeout_rate.fmt()} | "
-            f"{c.sgr.fmt()} | {c.egr.fmt()} |" for c in cells]
+    header = (
+        "| method | task | seeds | trials | LH success (mean of subtasks) | LH strict | time (s) | fall | "
+        "timeout | SGR | EGR |\n|" + "---|" * 11 + "\n"
+    )
+    rows = [
+        f"| {c.method} | {c.task} | {len(c.train_seeds)} | {c.n_trials} | {c.lh_mean.fmt()} | "
+        f"{c.lh_strict.fmt()} | {c.time_all.fmt(1)} | {c.fall_rate.fmt()} | {c.timeout_rate.fmt()} | "
+        f"{c.sgr.fmt()} | {c.egr.fmt()} |"
+        for c in cells
+    ]
     return header + "\n".join(rows) + "\n"
 
 
 def _mismatches_md(time_cap_s: float) -> str:
     from alas.eval import paper
 
-    rows = [f"| {c.table} | {c.task} | {c.method} | {c.quantity} | {c.published:g} | {c.recomputed:.3f} | "
-            f"[{c.low:.3f}, {c.high:.3f}] |" for c in paper.paper_mismatches(time_cap_s)]
-    return ("Published values that their own formulas (from the published inputs, 2-decimal rounding as "
-            "intervals) do not reproduce (`alas.eval.paper.paper_mismatches`):\n\n"
-            "| table | task | method | quantity | published | recomputed | formula range |\n|" + "---|" * 7 + "\n"
-            + "\n".join(rows) + "\n")
+    rows = [
+        f"| {c.table} | {c.task} | {c.method} | {c.quantity} | {c.published:g} | {c.recomputed:.3f} | "
+        f"[{c.low:.3f}, {c.high:.3f}] |"
+        for c in paper.paper_mismatches(time_cap_s)
+    ]
+    return (
+        "Published values that their own formulas (from the published inputs, 2-decimal rounding as "
+        "intervals) do not reproduce (`alas.eval.paper.paper_mismatches`):\n\n"
+        "| table | task | method | quantity | published | recomputed | formula range |\n|"
+        + "---|" * 7
+        + "\n"
+        + "\n".join(rows)
+        + "\n"
+    )
 
 
-def write_outputs(records: Sequence[EpisodeRecord], cfg: DictConfig, sources: dict[str, list[PolicySource]],
-                  out_dir: str | Path) -> dict[str, Path]:
+def write_outputs(
+    records: Sequence[EpisodeRecord], cfg: DictConfig, sources: dict[str, list[PolicySource]], out_dir: str | Path
+) -> dict[str, Path]:
     """Write every output file into ``out_dir`` (created); return {name: path}; also print the summary."""
     from alas.eval import paper, plots, tables
     from alas.eval.metrics import find_cell, summarize
@@ -389,28 +441,38 @@ def write_outputs(records: Sequence[EpisodeRecord], cfg: DictConfig, sources: di
     files["cells.csv"] = out / "cells.csv"
     methods = list(sources)
     names = dict(cfg.paper_names)
-    abl = {m: cfg.ablation_names[m] for m in methods
-           if m in cfg.ablation_names and find_cell(cells, m, paper.TABLE3_TASK) is not None}
+    abl = {
+        m: cfg.ablation_names[m]
+        for m in methods
+        if m in cfg.ablation_names and find_cell(cells, m, paper.TABLE3_TASK) is not None
+    }
     labels = {m: paper.TABLE3[k].config if k in paper.TABLE3 else m for m, k in abl.items()}
     for ext, fmt in (("md", "markdown"), ("tex", "latex")):
         put(f"table1.{ext}", tables.table1(cells, methods, fmt=fmt, with_paper=cfg.with_paper, paper_names=names))
         put(f"table2.{ext}", tables.table2(cells, methods, fmt=fmt, with_paper=cfg.with_paper, paper_names=names))
         if abl:  # Table 3 lists only the ablation methods evaluated on LH3
-            put(f"table3.{ext}", tables.table3(cells, list(abl), labels=labels, fmt=fmt,
-                                               with_paper=cfg.with_paper, paper_names=abl))
-    md = {k: files[f"{k}.md"].read_text(encoding="utf-8") for k in ("table1", "table2", "table3")
-          if f"{k}.md" in files}
+            put(
+                f"table3.{ext}",
+                tables.table3(cells, list(abl), labels=labels, fmt=fmt, with_paper=cfg.with_paper, paper_names=abl),
+            )
+    md = {k: files[f"{k}.md"].read_text(encoding="utf-8") for k in ("table1", "table2", "table3") if f"{k}.md" in files}
     files["success_bars.png"] = plots.plot_skill_bars(cells, methods, out / "success_bars.png")
     files["generalisation.png"] = plots.plot_generalisation(cells, methods, out / "generalisation.png")
     runs = _event_dirs(sources)
     tags = _common_tags([r for _, r in runs], cfg.learning_curve_tags) if runs else []
     if tags:
-        files["learning_curves.png"] = plots.plot_learning_curves([r for _, r in runs], tags,
-                                                                  out / "learning_curves.png",
-                                                                  labels=[lab for lab, _ in runs])
-    curves_note = ("learning_curves.png: " + ", ".join(tags)) if tags else (
-        "no learning curves: no TensorBoard events next to the checkpoints" if not runs else
-        f"no learning curves: none of {list(cfg.learning_curve_tags)} is logged in every run")
+        files["learning_curves.png"] = plots.plot_learning_curves(
+            [r for _, r in runs], tags, out / "learning_curves.png", labels=[lab for lab, _ in runs]
+        )
+    curves_note = (
+        ("learning_curves.png: " + ", ".join(tags))
+        if tags
+        else (
+            "no learning curves: no TensorBoard events next to the checkpoints"
+            if not runs
+            else f"no learning curves: none of {list(cfg.learning_curve_tags)} is logged in every run"
+        )
+    )
     put("eval_config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     put("summary.md", _summary_md(cfg, sources, cells, md, curves_note))
     print(files["summary.md"].read_text(encoding="utf-8"))
@@ -419,8 +481,9 @@ def write_outputs(records: Sequence[EpisodeRecord], cfg: DictConfig, sources: di
 
 def _summary_md(cfg, sources, cells, md: dict[str, str], curves_note: str) -> str:
     git = git_state()
-    ckpts = "\n".join(f"| {m} | {s.train_seed} | {s.model} | {s.kind} | `{s.path}` |"
-                      for m, srcs in sources.items() for s in srcs)
+    ckpts = "\n".join(
+        f"| {m} | {s.train_seed} | {s.model} | {s.kind} | `{s.path}` |" for m, srcs in sources.items() for s in srcs
+    )
     paper_note = "Cells read `ours (paper)` (published value in brackets).\n\n" if cfg.with_paper else ""
     parts = [
         f"# Evaluation `{cfg.name}`\n",
@@ -434,8 +497,9 @@ def _summary_md(cfg, sources, cells, md: dict[str, str], curves_note: str) -> st
         "## Cells\n\n" + _cells_overview(cells),
         f"## Table 1 (LH1 skills)\n\n{paper_note}" + md["table1"],
         f"## Table 2 (LH2, LH3)\n\n{paper_note}" + md["table2"],
-        f"## Table 3 (ablations, LH3)\n\n{paper_note}" + md["table3"] if "table3" in md else
-        "## Table 3\n\nnot written: no method of `ablation_names` was evaluated on lh3\n",
+        f"## Table 3 (ablations, LH3)\n\n{paper_note}" + md["table3"]
+        if "table3" in md
+        else "## Table 3\n\nnot written: no method of `ablation_names` was evaluated on lh3\n",
         "## Where the paper's numbers do not follow its formulas\n\n" + _mismatches_md(float(cfg.time_cap_s)),
         f"## Plots\n\nsuccess_bars.png, generalisation.png; {curves_note}\n",
     ]

@@ -21,8 +21,16 @@ from typing import Collection, Mapping, Sequence
 from alas.eval import paper
 from alas.eval.metrics import REFERENCE_TASK, CellMetrics, Stat, find_cell, skill_rates
 
-_LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-                  "_": r"\_", "{": r"\{", "}": r"\}"}
+_LATEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+}
 _SKILL_LABEL = {"follow": "Follow", "carry": "Carry", "climb": "Climb", "sit": "Sit"}
 
 
@@ -57,8 +65,13 @@ def align(plan: Sequence[str], slots: Sequence[str] = paper.TABLE2_SLOTS) -> lis
     return out
 
 
-def _render(header: list[str], rows: list[list[str]], fmt: str, rules_before: Collection[int] = (),
-            align_spec: str | None = None) -> str:
+def _render(
+    header: list[str],
+    rows: list[list[str]],
+    fmt: str,
+    rules_before: Collection[int] = (),
+    align_spec: str | None = None,
+) -> str:
     """Rows as a Markdown or LaTeX table; ``rules_before`` = row indices preceded by \\hline (LaTeX)."""
     if fmt == "markdown":
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
@@ -80,9 +93,15 @@ def _render(header: list[str], rows: list[list[str]], fmt: str, rules_before: Co
     return "\n".join(lines) + "\n"
 
 
-def table1(cells: Sequence[CellMetrics], methods: Sequence[str], fmt: str = "markdown",
-           with_paper: bool = False, paper_names: Mapping[str, str] | None = None,
-           skill_source: str = REFERENCE_TASK, strict: bool = False) -> str:
+def table1(
+    cells: Sequence[CellMetrics],
+    methods: Sequence[str],
+    fmt: str = "markdown",
+    with_paper: bool = False,
+    paper_names: Mapping[str, str] | None = None,
+    skill_source: str = REFERENCE_TASK,
+    strict: bool = False,
+) -> str:
     """Table 1: rows Follow/Carry/Climb/Sit/LH1, one column per method.
 
     Skill rows come from ``metrics.skill_rates(cells, m, skill_source)``; the
@@ -106,15 +125,22 @@ def table1(cells: Sequence[CellMetrics], methods: Sequence[str], fmt: str = "mar
     return _render(header, rows, fmt, rules_before={4})
 
 
-def table2(cells: Sequence[CellMetrics], methods: Sequence[str], tasks: Sequence[str] = ("lh2", "lh3"),
-           fmt: str = "markdown", with_paper: bool = False, paper_names: Mapping[str, str] | None = None,
-           strict: bool = False) -> str:
+def table2(
+    cells: Sequence[CellMetrics],
+    methods: Sequence[str],
+    tasks: Sequence[str] = ("lh2", "lh3"),
+    fmt: str = "markdown",
+    with_paper: bool = False,
+    paper_names: Mapping[str, str] | None = None,
+    strict: bool = False,
+) -> str:
     """Table 2: per task and method, subtasks in ``paper.TABLE2_SLOTS`` columns, Time(s)
     (``time_all``, capped), LH Success (``lh_mean``; ``lh_strict`` and ``egr_strict``
     if ``strict``), SGR, EGR. Missing (method, task) cells are skipped."""
     names = paper_names or {}
-    header = ["Exp.", "Method"] + [_SKILL_LABEL[s] for s in paper.TABLE2_SLOTS] + \
-             ["Time(s)", "LH Success", "SGR", "EGR"]
+    header = (
+        ["Exp.", "Method"] + [_SKILL_LABEL[s] for s in paper.TABLE2_SLOTS] + ["Time(s)", "LH Success", "SGR", "EGR"]
+    )
     rows, rules = [], set()
     for task in tasks:
         first = True
@@ -139,9 +165,16 @@ def table2(cells: Sequence[CellMetrics], methods: Sequence[str], tasks: Sequence
     return _render(header, rows, fmt, rules_before=rules, align_spec="c|l|" + "c" * 9)
 
 
-def table3(cells: Sequence[CellMetrics], methods: Sequence[str], labels: Mapping[str, str] | None = None,
-           task: str = paper.TABLE3_TASK, fmt: str = "markdown", with_paper: bool = False,
-           paper_names: Mapping[str, str] | None = None, strict: bool = False) -> str:
+def table3(
+    cells: Sequence[CellMetrics],
+    methods: Sequence[str],
+    labels: Mapping[str, str] | None = None,
+    task: str = paper.TABLE3_TASK,
+    fmt: str = "markdown",
+    with_paper: bool = False,
+    paper_names: Mapping[str, str] | None = None,
+    strict: bool = False,
+) -> str:
     """Table 3: ablations on ``task`` (LH3); rows = methods (ID = method name,
     Configuration = ``labels[m]``), columns EGR, SGR, LH (mean-of-subtasks, or strict)."""
     names, labels = paper_names or {}, labels or {}
@@ -152,15 +185,31 @@ def table3(cells: Sequence[CellMetrics], methods: Sequence[str], labels: Mapping
             continue
         pub = paper.TABLE3.get(names.get(m, m))
         lh, egr = (c.lh_strict, c.egr_strict) if strict else (c.lh_mean, c.egr)
-        rows.append([m, labels.get(m, m),
-                     _cell(egr, pub and pub.egr, with_paper),
-                     _cell(c.sgr, pub and pub.sgr, with_paper),
-                     _cell(lh, pub and pub.lh, with_paper)])
+        rows.append(
+            [
+                m,
+                labels.get(m, m),
+                _cell(egr, pub and pub.egr, with_paper),
+                _cell(c.sgr, pub and pub.sgr, with_paper),
+                _cell(lh, pub and pub.lh, with_paper),
+            ]
+        )
     return _render(["ID", "Configuration", "EGR", "SGR", "LH"], rows, fmt, align_spec="c|l|ccc")
 
 
-_CSV_STATS = ("lh_mean", "lh_strict", "carry_grasp", "carry_transport", "time_all", "time_success",
-              "fall_rate", "timeout_rate", "sgr", "egr", "egr_strict")
+_CSV_STATS = (
+    "lh_mean",
+    "lh_strict",
+    "carry_grasp",
+    "carry_transport",
+    "time_all",
+    "time_success",
+    "fall_rate",
+    "timeout_rate",
+    "sgr",
+    "egr",
+    "egr_strict",
+)
 
 
 def cells_csv(cells: Sequence[CellMetrics]) -> str:

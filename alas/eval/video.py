@@ -46,7 +46,7 @@ def overlay_text(frame: np.ndarray, lines: list[str], scale: int = 1) -> list[tu
     for k, text in enumerate(lines):
         draw.text((pad, pad + k * line_h), text, fill=TEXT_RGB, font=font)
     h, w = frame.shape[:2]
-    frame[:box.height, :box.width] = np.asarray(box)[:h, :w]
+    frame[: box.height, : box.width] = np.asarray(box)[:h, :w]
     return [(0, min(h, pad + k * line_h), min(w, box_w), min(h, pad + (k + 1) * line_h)) for k in range(len(lines))]
 
 
@@ -103,8 +103,9 @@ class Mp4Sink:
 
         get_exe()
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = iio2.get_writer(str(path), format="FFMPEG", fps=fps, codec="libx264", quality=7,
-                                       macro_block_size=2)
+        self._writer = iio2.get_writer(
+            str(path), format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=2
+        )
 
     def append(self, frame: np.ndarray) -> None:
         self._writer.append_data(frame)
@@ -134,6 +135,8 @@ def open_sink(out_path: Path, fps: float) -> Sink:
         return Mp4Sink(out_path, fps)
     except (ImportError, RuntimeError, OSError) as e:
         fallback = fallback_frames_dir(out_path)
-        warnings.warn(f"no MP4 encoder ({e}); writing PNG frames to {fallback}/ instead "
-                      "(pip install imageio-ffmpeg for MP4)", stacklevel=3)
+        warnings.warn(
+            f"no MP4 encoder ({e}); writing PNG frames to {fallback}/ instead (pip install imageio-ffmpeg for MP4)",
+            stacklevel=3,
+        )
         return PngSink(fallback)

@@ -89,7 +89,7 @@ def build_model_cfg(name: str, cfg: Mapping) -> dict:
     distribution = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": kw.pop("init_std")}
     if "std_type" in kw:
         distribution["std_type"] = kw.pop("std_type")
-    critic_kw = {k[len("critic_"):]: kw.pop(k) for k in list(kw) if k.startswith("critic_")}
+    critic_kw = {k[len("critic_") :]: kw.pop(k) for k in list(kw) if k.startswith("critic_")}
     critic_class, critic_fixed = CRITICS[critic_name]
     shared = {k: kw[k] for k in ("hidden_dims", "activation", "obs_normalization") if k in kw}
     critic_kw = {**critic_fixed, **shared, **critic_kw}

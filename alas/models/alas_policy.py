@@ -104,8 +104,9 @@ class ALASActor(WindowPolicy):
     ) -> None:
         """Args: see ``cfg/model/alas.yaml`` for every width. ``fusion`` is "adaptive" or "concat" (A3) for
         ``branches="dual"`` and must be "none" for the single-stream ablations."""
-        super().__init__(obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization,
-                         distribution_cfg)
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization, distribution_cfg
+        )
         if branches not in BRANCHES:
             raise ValueError(f"branches must be one of {BRANCHES}, got '{branches}'.")
         if (branches == "dual") != (fusion in ("adaptive", "concat")) or fusion not in ("adaptive", "concat", "none"):
@@ -120,12 +121,14 @@ class ALASActor(WindowPolicy):
 
         if branches in ("dual", "env"):
             env_in = d_env + (d_self if branches == "env" else 0)
-            self.env_encoder = EnvEncoder(env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation,
-                                          attention)
+            self.env_encoder = EnvEncoder(
+                env_in, conv_channels, conv_kernel_sizes, env_attn_heads, activation, attention
+            )
             self.env_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in, decoder_hidden_dims, activation)
             if env_delta_decoder_hidden_dims is not None:
-                self.env_delta_decoder = TokenDecoder(self.env_encoder.latent_dim, env_in,
-                                                      env_delta_decoder_hidden_dims, activation)
+                self.env_delta_decoder = TokenDecoder(
+                    self.env_encoder.latent_dim, env_in, env_delta_decoder_hidden_dims, activation
+                )
             self.env_proj = nn.Linear(self.env_encoder.latent_dim, d_model)
             if input_skip:
                 self.env_skip = nn.Linear(env_in, d_model)
@@ -134,22 +137,25 @@ class ALASActor(WindowPolicy):
             self.self_encoder = SelfEncoder(self_in, rnn_hidden_size, rnn_type, rnn_impl=rnn_impl)
             self.self_predictor = SelfPredictor(self.self_encoder.latent_dim, predictor_hidden_dims, activation)
             if self_decoder_hidden_dims is not None:
-                self.self_decoder = TokenDecoder(self.self_encoder.latent_dim, self_in, self_decoder_hidden_dims,
-                                                 activation)
+                self.self_decoder = TokenDecoder(
+                    self.self_encoder.latent_dim, self_in, self_decoder_hidden_dims, activation
+                )
             self.self_proj = nn.Linear(self.self_encoder.latent_dim, d_model)
             if input_skip:
                 self.self_skip = nn.Linear(self_in, d_model)
         if fusion == "adaptive":
-            self.fusion = AdaptiveFusion(d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim,
-                                         activation, attention)
+            self.fusion = AdaptiveFusion(
+                d_model, cross_heads, gate_hidden_dims, num_experts, expert_hidden_dim, activation, attention
+            )
         elif fusion == "concat":
             self.fusion = ConcatFusion(d_model)
 
         if readout == "cls":
             self.cls_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.pos_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + (readout == "cls"), d_model))
-        self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
-                                              dropout, attention)
+        self.transformer = ReadoutTransformer(
+            d_model, transformer_layers, transformer_heads, transformer_ff_dim, dropout, attention
+        )
         self._build_head(d_model, head_hidden_dims, activation)
 
     @property
@@ -165,8 +171,10 @@ class ALASActor(WindowPolicy):
         """Raw windows (N, T, d_self), (N, T, d_env) -> the normalised encoder inputs ``env_input`` / ``self_input``
         (N, T, ·) of this variant, each the concatenation of the streams ``STREAMS[branches]`` names, in order."""
         n = {"self": self.normalizer(self.self_group, x_self), "env": self.normalizer(self.env_group, x_env)}
-        return {k: n[s[0]] if len(s) == 1 else torch.cat([n[g] for g in s], dim=-1)
-                for k, s in STREAMS[self.branches].items()}
+        return {
+            k: n[s[0]] if len(s) == 1 else torch.cat([n[g] for g in s], dim=-1)
+            for k, s in STREAMS[self.branches].items()
+        }
 
     def encode(self, x_self: torch.Tensor, x_env: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw windows (N, T, d_self), (N, T, d_env) -> intermediate features.

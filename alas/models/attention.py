@@ -22,8 +22,9 @@ import torch.nn.functional as F
 ATTENTION_IMPLS = ("sdpa", "math")
 
 
-def multihead_attention(mha: nn.MultiheadAttention, query: torch.Tensor, key_value: torch.Tensor,
-                        impl: str = "sdpa") -> torch.Tensor:
+def multihead_attention(
+    mha: nn.MultiheadAttention, query: torch.Tensor, key_value: torch.Tensor, impl: str = "sdpa"
+) -> torch.Tensor:
     """``mha(query, key_value, key_value)`` without mask, (N, Lq, d), (N, Lk, d) -> (N, Lq, d).
 
     ``mha`` must be batch_first with packed input projections (equal q/k/v widths, PyTorch's default) and is
@@ -69,8 +70,8 @@ def unrolled_bidirectional_gru(gru: nn.GRU, x: torch.Tensor) -> torch.Tensor:
     for s in range(steps):
         i = torch.stack([gi[0, s], gi[1, steps - 1 - s]]).to(acc)  # forward reads step s, backward T-1-s
         g = (torch.bmm(h, w_hh) + b_hh).to(acc)
-        r, z = torch.sigmoid(i[..., :2 * hidden] + g[..., :2 * hidden]).chunk(2, dim=-1)
-        cand = torch.tanh(i[..., 2 * hidden:] + r * g[..., 2 * hidden:])
+        r, z = torch.sigmoid(i[..., : 2 * hidden] + g[..., : 2 * hidden]).chunk(2, dim=-1)
+        cand = torch.tanh(i[..., 2 * hidden :] + r * g[..., 2 * hidden :])
         h = (1.0 - z) * cand + z * h
         outputs.append(h)
     forward = torch.stack([o[0] for o in outputs], dim=1)  # (N, T, h)

@@ -53,7 +53,6 @@ class WindowPolicy(Stateless, nn.Module):
     so :mod:`alas.algos.export` rebuilds them like any rsl_rl model.
     """
 
-
     def __init__(
         self,
         obs: TensorDict,
@@ -123,7 +122,6 @@ class WindowPolicy(Stateless, nn.Module):
         """Freeze (or unfreeze) the observation statistics; the normalisers keep normalising."""
         self.normalizer.freeze(frozen)
 
-
     @property
     def output_mean(self) -> torch.Tensor:
         return self.distribution.mean
@@ -143,7 +141,9 @@ class WindowPolicy(Stateless, nn.Module):
     def get_output_log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
         return self.distribution.log_prob(outputs)
 
-    def get_kl_divergence(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def get_kl_divergence(
+        self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]
+    ) -> torch.Tensor:
         return self.distribution.kl_divergence(old_params, new_params)
 
     def as_jit(self) -> torch.jit.ScriptModule:
@@ -197,8 +197,9 @@ class ReadoutTransformer(nn.Module):
     ``attention``: :data:`alas.models.attention.ATTENTION_IMPLS` (the same function either way).
     """
 
-    def __init__(self, d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float,
-                 attention: str = "sdpa") -> None:
+    def __init__(
+        self, d_model: int, num_layers: int, num_heads: int, ff_dim: int, dropout: float, attention: str = "sdpa"
+    ) -> None:
         super().__init__()
         if num_layers < 1:
             raise ValueError(f"transformer_layers must be >= 1, got {num_layers}.")
@@ -206,8 +207,9 @@ class ReadoutTransformer(nn.Module):
             raise ValueError(f"attention must be one of {ATTENTION_IMPLS}, got '{attention}'.")
         self.attention = attention
         self.layers = nn.ModuleList(
-            nn.TransformerEncoderLayer(d_model, num_heads, ff_dim, dropout, activation="gelu", batch_first=True,
-                                       norm_first=True)
+            nn.TransformerEncoderLayer(
+                d_model, num_heads, ff_dim, dropout, activation="gelu", batch_first=True, norm_first=True
+            )
             for _ in range(num_layers)
         )
         self.norm = nn.LayerNorm(d_model)

@@ -52,11 +52,18 @@ class TokenDecoder(nn.Module):
     optional self decoder for ``stages.pretrain.self_recon`` (from z_self). Empty ``hidden_dims``: one linear
     map, so a low reconstruction error means the window is linearly readable from the latent."""
 
-    def __init__(self, latent_dim: int, output_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
-                 activation: str = "elu") -> None:
+    def __init__(
+        self,
+        latent_dim: int,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (128,),
+        activation: str = "elu",
+    ) -> None:
         super().__init__()
         hidden_dims = list(hidden_dims)
-        self.mlp = MLP(latent_dim, output_dim, hidden_dims, activation) if hidden_dims else nn.Linear(latent_dim, output_dim)
+        self.mlp = (
+            MLP(latent_dim, output_dim, hidden_dims, activation) if hidden_dims else nn.Linear(latent_dim, output_dim)
+        )
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """z (N, T, latent_dim) -> reconstruction (N, T, output_dim)."""
@@ -72,15 +79,18 @@ class SelfEncoder(nn.Module):
     the same parameters step by step (:func:`~alas.models.attention.unrolled_bidirectional_gru`).
     """
 
-    def __init__(self, input_dim: int, hidden_size: int = 64, rnn_type: str = "gru", num_layers: int = 1,
-                 rnn_impl: str = "cudnn") -> None:
+    def __init__(
+        self, input_dim: int, hidden_size: int = 64, rnn_type: str = "gru", num_layers: int = 1, rnn_impl: str = "cudnn"
+    ) -> None:
         super().__init__()
         rnn_type = rnn_type.lower()
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got '{rnn_type}'.")
         if rnn_impl not in ("cudnn", "unrolled") or (rnn_impl == "unrolled" and (rnn_type, num_layers) != ("gru", 1)):
-            raise ValueError(f"rnn_impl must be 'cudnn' or 'unrolled' (a one-layer GRU only), got '{rnn_impl}' "
-                             f"for a {num_layers}-layer {rnn_type}.")
+            raise ValueError(
+                f"rnn_impl must be 'cudnn' or 'unrolled' (a one-layer GRU only), got '{rnn_impl}' "
+                f"for a {num_layers}-layer {rnn_type}."
+            )
         rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_type]
         self.rnn = rnn_cls(input_dim, hidden_size, num_layers=num_layers, batch_first=True, bidirectional=True)
         self.rnn_impl = rnn_impl
@@ -96,8 +106,9 @@ class SelfEncoder(nn.Module):
 class SelfPredictor(nn.Module):
     """f_pred: MLP predicting the next-step self latent from the current one, for L_self."""
 
-    def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,),
-                 activation: str = "elu") -> None:
+    def __init__(
+        self, latent_dim: int, hidden_dims: tuple[int, ...] | list[int] = (128,), activation: str = "elu"
+    ) -> None:
         super().__init__()
         self.mlp = MLP(latent_dim, latent_dim, hidden_dims, activation)
 

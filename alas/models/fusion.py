@@ -36,7 +36,9 @@ class CrossAttentionFusion(nn.Module):
 class GatedFusion(nn.Module):
     """f_gate = g * f_env + (1 - g) * f_self, g = sigmoid(MLP([f_env; f_self])) with decreasing widths to d_model."""
 
-    def __init__(self, d_model: int, hidden_dims: tuple[int, ...] | list[int] = (192,), activation: str = "elu") -> None:
+    def __init__(
+        self, d_model: int, hidden_dims: tuple[int, ...] | list[int] = (192,), activation: str = "elu"
+    ) -> None:
         super().__init__()
         self.gate = MLP(2 * d_model, d_model, hidden_dims, activation, last_activation="sigmoid")
 

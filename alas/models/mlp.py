@@ -33,13 +33,15 @@ class WindowMLPModel(MLPModel):
         if window not in WINDOW_MODES:
             raise ValueError(f"window must be one of {WINDOW_MODES}, got '{window}'.")
         self._window_mode = window  # plain attribute: needed by _get_obs_dim inside MLPModel.__init__
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+        )
         self.normalizer_frozen = False
 
     def forward(self, *args, **kwargs) -> torch.Tensor:
-        """``MLPModel.forward`` (same arguments) in float32 even inside a bf16 autocast region (``algo.use_mixed_precision``): an MLP's
-        matmuls are too small to gain from bf16 (measured on an H100: its update got slower), and its outputs are
+        """``MLPModel.forward`` (same arguments) in float32 even inside a bf16 autocast region
+        (``algo.use_mixed_precision``): an MLP's matmuls are too small to gain from bf16 (on an H100 its update got
+        slower), and its outputs are
         action means and values that need fp32 resolution."""
         with torch.autocast(device_type=self.mlp[0].weight.device.type, enabled=False):
             return super().forward(*args, **kwargs)

@@ -12,7 +12,7 @@ import torch.nn as nn
 from rsl_rl.modules import MLP
 from tensordict import TensorDict
 
-from alas.models.base import WindowPolicy, ReadoutTransformer
+from alas.models.base import ReadoutTransformer, WindowPolicy
 
 
 class TokenHSIActor(WindowPolicy):
@@ -38,15 +38,17 @@ class TokenHSIActor(WindowPolicy):
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
     ) -> None:
-        super().__init__(obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization,
-                         distribution_cfg)
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, (self_group, env_group), obs_normalization, distribution_cfg
+        )
         self.self_group, self.env_group, self.d_model = self_group, env_group, d_model
         self.self_tokenizer = MLP(self.obs_shapes[self_group][-1], d_model, tokenizer_hidden_dims, activation)
         self.env_tokenizer = MLP(self.obs_shapes[env_group][-1], d_model, tokenizer_hidden_dims, activation)
         self.readout_token = nn.Parameter(torch.zeros(1, 1, d_model))
         self.token_embedding = nn.Parameter(0.02 * torch.randn(1, self.window + 2, d_model))
-        self.transformer = ReadoutTransformer(d_model, transformer_layers, transformer_heads, transformer_ff_dim,
-                                              dropout, attention)
+        self.transformer = ReadoutTransformer(
+            d_model, transformer_layers, transformer_heads, transformer_ff_dim, dropout, attention
+        )
         self._build_head(d_model, head_hidden_dims, activation)
 
     def latent(self, x_self: torch.Tensor, x_env: torch.Tensor) -> torch.Tensor:

@@ -32,14 +32,27 @@ from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z
 KEY_BODIES: tuple[str, ...] = ("L_Hand", "R_Hand", "L_Ankle", "R_Ankle", "Head")
 """Bodies whose positions relative to the root enter the features (the env's hands and feet, and the head)."""
 KEY_IDS: tuple[int, ...] = tuple(BODY_NAMES.index(b) for b in KEY_BODIES)
-FIELDS: tuple[tuple[str, int], ...] = (("root_height", 1), ("root_rot", 6), ("root_lin_vel", 3), ("root_ang_vel", 3),
-                                       ("dof_pos", NUM_DOF), ("dof_vel", NUM_DOF), ("key_pos", 3 * len(KEY_BODIES)))
+FIELDS: tuple[tuple[str, int], ...] = (
+    ("root_height", 1),
+    ("root_rot", 6),
+    ("root_lin_vel", 3),
+    ("root_ang_vel", 3),
+    ("dof_pos", NUM_DOF),
+    ("dof_vel", NUM_DOF),
+    ("key_pos", 3 * len(KEY_BODIES)),
+)
 FRAME_DIM = sum(d for _, d in FIELDS)  # 166
 
 
-def amp_features(root_pos: torch.Tensor, root_quat: torch.Tensor, root_lin_vel: torch.Tensor,
-                 root_ang_vel: torch.Tensor, dof_pos: torch.Tensor, dof_vel: torch.Tensor,
-                 key_pos: torch.Tensor) -> torch.Tensor:
+def amp_features(
+    root_pos: torch.Tensor,
+    root_quat: torch.Tensor,
+    root_lin_vel: torch.Tensor,
+    root_ang_vel: torch.Tensor,
+    dof_pos: torch.Tensor,
+    dof_vel: torch.Tensor,
+    key_pos: torch.Tensor,
+) -> torch.Tensor:
     """(..., FRAME_DIM) features (module docstring) of humanoid states given in the world frame.
 
     ``root_pos`` (..., 3) m and ``root_quat`` (..., 4) (w, x, y, z): the pelvis; ``root_lin_vel`` (..., 3) m/s and
@@ -50,8 +63,9 @@ def amp_features(root_pos: torch.Tensor, root_quat: torch.Tensor, root_lin_vel: 
     local = lambda v, y=yaw: rotate_z(v, -y)  # noqa: E731  world -> heading frame
     tan, norm = local(rot[..., :, 0]), local(rot[..., :, 2])
     key = local(key_pos - root_pos[..., None, :], yaw[..., None])  # (..., B, 3)
-    return torch.cat([root_pos[..., 2:3], tan, norm, local(root_lin_vel), local(root_ang_vel), dof_pos, dof_vel,
-                      key.flatten(-2)], -1)
+    return torch.cat(
+        [root_pos[..., 2:3], tan, norm, local(root_lin_vel), local(root_ang_vel), dof_pos, dof_vel, key.flatten(-2)], -1
+    )
 
 
 def frame_from_sim(qpos: torch.Tensor, qvel: torch.Tensor, body_pos: torch.Tensor) -> torch.Tensor:
@@ -61,8 +75,15 @@ def frame_from_sim(qpos: torch.Tensor, qvel: torch.Tensor, body_pos: torch.Tenso
     pelvis frame; it is turned into the world frame here."""
     quat = qpos[:, 3:7]
     ang_world = (quat_to_mat(quat) @ qvel[:, 3:6, None])[..., 0]
-    return amp_features(qpos[:, 0:3], quat, qvel[:, 0:3], ang_world, qpos[:, 7:7 + NUM_DOF],
-                        qvel[:, 6:6 + NUM_DOF], body_pos[:, list(KEY_IDS)])
+    return amp_features(
+        qpos[:, 0:3],
+        quat,
+        qvel[:, 0:3],
+        ang_world,
+        qpos[:, 7 : 7 + NUM_DOF],
+        qvel[:, 6 : 6 + NUM_DOF],
+        body_pos[:, list(KEY_IDS)],
+    )
 
 
 def clip_features(clip, model=None, device: str | torch.device = "cpu") -> torch.Tensor:
@@ -74,8 +95,15 @@ def clip_features(clip, model=None, device: str | torch.device = "cpu") -> torch
 
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
     bodies = body_positions(clip, model)[:, list(KEY_IDS)]  # (F, B, 3)
-    return amp_features(t(clip.root_pos), t(clip.root_quat), t(clip.root_lin_vel), t(clip.root_ang_vel),
-                        t(clip.dof_pos), t(clip.dof_vel), t(bodies))
+    return amp_features(
+        t(clip.root_pos),
+        t(clip.root_quat),
+        t(clip.root_lin_vel),
+        t(clip.root_ang_vel),
+        t(clip.dof_pos),
+        t(clip.dof_vel),
+        t(bodies),
+    )
 
 
 class FrameWindow:

@@ -24,25 +24,93 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from alas.envs.humanoid import (ACTUATED_BODIES, BODY_NAMES, JOINT_NAMES, NUM_DOF, HumanoidCfg, add_floor_and_options,
-                                build_humanoid_spec, stand_pose)
-from alas.motion.retarget import (axis_angle_to_quat, continuous_quats, fit_euler_xyz, heading, mat_to_euler_xyz,
-                                  mat_to_quat, quat_conj, quat_mul, quat_to_axis_angle, quat_to_mat, resample_linear,
-                                  resample_quat, resample_times, yaw_quat)
+from alas.envs.humanoid import (
+    ACTUATED_BODIES,
+    BODY_NAMES,
+    JOINT_NAMES,
+    NUM_DOF,
+    HumanoidCfg,
+    add_floor_and_options,
+    build_humanoid_spec,
+    stand_pose,
+)
+from alas.motion.retarget import (
+    axis_angle_to_quat,
+    continuous_quats,
+    fit_euler_xyz,
+    heading,
+    mat_to_euler_xyz,
+    mat_to_quat,
+    quat_conj,
+    quat_mul,
+    quat_to_axis_angle,
+    quat_to_mat,
+    resample_linear,
+    resample_quat,
+    resample_times,
+    yaw_quat,
+)
 
 DEFAULT_FPS = 30.0  # the policy rate
 BUNDLED_PATH = Path(__file__).resolve().parents[2] / "data" / "motions" / "deepmimic" / "clips.npz"
 
 SMPL_JOINTS: tuple[str, ...] = (
-    "pelvis", "L_hip", "R_hip", "spine1", "L_knee", "R_knee", "spine2", "L_ankle", "R_ankle", "spine3",
-    "L_foot", "R_foot", "neck", "L_collar", "R_collar", "head", "L_shoulder", "R_shoulder", "L_elbow", "R_elbow",
-    "L_wrist", "R_wrist", "L_hand", "R_hand",
+    "pelvis",
+    "L_hip",
+    "R_hip",
+    "spine1",
+    "L_knee",
+    "R_knee",
+    "spine2",
+    "L_ankle",
+    "R_ankle",
+    "spine3",
+    "L_foot",
+    "R_foot",
+    "neck",
+    "L_collar",
+    "R_collar",
+    "head",
+    "L_shoulder",
+    "R_shoulder",
+    "L_elbow",
+    "R_elbow",
+    "L_wrist",
+    "R_wrist",
+    "L_hand",
+    "R_hand",
 )
-SMPL_TO_BODY: dict[str, str] = dict(zip(SMPL_JOINTS, (
-    "Pelvis", "L_Hip", "R_Hip", "Torso", "L_Knee", "R_Knee", "Spine", "L_Ankle", "R_Ankle", "Chest",
-    "L_Toe", "R_Toe", "Neck", "L_Thorax", "R_Thorax", "Head", "L_Shoulder", "R_Shoulder", "L_Elbow", "R_Elbow",
-    "L_Wrist", "R_Wrist", "L_Hand", "R_Hand",
-)))
+SMPL_TO_BODY: dict[str, str] = dict(
+    zip(
+        SMPL_JOINTS,
+        (
+            "Pelvis",
+            "L_Hip",
+            "R_Hip",
+            "Torso",
+            "L_Knee",
+            "R_Knee",
+            "Spine",
+            "L_Ankle",
+            "R_Ankle",
+            "Chest",
+            "L_Toe",
+            "R_Toe",
+            "Neck",
+            "L_Thorax",
+            "R_Thorax",
+            "Head",
+            "L_Shoulder",
+            "R_Shoulder",
+            "L_Elbow",
+            "R_Elbow",
+            "L_Wrist",
+            "R_Wrist",
+            "L_Hand",
+            "R_Hand",
+        ),
+    )
+)
 # v_ours = SMPL_TO_OURS @ v_smpl: SMPL canonical x (left) -> our y, y (up) -> our z, z (forward) -> our x
 SMPL_TO_OURS = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -96,11 +164,18 @@ class Clip:
         q = np.asarray(self.root_quat, dtype=np.float64)
         self.dof_pos = np.asarray(self.dof_pos, dtype=np.float32)
         f = len(self.root_pos)
-        if (self.root_pos.shape != (f, 3) or q.shape != (f, 4) or self.dof_pos.shape != (f, NUM_DOF) or f < 1
-                or self.fps <= 0):
-            raise ValueError(f"clip '{self.name}': root_pos {self.root_pos.shape}, root_quat {q.shape}, dof_pos "
-                             f"{self.dof_pos.shape}, fps {self.fps}: expected (F, 3), (F, 4), (F, {NUM_DOF}), F >= 1, "
-                             f"fps > 0")
+        if (
+            self.root_pos.shape != (f, 3)
+            or q.shape != (f, 4)
+            or self.dof_pos.shape != (f, NUM_DOF)
+            or f < 1
+            or self.fps <= 0
+        ):
+            raise ValueError(
+                f"clip '{self.name}': root_pos {self.root_pos.shape}, root_quat {q.shape}, dof_pos "
+                f"{self.dof_pos.shape}, fps {self.fps}: expected (F, 3), (F, 4), (F, {NUM_DOF}), F >= 1, "
+                f"fps > 0"
+            )
         q = continuous_quats(q / np.linalg.norm(q, axis=-1, keepdims=True))
         self.root_quat = q.astype(np.float32)
         self.root_lin_vel = _central_difference(self.root_pos.astype(np.float64), self.fps).astype(np.float32)
@@ -122,6 +197,7 @@ class Clip:
 
 
 # --------------------------------------------------------------------------- model and forward kinematics
+
 
 @functools.lru_cache(maxsize=1)
 def _default_model() -> mujoco.MjModel:
@@ -164,12 +240,22 @@ def _geom_bottoms(model: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) ->
     t = model.geom_type[geoms]
     g = mujoco.mjtGeom
     drop = np.select(
-        [t == g.mjGEOM_SPHERE, t == g.mjGEOM_CAPSULE, t == g.mjGEOM_CYLINDER, t == g.mjGEOM_BOX,
-         t == g.mjGEOM_ELLIPSOID],
-        [size[:, 0], size[:, 0] + np.abs(rz[:, 2]) * size[:, 1],
-         size[:, 0] * np.sqrt(np.maximum(1 - rz[:, 2] ** 2, 0)) + np.abs(rz[:, 2]) * size[:, 1],
-         np.sum(np.abs(rz) * size, -1), np.sqrt(np.sum((rz * size) ** 2, -1))],
-        model.geom_rbound[geoms])
+        [
+            t == g.mjGEOM_SPHERE,
+            t == g.mjGEOM_CAPSULE,
+            t == g.mjGEOM_CYLINDER,
+            t == g.mjGEOM_BOX,
+            t == g.mjGEOM_ELLIPSOID,
+        ],
+        [
+            size[:, 0],
+            size[:, 0] + np.abs(rz[:, 2]) * size[:, 1],
+            size[:, 0] * np.sqrt(np.maximum(1 - rz[:, 2] ** 2, 0)) + np.abs(rz[:, 2]) * size[:, 1],
+            np.sum(np.abs(rz) * size, -1),
+            np.sqrt(np.sum((rz * size) ** 2, -1)),
+        ],
+        model.geom_rbound[geoms],
+    )
     return z - drop
 
 
@@ -202,8 +288,10 @@ def foot_heights(clip: Clip, model: mujoco.MjModel | None = None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- building clips
 
-def local_rotations_to_dof(local_rot: dict[str, np.ndarray], model: mujoco.MjModel,
-                           default: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+
+def local_rotations_to_dof(
+    local_rot: dict[str, np.ndarray], model: mujoco.MjModel, default: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Hinge angles from per-body rotations relative to the parent body.
 
     ``local_rot``: body name (an ``ACTUATED_BODIES`` entry) -> (F, 3, 3) rotation in our body frames; bodies left
@@ -213,21 +301,21 @@ def local_rotations_to_dof(local_rot: dict[str, np.ndarray], model: mujoco.MjMod
     the ranges (:func:`mat_to_euler_xyz`), not limited."""
     unknown = set(local_rot) - set(ACTUATED_BODIES)
     if unknown:
-        raise ValueError(f"local rotations for unknown bodies {sorted(unknown)}; expected names from "
-                         f"ACTUATED_BODIES")
+        raise ValueError(f"local rotations for unknown bodies {sorted(unknown)}; expected names from ACTUATED_BODIES")
     f = len(next(iter(local_rot.values())))
     rng = _joint_ranges(model)  # (69, 2)
     raw = np.tile(np.asarray(default, dtype=np.float64), (f, 1))  # (F, 69)
     dof = np.clip(raw, rng[:, 0], rng[:, 1])
     for body, rot in local_rot.items():
         i = 3 * ACTUATED_BODIES.index(body)
-        raw[:, i:i + 3] = mat_to_euler_xyz(rot, rng[i:i + 3, 0], rng[i:i + 3, 1])
-        dof[:, i:i + 3] = fit_euler_xyz(rot, rng[i:i + 3, 0], rng[i:i + 3, 1])
+        raw[:, i : i + 3] = mat_to_euler_xyz(rot, rng[i : i + 3, 0], rng[i : i + 3, 1])
+        dof[:, i : i + 3] = fit_euler_xyz(rot, rng[i : i + 3, 0], rng[i : i + 3, 1])
     return dof, raw
 
 
-def normalise_root(root_pos: np.ndarray, root_quat: np.ndarray, dof_pos: np.ndarray,
-                   model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+def normalise_root(
+    root_pos: np.ndarray, root_quat: np.ndarray, dof_pos: np.ndarray, model: mujoco.MjModel
+) -> tuple[np.ndarray, np.ndarray]:
     """Rotate and translate a clip so that frame 0's root is at XY = 0 with heading 0, and shift it vertically so
     that the humanoid's lowest geom point over the whole clip is at z = 0. Returns (root_pos (F, 3),
     root_quat (F, 4)), float64; ``dof_pos`` (F, 69) is unchanged."""
@@ -243,8 +331,15 @@ def normalise_root(root_pos: np.ndarray, root_quat: np.ndarray, dof_pos: np.ndar
     return pos, quat
 
 
-def make_clip(name: str, fps: float, root_pos: np.ndarray, root_rot: np.ndarray, local_rot: dict[str, np.ndarray],
-              cfg: HumanoidCfg | None = None, loop: bool = False) -> Clip:
+def make_clip(
+    name: str,
+    fps: float,
+    root_pos: np.ndarray,
+    root_rot: np.ndarray,
+    local_rot: dict[str, np.ndarray],
+    cfg: HumanoidCfg | None = None,
+    loop: bool = False,
+) -> Clip:
     """A normalised :class:`Clip` from root poses and per-body local rotations (all in our frames, at ``fps``).
 
     ``root_pos`` (F, 3) and ``root_rot`` (F, 3, 3) are the Pelvis in a Z-up world; ``local_rot`` as in
@@ -258,10 +353,13 @@ def make_clip(name: str, fps: float, root_pos: np.ndarray, root_rot: np.ndarray,
 
 # --------------------------------------------------------------------------- AMASS
 
+
 def _amass_field(z, path: Path, key: str) -> np.ndarray:
     if key not in z.files:
-        raise ValueError(f"{path}: missing field '{key}' (an AMASS clip needs 'poses' (F, 72 or 156), "
-                         f"'trans' (F, 3) and 'mocap_framerate'); fields present: {sorted(z.files)}")
+        raise ValueError(
+            f"{path}: missing field '{key}' (an AMASS clip needs 'poses' (F, 72 or 156), "
+            f"'trans' (F, 3) and 'mocap_framerate'); fields present: {sorted(z.files)}"
+        )
     return np.asarray(z[key], dtype=np.float64)
 
 
@@ -275,8 +373,9 @@ def _open_npz(path: Path):
     return z
 
 
-def load_amass(path: str | Path, fps: float = DEFAULT_FPS, cfg: HumanoidCfg | None = None,
-               name: str | None = None) -> Clip:
+def load_amass(
+    path: str | Path, fps: float = DEFAULT_FPS, cfg: HumanoidCfg | None = None, name: str | None = None
+) -> Clip:
     """Load an AMASS-style SMPL / SMPL-H ``.npz`` onto our humanoid, resampled to ``fps``.
 
     Fields: ``poses`` (F, 72) (SMPL, 24 joints) or (F, 156) (SMPL-H: the first 22 body joints are used, our hands
@@ -292,15 +391,19 @@ def load_amass(path: str | Path, fps: float = DEFAULT_FPS, cfg: HumanoidCfg | No
         trans = _amass_field(z, path, "trans")
         rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in z.files), None)
         if rate_key is None:
-            raise ValueError(f"{path}: no frame rate: neither field 'mocap_framerate' nor 'mocap_frame_rate' "
-                             f"(fields present: {sorted(z.files)})")
+            raise ValueError(
+                f"{path}: no frame rate: neither field 'mocap_framerate' nor 'mocap_frame_rate' "
+                f"(fields present: {sorted(z.files)})"
+            )
         rate = np.asarray(z[rate_key], dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] not in (72, 156) or len(poses) < 1:
-        raise ValueError(f"{path}: field 'poses' has shape {poses.shape}; expected (F, 72) (SMPL) or (F, 156) "
-                         f"(SMPL-H) with F >= 1")
+        raise ValueError(
+            f"{path}: field 'poses' has shape {poses.shape}; expected (F, 72) (SMPL) or (F, 156) (SMPL-H) with F >= 1"
+        )
     if trans.shape != (len(poses), 3):
-        raise ValueError(f"{path}: field 'trans' has shape {trans.shape}; expected ({len(poses)}, 3) to match "
-                         f"'poses' {poses.shape}")
+        raise ValueError(
+            f"{path}: field 'trans' has shape {trans.shape}; expected ({len(poses)}, 3) to match 'poses' {poses.shape}"
+        )
     if rate.size != 1 or not np.isfinite(rate).all() or float(rate.reshape(())) <= 0:
         raise ValueError(f"{path}: field '{rate_key}' = {rate!r}; expected one positive frame rate in Hz")
     for key, arr in (("poses", poses), ("trans", trans)):
@@ -329,10 +432,16 @@ def save_bundle(path: str | Path, clips: list[Clip]) -> None:
     if len(fps) != 1:
         raise ValueError(f"save_bundle: clips have frame rates {sorted(fps)}; expected one")
     np.savez_compressed(
-        path, clip_names=np.array([c.name for c in clips]), fps=np.float32(fps.pop()),
-        loop=np.array([c.loop for c in clips]), frame_counts=np.array([c.num_frames for c in clips], dtype=np.int32),
-        joint_names=np.array(JOINT_NAMES), root_pos=np.concatenate([c.root_pos for c in clips]),
-        root_quat=np.concatenate([c.root_quat for c in clips]), dof_pos=np.concatenate([c.dof_pos for c in clips]))
+        path,
+        clip_names=np.array([c.name for c in clips]),
+        fps=np.float32(fps.pop()),
+        loop=np.array([c.loop for c in clips]),
+        frame_counts=np.array([c.num_frames for c in clips], dtype=np.int32),
+        joint_names=np.array(JOINT_NAMES),
+        root_pos=np.concatenate([c.root_pos for c in clips]),
+        root_quat=np.concatenate([c.root_quat for c in clips]),
+        dof_pos=np.concatenate([c.dof_pos for c in clips]),
+    )
 
 
 def load_bundle(path: str | Path) -> list[Clip]:
@@ -350,16 +459,20 @@ def load_bundle(path: str | Path) -> list[Clip]:
             raise ValueError(f"{path}: field 'frame_counts' sums to {ends[-1]}, 'root_pos' has {len(z['root_pos'])}")
         fps = float(z["fps"])
         arrays = {k: z[k] for k in ("root_pos", "root_quat", "dof_pos")}
-        return [Clip(str(n), fps, *(arrays[k][e - c:e] for k in ("root_pos", "root_quat", "dof_pos")), loop=bool(lp))
-                for n, lp, c, e in zip(z["clip_names"], z["loop"], counts, ends)]
+        return [
+            Clip(str(n), fps, *(arrays[k][e - c : e] for k in ("root_pos", "root_quat", "dof_pos")), loop=bool(lp))
+            for n, lp, c, e in zip(z["clip_names"], z["loop"], counts, ends)
+        ]
 
 
 def bundled_clips() -> list[Clip]:
     """The DeepMimic clips retargeted onto the default humanoid, 30 Hz (``data/motions/deepmimic/``, see its
     PROVENANCE.md). The file lives in the repository's ``data/`` folder beside the ``alas`` package."""
     if not BUNDLED_PATH.is_file():
-        raise FileNotFoundError(f"bundled motion clips {BUNDLED_PATH} not found (they live in the repository's "
-                                f"data/ folder, which a non-editable install does not include)")
+        raise FileNotFoundError(
+            f"bundled motion clips {BUNDLED_PATH} not found (they live in the repository's "
+            f"data/ folder, which a non-editable install does not include)"
+        )
     return load_bundle(BUNDLED_PATH)
 
 
@@ -381,8 +494,9 @@ def feet_only_on_floor(clip: Clip, clearance: float, model: mujoco.MjModel | Non
     return _lowest(clip.qpos(), model, [rest])[:, 0] >= clearance
 
 
-def load_clip_set(dir_or_files: str | Path | Iterable[str | Path], fps: float = DEFAULT_FPS,
-                  cfg: HumanoidCfg | None = None) -> list[Clip]:
+def load_clip_set(
+    dir_or_files: str | Path | Iterable[str | Path], fps: float = DEFAULT_FPS, cfg: HumanoidCfg | None = None
+) -> list[Clip]:
     """Clips from a directory (every ``*.npz`` below it, sorted, except AMASS's per-subject ``shape.npz``), one
     file, or a list of files. A file with ``clip_names`` is a bundle (:func:`load_bundle`; its frame rate must be
     ``fps``), any other is an AMASS clip (:func:`load_amass`), named by its path relative to the directory
@@ -390,8 +504,11 @@ def load_clip_set(dir_or_files: str | Path | Iterable[str | Path], fps: float = 
     if isinstance(dir_or_files, (str, Path)):
         root = Path(dir_or_files)
         if root.is_dir():
-            files = [(p, p.relative_to(root).with_suffix("").as_posix())
-                     for p in sorted(root.rglob("*.npz")) if p.name != "shape.npz"]
+            files = [
+                (p, p.relative_to(root).with_suffix("").as_posix())
+                for p in sorted(root.rglob("*.npz"))
+                if p.name != "shape.npz"
+            ]
             if not files:
                 raise ValueError(f"{root}: no .npz motion clips found")
         else:

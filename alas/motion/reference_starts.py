@@ -43,22 +43,36 @@ class ReferenceStarts:
     that high above the start's floor, plus its lift); ``joint_lo`` / ``joint_hi`` (69,) rad, the env's joint limits.
     """
 
-    def __init__(self, clips, fraction: float, seed: int, pelvis_height: float, joint_lo: torch.Tensor,
-                 joint_hi: torch.Tensor, model=None):
+    def __init__(
+        self,
+        clips,
+        fraction: float,
+        seed: int,
+        pelvis_height: float,
+        joint_lo: torch.Tensor,
+        joint_hi: torch.Tensor,
+        model=None,
+    ):
         from alas.motion.clips import feet_only_on_floor
 
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"reference start fraction must lie in (0, 1], got {fraction}")
         dev = joint_lo.device
         pick = [(c, feet_only_on_floor(c, FLOOR_CLEARANCE, model)) for c in clips]
-        cat = lambda key: torch.as_tensor(np.concatenate([getattr(c, key)[m] for c, m in pick]),  # noqa: E731
-                                          dtype=torch.float32, device=dev)
+
+        def cat(key: str) -> torch.Tensor:
+            return torch.as_tensor(
+                np.concatenate([getattr(c, key)[m] for c, m in pick]), dtype=torch.float32, device=dev
+            )
+
         self.root_z, self.root_quat = cat("root_pos")[:, 2], cat("root_quat")  # (M,), (M, 4)
         self.lin_vel, self.ang_vel = cat("root_lin_vel"), cat("root_ang_vel")  # (M, 3) each, world frame
         self.dof_pos, self.dof_vel = cat("dof_pos"), cat("dof_vel")  # (M, 69) each
         if self.root_z.shape[0] == 0:
-            raise ValueError(f"no clip frame has only the feet within {FLOOR_CLEARANCE} m of the floor; reference "
-                             f"starts need standing or walking frames (clips: {', '.join(c.name for c in clips)})")
+            raise ValueError(
+                f"no clip frame has only the feet within {FLOOR_CLEARANCE} m of the floor; reference "
+                f"starts need standing or walking frames (clips: {', '.join(c.name for c in clips)})"
+            )
         self.fraction, self.seed, self.pelvis_height = float(fraction), int(seed), float(pelvis_height)
         self.lo, self.hi = joint_lo, joint_hi
 
@@ -66,8 +80,9 @@ class ReferenceStarts:
     def num_frames(self) -> int:
         return self.root_z.shape[0]
 
-    def __call__(self, qpos: torch.Tensor, qvel: torch.Tensor, world: torch.Tensor, episode: torch.Tensor,
-                 eligible: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, qpos: torch.Tensor, qvel: torch.Tensor, world: torch.Tensor, episode: torch.Tensor, eligible: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Standing starts ``qpos`` (N, nq) / ``qvel`` (N, nv) (the humanoid first: free joint, 69 hinges) of worlds
         ``world`` (N,) at ``episode`` (N,), with a drawn ``fraction`` of the ``eligible`` (N,) ones replaced by clip
         frames (module docstring); the start's XY and yaw are kept. Returns new tensors (qpos, qvel)."""
@@ -79,8 +94,9 @@ class ReferenceStarts:
         ang_world = rotate_z(self.ang_vel[f], turn)
         ang_body = (quat_to_mat(quat).transpose(-1, -2) @ ang_world[..., None])[..., 0]
         floor = qpos[:, 2] - self.pelvis_height  # the start's floor height plus the standing start's lift
-        ref_q = torch.cat([qpos[:, 0:2], (floor + self.root_z[f])[:, None], quat,
-                           torch.clamp(self.dof_pos[f], self.lo, self.hi)], -1)
+        ref_q = torch.cat(
+            [qpos[:, 0:2], (floor + self.root_z[f])[:, None], quat, torch.clamp(self.dof_pos[f], self.lo, self.hi)], -1
+        )
         ref_v = torch.cat([rotate_z(self.lin_vel[f], turn), ang_body, self.dof_vel[f]], -1)
         nq, nv = ref_q.shape[1], ref_v.shape[1]  # 76, 75
         u2 = use[:, None]
@@ -95,8 +111,10 @@ def attach(env, clips, fraction: float) -> None:
     ``HSIEnv``."""
     for attr in ("plan", "held_out", "seed", "standing_pelvis_height", "action_map", "_world", "episode"):
         if not hasattr(env, attr):
-            raise ValueError(f"prior.reference_starts > 0 needs an HSIEnv (alas.envs.hsi_env); {type(env).__name__} "
-                             f"has no '{attr}' (set prior.reference_starts=0)")
+            raise ValueError(
+                f"prior.reference_starts > 0 needs an HSIEnv (alas.envs.hsi_env); {type(env).__name__} "
+                f"has no '{attr}' (set prior.reference_starts=0)"
+            )
     if env.held_out or env.plan.skills[0] != "follow":
         return
     dev = env.device
@@ -112,4 +130,3 @@ def apply(env, qpos: torch.Tensor, qvel: torch.Tensor, start: torch.Tensor) -> t
     if ref is None or env.held_out:
         return qpos, qvel
     return ref(qpos, qvel, env._world, env.episode, start == 0)
-

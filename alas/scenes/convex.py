@@ -4,15 +4,16 @@ MuJoCo collides a mesh as its convex hull, so every imported collision piece is 
 non-coplanar vertices and outward winding, at least ``MIN_PIECE_VOLUME`` in volume. Units: metres; frames are the
 caller's (the functions are frame-free).
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-HULL_MAX_POINTS = 1024       # larger point sets are reduced before hulling (see valid_piece)
+HULL_MAX_POINTS = 1024  # larger point sets are reduced before hulling (see valid_piece)
 HULL_DIRECTIONS = 512
-MIN_PIECE_VOLUME = 1e-8     # m^3; smaller convex pieces are dropped (MuJoCo rejects ~zero volume)
+MIN_PIECE_VOLUME = 1e-8  # m^3; smaller convex pieces are dropped (MuJoCo rejects ~zero volume)
 
 
 class DegenerateMeshError(ValueError):
@@ -45,8 +46,9 @@ def convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         edges = {(f[i], f[(i + 1) % 3]) for fi in visible for f in [faces[fi]] for i in range(3)}
         horizon = [e for e in edges if (e[1], e[0]) not in edges]
         new = [(a, b, p) for a, b in horizon]
-        n_new = np.cross(pts[[b for _, b, _ in new]] - pts[[a for a, _, _ in new]],
-                         pts[p] - pts[[a for a, _, _ in new]])
+        n_new = np.cross(
+            pts[[b for _, b, _ in new]] - pts[[a for a, _, _ in new]], pts[p] - pts[[a for a, _, _ in new]]
+        )
         n_new /= np.linalg.norm(n_new, axis=1, keepdims=True) + 1e-300
         first = len(faces)
         faces += new
@@ -111,7 +113,7 @@ def check_solid(verts: np.ndarray) -> None:
 def _extreme_points(pts: np.ndarray, n_dirs: int) -> np.ndarray:
     """Points extreme along ``n_dirs`` Fibonacci-sphere directions (inner hull approximation)."""
     k = np.arange(n_dirs) + 0.5
-    polar, azim = np.arccos(1 - 2 * k / n_dirs), math.pi * (1 + 5 ** 0.5) * k
+    polar, azim = np.arccos(1 - 2 * k / n_dirs), math.pi * (1 + 5**0.5) * k
     dirs = np.stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)], axis=1)
     return pts[np.unique(np.argmax(pts @ dirs.T, axis=0))]
 

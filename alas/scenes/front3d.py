@@ -26,6 +26,7 @@ Outputs (``out_dir``)
 * ``cache/<sha256>.npz`` (default cache dir) - local-frame decompositions keyed by the content
   hash of the mesh arrays + decomposition settings, so each 3D-FUTURE model is decomposed once.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -40,8 +41,15 @@ from pathlib import Path
 import numpy as np
 
 from alas.fileio import atomic_write_bytes
-from alas.scenes.convex import (HULL_DIRECTIONS, HULL_MAX_POINTS, MIN_PIECE_VOLUME, DegenerateMeshError, check_solid,
-                                hull2d, valid_piece)
+from alas.scenes.convex import (
+    HULL_DIRECTIONS,
+    HULL_MAX_POINTS,
+    MIN_PIECE_VOLUME,
+    DegenerateMeshError,
+    check_solid,
+    hull2d,
+    valid_piece,
+)
 
 CATEGORIES = ("chair", "armchair", "sofa", "bed", "stool", "table", "cabinet", "other")
 SIT_CATEGORIES = frozenset({"chair", "armchair", "sofa", "stool", "bed"})
@@ -112,15 +120,21 @@ SUPER_CATEGORY_MAP = {
 }
 
 DECOMPOSE_METHODS = ("coacd", "hull")
-COACD_SETTINGS = {"threshold": 0.05, "max_convex_hull": 24, "preprocess_mode": "auto",
-                  "resolution": 2000, "mcts_iterations": 150, "seed": 0}
+COACD_SETTINGS = {
+    "threshold": 0.05,
+    "max_convex_hull": 24,
+    "preprocess_mode": "auto",
+    "resolution": 2000,
+    "mcts_iterations": 150,
+    "seed": 0,
+}
 CACHE_FORMAT = 1
-SLAB_THICKNESS = 0.05       # m; floor / wall surfaces are extruded into convex slabs this thick
+SLAB_THICKNESS = 0.05  # m; floor / wall surfaces are extruded into convex slabs this thick
 ARCH_TYPES = ("Floor", "Wall")
-RAY_SPACING = 0.02          # m; downward ray grid spacing over the footprint (capped, see below)
+RAY_SPACING = 0.02  # m; downward ray grid spacing over the footprint (capped, see below)
 RAY_MAX_PER_AXIS = 96
-SURFACE_BIN = 0.02          # m; height histogram bin for top-surface detection
-SEAT_MAX_FRACTION = 0.65    # seat of a backrest category lies in the lower 65% of its height
+SURFACE_BIN = 0.02  # m; height histogram bin for top-surface detection
+SEAT_MAX_FRACTION = 0.65  # seat of a backrest category lies in the lower 65% of its height
 _YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
@@ -147,10 +161,14 @@ class Summary:
 
     def format(self) -> str:
         """Human-readable multi-line report."""
-        lines = [f"scene: {self.scene_path}", f"house: {self.house}  room: {self.room or 'all'}",
-                 f"decomposition: {self.decompose} ({self.n_decomposed} decomposed, "
-                 f"{self.n_cache_hits} from cache), {self.n_pieces} convex pieces",
-                 f"walls: {self.n_walls}  floors: {self.n_floors}", "objects per category:"]
+        lines = [
+            f"scene: {self.scene_path}",
+            f"house: {self.house}  room: {self.room or 'all'}",
+            f"decomposition: {self.decompose} ({self.n_decomposed} decomposed, "
+            f"{self.n_cache_hits} from cache), {self.n_pieces} convex pieces",
+            f"walls: {self.n_walls}  floors: {self.n_floors}",
+            "objects per category:",
+        ]
         lines += [f"  {cat:9s} {n}" for cat, n in sorted(self.counts.items())]
         lines.append(f"skipped: {len(self.skipped)}")
         lines += [f"  {s['ref']} ({s.get('jid', '')}): {s['reason']}" for s in self.skipped]
@@ -171,8 +189,9 @@ def read_json(path: Path, what: str):
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
-        raise Front3DError(f"{what} {path}: malformed JSON at line {e.lineno} column {e.colno} "
-                           f"(char {e.pos}): {e.msg}") from e
+        raise Front3DError(
+            f"{what} {path}: malformed JSON at line {e.lineno} column {e.colno} (char {e.pos}): {e.msg}"
+        ) from e
 
 
 def _obj_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
@@ -193,10 +212,13 @@ def quat_xyzw_to_matrix(q) -> np.ndarray:
     if not np.isfinite(n) or n < 1e-9:
         raise Front3DError(f"invalid rotation quaternion {list(q)}")
     x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def yup_to_zup(v_yup: np.ndarray) -> np.ndarray:
@@ -274,7 +296,7 @@ def dominant_surface(z: np.ndarray, z_max: float) -> tuple[float, np.ndarray] | 
     zs = z[ok]
     bins = np.floor((zs - zs.min()) / SURFACE_BIN).astype(int)
     counts = np.bincount(bins)
-    mode = int(np.flatnonzero(counts == counts.max())[-1])   # ties -> the higher surface
+    mode = int(np.flatnonzero(counts == counts.max())[-1])  # ties -> the higher surface
     height = float(np.median(zs[bins == mode]))
     mask = ok & (np.abs(np.nan_to_num(z, nan=np.inf) - height) <= SURFACE_BIN)
     return height, mask
@@ -326,8 +348,10 @@ def _model_entry(jid: str, models_dir: Path, info: dict[str, dict], furniture: d
         data = data[0] if isinstance(data, list) and data else data
         if isinstance(data, dict):
             return data
-    return {"category": furniture.get("category") or furniture.get("title"),
-            "super-category": furniture.get("super-category")}
+    return {
+        "category": furniture.get("category") or furniture.get("title"),
+        "super-category": furniture.get("super-category"),
+    }
 
 
 # ----------------------------------------------------------------------------- decomposition
@@ -345,9 +369,14 @@ def _decompose_local(verts: np.ndarray, faces: np.ndarray, method: str) -> list[
 
 
 def _cache_key(verts: np.ndarray, faces: np.ndarray, method: str) -> str:
-    settings = {"method": method, "format": CACHE_FORMAT, "min_volume": MIN_PIECE_VOLUME,
-                "hull_max_points": HULL_MAX_POINTS, "hull_directions": HULL_DIRECTIONS,
-                **(COACD_SETTINGS if method == "coacd" else {})}
+    settings = {
+        "method": method,
+        "format": CACHE_FORMAT,
+        "min_volume": MIN_PIECE_VOLUME,
+        "hull_max_points": HULL_MAX_POINTS,
+        "hull_directions": HULL_DIRECTIONS,
+        **(COACD_SETTINGS if method == "coacd" else {}),
+    }
     h = hashlib.sha256(np.ascontiguousarray(verts, dtype="<f8").tobytes())
     h.update(np.ascontiguousarray(faces, dtype="<i8").tobytes())
     h.update(json.dumps(settings, sort_keys=True).encode())
@@ -443,9 +472,15 @@ def object_metadata_w(verts_w: np.ndarray, faces: np.ndarray, T: np.ndarray, cat
     seat = top
     if category in BACKREST_CATEGORIES:
         seat = dominant_surface(z, float(bmin[2] + SEAT_MAX_FRACTION * (bmax[2] - bmin[2])))
-    meta = {"bbox_min": bmin.tolist(), "bbox_max": bmax.tolist(), "facing": facing.tolist(),
-            "yaw": float(math.atan2(facing[0], -facing[1])), "sit_target": None, "climb_target": None,
-            "backrest_ahead": False}
+    meta = {
+        "bbox_min": bmin.tolist(),
+        "bbox_max": bmax.tolist(),
+        "facing": facing.tolist(),
+        "yaw": float(math.atan2(facing[0], -facing[1])),
+        "sit_target": None,
+        "climb_target": None,
+        "backrest_ahead": False,
+    }
     if category in SIT_CATEGORIES and seat is not None:
         meta["sit_target"] = _surface_point_w(xy, seat[1], seat[0])
         meta["backrest_ahead"] = _backrest_ahead(xy, z, seat, facing)
@@ -486,8 +521,12 @@ def _child_pose(child: dict) -> tuple[list, list, list]:
     scale = child.get("scale", [1.0, 1.0, 1.0])
     for name, val, n in (("pos", pos, 3), ("rot", rot, 4), ("scale", scale, 3)):
         arr = np.asarray(val, dtype=float) if isinstance(val, list) else None
-        if (arr is None or arr.shape != (n,) or not np.isfinite(arr).all()
-                or (name == "rot" and np.linalg.norm(arr) < 1e-9)):
+        if (
+            arr is None
+            or arr.shape != (n,)
+            or not np.isfinite(arr).all()
+            or (name == "rot" and np.linalg.norm(arr) < 1e-9)
+        ):
             raise Front3DError(f"room child {child.get('instanceid')!r}: bad {name} {val!r}")
     return [float(x) for x in pos], [float(x) for x in rot], [float(x) for x in scale]
 
@@ -536,8 +575,9 @@ class _Importer:
         self.n_pieces = 0
 
     def skip(self, child: dict, jid: str, reason: str) -> None:
-        self.skipped.append({"ref": child.get("ref"), "instanceid": child.get("instanceid"),
-                             "jid": jid, "reason": reason})
+        self.skipped.append(
+            {"ref": child.get("ref"), "instanceid": child.get("instanceid"), "jid": jid, "reason": reason}
+        )
         self.warnings.append(f"skipped {child.get('instanceid')!r} (jid={jid}): {reason}")
 
     def write_pieces(self, stem: str, pieces: list[tuple]) -> list[str]:
@@ -573,8 +613,10 @@ class _Importer:
             verts, faces = _load_model_mesh(obj_path)
             check_solid(_apply(T, verts))
             meta = object_metadata_w(_apply(T, verts), faces, T, category)
-            pieces = [_transform_piece(T, v, f) for v, f in
-                      cached_pieces(verts, faces, self.method, self.cache_dir, self.stats)]
+            pieces = [
+                _transform_piece(T, v, f)
+                for v, f in cached_pieces(verts, faces, self.method, self.cache_dir, self.stats)
+            ]
             if not pieces:
                 raise DegenerateMeshError("decomposition produced no valid convex piece")
         except DegenerateMeshError as e:
@@ -583,12 +625,22 @@ class _Importer:
         if warn:
             self.warnings.append(f"jid={jid}: {warn}")
         if meta.pop("backrest_ahead"):
-            self.warnings.append(f"jid={jid} ({category}): backrest is in front of the seat along "
-                                 "+Z facing; model may not follow the 3D-FUTURE +Z-front convention")
-        return {"jid": jid, "uid": furn.get("uid"), "instanceid": child.get("instanceid"),
-                "room": room, "category": category, "raw_category": raw, **meta,
-                "pos": yup_to_zup(np.array(pos)).tolist(), "scale": scale,
-                "pieces": self.write_pieces(str(child.get("instanceid") or jid), pieces)}
+            self.warnings.append(
+                f"jid={jid} ({category}): backrest is in front of the seat along "
+                "+Z facing; model may not follow the 3D-FUTURE +Z-front convention"
+            )
+        return {
+            "jid": jid,
+            "uid": furn.get("uid"),
+            "instanceid": child.get("instanceid"),
+            "room": room,
+            "category": category,
+            "raw_category": raw,
+            **meta,
+            "pos": yup_to_zup(np.array(pos)).tolist(),
+            "scale": scale,
+            "pieces": self.write_pieces(str(child.get("instanceid") or jid), pieces),
+        }
 
     def arch(self, child: dict, mesh: dict, room: str) -> dict | None:
         """scene.json wall / floor entry for a house mesh child (None when degenerate)."""
@@ -604,9 +656,14 @@ class _Importer:
         if not pieces:
             self.skip(child, uid, f"{mesh.get('type')} mesh has no non-degenerate triangles")
             return None
-        return {"uid": uid, "type": mesh.get("type"), "room": room,
-                "bbox_min": verts_w.min(0).tolist(), "bbox_max": verts_w.max(0).tolist(),
-                "pieces": self.write_pieces(f"{mesh.get('type')}_{uid}", pieces)}
+        return {
+            "uid": uid,
+            "type": mesh.get("type"),
+            "room": room,
+            "bbox_min": verts_w.min(0).tolist(),
+            "bbox_max": verts_w.max(0).tolist(),
+            "pieces": self.write_pieces(f"{mesh.get('type')}_{uid}", pieces),
+        }
 
 
 def _resolve_method(decompose: str, warnings_out: list[str]) -> str:
@@ -621,8 +678,15 @@ def _resolve_method(decompose: str, warnings_out: list[str]) -> str:
     return decompose
 
 
-def import_house(house_json, models_dir, out_dir, room_id: str | None = None,
-                 decompose: str = "coacd", strict: bool = False, cache_dir=None) -> Summary:
+def import_house(
+    house_json,
+    models_dir,
+    out_dir,
+    room_id: str | None = None,
+    decompose: str = "coacd",
+    strict: bool = False,
+    cache_dir=None,
+) -> Summary:
     """Import a 3D-FRONT house (one room, or all rooms when ``room_id`` is None) into ``out_dir``.
 
     ``room_id`` matches a room's ``instanceid`` (or ``type``). ``strict=True`` turns a missing
@@ -658,14 +722,32 @@ def import_house(house_json, models_dir, out_dir, room_id: str | None = None,
         reasons = "; ".join(f"{s['jid'] or s['ref']}: {s['reason']}" for s in imp.skipped) or "none"
         raise Front3DError(f"house {house_path}: no usable furniture (skipped: {reasons})")
     house_id = house.get("uid") or house_path.stem
-    scene = {"house": house_id, "room": room_id, "decompose": method, "objects": objects,
-             "walls": walls, "floor": floor, "skipped": imp.skipped, "warnings": imp.warnings}
+    scene = {
+        "house": house_id,
+        "room": room_id,
+        "decompose": method,
+        "objects": objects,
+        "walls": walls,
+        "floor": floor,
+        "skipped": imp.skipped,
+        "warnings": imp.warnings,
+    }
     scene_path = out_dir / "scene.json"
     atomic_write_bytes(scene_path, json.dumps(scene, indent=1).encode())
     counts: dict[str, int] = {}
     for o in objects:
         counts[o["category"]] = counts.get(o["category"], 0) + 1
-    return Summary(scene_path=scene_path, house=house_id, room=room_id, decompose=method,
-                   counts=counts, n_walls=len(walls), n_floors=len(floor), n_pieces=imp.n_pieces,
-                   n_decomposed=imp.stats["decomposed"], n_cache_hits=imp.stats["cache_hits"],
-                   skipped=imp.skipped, warnings=imp.warnings)
+    return Summary(
+        scene_path=scene_path,
+        house=house_id,
+        room=room_id,
+        decompose=method,
+        counts=counts,
+        n_walls=len(walls),
+        n_floors=len(floor),
+        n_pieces=imp.n_pieces,
+        n_decomposed=imp.stats["decomposed"],
+        n_cache_hits=imp.stats["cache_hits"],
+        skipped=imp.skipped,
+        warnings=imp.warnings,
+    )

@@ -11,8 +11,15 @@ from alas.envs.kernels.rotations import yaw_quat
 
 
 @wp.func
-def clear_of_furniture(xy: wp.vec2, radius: float, w: int, slot_pos: wp.array2d[wp.vec3],
-                       slot_yaw: wp.array2d[float], slot_dims: wp.array2d[wp.vec3], num_slots: int) -> bool:
+def clear_of_furniture(
+    xy: wp.vec2,
+    radius: float,
+    w: int,
+    slot_pos: wp.array2d[wp.vec3],
+    slot_yaw: wp.array2d[float],
+    slot_dims: wp.array2d[wp.vec3],
+    num_slots: int,
+) -> bool:
     """Whether a disc at ``xy`` of ``radius`` m clears the footprint of every furniture slot (1 .. ``num_slots`` - 1,
     slot 0 is the box) of world ``w``."""
     clear = bool(True)

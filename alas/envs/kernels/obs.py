@@ -16,8 +16,7 @@ import warp as wp
 
 from alas.envs.kernels.height import surface_above_pelvis
 from alas.envs.kernels.rotations import heading, quat_axis_x, quat_axis_y, quat_rotate
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, \
-    field_slices
+from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
 
 # item kinds (the arg column: joint, body, skill, grid cell, component, waypoint or hand index)
 ROOT_HEIGHT, JOINT_POS, JOINT_VEL, ROOT_ROT_X, ROOT_ROT_Y, ROOT_LINVEL, ROOT_ANGVEL, BODY_POS = range(8)
@@ -27,15 +26,33 @@ SELF_GROUP, ENV_GROUP, CRITIC_GROUP = 0, 1, 2
 # item table columns
 KIND, ARG, GROUP, RAW_COL, OUT_COL, WIDTH = range(6)
 
-_SELF_KINDS = {"root_height": (ROOT_HEIGHT, 1), "joint_pos": (JOINT_POS, 1), "joint_vel": (JOINT_VEL, 1),
-               "root_rot": ((ROOT_ROT_X, ROOT_ROT_Y), 3), "root_linvel": (ROOT_LINVEL, 3),
-               "root_angvel": (ROOT_ANGVEL, 3), "body_pos": (BODY_POS, 3)}
-_ENV_KINDS = {"skill": (SKILL, 1), "height_map": (HEIGHT, 1), "object_size": (OBJECT_SIZE, 1),
-              "waypoints": (WAYPOINT, 2), "object_pos": (OBJECT_POS, 3),
-              "object_rot": ((OBJECT_ROT_X, OBJECT_ROT_Y), 3), "object_vel": (OBJECT_VEL, 3),
-              "target_pos": (TARGET_POS, 3)}
-_CRITIC_KINDS = {"object_mass": OBJECT_MASS, "object_friction": OBJECT_FRICTION, "hand_box": HAND_BOX,
-                 "subtask_time_left": SUBTASK_LEFT, "episode_time_left": EPISODE_LEFT, "path_progress": PATH_PROGRESS}
+_SELF_KINDS = {
+    "root_height": (ROOT_HEIGHT, 1),
+    "joint_pos": (JOINT_POS, 1),
+    "joint_vel": (JOINT_VEL, 1),
+    "root_rot": ((ROOT_ROT_X, ROOT_ROT_Y), 3),
+    "root_linvel": (ROOT_LINVEL, 3),
+    "root_angvel": (ROOT_ANGVEL, 3),
+    "body_pos": (BODY_POS, 3),
+}
+_ENV_KINDS = {
+    "skill": (SKILL, 1),
+    "height_map": (HEIGHT, 1),
+    "object_size": (OBJECT_SIZE, 1),
+    "waypoints": (WAYPOINT, 2),
+    "object_pos": (OBJECT_POS, 3),
+    "object_rot": ((OBJECT_ROT_X, OBJECT_ROT_Y), 3),
+    "object_vel": (OBJECT_VEL, 3),
+    "target_pos": (TARGET_POS, 3),
+}
+_CRITIC_KINDS = {
+    "object_mass": OBJECT_MASS,
+    "object_friction": OBJECT_FRICTION,
+    "hand_box": HAND_BOX,
+    "subtask_time_left": SUBTASK_LEFT,
+    "episode_time_left": EPISODE_LEFT,
+    "path_progress": PATH_PROGRESS,
+}
 
 
 def item_table(num_waypoints: int, grid: int) -> np.ndarray:
@@ -70,8 +87,18 @@ def item_table(num_waypoints: int, grid: int) -> np.ndarray:
 
 
 @wp.func
-def _push(raw: wp.array3d[float], obs: wp.array3d[float], w: int, rc: int, oc: int, width: int, v: wp.vec3,
-          refill: bool, c: float, s: float):
+def _push(
+    raw: wp.array3d[float],
+    obs: wp.array3d[float],
+    w: int,
+    rc: int,
+    oc: int,
+    width: int,
+    v: wp.vec3,
+    refill: bool,
+    c: float,
+    s: float,
+):
     """Shift the item's raw column (N, T, rc : rc + width) one frame back and put ``v`` last (every frame where
     ``refill``); write its T output entries turned by (c, s) about +z when the item is a vector."""
     nt = raw.shape[1]

@@ -23,8 +23,15 @@ HALF_PI = wp.constant(wp.float32(1.5707963267948966))  # rad per quarter turn
 
 
 @wp.func
-def _sample_start(u: float, success_ema: wp.array[float], skill_ids: wp.array[wp.int64], trained: wp.array[wp.bool],
-                  mid_plan: bool, floor: float, first_bonus: float) -> int:
+def _sample_start(
+    u: float,
+    success_ema: wp.array[float],
+    skill_ids: wp.array[wp.int64],
+    trained: wp.array[wp.bool],
+    mid_plan: bool,
+    floor: float,
+    first_bonus: float,
+) -> int:
     """Start subtask of the uniform ``u`` (``Resets.start_weights`` + ``Plan.sample_start``): weights
     ``1 - ema + floor`` (+ ``first_bonus`` for the first), none for untrained subtasks, inverse CDF."""
     nk = skill_ids.shape[0]
@@ -182,8 +189,9 @@ def reset_worlds(
         hi = wp.ceil(wp.clamp(curriculum_in[0], 0.05, 1.0) * float(nl))
         layout_d = wp.min(int(rng.uniform_at(key, 0) * hi), nl - 1)
         turn = wp.min(int(rng.uniform_at(key, 1) * float(turns)), turns - 1)
-        start = _sample_start(rng.uniform_at(key, 2), success_ema_in, skill_ids, trained, mid_plan, start_floor,
-                              first_bonus)
+        start = _sample_start(
+            rng.uniform_at(key, 2), success_ema_in, skill_ids, trained, mid_plan, start_floor, first_bonus
+        )
     if m:
         layout_io[w] = wp.int64(layout_d)
         rot_io[w] = float(turn) * HALF_PI
@@ -216,9 +224,30 @@ def reset_worlds(
         episode_length_io[w] = wp.int64(0)
         episode_steps_io[w] = wp.int64(0)
         sub_t0_io[w] = 0.0
-    size_world(w, m, slot_dims_io, pool_density[layout], geom_slot, a_pos, b_pos, a_size, b_size, geom0, box_body,
-               box_dof, box_slot, geom_size_io, geom_pos_io, geom_aabb_io, geom_rbound_io, body_mass_io,
-               body_inertia_io, body_subtreemass_io, body_invweight0_io, dof_invweight0_io)
+    size_world(
+        w,
+        m,
+        slot_dims_io,
+        pool_density[layout],
+        geom_slot,
+        a_pos,
+        b_pos,
+        a_size,
+        b_size,
+        geom0,
+        box_body,
+        box_dof,
+        box_slot,
+        geom_size_io,
+        geom_pos_io,
+        geom_aabb_io,
+        geom_rbound_io,
+        body_mass_io,
+        body_inertia_io,
+        body_subtreemass_io,
+        body_invweight0_io,
+        dof_invweight0_io,
+    )
     # the standing start state: noisy heading, joints and root velocity; the box where the layout puts it
     nj = stand_q.shape[0]
     count = nj + 8
@@ -248,9 +277,31 @@ def reset_worlds(
     held = bool(False)
     if carry_enabled:
         is_carry = int(skill_ids[start]) == carry_skill
-        held = carry_start(w, start, episode, layout, seed, held_out, is_carry, phase_cdf, box_kind, hold_q,
-                           hold_centre, box_r, joint_lo, joint_hi, held_tries, held_radius, box_qpos, target_pos_io,
-                           slot_pos_io, slot_yaw_io, slot_dims_io, num_slots, qpos_out)
+        held = carry_start(
+            w,
+            start,
+            episode,
+            layout,
+            seed,
+            held_out,
+            is_carry,
+            phase_cdf,
+            box_kind,
+            hold_q,
+            hold_centre,
+            box_r,
+            joint_lo,
+            joint_hi,
+            held_tries,
+            held_radius,
+            box_qpos,
+            target_pos_io,
+            slot_pos_io,
+            slot_yaw_io,
+            slot_dims_io,
+            num_slots,
+            qpos_out,
+        )
     start_out[w] = wp.int64(start)
     held_start_out[w] = held
     for i in range(wp.min(mocap_pos_out.shape[1], num_slots - 1)):

@@ -30,8 +30,11 @@ def quat_rotate(q: wp.quat, v: wp.vec3) -> wp.vec3:
     r0 = wp.vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y))
     r1 = wp.vec3(2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x))
     r2 = wp.vec3(2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
-    return wp.vec3(r0[0] * v[0] + r0[1] * v[1] + r0[2] * v[2], r1[0] * v[0] + r1[1] * v[1] + r1[2] * v[2],
-                   r2[0] * v[0] + r2[1] * v[1] + r2[2] * v[2])
+    return wp.vec3(
+        r0[0] * v[0] + r0[1] * v[1] + r0[2] * v[2],
+        r1[0] * v[0] + r1[1] * v[1] + r1[2] * v[2],
+        r2[0] * v[0] + r2[1] * v[1] + r2[2] * v[2],
+    )
 
 
 @wp.func

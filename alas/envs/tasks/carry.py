@@ -55,12 +55,13 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     mid = torch.linalg.norm(ctx.hands.mean(1) - ctx.box, dim=-1)  # hands' midpoint to the box centre
     one = torch.ones_like(zero)
     terms = {
-        "walk": torch.where(grasped, one, torch.exp(-0.5 * to_box ** 2)),
+        "walk": torch.where(grasped, one, torch.exp(-0.5 * to_box**2)),
         "approach": torch.where(grasped, one, approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
-        "hands": torch.where(to_box <= cfg.near_box, torch.exp(-cfg.hands_k * mid ** 2), zero),
-        "lift": torch.where(near_target, one,
-                            torch.where(both | carried, (lifted / cfg.lift_target).clamp(0, 1), zero)),
-        "carry": torch.where(near_target, one, torch.where(carried, torch.exp(-0.5 * to_target ** 2), zero)),
+        "hands": torch.where(to_box <= cfg.near_box, torch.exp(-cfg.hands_k * mid**2), zero),
+        "lift": torch.where(
+            near_target, one, torch.where(both | carried, (lifted / cfg.lift_target).clamp(0, 1), zero)
+        ),
+        "carry": torch.where(near_target, one, torch.where(carried, torch.exp(-0.5 * to_target**2), zero)),
         "progress": torch.where(carried, gain, zero),
         "place": torch.where(grasped, torch.exp(-10.0 * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
     }
@@ -75,13 +76,15 @@ def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, sq
     Both shoulders swing forward by the same angle (with the arms lowered 60 deg and the elbows bent
     30 deg) until the inner faces of the two hand geoms are ``width - squeeze`` apart, so a box placed
     between them is pressed from both sides. ``squeeze`` 0.08 m: with 0.03 a held 3.8 kg box slid out of
-    the hands within 1 s of holding the pose; with 0.08 it stays within a few cm of them. Runs once at start-up with MuJoCo's C engine on the
-    humanoid at the origin facing +x. Returns joint angles (B, 69) and the box centre (the midpoint of
-    the hand geoms) relative to the pelvis in its heading frame (B, 3).
+    the hands within 1 s of holding the pose; with 0.08 it stays within a few cm of them. Runs once at start-up
+    with MuJoCo's C engine on the humanoid at the origin facing +x. Returns joint angles (B, 69) and the box
+    centre (the midpoint of the hand geoms) relative to the pelvis in its heading frame (B, 3).
     """
     d = mujoco.MjData(m)
-    adr = {n: m.jnt_qposadr[m.joint(n).id] - 7 for n in ("L_Shoulder_x", "R_Shoulder_x", "L_Shoulder_z",
-                                                          "R_Shoulder_z", "L_Elbow_z", "R_Elbow_z")}
+    adr = {
+        n: m.jnt_qposadr[m.joint(n).id] - 7
+        for n in ("L_Shoulder_x", "R_Shoulder_x", "L_Shoulder_z", "R_Shoulder_z", "L_Elbow_z", "R_Elbow_z")
+    }
     gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
     pelvis_z = m.body("Pelvis").pos[2]
 
@@ -92,7 +95,7 @@ def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, sq
         q[adr["L_Shoulder_z"]], q[adr["R_Shoulder_z"]] = -swing, swing
         d.qpos[:] = 0.0
         d.qpos[2], d.qpos[3] = pelvis_z, 1.0
-        d.qpos[7:7 + len(q)] = q
+        d.qpos[7 : 7 + len(q)] = q
         mujoco.mj_kinematics(m, d)
         half_y = [np.abs(d.geom_xmat[g].reshape(3, 3)[1]) @ m.geom_size[g] for g in (gl, gr)]
         gap = (d.geom_xpos[gl, 1] - half_y[0]) - (d.geom_xpos[gr, 1] + half_y[1])

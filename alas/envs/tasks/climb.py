@@ -47,11 +47,15 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
     up = ((ctx.pelvis[:, 2] - top) / ctx.standing_pelvis_height).clamp(0.0, 1.0)
     zero = torch.zeros_like(up)
-    reward, terms = weighted({"approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
-                              "reach": torch.exp(-10.0 * d ** 2),
-                              "feet": torch.where(only_feet & feet_over, torch.exp(-50.0 * (foot_z - top) ** 2), zero),
-                              "stand": torch.where(over & only_feet, up, zero),
-                              "progress": gain},
-                             dict(cfg.weights))
+    reward, terms = weighted(
+        {
+            "approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed),
+            "reach": torch.exp(-10.0 * d**2),
+            "feet": torch.where(only_feet & feet_over, torch.exp(-50.0 * (foot_z - top) ** 2), zero),
+            "stand": torch.where(over & only_feet, up, zero),
+            "progress": gain,
+        },
+        dict(cfg.weights),
+    )
     fail = ~only_feet if cfg.crawl_fails else torch.zeros_like(ok)
     return SkillStep(reward, terms, hold >= cfg.hold_s, fail, {"hold_climb": hold, "climb_best": best})

@@ -24,8 +24,10 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     ok = ctx.tr["follow_ok"] & (d <= cfg.tube)
     v_path = (pts[:, 1] - pts[:, 0]) / ctx.dt
     dv = torch.linalg.norm(ctx.pelvis_vel[:, :2] - v_path, dim=-1)
-    reward, terms = weighted({"pos": torch.exp(-cfg.k_pos * d ** 2), "vel": torch.exp(-cfg.k_vel * dv ** 2)},
-                             {"pos": cfg.w_pos, "vel": cfg.w_vel})
+    reward, terms = weighted(
+        {"pos": torch.exp(-cfg.k_pos * d**2), "vel": torch.exp(-cfg.k_vel * dv**2)},
+        {"pos": cfg.w_pos, "vel": cfg.w_vel},
+    )
     at_end = torch.linalg.norm(ctx.pelvis[:, :2] - pts[:, 2], dim=-1) <= cfg.tube
     success = ok & (ctx.sub_t >= ctx.path_duration) & at_end
     return SkillStep(reward, terms, success, d > cfg.max_dev, {"follow_ok": ok}, {"tracking_error": d})

@@ -23,6 +23,8 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     hold = torch.where(ok, ctx.tr["hold_sit"] + ctx.dt, torch.zeros_like(dz))
     goal = torch.cat([ctx.target_pos[:, :2], (seat + 0.5 * (cfg.band[0] + cfg.band[1]))[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
-    reward, terms = weighted({"reach": torch.exp(-10.0 * d ** 2),
-                              "approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed)}, dict(cfg.weights))
+    reward, terms = weighted(
+        {"reach": torch.exp(-10.0 * d**2), "approach": approach(ctx, ctx.target_pos[:, :2], cfg.approach_speed)},
+        dict(cfg.weights),
+    )
     return SkillStep(reward, terms, hold >= cfg.hold_s, torch.zeros_like(ok), {"hold_sit": hold})
