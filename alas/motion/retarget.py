@@ -13,28 +13,15 @@ is the intrinsic product ``Rx(a) @ Ry(b) @ Rz(c)``: :func:`euler_xyz_to_mat` and
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from alas.envs import rotations
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions (w, x, y, z), normalised here -> (..., 3, 3) rotation matrices."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = np.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ],
-        -1,
-    )
-    return m.reshape(q.shape[:-1] + (3, 3))
+    return rotations.quat_to_mat(torch.from_numpy(q / np.linalg.norm(q, axis=-1, keepdims=True))).numpy()
 
 
 def mat_to_quat(m: np.ndarray) -> np.ndarray:
@@ -62,17 +49,10 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b of (..., 4) quaternions (the rotation b first, then a)."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return rotations.quat_mul(
+        torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b))
+    ).numpy()
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
