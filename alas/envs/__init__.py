@@ -7,12 +7,20 @@ def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False)
     """The ``HSIEnv`` of a composed Hydra config (``cfg.task``, ``cfg.sim``, ``cfg.scene``) on ``device``.
 
     ``cfg.task`` must be complete; keys that an older run's ``cfg.sim`` lacks take ``cfg/sim/default.yaml``'s values
-    (``SimCfg``'s defaults), and ``cfg.scene`` absent means the procedural room.
+    (``SimCfg``'s and ``HumanoidCfg``'s defaults), and ``cfg.scene`` absent means the procedural room. ``cfg.sim``
+    also holds the humanoid's drive-integration fields (:data:`HUMANOID_SIM_KEYS`).
     """
     from alas.envs.hsi_env import HSIEnv
+    from alas.envs.humanoid import HumanoidCfg
     from alas.envs.sim import SimCfg
 
     fields = set(SimCfg.__dataclass_fields__) - {"num_envs", "device", "per_world_fields"}
     sim = SimCfg(num_envs=num_envs, device=device, **{k: cfg.sim[k] for k in fields if k in cfg.sim})
+    humanoid = HumanoidCfg(**{k: float(cfg.sim[k]) for k in HUMANOID_SIM_KEYS if k in cfg.sim})
     scene = cfg.scene if "scene" in cfg else None
-    return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out, scene=scene)
+    return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out, humanoid=humanoid, scene=scene)
+
+
+HUMANOID_SIM_KEYS = ("pd_natural_freq", "joint_damping_frac")
+"""``cfg.sim`` keys that are :class:`alas.envs.humanoid.HumanoidCfg` fields: they set how stiff the PD drives are
+for the physics step, so they sit with the physics rate."""

@@ -36,13 +36,29 @@ HUMANOID_GEOM_GROUP = 1  # scene geoms use group 0 (static) and 2 (movable objec
 # Kinematic tree: (body, parent). Order = SMPL order used for joints and actuators.
 SMPL_TREE: tuple[tuple[str, str | None], ...] = (
     ("Pelvis", None),
-    ("L_Hip", "Pelvis"), ("L_Knee", "L_Hip"), ("L_Ankle", "L_Knee"), ("L_Toe", "L_Ankle"),
-    ("R_Hip", "Pelvis"), ("R_Knee", "R_Hip"), ("R_Ankle", "R_Knee"), ("R_Toe", "R_Ankle"),
-    ("Torso", "Pelvis"), ("Spine", "Torso"), ("Chest", "Spine"), ("Neck", "Chest"), ("Head", "Neck"),
-    ("L_Thorax", "Chest"), ("L_Shoulder", "L_Thorax"), ("L_Elbow", "L_Shoulder"),
-    ("L_Wrist", "L_Elbow"), ("L_Hand", "L_Wrist"),
-    ("R_Thorax", "Chest"), ("R_Shoulder", "R_Thorax"), ("R_Elbow", "R_Shoulder"),
-    ("R_Wrist", "R_Elbow"), ("R_Hand", "R_Wrist"),
+    ("L_Hip", "Pelvis"),
+    ("L_Knee", "L_Hip"),
+    ("L_Ankle", "L_Knee"),
+    ("L_Toe", "L_Ankle"),
+    ("R_Hip", "Pelvis"),
+    ("R_Knee", "R_Hip"),
+    ("R_Ankle", "R_Knee"),
+    ("R_Toe", "R_Ankle"),
+    ("Torso", "Pelvis"),
+    ("Spine", "Torso"),
+    ("Chest", "Spine"),
+    ("Neck", "Chest"),
+    ("Head", "Neck"),
+    ("L_Thorax", "Chest"),
+    ("L_Shoulder", "L_Thorax"),
+    ("L_Elbow", "L_Shoulder"),
+    ("L_Wrist", "L_Elbow"),
+    ("L_Hand", "L_Wrist"),
+    ("R_Thorax", "Chest"),
+    ("R_Shoulder", "R_Thorax"),
+    ("R_Elbow", "R_Shoulder"),
+    ("R_Wrist", "R_Elbow"),
+    ("R_Hand", "R_Wrist"),
 )
 BODY_NAMES: tuple[str, ...] = tuple(b for b, _ in SMPL_TREE)
 ACTUATED_BODIES: tuple[str, ...] = BODY_NAMES[1:]
@@ -99,32 +115,35 @@ class PDGroup:
 
 @dataclass
 class HumanoidCfg:
-    """Parameters of the built-in humanoid (defaults: mean adult, hsi_facts section 2)."""
+    """Parameters of the built-in humanoid (defaults: a mean adult). ``make_env`` sets the two drive-integration
+    fields from ``cfg.sim`` (``pd_natural_freq``, ``joint_damping_frac``)."""
 
     height: float = 1.72  # m, overall standing height
     mass: float = 70.0  # kg, total mass
-    # Armature per hinge = kp / (2 pi f)^2: the PD loop's natural frequency is ``pd_natural_freq`` whatever the
-    # link's own inertia. MuJoCo integrates the kp term explicitly, so a light link behind a stiff PD diverges
-    # at 120 Hz: with a flat 0.02 kg m^2, 15 of 16 worlds blew up (|qvel| > 500) within 3 s of the policy's
-    # initial exploration noise in MuJoCo's C engine; at 10 Hz (omega dt = 0.52) none did.
-    pd_natural_freq: float = 10.0  # Hz
+    # armature per hinge = kp / (2 pi f)^2, whatever the link's inertia (docs/design/physics_rate.md)
+    pd_natural_freq: float = 10.0  # Hz, stable explicit PD at 120 Hz physics
+    joint_damping_frac: float = 0.0  # passive hinge damping / its PD group's kd; 0: none
     friction: float = 1.0  # sliding friction of every humanoid geom
     hand_friction: float = 1.5  # hands grip boxes harder (carry)
     # kind -> PD group name; gains per group
-    pd: dict[str, PDGroup] = field(default_factory=lambda: {
-        "leg": PDGroup(800.0, 80.0, 1000.0),  # Hip, Knee, Ankle
-        "toe": PDGroup(500.0, 50.0, 500.0),
-        "trunk": PDGroup(1000.0, 100.0, 500.0),  # Torso, Spine, Chest
-        "neck": PDGroup(500.0, 50.0, 250.0),  # Neck, Head
-        "shoulder": PDGroup(500.0, 50.0, 1000.0),  # Thorax, Shoulder
-        "elbow": PDGroup(500.0, 50.0, 250.0),
-        "hand": PDGroup(300.0, 30.0, 250.0),  # Wrist, Hand
-    })
+    pd: dict[str, PDGroup] = field(
+        default_factory=lambda: {
+            "leg": PDGroup(800.0, 80.0, 1000.0),  # Hip, Knee, Ankle
+            "toe": PDGroup(500.0, 50.0, 500.0),
+            "trunk": PDGroup(1000.0, 100.0, 500.0),  # Torso, Spine, Chest
+            "neck": PDGroup(500.0, 50.0, 250.0),  # Neck, Head
+            "shoulder": PDGroup(500.0, 50.0, 1000.0),  # Thorax, Shoulder
+            "elbow": PDGroup(500.0, 50.0, 250.0),
+            "hand": PDGroup(300.0, 30.0, 250.0),  # Wrist, Hand
+        }
+    )
     # Default standing pose, degrees, LEFT/centre values; R mirrored like ranges.
-    stand_pose_deg: dict[str, tuple[float, float, float]] = field(default_factory=lambda: {
-        "Shoulder": (-75.0, 0.0, 0.0),  # arms down with 15 deg abduction: clears the trunk
-        "Elbow": (0.0, 0.0, -15.0),  # slight flexion
-    })
+    stand_pose_deg: dict[str, tuple[float, float, float]] = field(
+        default_factory=lambda: {
+            "Shoulder": (-75.0, 0.0, 0.0),  # arms down with 15 deg abduction: clears the trunk
+            "Elbow": (0.0, 0.0, -15.0),  # slight flexion
+        }
+    )
     mjcf_path: str | None = None  # load an external MJCF with SMPL joint names instead
 
 
@@ -133,20 +152,46 @@ def pd_armature(cfg: HumanoidCfg, body: str) -> float:
     return cfg.pd[PD_GROUP_OF_KIND[_kind(body)]].kp / (2 * np.pi * cfg.pd_natural_freq) ** 2
 
 
+def joint_damping(cfg: HumanoidCfg, body: str) -> float:
+    """Passive damping (N m s/rad) of ``body``'s hinges: ``cfg.joint_damping_frac`` x its PD group's kd."""
+    return cfg.joint_damping_frac * cfg.pd[PD_GROUP_OF_KIND[_kind(body)]].kd
+
+
 PD_GROUP_OF_KIND = {
-    "Hip": "leg", "Knee": "leg", "Ankle": "leg", "Toe": "toe",
-    "Torso": "trunk", "Spine": "trunk", "Chest": "trunk",
-    "Neck": "neck", "Head": "neck", "Thorax": "shoulder", "Shoulder": "shoulder",
-    "Elbow": "elbow", "Wrist": "hand", "Hand": "hand",
+    "Hip": "leg",
+    "Knee": "leg",
+    "Ankle": "leg",
+    "Toe": "toe",
+    "Torso": "trunk",
+    "Spine": "trunk",
+    "Chest": "trunk",
+    "Neck": "neck",
+    "Head": "neck",
+    "Thorax": "shoulder",
+    "Shoulder": "shoulder",
+    "Elbow": "elbow",
+    "Wrist": "hand",
+    "Hand": "hand",
 }
 
 # Segment mass fractions of total body mass (de Leva 1996, male; trunk split
 # over SMPL's Pelvis/Torso/Spine/Chest/Thorax, head+neck over Neck/Head). Sum = 1.
 _MASS_FRAC: dict[str, float] = {
-    "Pelvis": 0.1117, "Torso": 0.0800, "Spine": 0.0833, "Chest": 0.1200, "Thorax": 0.0198,
-    "Neck": 0.0150, "Head": 0.0544,
-    "Hip": 0.1416, "Knee": 0.0433, "Ankle": 0.0100, "Toe": 0.0037,
-    "Shoulder": 0.0271, "Elbow": 0.0162, "Wrist": 0.0030, "Hand": 0.0031,
+    "Pelvis": 0.1117,
+    "Torso": 0.0800,
+    "Spine": 0.0833,
+    "Chest": 0.1200,
+    "Thorax": 0.0198,
+    "Neck": 0.0150,
+    "Head": 0.0544,
+    "Hip": 0.1416,
+    "Knee": 0.0433,
+    "Ankle": 0.0100,
+    "Toe": 0.0037,
+    "Shoulder": 0.0271,
+    "Elbow": 0.0162,
+    "Wrist": 0.0030,
+    "Hand": 0.0031,
 }
 
 
@@ -163,38 +208,57 @@ def _segment_layout(h: float) -> dict[str, dict]:
     up_arm, fore_arm, hand = 0.26 * f, 0.25 * f, 0.08 * f
     return {
         # pos: offset from parent (left side); geoms: list of (type, params)
-        "Pelvis": dict(pos=(0, 0, ankle_h + shin + thigh + hip_drop),
-                       geoms=[("capsule", dict(fromto=(0, -0.06 * f, -0.005 * f, 0, 0.06 * f, -0.005 * f),
-                                               r=0.09 * f))]),
-        "Hip": dict(pos=(0, hip_w, -hip_drop),
-                    geoms=[("capsule", dict(fromto=(0, 0, -0.06 * f, 0, 0, -(thigh - 0.04 * f)), r=0.062 * f))]),
-        "Knee": dict(pos=(0, 0, -thigh),
-                     geoms=[("capsule", dict(fromto=(0, 0, -0.05 * f, 0, 0, -(shin - 0.05 * f)), r=0.045 * f))]),
-        "Ankle": dict(pos=(0, 0, -shin),
-                      geoms=[("box", dict(pos=(0.03 * f, 0, -0.05 * f), size=(0.08 * f, 0.045 * f, 0.03 * f)))]),
-        "Toe": dict(pos=(0.13 * f, 0, -0.05 * f),
-                    geoms=[("box", dict(pos=(0.025 * f, 0, -0.01 * f), size=(0.025 * f, 0.045 * f, 0.02 * f)))]),
-        "Torso": dict(pos=(0, 0, 0.10 * f),
-                      geoms=[("capsule", dict(fromto=(0, -0.05 * f, 0.06 * f, 0, 0.05 * f, 0.06 * f), r=0.085 * f))]),
-        "Spine": dict(pos=(0, 0, 0.13 * f),
-                      geoms=[("capsule", dict(fromto=(0, -0.055 * f, 0.03 * f, 0, 0.055 * f, 0.03 * f), r=0.09 * f))]),
-        "Chest": dict(pos=(0, 0, 0.06 * f),
-                      geoms=[("capsule", dict(fromto=(-0.01 * f, -0.065 * f, 0.09 * f, -0.01 * f, 0.065 * f, 0.09 * f),
-                                              r=0.10 * f))]),
-        "Neck": dict(pos=(0, 0, 0.22 * f),
-                     geoms=[("capsule", dict(fromto=(0, 0, 0.0, 0, 0, 0.06 * f), r=0.04 * f))]),
-        "Head": dict(pos=(0, 0, 0.08 * f),
-                     geoms=[("sphere", dict(pos=(0.01 * f, 0, 0.09 * f), r=0.10 * f))]),
-        "Thorax": dict(pos=(0, 0.07 * f, 0.13 * f),
-                       geoms=[("capsule", dict(fromto=(0, 0.025 * f, 0, 0, 0.08 * f, 0), r=0.045 * f))]),
-        "Shoulder": dict(pos=(0, 0.105 * f, 0),
-                         geoms=[("capsule", dict(fromto=(0, 0.05 * f, 0, 0, up_arm - 0.045 * f, 0), r=0.042 * f))]),
-        "Elbow": dict(pos=(0, up_arm, 0),
-                      geoms=[("capsule", dict(fromto=(0, 0.04 * f, 0, 0, fore_arm - 0.04 * f, 0), r=0.034 * f))]),
-        "Wrist": dict(pos=(0, fore_arm, 0),
-                      geoms=[("capsule", dict(fromto=(0, 0.0, 0, 0, 0.02 * f, 0), r=0.028 * f))]),
-        "Hand": dict(pos=(0, 0.04 * f, 0),
-                     geoms=[("box", dict(pos=(0, hand / 2, 0), size=(0.045 * f, hand / 2, 0.018 * f)))]),
+        "Pelvis": dict(
+            pos=(0, 0, ankle_h + shin + thigh + hip_drop),
+            geoms=[("capsule", dict(fromto=(0, -0.06 * f, -0.005 * f, 0, 0.06 * f, -0.005 * f), r=0.09 * f))],
+        ),
+        "Hip": dict(
+            pos=(0, hip_w, -hip_drop),
+            geoms=[("capsule", dict(fromto=(0, 0, -0.06 * f, 0, 0, -(thigh - 0.04 * f)), r=0.062 * f))],
+        ),
+        "Knee": dict(
+            pos=(0, 0, -thigh),
+            geoms=[("capsule", dict(fromto=(0, 0, -0.05 * f, 0, 0, -(shin - 0.05 * f)), r=0.045 * f))],
+        ),
+        "Ankle": dict(
+            pos=(0, 0, -shin), geoms=[("box", dict(pos=(0.03 * f, 0, -0.05 * f), size=(0.08 * f, 0.045 * f, 0.03 * f)))]
+        ),
+        "Toe": dict(
+            pos=(0.13 * f, 0, -0.05 * f),
+            geoms=[("box", dict(pos=(0.025 * f, 0, -0.01 * f), size=(0.025 * f, 0.045 * f, 0.02 * f)))],
+        ),
+        "Torso": dict(
+            pos=(0, 0, 0.10 * f),
+            geoms=[("capsule", dict(fromto=(0, -0.05 * f, 0.06 * f, 0, 0.05 * f, 0.06 * f), r=0.085 * f))],
+        ),
+        "Spine": dict(
+            pos=(0, 0, 0.13 * f),
+            geoms=[("capsule", dict(fromto=(0, -0.055 * f, 0.03 * f, 0, 0.055 * f, 0.03 * f), r=0.09 * f))],
+        ),
+        "Chest": dict(
+            pos=(0, 0, 0.06 * f),
+            geoms=[
+                ("capsule", dict(fromto=(-0.01 * f, -0.065 * f, 0.09 * f, -0.01 * f, 0.065 * f, 0.09 * f), r=0.10 * f))
+            ],
+        ),
+        "Neck": dict(pos=(0, 0, 0.22 * f), geoms=[("capsule", dict(fromto=(0, 0, 0.0, 0, 0, 0.06 * f), r=0.04 * f))]),
+        "Head": dict(pos=(0, 0, 0.08 * f), geoms=[("sphere", dict(pos=(0.01 * f, 0, 0.09 * f), r=0.10 * f))]),
+        "Thorax": dict(
+            pos=(0, 0.07 * f, 0.13 * f),
+            geoms=[("capsule", dict(fromto=(0, 0.025 * f, 0, 0, 0.08 * f, 0), r=0.045 * f))],
+        ),
+        "Shoulder": dict(
+            pos=(0, 0.105 * f, 0),
+            geoms=[("capsule", dict(fromto=(0, 0.05 * f, 0, 0, up_arm - 0.045 * f, 0), r=0.042 * f))],
+        ),
+        "Elbow": dict(
+            pos=(0, up_arm, 0),
+            geoms=[("capsule", dict(fromto=(0, 0.04 * f, 0, 0, fore_arm - 0.04 * f, 0), r=0.034 * f))],
+        ),
+        "Wrist": dict(pos=(0, fore_arm, 0), geoms=[("capsule", dict(fromto=(0, 0.0, 0, 0, 0.02 * f, 0), r=0.028 * f))]),
+        "Hand": dict(
+            pos=(0, 0.04 * f, 0), geoms=[("box", dict(pos=(0, hand / 2, 0), size=(0.045 * f, hand / 2, 0.018 * f)))]
+        ),
     }
 
 
@@ -206,13 +270,26 @@ def _mirror_y(v):
 
 
 # Pairs whose geoms overlap or touch in the rest / standing poses beyond MuJoCo's
-# automatic parent-child filter (hsi_facts section 2).
+# automatic parent-child filter.
 SELF_COLLISION_EXCLUDES: tuple[tuple[str, str], ...] = (
-    ("L_Hip", "R_Hip"), ("Pelvis", "Spine"), ("Torso", "Chest"), ("Spine", "Neck"),
-    ("Chest", "Head"), ("Chest", "L_Shoulder"), ("Chest", "R_Shoulder"),
-    ("Spine", "L_Thorax"), ("Spine", "R_Thorax"), ("Neck", "L_Thorax"), ("Neck", "R_Thorax"),
-    ("L_Thorax", "R_Thorax"), ("L_Knee", "L_Toe"), ("R_Knee", "R_Toe"),
-    ("L_Elbow", "L_Hand"), ("R_Elbow", "R_Hand"), ("Torso", "L_Hip"), ("Torso", "R_Hip"),
+    ("L_Hip", "R_Hip"),
+    ("Pelvis", "Spine"),
+    ("Torso", "Chest"),
+    ("Spine", "Neck"),
+    ("Chest", "Head"),
+    ("Chest", "L_Shoulder"),
+    ("Chest", "R_Shoulder"),
+    ("Spine", "L_Thorax"),
+    ("Spine", "R_Thorax"),
+    ("Neck", "L_Thorax"),
+    ("Neck", "R_Thorax"),
+    ("L_Thorax", "R_Thorax"),
+    ("L_Knee", "L_Toe"),
+    ("R_Knee", "R_Toe"),
+    ("L_Elbow", "L_Hand"),
+    ("R_Elbow", "R_Hand"),
+    ("Torso", "L_Hip"),
+    ("Torso", "R_Hip"),
 )
 
 
@@ -226,7 +303,7 @@ def stand_pose(cfg: HumanoidCfg) -> np.ndarray:
         d = np.deg2rad(np.asarray(deg, dtype=np.float64))
         if body.startswith("R_"):
             d[[0, 2]] *= -1.0
-        q[3 * i:3 * i + 3] = d
+        q[3 * i : 3 * i + 3] = d
     return q
 
 
@@ -260,15 +337,26 @@ def build_humanoid_spec(cfg: HumanoidCfg | None = None) -> mujoco.MjSpec:
         else:
             rng = joint_range_rad(name)
             for k, axis in enumerate(np.eye(3)):
-                body.add_joint(name=f"{name}_{AXES[k]}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
-                               range=rng[k], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                               armature=pd_armature(cfg, name))
+                body.add_joint(
+                    name=f"{name}_{AXES[k]}",
+                    type=mujoco.mjtJoint.mjJNT_HINGE,
+                    axis=axis,
+                    range=rng[k],
+                    limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                    armature=pd_armature(cfg, name),
+                    damping=(joint_damping(cfg, name), 0.0, 0.0),
+                )
         seg_mass = _MASS_FRAC[kind] * cfg.mass
         for gtype, p in lay["geoms"]:
             fr = cfg.hand_friction if kind == "Hand" else cfg.friction
-            g = body.add_geom(name=f"{name}_geom", group=HUMANOID_GEOM_GROUP, condim=3,
-                              friction=(fr, 0.005, 0.0001), mass=seg_mass / len(lay["geoms"]),
-                              rgba=(0.55, 0.62, 0.75, 1.0))
+            g = body.add_geom(
+                name=f"{name}_geom",
+                group=HUMANOID_GEOM_GROUP,
+                condim=3,
+                friction=(fr, 0.005, 0.0001),
+                mass=seg_mass / len(lay["geoms"]),
+                rgba=(0.55, 0.62, 0.75, 1.0),
+            )
             if gtype == "capsule":
                 g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
                 g.fromto = _mirror_y(p["fromto"]) if right else p["fromto"]
@@ -300,7 +388,8 @@ def validate_humanoid_spec(spec: mujoco.MjSpec, source: str = "<spec>") -> None:
         raise ValueError(
             f"humanoid MJCF {source}: missing {len(missing_b)} SMPL bodies {missing_b} and "
             f"{len(missing_j)} hinge joints {missing_j}; expected bodies {list(BODY_NAMES)} and "
-            f"joints named <Body>_x/_y/_z")
+            f"joints named <Body>_x/_y/_z"
+        )
 
 
 def load_humanoid_spec(path: str | Path) -> mujoco.MjSpec:
@@ -363,18 +452,37 @@ def add_floor_and_options(spec: mujoco.MjSpec, timestep: float = 1.0 / 120.0) ->
     """Add a ground plane, a light and the simulation options ALAS uses.
 
     ``implicitfast`` integration (explicit Euler diverged with these PD gains at
-    120 Hz, hsi_facts section 3), sparse Jacobian (``put_model`` needs it for nv > 60).
+    120 Hz), sparse Jacobian (``put_model`` needs it for nv > 60).
     """
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
-    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                     rgb1=(0.55, 0.58, 0.62), rgb2=(0.45, 0.48, 0.52), width=256, height=256)
+    spec.add_texture(
+        name="grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=(0.55, 0.58, 0.62),
+        rgb2=(0.45, 0.48, 0.52),
+        width=256,
+        height=256,
+    )
     spec.add_material(name="grid", textures=["", "grid"], texrepeat=(1, 1), texuniform=True)
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(0, 0, 0.05), material="grid",
-                            group=0, condim=3, friction=(1.0, 0.005, 0.0001))
-    spec.worldbody.add_light(name="sun", pos=(0, 0, 4), dir=(-0.3, -0.2, -1), diffuse=(0.6, 0.6, 0.6),
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=(0, 0, 0.05),
+        material="grid",
+        group=0,
+        condim=3,
+        friction=(1.0, 0.005, 0.0001),
+    )
+    spec.worldbody.add_light(
+        name="sun",
+        pos=(0, 0, 4),
+        dir=(-0.3, -0.2, -1),
+        diffuse=(0.6, 0.6, 0.6),
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+    )
     return spec
 
 
@@ -413,8 +521,10 @@ def main(argv: list[str] | None = None) -> None:
     spec = add_floor_and_options(build_humanoid_spec(HumanoidCfg(height=a.height, mass=a.mass)))
     model = spec.compile()
     Path(a.out).write_text(spec.to_xml())
-    print(f"wrote {a.out}: {model.nbody - 1} bodies, nq={model.nq}, nv={model.nv}, nu={model.nu}, "
-          f"mass={model.body_subtreemass[1]:.1f} kg")
+    print(
+        f"wrote {a.out}: {model.nbody - 1} bodies, nq={model.nq}, nv={model.nv}, nu={model.nu}, "
+        f"mass={model.body_subtreemass[1]:.1f} kg"
+    )
 
 
 if __name__ == "__main__":

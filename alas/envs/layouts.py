@@ -104,7 +104,7 @@ class LayoutPool:
         return len(self.difficulty)
 
 
-# --- furniture dimension samplers (hsi_facts section 5) ------------------------------------------
+# --- furniture dimension samplers (median real-furniture sizes) ------------------------------------------
 
 
 def sample_dims(slot: str, rng: np.random.Generator) -> np.ndarray:

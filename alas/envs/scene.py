@@ -48,7 +48,7 @@ SCENE_GROUP, BOX_GROUP = 0, 2
 ROOM_HALF = 6.0  # m: the room is a 12 x 12 m square centred at the origin
 WALL_THICK, WALL_HEIGHT = 0.1, 2.5
 PARK_XY = (30.0, 30.0)  # unused slots wait here, 3 m apart
-BOX_DENSITY = 100.0  # kg/m^3, light cardboard-like boxes (hsi_facts section 4)
+BOX_DENSITY = 100.0  # kg/m^3, light cardboard-like boxes
 BACKREST_THICK, BACKREST_HEIGHT = 0.08, 0.45  # above the seat
 ARM_THICK, ARM_HEIGHT = 0.10, 0.20  # armrest width / height above the seat
 HEADBOARD_THICK, HEADBOARD_HEIGHT = 0.08, 0.45  # above the mattress
@@ -148,7 +148,7 @@ def seat_top(slot: str, dims: np.ndarray) -> np.ndarray:
     return np.asarray(dims, dtype=np.float64)[..., 2]
 
 
-# Reference dims (hsi_facts section 5 medians) used to compile the model; worlds override them.
+# Reference dims (median furniture sizes) used to compile the model; worlds override them.
 DEFAULT_DIMS = {
     "box": (0.4, 0.4, 0.4),
     "pedestal": (0.5, 0.5, 0.4),

@@ -2,7 +2,7 @@
 terms, the success and failure tests of this step and the new values of the trackers it owns, from a
 ``SkillContext`` (context.py) that it only reads. Trackers (``TRACKERS``) are per-world state that
 lives for one subtask: the env resets them to their start value when a subtask starts and stores what
-the skill returns; reset sampling lives in the layouts and the env.
+the skill returns; start states are sampled in ``alas.envs.resets`` and ``alas.envs.layouts``.
 
 Every skill of the task's plan is evaluated for every world (batched); the env keeps
 the one that is active in each world. Thresholds and weights come from ``cfg.task.skills.<name>``.
