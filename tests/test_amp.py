@@ -322,6 +322,7 @@ def test_every_model_trains_with_the_prior_and_logs_it(tmp_path, overrides):
         assert tags["Train/stage"] == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_one_training_iteration_on_the_real_env_with_the_prior(tmp_path):
     """Follow on the real env with the default prior config (reference starts on): one iteration runs and logs
     the new scalars; the discriminator's state is in the checkpoint."""
@@ -345,6 +346,7 @@ def test_one_training_iteration_on_the_real_env_with_the_prior(tmp_path):
 
 
 @pytest.mark.usefixtures("fake_make_env")
+@pytest.mark.slow
 def test_checkpoints_restore_the_discriminator(tmp_path):
     """A full checkpoint restores the discriminator, its normaliser and its Adam state; the slim resume file keeps
     its weights in fp16 (normaliser exact) and no Adam state, and loads as fp32 with Adam restarting."""

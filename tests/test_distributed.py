@@ -78,6 +78,7 @@ def test_backend_follows_the_device():
         distributed_backend("cuda:0", 1)
 
 
+@pytest.mark.slow
 def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
     run = tmp_path / "run"
     train(
@@ -108,6 +109,7 @@ def test_two_ranks_stay_identical_write_once_and_resume_on_one(tmp_path):
     assert load_checkpoint(resumed / "model_5.pt")["iteration"] == 5
 
 
+@pytest.mark.slow
 def test_staged_ranks_identical_across_stage_switches(tmp_path):
     """Offline stage-1 pre-training (own Adam) and the EMA target: the paths with state outside PPO's optimizer."""
     run = tmp_path / "run"
@@ -134,6 +136,7 @@ def test_staged_ranks_identical_across_stage_switches(tmp_path):
     assert load_checkpoint(fresh / "model_3.pt")["stages"]["stage"] == 3
 
 
+@pytest.mark.slow
 def test_launch_seeds_collects_summaries_and_names_failures(tmp_path):
     train_cmd = f"{shlex.quote(sys.executable)} {shlex.quote(str(LAUNCHER))}"
     cmd = [

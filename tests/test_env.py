@@ -651,6 +651,7 @@ def first_attempts(env, action: torch.Tensor, steps: int) -> tuple[torch.Tensor,
     return success, fall
 
 
+@pytest.mark.slow
 def test_a_seated_pose_on_a_chair_passes_the_sit_test():
     """Hand-built: the humanoid placed on the sit target in a seated pose (hips and knees at 85 deg, arms at its
     sides, on the armrests of an armchair) and held there by its PD targets sits: on chairs and armchairs the Sit
@@ -713,6 +714,7 @@ def test_standing_on_the_platform_passes_the_climb_test():
     assert success.all() and not fall.any()
 
 
+@pytest.mark.slow
 def test_compiled_env_steps_like_the_eager_env():
     """sim.compile_env=<backend> runs the reset and observation work through torch.compile; aot_eager traces the
     graphs inductor would compile. Same seed and actions, with resets under way, under inference mode: the same

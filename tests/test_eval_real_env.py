@@ -41,6 +41,7 @@ def _run(args, cwd):
     return p
 
 
+@pytest.mark.slow
 def test_eval_of_a_fresh_policy_writes_every_output(checkpoint, tmp_path):
     out = tmp_path / "res"
     _run(
@@ -72,6 +73,7 @@ def test_eval_of_a_fresh_policy_writes_every_output(checkpoint, tmp_path):
         assert r["method"] == "MLP" and len(r["outcome"]) == 1 and 0 < r["total_time_s"] <= 12.0 + 1e-6
 
 
+@pytest.mark.slow
 def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
     video = tmp_path / "lh1.mp4"
     p = _run(
@@ -94,6 +96,7 @@ def test_play_records_and_renders_a_real_rollout(checkpoint, tmp_path):
 
 
 @pytest.mark.parametrize("model", ["mlp", "alas", "tokenhsi"])
+@pytest.mark.slow
 def test_default_checkpoints_and_exports_stay_small(model, tmp_path):
     """Real observation shapes: full checkpoints (written every save_interval) <= 16 MiB, exports (committed) <= 2 MiB.
     ALAS saves one checkpoint per stage: stage 3's also holds the stage-1 reference weights."""

@@ -112,6 +112,7 @@ def test_default_scene_is_procedural():
 
 
 @pytest.mark.parametrize("name", ["env_sit", "env_follow"])
+@pytest.mark.slow
 def test_steps_finite(name, request):
     env = request.getfixturevalue(name)
     scene = env.imported

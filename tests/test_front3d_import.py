@@ -263,6 +263,7 @@ def test_unknown_room_and_bad_scene_json(imported):
 
 
 @pytest.mark.skipif(not HAS_COACD, reason="coacd not installed")
+@pytest.mark.slow
 def test_coacd_decomposition_of_chair(dataset):
     house, models, out = dataset
     data = json.loads(house.read_text())

@@ -89,6 +89,7 @@ def test_field_window_reference_extrapolates_where_copying_cannot():
         assert r["r2_copy_current_frame"] < 0.9 and r["r2_probe"] < 0.1 and not r["accepted"]
 
 
+@pytest.mark.slow
 def test_probe_cli_on_an_alas_checkpoint(tmp_path):
     cfg = train_cfg(
         tmp_path,
@@ -213,6 +214,7 @@ def test_decoder_diagnostic_reads_the_streams_own_decoder_on_the_last_token():
     assert not probes.collect(Env(), a1, 2).decoded
 
 
+@pytest.mark.slow
 def test_stage1_encoders_come_from_the_checkpoint_reference(tmp_path):
     from alas.algos.checkpoint import load_checkpoint
     from alas.envs import make_env

@@ -479,6 +479,7 @@ def test_one_trunk_pass_per_batch_gives_the_same_loss_and_gradients(stage):
 
 
 # ---------------------------------------------------------------------------------------------- end to end
+@pytest.mark.slow
 def test_three_stage_run_and_mid_stage_resume(tmp_path):
     full = alas.train.train(make_cfg(tmp_path / "full", "save_interval=3"))
     assert full["iteration"] == full["total_iterations"] == 6
@@ -532,6 +533,7 @@ def test_three_stage_run_and_mid_stage_resume(tmp_path):
 
 
 @pytest.mark.parametrize("stage,impls", [(1, ()), (3, ()), (1, ("model.attention=math", "model.rnn_impl=unrolled"))])
+@pytest.mark.slow
 def test_compiled_trunk_gives_the_eager_loss_and_gradients(stage, impls):
     """compile=<backend> swaps actor.encode for its torch.compile; aot_eager (no C compiler needed) traces the same
     graphs inductor would compile. Same weights, same batch: the same loss and gradients as eager (also with the
@@ -632,6 +634,7 @@ def test_mixed_precision_rollout_matches_the_update():
         assert errors[False][0] > 1e-3, (critic, errors)
 
 
+@pytest.mark.slow
 def test_compiled_trunk_follows_the_stage_switch():
     """A trunk compiled in stage 1 recompiles when stage 2 freezes the encoders: no gradient reaches them (a stale
     graph would still compute their gradients, and clip_grad_norm would count them)."""

@@ -246,6 +246,7 @@ def test_slim_file_fits_3_mib_at_the_default_model_sizes(tmp_path, model):
 
 
 @pytest.mark.parametrize("model", ["mlp", "alas"])
+@pytest.mark.slow
 def test_resume_from_a_slim_file_continues_the_run(tmp_path, model):
     """Loaded, a slim file gives the runner the saved iteration, weights (fp16-rounded, back in fp32), normaliser
     statistics, env state (the curriculum of the real env), stage and theta*, the saved learning rate and an empty
@@ -396,6 +397,7 @@ def test_resume_names_a_missing_file_or_another_model_before_building_the_env(tm
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGUSR1])
+@pytest.mark.slow
 def test_a_stop_signal_checkpoints_and_exits_0(tmp_path, sig):
     """SIGTERM / SIGUSR1 (a scheduler's notice before it stops the job) during training: the iteration finishes,
     the checkpoint and the named run's resume file are written, the export and summary too, and the exit code is
@@ -440,6 +442,7 @@ def test_a_stop_signal_checkpoints_and_exits_0(tmp_path, sig):
     assert (run_dir / "policy_inference.pt").is_file()
 
 
+@pytest.mark.slow
 def test_a_stop_signal_during_set_up_stops_before_the_first_iteration(tmp_path):
     """A SIGTERM while the env is being built (minutes on a fresh GPU machine): no iteration, a checkpoint at the
     start iteration, exit code 0."""
@@ -536,6 +539,7 @@ def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
         ("scene=front3d scene.max_climb_height=high", "Value 'high' of type 'str' could not be converted to Float"),
     ],
 )
+@pytest.mark.slow
 def test_cli_rejects_unknown_keys_and_wrong_types(tmp_path, override, message):
     p = subprocess.run(
         [sys.executable, "-m", "alas.train", "--config-dir", str(), *override.split()],

@@ -57,6 +57,7 @@ def steps(folder: Path) -> list[int]:
     return [e.step for e in acc.Scalars("Loss/value")]
 
 
+@pytest.mark.slow
 def test_runs_side_by_side_with_their_own_overrides_and_continue_on_a_fresh_machine(tmp_path):
     out = tmp_path / "out"
     log = call(
@@ -114,6 +115,7 @@ def _wait_for(path: Path, iteration: int, p: subprocess.Popen, timeout_s: float 
     raise AssertionError(f"{path} did not reach iteration {iteration}; tool exit {p.poll()}")
 
 
+@pytest.mark.slow
 def test_killed_mid_training_leaves_the_newest_checkpoint(tmp_path):
     """A job killed at its limit (SIGKILL to the whole process group, no warning) still leaves a whole, loadable
     resume file in the output folder, written by the last checkpoint before the kill."""
@@ -130,6 +132,7 @@ def test_killed_mid_training_leaves_the_newest_checkpoint(tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGUSR1])
+@pytest.mark.slow
 def test_a_stop_signal_reaches_every_run_which_checkpoints(tmp_path, sig):
     """The tool passes SIGTERM / SIGUSR1 on; each run checkpoints after its iteration, the outputs are copied, no
     evaluation starts, and the exit status is 0."""
@@ -164,6 +167,7 @@ def test_a_stop_signal_reaches_every_run_which_checkpoints(tmp_path, sig):
     assert f"{sig.name}: passed on to every run" in log
 
 
+@pytest.mark.slow
 def test_the_evaluation_gets_the_final_checkpoint_of_each_run(tmp_path):
     """``--eval-trials N`` calls the evaluation command with the run's model, final checkpoint and task, N trials
     in N worlds, and ``OUT/<label>/eval`` (a stand-in command records its arguments)."""
@@ -207,6 +211,7 @@ def _sleeper(tmp_path: Path) -> str:
     return f"--eval-cmd={sys.executable} {script}"
 
 
+@pytest.mark.slow
 def test_a_stop_signal_during_the_evaluation_ends_it(tmp_path):
     p = _popen(
         tmp_path,
@@ -233,6 +238,7 @@ def test_a_stop_signal_during_the_evaluation_ends_it(tmp_path):
     assert "follow: evaluation ended by SIGTERM" in log
 
 
+@pytest.mark.slow
 def test_an_evaluation_past_the_budget_is_stopped_and_named(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     r = subprocess.run(
