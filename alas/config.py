@@ -109,8 +109,8 @@ class SimConfig:
     qacc_smooth: bool = MISSING
     contact_forces: bool = MISSING
     self_collision: bool = MISSING
-    pd_natural_freq: float = MISSING
-    joint_damping_frac: float = MISSING
+    pd_natural_freq: Optional[float] = MISSING
+    joint_damping_frac: Optional[float] = MISSING
     unstable_qvel: float = MISSING
     use_cuda_graph: bool = MISSING
     compile_env: Optional[str] = MISSING

@@ -510,6 +510,7 @@ def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
     """cfg/sim's schema restates alas.envs.sim.SimCfg's fields (make_env passes them on by name) with the same types;
     it adds the world and iteration counts that depend on the device and the HumanoidCfg fields of the drives."""
     import typing
+    from typing import Optional
 
     from alas.config import SimConfig
     from alas.envs import HUMANOID_SIM_KEYS
@@ -518,7 +519,7 @@ def test_sim_schema_is_simcfg_plus_the_device_dependent_counts():
 
     own = {"num_envs", "device", "per_world_fields"}  # set by make_env / the task, not by cfg/sim
     sim_types = {f: t for f, t in typing.get_type_hints(SimCfg).items() if f not in own}
-    sim_types |= {f: typing.get_type_hints(HumanoidCfg)[f] for f in HUMANOID_SIM_KEYS}
+    sim_types |= {f: Optional[typing.get_type_hints(HumanoidCfg)[f]] for f in HUMANOID_SIM_KEYS}  # null: its own
     schema_types = typing.get_type_hints(SimConfig)
     assert set(schema_types) == set(sim_types) | {"num_envs_gpu", "num_envs_cpu", "iterations_cpu"}
     for f, t in sim_types.items():  # str | None and Optional[str] alike

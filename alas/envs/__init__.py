@@ -8,7 +8,7 @@ def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False)
 
     ``cfg.task`` must be complete; keys that an older run's ``cfg.sim`` lacks take ``cfg/sim/default.yaml``'s values
     (``SimCfg``'s and ``HumanoidCfg``'s defaults), and ``cfg.scene`` absent means the procedural room. ``cfg.sim``
-    also holds the humanoid's drive-integration fields (:data:`HUMANOID_SIM_KEYS`).
+    also holds the humanoid's drive-integration fields (:data:`HUMANOID_SIM_KEYS`; null: ``HumanoidCfg``'s).
     """
     from alas.envs.hsi_env import HSIEnv
     from alas.envs.humanoid import HumanoidCfg
@@ -16,7 +16,7 @@ def make_env(cfg, num_envs: int, device: str, seed: int, held_out: bool = False)
 
     fields = set(SimCfg.__dataclass_fields__) - {"num_envs", "device", "per_world_fields"}
     sim = SimCfg(num_envs=num_envs, device=device, **{k: cfg.sim[k] for k in fields if k in cfg.sim})
-    humanoid = HumanoidCfg(**{k: float(cfg.sim[k]) for k in HUMANOID_SIM_KEYS if k in cfg.sim})
+    humanoid = HumanoidCfg(**{k: float(cfg.sim[k]) for k in HUMANOID_SIM_KEYS if cfg.sim.get(k) is not None})
     scene = cfg.scene if "scene" in cfg else None
     return HSIEnv(cfg.task, sim, seed=seed, held_out=held_out, humanoid=humanoid, scene=scene)
 

@@ -17,8 +17,8 @@ ls_iterations: 20      # line-search iterations per Newton step (docs/design/sim
 qacc_smooth: false     # false: Newton starts from the warm start, no unconstrained solve (docs/design/simulator.md)
 contact_forces: false  # true: cfrc_ext holds the contact wrenches; nothing reads them
 self_collision: true   # limbs cannot pass through each other
-pd_natural_freq: 10.0  # Hz, each hinge's armature kp / (2 pi f)^2: stable PD drives at 120 Hz (docs/design/physics_rate.md)
-joint_damping_frac: 0.0 # passive hinge damping as a fraction of its PD group's kd (implicit, outside the force clamp)
+pd_natural_freq: null  # Hz, drive armature kp / (2 pi f)^2; null: the humanoid's own (docs/design/physics_rate.md)
+joint_damping_frac: null  # passive hinge damping / its PD group's kd; null: the humanoid's own (none)
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
 compile_env: null      # null: eager | a torch.compile backend (inductor) for the env's torch work after the physics
