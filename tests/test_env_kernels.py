@@ -27,6 +27,7 @@ from alas.envs.mirror import joint_map
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
 from alas.envs.rotations import quat_mul, yaw_quat
 from alas.envs.scene import SLOT_ID, SLOTS, park_position
+from alas.envs.sizing import PER_WORLD_FIELDS
 from alas.envs.tasks import SKILL_ID, SkillStep
 
 N = 6
@@ -50,17 +51,6 @@ STATE = (
     "sub_t0",
     "box_start",
     "prev_action",
-)
-FIELDS = (
-    "geom_size",
-    "geom_pos",
-    "geom_aabb",
-    "geom_rbound",
-    "body_mass",
-    "body_inertia",
-    "body_subtreemass",
-    "body_invweight0",
-    "dof_invweight0",
 )
 
 
@@ -125,7 +115,7 @@ def assert_states_close(ref, ker, atol: float = 1e-5, sim_atol: float = 1e-5) ->
         close(ref.trackers[name], ker.trackers[name], f"trackers.{name}", atol=atol)
     for name in ("qpos", "qvel", "mocap_pos", "mocap_quat", "xpos", "xquat"):
         close(getattr(ref.sim, name), getattr(ker.sim, name), f"sim.{name}", atol=sim_atol, rtol=1e-5)
-    for name in FIELDS:
+    for name in PER_WORLD_FIELDS:
         close(ref.sim.model_field(name), ker.sim.model_field(name), f"model.{name}", atol=atol, rtol=1e-6)
     hr, hk = ref.obs_builder.history, ker.obs_builder.history
     close(hr.self_raw, hk.self_raw, "history.self_raw", atol=max(atol, sim_atol))
@@ -147,7 +137,7 @@ def sync(ref, ker) -> None:
         getattr(ker, name).copy_(getattr(ref, name))
     for name in ("k", "outcome", "success_time"):
         getattr(ker.state, name).copy_(getattr(ref.state, name))
-    for name in FIELDS:
+    for name in PER_WORLD_FIELDS:
         ker.sim.model_field(name).copy_(ref.sim.model_field(name))
     ker.trackers = {name: v.clone() for name, v in ref.trackers.items()}
     ker._last_flags = ref._last_flags
