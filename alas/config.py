@@ -367,6 +367,7 @@ class AmpPriorConfig(PriorConfig):
     task_weight: float = MISSING
     style_weight: float = MISSING
     reference_starts: float = MISSING
+    exact_resume: bool = MISSING
 
 
 @dataclass

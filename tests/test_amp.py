@@ -397,6 +397,91 @@ def test_checkpoints_restore_the_discriminator(tmp_path):
         assert v.dtype == want.dtype and torch.equal(v, want.half().float() if k in params else want), k
 
 
+def _amp_weights(path: Path) -> dict[str, torch.Tensor]:
+    """The PPO weights and Adam moments of a checkpoint plus the discriminator's, its normaliser's and its Adam's."""
+    from test_train import weights
+
+    s = load_checkpoint(path)
+    out = weights(path) | {f"amp.{k}": v for k, v in s["amp_state_dict"].items()}
+    for i, st in s["amp_optimizer_state_dict"]["state"].items():
+        out |= {f"amp_adam.{i}.{k}": v for k, v in st.items()}
+    return out
+
+
+@pytest.mark.usefixtures("fake_make_env")
+def test_a_resumed_run_with_the_prior_is_bit_identical_with_exact_resume(tmp_path):
+    """4 iterations straight against 2 + a resume to 4 (fake env, whose state the checkpoint keeps): with
+    prior.exact_resume every weight, Adam moment and discriminator value is the same; without it the resumed run
+    refills its windows and replay buffer and drifts (so the saved runtime state is what makes it exact)."""
+    from test_train import assert_same
+
+    base = ("algo.num_steps_per_env=8", *AMP_CPU, "prior.reference_starts=0", "prior.replay_size=300")
+
+    def resumed(name: str, *extra: str) -> Path:
+        alas.train.train(train_cfg(tmp_path / name, "max_iterations=2", *base, *extra))
+        ck = tmp_path / name / "model_2.pt"
+        alas.train.train(train_cfg(tmp_path / name, "max_iterations=4", f"resume={ck}", *base, *extra))
+        return tmp_path / name / "model_4.pt"
+
+    alas.train.train(train_cfg(tmp_path / "straight", "max_iterations=4", *base))
+    straight = _amp_weights(tmp_path / "straight" / "model_4.pt")
+    exact = resumed("exact", "prior.exact_resume=true")
+    state = load_checkpoint(tmp_path / "exact" / "model_2.pt")["amp_runtime"]
+    assert state["windows"].shape == (16, 10, FRAME_DIM)  # one window per world
+    assert state["replay"].shape[0] == 2 * 13  # ceil(0.1 x 16 worlds x 8 steps) kept per update
+    assert_same(_amp_weights(exact), straight)
+    refilled = _amp_weights(resumed("refilled"))
+    assert "amp_runtime" not in load_checkpoint(tmp_path / "refilled" / "model_2.pt")
+    assert any(not torch.equal(refilled[k], straight[k]) for k in straight if k.startswith("amp."))
+
+
+def test_the_discriminator_tells_clip_windows_from_random_action_windows(env_follow):
+    """After four updates of 30 discriminator steps, each on a new rollout of random actions (Gaussian, std 1) in the
+    real env and the replay of the earlier ones, >= 90 % of fresh clip windows score above 0 and >= 80 % of the
+    windows of a fifth rollout below (targets +1 / -1), the mean outputs more than 1 apart (1.56-1.90 over env and
+    torch seeds 1-3)."""
+    env = env_follow
+    torch.manual_seed(0)
+    amp = AMP(
+        num_envs=env.num_envs,
+        num_steps=32,
+        clips="bundled",
+        window=10,
+        hidden_dims=[64, 32],
+        activation="elu",
+        learning_rate=1e-3,
+        batch_size=128,
+        grad_penalty=5.0,
+        logit_reg=0.05,
+        weight_decay=1e-4,
+        replay_size=1024,
+        replay_keep=0.5,
+        task_weight=0.5,
+        style_weight=0.5,
+        reference_starts=0.0,
+    )
+    amp.attach(env)
+
+    def rollout():
+        for _ in range(amp.num_steps):
+            _, rewards, dones, _ = env.step(torch.randn(env.num_envs, env.num_actions))
+            amp.observe(rewards, dones)
+
+    for _ in range(4):
+        rollout()
+        amp.update_normalization(amp.num_steps * env.num_envs)
+        for _ in range(30):
+            amp.discriminator_step(128)
+        amp.finish_update()
+    rollout()  # windows the discriminator has not seen
+    with torch.no_grad():
+        d_policy = amp.discriminate(amp.rollout.flatten(0, 1))
+        d_clip = amp.discriminate(amp.expert.sample(512))
+    assert (d_clip > 0).float().mean() >= 0.9
+    assert (d_policy < 0).float().mean() >= 0.8
+    assert d_clip.mean() - d_policy.mean() > 1.0
+
+
 @pytest.mark.usefixtures("fake_make_env")
 def test_a_checkpoint_without_the_prior_loads_into_a_run_with_it(tmp_path, capsys):
     alas.train.train(train_cfg(tmp_path / "plain", "max_iterations=1"))

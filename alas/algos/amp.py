@@ -141,8 +141,9 @@ class AMP(nn.Module):
     Constructed by :class:`alas.algos.ppo.PPO` from ``amp_cfg`` plus the rollout size (``num_envs`` worlds x
     ``num_steps`` steps); :meth:`attach` binds the env (frame source, expert clips at the env's rate, reference
     starts) before the first step. State dict: the discriminator (``discriminator.*``) and the normaliser
-    (``normalizer.*``); the Adam state is :attr:`optimizer`'s; the windows and buffers are not saved (a resumed run
-    refills them).
+    (``normalizer.*``); the Adam state is :attr:`optimizer`'s. The windows, the last style rewards and the replay
+    buffer are :meth:`runtime_state`, which full checkpoints keep with ``exact_resume`` (then a resumed run is
+    bit-identical to one that never stopped); otherwise a resumed run refills them.
     """
 
     def __init__(
@@ -163,6 +164,7 @@ class AMP(nn.Module):
         task_weight: float,
         style_weight: float,
         reference_starts: float,
+        exact_resume: bool = False,
         device: str = "cpu",
     ):
         super().__init__()
@@ -177,6 +179,7 @@ class AMP(nn.Module):
         self.batch_size, self.replay_keep = batch_size, replay_keep
         self.grad_penalty, self.logit_reg, self.weight_decay = grad_penalty, logit_reg, weight_decay
         self.task_weight, self.style_weight = task_weight, style_weight
+        self.exact_resume = bool(exact_resume)
         dim = window * FRAME_DIM
         self.discriminator = MLP(dim, 1, hidden_dims, activation).to(device)
         self.normalizer = EmpiricalNormalization(shape=[dim], until=int(1.0e8)).to(device)
@@ -290,6 +293,32 @@ class AMP(nn.Module):
         self._reward_sums = torch.zeros_like(self._reward_sums)
         self._step = 0
         return {"Reward/task": means[0], "Reward/style": means[1]}
+
+    # ------------------------------------------------------------------ exact resume
+    def runtime_state(self) -> dict:
+        """Between updates: the frame windows (N, K, d), the last style rewards (N,) and the filled replay rows with
+        the ring's head (copies)."""
+        r = self.replay
+        return {
+            "windows": self.window.buf.clone(),
+            "last_style": self._last_style.clone(),
+            "replay": r.data[: r.filled].clone(),
+            "replay_head": r.head,
+        }
+
+    def load_runtime_state(self, state: dict) -> bool:
+        """Restore :meth:`runtime_state`; False (nothing restored) when it was saved for another world count, window
+        or replay size."""
+        r = self.replay
+        if state["windows"].shape != self.window.buf.shape or state["replay"].shape[0] > r.capacity:
+            return False
+        if state["replay"].shape[1:] != r.data.shape[1:]:
+            return False
+        self.window.buf.copy_(state["windows"])
+        self._last_style.copy_(state["last_style"])
+        r.filled, r.head = state["replay"].shape[0], int(state["replay_head"])
+        r.data[: r.filled] = state["replay"].to(r.data.device)
+        return True
 
     def forward(self, *args, **kwargs):
         raise RuntimeError("AMP has no forward; use discriminate(windows) or observe(task_rewards, dones)")

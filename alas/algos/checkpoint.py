@@ -80,9 +80,9 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     """``state`` (a full training checkpoint's dict) as a slim resume state; ``state`` itself is left unchanged.
 
     Dropped: the optimizers' state (Adam's moments: two thirds of a full checkpoint; the RND predictor's and the AMP
-    discriminator's too). Stored in fp16: the parameters of the actor, the critic and the AMP discriminator (those
-    ``state["parameter_keys"]`` lists; a state without that list keeps fp32 weights), theta* of the stage protocol
-    and its EMA target. Everything else stays as it was: observation normalisers
+    discriminator's too) and AMP's windows and replay buffer. Stored in fp16: the parameters of the actor, the critic
+    and the AMP discriminator (those ``state["parameter_keys"]`` lists; a state without that list keeps fp32
+    weights), theta* of the stage protocol and its EMA target. Everything else stays as it was: observation normalisers
     (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state (the curriculum), config.
     ``"learning_rate"`` keeps the adaptive schedule's current rate (PPO's, parameter group 0).
 
@@ -94,6 +94,7 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     state["learning_rate"] = float(state.pop("optimizer_state_dict")["param_groups"][0]["lr"])
     state.pop("rnd_optimizer_state_dict", None)
     state.pop("amp_optimizer_state_dict", None)
+    state.pop("amp_runtime", None)  # AMP's windows and replay buffer (prior.exact_resume): refilled on resume
     params = {entry: set(keys) for entry, keys in state.get("parameter_keys", {}).items()}
     for entry, keys in params.items():
         state[entry] = {k: _half(v) if k in keys else v for k, v in state[entry].items()}

@@ -11,7 +11,8 @@ dict as ``Loss/<name>``.
 reward, every mini-batch of :meth:`PPO.update` also takes one discriminator step with its own optimiser, and the
 update's dict gains ``amp_discriminator``, ``amp_grad_penalty`` (logged as ``Loss/<name>``) and the tags
 ``AMP/expert_output``, ``AMP/policy_output``, ``Reward/task``, ``Reward/style`` (keys with a ``/``, written as they
-are by the runner). Checkpoints gain ``amp_state_dict`` and ``amp_optimizer_state_dict``.
+are by the runner). Checkpoints gain ``amp_state_dict`` and ``amp_optimizer_state_dict`` (and ``amp_runtime`` with
+``prior.exact_resume``).
 
 Invariant: with ``extra_losses`` returning ``{}`` and no ``amp_cfg``, ``update`` performs exactly
 the floating-point operations of ``rsl_rl.algorithms.PPO.update`` in the same
@@ -259,6 +260,8 @@ class PPO(RslPPO):
         if self.amp is not None:
             state["amp_state_dict"] = self.amp.state_dict()
             state["amp_optimizer_state_dict"] = self.amp.optimizer.state_dict()
+            if self.amp.exact_resume:
+                state["amp_runtime"] = self.amp.runtime_state()
         return state
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -277,6 +280,9 @@ class PPO(RslPPO):
         self.amp.load_state_dict(saved, strict=strict)
         if (load_cfg is None or load_cfg.get("optimizer")) and "amp_optimizer_state_dict" in loaded_dict:
             self.amp.optimizer.load_state_dict(loaded_dict["amp_optimizer_state_dict"])
+        runtime = loaded_dict.get("amp_runtime")
+        if runtime is not None and not self.amp.load_runtime_state(runtime):
+            print("[alas] the checkpoint's AMP windows and replay buffer are of another size: they start afresh")
         return result
 
     def broadcast_parameters(self) -> None:
