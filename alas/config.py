@@ -171,6 +171,9 @@ class CarrySkillConfig:
     near_box: float = MISSING
     approach_speed: float = MISSING
     hands_k: float = MISSING
+    grasp: str = MISSING
+    weld_release: float = MISSING
+    weld_open: float = MISSING
     weights: dict[str, float] = MISSING
 
 

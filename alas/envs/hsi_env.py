@@ -7,7 +7,8 @@ An rsl_rl 5.5.1 ``VecEnv``. One control step (1 / 30 s) of :meth:`HSIEnv.step`:
 3. the plan's state machine (``longhorizon``): progress reward, subtask switches, episode ends; the regularisers;
 4. logs, the per-skill success EMA and the layout curriculum (``env_log``);
 5. auto-reset of finished worlds: layout, rotation, start subtask and standing state (``resets``), the Carry start
-   phases (``carry_start``), the world's furniture and box sizes (``sizing``);
+   phases (``carry_start``), the world's furniture and box sizes (``sizing``); with ``task.skills.carry.grasp=weld``
+   the hand-box welds switch on or off (``grasp``);
 6. observation windows (``obs_builder``, with the ``height_scan``).
 
 Everything is batched torch on the simulator's device; nothing loops over worlds or syncs with the host. With
@@ -35,6 +36,7 @@ from alas.envs.carry_start import CarryStart
 from alas.envs.contacts import ContactClassifier, ContactFlags
 from alas.envs.env_kernels import EnvKernels
 from alas.envs.env_log import EnvLog
+from alas.envs.grasp import WeldGrasp, check_grasp_mode
 from alas.envs.height_scan import HeightScan
 from alas.envs.house_layouts import front3d_candidates
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, ActionMap, HumanoidCfg, stand_pose
@@ -92,11 +94,13 @@ class HSIEnv(VecEnv):
             max_climb = float(scene.max_climb_height)
             front3d_candidates(self.task_name, self.imported, max_climb)
         humanoid = humanoid or HumanoidCfg()
-        spec = build_scene_spec(humanoid, self.imported, self_collision=sim_cfg.self_collision)
+        weld = "carry" in tuple(c.plan) and check_grasp_mode(str(c.skills.carry.grasp))
+        spec = build_scene_spec(humanoid, self.imported, self_collision=sim_cfg.self_collision, grasp_welds=weld)
         self.mj_model = mjm = spec.compile()
         self._scene_xml = spec.to_xml()
         self.ids = scene_ids(mjm, self.imported)
-        self.sim = BatchedSim(mjm, dataclasses.replace(sim_cfg, per_world_fields=PER_WORLD_FIELDS))
+        per_world = PER_WORLD_FIELDS + (("eq_data",) if weld else ())  # weld grasp: each world's own weld poses
+        self.sim = BatchedSim(mjm, dataclasses.replace(sim_cfg, per_world_fields=per_world))
         self.device = dev = self.sim.device
         self.plan = Plan(tuple(c.plan), dev, None if c.train_subtasks is None else tuple(c.train_subtasks))
         self.num_envs = n = sim_cfg.num_envs
@@ -217,10 +221,13 @@ class HSIEnv(VecEnv):
         )
         self._subtask_time = t([float(getattr(c.subtask_time_s, s)) for s in self.plan.skills])  # (K,) s
         self._follow_slack = float(c.skills.follow.slack_s)
+        carry = c.skills.carry
+        self.grasp = WeldGrasp(self.sim, mjm, carry.weld_release, carry.weld_open) if weld else None
         # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
         self.kernels = EnvKernels(self) if sim_cfg.env_kernels else None
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
         self._reset_worlds(everyone)
+        self._update_grasp(everyone)
         self._obs = self._observe(everyone)
         if sim_cfg.compile_env:  # after the eager first reset: the compiled graphs see the steady-state tensors
             self._after_physics = torch.compile(self._after_physics, backend=sim_cfg.compile_env)
@@ -267,8 +274,26 @@ class HSIEnv(VecEnv):
         self._log(results, skill, reg, out, flags, sim.unstable, dones)
         extras["log"] = self.log_buf
         self._reset_worlds(dones)
+        self._update_grasp(dones)
         self._obs = self._observe(dones)
         return self._obs, reward, dones, extras
+
+    def _update_grasp(self, reset: torch.Tensor) -> None:
+        """The weld grasp (``task.skills.carry.grasp=weld``; else nothing) after this step's resets ``reset`` (N,):
+        the contacts of worlds that were reset belong to their last episode and are not used."""
+        if self.grasp is None:
+            return
+        k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
+        box = self.sim.qpos[:, self.ids.box_qpos : self.ids.box_qpos + 3]
+        flags = self._last_flags
+        self.grasp.update(
+            self.plan.current_skill(self.state) == SKILL_ID["carry"],
+            flags.hand_box.all(-1) & ~reset,
+            flags.box_support,
+            torch.linalg.norm(box - self.w_target_pos[self._world, k], dim=-1),
+            reset,
+            self.held_start,
+        )
 
     def amp_frame(self) -> torch.Tensor:
         """(N, 166) AMP features of every world's current state (``alas.motion.amp_obs.frame_from_sim``)."""

@@ -180,11 +180,15 @@ class SceneIds:
 
 
 def build_scene_spec(
-    humanoid: HumanoidCfg | None = None, imported: ImportedScene | None = None, self_collision: bool = True
+    humanoid: HumanoidCfg | None = None,
+    imported: ImportedScene | None = None,
+    self_collision: bool = True,
+    grasp_welds: bool = False,
 ) -> mujoco.MjSpec:
     """Humanoid + room + every slot, with ALAS's physics options.
 
     ``self_collision=False``: the humanoid's geoms do not collide with each other (``disable_self_collision``).
+    ``grasp_welds``: the two inactive hand-box welds of Carry's weld grasp (``alas.envs.grasp``).
 
     With ``imported`` the room walls are replaced by the house's pieces (see the module docstring)
     and unused slots park at ``imported.park_xy``.
@@ -252,6 +256,10 @@ def build_scene_spec(
             )
     if imported is not None:
         _add_imported(spec, imported)
+    if grasp_welds:
+        from alas.envs.grasp import add_grasp_welds
+
+        add_grasp_welds(spec)
     return spec
 
 

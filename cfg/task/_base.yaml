@@ -53,6 +53,9 @@ skills:
     near_box: 0.7        # m (XY, pelvis to box) within which the hands term pays (TokenHSI)
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
+    grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands lift it)
+    weld_release: 0.1    # m (3D) from its resting spot at the target at which a welded box is let go
+    weld_open: 0.1       # m the hands may spread beyond their grasp distance before a welded box is let go
     weights: {walk: 0.1, approach: 0.1, hands: 0.2, lift: 0.1, carry: 0.1, progress: 0.1, place: 0.3}
   climb:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height for success

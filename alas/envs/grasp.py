@@ -1,0 +1,121 @@
+"""The weld grasp assist of Carry (``task.skills.carry.grasp: weld``): MuJoCo weld equalities between each hand and
+the box, switched on and off per world.
+
+``add_grasp_welds`` adds two inactive welds (``L_Hand`` - box, ``R_Hand`` - box) to the scene spec. ``WeldGrasp``
+switches both on in a world when, in its Carry subtask, both hands touch the box while it is off every support (the
+physical lift that the grasp test also needs), or when the episode starts with the box held; each weld then keeps
+the box at the pose relative to its hand that it had at that moment (written into the world's ``eq_data``: the
+relative position in the hand's frame and the relative quaternion, anchor at the box origin). Both switch off when
+the box centre comes within ``weld_release`` m of its target (3D: the target is the centre of the box resting
+there), when the hands spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its
+hands), or when the world leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start
+switches them on again. No new grasp starts within ``weld_release`` of the target or while the hands are still
+spread from the last one.
+
+``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field (``sim.per_world_fields``);
+every update is masked torch maths on their views, with no host synchronisation.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import torch
+
+from alas.envs.rotations import quat_mul, quat_to_mat
+from alas.envs.sim import BatchedSim
+
+GRASP_MODES = ("physical", "weld")
+WELD_HANDS = ("L_Hand", "R_Hand")
+BOX_BODY = "box"
+
+
+def check_grasp_mode(mode: str) -> bool:
+    """True for ``weld``, False for ``physical``; a clear error for anything else."""
+    if mode not in GRASP_MODES:
+        raise ValueError(f"task.skills.carry.grasp={mode!r}: expected one of {' | '.join(GRASP_MODES)}")
+    return mode == "weld"
+
+
+def add_grasp_welds(spec: mujoco.MjSpec) -> None:
+    """Two inactive weld equalities ``grasp_<hand>`` (body1 = the hand, body2 = the box) in ``spec``."""
+    for hand in WELD_HANDS:
+        spec.add_equality(
+            name=f"grasp_{hand}",
+            type=mujoco.mjtEq.mjEQ_WELD,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            name1=hand,
+            name2=BOX_BODY,
+            active=False,
+        )
+
+
+def _conj(q: torch.Tensor) -> torch.Tensor:
+    return q * torch.tensor([1.0, -1.0, -1.0, -1.0], device=q.device, dtype=q.dtype)
+
+
+class WeldGrasp:
+    """Both grasp welds of ``n`` worlds (module docstring). ``sim`` must hold ``eq_data`` per world."""
+
+    def __init__(self, sim: BatchedSim, mjm: mujoco.MjModel, release: float, open_dist: float):
+        self.sim = sim
+        dev = sim.device
+        self.eq_ids = torch.tensor([mjm.equality(f"grasp_{h}").id for h in WELD_HANDS], device=dev)  # (2,)
+        self.hand_ids = torch.tensor([mjm.body(h).id for h in WELD_HANDS], device=dev)  # (2,)
+        self.box_id = mjm.body(BOX_BODY).id
+        self.release, self.open_dist = float(release), float(open_dist)
+        import warp as wp
+
+        self.eq_active = wp.to_torch(sim.d.eq_active)  # (N, neq) bool, the data's own
+        self.eq_data = sim.model_field("eq_data")  # (N, neq, >= 11) the model's per-world weld data
+        # m between the hands at the last grasp of the episode (inf: none yet)
+        self.gap0 = torch.full((sim.num_envs,), float("inf"), device=dev)
+
+    @property
+    def engaged(self) -> torch.Tensor:
+        """(N,) bool: the welds hold the box."""
+        return self.eq_active[:, self.eq_ids[0]]
+
+    def _hand_gap(self) -> torch.Tensor:
+        h = self.sim.xpos[:, self.hand_ids]  # (N, 2, 3)
+        return torch.linalg.norm(h[:, 0] - h[:, 1], dim=-1)
+
+    def relative_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The box's pose in each hand's frame now: position (N, 2, 3) m and quaternion (N, 2, 4) (w, x, y, z)."""
+        s = self.sim
+        xh, qh = s.xpos[:, self.hand_ids], s.xquat[:, self.hand_ids]  # (N, 2, 3), (N, 2, 4)
+        xb, qb = s.xpos[:, self.box_id], s.xquat[:, self.box_id]  # (N, 3), (N, 4)
+        rel_pos = (quat_to_mat(qh).transpose(-1, -2) @ (xb[:, None] - xh)[..., None]).squeeze(-1)
+        rel_quat = quat_mul(_conj(qh), qb[:, None].expand_as(qh))
+        return rel_pos, rel_quat
+
+    def update(
+        self,
+        in_carry: torch.Tensor,
+        both_hands: torch.Tensor,
+        box_supported: torch.Tensor,
+        box_to_target: torch.Tensor,
+        reset: torch.Tensor,
+        held_start: torch.Tensor,
+    ) -> None:
+        """After a control step and its resets: ``in_carry`` (N,) the world's current subtask is Carry,
+        ``both_hands`` / ``box_supported`` (N,) this step's contacts (both hands on the box, the box on a support),
+        ``box_to_target`` (N,) m (3D) from the box centre to its target, ``reset`` (N,) the worlds this step reset
+        (their welds are already off) and ``held_start`` (N,) the episodes that started with the box held. Switches
+        the welds on and off as the module docstring says."""
+        self.gap0 = torch.where(reset, torch.full_like(self.gap0, float("inf")), self.gap0)
+        on = self.engaged
+        gap = self._hand_gap()
+        near, opened = box_to_target <= self.release, gap - self.gap0 > self.open_dist
+        # no new grasp at the target or with the hands still spread from the last one; a held start always grasps
+        start = in_carry & ~on & ~near & ((both_hands & ~box_supported & ~opened) | (reset & held_start))
+        off = ~in_carry | near | opened
+        rel_pos, rel_quat = self.relative_pose()
+        ids = self.eq_ids
+        data = self.eq_data[:, ids]  # (N, 2, D) copy
+        data[..., 0:3] = 0.0  # anchor: the box origin
+        data[..., 3:6] = rel_pos
+        data[..., 6:10] = rel_quat
+        self.eq_data[:, ids] = torch.where(start[:, None, None], data, self.eq_data[:, ids])
+        self.gap0 = torch.where(start, gap, self.gap0)
+        now = (on & ~off) | start
+        self.eq_active[:, ids] = now[:, None].expand(-1, len(ids))
