@@ -357,3 +357,19 @@ def test_eval_keeps_the_policys_action_interface():
     assert float(cfg.task.action_clip) == 3.5 and int(cfg.task.obs.history) == 4
     assert float(cfg.task.action_scale) == float(train["task"]["action_scale"])
     assert float(node.action_clip) != 3.5  # the composed node itself is left alone
+    assert cfg.task.skills.carry.grasp == "physical"
+
+
+def test_eval_keeps_the_grasp_mode_a_policy_was_trained_with():
+    """A Carry policy trained with the weld grasp is evaluated with it (LH1 here); an override sets another."""
+    from omegaconf import OmegaConf
+
+    train = OmegaConf.to_container(
+        alas.config.compose_config(["task=carry", "task.skills.carry.grasp=weld"]), resolve=True
+    )
+    with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
+        node = run.task_config("lh1")
+    assert node.skills.carry.grasp == "physical"
+    assert run.env_config(train, node, {}, seed=3, device="cpu", num_envs=2).task.skills.carry.grasp == "weld"
+    over = {"task": {"skills": {"carry": {"grasp": "physical"}}}}
+    assert run.env_config(train, node, over, seed=3, device="cpu", num_envs=2).task.skills.carry.grasp == "physical"

@@ -189,6 +189,7 @@ def task_config(task: str, searchpath: Sequence[str] = ()) -> DictConfig:
 
 
 _POLICY_INTERFACE = ("action_scale", "action_clip", "obs")  # task keys a trained policy fixes
+_TRAINED_ASSISTS = (("skills", "carry", "grasp"),)  # task keys of an assist the policy was trained with
 
 
 def env_config(
@@ -197,11 +198,16 @@ def env_config(
     """The checkpoint's training config with the eval task, seed, device, num_envs and ``overrides`` (a deep merge).
 
     The policy's interface stays the training run's: ``task.action_scale``, ``task.action_clip`` and ``task.obs``
-    (a policy trained at one action clip or observation window is evaluated at it, whatever the eval task's default).
+    (a policy trained at one action clip or observation window is evaluated at it, whatever the eval task's default),
+    and so does Carry's grasp mode (``task.skills.carry.grasp``; an override may change it).
     """
     cfg = OmegaConf.create(dict(train_cfg))
     trained = cfg.get("task", {})
     cfg.task = OmegaConf.merge(task_node, {k: trained[k] for k in _POLICY_INTERFACE if k in trained})
+    for path in _TRAINED_ASSISTS:
+        value = OmegaConf.select(trained, ".".join(path)) if trained else None
+        if value is not None:
+            OmegaConf.update(cfg.task, ".".join(path), value, merge=True)
     cfg.seed, cfg.device, cfg.num_envs = int(seed), device, int(num_envs)
     return OmegaConf.merge(cfg, OmegaConf.create(dict(overrides)))
 
