@@ -229,19 +229,25 @@ def _phases_wrapped(env, enter, leave, labels=None):
 
 
 def phase_times(env, a, steps: int) -> dict[str, float]:
-    """Mean ms per env step spent in each phase, with a device sync around every phase (diagnostic only:
-    the syncs remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step; observe includes rays)."""
+    """Mean ms per env step spent in each phase, exclusive of the phases nested in it (observe calls context and
+    rays; each counts once, under its own name), with a device sync around every phase (diagnostic only: the syncs
+    remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step)."""
     sync = torch.cuda.synchronize if str(env.device).startswith("cuda") else (lambda: None)
     acc: dict[str, float] = {}
-    starts: list[float] = []
+    open_phases: list[tuple[str, float]] = []  # (label, start) of the phases entered and not yet left
 
     def enter(label: str) -> None:
         sync()
-        starts.append(time.perf_counter())
+        open_phases.append((label, time.perf_counter()))
 
     def leave(label: str) -> None:
         sync()
-        acc[label] = acc.get(label, 0.0) + time.perf_counter() - starts.pop()
+        _, start = open_phases.pop()
+        spent = time.perf_counter() - start
+        acc[label] = acc.get(label, 0.0) + spent
+        if open_phases:  # the enclosing phase does not count it again
+            parent = open_phases[-1][0]
+            acc[parent] = acc.get(parent, 0.0) - spent
 
     with _phases_wrapped(env, enter, leave):
         sync()
