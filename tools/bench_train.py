@@ -11,6 +11,8 @@ update = ``alg.update()``.
 ``--variant NAME OVERRIDE...`` (repeatable) benchmarks every model once per variant, in the same process and on the
 same env, e.g. ``--variant fp32 --variant bf16 algo.use_mixed_precision=true --variant tf32 matmul_precision=high``.
 A variant may change the model and the algorithm, not the env (task, sim, scene, num_envs, seed): that is an error.
+The motion prior's cost: ``--variant none --variant amp prior=amp prior.reference_starts=0`` (reference starts
+would change the shared env's resets, so a variant with them is an error).
 """
 
 from __future__ import annotations
@@ -86,7 +88,8 @@ def bench_model(
 ) -> dict:
     from alas.algos.runner import Runner
 
-    runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device)
+    run_cfg = OmegaConf.to_container(cfg, resolve=True)  # the runner reads the motion prior (prior=amp) from it
+    runner = Runner(env, alas.train.build_train_cfg(cfg, env), log_dir=None, device=device, run_cfg=run_cfg)
     alas.train.compile_trunk(cfg, runner.alg.actor)  # --override compile=inductor
     if hasattr(runner.alg, "set_stage"):  # ALAS models: the stage's trainable set, losses and normaliser freeze
         runner.alg.set_stage(stage)
@@ -169,6 +172,12 @@ def main(argv: list[str] | None = None) -> None:
                 raise SystemExit(
                     f"--variant {name} {' '.join(extra)}: changes {changed}, which the shared env "
                     "was built from; benchmark it in its own run"
+                )
+            prior = cfg.get("prior")
+            if prior is not None and prior.name == "amp" and float(prior.reference_starts) > 0:
+                raise SystemExit(
+                    f"--variant {name}: prior=amp with prior.reference_starts={prior.reference_starts} changes the "
+                    "shared env's resets; add prior.reference_starts=0"
                 )
             alas.train.set_matmul_precision(cfg)  # a variant with matmul_precision=high compares TF32
             if device.startswith("cuda"):
