@@ -26,9 +26,18 @@ class SymmetryConfig:
 
 
 @dataclass
+class TeacherConfig:
+    """``algo.teacher``: kickstarting from an exported policy (:mod:`alas.algos.teacher`)."""
+
+    path: Optional[str] = MISSING
+    weight: float = MISSING
+    iterations: int = MISSING
+
+
+@dataclass
 class PpoConfig:
     """``cfg/algo/ppo.yaml``. Runner keys: class_name, num_steps_per_env, init_at_random_ep_len, check_for_nan,
-    symmetry; everything else is a keyword argument of the PPO class."""
+    symmetry, teacher; everything else is a keyword argument of the PPO class."""
 
     class_name: str = MISSING
     num_steps_per_env: int = MISSING
@@ -48,6 +57,7 @@ class PpoConfig:
     max_grad_norm: float = MISSING
     normalize_advantage_per_mini_batch: bool = MISSING
     use_mixed_precision: bool = MISSING
+    teacher: TeacherConfig = MISSING
     symmetry: SymmetryConfig = MISSING
 
 

@@ -55,7 +55,7 @@ from alas.algos.warm_start import warm_start
 from alas.config import CFG_DIR
 from alas.runinfo import REPO_DIR, device_name, resolve_device, write_run_metadata
 
-_RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry")
+_RUNNER_KEYS = ("class_name", "num_steps_per_env", "init_at_random_ep_len", "check_for_nan", "symmetry", "teacher")
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 
 
@@ -116,6 +116,16 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
             **algo["symmetry"],
             "data_augmentation_func": "alas.algos.symmetry:mirror_augmentation",
         }
+    if algo["teacher"]["path"] is not None:
+        from rsl_rl.utils import resolve_callable
+
+        from alas.algos.ppo import PPO
+
+        if not issubclass(resolve_callable(algo["class_name"]), PPO):
+            raise ValueError(
+                f"algo.teacher.path needs algo.class_name=alas.algos.ppo:PPO (or a subclass), got {algo['class_name']}"
+            )
+        algorithm["teacher_cfg"] = algo["teacher"]
     model = OmegaConf.to_container(cfg.model, resolve=True)
     name, obs_groups = model.pop("name"), model.pop("obs_groups")
     nets = alas.models.build_model_cfg(name, model)

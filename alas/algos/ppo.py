@@ -32,6 +32,7 @@ from rsl_rl.utils.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
 
 from alas.algos.amp import AMP
+from alas.algos.teacher import Teacher
 
 
 class PPO(RslPPO):
@@ -47,14 +48,32 @@ class PPO(RslPPO):
     """The actor's features of the current mini-batch (its rows first, then any symmetry-augmented ones)."""
 
     def __init__(
-        self, actor: nn.Module, critic: nn.Module, storage: RolloutStorage, amp_cfg: dict | None = None, **kwargs
+        self,
+        actor: nn.Module,
+        critic: nn.Module,
+        storage: RolloutStorage,
+        amp_cfg: dict | None = None,
+        teacher_cfg: dict | None = None,
+        **kwargs,
     ) -> None:
         """``amp_cfg``: :class:`~alas.algos.amp.AMP`'s arguments (the ``prior`` node of ``cfg/prior/amp.yaml``) or
-        None for no motion prior; the rest as rsl_rl's PPO."""
+        None for no motion prior; ``teacher_cfg``: ``algo.teacher`` (:mod:`alas.algos.teacher`) or None for no
+        kickstarting; the rest as rsl_rl's PPO."""
         super().__init__(actor, critic, storage, **kwargs)
         self.amp = (
             AMP(storage.num_envs, storage.num_transitions_per_env, device=self.device, **amp_cfg) if amp_cfg else None
         )
+        self.teacher = None
+        if teacher_cfg is not None:
+            obs = storage.observations[0]  # (N, ...) per group: the shapes the teacher must read
+            self.teacher = Teacher(
+                teacher_cfg["path"],
+                teacher_cfg["weight"],
+                teacher_cfg["iterations"],
+                obs,
+                storage.actions.shape[-1],
+                self.device,
+            )
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
@@ -192,6 +211,10 @@ class PPO(RslPPO):
             for name, term in self.extra_losses(batch, original_batch_size).items():
                 loss = loss + term
                 terms[name] = term
+            if self.teacher is not None and (w := self.teacher.weight_now()) > 0:
+                mean = distribution_params[0]  # (B, A) the policy's mean action on the un-augmented rows
+                terms["teacher"] = w * self.teacher.loss(batch.observations[:original_batch_size], mean)
+                loss = loss + terms["teacher"]
         self.batch_features = None
         return loss, terms
 
@@ -233,6 +256,8 @@ class PPO(RslPPO):
 
         num_updates = self.num_learning_epochs * self.num_mini_batches
         self.storage.clear()
+        if self.teacher is not None:
+            self.teacher.updates += 1
         if not sums:
             return {}
         means = torch.stack([v.float() for v in sums.values()]) / num_updates
@@ -262,6 +287,8 @@ class PPO(RslPPO):
             state["amp_optimizer_state_dict"] = self.amp.optimizer.state_dict()
             if self.amp.exact_resume:
                 state["amp_runtime"] = self.amp.runtime_state()
+        if self.teacher is not None:
+            state["teacher_updates"] = self.teacher.updates
         return state
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -269,6 +296,8 @@ class PPO(RslPPO):
         default on), its Adam state where the optimizer is loaded. A checkpoint without a discriminator leaves this
         run's untrained one; one with a discriminator loaded into a run without the prior keeps it unused."""
         result = super().load(loaded_dict, load_cfg, strict)
+        if self.teacher is not None and result:  # a resumed run continues the teacher's schedule
+            self.teacher.updates = int(loaded_dict.get("teacher_updates", 0))
         saved = loaded_dict.get("amp_state_dict")
         if self.amp is None or (load_cfg is not None and not load_cfg.get("amp", True)):
             if saved is not None and self.amp is None:

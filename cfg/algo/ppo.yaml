@@ -21,6 +21,10 @@ value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
 use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks (heads, values and MLPs stay fp32)
+teacher:                          # kickstarting: imitate an exported policy while PPO starts (alas/algos/teacher.py)
+  path: null                      # an inference export that reads this run's observations; null: off
+  weight: 1.0                     # weight of mean (mu - a_teacher)^2 at the first update
+  iterations: 200                 # PPO updates over which the weight falls linearly to 0 (PPO alone after)
 symmetry:                         # used only when the top-level symmetry=true
   use_data_augmentation: true     # train on mirrored samples too (doubles the mini-batch)
   use_mirror_loss: false          # augmentation alone already symmetrises the policy

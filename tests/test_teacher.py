@@ -1,0 +1,122 @@
+"""Kickstarting from an exported teacher (alas.algos.teacher, algo.teacher): the weight schedule, the loss against
+a hand computation, a student that moves towards its teacher (and one without a teacher that does not), the term
+ending after its iterations, the count surviving a resume, and clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import train_cfg
+from tensordict import TensorDict
+
+import alas.envs
+import alas.train
+from alas.algos.checkpoint import load_checkpoint
+from alas.algos.export import load_inference
+from alas.algos.teacher import Teacher
+
+pytestmark = pytest.mark.usefixtures("fake_make_env")
+
+
+def scalars(run_dir: Path) -> dict[str, list[float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+@pytest.fixture(scope="module")
+def teacher_export(tmp_path_factory) -> str:
+    """The export of a 3-iteration fake-env run with another seed than the students' (other initial weights)."""
+    import fake_env
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
+    try:
+        d = tmp_path_factory.mktemp("teacher")
+        summary = alas.train.train(train_cfg(d, "max_iterations=3", "seed=7"))
+    finally:
+        mp.undo()
+    return summary["inference_export"]
+
+
+def fake_obs(n: int = 64, seed: int = 3) -> TensorDict:
+    import fake_env
+
+    return fake_env.FakeEnv(n, seed=seed).get_observations()
+
+
+def test_weight_falls_linearly_to_zero_and_the_loss_is_the_mean_squared_distance(teacher_export):
+    obs = fake_obs()
+    t = Teacher(teacher_export, 2.0, 100, obs, 69, "cpu")
+    weights = []
+    for u in (0, 25, 50, 100, 150):
+        t.updates = u
+        weights.append(t.weight_now())
+    assert weights == [2.0, 1.5, 1.0, 0.0, 0.0]
+    assert Teacher(teacher_export, 2.0, 0, obs, 69, "cpu").weight_now() == 0.0
+    mean = torch.randn(64, 69)
+    want = (mean - load_inference(teacher_export)(obs)).pow(2).mean()
+    torch.testing.assert_close(t.loss(obs, mean), want)
+
+
+def test_a_student_moves_towards_its_teacher(tmp_path, teacher_export):
+    """6 iterations with the teacher (weight 100) bring the student's deterministic actions at least 4x closer to the
+    teacher's than 6 iterations of the same run without it (0.07x here); Loss/teacher is logged and falls."""
+    teacher = load_inference(teacher_export)
+    obs = fake_obs()
+
+    def distance(run_dir: Path) -> float:
+        return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
+
+    on = ("max_iterations=6", f"algo.teacher.path={teacher_export}", "algo.teacher.weight=100")
+    alas.train.train(train_cfg(tmp_path / "with", *on))
+    alas.train.train(train_cfg(tmp_path / "without", "max_iterations=6"))
+    assert distance(tmp_path / "with") < 0.25 * distance(tmp_path / "without")
+    curve = scalars(tmp_path / "with")["Loss/teacher"]
+    assert len(curve) == 6 and curve[-1] < 0.5 * curve[0]
+
+
+def test_the_term_ends_after_its_iterations_and_a_resume_continues_the_count(tmp_path, teacher_export):
+    common = (f"algo.teacher.path={teacher_export}", "algo.teacher.iterations=3")
+    alas.train.train(train_cfg(tmp_path, "max_iterations=2", *common))
+    assert load_checkpoint(tmp_path / "model_2.pt")["teacher_updates"] == 2
+    alas.train.train(train_cfg(tmp_path, "max_iterations=5", f"resume={tmp_path / 'model_2.pt'}", *common))
+    assert load_checkpoint(tmp_path / "model_5.pt")["teacher_updates"] == 5
+    assert len(scalars(tmp_path)["Loss/teacher"]) == 3  # updates 0, 1, 2; from 3 on PPO alone
+
+
+def test_bad_teachers_fail_clearly(tmp_path, teacher_export):
+    with pytest.raises(FileNotFoundError, match="algo.teacher.path=/nonexistent.pt: no such file"):
+        Teacher("/nonexistent.pt", 1.0, 10, fake_obs(), 69, "cpu")
+    other = fake_obs()
+    other["self"] = torch.zeros(64, 3, 7)  # another observation width than the teacher's
+    with pytest.raises(ValueError, match=r"algo.teacher.path=.*differs in \{'self'"):
+        Teacher(teacher_export, 1.0, 10, other, 69, "cpu")
+    with pytest.raises(ValueError, match="outputs 69 actions; this run has 12"):
+        Teacher(teacher_export, 1.0, 10, fake_obs(), 12, "cpu")
+    with pytest.raises(ValueError, match="algo.teacher.path needs algo.class_name=alas.algos.ppo:PPO"):
+        alas.train.train(
+            train_cfg(
+                tmp_path,
+                "max_iterations=1",
+                f"algo.teacher.path={teacher_export}",
+                "algo.class_name=rsl_rl.algorithms:PPO",
+            )
+        )
+
+
+@pytest.mark.parametrize("overrides", [("model=alas", "stages.iterations=[1,1,1]"), ("model=tokenhsi",)])
+def test_every_model_can_learn_from_the_teacher(tmp_path, teacher_export, overrides):
+    """The staged ALAS model (one iteration per stage) and the TokenHSI-style model get the same bootstrap as the MLP:
+    the term is in every update's losses."""
+    alas.train.train(
+        train_cfg(
+            tmp_path, "max_iterations=3", "algo.num_steps_per_env=8", f"algo.teacher.path={teacher_export}", *overrides
+        )
+    )
+    curve = scalars(tmp_path)["Loss/teacher"]
+    assert len(curve) == 3 and all(v > 0 for v in curve)
