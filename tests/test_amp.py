@@ -26,6 +26,13 @@ from alas.motion.retarget import mat_to_quat, quat_conj, quat_mul, quat_to_axis_
 AMP_CPU = ("prior=amp", "prior.batch_size=64", "prior.hidden_dims=[64,32]")  # a small discriminator for CPU runs
 
 
+def small_amp(num_envs: int, num_steps: int, **overrides) -> AMP:
+    """:class:`AMP` with ``cfg/prior/amp.yaml``'s arguments, bundled clips, no reference starts, and ``overrides``."""
+    prior = OmegaConf.to_container(compose_cfg("prior=amp").prior, resolve=True)
+    kwargs = {k: v for k, v in prior.items() if k != "name"} | {"clips": "bundled", "reference_starts": 0.0}
+    return AMP(num_envs=num_envs, num_steps=num_steps, **(kwargs | overrides))
+
+
 def _rz(a):
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
@@ -180,13 +187,11 @@ def test_a_discriminator_step_is_the_gradient_of_the_documented_loss():
     """With a linear discriminator, a frozen normaliser, SGD and constant samples, one step moves the weights by
     the closed-form gradient of E_e[(D-1)^2] + E_p[(D+1)^2] + (grad_penalty + logit_reg + weight_decay) |w|^2."""
     torch.manual_seed(0)
-    amp = AMP(
-        num_envs=2,
-        num_steps=3,
-        clips="bundled",
+    amp = small_amp(
+        2,
+        3,
         window=2,
         hidden_dims=[8],
-        activation="elu",
         learning_rate=0.1,
         batch_size=4,
         grad_penalty=5.0,
@@ -194,9 +199,6 @@ def test_a_discriminator_step_is_the_gradient_of_the_documented_loss():
         weight_decay=1e-4,
         replay_size=8,
         replay_keep=0.5,
-        task_weight=0.5,
-        style_weight=0.5,
-        reference_starts=0.0,
     )
     dim = 2 * FRAME_DIM
     amp.discriminator = torch.nn.Sequential(torch.nn.Linear(dim, 1))
@@ -442,23 +444,15 @@ def test_the_discriminator_tells_clip_windows_from_random_action_windows(env_fol
     torch seeds 1-3)."""
     env = env_follow
     torch.manual_seed(0)
-    amp = AMP(
-        num_envs=env.num_envs,
-        num_steps=32,
-        clips="bundled",
+    amp = small_amp(
+        env.num_envs,
+        32,
         window=10,
         hidden_dims=[64, 32],
-        activation="elu",
         learning_rate=1e-3,
         batch_size=128,
-        grad_penalty=5.0,
-        logit_reg=0.05,
-        weight_decay=1e-4,
         replay_size=1024,
         replay_keep=0.5,
-        task_weight=0.5,
-        style_weight=0.5,
-        reference_starts=0.0,
     )
     amp.attach(env)
 
