@@ -7,7 +7,7 @@ defaults:
   - algo: ppo
   - stages: default    # three-stage protocol of the ALAS models (cfg/stages/default.yaml); others ignore it
   - sim: default
-  - scene: procedural  # procedural room (default) | front3d: an imported house, scene.path=DIR (cfg/scene/front3d.yaml)
+  - scene: procedural  # procedural room (default) | front3d: an imported house (cfg/scene/front3d.yaml)
   - prior: none        # motion prior: none | amp, the adversarial motion prior on motion clips (cfg/prior/amp.yaml)
   - _self_
   - override hydra/job_logging: stdout  # console only: no <job>.log file in the working directory
@@ -16,8 +16,8 @@ seed: 0                # base seed; rank r of a multi-GPU run uses seed + r
 num_envs: null         # null: sim.num_envs_gpu on cuda, sim.num_envs_cpu on cpu
 device: auto           # auto | cpu | cuda | cuda:K (auto = cuda:0 when a GPU is visible)
 max_iterations: null   # caps the total PPO iteration count (task.iterations), for smoke runs
-time_limit_s: null     # wall-clock budget from process start: checkpoint and exit 0 after the iteration that crosses it
-train_budget_s: null   # training-clock budget over all resumed chunks (rollout + update s): the gates' "N minutes of training"
+time_limit_s: null     # s of wall clock from process start: checkpoint and exit 0 after the iteration crossing it
+train_budget_s: null   # s of training (rollout + update) summed over resumed chunks; null: no limit
 run_dir: null          # null: runs/<run>, else the resumed checkpoint's run dir, else runs/<task>_<model>_<time>
 resume: null           # path of a checkpoint (model_<it>.pt, or a slim resume file) to continue from
 init_from: null        # an export or checkpoint whose actor starts a fresh run (alas/algos/warm_start.py)

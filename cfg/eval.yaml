@@ -1,4 +1,4 @@
-# ALAS evaluation: python -m alas.eval 'methods={ALAS:[runs/s0/model_10000.pt,runs/s1/model_10000.pt]}' tasks=[lh1,lh2,lh3]
+# Evaluation: python -m alas.eval 'methods={ALAS:[runs/s0/model_10000.pt,runs/s1/model_10000.pt]}' tasks=[lh1,lh2]
 # Add to a mapping with +key.NAME=VALUE (e.g. +paper_names.MLP=ALAS), change an entry with key.NAME=VALUE.
 # Top-level keys are typed by alas.eval.run.EvalConfig: unknown keys and wrong types fail at parse time.
 defaults:
@@ -17,7 +17,7 @@ name: eval_${now:%Y-%m-%d_%H-%M-%S}
 out_dir: docs/results/${name}  # relative to the working directory
 with_paper: true       # tables print "ours (paper)" with the paper's published value
 time_cap_s: 120.0      # per-trial time cap of Time(s) (the paper's limit)
-actions: mean          # mean: the deterministic action (every number in the README) | sample: with the policy's noise, as in training
+actions: mean          # mean: the deterministic action (every reported number) | sample: with the policy's noise
 models:                # method -> required model type (config model.name) of its checkpoints; unlisted: any
   ALAS: alas
   TokenHSI: tokenhsi
@@ -25,7 +25,7 @@ models:                # method -> required model type (config model.name) of it
   A1: alas_a1
   A2: alas_a2
   A3: alas_a3
-paper_names: {}        # method -> the paper's Table 1/2 column (ALAS, TokenHSI, CML, HLR, PULSE); identity if unlisted
+paper_names: {}        # method -> the paper's Table 1/2 column (ALAS, TokenHSI, CML, HLR, PULSE); else its own name
 ablation_names:        # method -> the paper's Table 3 row (Full, A1, A2, A3); Table 3 lists only these methods
   ALAS: Full
   A1: A1

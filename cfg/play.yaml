@@ -12,7 +12,7 @@ world: 0               # which world to record; held-out trial index = world (it
 num_envs: null         # null: world + 1
 seed: 0                # eval seed given to make_env (same trials as alas.eval with the same seed and num_envs)
 device: auto           # auto | cpu | cuda | cuda:K
-out: null              # video path (.mp4, or a directory for PNG frames); null: <checkpoint dir>/play_<task>_w<world>.mp4
+out: null              # video path (.mp4, or a folder for PNG frames); null: next to the checkpoint
 viewer: false          # true: MuJoCo's interactive viewer instead of a video (needs a display)
 width: 640             # video size in pixels (even)
 height: 480

@@ -16,7 +16,7 @@ transformer_ff_dim: 512         # 4 x d_model, the standard transformer ratio
 dropout: 0.0                    # dropout makes rollout (eval) and update (train) policies differ under PPO
 head_hidden_dims: [256, 128]    # same policy MLP as ALAS
 activation: elu                 # rsl_rl default
-attention: sdpa                 # sdpa: PyTorch's fused kernels | math: two batched matmuls + softmax (alas/models/attention.py)
+attention: sdpa                 # sdpa: PyTorch's fused kernels | math: batched matmuls and softmax
 obs_normalization: true         # per-group running mean/std (shared across time)
 init_std: 0.5                   # same as mlp.yaml: rad-scale PD targets, explores without falling every step
 critic: privileged              # separate MLP on the current frame of self + env + critic groups

@@ -19,5 +19,5 @@ replay_size: 100000       # policy windows of earlier rollouts kept for the disc
 replay_keep: 0.1          # random fraction of each rollout's windows added to the replay buffer
 task_weight: 0.5          # r = task_weight r_task + style_weight r_style (TokenHSI: 0.5 / 0.5)
 style_weight: 0.5         # weight of the style reward max(0, 1 - 0.25 (D - 1)^2)
-reference_starts: 0.5     # fraction of fresh Follow starts (also LH plans' first subtask) at a clip frame; not held-out
+reference_starts: 0.5     # fraction of fresh Follow starts (and LH plans' first) at a clip frame; never held out
 exact_resume: false       # true: full checkpoints also keep the windows and replay buffer: bit-identical resume

@@ -1,4 +1,4 @@
-# Physics of the batched simulator (alas.envs.sim.SimCfg); typed by alas.config.SimConfig. num_envs comes from the top level.
+# Physics of the batched simulator (alas.envs.sim.SimCfg), typed by alas.config.SimConfig; num_envs: top level.
 defaults:
   - sim_schema
   - _self_

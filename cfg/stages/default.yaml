@@ -11,7 +11,7 @@ freeze_normalizers: [2, 3]      # stages with frozen actor obs normalisers: enco
 pretrain:                       # stage 1: encoders learn from L_env / L_self only; the rest from PPO
   data: on_policy               # on_policy: on every PPO mini-batch | offline: encoder epochs on the last rollouts
   env_recon: 1.0                # L_env weight (MSE on the normalised env window, ~1 at init)
-  env_delta: 1.0                # not in the paper: each env token also decodes its frame's change (docs/design/stages.md)
+  env_delta: 1.0                # not in the paper: env tokens also decode their frame's change (docs/design/stages.md)
   self_pred: 1.0                # L_self weight (MSE of f_pred(z_self) against the next window's latent)
   self_recon: 1.0               # not in the paper: self decoder MSE on the self window (docs/design/stages.md)
   target: stop_grad             # L_self target encoder: stop_grad (online, snapshot per update) | ema
@@ -24,7 +24,7 @@ pretrain:                       # stage 1: encoders learn from L_env / L_self on
   offline_mini_batches: 4       # offline: mini-batches per rollout, as PPO's num_mini_batches
   offline_learning_rate: 1.0e-3  # offline: Adam step size of the encoder-only optimiser (PPO's starting LR)
   learning_rate: 1.0e-3         # on_policy: encoders' Adam step in stage 1 (null: PPO's KL-adaptive one)
-  recon_weighting: error        # feature: plain MSE (the paper) | field: fields weigh alike | error: by their share of the error
+  recon_weighting: error        # feature: plain MSE (the paper) | field: fields alike | error: by share of the error
 
 mutual_info: 0.01               # lambda_d on I(z_env, z_self), stages 2-3: I is a few nats, the term ~0.05 < PPO's
 mi_shrinkage: 0.1               # correlation shrinkage of the Gaussian MI: finite log-dets on small batches

@@ -8,9 +8,9 @@ iterations: 3000         # PPO iterations of a run (max_iterations caps it)
 action_scale: 0.3        # rad per unit action around the standing pose: zero action stands, exploration stays sane
 action_clip: 9.0         # |action| clip before scaling: 9 x 0.3 rad reaches every joint limit from the standing pose
 curriculum_start: 1.0    # fraction of the difficulty-sorted layout pool open at the start: all (the skills set less)
-curriculum: null         # {success_up, step}: widen the open fraction by `step` per control step while the first skill's success EMA > success_up; null: fixed
+curriculum: null         # {success_up, step}: open `step` more of the pool per step while success > success_up
 mid_plan_resets: true    # LH plans: start worlds inside later subtasks so those get trained at all
-train_subtasks: null     # skills training visits (null: all); e.g. [follow, carry]: LH1's Climb and Sit only at evaluation
+train_subtasks: null     # skills training visits (null: all); [follow, carry]: the paper's LH1 protocol
 obs:
   history: 8             # T frames per window: 0.27 s of context at 30 Hz
   waypoints: 10          # path points in the env stream, the first at the current time (TokenHSI uses 10 from now)
@@ -24,7 +24,7 @@ layout:
   follow_speed: [0.5, 1.5]   # m/s, path speeds
   follow_duration: 8.0   # s, single-skill Follow paths
   max_turn_rate: 2.0     # rad/s, path heading-rate bound (TokenHSI: <= 2 rad/s)
-  ramp_s: 1.0            # s, path speed ramps up from rest and down to rest: an instant start or stop at 1.5 m/s leaves the 0.30 m tube
+  ramp_s: 1.0            # s of speed ramp from and to rest: an instant start at 1.5 m/s leaves the 0.30 m tube
   clearance: 0.45        # m, paths keep this far from furniture
   wall_margin: 0.6       # m, paths keep this far from the walls
 subtask_time_s:          # s, time limit per subtask (Follow: path duration + skills.follow.slack_s)
@@ -75,8 +75,8 @@ reward:
   alive: 0.3             # per step while the episode runs: surviving a fresh start pays (docs/design/rewards.md)
   subtask_bonus: 2.0     # one-off reward when a subtask succeeds
   completion_bonus: 5.0  # one-off reward when the whole plan succeeds
-  success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma): finishing beats lingering (docs/design/rewards.md)
-  energy: 1.0e-6         # x sum |tau * qdot| (W): ~10 % of the task reward under random actions, negligible when walking
+  success_gamma: ${algo.gamma}  # completion also pays task / (1 - gamma) (docs/design/rewards.md)
+  energy: 1.0e-6         # x sum |tau qdot| (W): ~10 % of the task reward under random actions
   action_rate: 0.002     # x |a_t - a_{t-1}|^2: smooth PD targets
   joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
   joint_limit_frac: 0.9  # start penalising at 90 % of the range
