@@ -411,6 +411,7 @@ def _amp_weights(path: Path) -> dict[str, torch.Tensor]:
 
 
 @pytest.mark.usefixtures("fake_make_env")
+@pytest.mark.slow
 def test_a_resumed_run_with_the_prior_is_bit_identical_with_exact_resume(tmp_path):
     """4 iterations straight against 2 + a resume to 4 (fake env, whose state the checkpoint keeps): with
     prior.exact_resume every weight, Adam moment and discriminator value is the same; without it the resumed run
@@ -437,6 +438,7 @@ def test_a_resumed_run_with_the_prior_is_bit_identical_with_exact_resume(tmp_pat
     assert any(not torch.equal(refilled[k], straight[k]) for k in straight if k.startswith("amp."))
 
 
+@pytest.mark.slow
 def test_the_discriminator_tells_clip_windows_from_random_action_windows(env_follow):
     """After four updates of 30 discriminator steps, each on a new rollout of random actions (Gaussian, std 1) in the
     real env and the replay of the earlier ones, >= 90 % of fresh clip windows score above 0 and >= 80 % of the

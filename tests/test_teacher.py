@@ -63,6 +63,7 @@ def test_weight_falls_linearly_to_zero_and_the_loss_is_the_mean_squared_distance
     torch.testing.assert_close(t.loss(obs, mean), want)
 
 
+@pytest.mark.slow
 def test_a_student_moves_towards_its_teacher(tmp_path, teacher_export):
     """6 iterations with the teacher (weight 100) bring the student's deterministic actions at least 4x closer to the
     teacher's than 6 iterations of the same run without it (0.07x here); Loss/teacher is logged and falls."""
@@ -110,6 +111,7 @@ def test_bad_teachers_fail_clearly(tmp_path, teacher_export):
 
 
 @pytest.mark.parametrize("overrides", [("model=alas", "stages.iterations=[1,1,1]"), ("model=tokenhsi",)])
+@pytest.mark.slow
 def test_every_model_can_learn_from_the_teacher(tmp_path, teacher_export, overrides):
     """The staged ALAS model (one iteration per stage) and the TokenHSI-style model get the same bootstrap as the MLP:
     the term is in every update's losses."""
