@@ -26,10 +26,21 @@ class SymmetryConfig:
 
 
 @dataclass
+class TeacherSkillsConfig:
+    """``algo.teacher.skills``: an inference export per skill, or null."""
+
+    follow: Optional[str] = MISSING
+    carry: Optional[str] = MISSING
+    climb: Optional[str] = MISSING
+    sit: Optional[str] = MISSING
+
+
+@dataclass
 class TeacherConfig:
     """``algo.teacher``: kickstarting from an exported policy (:mod:`alas.algos.teacher`)."""
 
     path: Optional[str] = MISSING
+    skills: TeacherSkillsConfig = MISSING
     weight: float = MISSING
     iterations: int = MISSING
 

@@ -116,14 +116,14 @@ def build_train_cfg(cfg: DictConfig, env) -> dict:
             **algo["symmetry"],
             "data_augmentation_func": "alas.algos.symmetry:mirror_augmentation",
         }
-    if algo["teacher"]["path"] is not None:
+    if algo["teacher"]["path"] is not None or any(algo["teacher"]["skills"].values()):
         from rsl_rl.utils import resolve_callable
 
         from alas.algos.ppo import PPO
 
         if not issubclass(resolve_callable(algo["class_name"]), PPO):
             raise ValueError(
-                f"algo.teacher.path needs algo.class_name=alas.algos.ppo:PPO (or a subclass), got {algo['class_name']}"
+                f"algo.teacher needs algo.class_name=alas.algos.ppo:PPO (or a subclass), got {algo['class_name']}"
             )
         algorithm["teacher_cfg"] = algo["teacher"]
     model = OmegaConf.to_container(cfg.model, resolve=True)

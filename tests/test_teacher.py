@@ -63,6 +63,42 @@ def test_weight_falls_linearly_to_zero_and_the_loss_is_the_mean_squared_distance
     torch.testing.assert_close(t.loss(obs, mean), want)
 
 
+def test_per_skill_teachers_cover_the_rows_of_their_skill(teacher_export, tmp_path_factory):
+    """skills={follow: A, carry: B}: rows whose newest env frame says follow imitate A, carry rows B, sit rows none
+    (no path teacher), and the loss is the mean over the covered rows only; a path teacher covers the rest."""
+    import fake_env
+
+    from alas.envs.tasks import SKILL_ID, SKILLS
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(alas.envs, "make_env", fake_env.make_env, raising=False)
+    try:
+        second = alas.train.train(train_cfg(tmp_path_factory.mktemp("b"), "max_iterations=1", "seed=8"))
+    finally:
+        mp.undo()
+    a, b = load_inference(teacher_export), load_inference(second["inference_export"])
+    obs = fake_obs(6)
+    skills = ["follow", "follow", "carry", "sit", "carry", "follow"]
+    obs["env"][:, -1, : len(SKILLS)] = torch.eye(len(SKILLS))[[SKILL_ID[k] for k in skills]]
+    t = Teacher(None, 1.0, 10, obs, 69, "cpu", skills={"follow": teacher_export, "carry": second["inference_export"]})
+    target, covered = t.targets(obs)
+    assert covered.tolist() == [k != "sit" for k in skills]
+    for i, k in enumerate(skills):
+        if k != "sit":
+            torch.testing.assert_close(target[i], (a if k == "follow" else b)(obs)[i])
+    mean = torch.randn(6, 69)
+    rows = covered.nonzero().flatten()
+    torch.testing.assert_close(t.loss(obs, mean), (mean[rows] - target[rows]).pow(2).mean())
+    with_path = Teacher(teacher_export, 1.0, 10, obs, 69, "cpu", skills={"carry": second["inference_export"]})
+    target, covered = with_path.targets(obs)
+    assert covered.all()
+    torch.testing.assert_close(target[3], a(obs)[3])  # sit: the path teacher
+    with pytest.raises(ValueError, match=r"algo.teacher.skills: \['swim'\] are not skills"):
+        Teacher(None, 1.0, 10, obs, 69, "cpu", skills={"swim": teacher_export})
+    with pytest.raises(ValueError, match="give a path or at least one"):
+        Teacher(None, 1.0, 10, obs, 69, "cpu")
+
+
 @pytest.mark.slow
 def test_a_student_moves_towards_its_teacher(tmp_path, teacher_export):
     """6 iterations with the teacher (weight 100) bring the student's deterministic actions at least 4x closer to the
@@ -99,7 +135,7 @@ def test_bad_teachers_fail_clearly(tmp_path, teacher_export):
         Teacher(teacher_export, 1.0, 10, other, 69, "cpu")
     with pytest.raises(ValueError, match="outputs 69 actions; this run has 12"):
         Teacher(teacher_export, 1.0, 10, fake_obs(), 12, "cpu")
-    with pytest.raises(ValueError, match="algo.teacher.path needs algo.class_name=alas.algos.ppo:PPO"):
+    with pytest.raises(ValueError, match="algo.teacher needs algo.class_name=alas.algos.ppo:PPO"):
         alas.train.train(
             train_cfg(
                 tmp_path,

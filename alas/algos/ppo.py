@@ -73,6 +73,7 @@ class PPO(RslPPO):
                 obs,
                 storage.actions.shape[-1],
                 self.device,
+                skills=teacher_cfg.get("skills"),
             )
 
     @staticmethod

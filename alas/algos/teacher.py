@@ -1,11 +1,14 @@
-"""Kickstarting: the policy imitates a trained teacher's actions while PPO starts (Schmitt et al. 2018).
+"""Kickstarting: the policy imitates trained teachers' actions while PPO starts (Schmitt et al. 2018).
 
-``algo.teacher.path`` (``cfg/algo/ppo.yaml``) names an inference export (``policy_inference.pt`` of any model; e.g.
-an MLP skill expert) that reads this run's observations. Every PPO mini-batch then adds
+``algo.teacher`` (``cfg/algo/ppo.yaml``) names inference exports (``policy_inference.pt`` of any model, e.g. the
+MLP skill experts) that read this run's observations: ``path`` one teacher for every observation, ``skills.<skill>``
+one per skill (null: none) for the rows whose current skill (the ``skill`` one-hot of the newest ``env``
+frame) is that skill, e.g. an LH plan learning from its skills' experts; ``path`` then covers the other skills, and
+without it their rows imitate nothing. Every PPO mini-batch adds
 
-    L_teacher = w_u * mean_{batch, action dims} (mu(o) - a_T(o))^2
+    L_teacher = w_u * mean_{covered rows, action dims} (mu(o) - a_T(o))^2
 
-where mu is the policy's mean action, a_T the teacher's deterministic action on the same (un-augmented)
+where mu is the policy's mean action, a_T the row's teacher's deterministic action on the same (un-augmented)
 observations, and w_u = ``weight`` x max(0, 1 - u / ``iterations``) at the run's u-th PPO update (u from 0; a
 resumed run continues its count). After ``iterations`` updates the term is gone and the update is PPO's alone. The
 bootstrap lives in the algorithm, so every model (MLP, TokenHSI-style, ALAS and its ablations) can get the same one.
@@ -19,35 +22,68 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
+from alas.envs.observations import env_fields, field_slices
+from alas.envs.tasks import SKILL_ID
+
+SKILL_COLUMNS = field_slices(env_fields(1, 1))["skill"]  # the one-hot's columns of an env frame (it comes first)
+
+
+def _load(key: str, path: str, obs: TensorDict, num_actions: int, device: str) -> nn.Module:
+    """The export at ``path`` (config key ``key``), checked to read ``obs``'s groups and shapes and to output
+    ``num_actions``, frozen."""
+    from alas.algos.export import load_inference
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{key}={path}: no such file (expected an inference export)")
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    c = blob.get("constructor", {}) if isinstance(blob, dict) else {}
+    groups = c.get("obs_groups", {}).get("actor", [])
+    wrong = {
+        g: (c["obs_shapes"][g], list(obs[g].shape[1:]) if g in obs.keys() else None)
+        for g in groups
+        if g not in obs.keys() or list(obs[g].shape[1:]) != c["obs_shapes"][g]
+    }
+    if wrong or c.get("output_dim") != num_actions:
+        raise ValueError(
+            f"{key}={path}: the teacher reads {groups} with shapes {c.get('obs_shapes')} and outputs "
+            f"{c.get('output_dim')} actions; this run has {num_actions} actions and differs in {wrong}"
+        )
+    policy = load_inference(path, device)
+    for p in policy.parameters():
+        p.requires_grad_(False)
+    return policy
+
 
 class Teacher:
-    """A frozen exported policy and the weight schedule of its imitation term (module docstring)."""
+    """Frozen exported policies and the weight schedule of their imitation term (module docstring)."""
 
-    def __init__(self, path: str, weight: float, iterations: int, obs: TensorDict, num_actions: int, device: str):
-        """``obs``: one step of this run's observations (N, ...) per group, to check the teacher reads them."""
-        from alas.algos.export import load_inference
-
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"algo.teacher.path={path}: no such file (expected an inference export)")
+    def __init__(
+        self,
+        path: str | None,
+        weight: float,
+        iterations: int,
+        obs: TensorDict,
+        num_actions: int,
+        device: str,
+        skills: dict[str, str] | None = None,
+    ):
+        """``obs``: one step of this run's observations (N, ...) per group, to check the teachers read them."""
+        skills = {k: v for k, v in (skills or {}).items() if v is not None}
+        if path is None and not skills:
+            raise ValueError("algo.teacher: give a path or at least one skills.<name> export")
         if weight < 0 or iterations < 0:
             raise ValueError(f"algo.teacher.weight and .iterations must be >= 0, got {weight} and {iterations}")
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-        c = blob.get("constructor", {}) if isinstance(blob, dict) else {}
-        groups = c.get("obs_groups", {}).get("actor", [])
-        wrong = {
-            g: (c["obs_shapes"][g], list(obs[g].shape[1:]))
-            for g in groups
-            if g not in obs.keys() or list(obs[g].shape[1:]) != c["obs_shapes"][g]
+        unknown = sorted(set(skills) - set(SKILL_ID))
+        if unknown:
+            raise ValueError(f"algo.teacher.skills: {unknown} are not skills ({sorted(SKILL_ID)})")
+        if skills and "env" not in obs.keys():
+            raise ValueError("algo.teacher.skills needs the env observation group (its skill one-hot)")
+        self.default = None if path is None else _load("algo.teacher.path", path, obs, num_actions, device)
+        self.per_skill = {
+            SKILL_ID[name]: _load(f"algo.teacher.skills.{name}", p, obs, num_actions, device)
+            for name, p in skills.items()
         }
-        if wrong or c.get("output_dim") != num_actions:
-            raise ValueError(
-                f"algo.teacher.path={path}: the teacher reads {groups} with shapes {c.get('obs_shapes')} and outputs "
-                f"{c.get('output_dim')} actions; this run has {num_actions} actions and differs in {wrong}"
-            )
-        self.policy: nn.Module = load_inference(path, device)
-        for p in self.policy.parameters():
-            p.requires_grad_(False)
-        self.path, self.weight, self.iterations = path, float(weight), int(iterations)
+        self.weight, self.iterations = float(weight), int(iterations)
         self.updates = 0  # PPO updates done in this run so far
 
     def weight_now(self) -> float:
@@ -56,8 +92,25 @@ class Teacher:
             return 0.0
         return self.weight * max(0.0, 1.0 - self.updates / self.iterations)
 
+    @torch.no_grad()
+    def targets(self, obs: TensorDict) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """The teachers' actions (B, A) on ``obs`` (B) and which rows have a teacher (B,) bool (all, with a
+        ``path`` teacher)."""
+        n = obs.batch_size[0]
+        target = None if self.default is None else self.default(obs).float()
+        covered = torch.full((n,), self.default is not None, dtype=torch.bool, device=obs.device)
+        if self.per_skill:
+            skill = obs["env"][:, -1, SKILL_COLUMNS].argmax(-1)  # (B,) the newest frame's skill
+            for sid, policy in self.per_skill.items():
+                rows = skill == sid
+                action = policy(obs).float()
+                target = action if target is None else torch.where(rows[:, None], action, target)
+                covered |= rows
+        return target, covered
+
     def loss(self, obs: TensorDict, mean_actions: torch.Tensor) -> torch.Tensor:
-        """Unweighted mean squared distance of ``mean_actions`` (B, A) from the teacher's actions on ``obs`` (B)."""
-        with torch.no_grad():
-            target = self.policy(obs)
-        return (mean_actions.float() - target.float()).pow(2).mean()
+        """Unweighted mean squared distance of ``mean_actions`` (B, A) from the teachers' actions on ``obs``, over
+        the rows that have a teacher (0 when none has)."""
+        target, covered = self.targets(obs)
+        sq = (mean_actions.float() - target).pow(2) * covered[:, None]
+        return sq.sum() / (covered.sum() * mean_actions.shape[-1]).clamp_min(1)

@@ -22,7 +22,12 @@ max_grad_norm: 1.0                # clip exploding gradients from rare large adv
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
 use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks (heads, values and MLPs stay fp32)
 teacher:                          # kickstarting: imitate an exported policy while PPO starts (alas/algos/teacher.py)
-  path: null                      # an inference export that reads this run's observations; null: off
+  path: null                      # an inference export every observation imitates; null: none
+  skills:                         # per skill: an export for the rows of that skill (LH plans from skill experts)
+    follow: null
+    carry: null
+    climb: null
+    sit: null
   weight: 1.0                     # weight of mean (mu - a_teacher)^2 at the first update
   iterations: 200                 # PPO updates over which the weight falls linearly to 0 (PPO alone after)
 symmetry:                         # used only when the top-level symmetry=true
