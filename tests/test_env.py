@@ -564,11 +564,16 @@ class _SyncRecorder:
         self._mode.__exit__(*exc)
 
 
-@pytest.mark.parametrize("task,model", [("follow", "mlp"), ("lh1", "mlp"), ("follow", "alas")])
-def test_training_step_has_no_host_syncing_ops(tmp_path, task, model):
+WELD = ("task.skills.carry.grasp=weld", *carry_phases(approach=0.5, held=0.5))  # welds switching on and off
+
+
+@pytest.mark.parametrize(
+    "task,model,extra", [("follow", "mlp", ()), ("lh1", "mlp", ()), ("follow", "alas", ()), ("carry", "mlp", WELD)]
+)
+def test_training_step_has_no_host_syncing_ops(tmp_path, task, model, extra):
     """A rollout step of training (policy act, env step with resets, PPO storage, logger) never needs a value on
-    the host: a sync per step would serialise the CPU and the GPU."""
-    cfg = train_cfg(tmp_path, f"task={task}", f"model={model}", "num_envs=4", "task.layout.pool_size=16")
+    the host: a sync per step would serialise the CPU and the GPU. Carry runs with the weld grasp."""
+    cfg = train_cfg(tmp_path, f"task={task}", f"model={model}", "num_envs=4", "task.layout.pool_size=16", *extra)
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
     runner = alas.train.make_runner(cfg, env, log_dir=str(tmp_path), device="cpu")
     runner.logger.init_logging_writer()
@@ -611,13 +616,22 @@ def test_placed_box_starts_clear_of_the_platform(k):
     assert d[box_rows].min() > -0.01
 
 
-@pytest.mark.parametrize("model", ["mlp", "alas"])
-def test_ppo_update_syncs_with_the_host_once(tmp_path, model):
+FOLLOW_TEACHER = ("algo.teacher.path=data/checkpoints/follow_mlp/policy_inference.pt",)
+
+
+@pytest.mark.parametrize("model,extra", [("mlp", ()), ("alas", ()), ("alas", FOLLOW_TEACHER)])
+def test_ppo_update_syncs_with_the_host_once(tmp_path, model, extra):
     """The update's mini-batches wait for the device only where rsl_rl's adaptive schedule decides the learning rate
     from the KL (a Python float); loss sums stay on the device and come back in one transfer at the end. (torch's
-    CPU Adam reads its step counts with .item(); on CUDA they stay on the host.)"""
+    CPU Adam reads its step counts with .item(); on CUDA they stay on the host.) The teacher's term adds none."""
     cfg = train_cfg(
-        tmp_path, "task=follow", f"model={model}", "num_envs=4", "task.layout.pool_size=16", "algo.num_steps_per_env=4"
+        tmp_path,
+        "task=follow",
+        f"model={model}",
+        "num_envs=4",
+        "task.layout.pool_size=16",
+        "algo.num_steps_per_env=4",
+        *(o.replace("=data/", f"={REPO}/data/") for o in extra),
     )
     env = alas.envs.make_env(cfg, 4, "cpu", seed=0)
     runner = alas.train.make_runner(cfg, env, log_dir=None, device="cpu")

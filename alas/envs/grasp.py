@@ -59,7 +59,9 @@ class WeldGrasp:
     def __init__(self, sim: BatchedSim, mjm: mujoco.MjModel, release: float, open_dist: float):
         self.sim = sim
         dev = sim.device
-        self.eq_ids = torch.tensor([mjm.equality(f"grasp_{h}").id for h in WELD_HANDS], device=dev)  # (2,)
+        eq = [mjm.equality(f"grasp_{h}").id for h in WELD_HANDS]
+        self.eq_ids = torch.tensor(eq, device=dev)  # (2,) the welds' equality ids
+        self._first = eq[0]  # a host int: indexing with it needs no device read
         self.hand_ids = torch.tensor([mjm.body(h).id for h in WELD_HANDS], device=dev)  # (2,)
         self.box_id = mjm.body(BOX_BODY).id
         self.release, self.open_dist = float(release), float(open_dist)
@@ -73,7 +75,7 @@ class WeldGrasp:
     @property
     def engaged(self) -> torch.Tensor:
         """(N,) bool: the welds hold the box."""
-        return self.eq_active[:, self.eq_ids[0]]
+        return self.eq_active[:, self._first]
 
     def _hand_gap(self) -> torch.Tensor:
         h = self.sim.xpos[:, self.hand_ids]  # (N, 2, 3)
