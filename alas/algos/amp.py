@@ -310,9 +310,12 @@ class AMP(nn.Module):
         """Restore :meth:`runtime_state`; False (nothing restored) when it was saved for another world count, window
         or replay size."""
         r = self.replay
-        if state["windows"].shape != self.window.buf.shape or state["replay"].shape[0] > r.capacity:
-            return False
-        if state["replay"].shape[1:] != r.data.shape[1:]:
+        saved = state["replay"]
+        if (
+            state["windows"].shape != self.window.buf.shape
+            or saved.shape[0] > r.capacity
+            or saved.shape[1:] != r.data.shape[1:]
+        ):
             return False
         self.window.buf.copy_(state["windows"])
         self._last_style.copy_(state["last_style"])

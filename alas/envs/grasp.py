@@ -20,8 +20,9 @@ from __future__ import annotations
 
 import mujoco
 import torch
+import warp as wp
 
-from alas.envs.rotations import quat_mul, quat_to_mat
+from alas.envs.rotations import quat_conj, quat_mul, quat_to_mat
 from alas.envs.sim import BatchedSim
 
 GRASP_MODES = ("physical", "weld")
@@ -49,10 +50,6 @@ def add_grasp_welds(spec: mujoco.MjSpec) -> None:
         )
 
 
-def _conj(q: torch.Tensor) -> torch.Tensor:
-    return q * torch.tensor([1.0, -1.0, -1.0, -1.0], device=q.device, dtype=q.dtype)
-
-
 class WeldGrasp:
     """Both grasp welds of ``n`` worlds (module docstring). ``sim`` must hold ``eq_data`` per world."""
 
@@ -65,8 +62,6 @@ class WeldGrasp:
         self.hand_ids = torch.tensor([mjm.body(h).id for h in WELD_HANDS], device=dev)  # (2,)
         self.box_id = mjm.body(BOX_BODY).id
         self.release, self.open_dist = float(release), float(open_dist)
-        import warp as wp
-
         self.eq_active = wp.to_torch(sim.d.eq_active)  # (N, neq) bool, the data's own
         self.eq_data = sim.model_field("eq_data")  # (N, neq, >= 11) the model's per-world weld data
         # m between the hands at the last grasp of the episode (inf: none yet)
@@ -87,7 +82,7 @@ class WeldGrasp:
         xh, qh = s.xpos[:, self.hand_ids], s.xquat[:, self.hand_ids]  # (N, 2, 3), (N, 2, 4)
         xb, qb = s.xpos[:, self.box_id], s.xquat[:, self.box_id]  # (N, 3), (N, 4)
         rel_pos = (quat_to_mat(qh).transpose(-1, -2) @ (xb[:, None] - xh)[..., None]).squeeze(-1)
-        rel_quat = quat_mul(_conj(qh), qb[:, None].expand_as(qh))
+        rel_quat = quat_mul(quat_conj(qh), qb[:, None].expand_as(qh))
         return rel_pos, rel_quat
 
     def update(
@@ -114,7 +109,7 @@ class WeldGrasp:
         rel_pos, rel_quat = self.relative_pose()
         ids = self.eq_ids
         data = self.eq_data[:, ids]  # (N, 2, D) copy
-        data[..., 0:3] = 0.0  # anchor: the box origin
+        data[..., 0:3] = 0.0  # anchor: the box origin (the compiled welds' anchor is not)
         data[..., 3:6] = rel_pos
         data[..., 6:10] = rel_quat
         self.eq_data[:, ids] = torch.where(start[:, None, None], data, self.eq_data[:, ids])

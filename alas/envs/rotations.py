@@ -34,6 +34,11 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     )
 
 
+def quat_conj(q: torch.Tensor) -> torch.Tensor:
+    """(..., 4) conjugate (w, -x, -y, -z): the inverse of a unit quaternion."""
+    return torch.cat([q[..., :1], -q[..., 1:]], -1)
+
+
 def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
     """(..., 4) unit quaternions (w, x, y, z) -> (..., 3, 3) rotation matrices (columns = the rotated frame's axes)."""
     w, x, y, z = q.unbind(-1)

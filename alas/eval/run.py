@@ -188,8 +188,8 @@ def task_config(task: str, searchpath: Sequence[str] = ()) -> DictConfig:
     return compose(config_name="config", overrides=overrides).task
 
 
-_POLICY_INTERFACE = ("action_scale", "action_clip", "obs")  # task keys a trained policy fixes
-_TRAINED_ASSISTS = (("skills", "carry", "grasp"),)  # task keys of an assist the policy was trained with
+# task keys a trained policy fixes: its action and observation interface, and the grasp assist it learned with
+_POLICY_INTERFACE = ("action_scale", "action_clip", "obs", "skills.carry.grasp")
 
 
 def env_config(
@@ -202,12 +202,12 @@ def env_config(
     and so does Carry's grasp mode (``task.skills.carry.grasp``; an override may change it).
     """
     cfg = OmegaConf.create(dict(train_cfg))
-    trained = cfg.get("task", {})
-    cfg.task = OmegaConf.merge(task_node, {k: trained[k] for k in _POLICY_INTERFACE if k in trained})
-    for path in _TRAINED_ASSISTS:
-        value = OmegaConf.select(trained, ".".join(path)) if trained else None
-        if value is not None:
-            OmegaConf.update(cfg.task, ".".join(path), value, merge=True)
+    trained = OmegaConf.create(dict(train_cfg).get("task") or {})
+    cfg.task = OmegaConf.merge(task_node, {})  # a copy: the composed node stays as it was
+    for key in _POLICY_INTERFACE:
+        value = OmegaConf.select(trained, key)
+        if value is not None:  # deep-merged: keys a newer cfg/ added to a node keep their defaults
+            OmegaConf.update(cfg.task, key, value, merge=True)
     cfg.seed, cfg.device, cfg.num_envs = int(seed), device, int(num_envs)
     return OmegaConf.merge(cfg, OmegaConf.create(dict(overrides)))
 

@@ -57,7 +57,7 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """(..., 4) conjugate (the inverse of a unit quaternion)."""
-    return np.asarray(q, dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
+    return rotations.quat_conj(torch.from_numpy(np.asarray(q, dtype=np.float64))).numpy()
 
 
 def axis_angle_to_quat(v: np.ndarray) -> np.ndarray:
