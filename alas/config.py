@@ -37,8 +37,9 @@ class TeacherSkillsConfig:
 
 @dataclass
 class TeacherConfig:
-    """``algo.teacher``: kickstarting from an exported policy (:mod:`alas.algos.teacher`)."""
+    """``algo.teacher``: kickstarting or distillation from an exported policy (:mod:`alas.algos.teacher`)."""
 
+    mode: str = MISSING
     path: Optional[str] = MISSING
     skills: TeacherSkillsConfig = MISSING
     weight: float = MISSING
@@ -100,6 +101,7 @@ class StagesConfig:
 
     enabled: bool = MISSING
     iterations: list[int] = MISSING
+    policy_init: str = MISSING
     freeze_normalizers: list[int] = MISSING
     pretrain: PretrainConfig = MISSING
     mutual_info: float = MISSING

@@ -193,10 +193,11 @@ CHUNK_KEYS = frozenset(
         "sim.use_cuda_graph",
         "sim.compile_env",
         "sim.env_kernels",
+        "init_from",
     }
 )
 """Config keys the chunks of one named run may set differently: where, how long and how fast a chunk trains, not
-what the run learns."""
+what the run learns, and ``init_from`` (read only when the run starts)."""
 
 _RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 

@@ -1,6 +1,7 @@
-"""Kickstarting from an exported teacher (alas.algos.teacher, algo.teacher): the weight schedule, the loss against
-a hand computation, a student that moves towards its teacher (and one without a teacher that does not), the term
-ending after its iterations, the count surviving a resume, and clear errors."""
+"""Bootstrapping from an exported teacher (alas.algos.teacher, algo.teacher): the kickstart and distill weight
+schedules, the loss against a hand computation, a student that moves towards its teacher (and one without a teacher
+that does not), distillation updates that leave the action std and the learning rate alone, the term ending after
+its iterations, the count surviving a resume, ALAS's stage-2 distillation, and clear errors."""
 
 from __future__ import annotations
 
@@ -63,6 +64,19 @@ def test_weight_falls_linearly_to_zero_and_the_loss_is_the_mean_squared_distance
     torch.testing.assert_close(t.loss(obs, mean), want)
 
 
+def test_distill_keeps_its_weight_until_its_iterations_end(teacher_export):
+    t = Teacher(teacher_export, 2.0, 100, fake_obs(), 69, "cpu", mode="distill")
+    seen = []
+    for u in (0, 50, 99, 100, 150):
+        t.updates = u
+        seen.append((t.weight_now(), t.distilling()))
+    assert seen == [(2.0, True), (2.0, True), (2.0, True), (0.0, False), (0.0, False)]
+    t.updates, t.active = 0, False
+    assert (t.weight_now(), t.distilling()) == (0.0, False)
+    with pytest.raises(ValueError, match="algo.teacher.mode='dagger': expected one of kickstart, distill"):
+        Teacher(teacher_export, 1.0, 10, fake_obs(), 69, "cpu", mode="dagger")
+
+
 def test_per_skill_teachers_cover_the_rows_of_their_skill(teacher_export, tmp_path_factory):
     """skills={follow: A, carry: B}: rows whose newest env frame says follow imitate A, carry rows B, sit rows none
     (no path teacher), and the loss is the mean over the covered rows only; a path teacher covers the rest."""
@@ -115,6 +129,51 @@ def test_a_student_moves_towards_its_teacher(tmp_path, teacher_export):
     assert distance(tmp_path / "with") < 0.25 * distance(tmp_path / "without")
     curve = scalars(tmp_path / "with")["Loss/teacher"]
     assert len(curve) == 6 and curve[-1] < 0.5 * curve[0]
+
+
+@pytest.mark.slow
+def test_distillation_moves_the_mean_only_then_ppo_takes_over(tmp_path, teacher_export):
+    """mode=distill: 4 distillation updates bring the student at least 4x closer to its teacher than 4 PPO updates
+    without it; they leave the action std at its initial value and the learning rate at algo.learning_rate (no
+    surrogate, entropy or KL step); the next update is PPO's (the std moves) and logs no teacher term."""
+    teacher = load_inference(teacher_export)
+    obs = fake_obs()
+
+    def distance(run_dir: Path) -> float:
+        return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
+
+    def std_and_lr(path: Path) -> tuple[torch.Tensor, float]:
+        ck = load_checkpoint(path)
+        std = next(v for k, v in ck["actor_state_dict"].items() if k.endswith("std_param"))
+        return std, ck["optimizer_state_dict"]["param_groups"][0]["lr"]
+
+    on = (f"algo.teacher.path={teacher_export}", "algo.teacher.mode=distill", "algo.teacher.iterations=4")
+    alas.train.train(train_cfg(tmp_path / "with", "max_iterations=4", "save_interval=1", *on))
+    alas.train.train(train_cfg(tmp_path / "without", "max_iterations=4"))
+    assert distance(tmp_path / "with") < 0.25 * distance(tmp_path / "without")
+    std, lr = std_and_lr(tmp_path / "with" / "model_4.pt")
+    assert torch.equal(std, torch.full_like(std, 0.5)) and lr == 1.0e-3  # model.init_std and the starting LR
+    alas.train.train(
+        train_cfg(tmp_path / "with", "max_iterations=5", f"resume={tmp_path / 'with' / 'model_4.pt'}", *on)
+    )
+    assert not torch.equal(std_and_lr(tmp_path / "with" / "model_5.pt")[0], std)
+    assert len(scalars(tmp_path / "with")["Loss/teacher"]) == 4
+
+
+@pytest.mark.slow
+def test_alas_distills_at_the_start_of_stage_two(tmp_path, teacher_export):
+    """stages.policy_init=distill: no teacher in stage 1 (2 iterations), then algo.teacher.iterations=1
+    distillation update opening stage 2, then PPO; without a teacher the option fails clearly."""
+    staged = ("model=alas", "stages.iterations=[2,2,1]", "algo.num_steps_per_env=8", "stages.policy_init=distill")
+    alas.train.train(
+        train_cfg(
+            tmp_path, "max_iterations=5", f"algo.teacher.path={teacher_export}", "algo.teacher.iterations=1", *staged
+        )
+    )
+    assert [round(v, 9) > 0 for v in scalars(tmp_path)["Loss/teacher"]] == [True]
+    assert load_checkpoint(tmp_path / "model_5.pt")["teacher_updates"] == 3  # counted from stage 2 on
+    with pytest.raises(ValueError, match="stages.policy_init=distill needs a teacher"):
+        alas.train.train(train_cfg(tmp_path / "none", "max_iterations=1", *staged))
 
 
 def test_the_term_ends_after_its_iterations_and_a_resume_continues_the_count(tmp_path, teacher_export):

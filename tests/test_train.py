@@ -367,6 +367,7 @@ def test_named_run_refuses_another_config_and_bad_names(tmp_path):
         "num_envs=8",
         "save_interval=7",
         "log_interval=3",  # chunk keys
+        "init_from=never_read.pt",  # a continued run does not warm-start
         "task.skills.carry.weights.place=0.5",
         "task.reset.carry_phases.held=0.9",
         "task.subtask_time_s.climb=3.0",

@@ -74,6 +74,7 @@ class PPO(RslPPO):
                 storage.actions.shape[-1],
                 self.device,
                 skills=teacher_cfg.get("skills"),
+                mode=teacher_cfg.get("mode", "kickstart"),
             )
 
     @staticmethod
@@ -169,6 +170,7 @@ class PPO(RslPPO):
                 batch.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)  # type: ignore
         if self.symmetry:
             self.symmetry.augment_batch(batch, original_batch_size)
+        distill = self.teacher is not None and self.teacher.distilling()  # no surrogate, entropy or LR step
 
         with self._autocast():
             self.actor(
@@ -182,7 +184,7 @@ class PPO(RslPPO):
             distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
             entropy = self.actor.output_entropy[:original_batch_size]
 
-            if self.desired_kl is not None and self.schedule == "adaptive":
+            if self.desired_kl is not None and self.schedule == "adaptive" and not distill:
                 self._adapt_learning_rate(batch, distribution_params)
 
             ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
@@ -200,7 +202,10 @@ class PPO(RslPPO):
             else:
                 value_loss = (batch.returns - values).pow(2).mean()
 
-            loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
+            if distill:
+                loss = self.value_loss_coef * value_loss
+            else:
+                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
             terms = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy.mean()}
 
             if self.rnd:
@@ -257,7 +262,7 @@ class PPO(RslPPO):
 
         num_updates = self.num_learning_epochs * self.num_mini_batches
         self.storage.clear()
-        if self.teacher is not None:
+        if self.teacher is not None and self.teacher.active:
             self.teacher.updates += 1
         if not sums:
             return {}

@@ -25,9 +25,12 @@
      stage 1 pre-trains on the rollouts collected after the resume.
 
 2. **Fusion optimisation.** Encoders and their heads: ``requires_grad=False`` and removed from the optimizer;
-   actor observation normalisers frozen. Loss: L_task + lambda_q (C + lambda_d I(z_env, z_self)), C the
-   normalised fusion consistency of :func:`~alas.algos.stage_losses.fusion_consistency_loss`. I(z_env, z_self)
-   has no trainable input here (both z come from frozen encoders): it is logged but moves nothing.
+   actor observation normalisers frozen. With ``policy_init: distill`` the stage opens with
+   ``algo.teacher.iterations`` distillation updates from ``algo.teacher`` (:mod:`alas.algos.teacher`; the teacher
+   is off in stage 1), then the losses below; ``ppo`` (the paper) has no such opening. Loss: L_task + lambda_q
+   (C + lambda_d I(z_env, z_self)), C the normalised fusion consistency of
+   :func:`~alas.algos.stage_losses.fusion_consistency_loss`. I(z_env, z_self) has no trainable input here (both z
+   come from frozen encoders): it is logged but moves nothing.
 
 3. **Joint optimisation.** Everything trainable again (the encoders re-enter the optimizer with fresh Adam
    moments); L_task + lambda_d I + lambda_1 R1 + lambda_2 R2 + lambda_3 R3, R1/R2 anchored at theta* = the
@@ -62,6 +65,7 @@ from alas.models.alas_policy import STREAMS, ALASActor
 from alas.models.mutual_info import gaussian_mutual_information
 
 STAGES = (1, 2, 3)
+POLICY_INITS = ("ppo", "distill")
 _AUX = "_stage1_aux"
 """Private observation key carrying the L_self targets through rsl_rl's mini-batch generator (popped again)."""
 
@@ -115,6 +119,15 @@ class StagePPO(PPO):
                 f"stages.iterations must be 3 budgets >= 0 and stages.freeze_normalizers a subset of "
                 f"{STAGES}, got {budgets} / {frozen}."
             )
+        stage_cfg.setdefault("policy_init", "ppo")  # configs saved before the key: the paper's path
+        if stage_cfg["policy_init"] not in POLICY_INITS:
+            raise ValueError(f"stages.policy_init must be one of {POLICY_INITS}, got '{stage_cfg['policy_init']}'.")
+        if stage_cfg["policy_init"] == "distill":
+            if self.teacher is None:
+                raise ValueError(
+                    "stages.policy_init=distill needs a teacher: algo.teacher.path or algo.teacher.skills.<skill>"
+                )
+            self.teacher.mode = "distill"
         pre = stage_cfg["pretrain"]
         if pre["data"] not in ("on_policy", "offline") or pre["target"] not in ("stop_grad", "ema"):
             raise ValueError(f"stages.pretrain.data / target: got '{pre['data']}' / '{pre['target']}'.")
@@ -170,6 +183,8 @@ class StagePPO(PPO):
             p.requires_grad_(stage != 2)
             p.grad = None
         self.actor.freeze_normalizers(stage in self.stage_cfg["freeze_normalizers"])
+        if self.teacher is not None and self.stage_cfg["policy_init"] == "distill":
+            self.teacher.active = stage >= 2  # stage 2 opens with the distillation updates
         pre_ids = {id(p) for p in pre}
         rest = [p for p in chain(self.actor.parameters(), self.critic.parameters()) if id(p) not in pre_ids]
         groups = [(rest, self.learning_rate)] + ([(pre, self.encoder_learning_rate())] if stage != 2 else [])

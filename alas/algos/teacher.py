@@ -1,17 +1,25 @@
-"""Kickstarting: the policy imitates trained teachers' actions while PPO starts (Schmitt et al. 2018).
+"""A trained teacher bootstraps the policy: kickstarting (Schmitt et al. 2018) or distillation, then PPO alone.
 
 ``algo.teacher`` (``cfg/algo/ppo.yaml``) names inference exports (``policy_inference.pt`` of any model, e.g. the
 MLP skill experts) that read this run's observations: ``path`` one teacher for every observation, ``skills.<skill>``
 one per skill (null: none) for the rows whose current skill (the ``skill`` one-hot of the newest ``env``
 frame) is that skill, e.g. an LH plan learning from its skills' experts; ``path`` then covers the other skills, and
-without it their rows imitate nothing. Every PPO mini-batch adds
+without it their rows imitate nothing. The imitation term of a PPO mini-batch is
 
     L_teacher = w_u * mean_{covered rows, action dims} (mu(o) - a_T(o))^2
 
 where mu is the policy's mean action, a_T the row's teacher's deterministic action on the same (un-augmented)
-observations, and w_u = ``weight`` x max(0, 1 - u / ``iterations``) at the run's u-th PPO update (u from 0; a
-resumed run continues its count). After ``iterations`` updates the term is gone and the update is PPO's alone. The
-bootstrap lives in the algorithm, so every model (MLP, TokenHSI-style, ALAS and its ablations) can get the same one.
+observations, and u the run's PPO update count (from 0; a resumed run continues it). ``mode``:
+
+- ``kickstart``: L_teacher is added to PPO's loss with w_u = ``weight`` x max(0, 1 - u / ``iterations``).
+- ``distill``: for u < ``iterations`` the update is rsl_rl's ``Distillation`` (DAgger: the rollouts are the
+  student's own stochastic actions, the loss the MSE of its mean action to the teacher's) with w_u = ``weight``,
+  plus PPO's value loss so that the critic has learnt the student's returns when PPO takes over; no surrogate, no
+  entropy bonus, and the learning rate stays put (the KL-adaptive schedule resumes with PPO).
+
+After ``iterations`` updates the term is gone and the update is PPO's alone. The bootstrap lives in the algorithm,
+so every model (MLP, TokenHSI-style, ALAS and its ablations) can get the same one; ALAS's ``stages.policy_init:
+distill`` starts the count at stage 2 (:mod:`alas.algos.stages`).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from tensordict import TensorDict
 from alas.envs.observations import env_fields, field_slices
 from alas.envs.tasks import SKILL_ID
 
+MODES = ("kickstart", "distill")
 SKILL_COLUMNS = field_slices(env_fields(1, 1))["skill"]  # the one-hot's columns of an env frame (it comes first)
 
 
@@ -66,8 +75,11 @@ class Teacher:
         num_actions: int,
         device: str,
         skills: dict[str, str] | None = None,
+        mode: str = "kickstart",
     ):
         """``obs``: one step of this run's observations (N, ...) per group, to check the teachers read them."""
+        if mode not in MODES:
+            raise ValueError(f"algo.teacher.mode={mode!r}: expected one of {', '.join(MODES)}")
         skills = {k: v for k, v in (skills or {}).items() if v is not None}
         if path is None and not skills:
             raise ValueError("algo.teacher: give a path or at least one skills.<name> export")
@@ -83,14 +95,21 @@ class Teacher:
             SKILL_ID[name]: _load(f"algo.teacher.skills.{name}", p, obs, num_actions, device)
             for name, p in skills.items()
         }
-        self.weight, self.iterations = float(weight), int(iterations)
-        self.updates = 0  # PPO updates done in this run so far
+        self.weight, self.iterations, self.mode = float(weight), int(iterations), mode
+        self.updates = 0  # updates counted so far (while active)
+        self.active = True  # False: no term and no count (ALAS's stage 1 under stages.policy_init=distill)
 
     def weight_now(self) -> float:
-        """w_u of the current update (module docstring)."""
-        if self.iterations == 0:
+        """w_u of the current update (module docstring); 0 while inactive and from update ``iterations`` on."""
+        if not self.active or self.updates >= self.iterations:
             return 0.0
-        return self.weight * max(0.0, 1.0 - self.updates / self.iterations)
+        if self.mode == "distill":
+            return self.weight
+        return self.weight * (1.0 - self.updates / self.iterations)
+
+    def distilling(self) -> bool:
+        """Whether the current update is a distillation update (``mode=distill``, active, u < ``iterations``)."""
+        return self.mode == "distill" and self.active and self.updates < self.iterations
 
     @torch.no_grad()
     def targets(self, obs: TensorDict) -> tuple[torch.Tensor | None, torch.Tensor]:

@@ -21,15 +21,16 @@ value_loss_coef: 1.0              # critic and actor share one optimiser step
 max_grad_norm: 1.0                # clip exploding gradients from rare large advantages
 normalize_advantage_per_mini_batch: false  # normalise advantages once per rollout (lower variance)
 use_mixed_precision: false        # bf16 autocast of the ALAS / TokenHSI trunks (heads, values and MLPs stay fp32)
-teacher:                          # kickstarting: imitate an exported policy while PPO starts (alas/algos/teacher.py)
+teacher:                          # bootstrap from an exported policy while PPO starts (alas/algos/teacher.py)
+  mode: kickstart                 # kickstart: imitation term added to PPO's loss | distill: DAgger updates, then PPO
   path: null                      # an inference export every observation imitates; null: none
   skills:                         # per skill: an export for the rows of that skill (LH plans from skill experts)
     follow: null
     carry: null
     climb: null
     sit: null
-  weight: 1.0                     # weight of mean (mu - a_teacher)^2 at the first update
-  iterations: 200                 # PPO updates over which the weight falls linearly to 0 (PPO alone after)
+  weight: 1.0                     # weight of mean (mu - a_teacher)^2 (kickstart: at the first update)
+  iterations: 200                 # updates of the bootstrap (kickstart: weight falls linearly to 0); PPO alone after
 symmetry:                         # used only when the top-level symmetry=true
   use_data_augmentation: true     # train on mirrored samples too (doubles the mini-batch)
   use_mirror_loss: false          # augmentation alone already symmetrises the policy

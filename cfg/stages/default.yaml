@@ -6,6 +6,7 @@ defaults:
 
 enabled: true                   # false: ALAS trains single-stage PPO (algo.class_name) like the baselines
 iterations: [1000, 3000, 6000]  # per-stage budgets; their sum (the paper's 10k) replaces task.iterations
+policy_init: ppo                # ppo: the paper | distill: stage 2 opens with algo.teacher's distillation updates
 freeze_normalizers: [2, 3]      # stages with frozen actor obs normalisers: encoders and theta* fit stage-1 stats
 
 pretrain:                       # stage 1: encoders learn from L_env / L_self only; the rest from PPO
