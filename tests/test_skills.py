@@ -271,30 +271,27 @@ def climb_ctx(n, pelvis, feet_on):
     return ctx
 
 
-def test_climb_both_feet_and_high_pelvis(skills):
+def test_climb_feet_on_top_and_high_pelvis(skills):
+    """Standing on the top (both feet on it, or one while the other steps) succeeds after the hold time; a jump (no
+    foot touching), a foot off the top's footprint, a low pelvis or a pelvis beyond the footprint never does."""
     cfg = skills.climb
     top_h = 0.3 + cfg.height_frac * STAND
-    pelvis = torch.tensor(
-        [
-            [2.0, 0.0, 0.3 + 0.9 * STAND],
-            [2.0, 0.0, 0.3 + 0.9 * STAND],
-            [2.0, 0.0, top_h - 0.05],
-            [2.0 + 0.7, 0.0, 0.3 + 0.9 * STAND],
-        ]
-    )
-    feet_on = torch.tensor([[True, True], [True, False], [True, True], [True, True]])
-    ctx = climb_ctx(4, pelvis, feet_on)
+    high = [2.0, 0.0, 0.3 + 0.9 * STAND]
+    pelvis = torch.tensor([high, high, high, high, [2.0, 0.0, top_h - 0.05], [2.7, 0.0, 0.3 + 0.9 * STAND]])
+    feet_on = torch.tensor([[True, True], [True, False], [False, False], [True, False], [True, True], [True, True]])
+    ctx = climb_ctx(6, pelvis, feet_on)
+    ctx.feet[3, 1, 0] = 2.65  # world 3: the lifted foot beyond the top's edge (0.6 m from its centre)
     need = math.ceil(cfg.hold_s / DT - 1e-6)
     hist = []
     for _ in range(need + 3):
         out = run(climb, ctx, cfg)
         hist.append(out.success.tolist())
         assert not out.fail.any()
-    first = next(i for i, s in enumerate(hist) if s[0])
-    assert need - 2 <= first <= need
-    # one foot only / pelvis too low / pelvis beyond the top's footprint: never
-    assert not any(any(s[1:]) for s in hist)
-    assert ctx.tr["hold_climb"][1:].tolist() == [0.0, 0.0, 0.0]
+    for w in (0, 1):
+        first = next(i for i, s in enumerate(hist) if s[w])
+        assert need - 2 <= first <= need
+    assert not any(any(s[2:]) for s in hist)
+    assert ctx.tr["hold_climb"][2:].tolist() == [0.0] * 4
 
 
 def test_climb_ignores_other_slots_and_no_target(skills):

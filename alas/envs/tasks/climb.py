@@ -1,7 +1,9 @@
 """Climb: get both feet on top of the target object and stand up there.
 
-Success: both feet (ankle or toe) touch the target slot, the pelvis is over its top block's footprint
-and at or above top + ``height_frac`` x standing pelvis height, held for ``hold_s``. Failure (with
+Success (the paper's "pelvis at or above the target elevation on the target object"): the pelvis and both feet
+(ankle bodies) are over the top block's footprint, at least one foot (ankle or toe) touches the target slot, and
+the pelvis is at or above top + ``height_frac`` x standing pelvis height, held for ``hold_s``. One foot on the top
+is enough: standing there includes shifting weight or stepping in place, and a jump (no foot on it) resets the hold. Failure (with
 ``crawl_fails``): any body other than the feet touches the target (hands, knees, shins, pelvis): a
 crawl onto the top ends the attempt instead of earning most of the reward.
 
@@ -34,12 +36,12 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     idx = torch.arange(n, device=ctx.pelvis.device)
     top = ctx.target_pos[:, 2]
     slot = ctx.target_slot.clamp_min(0)
-    feet_on = ctx.contacts.foot_slot[idx, :, slot].all(-1)
+    foot_on = ctx.contacts.foot_slot[idx, :, slot].any(-1)  # (N,) a foot touches the target
     only_feet = ~ctx.contacts.nonfoot_slot[idx, slot]  # (N,) nothing but the feet touches the target
     high = ctx.pelvis[:, 2] >= top + cfg.height_frac * ctx.standing_pelvis_height
     over = over_top(ctx, ctx.pelvis)
     feet_over = over_top(ctx, ctx.feet[:, 0]) & over_top(ctx, ctx.feet[:, 1])
-    ok = feet_on & over & high
+    ok = foot_on & feet_over & over & high
     hold = torch.where(ok, ctx.tr["hold_climb"] + ctx.dt, torch.zeros_like(top))
     goal = torch.cat([ctx.target_pos[:, :2], (top + ctx.standing_pelvis_height)[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
