@@ -3,8 +3,8 @@
 Success (the paper's "pelvis at or above the target elevation on the target object"): the pelvis and both feet
 (ankle bodies) are over the top block's footprint, at least one foot (ankle or toe) touches the target slot, and
 the pelvis is at or above top + ``height_frac`` x standing pelvis height, held for ``hold_s``. One foot on the top
-is enough: standing there includes shifting weight or stepping in place, and a jump (no foot on it) resets the hold. Failure (with
-``crawl_fails``): any body other than the feet touches the target (hands, knees, shins, pelvis): a
+is enough: standing there includes shifting weight or stepping in place, and a jump (no foot on it) resets the hold.
+Failure (with ``crawl_fails``): any body other than the feet touches the target (hands, knees, shins, pelvis): a
 crawl onto the top ends the attempt instead of earning most of the reward.
 
 Reward terms (TokenHSI's three, plus ``stand`` and ``progress``; ``docs/design/rewards.md``):
