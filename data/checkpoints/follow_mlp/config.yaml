@@ -7,6 +7,7 @@ task:
   action_scale: 0.3
   action_clip: 5.0
   mid_plan_resets: true
+  train_subtasks: null
   curriculum_start: 0.3
   curriculum:
     success_up: 0.5
@@ -49,24 +50,35 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      drop_radius: 0.5
+      carry_height: 0.1
+      carry_speed: 1.0
+      near_box: 0.7
       approach_speed: 1.0
       hands_k: 5.0
+      grasp: physical
+      weld_release: 0.1
+      weld_open: 0.1
       weights:
         walk: 0.1
         approach: 0.1
-        hands: 0.15
-        lift: 0.2
-        carry: 0.25
-        place: 0.2
+        hands: 0.2
+        lift: 0.1
+        carry: 0.1
+        progress: 0.1
+        place: 0.3
     climb:
       height_frac: 0.75
       hold_s: 0.5
       approach_speed: 1.0
+      progress_speed: 0.5
+      crawl_fails: true
       weights:
         approach: 0.2
         reach: 0.5
         feet: 0.3
         stand: 0.3
+        progress: 0.2
     sit:
       band:
       - 0.0
@@ -95,7 +107,11 @@ task:
     lift: 0.02
     start_weight_floor: 0.1
     first_subtask_bonus: 0.5
-    carry_held_prob: 0.3
+    carry_phases:
+      approach: 0.4
+      at_box: 0.2
+      held: 0.25
+      at_target: 0.15
 model:
   name: mlp
   obs_groups:
@@ -134,6 +150,15 @@ algo:
   max_grad_norm: 1.0
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: false
+  teacher:
+    path: null
+    skills:
+      follow: null
+      carry: null
+      climb: null
+      sit: null
+    weight: 1.0
+    iterations: 200
   symmetry:
     use_data_augmentation: true
     use_mirror_loss: false
@@ -186,19 +211,27 @@ sim:
   qacc_smooth: false
   contact_forces: false
   self_collision: true
+  pd_natural_freq: null
+  joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
+  env_kernels: false
 scene:
   name: procedural
+prior:
+  name: none
 seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 435.0
+time_limit_s: 460.0
 train_budget_s: null
-run_dir: runs/follow_mlp
-resume: runs/follow_mlp/model_525.pt
+run_dir: /tmp/runs/follow_mlp
+resume: null
+init_from: null
+run: follow_mlp
+resume_dir: /tmp/ck
 save_interval: 50
 log_interval: 1
 symmetry: false
