@@ -10,7 +10,8 @@ The env contract (``alas.envs.make_env(..., held_out=True)``): after every
 * ``layout`` (N,) long scene id; ``trial`` (N,) long trial index;
   ``episode`` (N,) long.
 
-Only rows with ``done`` are read. World w's j-th held-out attempt is trial
+Optional: ``foot_slide``, ``pelvis_tilt`` (N,) float, NaN where not measured
+(``alas.eval.motion``, added by the evaluation rollout). Only rows with ``done`` are read. World w's j-th held-out attempt is trial
 ``w + j * N``, so the trials 0..n-1 are the same for every method; the
 collector keeps exactly those and ignores attempts of higher trial index.
 """
@@ -25,6 +26,7 @@ import torch
 from alas.eval.records import EpisodeRecord, RecordError
 
 EPISODE_KEYS = ("done", "outcome", "success_time", "fall", "timeout", "total_time", "layout", "trial", "episode")
+MOTION_KEYS = {"foot_slide": "foot_slide_m_s", "pelvis_tilt": "pelvis_tilt_deg"}  # optional key -> record field
 
 
 def plan_skills(env) -> tuple[str, ...]:
@@ -48,7 +50,7 @@ def episode_records(
     if not bool(done.any()):
         return []
     ids = done.nonzero().flatten()
-    rows = {k: ep[k][ids].detach().cpu() for k in EPISODE_KEYS if k != "done"}
+    rows = {k: ep[k][ids].detach().cpu() for k in (*EPISODE_KEYS, *MOTION_KEYS) if k != "done" and k in ep}
     for k in ("outcome", "success_time"):
         if rows[k].ndim != 2 or rows[k].shape[1] != len(plan):
             raise ValueError(
@@ -75,6 +77,11 @@ def episode_records(
                     method=method,
                     train_seed=int(train_seed),
                     trial=int(cols["trial"][i]),
+                    **{
+                        field: None if math.isnan(cols[k][i]) else cols[k][i]
+                        for k, field in MOTION_KEYS.items()
+                        if k in cols
+                    },
                 )
             )
         except RecordError as e:

@@ -87,6 +87,14 @@ class SeedMetrics:
     fall_rate: float
     timeout_rate: float
     sgr: float
+    foot_slide: float  # m/s, mean over the episodes that measured it (NaN: none did)
+    pelvis_tilt: float  # deg, the same
+
+
+def _mean_measured(values: Iterable[float | None]) -> float:
+    """Mean of the values that are not None (NaN when none is)."""
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else math.nan
 
 
 def seed_metrics(records: Sequence[EpisodeRecord], time_cap_s: float = DEFAULT_TIME_CAP_S) -> SeedMetrics:
@@ -124,6 +132,8 @@ def seed_metrics(records: Sequence[EpisodeRecord], time_cap_s: float = DEFAULT_T
         fall_rate=float(np.mean([r.fall for r in records])),
         timeout_rate=float(np.mean([r.timeout for r in records])),
         sgr=sgr(plan, rates),
+        foot_slide=_mean_measured(r.foot_slide_m_s for r in records),
+        pelvis_tilt=_mean_measured(r.pelvis_tilt_deg for r in records),
     )
 
 
@@ -182,6 +192,8 @@ class CellMetrics:
     sgr: Stat
     egr: Stat
     egr_strict: Stat
+    foot_slide: Stat
+    pelvis_tilt: Stat
 
 
 _SEED_STATS = (
@@ -194,6 +206,8 @@ _SEED_STATS = (
     "fall_rate",
     "timeout_rate",
     "sgr",
+    "foot_slide",
+    "pelvis_tilt",
 )
 
 

@@ -16,6 +16,8 @@ naming the field):
   ``total_time_s``.
 * ``fall`` and ``timeout`` are not both true, and an episode whose every
   subtask succeeded has neither (it ended at the last success).
+* ``foot_slide_m_s`` and ``pelvis_tilt_deg`` (``alas.eval.motion``) are None
+  (not measured) or finite and >= 0.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class EpisodeRecord:
     method: str = ""
     train_seed: int = -1
     trial: int = -1  # held-out trial index (layout and rotation derive from it); -1: unknown
+    foot_slide_m_s: float | None = None  # mean speed of a standing foot (alas.eval.motion); None: not measured
+    pelvis_tilt_deg: float | None = None  # mean pelvis tilt from upright (alas.eval.motion); None: not measured
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -127,6 +131,10 @@ def _check_types(r: EpisodeRecord) -> None:
     for i, t in enumerate(r.success_time_s):
         if t is not None and (not _is_num(t) or t < 0):
             raise RecordError("success_time_s", f"subtask {i}: expected None or a time >= 0, got {t!r}")
+    for name in ("foot_slide_m_s", "pelvis_tilt_deg"):
+        v = getattr(r, name)
+        if v is not None and (not _is_num(v) or v < 0):
+            raise RecordError(name, f"expected None or a finite value >= 0, got {v!r}")
 
 
 def _check_semantics(r: EpisodeRecord) -> None:

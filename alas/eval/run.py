@@ -42,7 +42,9 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from alas.algos.checkpoint import MAGIC, CheckpointError, load_checkpoint
 from alas.config import CFG_DIR
+from alas.envs.sim import BatchedSim
 from alas.eval.episodes import EpisodeCollector, plan_skills
+from alas.eval.motion import MotionStats
 from alas.eval.records import EpisodeRecord
 from alas.runinfo import git_state, resolve_device
 
@@ -248,7 +250,8 @@ def rollout(
     env, policy: torch.nn.Module, collector: EpisodeCollector, on_trials=lambda n: None, sample: bool = False
 ) -> None:
     """Step ``env`` with the policy's deterministic action (``sample``: a draw from its action distribution, as in
-    training) until the collector is complete.
+    training) until the collector is complete; a simulated env's records also get each episode's foot sliding and
+    pelvis tilt (:mod:`alas.eval.motion`).
 
     A world needs at most ceil(num_trials / num_envs) attempts of at most
     ``max_episode_length`` steps each, so the rollout gives up (RuntimeError
@@ -257,10 +260,15 @@ def rollout(
     attempts = math.ceil(collector.num_trials / env.num_envs)
     max_steps = (attempts + 1) * int(env.max_episode_length)
     obs = env.get_observations()
+    simulated = isinstance(getattr(env, "sim", None), BatchedSim)  # not a test double
+    motion = MotionStats(env) if simulated else None  # foot sliding and pelvis tilt per episode
     with torch.inference_mode():
         for _ in range(max_steps):
-            obs, _, _, extras = env.step(policy(obs, stochastic_output=True) if sample else policy(obs))
-            on_trials(collector.add(extras["records"]))
+            obs, _, dones, extras = env.step(policy(obs, stochastic_output=True) if sample else policy(obs))
+            records = extras["records"]
+            if motion is not None:
+                records = {**records, **motion.step(dones.bool())}
+            on_trials(collector.add(records))
             if collector.complete:
                 return
     raise RuntimeError(
@@ -394,12 +402,12 @@ def _common_tags(runs: Sequence[Path], wanted: Sequence[str]) -> list[str]:
 def _cells_overview(cells) -> str:
     header = (
         "| method | task | seeds | trials | LH success (mean of subtasks) | LH strict | time (s) | fall | "
-        "timeout | SGR | EGR |\n|" + "---|" * 11 + "\n"
+        "timeout | SGR | EGR | foot sliding (m/s) | pelvis tilt (deg) |\n|" + "---|" * 13 + "\n"
     )
     rows = [
         f"| {c.method} | {c.task} | {len(c.train_seeds)} | {c.n_trials} | {c.lh_mean.fmt()} | "
         f"{c.lh_strict.fmt()} | {c.time_all.fmt(1)} | {c.fall_rate.fmt()} | {c.timeout_rate.fmt()} | "
-        f"{c.sgr.fmt()} | {c.egr.fmt()} |"
+        f"{c.sgr.fmt()} | {c.egr.fmt()} | {c.foot_slide.fmt(3)} | {c.pelvis_tilt.fmt(1)} |"
         for c in cells
     ]
     return header + "\n".join(rows) + "\n"

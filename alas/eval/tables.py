@@ -209,6 +209,8 @@ _CSV_STATS = (
     "sgr",
     "egr",
     "egr_strict",
+    "foot_slide",
+    "pelvis_tilt",
 )
 
 
