@@ -11,11 +11,11 @@ import torch
 from conftest import compose_cfg
 
 import alas.envs
+from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES
+from alas.envs.scene import SLOT_ID
 from alas.eval.metrics import summarize
 from alas.eval.motion import MotionStats, sliding_speed, tilt_deg
 from alas.eval.records import EpisodeRecord, RecordError
-from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES
-from alas.envs.scene import SLOT_ID
 
 
 def axis_quat(axis: tuple[float, float, float], deg: float) -> torch.Tensor:

@@ -11,7 +11,9 @@ The env contract (``alas.envs.make_env(..., held_out=True)``): after every
   ``episode`` (N,) long.
 
 Optional: ``foot_slide``, ``pelvis_tilt`` (N,) float, NaN where not measured
-(``alas.eval.motion``, added by the evaluation rollout). Only rows with ``done`` are read. World w's j-th held-out attempt is trial
+(``alas.eval.motion``, added by the evaluation rollout).
+
+Only rows with ``done`` are read. World w's j-th held-out attempt is trial
 ``w + j * N``, so the trials 0..n-1 are the same for every method; the
 collector keeps exactly those and ignores attempts of higher trial index.
 """

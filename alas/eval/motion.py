@@ -23,7 +23,6 @@ from alas.envs.humanoid import BODY_NAMES, FOOT_BODIES
 from alas.envs.scene import SLOT_ID
 
 
-
 def tilt_deg(quat: torch.Tensor) -> torch.Tensor:
     """(N,) angle (deg) between the body's up axis and world +z for its world quaternions ``quat`` (N, 4) (w, x, y,
     z; unit): acos(1 - 2 (x^2 + y^2))."""
