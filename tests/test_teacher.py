@@ -121,7 +121,8 @@ def test_a_student_moves_towards_its_teacher(tmp_path, teacher_export):
     obs = fake_obs()
 
     def distance(run_dir: Path) -> float:
-        return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
+        with torch.no_grad():
+            return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
 
     on = ("max_iterations=6", f"algo.teacher.path={teacher_export}", "algo.teacher.weight=100")
     alas.train.train(train_cfg(tmp_path / "with", *on))
@@ -140,7 +141,8 @@ def test_distillation_moves_the_mean_only_then_ppo_takes_over(tmp_path, teacher_
     obs = fake_obs()
 
     def distance(run_dir: Path) -> float:
-        return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
+        with torch.no_grad():
+            return float((load_inference(run_dir / "policy_inference.pt")(obs) - teacher(obs)).pow(2).mean())
 
     def std_and_lr(path: Path) -> tuple[torch.Tensor, float]:
         ck = load_checkpoint(path)
