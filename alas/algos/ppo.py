@@ -58,7 +58,7 @@ class PPO(RslPPO):
     ) -> None:
         """``amp_cfg``: :class:`~alas.algos.amp.AMP`'s arguments (the ``prior`` node of ``cfg/prior/amp.yaml``) or
         None for no motion prior; ``teacher_cfg``: ``algo.teacher`` (:mod:`alas.algos.teacher`) or None for no
-        kickstarting; the rest as rsl_rl's PPO."""
+        teacher; the rest as rsl_rl's PPO."""
         super().__init__(actor, critic, storage, **kwargs)
         self.amp = (
             AMP(storage.num_envs, storage.num_transitions_per_env, device=self.device, **amp_cfg) if amp_cfg else None
@@ -66,16 +66,7 @@ class PPO(RslPPO):
         self.teacher = None
         if teacher_cfg is not None:
             obs = storage.observations[0]  # (N, ...) per group: the shapes the teacher must read
-            self.teacher = Teacher(
-                teacher_cfg["path"],
-                teacher_cfg["weight"],
-                teacher_cfg["iterations"],
-                obs,
-                storage.actions.shape[-1],
-                self.device,
-                skills=teacher_cfg.get("skills"),
-                mode=teacher_cfg.get("mode", "kickstart"),
-            )
+            self.teacher = Teacher(**teacher_cfg, obs=obs, num_actions=storage.actions.shape[-1], device=self.device)
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
