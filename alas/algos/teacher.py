@@ -12,10 +12,12 @@ where mu is the policy's mean action, a_T the row's teacher's deterministic acti
 observations, and u the run's PPO update count (from 0; a resumed run continues it). ``mode``:
 
 - ``kickstart``: L_teacher is added to PPO's loss with w_u = ``weight`` x max(0, 1 - u / ``iterations``).
-- ``distill``: for u < ``iterations`` the update is rsl_rl's ``Distillation`` (DAgger: the rollouts are the
-  student's own stochastic actions, the loss the MSE of its mean action to the teacher's) with w_u = ``weight``,
-  plus PPO's value loss so that the critic has learnt the student's returns when PPO takes over; no surrogate, no
-  entropy bonus, and the learning rate stays put (the KL-adaptive schedule resumes with PPO).
+- ``distill``: for u < ``iterations`` the update is a DAgger step, the update of rsl_rl's ``Distillation`` (the
+  rollouts are the student's own stochastic actions, the loss the MSE of its mean action to the teacher's) with
+  w_u = ``weight``, run inside this PPO update rather than by that class: rsl_rl's ``Distillation`` has no critic,
+  and here PPO's value loss trains alongside so that the critic has learnt the student's returns when PPO takes
+  over. No surrogate, no entropy bonus, and the learning rate stays put (the KL-adaptive schedule resumes with
+  PPO).
 
 After ``iterations`` updates the term is gone and the update is PPO's alone. The bootstrap lives in the algorithm,
 so every model (MLP, TokenHSI-style, ALAS and its ablations) can get the same one; ALAS's ``stages.policy_init:
