@@ -147,6 +147,7 @@ class ObsConfig:
     waypoint_spacing: float = MISSING
     height_grid: int = MISSING
     height_spacing: float = MISSING
+    plan_progress: bool = MISSING
 
 
 @dataclass

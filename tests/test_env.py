@@ -48,7 +48,9 @@ def check_obs(env, obs):
     assert set(obs.keys()) == {"self", "env", "critic"}
     assert obs["self"].shape == (N, t, 220) == (N, t, sum(d for _, d in SELF_FIELDS))
     assert obs["env"].shape == (N, t, d_env) and d_env == 4 + 2 * 10 + 3 + 6 + 3 + 3 + 3 + 49
-    assert obs["critic"].shape == (N, 7) == (N, sum(d for _, d in CRITIC_FIELDS))
+    d_crit = 8 if env.cfg.obs.plan_progress else 7  # plan progress k / K: the LH tasks' yaml switches it on
+    assert obs["critic"].shape == (N, d_crit) == (N, sum(d for _, d in env.critic_fields))
+    assert env.critic_fields[: len(CRITIC_FIELDS)] == CRITIC_FIELDS
     for k in ("self", "env", "critic"):
         assert bool(torch.isfinite(obs[k]).all()), k
 
@@ -91,6 +93,35 @@ def test_skill_one_hot_and_critic(env_follow):
     assert bool((c[:, crit["object_friction"]] == 1.0).all())
     assert bool(((c[:, crit["path_progress"]] >= 0) & (c[:, crit["path_progress"]] <= 1)).all())
     assert bool((c[:, crit["episode_time_left"]] <= float(env_follow.cfg.episode_s)).all())
+    # a single-skill task keeps the 7-value critic (its checkpoints still load): no plan progress
+    assert not env_follow.cfg.obs.plan_progress and env_follow.critic_fields == CRITIC_FIELDS
+    assert c.shape == (N, 7)
+
+
+def test_plan_progress_tells_the_two_follows_of_lh2_apart():
+    """LH2 = [follow, carry, follow, sit]: the critic's plan_progress is k / K of each world's current subtask (k
+    clamped to K - 1 once the plan is done), over steps with mid-plan resets and for plan states set by hand; the
+    first Follow (k = 0) and the second (k = 2) read differently, though their env streams' skill one-hots match."""
+    env = alas.envs.make_env(compose_cfg("task=lh2", "task.layout.pool_size=16"), N, "cpu", seed=0)
+    assert env.cfg.obs.plan_progress and env.critic_fields[-1] == ("plan_progress", 1)
+    pp = field_slices(env.critic_fields)["plan_progress"]
+    nk = env.plan.num_subtasks
+    assert nk == 4
+
+    def by_hand():
+        return (env.state.k.clamp(max=nk - 1).float() / nk)[:, None]
+
+    obs = env.get_observations()
+    torch.testing.assert_close(obs["critic"][:, pp], by_hand(), atol=0, rtol=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        obs, _, _, _ = env.step(0.5 * torch.randn(N, env.num_actions, generator=g))
+        torch.testing.assert_close(obs["critic"][:, pp], by_hand(), atol=0, rtol=0)
+    env.state.k.copy_(torch.tensor([0, 2, nk]))  # first Follow, second Follow, plan done
+    obs = env._observe(torch.zeros(N, dtype=torch.bool))
+    assert obs["critic"][:, pp].squeeze(-1).tolist() == [0.0, 0.5, 0.75]
+    skill = obs["env"][:, -1, field_slices(env.env_fields)["skill"]]
+    assert torch.equal(skill[0], skill[1])  # both Follow: only plan progress tells them apart
 
 
 def test_waypoints_start_at_the_current_path_target(env_follow):

@@ -24,7 +24,15 @@ from conftest import compose_cfg
 import alas.envs
 from alas.envs.kernels import obs as obs_kernel
 from alas.envs.mirror import joint_map
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
+from alas.envs.observations import (
+    CRITIC_FIELDS,
+    SELF_FIELDS,
+    SELF_RAW_FIELDS,
+    critic_fields,
+    env_fields,
+    env_raw_fields,
+    field_slices,
+)
 from alas.envs.rotations import quat_mul, yaw_quat
 from alas.envs.scene import SLOT_ID, SLOTS, park_position
 from alas.envs.sizing import PER_WORLD_FIELDS
@@ -93,8 +101,9 @@ def assert_obs_close(a, b, env, atol: float = 1e-5, height_flips: int = 0) -> No
     groups = {
         "self": field_slices(SELF_FIELDS),
         "env": field_slices(env.env_fields),
-        "critic": field_slices(CRITIC_FIELDS),
+        "critic": field_slices(env.critic_fields),
     }
+    assert a["critic"].shape == b["critic"].shape == (env.num_envs, sum(d for _, d in env.critic_fields))
     for group, fields in groups.items():
         for name, sl in fields.items():
             x, y = a[group][..., sl], b[group][..., sl]
@@ -211,14 +220,18 @@ def random_state(env, seed: int) -> None:
 # ---------------------------------------------------------------------------------- the item table
 
 
-def test_item_table_covers_every_column_once():
-    """Every raw and output column of the self and env frames and every critic column is written by one item."""
+@pytest.mark.parametrize("plan_progress", [False, True])
+def test_item_table_covers_every_column_once(plan_progress):
+    """Every raw and output column of the self and env frames and every critic column (7, or 8 with plan progress)
+    is written by one item."""
     w, g = 10, 7
-    items = obs_kernel.item_table(w, g)
+    crit = critic_fields(plan_progress)
+    assert len(crit) == len(CRITIC_FIELDS) + plan_progress
+    items = obs_kernel.item_table(w, g, crit)
     for grp, raw, out in (
         (obs_kernel.SELF_GROUP, SELF_RAW_FIELDS, SELF_FIELDS),
         (obs_kernel.ENV_GROUP, env_raw_fields(w, g), env_fields(w, g)),
-        (obs_kernel.CRITIC_GROUP, None, CRITIC_FIELDS),
+        (obs_kernel.CRITIC_GROUP, None, crit),
     ):
         rows = items[items[:, obs_kernel.GROUP] == grp]
         for col, fields in ((obs_kernel.RAW_COL, raw), (obs_kernel.OUT_COL, out)):
@@ -236,6 +249,7 @@ def test_observations_match_the_reference_on_random_states(lh1, seed):
     """Random sim states, subtasks (done plans too), clocks, targets (none, the box, furniture), paths, windows and
     refill masks: every field of the self and env windows, the critic and both raw windows agree."""
     ref, ker = lh1
+    assert ref.critic_fields == ker.critic_fields == critic_fields(True)  # lh1.yaml: task.obs.plan_progress
     sync(ref, ker)
     for env in lh1:
         random_state(env, seed)
@@ -243,6 +257,10 @@ def test_observations_match_the_reference_on_random_states(lh1, seed):
     refill[0], refill[1] = True, False
     a, b = ref._observe(refill), ker._observe(refill)
     assert_obs_close(a, b, ref)
+    k, nk = ker.state.k, ker.plan.num_subtasks
+    pp = b["critic"][:, field_slices(ker.critic_fields)["plan_progress"]].squeeze(-1)
+    torch.testing.assert_close(pp, k.clamp(max=nk - 1).float() / nk, atol=1e-6, rtol=0)
+    assert len(set(pp.tolist())) > 1  # not vacuous: worlds in different subtasks
     torch.testing.assert_close(ker.height_map._pnt_t, ref.height_map._pnt_t, atol=1e-5, rtol=0)  # ray origins
     assert_states_close(ref, ker)
     # not vacuous: frames differ over time, heights see something, both target kinds occur
@@ -281,7 +299,7 @@ def test_observations_of_a_hand_built_pose(lh1):
     Both envs give these answers."""
     sync(*lh1)
     everyone = torch.ones(N, dtype=torch.bool)
-    sf, ef, cf = field_slices(SELF_FIELDS), field_slices(lh1[0].env_fields), field_slices(CRITIC_FIELDS)
+    sf, ef, cf = field_slices(SELF_FIELDS), field_slices(lh1[0].env_fields), field_slices(lh1[0].critic_fields)
     expect = lambda v: torch.tensor([v] * N)  # noqa: E731
     first, second = [], []
     for env in lh1:
@@ -320,6 +338,7 @@ def test_observations_of_a_hand_built_pose(lh1):
         torch.testing.assert_close(crit[:, cf["subtask_time_left"]], expect([8.0 + ker._follow_slack - (t - 0.5)]))
         torch.testing.assert_close(crit[:, cf["episode_time_left"]], expect([ker.episode_s - t]))
         torch.testing.assert_close(crit[:, cf["path_progress"]], expect([(t - 0.5) / 8.0]))
+        torch.testing.assert_close(crit[:, cf["plan_progress"]], expect([0.0]))  # the first subtask
         past, cur = o2["self"][:, -2], o2["self"][:, -1]
         torch.testing.assert_close(past[:, sf["root_rot"]], expect([0.0, -1.0, 0, 1.0, 0, 0]), atol=1e-6, rtol=0)
         torch.testing.assert_close(past[:, sf["root_linvel"]], expect([-1.0, 0.0, 0.0]), atol=1e-6, rtol=0)
@@ -396,7 +415,7 @@ def test_kernel_observation_of_a_mirrored_state_is_the_mirrored_observation(lh1)
         for group, fields in (
             ("self", field_slices(SELF_FIELDS)),
             ("env", field_slices(env.env_fields)),
-            ("critic", field_slices(CRITIC_FIELDS)),
+            ("critic", field_slices(env.critic_fields)),
         ):
             for name, sl in fields.items():
                 torch.testing.assert_close(
@@ -454,23 +473,34 @@ def test_plan_step_matches_the_reference_on_random_plan_states(pair, request):
     assert (counts > 0).all()  # not vacuous: advances, attempts ended and attempts going on
 
 
+def plan_and_regularisers(env, results: dict, fall: torch.Tensor, a: torch.Tensor):
+    """The plan's step and the regularisers for the clipped actions ``a``, as ``HSIEnv._after_physics`` runs them:
+    (active skill, StepOutcome, reward with the regularisers, regulariser dict, dones, time-outs)."""
+    if env.kernels is not None:
+        return env.kernels.plan_step(results, fall, a)
+    ep_time = env.episode_steps.float() * env.dt
+    skill, out, reward, dones, time_outs = env._plan_step(results, env._context(env._last_flags), fall, ep_time)
+    reg = env._regularisers(a)
+    return skill, out, reward + sum(reg.values()), reg, dones, time_outs
+
+
 def _compare_plan_steps(ref, ker, seed: int) -> torch.Tensor:
     """One random plan step in both envs, compared; (3,) worlds that advanced, ended and went on."""
     outs = []
     for env in (ref, ker):
         random_plan_state(env, seed)
         results, fall = _random_results(env, torch.Generator().manual_seed(100 + seed))
-        ep_time = env.episode_steps.float() * env.dt
-        if env.kernels is None:
-            outs.append(env._plan_step(results, env._context(env._last_flags), fall, ep_time))
-        else:
-            outs.append(env.kernels.plan_step(results, fall))
-    (skill_r, out_r, rew_r, done_r, to_r), (skill_k, out_k, rew_k, done_k, to_k) = outs
+        a = torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(200 + seed))
+        outs.append(plan_and_regularisers(env, results, fall, a))
+    (skill_r, out_r, rew_r, reg_r, done_r, to_r), (skill_k, out_k, rew_k, reg_k, done_k, to_k) = outs
     close(skill_r, skill_k, "skill")
     for f in dataclasses.fields(out_r):
         if f.name != "num_subtasks":
             close(getattr(out_r, f.name), getattr(out_k, f.name), f"out.{f.name}")
-    close(rew_r, rew_k, "reward")
+    assert list(reg_r) == list(reg_k)
+    for name in reg_r:
+        close(reg_r[name], reg_k[name], name, rtol=1e-5)
+    close(rew_r, rew_k, "reward", rtol=1e-5)
     close(done_r, done_k, "dones")
     close(to_r, to_k, "time_outs")
     for name in ("k", "outcome", "success_time"):
@@ -485,7 +515,8 @@ def _compare_plan_steps(ref, ker, seed: int) -> torch.Tensor:
 def test_plan_step_of_hand_built_states(lh1):
     """LH1 (K = 4): world 0 succeeds at Sit (the last subtask): completed, paid task (3 + r) / 4 + alive + bonus +
     completion; world 1 fails Carry holding the box: outcome 0.5, failed; world 2 succeeds at Follow: advanced, the
-    Carry clock starts now with the box where it is; world 3 times out its Follow (path 5 s + slack)."""
+    Carry clock starts now with the box where it is; world 3 times out its Follow (path 5 s + slack). The reward
+    returned adds the regularisers to that plan reward."""
     _, ker = lh1
     ker.state.k.copy_(torch.tensor([3, 1, 0, 0, 0, 0]))
     ker.state.outcome.zero_()
@@ -504,7 +535,7 @@ def test_plan_step_of_hand_built_states(lh1):
     fail = no.clone()
     fail[1] = True
     results = {name: SkillStep(r, {}, success, fail) for name in ker._plan_skills}
-    skill, out, reward, dones, time_outs = ker.kernels.plan_step(results, no)
+    skill, out, reward, reg, dones, time_outs = ker.kernels.plan_step(results, no, torch.zeros(n, ker.num_actions))
     assert skill.tolist() == [SKILL_ID["sit"], SKILL_ID["carry"]] + [SKILL_ID["follow"]] * 4
     assert out.completed.tolist() == [True] + [False] * 5
     assert out.failed.tolist() == [False, True, False, True, True, True]
@@ -522,7 +553,8 @@ def test_plan_step_of_hand_built_states(lh1):
         rew.task * (1 + 0.25) / 4 + rew.alive,
         rew.task * 0.25 / 4 + rew.alive + rew.subtask_bonus,
     ] + [rew.task * 0.25 / 4 + rew.alive] * 3
-    torch.testing.assert_close(reward, torch.tensor(expect))
+    torch.testing.assert_close(ker.kernels.plan_reward, torch.tensor(expect))
+    torch.testing.assert_close(reward, ker.kernels.plan_reward + sum(reg.values()))
 
 
 # ---------------------------------------------------------------------------------- resets
@@ -592,14 +624,29 @@ def test_held_out_resets_place_known_layouts(lh1_held_out):
 # ---------------------------------------------------------------------------------- whole control steps
 
 
-@pytest.mark.parametrize("task,held_out,graph", [("lh1", False, True), ("carry", False, False), ("follow", True, True)])
+@pytest.mark.parametrize(
+    "task,held_out,graph",
+    [
+        ("lh1", False, True),
+        ("carry", False, False),
+        ("follow", True, True),
+        ("sit", False, True),
+        ("sit", True, False),
+        ("climb", False, True),
+        ("climb", True, False),
+    ],
+)
 def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
     """Same seed and actions, 10 control steps with time-outs, falls and auto-resets: the same observations,
-    rewards, dones, time-outs, records, logs and states with the kernels (captured graphs, or eager launches) as
-    with the torch reference, step for step. After each compared step the kernel env's simulator takes the
-    reference's bit for bit, so that the physics' amplification of last-bit differences (a start quaternion's cosine)
-    does not pile up; each launch sequence is captured once."""
+    rewards, dones, time-outs, records, logs (the skills' terms, the regularisers) and states (the trackers) with the
+    kernels (captured graphs, or eager launches) as with the torch reference, step for step. After each compared
+    step the kernel env's simulator takes the reference's bit for bit, so that the physics' amplification of
+    last-bit differences (a start quaternion's cosine) does not pile up; each launch sequence is captured once, the
+    Follow, Sit and Climb kernels' too where the plan has them."""
     ref, ker = make_pair(task, f"sim.use_cuda_graph={str(graph).lower()}", n=8, held_out=held_out)
+    # LH plans give the critic plan progress (k / K) through their task yaml; single-skill tasks keep 7 values
+    for env in (ref, ker):
+        assert env.critic_fields == critic_fields(task.startswith("lh"))
     g = torch.Generator().manual_seed(0)
     assert_obs_close(ref.get_observations(), ker.get_observations(), ref, height_flips=8 * 8)
     resets = 0
@@ -621,8 +668,12 @@ def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
         assert_states_close(ref, ker, sim_atol=2e-5)
         resets += int(d_r.sum())
     assert resets >= 3
-    captures = [r.captures for r in (ker.kernels.plan_replay, ker.kernels.reset_replay, ker.kernels.observe_replay)]
-    assert captures == ([1, 1, 1] if graph else [0, 0, 0])
+    kernels = ker.kernels
+    assert kernels.kernel_skills == tuple(s for s in ker._plan_skills if s in ("follow", "sit", "climb"))
+    replays = [kernels.plan_replay, kernels.reset_replay, kernels.observe_replay]
+    if kernels.kernel_skills:
+        replays.append(kernels.skills_replay)
+    assert [r.captures for r in replays] == [int(graph)] * len(replays)
 
 
 def test_free_running_envs_stay_together():
@@ -692,7 +743,7 @@ def test_training_step_with_kernels_has_no_host_syncing_ops(tmp_path):
 def test_kernels_on_cuda_step_like_the_reference_without_host_syncs():
     """On a GPU (the CUDA graphs): 20 LH1 steps with resets agree with the torch reference, the simulators
     re-synchronised after each step (GPU contact order may differ between the two envs: looser tolerances); no
-    host synchronisation inside a step; each launch sequence captured once."""
+    host synchronisation inside a step; each launch sequence (the Follow, Sit and Climb kernels' too) captured once."""
     n = 256
     ref, ker = make_pair("lh1", n=n, device="cuda:0")
     g = torch.Generator().manual_seed(0)
@@ -716,5 +767,6 @@ def test_kernels_on_cuda_step_like_the_reference_without_host_syncs():
         assert_states_close(ref, ker, atol=1e-4, sim_atol=1e-3)
         resets += int(d_r.sum())
     assert resets >= 16
-    captures = [r.captures for r in (ker.kernels.plan_replay, ker.kernels.reset_replay, ker.kernels.observe_replay)]
-    assert captures == [1, 1, 1]
+    kernels = ker.kernels
+    replays = (kernels.skills_replay, kernels.plan_replay, kernels.reset_replay, kernels.observe_replay)
+    assert [r.captures for r in replays] == [1, 1, 1, 1]

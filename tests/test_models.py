@@ -346,7 +346,7 @@ def test_alas_parameter_budget():
     from conftest import compose_cfg
     from omegaconf import OmegaConf
 
-    from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields
+    from alas.envs.observations import SELF_FIELDS, critic_fields, env_fields
 
     cfg = compose_cfg("model=alas")
     obs_cfg = cfg.task.obs
@@ -359,7 +359,7 @@ def test_alas_parameter_budget():
         {
             "self": torch.zeros(N, obs_cfg.history, width(SELF_FIELDS)),
             "env": torch.zeros(N, obs_cfg.history, d_env),
-            "critic": torch.zeros(N, width(CRITIC_FIELDS)),
+            "critic": torch.zeros(N, width(critic_fields(bool(obs_cfg.plan_progress)))),
         },
         batch_size=[N],
     )

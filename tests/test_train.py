@@ -137,7 +137,7 @@ class ShapeEnv(fake_env.FakeEnv):
     random."""
 
     def __init__(self, num_envs: int, cfg) -> None:
-        from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, env_fields
+        from alas.envs.observations import SELF_FIELDS, critic_fields, env_fields
 
         super().__init__(num_envs)
         o = cfg.task.obs
@@ -148,7 +148,7 @@ class ShapeEnv(fake_env.FakeEnv):
         self.dims = {
             "self": (o.history, sum(self.obs_fields["self"])),
             "env": (o.history, sum(self.obs_fields["env"])),
-            "critic": (sum(d for _, d in CRITIC_FIELDS),),
+            "critic": (sum(d for _, d in critic_fields(bool(o.plan_progress))),),
         }
 
     def get_observations(self):

@@ -4,8 +4,11 @@ same observations, rewards, dones and states to float32 tolerance.
 
 Per control step, each a ``Replay`` (one captured graph when ``sim.use_cuda_graph``, on GPU and CPU alike):
 
+- ``skills``: the Follow, Sit and Climb steps of the plan's skills (``kernels.skills``: reward, terms, success,
+  failure, trackers, metrics); Carry stays torch and reads the ``SkillContext``;
 - ``plan``: the current skill's result, the plan state machine, the plan reward, the next subtask's clock and box
-  start, dones and time-outs (``kernels.plan``);
+  start, dones and time-outs (``kernels.plan``), then the regularisers added to that reward
+  (``kernels.regularisers``);
 - ``reset``: the masked reset maths (``kernels.reset``: draws, placement, plan restart, sizes, start state, Carry
   starts) then the simulator's masked reset (``BatchedSim.launch_reset``) from the staging rows it wrote (two
   sequences with torch in between where the motion prior's reference starts change the drawn start states);
@@ -13,8 +16,9 @@ Per control step, each a ``Replay`` (one captured graph when ``sim.use_cuda_grap
 
 The kernels read and write the env's per-world state through ``Bindings``; while the switch is on nothing re-binds
 those tensors (the torch reset, subtask start and window shift are not run). Per-step inputs that torch code creates
-afresh (the skills' results, the contacts, the reset mask, the curriculum) are copied into staging tensors first. The
-tracker dict (owned by the skills) and ``prev_action`` stay torch. Outputs handed to the caller are copies.
+afresh (the torch skills' results, the trackers, the actions, the contacts, the reset mask, the curriculum) are copied
+into staging tensors first. The tracker dict (owned by the skills) and ``prev_action`` stay torch. Outputs handed to
+the caller are copies; the kernel skills' ``SkillStep`` tensors, read within the step, are this object's buffers.
 """
 
 from __future__ import annotations
@@ -25,12 +29,12 @@ from tensordict import TensorDict
 
 from alas.envs import carry_start as carry_start_ref
 from alas.envs.height_scan import RAY_TOP
-from alas.envs.kernels import height, obs, plan, reset
+from alas.envs.kernels import height, obs, plan, regularisers, reset, skills
 from alas.envs.kernels.replay import Bindings, Replay
 from alas.envs.longhorizon import StepOutcome
 from alas.envs.resets import PARKED_X
 from alas.envs.scene import SLOT_ID, SLOTS
-from alas.envs.tasks import SKILL_ID, SKILLS
+from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, SkillStep
 
 
 class EnvKernels:
@@ -53,6 +57,9 @@ class EnvKernels:
         self.curriculum, self.success_ema = zeros(1), zeros(len(SKILLS))  # (1,), (len(SKILLS),)
         self.refill = zeros(n, dtype=torch.bool)  # (N,)
         self.hand_box = zeros(n, 2, dtype=torch.bool)  # (N, 2)
+        self.foot_slot = zeros(n, 2, env.contacts.num_slots, dtype=torch.bool)  # (N, 2, S'), Climb's contacts
+        self.nonfoot_slot = zeros(n, env.contacts.num_slots, dtype=torch.bool)  # (N, S')
+        self.action, self.last_action = zeros(n, env.num_actions), zeros(n, env.num_actions)  # (N, 69)
         self.reset_mask = wp.to_torch(sim.reset_staging[0])  # (N,) bool, the simulator's reset mask
         self.start_qpos, self.start_qvel = (wp.to_torch(x) for x in sim.reset_staging[1:3])  # (N, nq), (N, nv)
         # outputs, read or copied out each step
@@ -71,10 +78,33 @@ class EnvKernels:
         )
         for name in flags:
             setattr(self, name, zeros(n, dtype=torch.bool))  # (N,)
-        self.plan_reward = zeros(n)  # (N,)
+        self.plan_reward, self.reward = zeros(n), zeros(n)  # (N,) the plan's, and with the regularisers
+        self.reg = {name: zeros(n) for name in regularisers.TERMS}  # (N,) each
         self.self_obs = torch.zeros_like(hist.self_raw)  # (N, T, 220)
         self.env_obs = torch.zeros_like(hist.env_raw)  # (N, T, d_env)
-        self.critic = zeros(n, sum(d for _, d in obs.CRITIC_FIELDS))  # (N, 7)
+        self.critic = zeros(n, sum(d for _, d in env.critic_fields))  # (N, 7), 8 with task.obs.plan_progress
+        # the kernel skills' SkillSteps over buffers, and the trackers they read (staged)
+        self.kernel_skills = tuple(name for name in env._plan_skills if name in skills.TERMS)
+        self.foot_bodies = tuple(env.feet_ids.tolist())  # the ankles' body ids (Climb reads their xpos)
+        self.buf: dict[str, torch.Tensor] = {}
+        self.steps: dict[str, SkillStep] = {}
+
+        def buffer(key: str, dtype=torch.float32) -> torch.Tensor:
+            self.buf[key] = zeros(n, dtype=dtype)  # (N,)
+            return self.buf[key]
+
+        for name in self.kernel_skills:
+            dtype = {t: torch.bool if isinstance(TRACKERS[t], bool) else torch.float32 for t in skills.TRACKERS[name]}
+            for t in dtype:
+                buffer(f"{t}.in", dtype[t])
+            self.steps[name] = SkillStep(
+                buffer(f"{name}.reward"),
+                {t: buffer(f"{name}.{t}") for t in skills.TERMS[name]},
+                buffer(f"{name}.success", torch.bool),
+                buffer(f"{name}.fail", torch.bool),
+                {t: buffer(t, dtype[t]) for t in dtype},
+                {t: buffer(t) for t in skills.METRICS[name]},
+            )
 
         b = self.bindings = Bindings()
         own = (
@@ -87,17 +117,25 @@ class EnvKernels:
             "success_ema",
             "refill",
             "hand_box",
+            "foot_slot",
+            "nonfoot_slot",
             "skill",
             "k_before",
             "start",
             *flags,
             "plan_reward",
+            "reward",
+            "action",
+            "last_action",
             "self_obs",
             "env_obs",
             "critic",
         )
         for name in own:
             b.add(name, lambda name=name: getattr(self, name))
+        for group in (self.reg, self.buf):
+            for name in group:
+                b.add(name, lambda group=group, name=name: group[name])
         st = lambda: env.state  # noqa: E731
         b.add("k", lambda: st().k)
         b.add("outcome", lambda: st().outcome)
@@ -126,6 +164,7 @@ class EnvKernels:
         b.add("self_raw", lambda: hist.self_raw)
         b.add("env_raw", lambda: hist.env_raw)
         self._constants(env)
+        self.skills_replay = Replay(self.device, self._issue_skills, b, graph) if self.kernel_skills else None
         self.plan_replay = Replay(self.device, self._issue_plan, b, graph)
         self.reset_replay = Replay(self.device, self._issue_reset, b, graph)
         self.draw_replay = Replay(self.device, self._issue_draws, b, graph)  # with reference starts: the draws,
@@ -139,6 +178,7 @@ class EnvKernels:
         f32 = lambda t: torch.as_tensor(t, device=dev).to(torch.float32).contiguous()  # noqa: E731
         lay, res, cs, sz, pl = env.layouts, env.resets, env.carry_start, env.sizer, env.plan
         geom_slot, a_pos, b_pos, a_size, b_size = sz._geom_affine
+        lo, hi = env._amap["lo"], env._amap["hi"]
         # torch tensors kept alive with their views: (name, tensor, Warp vector type)
         tables = [
             ("skill_ids", pl.skill_ids, None),
@@ -173,13 +213,150 @@ class EnvKernels:
             ("b_pos", f32(b_pos), wp.vec3),
             ("a_size", f32(a_size), wp.mat33),
             ("b_size", f32(b_size), wp.vec3),
-            ("items", i32(obs.item_table(env.num_wp, env.grid)), None),
+            ("items", i32(obs.item_table(env.num_wp, env.grid, env.critic_fields)), None),
             ("body_ids", i32(env.body_ids[1:]), None),
+            ("kp", env.kp, None),
+            ("kd", env.kd, None),
+            ("joint_mid", (lo + hi) / 2, None),
+            ("joint_half", (hi - lo) / 2, None),
         ]
         self._tables = {name: t.contiguous() for name, t, _ in tables}
         self.c = {name: wp.from_torch(self._tables[name], dtype=dtype) for name, _, dtype in tables}
 
-    # ------------------------------------------------------------------ the plan
+    # ------------------------------------------------------------------ the kernel skills
+    def _issue_skills(self, a: dict) -> None:
+        env, s, n = self.env, self.env.sim.d, self.env.num_envs
+        dt = float(env.dt)
+        if "follow" in self.kernel_skills:
+            cfg = env.cfg.skills.follow
+            total = cfg.w_pos + cfg.w_vel  # as tasks.weighted normalises them
+            wp.launch(
+                skills.follow_step,
+                dim=n,
+                inputs=[
+                    float(cfg.tube),
+                    float(cfg.max_dev),
+                    float(cfg.k_pos),
+                    float(cfg.k_vel),
+                    cfg.w_pos / total,
+                    cfg.w_vel / total,
+                    dt,
+                    float(env.path_dt),
+                    s.qpos,
+                    s.qvel,
+                    a["k"],
+                    a["episode_steps"],
+                    a["sub_t0"],
+                    a["w_path"],
+                    a["w_path_duration"],
+                    a["follow_ok.in"],
+                ],
+                outputs=[
+                    a["follow.reward"],
+                    a["follow.pos"],
+                    a["follow.vel"],
+                    a["follow.success"],
+                    a["follow.fail"],
+                    a["follow_ok"],
+                    a["tracking_error"],
+                ],
+            )
+        if "sit" in self.kernel_skills:
+            cfg = env.cfg.skills.sit
+            weights = dict(cfg.weights)
+            total = sum(weights.values())
+            lo, hi = (float(x) for x in cfg.band)
+            wp.launch(
+                skills.sit_step,
+                dim=n,
+                inputs=[
+                    lo,
+                    hi,
+                    0.5 * (lo + hi),
+                    float(cfg.margin),
+                    float(cfg.hold_s),
+                    float(cfg.approach_speed),
+                    weights["reach"] / total,
+                    weights["approach"] / total,
+                    dt,
+                    s.qpos,
+                    s.qvel,
+                    a["k"],
+                    a["w_target_slot"],
+                    a["w_target_pos"],
+                    a["w_slot_pos"],
+                    a["w_slot_yaw"],
+                    a["w_slot_dims"],
+                    a["hold_sit.in"],
+                ],
+                outputs=[
+                    a["sit.reward"],
+                    a["sit.reach"],
+                    a["sit.approach"],
+                    a["sit.success"],
+                    a["sit.fail"],
+                    a["hold_sit"],
+                ],
+            )
+        if "climb" in self.kernel_skills:
+            cfg = env.cfg.skills.climb
+            weights = dict(cfg.weights)
+            total = sum(weights.values())
+            h = float(env.standing_pelvis_height)
+            wp.launch(
+                skills.climb_step,
+                dim=n,
+                inputs=[
+                    float(cfg.height_frac) * h,
+                    float(cfg.hold_s),
+                    float(cfg.approach_speed),
+                    float(cfg.progress_speed) * dt,
+                    bool(cfg.crawl_fails),
+                    *(weights[t] / total for t in skills.TERMS["climb"]),
+                    h,
+                    dt,
+                    *self.foot_bodies,
+                    s.qpos,
+                    s.qvel,
+                    s.xpos,
+                    a["k"],
+                    a["w_target_slot"],
+                    a["w_target_pos"],
+                    a["w_slot_pos"],
+                    a["w_slot_yaw"],
+                    a["w_slot_dims"],
+                    a["foot_slot"],
+                    a["nonfoot_slot"],
+                    a["hold_climb.in"],
+                    a["climb_best.in"],
+                ],
+                outputs=[
+                    a["climb.reward"],
+                    *(a[f"climb.{t}"] for t in skills.TERMS["climb"]),
+                    a["climb.success"],
+                    a["climb.fail"],
+                    a["hold_climb"],
+                    a["climb_best"],
+                ],
+            )
+
+    def skill_steps(self) -> dict[str, SkillStep]:
+        """The ``SkillStep`` of each plan skill the kernels step (Follow, Sit, Climb; name -> step), as their torch
+        ``step`` computes it from the env's current state, trackers and last contact flags. Its tensors are this
+        object's buffers, rewritten by the next call."""
+        if self.skills_replay is None:
+            return {}
+        for name in self.kernel_skills:
+            for t in skills.TRACKERS[name]:
+                self.buf[f"{t}.in"].copy_(self.env.trackers[t])
+        if "climb" in self.kernel_skills:
+            flags = self.env._last_flags
+            self.foot_slot.copy_(flags.foot_slot)
+            self.nonfoot_slot.copy_(flags.nonfoot_slot)
+        self.skills_replay()
+        return dict(self.steps)
+
+    # ------------------------------------------------------------------ the plan and the regularisers
     def _issue_plan(self, a: dict) -> None:
         env, c = self.env, self.c
         rew = env.cfg.reward
@@ -235,11 +412,38 @@ class EnvKernels:
                 a["time_outs"],
             ],
         )
+        s = env.sim.d
+        wp.launch(
+            regularisers.regularisers,
+            dim=env.num_envs,
+            inputs=[
+                float(rew.energy),
+                float(rew.action_rate),
+                float(rew.joint_limit),
+                float(rew.joint_limit_frac),
+                float(rew.upright),
+                c["kp"],
+                c["kd"],
+                c["joint_mid"],
+                c["joint_half"],
+                self.PELVIS_BODY,
+                s.qpos,
+                s.qvel,
+                s.ctrl,
+                s.xquat,
+                a["action"],
+                a["last_action"],
+                a["plan_reward"],
+            ],
+            outputs=[*(a[name] for name in regularisers.TERMS), a["reward"]],
+        )
 
-    def plan_step(self, results: dict, fall: torch.Tensor):
-        """The plan's step after the skills' ``results`` (name -> ``SkillStep``) with ``fall`` (N,) bool: returns the
-        active skill (N,), the ``StepOutcome``, the plan reward (N,), dones (N,) and time-outs (N,); starts the next
-        subtask (fresh trackers, its clock and box start) where one succeeded without ending the attempt."""
+    def plan_step(self, results: dict, fall: torch.Tensor, action: torch.Tensor):
+        """The plan's step after the skills' ``results`` (name -> ``SkillStep``) with ``fall`` (N,) bool and the
+        clipped actions ``action`` (N, 69): returns the active skill (N,), the ``StepOutcome``, the reward (N,: the
+        plan's plus the regularisers), the regularisers (name -> (N,), as ``HSIEnv._regularisers`` names them),
+        dones (N,) and time-outs (N,); starts the next subtask (fresh trackers, its clock and box start) where one
+        succeeded without ending the attempt."""
         env = self.env
         names = env._plan_skills
         torch.stack([results[s].reward for s in names], 1, out=self.skill_reward)
@@ -247,6 +451,8 @@ class EnvKernels:
         torch.stack([results[s].fail for s in names], 1, out=self.skill_fail)
         self.fall.copy_(fall)
         self.grasped.copy_(env.trackers["grasped"])
+        self.action.copy_(action)
+        self.last_action.copy_(env.prev_action)
         self.plan_replay()
         out = StepOutcome(
             advanced=self.advanced,
@@ -261,7 +467,7 @@ class EnvKernels:
             num_subtasks=env.plan.num_subtasks,
         )
         env._reset_trackers(self.started)
-        return self.skill, out, self.plan_reward, self.dones.clone(), self.time_outs.clone()
+        return self.skill, out, self.reward.clone(), dict(self.reg), self.dones.clone(), self.time_outs.clone()
 
     # ------------------------------------------------------------------ resets
     def _issue_draws(self, a: dict) -> None:

@@ -12,10 +12,12 @@ An rsl_rl 5.5.1 ``VecEnv``. One control step (1 / 30 s) of :meth:`HSIEnv.step`:
 6. observation windows (``obs_builder``, with the ``height_scan``).
 
 Everything is batched torch on the simulator's device; nothing loops over worlds or syncs with the host. With
-``sim.env_kernels`` the plan step (3), the resets (5) and the observations (6) run in Warp kernels instead
-(``env_kernels``, one captured graph each); the torch code is their reference.
+``sim.env_kernels`` the Follow, Sit and Climb steps (2), the plan step and the regularisers (3), the resets (5) and the
+observations (6) run in Warp kernels instead (``env_kernels``, one captured graph each); the torch code is their
+reference.
 
-Returns of ``step``: observations (TensorDict ``self`` (N, T, 220), ``env`` (N, T, d_env), ``critic`` (N, 7)),
+Returns of ``step``: observations (TensorDict ``self`` (N, T, 220), ``env`` (N, T, d_env), ``critic`` (N, 7), 8 with
+``task.obs.plan_progress``),
 rewards (N,), dones (N,), extras with ``time_outs`` (N,), ``log`` (scalar tensors: reward terms, per-skill success,
 tracking error, falls, unstable resets) and ``records`` (the episode-record tensors of all worlds; rows with
 ``done`` are finished attempts, see ``longhorizon.EPISODE_KEYS``).
@@ -45,7 +47,7 @@ from alas.envs.layouts import LayoutCfg
 from alas.envs.longhorizon import Plan
 from alas.envs.mirror import Mirror
 from alas.envs.obs_builder import ObsBuilder
-from alas.envs.observations import SELF_FIELDS, env_fields
+from alas.envs.observations import SELF_FIELDS, critic_fields, env_fields
 from alas.envs.resets import DeviceLayouts, Resets, layout_pool
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import SLOTS, build_scene_spec, scene_ids
@@ -171,6 +173,7 @@ class HSIEnv(VecEnv):
         self.obs_T, self.num_wp, self.wp_spacing = int(o.history), int(o.waypoints), float(o.waypoint_spacing)
         self.grid, self.grid_spacing = int(o.height_grid), float(o.height_spacing)
         self.env_fields = env_fields(self.num_wp, self.grid)
+        self.critic_fields = critic_fields(bool(o.plan_progress))  # 7 fields, plan_progress (k / K) as an 8th
         # field sizes of the self and env frames, in order (stage 1's recon_weighting=field | error weighs by field)
         self.obs_fields = {"self": [d for _, d in SELF_FIELDS], "env": [d for _, d in self.env_fields]}
         self.height_map = HeightScan(self.sim, self.grid, self.grid_spacing)
@@ -185,8 +188,9 @@ class HSIEnv(VecEnv):
             self.ids,
             self.path_dt,
             dev,
+            self.critic_fields,
         )
-        self.mirror = Mirror(self.env_fields, self.grid, dev)
+        self.mirror = Mirror(self.env_fields, self.grid, dev, self.critic_fields)
         self.logs = EnvLog(self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev)
         self.log_buf: dict[str, torch.Tensor] = {}
 
@@ -252,18 +256,23 @@ class HSIEnv(VecEnv):
         self.episode_length_buf += 1
         self.episode_steps += 1
         flags = self._last_flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
-        ctx = self._context(flags)
-        results = {name: _SKILL_MODULES[name].step(ctx, getattr(self.cfg.skills, name)) for name in self._plan_skills}
+        stepped = {} if self.kernels is None else self.kernels.skill_steps()  # Follow, Sit, Climb in Warp
+        torch_skills = [name for name in self._plan_skills if name not in stepped]
+        ctx = self._context(flags) if torch_skills else None  # the torch path steps every skill in torch
+        results = {
+            name: stepped[name] if name in stepped else _SKILL_MODULES[name].step(ctx, getattr(self.cfg.skills, name))
+            for name in self._plan_skills
+        }
         for r in results.values():
             self.trackers.update(r.trackers)
         fall = flags.fall | sim.unstable
         ep_time = self.episode_steps.float() * self.dt
         if self.kernels is not None:
-            skill, out, reward, dones, time_outs = self.kernels.plan_step(results, fall)
+            skill, out, reward, reg, dones, time_outs = self.kernels.plan_step(results, fall, a)
         else:
             skill, out, reward, dones, time_outs = self._plan_step(results, ctx, fall, ep_time)
-        reg = self._regularisers(a)
-        reward = reward + sum(reg.values())
+            reg = self._regularisers(a)
+            reward = reward + sum(reg.values())
         self.prev_action = a
         extras = {
             "time_outs": time_outs,
@@ -415,7 +424,8 @@ class HSIEnv(VecEnv):
         return skill, out, reward, dones, time_outs
 
     def _regularisers(self, a: torch.Tensor) -> dict[str, torch.Tensor]:
-        """(N,) reward of each regulariser of ``task.reward`` for the clipped actions ``a`` (N, 69)."""
+        """(N,) reward of each regulariser of ``task.reward`` for the clipped actions ``a`` (N, 69). The reference of
+        ``kernels.regularisers``."""
         c = self.cfg.reward
         s = self.sim
         qd = s.qvel[:, 6 : 6 + self.num_actions]
@@ -521,4 +531,5 @@ class HSIEnv(VecEnv):
             self.box_mass,
             self.height_map,
             refill,
+            k.float() / self.plan.num_subtasks,
         )

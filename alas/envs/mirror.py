@@ -84,7 +84,7 @@ AXIAL = (-1.0, 1.0, -1.0)
 class Mirror:
     """Mirror maps for the env's observation layout (``env_fields``) on ``device``."""
 
-    def __init__(self, env_fields, grid: int, device):
+    def __init__(self, env_fields, grid: int, device, critic_fields=CRITIC_FIELDS):
         b = _Builder()
         s = field_slices(SELF_FIELDS)
         b.same(s["root_height"]), b.vec(s["root_rot"], ROT6D), b.vec(s["root_linvel"], POLAR)
@@ -97,9 +97,11 @@ class Mirror:
         b.vec(e["target_pos"], POLAR), b.grid(e["height_map"], grid)
         self.env_perm, self.env_sign = b.tensors(device)
         b = _Builder()
-        c = field_slices(CRITIC_FIELDS)
+        c = field_slices(critic_fields)
         b.same(c["object_mass"]), b.same(c["object_friction"]), b.swap2(c["hand_box"])
         b.same(c["subtask_time_left"]), b.same(c["episode_time_left"]), b.same(c["path_progress"])
+        if "plan_progress" in c:
+            b.same(c["plan_progress"])
         self.critic_perm, self.critic_sign = b.tensors(device)
         p, sg = joint_map()
         self.act_perm = torch.tensor(p, dtype=torch.long, device=device)

@@ -2,7 +2,7 @@
 
 ``self`` and ``env`` are T-frame windows (``History``, current heading frame), ``critic`` the current frame only.
 Every frame is a field name -> tensor dict that the field tables of ``alas.envs.observations`` order
-(``SELF_FIELDS``, ``env_fields``, ``CRITIC_FIELDS``; units and frames are listed there). With ``sim.env_kernels`` the
+(``SELF_FIELDS``, ``env_fields``, ``critic_fields``; units and frames are listed there). With ``sim.env_kernels`` the
 Warp kernel ``alas.envs.kernels.obs`` builds the same windows; this module is its reference.
 """
 
@@ -24,7 +24,8 @@ from alas.envs.tasks.context import SkillContext
 class ObsBuilder:
     """Observation windows of ``n`` worlds: ``history`` frames, ``waypoints`` path points ``waypoint_spacing`` s
     apart, a ``grid`` x ``grid`` height map. ``body_ids`` (24,) the SMPL bodies (pelvis first), ``num_joints`` the
-    hinges (qpos from 7, qvel from 6), ``path_dt`` s between stored path points."""
+    hinges (qpos from 7, qvel from 6), ``path_dt`` s between stored path points; ``critic`` the critic frame's fields
+    (``observations.critic_fields``: ``CRITIC_FIELDS``, with ``plan_progress`` or without)."""
 
     def __init__(
         self,
@@ -38,7 +39,9 @@ class ObsBuilder:
         ids: SceneIds,
         path_dt: float,
         device,
+        critic=CRITIC_FIELDS,
     ):
+        self.critic_fields = tuple(critic)
         self.history = History(n, history, waypoints, grid, device)
         self.body_ids, self.num_joints, self.path_dt = body_ids, num_joints, path_dt
         # bodies whose rotation matrices are read (pelvis, box); a device tensor, so no host copy per step
@@ -59,10 +62,12 @@ class ObsBuilder:
         box_mass: torch.Tensor,
         height_map: Callable[[torch.Tensor], torch.Tensor],
         refill: torch.Tensor,
+        plan_progress: torch.Tensor | None = None,
     ) -> TensorDict:
         """The observations after this step: ``ctx`` the current subtask's state, ``skill`` (N,) its skill id,
         ``subtask_left`` / ``episode_left`` (N,) s of time left, ``box_mass`` (N,) kg, ``height_map(yaw)`` -> (N, G^2);
-        worlds in ``refill`` (N,) (just reset) fill their windows with the current frame."""
+        worlds in ``refill`` (N,) (just reset) fill their windows with the current frame; ``plan_progress`` (N,) k / K,
+        the current subtask's index (clamped to K - 1) over the plan length, read when the critic has that field."""
         s, n = sim, sim.num_envs
         na = self.num_joints
         root = ctx.pelvis
@@ -105,17 +110,19 @@ class ObsBuilder:
             }
         )
         self.history.push(self_frame, env_frame, refill)
-        critic = ordered(
-            CRITIC_FIELDS,
-            {
-                "object_mass": box_mass[:, None],
-                "object_friction": self._friction,
-                "hand_box": ctx.contacts.hand_box.float(),
-                "subtask_time_left": subtask_left[:, None],
-                "episode_time_left": episode_left[:, None],
-                "path_progress": (ctx.sub_t / ctx.path_duration.clamp_min(1e-3)).clamp(0, 1)[:, None],
-            },
-        )
+        crit = {
+            "object_mass": box_mass[:, None],
+            "object_friction": self._friction,
+            "hand_box": ctx.contacts.hand_box.float(),
+            "subtask_time_left": subtask_left[:, None],
+            "episode_time_left": episode_left[:, None],
+            "path_progress": (ctx.sub_t / ctx.path_duration.clamp_min(1e-3)).clamp(0, 1)[:, None],
+        }
+        if any(name == "plan_progress" for name, _ in self.critic_fields):
+            if plan_progress is None:
+                raise ValueError("the critic has plan_progress: pass plan_progress (N,)")
+            crit["plan_progress"] = plan_progress[:, None]
+        critic = ordered(self.critic_fields, crit)
         return TensorDict(
             {"self": self.history.self_obs(), "env": self.history.env_obs(), "critic": critic},
             batch_size=[n],

@@ -33,7 +33,9 @@ subtask of a plan this is, so a second Follow looks like the first):
 
 ``critic`` (current frame only): object mass (kg), object friction, left/right
 hand touching the box, subtask time left (s), episode time left (s), path
-progress (fraction of the Follow path's duration elapsed).
+progress (fraction of the Follow path's duration elapsed); with ``task.obs.plan_progress`` also plan progress
+k / K (the current subtask's index over the plan length, k clamped to K - 1 once the plan is done), which tells a
+plan's repeated skills apart (LH2's first Follow from its second). 7 values, 8 with ``task.obs.plan_progress``.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ CRITIC_FIELDS = (
     ("episode_time_left", 1),
     ("path_progress", 1),
 )
+PLAN_PROGRESS_FIELD = ("plan_progress", 1)  # k / K, only with task.obs.plan_progress
 # raw self frame: the SELF_FIELDS in world orientation, the vec3 fields last (from root_rot on: 27 vec3)
 SELF_RAW_FIELDS = (
     ("root_height", 1),
@@ -67,6 +70,11 @@ SELF_RAW_FIELDS = (
     ("root_angvel", 3),
     ("body_pos", 69),
 )
+
+
+def critic_fields(plan_progress: bool = False) -> tuple[tuple[str, int], ...]:
+    """The critic frame's fields: ``CRITIC_FIELDS``, then ``plan_progress`` when ``plan_progress`` is set."""
+    return CRITIC_FIELDS + ((PLAN_PROGRESS_FIELD,) if plan_progress else ())
 
 
 def env_fields(num_waypoints: int, grid: int) -> tuple[tuple[str, int], ...]:

@@ -17,6 +17,7 @@ obs:
   waypoint_spacing: 0.5  # s between them: 4.5 s look-ahead
   height_grid: 7         # G: a G x G height map around the pelvis
   height_spacing: 0.25   # m between rays: covers 1.5 m x 1.5 m
+  plan_progress: false   # critic gets k / K (subtask index over plan length): repeated skills of a plan differ
 layout:
   pool_size: 512         # layouts generated at start-up per pool (picked by index at reset)
   path_dt: 0.1           # s between stored path points

@@ -4,3 +4,5 @@ defaults:
   - _self_
 name: lh2
 plan: [follow, carry, follow, sit]
+obs:
+  plan_progress: true   # the critic tells repeated skills of the plan apart (k / K)

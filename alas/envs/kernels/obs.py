@@ -3,10 +3,11 @@
 
 One thread per (world, item). An *item* is one scalar of a field, or one 2- or 3-vector that the heading rotation
 turns as a whole; ``item_table`` lists them for the field tables (``SELF_RAW_FIELDS`` / ``SELF_FIELDS``,
-``env_raw_fields`` / ``env_fields``, ``CRITIC_FIELDS``). A thread computes its item of the current raw frame (world
+``env_raw_fields`` / ``env_fields``, ``critic_fields``). A thread computes its item of the current raw frame (world
 orientation, relative to the pelvis), shifts that item's column of the (N, T, D) raw window one frame back (all T
 frames take the current one where the world refills), and writes its T entries of the output window turned into the
-current heading frame (yaw of the pelvis x axis). Critic items are the current frame only.
+current heading frame (yaw of the pelvis x axis). Critic items are the current frame only: 7 values, 8 with
+``task.obs.plan_progress`` (k / K, the current subtask's index clamped to K - 1 over the plan length).
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ import warp as wp
 
 from alas.envs.kernels.height import surface_above_pelvis
 from alas.envs.kernels.rotations import heading, quat_axis_x, quat_axis_y, quat_rotate
+from alas.envs.kernels.skills import path_at
 from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
 
 # item kinds (the arg column: joint, body, skill, grid cell, component, waypoint or hand index)
 ROOT_HEIGHT, JOINT_POS, JOINT_VEL, ROOT_ROT_X, ROOT_ROT_Y, ROOT_LINVEL, ROOT_ANGVEL, BODY_POS = range(8)
 SKILL, HEIGHT, OBJECT_SIZE, WAYPOINT, OBJECT_POS, OBJECT_ROT_X, OBJECT_ROT_Y, OBJECT_VEL, TARGET_POS = range(8, 17)
-OBJECT_MASS, OBJECT_FRICTION, HAND_BOX, SUBTASK_LEFT, EPISODE_LEFT, PATH_PROGRESS = range(17, 23)
+OBJECT_MASS, OBJECT_FRICTION, HAND_BOX, SUBTASK_LEFT, EPISODE_LEFT, PATH_PROGRESS, PLAN_PROGRESS = range(17, 24)
 SELF_GROUP, ENV_GROUP, CRITIC_GROUP = 0, 1, 2
 # item table columns
 KIND, ARG, GROUP, RAW_COL, OUT_COL, WIDTH = range(6)
@@ -52,12 +54,14 @@ _CRITIC_KINDS = {
     "subtask_time_left": SUBTASK_LEFT,
     "episode_time_left": EPISODE_LEFT,
     "path_progress": PATH_PROGRESS,
+    "plan_progress": PLAN_PROGRESS,
 }
 
 
-def item_table(num_waypoints: int, grid: int) -> np.ndarray:
-    """(J, 6) int32 items of the self, env and critic groups: kind, arg, group, column in the raw frame, column in
-    the output frame, width (1, 2 or 3 values; 2 and 3 are turned by the heading)."""
+def item_table(num_waypoints: int, grid: int, critic=CRITIC_FIELDS) -> np.ndarray:
+    """(J, 6) int32 items of the self, env and critic groups (``critic`` the critic frame's fields,
+    ``observations.critic_fields``): kind, arg, group, column in the raw frame, column in the output frame, width
+    (1, 2 or 3 values; 2 and 3 are turned by the heading)."""
     rows = []
 
     def group(raw_fields, out_fields, kinds, g):
@@ -77,8 +81,8 @@ def item_table(num_waypoints: int, grid: int) -> np.ndarray:
 
     group(SELF_RAW_FIELDS, SELF_FIELDS, _SELF_KINDS, SELF_GROUP)
     group(env_raw_fields(num_waypoints, grid), env_fields(num_waypoints, grid), _ENV_KINDS, ENV_GROUP)
-    crit = field_slices(CRITIC_FIELDS)
-    if set(crit) != set(_CRITIC_KINDS):
+    crit = field_slices(critic)
+    if not set(crit) <= set(_CRITIC_KINDS):
         raise KeyError(f"critic fields {sorted(crit)} have no kernel items {sorted(_CRITIC_KINDS)}")
     for name, sl in crit.items():
         for i in range(sl.stop - sl.start):
@@ -170,7 +174,7 @@ def observe(
     env_raw_out: wp.array3d[float],  # (N, T, d_env) raw env window, env_raw_fields, shifted in place
     self_obs_out: wp.array3d[float],  # (N, T, 220) self window, SELF_FIELDS, current heading frame
     env_obs_out: wp.array3d[float],  # (N, T, d_env) env window, env_fields, current heading frame
-    critic_out: wp.array2d[float],  # (N, 7) CRITIC_FIELDS
+    critic_out: wp.array2d[float],  # (N, 7) CRITIC_FIELDS, (N, 8) with plan_progress (critic_fields)
 ):
     """Launch dim (N, J): see the module docstring. Positions m, velocities m/s and rad/s, times s."""
     w, j = wp.tid()
@@ -218,12 +222,8 @@ def observe(
         v = wp.vec3(wp.where(has_obj, half, 0.0), 0.0, 0.0)
     elif kind == WAYPOINT:
         if skill == follow_skill:
-            npts = path_in.shape[2]
-            f = wp.clamp((sub_t + waypoint_spacing * float(arg)) / path_dt, 0.0, float(npts - 1))
-            i0 = wp.min(int(wp.floor(f)), npts - 2)
-            a = f - float(i0)
-            p0, p1 = path_in[w, kc, i0], path_in[w, kc, i0 + 1]
-            v = wp.vec3((1.0 - a) * p0[0] + a * p1[0] - root[0], (1.0 - a) * p0[1] + a * p1[1] - root[1], 0.0)
+            p = path_at(path_in, w, kc, sub_t + waypoint_spacing * float(arg), path_dt)
+            v = wp.vec3(p[0] - root[0], p[1] - root[1], 0.0)
     elif kind == OBJECT_POS:
         if has_obj:
             obj = slot_pos_in[w, tsc] + wp.cw_mul(slot_dims_in[w, tsc], wp.vec3(0.0, 0.0, 0.5))  # block centre
@@ -265,6 +265,8 @@ def observe(
         v = wp.vec3(episode_s - ep_time, 0.0, 0.0)
     elif kind == PATH_PROGRESS:
         v = wp.vec3(wp.clamp(sub_t / wp.max(path_duration_in[w, kc], 1e-3), 0.0, 1.0), 0.0, 0.0)
+    elif kind == PLAN_PROGRESS:
+        v = wp.vec3(float(kc) / float(nk), 0.0, 0.0)
     if grp == SELF_GROUP:
         _push(self_raw_out, self_obs_out, w, rc, oc, width, v, refill_in[w], c, s)
     elif grp == ENV_GROUP:

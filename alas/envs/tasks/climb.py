@@ -14,6 +14,7 @@ top)^2), only while both feet are over the top's footprint; ``stand`` the pelvis
 a fraction of the standing pelvis height, only with the pelvis over the top; ``progress`` a best-so-far
 ratchet on the pelvis-to-goal distance (1 for ``progress_speed`` m/s of new ground). ``feet`` and
 ``stand`` pay only while nothing but the feet touches the target.
+With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.climb_step`` instead; ``step`` is its reference.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ Failure: deviation above ``max_dev`` m (early termination).
 Metric ``tracking_error``: that XY distance (m).
 Reward: ``pos`` exp(-k_pos |d|^2) on the XY error to the target point, ``vel``
 exp(-k_vel |v - v_path|^2) on the planar velocity error.
+With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.follow_step`` instead; ``step`` is its reference.
 """
 
 from __future__ import annotations

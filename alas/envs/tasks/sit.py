@@ -5,6 +5,7 @@ Success: the pelvis is inside the seat block's footprint and between
 Reward terms: ``reach`` exp(-10 |p_target - p_pelvis|^2) (target = sit target
 raised by ``band`` mid-point), ``approach`` (planar speed towards the target
 while far, 1 within 0.5 m).
+With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.sit_step`` instead; ``step`` is its reference.
 """
 
 from __future__ import annotations
