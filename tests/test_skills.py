@@ -512,7 +512,7 @@ def test_carry_reward(skills):
         + w["hands"]
         + w["lift"]
         + w["carry"] * math.exp(-0.5 * 4.0)
-        + w["place"] * math.exp(-10 * (4.0 + 0.25**2))
+        + w["place"] * math.exp(-cfg.place_k * (4.0 + 0.25**2))
     ) / tot  # no progress on the first carried step
     # world 2: hands' midpoint 0.2 m beside the centre (exp(-k 0.04)); no lift yet (box on the floor)
     r2 = (w["walk"] * math.exp(-0.5 * 0.45**2) + w["approach"] + w["hands"] * math.exp(-cfg.hands_k * 0.04)) / tot
@@ -531,7 +531,7 @@ def test_carry_reward(skills):
     out = run(carry, ctx, cfg)
     for k in ("walk", "approach", "lift", "carry"):
         assert out.terms[k][1].item() == pytest.approx(w[k] / tot, abs=1e-6), k
-    assert out.terms["place"][1].item() == pytest.approx(w["place"] * math.exp(-10 * 0.01) / tot, abs=1e-6)
+    assert out.terms["place"][1].item() == pytest.approx(w["place"] * math.exp(-cfg.place_k * 0.01) / tot, abs=1e-6)
 
 
 def test_carry_hands_kernel_is_the_configured_one(skills):
@@ -548,3 +548,19 @@ def test_carry_hands_kernel_is_the_configured_one(skills):
     w = dict(cfg.weights)
     got = run(carry, ctx, cfg).terms["hands"]
     assert got.tolist() == pytest.approx([w["hands"] / sum(w.values()) * math.exp(-k * 0.25), 0.0], rel=1e-5)
+
+
+def test_carry_place_kernel_is_the_configured_one(skills):
+    """``place_k`` sets the put-down kernel: a grasped box held 0.6 m above its resting spot at the target and 0.3 m
+    beside it earns exp(-k 0.45) of the term; the same box in a world without a grasp (no hand on it) earns nothing."""
+    from omegaconf import OmegaConf
+
+    for k in (2.0, 10.0):
+        cfg = OmegaConf.merge(skills.carry, {"place_k": k})
+        ctx = carry_ctx(2)
+        ctx.tr["grasped"] = torch.tensor([True, False])
+        box = [[3.3, 0.0, 0.8], [3.3, 0.0, 0.8]]
+        out = _carry_step(ctx, cfg, box, [[0.0] * 3] * 2, [[True, True], [False, False]], [False, False])
+        w = dict(cfg.weights)
+        want = w["place"] / sum(w.values()) * math.exp(-k * (0.3**2 + 0.6**2))
+        assert out.terms["place"].tolist() == pytest.approx([want, 0.0], rel=1e-5), k

@@ -54,10 +54,11 @@ skills:
     near_box: 0.7        # m (XY, pelvis to box) within which the hands term pays (TokenHSI)
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
+    place_k: 2.0         # 1/m^2, put-down kernel exp(-k d^2), box centre to its resting spot: pays from chest height
     grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands lift it)
     weld_release: 0.1    # m (3D) from its resting spot at the target at which a welded box is let go
     weld_open: 0.1       # m the hands may spread beyond their grasp distance before a welded box is let go
-    weights: {walk: 0.1, approach: 0.1, hands: 0.2, lift: 0.1, carry: 0.1, progress: 0.1, place: 0.3}
+    weights: {walk: 0.05, approach: 0.05, hands: 0.1, lift: 0.05, carry: 0.2, progress: 0.3, place: 0.25}  # rewards.md
   climb:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height for success
     hold_s: 0.5          # s the climb test must hold

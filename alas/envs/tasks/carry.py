@@ -18,7 +18,7 @@ Reward terms, each in [0, 1], phase-gated (see ``docs/design/rewards.md``):
 or it is carried, 1 once grasped near the target; ``carry`` exp(-0.5 d^2) box to target (XY) and
 ``progress`` (a best-so-far ratchet on that distance, 1 for ``carry_speed`` m/s of new ground), only
 while the box is carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` 1 once
-grasped within 0.5 m of the target; ``place`` exp(-10 |box - target|^2) in 3D (the target is the box
+grasped within 0.5 m of the target; ``place`` exp(-place_k |box - target|^2) in 3D (the target is the box
 centre resting there), once grasped: it pays for lowering the box onto the target.
 """
 
@@ -63,7 +63,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
         ),
         "carry": torch.where(near_target, one, torch.where(carried, torch.exp(-0.5 * to_target**2), zero)),
         "progress": torch.where(carried, gain, zero),
-        "place": torch.where(grasped, torch.exp(-10.0 * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
+        "place": torch.where(grasped, torch.exp(-cfg.place_k * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
     }
     reward, terms = weighted(terms, dict(cfg.weights))
     trackers = {"grasped": grasped, "pushed": pushed, "carry_best": torch.where(carried, best, ctx.tr["carry_best"])}
