@@ -55,18 +55,18 @@ task:
       carry_speed: 1.0
       near_box: 0.7
       approach_speed: 1.0
-      hands_k: 5.0
+      hands_k: 20.0
       grasp: weld
       weld_release: 0.1
       weld_open: 0.1
       weights:
-        walk: 0.1
-        approach: 0.1
-        hands: 0.2
-        lift: 0.1
-        carry: 0.1
-        progress: 0.1
-        place: 0.3
+        walk: 0.05
+        approach: 0.05
+        hands: 0.1
+        lift: 0.05
+        carry: 0.2
+        progress: 0.3
+        place: 0.25
     climb:
       height_frac: 0.75
       hold_s: 0.5
@@ -91,7 +91,7 @@ task:
         approach: 0.3
   reward:
     task: 1.0
-    alive: 0.3
+    alive: 0.0
     subtask_bonus: 2.0
     completion_bonus: 5.0
     success_gamma: 0.99
@@ -151,6 +151,7 @@ algo:
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: false
   teacher:
+    mode: kickstart
     path: null
     skills:
       follow: null
@@ -169,6 +170,7 @@ stages:
   - 1000
   - 3000
   - 6000
+  policy_init: ppo
   freeze_normalizers:
   - 2
   - 3
@@ -225,12 +227,12 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 460.0
+time_limit_s: 435.0
 train_budget_s: null
-run_dir: /tmp/runs/carry_weld
+run_dir: /tmp/runs/carry_b
 resume: null
-init_from: data/checkpoints/follow_mlp/policy_inference.pt
-run: carry_weld
+init_from: data/checkpoints/carry_mlp/policy_inference.pt
+run: carry_b
 resume_dir: /tmp/ck
 save_interval: 50
 log_interval: 1

@@ -151,6 +151,7 @@ algo:
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: false
   teacher:
+    mode: kickstart
     path: null
     skills:
       follow: null
@@ -169,6 +170,7 @@ stages:
   - 1000
   - 3000
   - 6000
+  policy_init: ppo
   freeze_normalizers:
   - 2
   - 3
@@ -225,11 +227,11 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 460.0
+time_limit_s: 435.0
 train_budget_s: null
 run_dir: /tmp/runs/climb
 resume: null
-init_from: data/checkpoints/follow_mlp/policy_inference.pt
+init_from: null
 run: climb
 resume_dir: /tmp/ck
 save_interval: 50

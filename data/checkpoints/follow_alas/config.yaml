@@ -1,9 +1,17 @@
 task:
+  name: follow
+  plan:
+  - follow
   episode_s: 12.0
   iterations: 1500
   action_scale: 0.3
-  action_clip: 9.0
+  action_clip: 5.0
   mid_plan_resets: true
+  train_subtasks: null
+  curriculum_start: 0.3
+  curriculum:
+    success_up: 0.5
+    step: 0.0005
   obs:
     history: 8
     waypoints: 10
@@ -42,19 +50,35 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      drop_radius: 0.5
+      carry_height: 0.1
+      carry_speed: 1.0
+      near_box: 0.7
+      approach_speed: 1.0
+      hands_k: 5.0
+      grasp: physical
+      weld_release: 0.1
+      weld_open: 0.1
       weights:
-        walk: 0.15
+        walk: 0.1
+        approach: 0.1
         hands: 0.2
-        lift: 0.2
-        carry: 0.25
-        place: 0.2
+        lift: 0.1
+        carry: 0.1
+        progress: 0.1
+        place: 0.3
     climb:
       height_frac: 0.75
       hold_s: 0.5
+      approach_speed: 1.0
+      progress_speed: 0.5
+      crawl_fails: true
       weights:
         approach: 0.2
+        reach: 0.5
         feet: 0.3
-        height: 0.5
+        stand: 0.3
+        progress: 0.2
     sit:
       band:
       - 0.0
@@ -67,6 +91,7 @@ task:
         approach: 0.3
   reward:
     task: 1.0
+    alive: 0.0
     subtask_bonus: 2.0
     completion_bonus: 5.0
     success_gamma: 0.99
@@ -82,14 +107,11 @@ task:
     lift: 0.02
     start_weight_floor: 0.1
     first_subtask_bonus: 0.5
-    carry_held_prob: 0.3
-  name: follow
-  plan:
-  - follow
-  curriculum_start: 0.3
-  curriculum:
-    success_up: 0.5
-    step: 0.0005
+    carry_phases:
+      approach: 0.4
+      at_box: 0.2
+      held: 0.25
+      at_target: 0.15
 model:
   name: alas
   obs_groups:
@@ -100,9 +122,25 @@ model:
     - self
     - env
     - critic
+  activation: elu
+  obs_normalization: true
+  init_std: 0.5
+  critic: privileged
+  d_model: 128
+  transformer_layers: 2
+  transformer_heads: 4
+  transformer_ff_dim: 256
+  dropout: 0.0
+  head_hidden_dims:
+  - 256
+  - 128
+  attention: sdpa
+  critic_hidden_dims:
+  - 512
+  - 256
+  - 128
   branches: dual
   fusion: adaptive
-  d_model: 128
   conv_channels: 32
   conv_kernel_sizes:
   - 1
@@ -110,6 +148,8 @@ model:
   - 5
   env_attn_heads: 4
   decoder_hidden_dims:
+  - 128
+  env_delta_decoder_hidden_dims:
   - 128
   rnn_type: gru
   rnn_impl: cudnn
@@ -123,22 +163,8 @@ model:
   - 192
   num_experts: 4
   expert_hidden_dim: 128
-  transformer_layers: 2
-  transformer_heads: 4
-  transformer_ff_dim: 256
-  dropout: 0.0
-  head_hidden_dims:
-  - 256
-  - 128
-  activation: elu
-  attention: sdpa
-  obs_normalization: true
-  init_std: 0.5
-  critic: privileged
-  critic_hidden_dims:
-  - 512
-  - 256
-  - 128
+  input_skip: true
+  readout: cls
 algo:
   class_name: alas.algos.ppo:PPO
   num_steps_per_env: 24
@@ -158,6 +184,16 @@ algo:
   max_grad_norm: 1.0
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: true
+  teacher:
+    mode: kickstart
+    path: data/checkpoints/follow_mlp/policy_inference.pt
+    skills:
+      follow: null
+      carry: null
+      climb: null
+      sit: null
+    weight: 1.0
+    iterations: 200
   symmetry:
     use_data_augmentation: true
     use_mirror_loss: false
@@ -165,27 +201,30 @@ algo:
 stages:
   enabled: true
   iterations:
-  - 100
-  - 150
-  - 2000
+  - 50
+  - 1450
+  - 1500
+  policy_init: distill
   freeze_normalizers:
   - 2
   - 3
   pretrain:
     data: on_policy
     env_recon: 1.0
+    env_delta: 1.0
     self_pred: 1.0
     self_recon: 1.0
     target: stop_grad
     ema_decay: 0.9
     variance: 1.0
-    variance_target: 0.5
+    variance_target: 0.2
     covariance: 0.04
     offline_rollouts: 4
     offline_epochs: 5
     offline_mini_batches: 4
     offline_learning_rate: 0.001
     learning_rate: 0.001
+    recon_weighting: error
   mutual_info: 0.01
   mi_shrinkage: 0.1
   fusion_quality: 0.1
@@ -205,21 +244,31 @@ sim:
   impratio: 10.0
   iterations: 10
   ls_iterations: 20
-  contact_forces: true
+  qacc_smooth: false
+  contact_forces: false
+  self_collision: true
+  pd_natural_freq: null
+  joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
+  env_kernels: false
 scene:
   name: procedural
+prior:
+  name: none
 seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 512.0
-train_budget_s: 1800.0
-run_dir: runs/follow_alas
-resume: runs/follow_alas/model_444.pt
-save_interval: 25
+time_limit_s: 435.0
+train_budget_s: null
+run_dir: /tmp/runs/follow_alas_d
+resume: null
+init_from: null
+run: follow_alas_d
+resume_dir: /tmp/ck
+save_interval: 50
 log_interval: 1
 symmetry: false
 matmul_precision: high
