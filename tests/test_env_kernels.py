@@ -23,6 +23,7 @@ from conftest import compose_cfg
 
 import alas.envs
 from alas.envs.kernels import obs as obs_kernel
+from alas.envs.kernels.replay import Bindings
 from alas.envs.mirror import joint_map
 from alas.envs.observations import (
     CRITIC_FIELDS,
@@ -642,7 +643,7 @@ def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
     kernels (captured graphs, or eager launches) as with the torch reference, step for step. After each compared
     step the kernel env's simulator takes the reference's bit for bit, so that the physics' amplification of
     last-bit differences (a start quaternion's cosine) does not pile up; each launch sequence is captured once, the
-    Follow, Sit and Climb kernels' too where the plan has them."""
+    skill kernels' too."""
     ref, ker = make_pair(task, f"sim.use_cuda_graph={str(graph).lower()}", n=8, held_out=held_out)
     # LH plans give the critic plan progress (k / K) through their task yaml; single-skill tasks keep 7 values
     for env in (ref, ker):
@@ -669,10 +670,7 @@ def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
         resets += int(d_r.sum())
     assert resets >= 3
     kernels = ker.kernels
-    assert kernels.kernel_skills == tuple(s for s in ker._plan_skills if s in ("follow", "sit", "climb"))
-    replays = [kernels.plan_replay, kernels.reset_replay, kernels.observe_replay]
-    if kernels.kernel_skills:
-        replays.append(kernels.skills_replay)
+    replays = [kernels.skills_replay, kernels.plan_replay, kernels.reset_replay, kernels.observe_replay]
     assert [r.captures for r in replays] == [int(graph)] * len(replays)
 
 
@@ -693,6 +691,14 @@ def test_free_running_envs_stay_together():
         assert_obs_close(o_r, o_k, ref, atol=5e-2, height_flips=8 * 8)
         for name in ("qpos", "qvel"):
             close(getattr(ref.sim, name), getattr(ker.sim, name), f"{step} sim.{name}", atol=5e-2, rtol=1e-3)
+
+
+def test_a_name_binds_one_tensor():
+    """Two tensors under one name would let a kernel read the other's values: binding a name twice is refused."""
+    b = Bindings()
+    b.add("grasped", lambda: torch.zeros(3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="'grasped' is already bound"):
+        b.add("grasped", lambda: torch.ones(3, dtype=torch.bool))
 
 
 def test_rebound_tensors_are_followed():
@@ -743,7 +749,7 @@ def test_training_step_with_kernels_has_no_host_syncing_ops(tmp_path):
 def test_kernels_on_cuda_step_like_the_reference_without_host_syncs():
     """On a GPU (the CUDA graphs): 20 LH1 steps with resets agree with the torch reference, the simulators
     re-synchronised after each step (GPU contact order may differ between the two envs: looser tolerances); no
-    host synchronisation inside a step; each launch sequence (the Follow, Sit and Climb kernels' too) captured once."""
+    host synchronisation inside a step; each launch sequence (the skill kernels' too) captured once."""
     n = 256
     ref, ker = make_pair("lh1", n=n, device="cuda:0")
     g = torch.Generator().manual_seed(0)

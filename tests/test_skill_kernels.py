@@ -1,10 +1,10 @@
-"""sim.env_kernels: the Follow, Sit and Climb skill kernels and the regularisers (alas.envs.kernels.skills,
-.regularisers) against the torch reference (alas.envs.tasks.follow / sit / climb, HSIEnv._regularisers), on CPU.
+"""sim.env_kernels: the four skill kernels and the regularisers (alas.envs.kernels.skills, .regularisers) against the
+torch reference (alas.envs.tasks.follow / carry / climb / sit, HSIEnv._regularisers), on CPU.
 
-As in test_env_kernels: a pair of LH1 envs (its plan has the three skills), one per switch value, put into the same
+As in test_env_kernels: a pair of LH1 envs (its plan has the four skills), one per switch value, put into the same
 random or hand-built state; every reward term, the rewards, success, failure, trackers and metrics compared to
 float32 tolerance, hand-built states against their known answers too (Climb's also with crawl_fails off, on a pair
-of Climb-task envs). Whole control steps of the Follow, Sit, Climb and LH1 tasks are compared in
+of Climb-task envs). Whole control steps of every task are compared in
 test_env_kernels.test_env_steps_alike_with_the_switch_off_and_on.
 """
 
@@ -20,11 +20,11 @@ from test_env_kernels import close, make_pair, plan_and_regularisers, random_sta
 from alas.envs.kernels import regularisers as reg_kernel
 from alas.envs.rotations import rotate_z, yaw_quat
 from alas.envs.scene import SLOT_ID
-from alas.envs.tasks import SkillStep, climb, follow, sit
+from alas.envs.tasks import SkillStep, carry, climb, follow, sit
 from alas.envs.tasks.context import path_at
 
 N = 6
-TORCH_STEP = {"follow": follow.step, "climb": climb.step, "sit": sit.step}
+TORCH_STEP = {"follow": follow.step, "carry": carry.step, "climb": climb.step, "sit": sit.step}
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +38,12 @@ def climb_no_crawl():
 
 
 def skill_steps(env) -> dict[str, SkillStep]:
-    """The kernel skills' steps of the env's current state (plan order): the kernels' with the switch on, else the
-    torch ones."""
+    """The skills' steps of the env's current state (plan order): the kernels' with the switch on, else the torch
+    ones."""
     if env.kernels is not None:
         return env.kernels.skill_steps()
     ctx = env._context(env._last_flags)
-    return {
-        name: TORCH_STEP[name](ctx, getattr(env.cfg.skills, name)) for name in env._plan_skills if name in TORCH_STEP
-    }
+    return {name: TORCH_STEP[name](ctx, getattr(env.cfg.skills, name)) for name in env._plan_skills}
 
 
 def assert_steps_close(a: dict[str, SkillStep], b: dict[str, SkillStep]) -> None:
@@ -353,6 +351,157 @@ def test_climb_of_hand_built_states(pair, request):
         torch.testing.assert_close(step.terms["stand"], stand, atol=1e-6, rtol=0)
         progress = torch.tensor([0.0] * 5 + [w["progress"] * 0.01 / (cfg.progress_speed * dt)])
         torch.testing.assert_close(step.terms["progress"], progress, atol=1e-4, rtol=0)
+        torch.testing.assert_close(step.reward, sum(step.terms.values()), atol=1e-6, rtol=0)
+
+
+# ---------------------------------------------------------------------------------- Carry
+
+
+def _put_box(env, pelvis, box, box_vel) -> None:
+    """Every world standing upright in the standing pose with its pelvis at ``pelvis`` (N, 3), at rest, the box's
+    centre at ``box`` (N, 3), unturned, moving at ``box_vel`` (N, 3) m/s."""
+    s, b, bv, na = env.sim, int(env.ids.box_qpos), int(env.ids.box_qvel), env.num_actions
+    qpos, qvel = s.qpos.clone(), torch.zeros_like(s.qvel)
+    qpos[:, :3], qpos[:, 3:7] = pelvis, torch.tensor([1.0, 0.0, 0.0, 0.0])
+    qpos[:, 7 : 7 + na] = env.stand_q
+    qpos[:, b : b + 3], qpos[:, b + 3 : b + 7] = box, torch.tensor([1.0, 0.0, 0.0, 0.0])
+    qvel[:, bv : bv + 3] = box_vel
+    s.reset_worlds(torch.ones(env.num_envs, dtype=torch.bool), qpos, qvel)
+
+
+def random_carry_state(env, seed: int) -> None:
+    """Every world at its Carry subtask (the last one a done plan, which reads Sit's target): a random target, the box's
+    start near the origin (its rest height 0.2-0.4 m), the box near the target on or just above it (worlds 0, 3),
+    lifted 0-0.4 m near its start (1, 4) or anywhere (2, 5), resting or moving; the pelvis 0-1.5 m from the box; random
+    hand-box and box-support contacts and Carry trackers (grasp latched or not, both likelier near the target; pushed
+    0-0.35 m, the ratchet inf or near the box's target distance: no, part and full gain)."""
+    random_state(env, seed)
+    g = torch.Generator().manual_seed(3000 + seed)
+    u = lambda *shape: torch.rand(*shape, generator=g)  # noqa: E731
+    n, k = env.num_envs, env.plan.skills.index("carry")
+    env.state.k.fill_(k)
+    env.state.k[-1] = env.plan.num_subtasks
+    target = torch.cat([3.0 * u(n, 2) - 1.5, 0.2 + 0.2 * u(n, 1)], -1)
+    env.w_target_pos[:, k] = target
+    start = torch.cat([0.6 * u(n, 2) - 0.3, 0.2 + 0.2 * u(n, 1)], -1)
+    env.box_start.copy_(start)
+    kind = torch.arange(n) % 3
+    near = target + torch.cat([0.4 * u(n, 2) - 0.2, 0.05 * u(n, 1)], -1)
+    lifted = start + torch.cat([0.8 * u(n, 2) - 0.4, 0.4 * u(n, 1) - 0.02], -1)
+    anywhere = torch.cat([4.0 * u(n, 2) - 2.0, 0.1 + 0.6 * u(n, 1)], -1)
+    box = torch.where((kind == 0)[:, None], near, torch.where((kind == 1)[:, None], lifted, anywhere))
+    box_vel = torch.where(u(n, 1) < 0.5, 0.15 * (u(n, 3) - 0.5), 1.5 * (u(n, 3) - 0.5))
+    heading = 2 * math.pi * u(n)
+    pelvis = torch.cat(
+        [box[:, :2] + 1.5 * u(n, 1) * torch.stack([heading.cos(), heading.sin()], -1), 0.9 + 0 * u(n, 1)], -1
+    )
+    _put_box(env, pelvis, box, box_vel)
+    flags = env._last_flags
+    often = torch.where(kind == 0, 0.8, 0.5)  # near the target: mostly grasped before, on its support
+    env._last_flags = dataclasses.replace(flags, hand_box=u(n, 2) < 0.7, box_support=u(n) < often)
+    env.trackers["grasped"] = u(n) < often
+    env.trackers["pushed"] = 0.35 * u(n)
+    to_target = torch.linalg.norm(box[:, :2] - target[:, :2], dim=-1)
+    best = to_target + 0.1 * (u(n) - 0.3)
+    env.trackers["carry_best"] = torch.where(u(n) < 0.3, torch.full((n,), math.inf), best)
+
+
+def test_carry_matches_the_reference_on_random_states(lh1):
+    """Random boxes, targets, poses, contacts and trackers (``random_carry_state``): Carry's reward, terms, success,
+    failure, trackers and metrics agree (the other skills' too); successes, failures, new grasps, carried and
+    near-target boxes, the hands term paid and not, and the ratchet's no, part and full gain all occur."""
+    ref, ker = lh1
+    sync(ref, ker)
+    cfg = ker.cfg.skills.carry
+    w_progress = cfg.weights["progress"] / sum(cfg.weights.values())
+    counts = torch.zeros(10)
+    for seed in range(16):
+        for env in lh1:
+            random_carry_state(env, seed)
+        grasped_before = ker.trackers["grasped"].clone()
+        a, b = skill_steps(ref), skill_steps(ker)
+        assert_steps_close(a, b)
+        c = b["carry"]
+        progress, hands = c.terms["progress"], c.terms["hands"]
+        counts += torch.stack(
+            [c.success.sum(), c.fail.sum(), (c.trackers["grasped"] & ~grasped_before).sum()]
+            + [(c.terms["carry"] > 0).sum(), (c.metrics["box_to_target"] <= 0.5).sum()]
+            + [(hands > 0).sum(), (hands == 0).sum(), (progress == 0).sum()]
+            + [((progress > 0) & (progress < w_progress - 1e-6)).sum(), (progress > w_progress - 1e-6).sum()]
+        ).float()
+    assert (counts > 0).all(), counts
+
+
+def test_carry_of_hand_built_states(lh1):
+    """The box's start at (0, 0, 0.3), the target (1, 0, 0.3); upright humanoids in the standing pose. World 0 lifts
+    the box 0.15 m with both hands, off its support (a new grasp; carried, the ratchet's first step gains nothing),
+    pelvis 0.3 m behind it. World 1 kicked the box 0.35 m without a grasp (fails), standing still 0.85 m from it: walk
+    exp(-0.5 x 0.85^2), approach exp(-2), no hands term. World 2 let the grasped box down 0.7 m from the target,
+    sliding at 0.3 m/s (dropped: fails, pushed 0.1 m + 0.3 m/s dt). World 3 holds the grasped box resting 0.14 m from
+    the target (succeeds; lift and carry full near the target). World 4 slides the grasped box on its support with one
+    hand at 0.6 m/s, 0.2 m from the target, pushed 0.29 m before (fails: 0.29 + 0.6 dt >= 0.3). World 5 carries it
+    0.2 m up, 0.6 m from the target, 2 cm closer than its best: progress 0.02 / (carry_speed dt). Both envs give these
+    answers."""
+    sync(*lh1)
+    pelvis = torch.tensor(
+        [[-0.3, 0.0, 0.9], [-0.5, 0.0, 0.9], [-0.5, 0.0, 0.9], [0.5, 0.1, 0.9], [0.2, 0.0, 0.9], [0.0, 0.0, 0.9]]
+    )
+    box = torch.tensor(
+        [[0.0, 0.0, 0.45], [0.35, 0.0, 0.3], [0.3, 0.0, 0.3], [0.9, 0.1, 0.3], [0.8, 0.0, 0.3], [0.4, 0.0, 0.5]]
+    )
+    box_vel = torch.zeros(N, 3)
+    box_vel[2, 0], box_vel[3, 0], box_vel[4, 0] = 0.3, 0.05, 0.6
+    hand_box = torch.tensor([[True, True], [False, False], [False, False], [True, True], [True, False], [True, True]])
+    support = torch.tensor([False, True, True, True, True, False])
+    grasped = torch.tensor([False, False, True, True, True, True])
+    pushed = torch.tensor([0.0, 0.0, 0.1, 0.0, 0.29, 0.0])
+    best = torch.full((N,), math.inf)
+    best[5] = 0.62
+    out = []
+    for env in lh1:
+        k = env.plan.skills.index("carry")
+        env.state.k.fill_(k)
+        env.w_target_pos[:, k] = torch.tensor([1.0, 0.0, 0.3])
+        env.box_start.copy_(torch.tensor([0.0, 0.0, 0.3]).expand(N, 3))
+        _put_box(env, pelvis, box, box_vel)
+        env._last_flags = dataclasses.replace(env._last_flags, hand_box=hand_box, box_support=support)
+        env.trackers["grasped"], env.trackers["pushed"] = grasped.clone(), pushed.clone()
+        env.trackers["carry_best"] = best.clone()
+        out.append(skill_steps(env))
+    assert_steps_close(*out)
+    env = lh1[0]
+    cfg, dt = env.cfg.skills.carry, env.dt
+    assert (cfg.lift, cfg.lift_target, cfg.carry_height, cfg.rest_speed, cfg.tol) == (0.05, 0.25, 0.1, 0.1, 0.2)
+    assert (cfg.max_push, cfg.drop_radius, cfg.near_box, cfg.approach_speed) == (0.3, 0.5, 0.7, 1.0)
+    total = sum(cfg.weights.values())
+    w = {t: cfg.weights[t] / total for t in cfg.weights}
+    target = torch.tensor([1.0, 0.0, 0.3])
+    mid = env.sim.xpos[:, env.hand_ids].mean(1)  # (N, 3) the hands' midpoint
+    hands = torch.exp(-cfg.hands_k * ((mid - box) ** 2).sum(-1))
+    hands[[1, 2]] = 0.0  # pelvis farther than near_box from the box
+    place = torch.exp(-cfg.place_k * ((box - target) ** 2).sum(-1))
+    place[1] = 0.0  # no grasp
+    expect = {
+        "walk": torch.tensor([1.0, math.exp(-0.5 * 0.85**2), 1.0, 1.0, 1.0, 1.0]),
+        "approach": torch.tensor([1.0, math.exp(-2.0), 1.0, 1.0, 1.0, 1.0]),
+        "hands": hands,
+        "lift": torch.tensor([0.15 / 0.25, 0.0, 0.0, 1.0, 1.0, 0.2 / 0.25]),
+        "carry": torch.tensor([math.exp(-0.5), 0.0, 0.0, 1.0, 1.0, math.exp(-0.5 * 0.6**2)]),
+        "progress": torch.tensor([0.0] * 5 + [0.02 / (cfg.carry_speed * dt)]),
+        "place": place,
+    }
+    for step in (o["carry"] for o in out):
+        assert step.success.tolist() == [False, False, False, True, False, False]
+        assert step.fail.tolist() == [False, True, True, False, True, False]
+        assert step.trackers["grasped"].tolist() == [True, False, True, True, True, True]
+        pushed_out = torch.tensor([0.0, 0.0, 0.1 + 0.3 * dt, 0.0, 0.29 + 0.6 * dt, 0.0])
+        torch.testing.assert_close(step.trackers["pushed"], pushed_out, atol=1e-6, rtol=0)
+        best_out = torch.tensor([1.0, math.inf, math.inf, math.inf, math.inf, 0.6])
+        torch.testing.assert_close(step.trackers["carry_best"], best_out, atol=1e-6, rtol=0)
+        to_target = torch.tensor([1.0, 0.65, 0.7, math.hypot(0.1, 0.1), 0.2, 0.6])
+        torch.testing.assert_close(step.metrics["box_to_target"], to_target, atol=1e-6, rtol=0)
+        for t, v in expect.items():
+            torch.testing.assert_close(step.terms[t], w[t] * v, atol=1e-4, rtol=0, msg=lambda m, t=t: f"{t}: {m}")
         torch.testing.assert_close(step.reward, sum(step.terms.values()), atol=1e-6, rtol=0)
 
 

@@ -4,8 +4,8 @@ same observations, rewards, dones and states to float32 tolerance.
 
 Per control step, each a ``Replay`` (one captured graph when ``sim.use_cuda_graph``, on GPU and CPU alike):
 
-- ``skills``: the Follow, Sit and Climb steps of the plan's skills (``kernels.skills``: reward, terms, success,
-  failure, trackers, metrics); Carry stays torch and reads the ``SkillContext``;
+- ``skills``: the steps of the plan's skills (``kernels.skills``: reward, terms, success, failure, trackers,
+  metrics);
 - ``plan``: the current skill's result, the plan state machine, the plan reward, the next subtask's clock and box
   start, dones and time-outs (``kernels.plan``), then the regularisers added to that reward
   (``kernels.regularisers``);
@@ -53,10 +53,11 @@ class EnvKernels:
         # staged per-step inputs
         self.skill_reward, self.skill_success = zeros(n, ns), zeros(n, ns, dtype=torch.bool)  # (N, S)
         self.skill_fail = zeros(n, ns, dtype=torch.bool)  # (N, S)
-        self.fall, self.grasped = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)  # (N,)
+        self.fall, self.plan_grasped = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)  # (N,)
         self.curriculum, self.success_ema = zeros(1), zeros(len(SKILLS))  # (1,), (len(SKILLS),)
         self.refill = zeros(n, dtype=torch.bool)  # (N,)
         self.hand_box = zeros(n, 2, dtype=torch.bool)  # (N, 2)
+        self.box_support = zeros(n, dtype=torch.bool)  # (N,), Carry's contacts
         self.foot_slot = zeros(n, 2, env.contacts.num_slots, dtype=torch.bool)  # (N, 2, S'), Climb's contacts
         self.nonfoot_slot = zeros(n, env.contacts.num_slots, dtype=torch.bool)  # (N, S')
         self.action, self.last_action = zeros(n, env.num_actions), zeros(n, env.num_actions)  # (N, 69)
@@ -84,8 +85,9 @@ class EnvKernels:
         self.env_obs = torch.zeros_like(hist.env_raw)  # (N, T, d_env)
         self.critic = zeros(n, sum(d for _, d in env.critic_fields))  # (N, 7), 8 with task.obs.plan_progress
         # the kernel skills' SkillSteps over buffers, and the trackers they read (staged)
-        self.kernel_skills = tuple(name for name in env._plan_skills if name in skills.TERMS)
+        self.kernel_skills = tuple(env._plan_skills)  # every skill has a kernel
         self.foot_bodies = tuple(env.feet_ids.tolist())  # the ankles' body ids (Climb reads their xpos)
+        self.hand_bodies = tuple(env.hand_ids.tolist())  # the hands' body ids (Carry reads their xpos)
         self.buf: dict[str, torch.Tensor] = {}
         self.steps: dict[str, SkillStep] = {}
 
@@ -112,11 +114,12 @@ class EnvKernels:
             "skill_success",
             "skill_fail",
             "fall",
-            "grasped",
+            "plan_grasped",
             "curriculum",
             "success_ema",
             "refill",
             "hand_box",
+            "box_support",
             "foot_slot",
             "nonfoot_slot",
             "skill",
@@ -164,7 +167,7 @@ class EnvKernels:
         b.add("self_raw", lambda: hist.self_raw)
         b.add("env_raw", lambda: hist.env_raw)
         self._constants(env)
-        self.skills_replay = Replay(self.device, self._issue_skills, b, graph) if self.kernel_skills else None
+        self.skills_replay = Replay(self.device, self._issue_skills, b, graph)
         self.plan_replay = Replay(self.device, self._issue_plan, b, graph)
         self.reset_replay = Replay(self.device, self._issue_reset, b, graph)
         self.draw_replay = Replay(self.device, self._issue_draws, b, graph)  # with reference starts: the draws,
@@ -339,20 +342,69 @@ class EnvKernels:
                     a["climb_best"],
                 ],
             )
+        if "carry" in self.kernel_skills:
+            cfg = env.cfg.skills.carry
+            weights = dict(cfg.weights)
+            total = sum(weights.values())
+            wp.launch(
+                skills.carry_step,
+                dim=n,
+                inputs=[
+                    float(cfg.lift),
+                    float(cfg.lift_target),
+                    float(cfg.carry_height),
+                    float(cfg.carry_speed) * dt,
+                    float(cfg.rest_speed),
+                    float(cfg.tol),
+                    float(cfg.max_push),
+                    float(cfg.drop_radius),
+                    float(cfg.near_box),
+                    float(cfg.approach_speed),
+                    float(cfg.hands_k),
+                    float(cfg.place_k),
+                    *(weights[t] / total for t in skills.TERMS["carry"]),
+                    dt,
+                    int(env.ids.box_qpos),
+                    int(env.ids.box_qvel),
+                    *self.hand_bodies,
+                    s.qpos,
+                    s.qvel,
+                    s.xpos,
+                    a["k"],
+                    a["w_target_pos"],
+                    a["box_start"],
+                    a["hand_box"],
+                    a["box_support"],
+                    a["grasped.in"],
+                    a["pushed.in"],
+                    a["carry_best.in"],
+                ],
+                outputs=[
+                    a["carry.reward"],
+                    *(a[f"carry.{t}"] for t in skills.TERMS["carry"]),
+                    a["carry.success"],
+                    a["carry.fail"],
+                    a["grasped"],
+                    a["pushed"],
+                    a["carry_best"],
+                    a["box_to_target"],
+                ],
+            )
 
     def skill_steps(self) -> dict[str, SkillStep]:
-        """The ``SkillStep`` of each plan skill the kernels step (Follow, Sit, Climb; name -> step), as their torch
-        ``step`` computes it from the env's current state, trackers and last contact flags. Its tensors are this
-        object's buffers, rewritten by the next call."""
-        if self.skills_replay is None:
-            return {}
+        """The ``SkillStep`` of each plan skill (name -> step, plan order), as their torch ``step`` computes it from the
+        env's current state, trackers and last contact flags. Its tensors are this object's buffers, rewritten by the
+        next call."""
         for name in self.kernel_skills:
             for t in skills.TRACKERS[name]:
                 self.buf[f"{t}.in"].copy_(self.env.trackers[t])
+        flags = self.env._last_flags
         if "climb" in self.kernel_skills:
-            flags = self.env._last_flags
             self.foot_slot.copy_(flags.foot_slot)
             self.nonfoot_slot.copy_(flags.nonfoot_slot)
+        if "carry" in self.kernel_skills:
+            self.hand_box.copy_(flags.hand_box)
+            self.box_support.copy_(flags.box_support)
         self.skills_replay()
         return dict(self.steps)
 
@@ -385,7 +437,7 @@ class EnvKernels:
                 a["skill_success"],
                 a["skill_fail"],
                 a["fall"],
-                a["grasped"],
+                a["plan_grasped"],
                 a["episode_steps"],
                 a["episode_length_buf"],
                 a["w_path_duration"],
@@ -450,7 +502,7 @@ class EnvKernels:
         torch.stack([results[s].success for s in names], 1, out=self.skill_success)
         torch.stack([results[s].fail for s in names], 1, out=self.skill_fail)
         self.fall.copy_(fall)
-        self.grasped.copy_(env.trackers["grasped"])
+        self.plan_grasped.copy_(env.trackers["grasped"])
         self.action.copy_(action)
         self.last_action.copy_(env.prev_action)
         self.plan_replay()

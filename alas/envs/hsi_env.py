@@ -12,7 +12,7 @@ An rsl_rl 5.5.1 ``VecEnv``. One control step (1 / 30 s) of :meth:`HSIEnv.step`:
 6. observation windows (``obs_builder``, with the ``height_scan``).
 
 Everything is batched torch on the simulator's device; nothing loops over worlds or syncs with the host. With
-``sim.env_kernels`` the Follow, Sit and Climb steps (2), the plan step and the regularisers (3), the resets (5) and the
+``sim.env_kernels`` the skill steps (2), the plan step and the regularisers (3), the resets (5) and the
 observations (6) run in Warp kernels instead (``env_kernels``, one captured graph each); the torch code is their
 reference.
 
@@ -256,13 +256,13 @@ class HSIEnv(VecEnv):
         self.episode_length_buf += 1
         self.episode_steps += 1
         flags = self._last_flags = self.contacts(sim.contact_geom, sim.contact_worldid, sim.nacon, self.num_envs)
-        stepped = {} if self.kernels is None else self.kernels.skill_steps()  # Follow, Sit, Climb in Warp
-        torch_skills = [name for name in self._plan_skills if name not in stepped]
-        ctx = self._context(flags) if torch_skills else None  # the torch path steps every skill in torch
-        results = {
-            name: stepped[name] if name in stepped else _SKILL_MODULES[name].step(ctx, getattr(self.cfg.skills, name))
-            for name in self._plan_skills
-        }
+        if self.kernels is not None:
+            results = self.kernels.skill_steps()  # the skills in Warp
+        else:
+            ctx = self._context(flags)
+            results = {
+                name: _SKILL_MODULES[name].step(ctx, getattr(self.cfg.skills, name)) for name in self._plan_skills
+            }
         for r in results.values():
             self.trackers.update(r.trackers)
         fall = flags.fall | sim.unstable

@@ -7,8 +7,9 @@ code that stays the reference:
 - ``reset`` with ``sizing`` and ``carry_start``: the masked reset maths (``HSIEnv._reset_worlds``, ``resets``,
   ``sizing``, ``carry_start``);
 - ``plan``: the plan state machine and its reward (``longhorizon.Plan.advance``, ``StepOutcome.reward``);
-- ``skills``: the Follow, Sit and Climb skill steps with the shared approach term, path interpolation and footprint
-  test (``tasks.follow``, ``tasks.sit``, ``tasks.climb``, ``tasks.approach``, ``tasks.context.path_at``);
+- ``skills``: the four skill steps with the shared approach term, ratchet, path interpolation and footprint test
+  (``tasks.follow``, ``tasks.carry``, ``tasks.climb``, ``tasks.sit``, ``tasks.approach``, ``tasks.ratchet``,
+  ``tasks.context.path_at``);
 - ``regularisers``: the reward's regularisers (``HSIEnv._regularisers``);
 - ``rotations``: the rotation helpers they share; ``replay``: bound tensors and captured launch sequences.
 

@@ -26,9 +26,10 @@ class Bindings:
 
     def add(self, name: str, getter: Callable[[], torch.Tensor], dtype=None) -> None:
         """Bind ``getter()``'s tensor as ``name``; ``dtype`` a Warp vector type viewing its last axis (wp.vec3 on
-        (..., 3)), else the tensor's scalar type."""
+        (..., 3)), else the tensor's scalar type. Each name is bound once."""
+        if name in self._getters:
+            raise ValueError(f"Bindings: {name!r} is already bound; a second tensor needs another name")
         self._getters[name] = (getter, dtype)
-        self.tensors.pop(name, None)
         self.version += 1
 
     def refresh(self) -> int:

@@ -1,12 +1,13 @@
-"""The Follow, Sit and Climb skill steps in Warp kernels: the counterparts of ``alas.envs.tasks.follow.step``,
-``alas.envs.tasks.sit.step`` and ``alas.envs.tasks.climb.step`` (torch, the reference), same rules and terms (see those
-modules' docstrings). The shared pieces are Warp functions: ``path_at`` (``tasks.context.path_at``, also read by the
-observation kernel), ``approach`` (``tasks.approach``; Carry calls the torch one) and ``over_footprint``
+"""The four skill steps in Warp kernels: the counterparts of ``alas.envs.tasks.follow.step``, ``sit.step``,
+``climb.step`` and ``carry.step`` (torch, the reference), same rules and terms (see those modules' docstrings). The
+shared pieces are Warp functions: ``path_at`` (``tasks.context.path_at``, also read by the observation kernel),
+``approach`` (``tasks.approach``), ``ratchet_prev`` (``tasks.ratchet``) and ``over_footprint``
 (``tasks.climb.over_top``).
 
 One thread per world. A kernel reads the current subtask (``k``, clamped to the plan's last one) of the env's per-world
 (N, K) state directly and the sim's state (``qpos`` 0:3 the pelvis, ``qvel`` 0:3 its linear velocity, ``xpos`` the
-body positions: Climb's ankles), Climb the step's contact flags too (``alas.envs.contacts.ContactFlags``, staged); it
+body positions: Climb's ankles, Carry's hands; the box's free joint at ``box_qpos`` / ``box_qvel``), Climb and Carry
+the step's contact flags too (``alas.envs.contacts.ContactFlags``, staged); it
 writes the weighted terms (sum = reward in [0, 1]), the success and failure tests, the trackers it owns and its
 metrics. World frame, metres, seconds, m/s.
 """
@@ -22,9 +23,15 @@ TERMS = {
     "follow": ("pos", "vel"),
     "sit": ("reach", "approach"),
     "climb": ("approach", "reach", "feet", "stand", "progress"),
+    "carry": ("walk", "approach", "hands", "lift", "carry", "progress", "place"),
 }
-TRACKERS = {"follow": ("follow_ok",), "sit": ("hold_sit",), "climb": ("hold_climb", "climb_best")}
-METRICS = {"follow": ("tracking_error",), "sit": (), "climb": ()}
+TRACKERS = {
+    "follow": ("follow_ok",),
+    "sit": ("hold_sit",),
+    "climb": ("hold_climb", "climb_best"),
+    "carry": ("grasped", "pushed", "carry_best"),
+}
+METRICS = {"follow": ("tracking_error",), "sit": (), "climb": (), "carry": ("box_to_target",)}
 
 
 @wp.func
@@ -47,6 +54,13 @@ def approach(pelvis: wp.vec3, pelvis_vel: wp.vec3, goal: wp.vec2, speed: float) 
     v_to = (pelvis_vel[0] * to[0] + pelvis_vel[1] * to[1]) / wp.max(dist, 1e-6)
     short = wp.max(speed - v_to, 0.0)
     return wp.where(dist < 0.5, 1.0, wp.exp(-2.0 * (short * short)))
+
+
+@wp.func
+def ratchet_prev(best: float, d: float) -> float:
+    """The closest distance reached so far for distance ``d`` against the ratchet ``best`` (inf before its first step):
+    the progress gain is ``clamp((prev - d) / step, 0, 1)`` and the new ratchet ``min(prev, d)``."""
+    return wp.where(wp.isinf(best), d, best)
 
 
 @wp.func
@@ -224,7 +238,7 @@ def climb_step(
     ok = foot_on and feet_over and over and high
     hold = wp.where(ok, hold_in[w] + dt, 0.0)
     d = wp.length(wp.vec3(target[0], target[1], top + standing_pelvis_height) - pelvis)
-    prev = wp.where(wp.isinf(best_in[w]), d, best_in[w])
+    prev = ratchet_prev(best_in[w], d)
     gain = wp.clamp((prev - d) / progress_step, 0.0, 1.0)
     foot_z = (foot_l[2] + foot_r[2]) / 2.0 - 0.08  # ankle bodies sit ~8 cm above the sole
     up = wp.clamp((pelvis[2] - top) / standing_pelvis_height, 0.0, 1.0)
@@ -245,3 +259,112 @@ def climb_step(
     fail_out[w] = crawl_fails and not only_feet
     hold_out[w] = hold
     best_out[w] = wp.min(prev, d)
+
+
+@wp.kernel
+def carry_step(
+    # Config (task.skills.carry):
+    lift: float,  # m of rise off the support, both hands on the box, that counts as a grasp
+    lift_target: float,  # m of rise that earns the full lift term
+    carry_height: float,  # m of rise above which the carry and progress terms pay
+    progress_step: float,  # m of new box ground per control step that earns the full progress term (carry_speed dt)
+    rest_speed: float,  # m/s, the box rests below it
+    tol: float,  # m (XY), the transport success radius
+    max_push: float,  # m the box may slide before a grasp (a kick) or on a support after it (a push)
+    drop_radius: float,  # m (XY) from the target beyond which a loose grasped box is dropped
+    near_box: float,  # m (XY, pelvis to box) within which the hands term pays
+    approach_speed: float,  # m/s
+    hands_k: float,  # 1/m^2 of the hands kernel
+    place_k: float,  # 1/m^2 of the put-down kernel
+    w_walk: float,  # term weights over their total
+    w_approach: float,
+    w_hands: float,
+    w_lift: float,
+    w_carry: float,
+    w_progress: float,
+    w_place: float,
+    dt: float,  # s per control step
+    box_qpos: int,  # qpos / qvel addresses of the box's free joint
+    box_qvel: int,
+    left_hand: int,  # body ids of the hands
+    right_hand: int,
+    # Sim:
+    qpos_in: wp.array2d[float],  # (N, nq)
+    qvel_in: wp.array2d[float],  # (N, nv)
+    xpos_in: wp.array2d[wp.vec3],  # (N, nbody) m
+    # Env state:
+    k_in: wp.array[wp.int64],  # (N,) current subtask (K once complete)
+    target_pos_in: wp.array2d[wp.vec3],  # (N, K) m, the box centre resting at the target
+    box_start_in: wp.array[wp.vec3],  # (N,) m, the box centre when the subtask started (z: the height it rested at)
+    hand_box_in: wp.array2d[wp.bool],  # (N, 2) left, right hand touching the box
+    box_support_in: wp.array[wp.bool],  # (N,) the box touching the floor or furniture
+    grasped_in: wp.array[wp.bool],  # (N,) the trackers before the step
+    pushed_in: wp.array[float],  # (N,) m
+    best_in: wp.array[float],  # (N,) m, the progress ratchet (inf before its first carried step)
+    # Out:
+    reward_out: wp.array[float],  # (N,)
+    walk_out: wp.array[float],  # (N,) weighted exp(-0.5 d^2) pelvis to box (XY), 1 once grasped
+    approach_out: wp.array[float],  # (N,) weighted approach kernel towards the box, 1 once grasped
+    hands_out: wp.array[float],  # (N,) weighted exp(-hands_k d^2) hands' midpoint to box centre, pelvis near the box
+    lift_out: wp.array[float],  # (N,) weighted rise over lift_target while held or carried, 1 grasped near the target
+    carry_out: wp.array[float],  # (N,) weighted exp(-0.5 d^2) box to target (XY) while carried, 1 grasped near it
+    progress_out: wp.array[float],  # (N,) weighted new box ground (the ratchet) while carried
+    place_out: wp.array[float],  # (N,) weighted exp(-place_k |box - target|^2) (3D) once grasped
+    success_out: wp.array[wp.bool],  # (N,) grasped, resting within tol of the target, not failed
+    fail_out: wp.array[wp.bool],  # (N,) kicked, dropped or pushed
+    grasped_out: wp.array[wp.bool],  # (N,) the trackers after the step
+    pushed_out: wp.array[float],  # (N,) m
+    best_out: wp.array[float],  # (N,) m
+    box_to_target_out: wp.array[float],  # (N,) m (XY)
+):
+    """Launch dim N: see the module docstring."""
+    w = wp.tid()
+    kc = wp.min(int(k_in[w]), target_pos_in.shape[1] - 1)
+    target = target_pos_in[w, kc]
+    start = box_start_in[w]
+    box = wp.vec3(qpos_in[w, box_qpos], qpos_in[w, box_qpos + 1], qpos_in[w, box_qpos + 2])
+    box_vel = wp.vec3(qvel_in[w, box_qvel], qvel_in[w, box_qvel + 1], qvel_in[w, box_qvel + 2])
+    pelvis = wp.vec3(qpos_in[w, 0], qpos_in[w, 1], qpos_in[w, 2])
+    pelvis_vel = wp.vec3(qvel_in[w, 0], qvel_in[w, 1], qvel_in[w, 2])
+    support = box_support_in[w]
+    both = hand_box_in[w, 0] and hand_box_in[w, 1]
+    lifted = box[2] - start[2]
+    grasped = grasped_in[w] or (both and not support and lifted >= lift)
+    loose = grasped and support and not both  # back on a support, not held
+    pushed = pushed_in[w] + wp.where(loose, wp.length(wp.vec2(box_vel[0], box_vel[1])) * dt, 0.0)
+    to_target = wp.length(wp.vec2(box[0] - target[0], box[1] - target[1]))
+    kicked = not grasped and wp.length(wp.vec2(box[0] - start[0], box[1] - start[1])) > max_push
+    dropped = loose and to_target > drop_radius
+    fail = kicked or dropped or pushed >= max_push
+    resting = support and wp.length(box_vel) < rest_speed
+
+    carried = grasped and not support and lifted >= carry_height
+    near_target = grasped and to_target <= 0.5
+    prev = ratchet_prev(best_in[w], to_target)
+    gain = wp.clamp((prev - to_target) / progress_step, 0.0, 1.0)
+    to_box = wp.length(wp.vec2(pelvis[0] - box[0], pelvis[1] - box[1]))
+    mid = wp.length(0.5 * (xpos_in[w, left_hand] + xpos_in[w, right_hand]) - box)
+    appr = approach(pelvis, pelvis_vel, wp.vec2(box[0], box[1]), approach_speed)
+    rise = wp.where(both or carried, wp.clamp(lifted / lift_target, 0.0, 1.0), 0.0)
+    off = box - target
+    t_walk = w_walk * wp.where(grasped, 1.0, wp.exp(-0.5 * (to_box * to_box)))
+    t_approach = w_approach * wp.where(grasped, 1.0, appr)
+    t_hands = w_hands * wp.where(to_box <= near_box, wp.exp(-hands_k * (mid * mid)), 0.0)
+    t_lift = w_lift * wp.where(near_target, 1.0, rise)
+    t_carry = w_carry * wp.where(near_target, 1.0, wp.where(carried, wp.exp(-0.5 * (to_target * to_target)), 0.0))
+    t_progress = w_progress * wp.where(carried, gain, 0.0)
+    t_place = w_place * wp.where(grasped, wp.exp(-place_k * wp.dot(off, off)), 0.0)
+    reward_out[w] = t_walk + t_approach + t_hands + t_lift + t_carry + t_progress + t_place
+    walk_out[w] = t_walk
+    approach_out[w] = t_approach
+    hands_out[w] = t_hands
+    lift_out[w] = t_lift
+    carry_out[w] = t_carry
+    progress_out[w] = t_progress
+    place_out[w] = t_place
+    success_out[w] = grasped and resting and to_target <= tol and not fail
+    fail_out[w] = fail
+    grasped_out[w] = grasped
+    pushed_out[w] = pushed
+    best_out[w] = wp.where(carried, wp.min(prev, to_target), best_in[w])
+    box_to_target_out[w] = to_target

@@ -47,7 +47,7 @@ def weighted(terms: dict, weights: dict) -> tuple[torch.Tensor, dict]:
 def approach(ctx, goal_xy: torch.Tensor, speed: float) -> torch.Tensor:
     """(N,) planar approach-speed kernel: ``exp(-2 (speed - v)^2)`` for the pelvis speed ``v`` (m/s) towards
     ``goal_xy`` (N, 2) (world frame) while below ``speed``, 1 at or above it and within 0.5 m of the goal. The
-    reference of ``alas.envs.kernels.skills.approach`` (Sit's and Climb's kernels; Carry calls this one)."""
+    reference of ``alas.envs.kernels.skills.approach``."""
     to = goal_xy - ctx.pelvis[:, :2]
     dist = torch.linalg.norm(to, dim=-1)
     v_to = (ctx.pelvis_vel[:, :2] * to).sum(-1) / dist.clamp_min(1e-6)

@@ -20,6 +20,8 @@ or it is carried, 1 once grasped near the target; ``carry`` exp(-0.5 d^2) box to
 while the box is carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` 1 once
 grasped within 0.5 m of the target; ``place`` exp(-place_k |box - target|^2) in 3D (the target is the box
 centre resting there), once grasped: it pays for lowering the box onto the target.
+
+With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.carry_step`` instead; ``step`` is its reference.
 """
 
 from __future__ import annotations
