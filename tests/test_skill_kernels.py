@@ -63,6 +63,19 @@ def assert_steps_close(a: dict[str, SkillStep], b: dict[str, SkillStep]) -> None
 # ---------------------------------------------------------------------------------- random states
 
 
+def compared_steps(pair, make_state, seeds):
+    """For each seed, both envs put into ``make_state(env, seed)`` and their skill steps compared; yields the kernel
+    env's steps (read before the next seed's state)."""
+    ref, ker = pair
+    sync(ref, ker)
+    for seed in seeds:
+        for env in pair:
+            make_state(env, seed)
+        a, b = skill_steps(ref), skill_steps(ker)
+        assert_steps_close(a, b)
+        yield b
+
+
 def random_skill_state(env, seed: int) -> None:
     """``random_state``, then straight noisy Follow paths (up to 1.5 m/s) with half the clocks just past their end;
     the pelvis near the path's current point (even worlds) or over the current target's seat near its footprint's
@@ -97,14 +110,8 @@ def random_skill_state(env, seed: int) -> None:
 def test_skill_steps_match_the_reference_on_random_states(lh1):
     """Random states near the paths and the seats (subtasks of every skill, done plans too): Follow's and Sit's
     rewards, terms, success, failure, trackers and metrics agree; successes, failures and both test outcomes occur."""
-    ref, ker = lh1
-    sync(ref, ker)
     counts = torch.zeros(5)
-    for seed in range(8):
-        for env in lh1:
-            random_skill_state(env, seed)
-        a, b = skill_steps(ref), skill_steps(ker)
-        assert_steps_close(a, b)
+    for b in compared_steps(lh1, random_skill_state, range(8)):
         f, st = b["follow"], b["sit"]
         counts += torch.stack(
             [f.success.sum(), f.fail.sum(), (f.trackers["follow_ok"] & ~f.success).sum(), st.success.sum()]
@@ -124,6 +131,19 @@ def _put_pelvis(env, pos: torch.Tensor, vel: torch.Tensor) -> None:
     qpos[:, 7 : 7 + env.num_actions] = env.stand_q
     qvel[:, :3] = vel
     s.reset_worlds(torch.ones(env.num_envs, dtype=torch.bool), qpos, qvel)
+
+
+def _at_slot(env, skill: str, slot: int, target: torch.Tensor, dims: torch.Tensor) -> int:
+    """Every world at ``skill``'s subtask (returned), its target ``target`` (3,) on the furniture of ``slot``, which
+    stands at (1, 1) turned 90 deg with sides ``dims`` (3,) m."""
+    k = env.plan.skills.index(skill)
+    env.state.k.fill_(k)
+    env.w_target_slot[:, k] = slot
+    env.w_target_pos[:, k] = target
+    env.w_slot_pos[:, slot] = torch.tensor([1.0, 1.0, 0.0])
+    env.w_slot_yaw[:, slot] = math.pi / 2
+    env.w_slot_dims[:, slot] = dims
+    return k
 
 
 def test_follow_of_hand_built_states(lh1):
@@ -181,13 +201,7 @@ def test_sit_of_hand_built_states(lh1):
     hold = torch.tensor([0.48, 0.3, 0.3, 0.1, 0.3, 0.0])
     out = []
     for env in lh1:
-        k = env.plan.skills.index("sit")
-        env.state.k.fill_(k)
-        env.w_target_slot[:, k] = chair
-        env.w_target_pos[:, k] = torch.tensor([1.0, 1.0, 0.45])
-        env.w_slot_pos[:, chair] = torch.tensor([1.0, 1.0, 0.0])
-        env.w_slot_yaw[:, chair] = math.pi / 2
-        env.w_slot_dims[:, chair] = torch.tensor([0.5, 0.4, 0.45])
+        _at_slot(env, "sit", chair, torch.tensor([1.0, 1.0, 0.45]), torch.tensor([0.5, 0.4, 0.45]))
         _put_pelvis(env, pelvis, vel)
         env.trackers["hold_sit"] = hold.clone()
         out.append(skill_steps(env))
@@ -260,16 +274,11 @@ def test_climb_matches_the_reference_on_random_states(lh1):
     failure and trackers agree (the other kernel skills' too); successes, failures and both outcomes of the hold,
     crawl, foot-down and height tests, of the feet and stand conditions and of the ratchet (no, part and full gain)
     occur."""
-    ref, ker = lh1
-    sync(ref, ker)
+    ker = lh1[1]
     cfg, k, plat = ker.cfg.skills.climb, ker.plan.skills.index("climb"), SLOT_ID["platform"]
     w_progress = cfg.weights["progress"] / sum(cfg.weights.values())
     counts = torch.zeros(15)
-    for seed in range(12):
-        for env in lh1:
-            random_climb_state(env, seed)
-        a, b = skill_steps(ref), skill_steps(ker)
-        assert_steps_close(a, b)
+    for b in compared_steps(lh1, random_climb_state, range(12)):
         c, only_feet = b["climb"], ~b["climb"].fail
         held, progress = c.trackers["hold_climb"], c.terms["progress"]
         foot_on = ker._last_flags.foot_slot[:, :, plat].any(-1)
@@ -308,13 +317,7 @@ def test_climb_of_hand_built_states(pair, request):
     hold = torch.tensor([0.48, 0.3, 0.48, 0.48, 0.48, 0.0])
     out = []
     for env in pair:
-        k = env.plan.skills.index("climb")
-        env.state.k.fill_(k)
-        env.w_target_slot[:, k] = plat
-        env.w_target_pos[:, k] = torch.tensor([1.0, 1.0, 0.4])
-        env.w_slot_pos[:, plat] = torch.tensor([1.0, 1.0, 0.0])
-        env.w_slot_yaw[:, plat] = math.pi / 2
-        env.w_slot_dims[:, plat] = torch.tensor([1.2, 0.8, 0.4])
+        k = _at_slot(env, "climb", plat, torch.tensor([1.0, 1.0, 0.4]), torch.tensor([1.2, 0.8, 0.4]))
         _put_pelvis(env, pelvis, vel)
         flags = env._last_flags
         foot, other = torch.zeros_like(flags.foot_slot), torch.zeros_like(flags.nonfoot_slot)
@@ -410,18 +413,12 @@ def test_carry_matches_the_reference_on_random_states(lh1):
     """Random boxes, targets, poses, contacts and trackers (``random_carry_state``): Carry's reward, terms, success,
     failure, trackers and metrics agree (the other skills' too); successes, failures, new grasps, carried and
     near-target boxes, the hands term paid and not, and the ratchet's no, part and full gain all occur."""
-    ref, ker = lh1
-    sync(ref, ker)
+    ker = lh1[1]
     cfg = ker.cfg.skills.carry
     w_progress = cfg.weights["progress"] / sum(cfg.weights.values())
     counts = torch.zeros(10)
-    for seed in range(16):
-        for env in lh1:
-            random_carry_state(env, seed)
-        grasped_before = ker.trackers["grasped"].clone()
-        a, b = skill_steps(ref), skill_steps(ker)
-        assert_steps_close(a, b)
-        c = b["carry"]
+    for b in compared_steps(lh1, random_carry_state, range(16)):
+        c, grasped_before = b["carry"], ker.trackers["grasped"]  # the kernels do not write the env's trackers
         progress, hands = c.terms["progress"], c.terms["hands"]
         counts += torch.stack(
             [c.success.sum(), c.fail.sum(), (c.trackers["grasped"] & ~grasped_before).sum()]

@@ -41,6 +41,7 @@ class EnvKernels:
     """The kernel path of ``env`` (an ``HSIEnv`` built up to its first reset); see the module docstring."""
 
     PELVIS_BODY = 1  # the humanoid's root body (its free joint opens qpos)
+    TARGET_FURNITURE = ("w_target_slot", "w_target_pos", "w_slot_pos", "w_slot_yaw", "w_slot_dims")  # Sit's, Climb's
 
     def __init__(self, env):
         self.env = env
@@ -252,22 +253,12 @@ class EnvKernels:
                     a["sub_t0"],
                     a["w_path"],
                     a["w_path_duration"],
-                    a["follow_ok.in"],
+                    *(a[f"{t}.in"] for t in skills.TRACKERS["follow"]),
                 ],
-                outputs=[
-                    a["follow.reward"],
-                    a["follow.pos"],
-                    a["follow.vel"],
-                    a["follow.success"],
-                    a["follow.fail"],
-                    a["follow_ok"],
-                    a["tracking_error"],
-                ],
+                outputs=self._outputs(a, "follow"),
             )
         if "sit" in self.kernel_skills:
             cfg = env.cfg.skills.sit
-            weights = dict(cfg.weights)
-            total = sum(weights.values())
             lo, hi = (float(x) for x in cfg.band)
             wp.launch(
                 skills.sit_step,
@@ -279,32 +270,18 @@ class EnvKernels:
                     float(cfg.margin),
                     float(cfg.hold_s),
                     float(cfg.approach_speed),
-                    weights["reach"] / total,
-                    weights["approach"] / total,
+                    *self._weights("sit"),
                     dt,
                     s.qpos,
                     s.qvel,
                     a["k"],
-                    a["w_target_slot"],
-                    a["w_target_pos"],
-                    a["w_slot_pos"],
-                    a["w_slot_yaw"],
-                    a["w_slot_dims"],
-                    a["hold_sit.in"],
+                    *(a[name] for name in self.TARGET_FURNITURE),
+                    *(a[f"{t}.in"] for t in skills.TRACKERS["sit"]),
                 ],
-                outputs=[
-                    a["sit.reward"],
-                    a["sit.reach"],
-                    a["sit.approach"],
-                    a["sit.success"],
-                    a["sit.fail"],
-                    a["hold_sit"],
-                ],
+                outputs=self._outputs(a, "sit"),
             )
         if "climb" in self.kernel_skills:
             cfg = env.cfg.skills.climb
-            weights = dict(cfg.weights)
-            total = sum(weights.values())
             h = float(env.standing_pelvis_height)
             wp.launch(
                 skills.climb_step,
@@ -315,7 +292,7 @@ class EnvKernels:
                     float(cfg.approach_speed),
                     float(cfg.progress_speed) * dt,
                     bool(cfg.crawl_fails),
-                    *(weights[t] / total for t in skills.TERMS["climb"]),
+                    *self._weights("climb"),
                     h,
                     dt,
                     *self.foot_bodies,
@@ -323,29 +300,15 @@ class EnvKernels:
                     s.qvel,
                     s.xpos,
                     a["k"],
-                    a["w_target_slot"],
-                    a["w_target_pos"],
-                    a["w_slot_pos"],
-                    a["w_slot_yaw"],
-                    a["w_slot_dims"],
+                    *(a[name] for name in self.TARGET_FURNITURE),
                     a["foot_slot"],
                     a["nonfoot_slot"],
-                    a["hold_climb.in"],
-                    a["climb_best.in"],
+                    *(a[f"{t}.in"] for t in skills.TRACKERS["climb"]),
                 ],
-                outputs=[
-                    a["climb.reward"],
-                    *(a[f"climb.{t}"] for t in skills.TERMS["climb"]),
-                    a["climb.success"],
-                    a["climb.fail"],
-                    a["hold_climb"],
-                    a["climb_best"],
-                ],
+                outputs=self._outputs(a, "climb"),
             )
         if "carry" in self.kernel_skills:
             cfg = env.cfg.skills.carry
-            weights = dict(cfg.weights)
-            total = sum(weights.values())
             wp.launch(
                 skills.carry_step,
                 dim=n,
@@ -362,7 +325,7 @@ class EnvKernels:
                     float(cfg.approach_speed),
                     float(cfg.hands_k),
                     float(cfg.place_k),
-                    *(weights[t] / total for t in skills.TERMS["carry"]),
+                    *self._weights("carry"),
                     dt,
                     int(env.ids.box_qpos),
                     int(env.ids.box_qvel),
@@ -375,21 +338,27 @@ class EnvKernels:
                     a["box_start"],
                     a["hand_box"],
                     a["box_support"],
-                    a["grasped.in"],
-                    a["pushed.in"],
-                    a["carry_best.in"],
+                    *(a[f"{t}.in"] for t in skills.TRACKERS["carry"]),
                 ],
-                outputs=[
-                    a["carry.reward"],
-                    *(a[f"carry.{t}"] for t in skills.TERMS["carry"]),
-                    a["carry.success"],
-                    a["carry.fail"],
-                    a["grasped"],
-                    a["pushed"],
-                    a["carry_best"],
-                    a["box_to_target"],
-                ],
+                outputs=self._outputs(a, "carry"),
             )
+
+    def _weights(self, name: str) -> list[float]:
+        """``task.skills.<name>.weights`` over their total in the kernel's term order (as ``tasks.weighted``)."""
+        w = dict(getattr(self.env.cfg.skills, name).weights)
+        return [w[t] / sum(w.values()) for t in skills.TERMS[name]]
+
+    @staticmethod
+    def _outputs(a: dict, name: str) -> list:
+        """A skill kernel's outputs in its order: reward, terms, success, failure, trackers, metrics."""
+        return [
+            a[f"{name}.reward"],
+            *(a[f"{name}.{t}"] for t in skills.TERMS[name]),
+            a[f"{name}.success"],
+            a[f"{name}.fail"],
+            *(a[t] for t in skills.TRACKERS[name]),
+            *(a[t] for t in skills.METRICS[name]),
+        ]
 
     def skill_steps(self) -> dict[str, SkillStep]:
         """The ``SkillStep`` of each plan skill (name -> step, plan order), as their torch ``step`` computes it from the
