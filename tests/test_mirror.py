@@ -28,7 +28,7 @@ D_CRIT = sum(d for _, d in CRITIC_FIELDS)
 
 @pytest.fixture(scope="module")
 def mirror():
-    return Mirror(FIELDS, G, "cpu")
+    return Mirror(FIELDS, G, "cpu", CRITIC_FIELDS)
 
 
 def random_obs(n=5, t=8, seed=0):

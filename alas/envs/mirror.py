@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, field_slices
+from alas.envs.observations import SELF_FIELDS, field_slices
 
 
 def _mirror_name(b: str) -> str:
@@ -82,9 +82,9 @@ AXIAL = (-1.0, 1.0, -1.0)
 
 
 class Mirror:
-    """Mirror maps for the env's observation layout (``env_fields``) on ``device``."""
+    """Mirror maps for the env's observation layout (``env_fields``, ``critic_fields``) on ``device``."""
 
-    def __init__(self, env_fields, grid: int, device, critic_fields=CRITIC_FIELDS):
+    def __init__(self, env_fields, grid: int, device, critic_fields):
         b = _Builder()
         s = field_slices(SELF_FIELDS)
         b.same(s["root_height"]), b.vec(s["root_rot"], ROT6D), b.vec(s["root_linvel"], POLAR)

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict
 
-from alas.envs.observations import CRITIC_FIELDS, History, ordered
+from alas.envs.observations import PLAN_PROGRESS_FIELD, History, ordered
 from alas.envs.rotations import mat_heading, mat_to_6d, quat_to_mat, yaw_mat
 from alas.envs.scene import SLOT_ID, SceneIds
 from alas.envs.sim import BatchedSim
@@ -39,9 +39,10 @@ class ObsBuilder:
         ids: SceneIds,
         path_dt: float,
         device,
-        critic=CRITIC_FIELDS,
+        critic: tuple,
     ):
         self.critic_fields = tuple(critic)
+        self._plan_progress = PLAN_PROGRESS_FIELD in self.critic_fields
         self.history = History(n, history, waypoints, grid, device)
         self.body_ids, self.num_joints, self.path_dt = body_ids, num_joints, path_dt
         # bodies whose rotation matrices are read (pelvis, box); a device tensor, so no host copy per step
@@ -62,7 +63,7 @@ class ObsBuilder:
         box_mass: torch.Tensor,
         height_map: Callable[[torch.Tensor], torch.Tensor],
         refill: torch.Tensor,
-        plan_progress: torch.Tensor | None = None,
+        plan_progress: torch.Tensor,
     ) -> TensorDict:
         """The observations after this step: ``ctx`` the current subtask's state, ``skill`` (N,) its skill id,
         ``subtask_left`` / ``episode_left`` (N,) s of time left, ``box_mass`` (N,) kg, ``height_map(yaw)`` -> (N, G^2);
@@ -118,9 +119,7 @@ class ObsBuilder:
             "episode_time_left": episode_left[:, None],
             "path_progress": (ctx.sub_t / ctx.path_duration.clamp_min(1e-3)).clamp(0, 1)[:, None],
         }
-        if any(name == "plan_progress" for name, _ in self.critic_fields):
-            if plan_progress is None:
-                raise ValueError("the critic has plan_progress: pass plan_progress (N,)")
+        if self._plan_progress:
             crit["plan_progress"] = plan_progress[:, None]
         critic = ordered(self.critic_fields, crit)
         return TensorDict(

@@ -18,7 +18,7 @@ import warp as wp
 from alas.envs.kernels.height import surface_above_pelvis
 from alas.envs.kernels.rotations import heading, quat_axis_x, quat_axis_y, quat_rotate
 from alas.envs.kernels.skills import path_at
-from alas.envs.observations import CRITIC_FIELDS, SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
+from alas.envs.observations import SELF_FIELDS, SELF_RAW_FIELDS, env_fields, env_raw_fields, field_slices
 
 # item kinds (the arg column: joint, body, skill, grid cell, component, waypoint or hand index)
 ROOT_HEIGHT, JOINT_POS, JOINT_VEL, ROOT_ROT_X, ROOT_ROT_Y, ROOT_LINVEL, ROOT_ANGVEL, BODY_POS = range(8)
@@ -58,7 +58,7 @@ _CRITIC_KINDS = {
 }
 
 
-def item_table(num_waypoints: int, grid: int, critic=CRITIC_FIELDS) -> np.ndarray:
+def item_table(num_waypoints: int, grid: int, critic) -> np.ndarray:
     """(J, 6) int32 items of the self, env and critic groups (``critic`` the critic frame's fields,
     ``observations.critic_fields``): kind, arg, group, column in the raw frame, column in the output frame, width
     (1, 2 or 3 values; 2 and 3 are turned by the heading)."""

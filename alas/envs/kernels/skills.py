@@ -1,15 +1,14 @@
 """The four skill steps in Warp kernels: the counterparts of ``alas.envs.tasks.follow.step``, ``sit.step``,
 ``climb.step`` and ``carry.step`` (torch, the reference), same rules and terms (see those modules' docstrings). The
 shared pieces are Warp functions: ``path_at`` (``tasks.context.path_at``, also read by the observation kernel),
-``approach`` (``tasks.approach``), ``ratchet_prev`` (``tasks.ratchet``) and ``over_footprint``
+``approach`` (``tasks.approach``), ``ratchet`` (``tasks.ratchet``) and ``over_footprint``
 (``tasks.climb.over_top``).
 
 One thread per world. A kernel reads the current subtask (``k``, clamped to the plan's last one) of the env's per-world
 (N, K) state directly and the sim's state (``qpos`` 0:3 the pelvis, ``qvel`` 0:3 its linear velocity, ``xpos`` the
 body positions: Climb's ankles, Carry's hands; the box's free joint at ``box_qpos`` / ``box_qvel``), Climb and Carry
-the step's contact flags too (``alas.envs.contacts.ContactFlags``, staged); it
-writes the weighted terms (sum = reward in [0, 1]), the success and failure tests, the trackers it owns and its
-metrics. World frame, metres, seconds, m/s.
+the step's contact flags too (``alas.envs.contacts.ContactFlags``, staged); it writes the weighted terms (sum = reward
+in [0, 1]), the success and failure tests, the trackers it owns and its metrics. World frame, metres, seconds, m/s.
 """
 
 from __future__ import annotations
@@ -57,10 +56,11 @@ def approach(pelvis: wp.vec3, pelvis_vel: wp.vec3, goal: wp.vec2, speed: float) 
 
 
 @wp.func
-def ratchet_prev(best: float, d: float) -> float:
-    """The closest distance reached so far for distance ``d`` against the ratchet ``best`` (inf before its first step):
-    the progress gain is ``clamp((prev - d) / step, 0, 1)`` and the new ratchet ``min(prev, d)``."""
-    return wp.where(wp.isinf(best), d, best)
+def ratchet(best: float, d: float, step: float) -> wp.vec2:
+    """Best-so-far progress for distance ``d`` (m) against the closest distance reached so far ``best`` (inf before
+    the first step): (gain, new best), the gain ``best - d`` clamped to [0, ``step``] over ``step``."""
+    prev = wp.where(wp.isinf(best), d, best)
+    return wp.vec2(wp.clamp((prev - d) / step, 0.0, 1.0), wp.min(prev, d))
 
 
 @wp.func
@@ -238,8 +238,7 @@ def climb_step(
     ok = foot_on and feet_over and over and high
     hold = wp.where(ok, hold_in[w] + dt, 0.0)
     d = wp.length(wp.vec3(target[0], target[1], top + standing_pelvis_height) - pelvis)
-    prev = ratchet_prev(best_in[w], d)
-    gain = wp.clamp((prev - d) / progress_step, 0.0, 1.0)
+    gain_best = ratchet(best_in[w], d, progress_step)
     foot_z = (foot_l[2] + foot_r[2]) / 2.0 - 0.08  # ankle bodies sit ~8 cm above the sole
     up = wp.clamp((pelvis[2] - top) / standing_pelvis_height, 0.0, 1.0)
     vel = wp.vec3(qvel_in[w, 0], qvel_in[w, 1], qvel_in[w, 2])
@@ -248,7 +247,7 @@ def climb_step(
     dz = foot_z - top
     feet = w_feet * wp.where(only_feet and feet_over, wp.exp(-50.0 * (dz * dz)), 0.0)
     stand = w_stand * wp.where(over and only_feet, up, 0.0)
-    progress = w_progress * gain
+    progress = w_progress * gain_best[0]
     reward_out[w] = appr + reach + feet + stand + progress
     approach_out[w] = appr
     reach_out[w] = reach
@@ -258,7 +257,7 @@ def climb_step(
     success_out[w] = hold >= hold_s
     fail_out[w] = crawl_fails and not only_feet
     hold_out[w] = hold
-    best_out[w] = wp.min(prev, d)
+    best_out[w] = gain_best[1]
 
 
 @wp.kernel
@@ -340,8 +339,7 @@ def carry_step(
 
     carried = grasped and not support and lifted >= carry_height
     near_target = grasped and to_target <= 0.5
-    prev = ratchet_prev(best_in[w], to_target)
-    gain = wp.clamp((prev - to_target) / progress_step, 0.0, 1.0)
+    gain_best = ratchet(best_in[w], to_target, progress_step)
     to_box = wp.length(wp.vec2(pelvis[0] - box[0], pelvis[1] - box[1]))
     mid = wp.length(0.5 * (xpos_in[w, left_hand] + xpos_in[w, right_hand]) - box)
     appr = approach(pelvis, pelvis_vel, wp.vec2(box[0], box[1]), approach_speed)
@@ -352,7 +350,7 @@ def carry_step(
     t_hands = w_hands * wp.where(to_box <= near_box, wp.exp(-hands_k * (mid * mid)), 0.0)
     t_lift = w_lift * wp.where(near_target, 1.0, rise)
     t_carry = w_carry * wp.where(near_target, 1.0, wp.where(carried, wp.exp(-0.5 * (to_target * to_target)), 0.0))
-    t_progress = w_progress * wp.where(carried, gain, 0.0)
+    t_progress = w_progress * wp.where(carried, gain_best[0], 0.0)
     t_place = w_place * wp.where(grasped, wp.exp(-place_k * wp.dot(off, off)), 0.0)
     reward_out[w] = t_walk + t_approach + t_hands + t_lift + t_carry + t_progress + t_place
     walk_out[w] = t_walk
@@ -366,5 +364,5 @@ def carry_step(
     fail_out[w] = fail
     grasped_out[w] = grasped
     pushed_out[w] = pushed
-    best_out[w] = wp.where(carried, wp.min(prev, to_target), best_in[w])
+    best_out[w] = wp.where(carried, gain_best[1], best_in[w])
     box_to_target_out[w] = to_target

@@ -58,6 +58,7 @@ def ratchet(best: torch.Tensor, d: torch.Tensor, step: float) -> tuple[torch.Ten
     """Best-so-far progress: ``(reward, new_best)`` for distance ``d`` (N,) against the closest distance reached
     so far ``best`` (N,; inf before the first step). The reward is the new ground gained, ``best - d`` clamped to
     [0, ``step``] and divided by ``step`` (m per control step that earns 1), so pacing back and forth earns nothing.
+    The reference of ``alas.envs.kernels.skills.ratchet``.
     """
     prev = torch.where(torch.isinf(best), d, best)
     return ((prev - d) / step).clamp(0.0, 1.0), torch.minimum(prev, d)
