@@ -189,6 +189,7 @@ class CarrySkillConfig:
     rest_speed: float = MISSING
     tol: float = MISSING
     max_push: float = MISSING
+    max_kick: float = MISSING
     drop_radius: float = MISSING
     carry_height: float = MISSING
     carry_speed: float = MISSING
@@ -293,7 +294,8 @@ class TaskConfig:
 @dataclass
 class ModelConfig:
     """Keys every ``cfg/model/*.yaml`` has; each model's schema below adds its own. Further actor constructor
-    arguments (``std_type``, ``critic_<arg>``) can be appended with ``+model.<key>=``."""
+    arguments (``std_type``, ``critic_<arg>``) and ``max_std`` (an upper clamp of the learned action std) can be
+    appended with ``+model.<key>=``."""
 
     name: str = MISSING
     obs_groups: dict[str, list[str]] = MISSING

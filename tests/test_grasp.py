@@ -114,7 +114,8 @@ def test_switching_rules():
     env = weld_env(seed=1)
     g = env.grasp
     yes, no = torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
-    far, near = torch.full((N,), 5.0), torch.full((N,), 0.05)
+    far, near = torch.tensor([5.0, 0.0, 0.0]).expand(N, 3), torch.tensor([0.1, 0.1, 0.2]).expand(N, 3)
+    high, beside = torch.tensor([0.1, 0.1, 0.3]).expand(N, 3), torch.tensor([0.2, 0.1, 0.0]).expand(N, 3)
 
     g.update(no, yes, no, far, no, no)  # leaving the Carry subtask lets go
     assert not g.engaged.any() and not g.eq_active.any()
@@ -130,7 +131,11 @@ def test_switching_rules():
     torch.testing.assert_close(g.gap0, g._hand_gap())
     g.update(yes, no, no, far, no, no)  # losing contact alone does not let go
     assert g.engaged.all()
-    g.update(yes, yes, no, near, no, no)  # at the target: let go, and no new grasp there
+    assert (g.tol, g.release) == (pytest.approx(0.2), pytest.approx(0.25))
+    g.update(yes, yes, no, high, no, no)  # over the target but 0.3 m above its resting height: held
+    g.update(yes, yes, no, beside, no, no)  # low but 0.22 m (XY) off the target: held
+    assert g.engaged.all()
+    g.update(yes, yes, no, near, no, no)  # within tol of the target, 0.2 m above its rest: let go, no new grasp
     assert not g.engaged.any()
     g.update(yes, yes, no, near, no, no)
     assert not g.engaged.any()

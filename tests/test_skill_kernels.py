@@ -430,15 +430,15 @@ def test_carry_matches_the_reference_on_random_states(lh1):
 
 
 def test_carry_of_hand_built_states(lh1):
-    """The box's start at (0, 0, 0.3), the target (1, 0, 0.3); upright humanoids in the standing pose. World 0 lifts
-    the box 0.15 m with both hands, off its support (a new grasp; carried, the ratchet's first step gains nothing),
-    pelvis 0.3 m behind it. World 1 kicked the box 0.35 m without a grasp (fails), standing still 0.85 m from it: walk
-    exp(-0.5 x 0.85^2), approach exp(-2), no hands term. World 2 let the grasped box down 0.7 m from the target,
-    sliding at 0.3 m/s (dropped: fails, pushed 0.1 m + 0.3 m/s dt). World 3 holds the grasped box resting 0.14 m from
-    the target (succeeds; lift and carry full near the target). World 4 slides the grasped box on its support with one
-    hand at 0.6 m/s, 0.2 m from the target, pushed 0.29 m before (fails: 0.29 + 0.6 dt >= 0.3). World 5 carries it
-    0.2 m up, 0.6 m from the target, 2 cm closer than its best: progress 0.02 / (carry_speed dt). Both envs give these
-    answers."""
+    """The box's start at (0, 0, 0.3), the target (1, 0, 0.3); upright humanoids in the standing pose. World 0
+    lifts the box 0.15 m with both hands, off its support (a new grasp; carried, the ratchet's first step gains
+    nothing), pelvis 0.3 m behind it. World 1 kicked the box 1.05 m from its start (-0.7, 0, 0.3) without a
+    grasp (fails), standing still 0.85 m from it: walk exp(-0.5 x 0.85^2), approach exp(-2), no hands term.
+    World 2 let the grasped box down 0.7 m from the target, sliding at 0.3 m/s (dropped: fails, pushed 0.1 m +
+    0.3 m/s dt). World 3 holds the grasped box resting 0.14 m from the target (succeeds; lift and carry full
+    near the target). World 4 slides the grasped box on its support with one hand at 0.6 m/s, 0.2 m from the
+    target, pushed 0.29 m before (fails: 0.29 + 0.6 dt >= 0.3). World 5 carries it 0.2 m up, 0.6 m from the
+    target, 2 cm closer than its best: progress 0.02 / (carry_speed dt). Both envs give these answers."""
     sync(*lh1)
     pelvis = torch.tensor(
         [[-0.3, 0.0, 0.9], [-0.5, 0.0, 0.9], [-0.5, 0.0, 0.9], [0.5, 0.1, 0.9], [0.2, 0.0, 0.9], [0.0, 0.0, 0.9]]
@@ -460,6 +460,7 @@ def test_carry_of_hand_built_states(lh1):
         env.state.k.fill_(k)
         env.w_target_pos[:, k] = torch.tensor([1.0, 0.0, 0.3])
         env.box_start.copy_(torch.tensor([0.0, 0.0, 0.3]).expand(N, 3))
+        env.box_start[1, 0] = -0.7
         _put_box(env, pelvis, box, box_vel)
         env._last_flags = dataclasses.replace(env._last_flags, hand_box=hand_box, box_support=support)
         env.trackers["grasped"], env.trackers["pushed"] = grasped.clone(), pushed.clone()
@@ -469,7 +470,8 @@ def test_carry_of_hand_built_states(lh1):
     env = lh1[0]
     cfg, dt = env.cfg.skills.carry, env.dt
     assert (cfg.lift, cfg.lift_target, cfg.carry_height, cfg.rest_speed, cfg.tol) == (0.05, 0.25, 0.1, 0.1, 0.2)
-    assert (cfg.max_push, cfg.drop_radius, cfg.near_box, cfg.approach_speed) == (0.3, 0.5, 0.7, 1.0)
+    assert (cfg.max_push, cfg.max_kick, cfg.drop_radius, cfg.near_box) == (0.3, 1.0, 0.5, 0.7)
+    assert cfg.approach_speed == 1.0
     total = sum(cfg.weights.values())
     w = {t: cfg.weights[t] / total for t in cfg.weights}
     target = torch.tensor([1.0, 0.0, 0.3])

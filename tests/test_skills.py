@@ -401,7 +401,7 @@ def _carry_step(ctx, cfg, box, vel, hands, support):
 
 def test_carry_lift_carry_place(skills):
     """World 0 lifts, carries and places: success. World 1 slides the box along the floor without a grasp: a
-    kick, which fails once the box is more than max_push from its start."""
+    kick, which fails once the box is more than max_kick from its start."""
     cfg = skills.carry
     ctx = carry_ctx(2)
     both, none = [True, True], [False, False]
@@ -418,20 +418,24 @@ def test_carry_lift_carry_place(skills):
     # 2. world 0 raises it 3 cm (below lift = 5 cm): not yet a grasp; world 1's box slid 0.1 m
     step([0, 0, 0.23], [0.1, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
     assert ctx.tr["grasped"].tolist() == [False, False] and fail[-1] == [False, False]
-    # 3. lifted 10 cm, both hands, no support: grasp latched; world 1's box at 0.31 m from its start: kicked
-    step([0, 0, 0.3], [0.31, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
+    # 3. world 1's box at 0.9 m from its start: nudged, not yet kicked
+    step([0, 0, 0.23], [0.9, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
+    assert fail[-1] == [False, False]
+    # 4. lifted 10 cm, both hands, no support: grasp latched; world 1's box at 1.01 m from its start: kicked
+    assert cfg.max_kick == pytest.approx(1.0)
+    step([0, 0, 0.3], [1.01, 0, 0.2], [0, 0, 0.5], [1.5, 0, 0], both, none, False, True)
     assert ctx.tr["grasped"].tolist() == [True, False]
     assert fail[-1] == [False, True]
-    # 4. carried through the air to the target
+    # 5. carried through the air to the target
     for i in range(1, 20):
-        step([3.0 * i / 20, 0, 0.3], [0.31, 0, 0.2], [1.0, 0, 0], [0, 0, 0], both, none, False, True)
+        step([3.0 * i / 20, 0, 0.3], [1.01, 0, 0.2], [1.0, 0, 0], [0, 0, 0], both, none, False, True)
     assert ctx.tr["carry_best"][0].item() == pytest.approx(3.0 / 20, abs=1e-5)  # the closest it came
     assert not any(s[0] for s in succ) and not any(f[0] for f in fail)
-    # 5. put down on the target, hands still on it, not yet at rest (0.3 m/s): no success
-    step([3.05, 0, 0.2], [0.31, 0, 0.2], [0.3, 0, 0], [0, 0, 0], both, none, True, True)
+    # 6. put down on the target, hands still on it, not yet at rest (0.3 m/s): no success
+    step([3.05, 0, 0.2], [1.01, 0, 0.2], [0.3, 0, 0], [0, 0, 0], both, none, True, True)
     assert succ[-1] == [False, False]
-    # 6. at rest within tol (5 cm off), hands off: success; never pushed (it did not slide without hands)
-    step([3.05, 0, 0.2], [0.31, 0, 0.2], [0, 0, 0], [0, 0, 0], none, none, True, True)
+    # 7. at rest within tol (5 cm off), hands off: success; never pushed (it did not slide without hands)
+    step([3.05, 0, 0.2], [1.01, 0, 0.2], [0, 0, 0], [0, 0, 0], none, none, True, True)
     assert succ[-1] == [True, False] and fail[-1] == [False, True]
     assert ctx.tr["pushed"][0].item() == pytest.approx(0.0, abs=1e-6)
 

@@ -320,6 +320,7 @@ class EnvKernels:
                     float(cfg.rest_speed),
                     float(cfg.tol),
                     float(cfg.max_push),
+                    float(cfg.max_kick),
                     float(cfg.drop_radius),
                     float(cfg.near_box),
                     float(cfg.approach_speed),

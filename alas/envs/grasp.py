@@ -6,14 +6,14 @@ switches both on in a world when, in its Carry subtask, both hands touch the box
 physical lift that the grasp test also needs), or when the episode starts with the box held; each weld then keeps
 the box at the pose relative to its hand that it had at that moment (written into the world's ``eq_data``: the
 relative position in the hand's frame and the relative quaternion, anchor at the box origin). Both switch off when
-the box centre comes within ``weld_release`` m of its target (3D: the target is the centre of the box resting
-there), when the hands spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its
-hands), or when the world leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start
-switches them on again. No new grasp starts within ``weld_release`` of the target or while the hands are still
-spread from the last one.
+the box is over its target (within ``tol`` m, XY) and at most ``weld_release`` m above its resting height there
+(the target is the centre of the box resting there: the box is set down, or let go just above it), when the hands
+spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its hands), or when the world
+leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start switches them on again. No
+new grasp starts there or while the hands are still spread from the last one.
 
-``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field (``sim.per_world_fields``);
-every update is masked torch maths on their views, with no host synchronisation.
+``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field
+(``sim.per_world_fields``); every update is masked torch maths on their views, with no host synchronisation.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def add_grasp_welds(spec: mujoco.MjSpec) -> None:
 class WeldGrasp:
     """Both grasp welds of ``n`` worlds (module docstring). ``sim`` must hold ``eq_data`` per world."""
 
-    def __init__(self, sim: BatchedSim, mjm: mujoco.MjModel, release: float, open_dist: float):
+    def __init__(self, sim: BatchedSim, mjm: mujoco.MjModel, release: float, open_dist: float, tol: float):
         self.sim = sim
         dev = sim.device
         eq = [mjm.equality(f"grasp_{h}").id for h in WELD_HANDS]
@@ -61,7 +61,7 @@ class WeldGrasp:
         self._first = eq[0]  # a host int: indexing with it needs no device read
         self.hand_ids = torch.tensor([mjm.body(h).id for h in WELD_HANDS], device=dev)  # (2,)
         self.box_id = mjm.body(BOX_BODY).id
-        self.release, self.open_dist = float(release), float(open_dist)
+        self.release, self.open_dist, self.tol = float(release), float(open_dist), float(tol)
         self.eq_active = wp.to_torch(sim.d.eq_active)  # (N, neq) bool, the data's own
         self.eq_data = sim.model_field("eq_data")  # (N, neq, >= 11) the model's per-world weld data
         # m between the hands at the last grasp of the episode (inf: none yet)
@@ -90,19 +90,20 @@ class WeldGrasp:
         in_carry: torch.Tensor,
         both_hands: torch.Tensor,
         box_supported: torch.Tensor,
-        box_to_target: torch.Tensor,
+        box_offset: torch.Tensor,
         reset: torch.Tensor,
         held_start: torch.Tensor,
     ) -> None:
         """After a control step and its resets: ``in_carry`` (N,) the world's current subtask is Carry,
         ``both_hands`` / ``box_supported`` (N,) this step's contacts (both hands on the box, the box on a support),
-        ``box_to_target`` (N,) m (3D) from the box centre to its target, ``reset`` (N,) the worlds this step reset
+        ``box_offset`` (N, 3) m the box centre minus its target's, ``reset`` (N,) the worlds this step reset
         (their welds are already off) and ``held_start`` (N,) the episodes that started with the box held. Switches
         the welds on and off as the module docstring says."""
         self.gap0 = torch.where(reset, torch.full_like(self.gap0, float("inf")), self.gap0)
         on = self.engaged
         gap = self._hand_gap()
-        near, opened = box_to_target <= self.release, gap - self.gap0 > self.open_dist
+        over = torch.linalg.norm(box_offset[:, :2], dim=-1) <= self.tol
+        near, opened = over & (box_offset[:, 2] <= self.release), gap - self.gap0 > self.open_dist
         # no new grasp at the target or with the hands still spread from the last one; a held start always grasps
         start = in_carry & ~on & ~near & ((both_hands & ~box_supported & ~opened) | (reset & held_start))
         off = ~in_carry | near | opened

@@ -226,7 +226,7 @@ class HSIEnv(VecEnv):
         self._subtask_time = t([float(getattr(c.subtask_time_s, s)) for s in self.plan.skills])  # (K,) s
         self._follow_slack = float(c.skills.follow.slack_s)
         carry = c.skills.carry
-        self.grasp = WeldGrasp(self.sim, mjm, carry.weld_release, carry.weld_open) if weld else None
+        self.grasp = WeldGrasp(self.sim, mjm, carry.weld_release, carry.weld_open, carry.tol) if weld else None
         # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
         self.kernels = EnvKernels(self) if sim_cfg.env_kernels else None
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
@@ -299,7 +299,7 @@ class HSIEnv(VecEnv):
             self.plan.current_skill(self.state) == SKILL_ID["carry"],
             flags.hand_box.all(-1) & ~reset,
             flags.box_support,
-            torch.linalg.norm(box - self.w_target_pos[self._world, k], dim=-1),
+            box - self.w_target_pos[self._world, k],
             reset,
             self.held_start,
         )

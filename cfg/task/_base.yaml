@@ -49,14 +49,15 @@ skills:
     carry_speed: 1.0     # m/s of new box progress towards the target that earns the full progress term
     rest_speed: 0.1      # m/s, the box counts as resting below this speed
     tol: 0.20            # m, transport success radius (TokenHSI)
-    max_push: 0.3        # m the box may slide without a grasp (a kick) or on a support after it (a push): more fails
+    max_push: 0.3        # m a grasped box may slide on a support without both hands (a push): more fails
+    max_kick: 1.0        # m the box may travel before a grasp (a kick): more fails; reaching may nudge it
     drop_radius: 0.5     # m, a grasped box back on a support without both hands farther from the target is dropped
     near_box: 0.7        # m (XY, pelvis to box) within which the hands term pays (TokenHSI)
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
     place_k: 2.0         # 1/m^2, put-down kernel exp(-k d^2), box centre to its resting spot: pays from chest height
     grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands lift it)
-    weld_release: 0.1    # m (3D) from its resting spot at the target at which a welded box is let go
+    weld_release: 0.25   # m above its resting spot, within tol of the target (XY), at which a welded box is let go
     weld_open: 0.1       # m the hands may spread beyond their grasp distance before a welded box is let go
     weights: {walk: 0.05, approach: 0.05, hands: 0.1, lift: 0.05, carry: 0.2, progress: 0.3, place: 0.25}  # rewards.md
   climb:

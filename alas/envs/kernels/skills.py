@@ -269,7 +269,8 @@ def carry_step(
     progress_step: float,  # m of new box ground per control step that earns the full progress term (carry_speed dt)
     rest_speed: float,  # m/s, the box rests below it
     tol: float,  # m (XY), the transport success radius
-    max_push: float,  # m the box may slide before a grasp (a kick) or on a support after it (a push)
+    max_push: float,  # m a grasped box may slide on a support without both hands (a push)
+    max_kick: float,  # m the box may travel before a grasp (a kick)
     drop_radius: float,  # m (XY) from the target beyond which a loose grasped box is dropped
     near_box: float,  # m (XY, pelvis to box) within which the hands term pays
     approach_speed: float,  # m/s
@@ -332,7 +333,7 @@ def carry_step(
     loose = grasped and support and not both  # back on a support, not held
     pushed = pushed_in[w] + wp.where(loose, wp.length(wp.vec2(box_vel[0], box_vel[1])) * dt, 0.0)
     to_target = wp.length(wp.vec2(box[0] - target[0], box[1] - target[1]))
-    kicked = not grasped and wp.length(wp.vec2(box[0] - start[0], box[1] - start[1])) > max_push
+    kicked = not grasped and wp.length(wp.vec2(box[0] - start[0], box[1] - start[1])) > max_kick
     dropped = loose and to_target > drop_radius
     fail = kicked or dropped or pushed >= max_push
     resting = support and wp.length(box_vel) < rest_speed

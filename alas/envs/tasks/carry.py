@@ -5,7 +5,7 @@ height it rested at when the subtask started: latched in the ``grasped`` tracker
 when, after a grasp, the box rests (on a support, slower than ``rest_speed``) within ``tol`` m (XY) of
 the target and it was not pushed there.
 
-The attempt fails (episode or plan ends) when the box is kicked (it travelled more than ``max_push`` m
+The attempt fails (episode or plan ends) when the box is kicked (it travelled more than ``max_kick`` m
 (XY) from its start before a grasp), pushed (after the grasp it slid more than ``max_push`` m on a
 support without both hands) or dropped (after the grasp it is back on a support without both hands,
 farther than ``drop_radius`` m from the target). A carry subtask that ends with a grasp but no
@@ -44,7 +44,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     loose = grasped & c.box_support & ~both  # back on a support, not held
     pushed = ctx.tr["pushed"] + torch.where(loose, torch.linalg.norm(ctx.box_vel[:, :2], dim=-1) * ctx.dt, zero)
     to_target = torch.linalg.norm(ctx.box[:, :2] - ctx.target_pos[:, :2], dim=-1)
-    kicked = ~grasped & (torch.linalg.norm(ctx.box[:, :2] - ctx.box_start[:, :2], dim=-1) > cfg.max_push)
+    kicked = ~grasped & (torch.linalg.norm(ctx.box[:, :2] - ctx.box_start[:, :2], dim=-1) > cfg.max_kick)
     dropped = loose & (to_target > cfg.drop_radius)
     fail = kicked | dropped | (pushed >= cfg.max_push)
     resting = c.box_support & (box_speed < cfg.rest_speed)
