@@ -123,6 +123,19 @@ def test_alas_readout_at_the_last_token():
         build("alas", obs, readout="mean")
 
 
+@pytest.mark.parametrize("name", list(MODELS))
+def test_max_std_caps_the_action_noise(name):
+    """``+model.max_std``: an init_std above the cap samples with the cap's std; without it, the init_std's."""
+    capped, _ = build(name, init_std=0.9, max_std=0.4)
+    free, _ = build(name, init_std=0.9)
+    obs = make_obs()
+    for actor, std in ((capped, 0.4), (free, 0.9)):
+        actor(obs, stochastic_output=True)
+        torch.testing.assert_close(actor.distribution.std, torch.full((N, N_ACT), std))
+    with pytest.raises(ValueError, match="model.max_std=0.0: expected a positive"):
+        build_model_cfg(name, flat_cfg(name, max_std=0.0))
+
+
 class _Env:
     num_envs, num_actions = N, N_ACT
 

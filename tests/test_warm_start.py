@@ -18,13 +18,17 @@ REPO = Path(__file__).resolve().parents[1]
 FOLLOW = REPO / "data/checkpoints/follow_mlp/policy_inference.pt"
 
 
-def fresh_actor(export: Path, widen: int = 0) -> torch.nn.Module:
-    """A randomly initialised actor of the export's recipe (its env group ``widen`` features wider)."""
+def fresh_actor(export: Path, widen: int = 0, max_std: float | None = None) -> torch.nn.Module:
+    """A randomly initialised actor of the export's recipe (its env group ``widen`` features wider; its action std
+    capped at ``max_std`` as ``+model.max_std`` does)."""
     c = torch.load(export, map_location="cpu", weights_only=False)["constructor"]
     shapes = {k: list(s) for k, s in c["obs_shapes"].items()}
     shapes["env"][-1] += widen
     obs = TensorDict({k: torch.zeros(1, *s) for k, s in shapes.items()}, batch_size=[1])
-    return resolve_callable(c["class_name"])(obs, c["obs_groups"], "actor", c["output_dim"], **c["kwargs"])
+    kw = dict(c["kwargs"])
+    if max_std is not None:
+        kw["distribution_cfg"] = {**kw["distribution_cfg"], "std_range": (1e-6, max_std)}
+    return resolve_callable(c["class_name"])(obs, c["obs_groups"], "actor", c["output_dim"], **kw)
 
 
 def test_weights_std_and_normaliser_come_from_the_source():
@@ -47,6 +51,18 @@ def test_weights_std_and_normaliser_come_from_the_source():
     x[dead] = 0.7
     out = actor.obs_normalizer(x)
     torch.testing.assert_close(out[dead], torch.full_like(out[dead], 0.7 / (1.0 + actor.obs_normalizer.eps)))
+
+
+def test_the_action_std_is_clamped_into_the_new_runs_range():
+    """The Follow export's learned std (0.55 - 1.06 per joint) starts a run capped at 0.8 at min(std, 0.8) per joint,
+    and the policy's distribution has that std."""
+    src = source_actor_state(FOLLOW)["distribution.std_param"]
+    assert (src > 0.8).any() and (src < 0.8).any()
+    actor = fresh_actor(FOLLOW, max_std=0.8)
+    warm_start(actor, FOLLOW)
+    torch.testing.assert_close(actor.distribution.std_param.detach(), src.clamp(max=0.8), rtol=0, atol=0)
+    actor.distribution.update(torch.zeros(2, src.numel()))
+    torch.testing.assert_close(actor.distribution.std, src.clamp(max=0.8).expand(2, -1), rtol=0, atol=0)
 
 
 def test_another_observation_width_fails_naming_the_file():

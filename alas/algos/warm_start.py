@@ -1,5 +1,8 @@
 """Start a new run's actor from a trained one: its weights, action std and observation normalisers.
 
+The action std is clamped into this run's range (``+model.max_std``): a source trained with more noise starts at
+the cap (rsl_rl clamps the std, so a run with the cap keeps it at most there).
+
 ``init_from=<export or checkpoint>`` (``cfg/config.yaml``) gives a skill, or a long task, the gait another run has
 learned (e.g. Carry or LH1 from the Follow policy) instead of random weights. The critic, the optimiser and the
 iteration count start fresh: the new task's values differ.
@@ -20,6 +23,7 @@ import os
 import torch
 import torch.nn as nn
 from rsl_rl.modules import EmpiricalNormalization
+from rsl_rl.modules.distribution import GaussianDistribution
 
 DEAD_STD = 1e-3  # a feature whose std stayed below this never carried information in the source run
 COUNT_CAP = 1_000_000  # samples the source's statistics count for (4,096 worlds x 24 steps: ~10 iterations)
@@ -79,4 +83,11 @@ def warm_start(actor: nn.Module, path: str | os.PathLike) -> int:
             merged[p + key] = torch.where(dead, torch.ones_like(merged[p + key]), merged[p + key])
         merged[p + "count"] = merged[p + "count"].clamp(max=COUNT_CAP)
     actor.load_state_dict(merged)
+    with torch.no_grad():
+        for module in actor.modules():
+            if isinstance(module, GaussianDistribution):
+                if module.std_type == "scalar":
+                    module.std_param.clamp_(*module.std_range)
+                else:
+                    module.log_std_param.clamp_(*module.log_std_range)
     return reset

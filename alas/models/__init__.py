@@ -8,7 +8,8 @@ the ``algorithm`` keys the model needs. Flat config keys:
   the current frame of every critic group; "window": MLP on the flattened windows);
 - ``critic_<arg>``: argument ``<arg>`` of the critic class; ``critic_hidden_dims`` / ``critic_activation`` /
   ``critic_obs_normalization`` default to the actor's ``hidden_dims`` / ``activation`` / ``obs_normalization``;
-- ``init_std``, ``std_type``: the Gaussian action distribution (rsl_rl ``GaussianDistribution``, learnable std);
+- ``init_std``, ``std_type``, ``max_std``: the Gaussian action distribution (rsl_rl ``GaussianDistribution``,
+  learnable std; ``max_std`` clamps it from above, rsl_rl's ``std_range``);
 - ``name``: optional, must equal ``name``;
 - anything else: an actor constructor argument.
 """
@@ -89,6 +90,11 @@ def build_model_cfg(name: str, cfg: Mapping) -> dict:
     distribution = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": kw.pop("init_std")}
     if "std_type" in kw:
         distribution["std_type"] = kw.pop("std_type")
+    if "max_std" in kw:
+        max_std = float(kw.pop("max_std"))
+        if not max_std > 0:
+            raise ValueError(f"model.max_std={max_std}: expected a positive action std")
+        distribution["std_range"] = (1e-6, max_std)
     critic_kw = {k[len("critic_") :]: kw.pop(k) for k in list(kw) if k.startswith("critic_")}
     critic_class, critic_fixed = CRITICS[critic_name]
     shared = {k: kw[k] for k in ("hidden_dims", "activation", "obs_normalization") if k in kw}
