@@ -18,6 +18,7 @@ task:
     waypoint_spacing: 0.5
     height_grid: 7
     height_spacing: 0.25
+    plan_progress: false
   layout:
     pool_size: 512
     path_dt: 0.1
@@ -55,7 +56,8 @@ task:
       carry_speed: 1.0
       near_box: 0.7
       approach_speed: 1.0
-      hands_k: 20.0
+      hands_k: 5.0
+      place_k: 2.0
       grasp: weld
       weld_release: 0.1
       weld_open: 0.1
@@ -91,7 +93,7 @@ task:
         approach: 0.3
   reward:
     task: 1.0
-    alive: 0.0
+    alive: 0.3
     subtask_bonus: 2.0
     completion_bonus: 5.0
     success_gamma: 0.99
@@ -218,7 +220,7 @@ sim:
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
-  env_kernels: false
+  env_kernels: true
 scene:
   name: procedural
 prior:
@@ -227,13 +229,13 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 435.0
+time_limit_s: 530.0
 train_budget_s: null
-run_dir: /tmp/runs/carry_b
+run_dir: runs/carry_d
 resume: null
-init_from: data/checkpoints/carry_mlp/policy_inference.pt
-run: carry_b
-resume_dir: /tmp/ck
+init_from: data/checkpoints/follow_mlp/policy_inference.pt
+run: carry_d
+resume_dir: /root/out
 save_interval: 50
 log_interval: 1
 symmetry: false
