@@ -35,6 +35,7 @@ from alas.envs.longhorizon import StepOutcome
 from alas.envs.resets import PARKED_X
 from alas.envs.scene import SLOT_ID, SLOTS
 from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, SkillStep
+from alas.envs.tasks import climb as climb_ref
 
 
 class EnvKernels:
@@ -294,6 +295,7 @@ class EnvKernels:
                     bool(cfg.crawl_fails),
                     *self._weights("climb"),
                     h,
+                    climb_ref.SOLE_OFFSET,
                     dt,
                     *self.foot_bodies,
                     s.qpos,

@@ -191,6 +191,7 @@ def climb_step(
     w_stand: float,
     w_progress: float,
     standing_pelvis_height: float,  # m, pelvis z of the standing pose on flat ground
+    sole_offset: float,  # m, the ankle bodies above the sole (tasks.climb.SOLE_OFFSET)
     dt: float,  # s per control step
     left_foot: int,  # body ids of the ankles
     right_foot: int,
@@ -239,7 +240,7 @@ def climb_step(
     hold = wp.where(ok, hold_in[w] + dt, 0.0)
     d = wp.length(wp.vec3(target[0], target[1], top + standing_pelvis_height) - pelvis)
     gain_best = ratchet(best_in[w], d, progress_step)
-    foot_z = (foot_l[2] + foot_r[2]) / 2.0 - 0.08  # ankle bodies sit ~8 cm above the sole
+    foot_z = (foot_l[2] + foot_r[2]) / 2.0 - sole_offset
     up = wp.clamp((pelvis[2] - top) / standing_pelvis_height, 0.0, 1.0)
     vel = wp.vec3(qvel_in[w, 0], qvel_in[w, 1], qvel_in[w, 2])
     appr = w_approach * approach(pelvis, vel, wp.vec2(target[0], target[1]), approach_speed)

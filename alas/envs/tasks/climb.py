@@ -24,6 +24,8 @@ import torch
 from alas.envs.tasks import SkillStep, approach, ratchet, weighted
 from alas.envs.tasks.context import SkillContext
 
+SOLE_OFFSET = 0.08  # m, the ankle bodies sit this far above the sole
+
 
 def over_top(ctx: SkillContext, p: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
     """(N,) point ``p`` (N, 3) is inside the target's top block footprint (shrunk by ``margin``)."""
@@ -47,7 +49,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     goal = torch.cat([ctx.target_pos[:, :2], (top + ctx.standing_pelvis_height)[:, None]], -1)
     d = torch.linalg.norm(goal - ctx.pelvis, dim=-1)
     gain, best = ratchet(ctx.tr["climb_best"], d, cfg.progress_speed * ctx.dt)
-    foot_z = ctx.feet[:, :, 2].mean(-1) - 0.08  # ankle bodies sit ~8 cm above the sole
+    foot_z = ctx.feet[:, :, 2].mean(-1) - SOLE_OFFSET
     up = ((ctx.pelvis[:, 2] - top) / ctx.standing_pelvis_height).clamp(0.0, 1.0)
     zero = torch.zeros_like(up)
     reward, terms = weighted(
