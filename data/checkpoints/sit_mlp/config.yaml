@@ -7,6 +7,7 @@ task:
   action_scale: 0.3
   action_clip: 9.0
   mid_plan_resets: true
+  train_subtasks: null
   curriculum_start: 1.0
   curriculum: null
   obs:
@@ -15,6 +16,7 @@ task:
     waypoint_spacing: 0.5
     height_grid: 7
     height_spacing: 0.25
+    plan_progress: false
   layout:
     pool_size: 512
     path_dt: 0.1
@@ -47,22 +49,37 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      max_kick: 1.0
+      drop_radius: 0.5
+      carry_height: 0.1
+      carry_speed: 1.0
+      near_box: 0.7
       approach_speed: 1.0
+      hands_k: 5.0
+      place_k: 2.0
+      grasp: physical
+      weld_release: 0.25
+      weld_open: 0.1
       weights:
-        walk: 0.1
-        approach: 0.1
-        hands: 0.15
-        lift: 0.2
-        carry: 0.25
-        place: 0.2
+        walk: 0.05
+        approach: 0.05
+        hands: 0.1
+        lift: 0.05
+        carry: 0.2
+        progress: 0.3
+        place: 0.25
     climb:
       height_frac: 0.75
       hold_s: 0.5
       approach_speed: 1.0
+      progress_speed: 0.5
+      crawl_fails: true
       weights:
         approach: 0.2
         reach: 0.5
         feet: 0.3
+        stand: 0.3
+        progress: 0.2
     sit:
       band:
       - 0.0
@@ -91,7 +108,11 @@ task:
     lift: 0.02
     start_weight_floor: 0.1
     first_subtask_bonus: 0.5
-    carry_held_prob: 0.3
+    carry_phases:
+      approach: 0.4
+      at_box: 0.2
+      held: 0.25
+      at_target: 0.15
 model:
   name: mlp
   obs_groups:
@@ -130,6 +151,16 @@ algo:
   max_grad_norm: 1.0
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: false
+  teacher:
+    mode: kickstart
+    path: null
+    skills:
+      follow: null
+      carry: null
+      climb: null
+      sit: null
+    weight: 1.0
+    iterations: 200
   symmetry:
     use_data_augmentation: true
     use_mirror_loss: false
@@ -140,6 +171,7 @@ stages:
   - 1000
   - 3000
   - 6000
+  policy_init: ppo
   freeze_normalizers:
   - 2
   - 3
@@ -182,19 +214,27 @@ sim:
   qacc_smooth: false
   contact_forces: false
   self_collision: true
+  pd_natural_freq: null
+  joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
+  env_kernels: true
 scene:
   name: procedural
+prior:
+  name: none
 seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 360.0
-train_budget_s: 900.0
-run_dir: runs/sit_mlp
-resume: runs/sit_mlp/model_275.pt
+time_limit_s: 530.0
+train_budget_s: null
+run_dir: runs/sit_b
+resume: null
+init_from: data/checkpoints/sit_mlp/policy_inference.pt
+run: sit_b
+resume_dir: /root/out
 save_interval: 50
 log_interval: 1
 symmetry: false
