@@ -161,6 +161,9 @@ class LayoutConfig:
     ramp_s: float = MISSING
     clearance: float = MISSING
     wall_margin: float = MISSING
+    carry_raised: float = MISSING
+    carry_raised_height: list[float] = MISSING
+    carry_raised_top: float = MISSING
 
 
 @dataclass

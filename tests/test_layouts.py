@@ -84,23 +84,35 @@ def test_placements_never_overlap_and_stay_in_the_room(task, seed):
             assert p.slot_pos[i, SLOT_ID["box"], 2] == pytest.approx(p.slot_dims[i, SLOT_ID["box"], 2] / 2)
 
 
+def raised_destination(p, i) -> bool:
+    """Single-skill Carry: the destination is on the platform (the only use of that slot in a Carry layout)."""
+    return p.task == "carry" and bool(p.slot_pos[i, SLOT_ID["platform"], 0] < 20.0)
+
+
 @pytest.mark.parametrize("task", ("carry", "lh1", "lh2", "lh3"))
 @pytest.mark.parametrize("seed", SEEDS)
-def test_box_destination_is_free_floor(task, seed):
-    """The carry destination lies in the room and on no furniture (LH1: against, not on, the platform)."""
+def test_box_destination_is_free_floor_or_a_platform_top(task, seed):
+    """The carry destination lies in the room and on no furniture (LH1: against, not on, the platform), except a
+    single-skill Carry destination on its platform: there the box rests on the top, inside its edges at any yaw."""
     p = pool(task, seed)
     k = PLANS[task].index("carry")
-    b = SLOT_ID["box"]
+    b, plat = SLOT_ID["box"], SLOT_ID["platform"]
     for i in range(POOL):
         assert p.target_slot[i, k] == b
         dest = p.target_pos[i, k].astype(float)
         dims = p.slot_dims[i, b].astype(float)
-        assert dest[2] == pytest.approx(dims[2] / 2)
-        yaw = p.slot_yaw[i, SLOT_ID["platform"]] if task == "lh1" else 0.0
+        raised = raised_destination(p, i)
+        top = p.slot_dims[i, plat, 2] if raised else 0.0
+        assert dest[2] == pytest.approx(top + dims[2] / 2)
+        yaw = p.slot_yaw[i, plat] if task == "lh1" else 0.0
         fp = footprint("box", dest, yaw if task == "lh1" else 0.0, dims)
         assert np.all(np.abs(fp) <= ROOM_HALF - 0.3 + TOL)
+        if raised:  # centred on the top, which is wider than the box's diagonal
+            ppos, pdims = p.slot_pos[i, plat].astype(float), p.slot_dims[i, plat].astype(float)
+            assert np.allclose(ppos[:2], dest[:2], atol=TOL) and ppos[2] == 0.0
+            assert min(pdims[0], pdims[1]) >= np.hypot(dims[0], dims[1]) - TOL
         for slot, ofp, on_floor, _ in placed(p, i):
-            if slot == "box" or not on_floor:
+            if slot == "box" or not on_floor or (raised and slot == "platform"):
                 continue
             assert not rects_overlap(fp, ofp), (task, seed, i, slot)
         # later subtasks see the box where it was put down
@@ -197,6 +209,25 @@ def test_pools_are_deterministic_and_sorted(task):
     assert a.slot_pos.shape == (POOL, len(SLOTS), 3) and a.path.shape == (POOL, len(PLANS[task]), CFG.path_points, 2)
     for name in ("slot_pos", "slot_dims", "start_xy", "target_pos", "path", "box_density"):
         assert np.all(np.isfinite(getattr(a, name))), name
+
+
+def test_carry_destinations_are_raised_as_configured():
+    """About ``carry_raised`` of a large pool's destinations stand on a platform; heights follow
+    ``carry_raised_height`` and the resting box's top stays below ``carry_raised_top``; 0 and 1 give all-floor and
+    all-raised pools (but for platforms too low to keep)."""
+    n = 400
+    p = build_pool("carry", layout_cfg(pool_size=n), 3)
+    plat, b = SLOT_ID["platform"], SLOT_ID["box"]
+    raised = np.array([raised_destination(p, i) for i in range(n)])
+    h = p.slot_dims[raised, plat, 2]
+    top = h + p.slot_dims[raised, b, 2]
+    assert abs(raised.mean() - CFG.carry_raised) < 4 * np.sqrt(0.25 / n)  # binomial, 4 sigma
+    assert h.min() > 0.05 - TOL and h.max() <= CFG.carry_raised_height[1] + TOL and top.max() <= 1.2 + TOL
+    assert h.max() > 0.8  # the whole range is used
+    for share, want in ((0.0, 0.0), (1.0, 0.9)):
+        q = build_pool("carry", layout_cfg(pool_size=60, carry_raised=share), 3)
+        got = np.mean([raised_destination(q, i) for i in range(60)])
+        assert (got == 0.0) if want == 0.0 else got >= want
 
 
 def test_curriculum_difficulty_means_something():

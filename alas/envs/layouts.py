@@ -14,7 +14,8 @@ Layouts (the room is the square ``|x|, |y| < ROOM_HALF``):
 - ``follow``: two or three pieces of furniture as obstacles; one smooth path
   that avoids them (inflated by ``clearance``) from the humanoid's start.
 - ``carry``: humanoid 1-3 m from the box; box on the floor or on the pedestal
-  (higher for easier layouts); destination 2-4.5 m from the box, on the floor.
+  (higher for easier layouts); destination 2-4.5 m from the box, on the floor or, for half of the layouts
+  (``carry_raised``), on a platform 0-1 m high (TokenHSI's Carry targets).
 - ``climb``: the platform 1.2-2 m ahead (its centre), facing it; its height 0.1 m (easy) to 0.5 m (hard).
 - ``sit``: one of chair / armchair / sofa / bed, 1-3 m ahead.
 - ``lh1``: path to the box; carry it next to a platform (0.3-0.5 m high) so it
@@ -59,6 +60,7 @@ BOX_SIDES = np.array(
         [0.3, 0.3, 0.5],
     ]
 )  # the 9 carry boxes, m
+MIN_RAISED = 0.05  # m, a lower Carry destination platform is left out: the box goes on the floor
 
 
 @dataclass
@@ -75,6 +77,9 @@ class LayoutCfg:
     ramp_s: float  # s over which a path's speed ramps up from rest at its start and down at its end
     clearance: float  # m, path-to-furniture clearance (humanoid half-width + margin)
     wall_margin: float  # m, keep-out band along the walls
+    carry_raised: float  # share of single-skill Carry destinations on a platform's top
+    carry_raised_height: tuple[float, float]  # m, the destination platform's height range
+    carry_raised_top: float  # m, highest top of the box resting on it
 
 
 @dataclass
@@ -277,7 +282,9 @@ def follow_walk(lay: LayoutBuilder, rng, cfg: LayoutCfg, sample_start, start_ok,
 
 
 def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
-    """Carry in an empty room (single skill); difficulty lowers the pedestal and raises the box mass."""
+    """Carry in an empty room (single skill); difficulty lowers the pedestal and raises the box mass. A share
+    ``cfg.carry_raised`` of the destinations is the top of a platform (the ``platform`` slot) of uniform height in
+    ``cfg.carry_raised_height``, lowered so that the resting box's top stays below ``cfg.carry_raised_top``."""
     lay = lay or LayoutBuilder(k, cfg)
     u = rng.uniform()
     box = sample_box(rng)
@@ -294,10 +301,19 @@ def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
         return None
     lay.add("box", bxy, got[1], box, z=ped_h if ped_h > 0.05 else 0.0)
     lay.rects.append(footprint("box", np.array(dest[0]), 0.0, box + 0.4))
+    raised = rng.uniform() < cfg.carry_raised
+    dest_h = min(rng.uniform(*cfg.carry_raised_height), cfg.carry_raised_top - box[2])
+    if raised and dest_h > MIN_RAISED:  # a square top that holds the box centred at any yaw, 5 cm to spare
+        side = float(np.hypot(box[0], box[1])) + 0.1
+        lay.add("platform", dest[0], 0.0, np.array([side, side, dest_h]))
+        if not _human_ok(lay, start):
+            return None
+    else:
+        dest_h = 0.0
     lay.start_xy[kidx], lay.start_yaw[kidx] = start, yaw_to(start, bxy) + rng.normal(0, 0.3)
     lay.box_pos[kidx] = lay.pos[SLOT_ID["box"]]
     lay.target_slot[kidx] = SLOT_ID["box"]
-    lay.target_pos[kidx] = (dest[0][0], dest[0][1], box[2] / 2)
+    lay.target_pos[kidx] = (dest[0][0], dest[0][1], dest_h + box[2] / 2)
     lay.density = 100.0 * (0.5 + 0.5 * u)
     lay.difficulty = u
     return lay
