@@ -84,6 +84,13 @@ def carry():
 
 
 @pytest.fixture(scope="module")
+def carry_raised():
+    """Every destination on a platform, every start near it with the box in the hands."""
+    phases = "task.reset.carry_phases={approach: 0.0, at_box: 0.0, held: 0.0, at_target: 1.0}"
+    return make_pair("carry", "task.layout.carry_raised=1", phases)
+
+
+@pytest.fixture(scope="module")
 def lh1_held_out():
     return make_pair("lh1", held_out=True)
 
@@ -575,13 +582,13 @@ def random_reset_state(env, seed: int) -> torch.Tensor:
     return mask
 
 
-@pytest.mark.parametrize("pair", ["lh1", "lh1_held_out", "carry"])
+@pytest.mark.parametrize("pair", ["lh1", "lh1_held_out", "carry", "carry_raised"])
 def test_resets_match_the_reference_on_random_masks(pair, request):
     """Random masks, episode counts, curricula and success EMAs (mid-plan starts, every Carry phase): the placed
     layouts, plan restarts, sizes and model fields, start states, held starts and clocks agree, round after round."""
     ref, ker = request.getfixturevalue(pair)
     sync(ref, ker)
-    held = at_box = 0
+    held = at_box = resets = 0
     for seed in range(6):
         for env in (ref, ker):
             mask = random_reset_state(env, seed)
@@ -590,12 +597,15 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
         close(ref.sim.qpos[mask], ker.kernels.start_qpos[mask], "start qpos", atol=2e-5)
         close(ref.sim.qvel[mask], ker.kernels.start_qvel[mask], "start qvel", atol=2e-5)
         held += int(ker.held_start[mask].sum())
+        resets += int(mask.sum())
         if ker.carry_start.enabled:
             b = ker.ids.box_qpos
             dist = torch.linalg.norm(ker.sim.qpos[:, b : b + 2] - ker.sim.qpos[:, :2], dim=-1)
             at_box += int(((dist > 0.44) & (dist < 0.61) & ~ker.held_start & mask).sum())
     if pair == "carry":
         assert held > 0 and at_box > 0  # the Carry phases were exercised
+    if pair == "carry_raised":  # the held box may pass over the destination's platform: no start falls back
+        assert held == resets
 
 
 def test_held_out_resets_place_known_layouts(lh1_held_out):

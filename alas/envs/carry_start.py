@@ -6,9 +6,10 @@ to its destination) and ``at_target`` (in the hands, 80-95 % of the way). Held-o
 ``approach``, as an evaluation does.
 
 A held start faces the destination with the arms in the holding pose of that box's width
-(``tasks.carry.holding_poses``) and the box between the hands. A phase whose spot is blocked by furniture falls back
-to ``approach``. All positions are world frame, metres. ``alas.envs.kernels.carry_start`` is the Warp counterpart
-(``sim.env_kernels``); this module is its reference.
+(``tasks.carry.holding_poses``) and the box between the hands; the humanoid's footprint must clear the furniture,
+the box only the furniture it does not pass over (a destination platform lower than its underside). A phase whose
+spot is blocked falls back to ``approach``. All positions are world frame, metres.
+``alas.envs.kernels.carry_start`` is the Warp counterpart (``sim.env_kernels``); this module is its reference.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from alas.envs import rng
 from alas.envs.layouts import BOX_SIDES
 from alas.envs.longhorizon import Plan
 from alas.envs.rotations import rotate_z, yaw_quat
-from alas.envs.scene import SLOTS
+from alas.envs.scene import SLOT_RISE, SLOTS
 from alas.envs.tasks import SKILL_ID, carry
 
 HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
@@ -29,16 +30,27 @@ HELD_TRIES = 8  # spots along the route tried per held start (fractions of the p
 
 
 def clear_of_furniture(
-    xy: torch.Tensor, radius, slot_pos: torch.Tensor, slot_yaw: torch.Tensor, slot_dims: torch.Tensor
+    xy: torch.Tensor,
+    radius,
+    slot_pos: torch.Tensor,
+    slot_yaw: torch.Tensor,
+    slot_dims: torch.Tensor,
+    below: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint of
-    the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3)."""
+    the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3). With ``below`` (N,)
+    m, a slot whose top (``scene.SLOT_RISE`` included) is lower does not count: a held box passes over it."""
     fur = slice(1, len(SLOTS))  # slot 0 is the box itself
     pos, yaw, dims = slot_pos[:, fur], slot_yaw[:, fur], slot_dims[:, fur]  # (N, S', ...)
     local = rotate_z(xy[:, :, None] - pos[:, None, :, :2], -yaw[:, None])  # (N, F, S', 2) slot frames
     out = (local.abs() - dims[:, None, :, :2] / 2).clamp_min(0).norm(dim=-1)  # distance to each footprint
     r = radius if isinstance(radius, float) else radius[:, None, None]
-    return (out > r).all(-1)
+    ok = out > r  # (N, F, S')
+    if below is not None:
+        rise = torch.as_tensor(SLOT_RISE[fur], dtype=pos.dtype, device=pos.device)
+        top = pos[..., 2] + dims[..., 2] + rise  # (N, S')
+        ok = ok | (top < below[:, None])[:, None]
+    return ok.all(-1)
 
 
 class CarryStart:
@@ -70,6 +82,7 @@ class CarryStart:
         w = t([float(getattr(phases, k)) for k in ("approach", "at_box", "held", "at_target")])
         self._cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
+        self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
 
     def __call__(
         self,
@@ -97,7 +110,7 @@ class CarryStart:
         b = self.box_qpos
         box0 = qpos[:, b : b + 3]
         goal = target_pos[idx, start]
-        clear = lambda xy, r: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims)  # noqa: E731
+        clear = lambda xy, r, below=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, below)  # noqa: E731
         # at the box: on the line from the layout's start to the box, facing it
         to_box = box0[:, :2] - qpos[:, :2]
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
@@ -117,7 +130,8 @@ class CarryStart:
         frac = lo + width * torch.remainder(u[:, 1:2] + self._fracs, 1.0)  # (N, F)
         route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
         pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
-        ok = clear(pelvis_c, HELD_RADIUS) & clear(route, self._box_r[kind])
+        bottom = qpos[:, 2] + centre[:, 2] - self._box_half_z[kind]  # (N,) m, the held box's underside
+        ok = clear(pelvis_c, HELD_RADIUS) & clear(route, self._box_r[kind], bottom)  # it may pass over a platform
         held = held & ok.any(1)
         pelvis_xy = pelvis_c[idx, ok.float().argmax(1)]  # argmax: the first clear spot
         box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)

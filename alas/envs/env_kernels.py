@@ -33,7 +33,7 @@ from alas.envs.kernels import height, obs, plan, regularisers, reset, skills
 from alas.envs.kernels.replay import Bindings, Replay
 from alas.envs.longhorizon import StepOutcome
 from alas.envs.resets import PARKED_X
-from alas.envs.scene import SLOT_ID, SLOTS
+from alas.envs.scene import SLOT_ID, SLOT_RISE, SLOTS
 from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, SkillStep
 from alas.envs.tasks import climb as climb_ref
 
@@ -212,7 +212,8 @@ class EnvKernels:
             ("phase_cdf", cs._cdf, None),
             ("hold_q", cs.hold_q, None),
             ("hold_centre", cs.hold_centre, wp.vec3),
-            ("box_r", cs._box_r, None),
+            ("box_extent", torch.stack([cs._box_r, cs._box_half_z], -1), wp.vec2),
+            ("slot_rise", f32(SLOT_RISE), None),
             ("geom_slot", i32(geom_slot), None),
             ("a_pos", f32(a_pos), wp.mat33),
             ("b_pos", f32(b_pos), wp.vec3),
@@ -541,9 +542,10 @@ class EnvKernels:
                 c["box_kind"],
                 c["hold_q"],
                 c["hold_centre"],
-                c["box_r"],
+                c["box_extent"],
                 int(carry_start_ref.HELD_TRIES),
                 float(carry_start_ref.HELD_RADIUS),
+                c["slot_rise"],
                 len(SLOTS),
                 c["geom_slot"],
                 c["a_pos"],

@@ -56,6 +56,9 @@ HEADBOARD_THICK, HEADBOARD_HEIGHT = 0.08, 0.45  # above the mattress
 FURNITURE = ("pedestal", "platform", "chair", "armchair", "sofa", "bed")
 SLOTS = ("box",) + FURNITURE
 SLOT_ID = {s: i for i, s in enumerate(SLOTS)}
+SLOT_RISE = tuple(  # m a slot reaches above its height dims[2]: the backrests of seats, the headboard of beds
+    BACKREST_HEIGHT if s in ("chair", "armchair", "sofa") else HEADBOARD_HEIGHT if s == "bed" else 0.0 for s in SLOTS
+)
 CATEGORY = {
     "box": "box",
     "pedestal": "pedestal",

@@ -14,14 +14,16 @@ from alas.envs.kernels.rotations import yaw_quat
 def clear_of_furniture(
     xy: wp.vec2,
     radius: float,
+    below: float,  # m: a slot whose top is lower does not count (a held box passes over it); -inf: every slot
     w: int,
     slot_pos: wp.array2d[wp.vec3],
     slot_yaw: wp.array2d[float],
     slot_dims: wp.array2d[wp.vec3],
+    slot_rise: wp.array[float],  # (S,) m a slot reaches above its height dims[2] (scene.SLOT_RISE)
     num_slots: int,
 ) -> bool:
     """Whether a disc at ``xy`` of ``radius`` m clears the footprint of every furniture slot (1 .. ``num_slots`` - 1,
-    slot 0 is the box) of world ``w``."""
+    slot 0 is the box) of world ``w`` whose top is not below ``below``."""
     clear = bool(True)
     for s in range(1, num_slots):
         p, d = slot_pos[w, s], slot_dims[w, s]
@@ -30,7 +32,8 @@ def clear_of_furniture(
         lx, ly = c * dx - sn * dy, sn * dx + c * dy  # the slot's frame
         ox = wp.max(wp.abs(lx) - d[0] / 2.0, 0.0)
         oy = wp.max(wp.abs(ly) - d[1] / 2.0, 0.0)
-        if not (wp.sqrt(ox * ox + oy * oy) > radius):
+        under = p[2] + d[2] + slot_rise[s] < below
+        if not (wp.sqrt(ox * ox + oy * oy) > radius) and not under:
             clear = False
     return clear
 
@@ -56,7 +59,7 @@ def carry_start(
     box_kind: wp.array[wp.int64],  # (L,) which carry box each layout's box is
     hold_q: wp.array2d[float],  # (B, 69) rad, the arms' holding pose per box
     hold_centre: wp.array[wp.vec3],  # (B,) m, the held box's centre, pelvis heading frame
-    box_r: wp.array[float],  # (B,) m, the box's footprint radius
+    box_extent: wp.array[wp.vec2],  # (B,) m, the box's footprint radius and half height
     joint_lo: wp.array[float],  # (69,) rad
     joint_hi: wp.array[float],
     held_tries: int,  # spots along the route tried
@@ -66,6 +69,7 @@ def carry_start(
     slot_pos: wp.array2d[wp.vec3],  # (N, S) placed slots
     slot_yaw: wp.array2d[float],
     slot_dims: wp.array2d[wp.vec3],
+    slot_rise: wp.array[float],  # (S,) m a slot reaches above its height dims[2]
     num_slots: int,  # procedural slots (imported objects are no furniture footprint here)
     qpos: wp.array2d[float],  # (N, nq) the standing start state, changed in place
 ) -> bool:
@@ -88,9 +92,10 @@ def carry_start(
     norm = wp.max(wp.sqrt(to_box[0] * to_box[0] + to_box[1] * to_box[1]), 1e-6)
     near = wp.vec2(box0[0] - standoff * to_box[0] / norm, box0[1] - standoff * to_box[1] / norm)
     if phase == 1:
-        if clear_of_furniture(near, 0.15, w, slot_pos, slot_yaw, slot_dims, num_slots):  # feet clear a pedestal
+        if clear_of_furniture(near, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots):  # feet
             _set_pose(qpos, w, near, yaw_quat(yaw_box))
-    # in the hands: the first spot along the route whose footprint and box clear every furniture slot
+    # in the hands: the first spot along the route whose footprint clears every furniture slot and whose box clears
+    # every slot it does not pass over
     yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
     kind = int(box_kind[layout])
     centre = hold_centre[kind]
@@ -107,8 +112,10 @@ def carry_start(
         frac = lo + width * (x - wp.floor(x))
         route = wp.vec2(box0[0] + frac * (goal[0] - box0[0]), box0[1] + frac * (goal[1] - box0[1]))
         pelvis_c = route - offset
-        ok = clear_of_furniture(pelvis_c, held_radius, w, slot_pos, slot_yaw, slot_dims, num_slots)
-        ok = ok and clear_of_furniture(route, box_r[kind], w, slot_pos, slot_yaw, slot_dims, num_slots)
+        ok = clear_of_furniture(pelvis_c, held_radius, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
+        ext = box_extent[kind]
+        bottom = qpos[w, 2] + centre[2] - ext[1]  # m, the held box's underside
+        ok = ok and clear_of_furniture(route, ext[0], bottom, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if f == 0 or (ok and not found):  # argmax: the first clear spot, else the first spot
             pelvis = pelvis_c
         if ok:

@@ -107,9 +107,10 @@ def reset_worlds(
     box_kind: wp.array[wp.int64],  # (L,)
     hold_q: wp.array2d[float],  # (B, 69)
     hold_centre: wp.array[wp.vec3],  # (B,)
-    box_r: wp.array[float],  # (B,)
+    box_extent: wp.array[wp.vec2],  # (B,) footprint radius, half height
     held_tries: int,
     held_radius: float,
+    slot_rise: wp.array[float],  # (S,) m a slot reaches above its height dims[2]
     num_slots: int,  # procedural slots; 1 .. num_slots - 1 are the mocap furniture, in mocap order
     # Sizes:
     geom_slot: wp.array[int],
@@ -289,7 +290,7 @@ def reset_worlds(
             box_kind,
             hold_q,
             hold_centre,
-            box_r,
+            box_extent,
             joint_lo,
             joint_hi,
             held_tries,
@@ -299,6 +300,7 @@ def reset_worlds(
             slot_pos_io,
             slot_yaw_io,
             slot_dims_io,
+            slot_rise,
             num_slots,
             qpos_out,
         )
