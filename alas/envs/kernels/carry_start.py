@@ -14,7 +14,7 @@ from alas.envs.kernels.rotations import yaw_quat
 def clear_of_furniture(
     xy: wp.vec2,
     radius: float,
-    below: float,  # m: a slot whose top is lower does not count (a held box passes over it); -inf: every slot
+    below: float,  # m: a slot whose top is lower does not count (a held box passes over it); -1e9: every slot
     w: int,
     slot_pos: wp.array2d[wp.vec3],
     slot_yaw: wp.array2d[float],
@@ -91,8 +91,8 @@ def carry_start(
     standoff = 0.45 + 0.15 * u2
     norm = wp.max(wp.sqrt(to_box[0] * to_box[0] + to_box[1] * to_box[1]), 1e-6)
     near = wp.vec2(box0[0] - standoff * to_box[0] / norm, box0[1] - standoff * to_box[1] / norm)
-    if phase == 1:
-        if clear_of_furniture(near, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots):  # feet
+    if phase == 1:  # the feet clear a pedestal
+        if clear_of_furniture(near, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots):
             _set_pose(qpos, w, near, yaw_quat(yaw_box))
     # in the hands: the first spot along the route whose footprint clears every furniture slot and whose box clears
     # every slot it does not pass over
