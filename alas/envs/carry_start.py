@@ -35,21 +35,19 @@ def clear_of_furniture(
     slot_pos: torch.Tensor,
     slot_yaw: torch.Tensor,
     slot_dims: torch.Tensor,
-    below: torch.Tensor | None = None,
+    ignore: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """(N, F) whether discs at ``xy`` (N, F, 2) of ``radius`` m (float or (N,)) clear every furniture footprint of
-    the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3). With ``below`` (N,)
-    m, a slot whose top (``scene.SLOT_RISE`` included) is lower does not count: a held box passes over it."""
+    the procedural slots ``slot_pos`` (N, S, 3), ``slot_yaw`` (N, S), ``slot_dims`` (N, S, 3); ``ignore`` (N, S - 1)
+    bool: furniture slots (1 ..) that do not count."""
     fur = slice(1, len(SLOTS))  # slot 0 is the box itself
     pos, yaw, dims = slot_pos[:, fur], slot_yaw[:, fur], slot_dims[:, fur]  # (N, S', ...)
     local = rotate_z(xy[:, :, None] - pos[:, None, :, :2], -yaw[:, None])  # (N, F, S', 2) slot frames
     out = (local.abs() - dims[:, None, :, :2] / 2).clamp_min(0).norm(dim=-1)  # distance to each footprint
     r = radius if isinstance(radius, float) else radius[:, None, None]
     ok = out > r  # (N, F, S')
-    if below is not None:
-        rise = torch.as_tensor(SLOT_RISE[fur], dtype=pos.dtype, device=pos.device)
-        top = pos[..., 2] + dims[..., 2] + rise  # (N, S')
-        ok = ok | (top < below[:, None])[:, None]
+    if ignore is not None:
+        ok = ok | ignore[:, None]
     return ok.all(-1)
 
 
@@ -83,6 +81,7 @@ class CarryStart:
         self._cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
+        self._rise = t(SLOT_RISE[1:])  # (S - 1,) m each furniture slot reaches above its height
 
     def __call__(
         self,
@@ -110,7 +109,7 @@ class CarryStart:
         b = self.box_qpos
         box0 = qpos[:, b : b + 3]
         goal = target_pos[idx, start]
-        clear = lambda xy, r, below=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, below)  # noqa: E731
+        clear = lambda xy, r, ignore=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, ignore)  # noqa: E731
         # at the box: on the line from the layout's start to the box, facing it
         to_box = box0[:, :2] - qpos[:, :2]
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
@@ -131,7 +130,9 @@ class CarryStart:
         route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
         pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]
         bottom = qpos[:, 2] + centre[:, 2] - self._box_half_z[kind]  # (N,) m, the held box's underside
-        ok = clear(pelvis_c, HELD_RADIUS) & clear(route, self._box_r[kind], bottom)  # it may pass over a platform
+        fur = slice(1, len(SLOTS))  # the procedural furniture slots, as clear_of_furniture reads them
+        top = slot_pos[:, fur, 2] + slot_dims[:, fur, 2] + self._rise  # (N, S - 1) m, each furniture slot's top
+        ok = clear(pelvis_c, HELD_RADIUS) & clear(route, self._box_r[kind], top < bottom[:, None])  # box over lower
         held = held & ok.any(1)
         pelvis_xy = pelvis_c[idx, ok.float().argmax(1)]  # argmax: the first clear spot
         box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)

@@ -107,14 +107,14 @@ def carry_start(
     held = bool(False)
     pelvis = wp.vec2(0.0, 0.0)
     found = bool(False)
+    ext = box_extent[kind]  # footprint radius, half height
+    bottom = qpos[w, 2] + centre[2] - ext[1]  # m, the held box's underside
     for f in range(held_tries):
         x = u1 + float(f) / float(held_tries)
         frac = lo + width * (x - wp.floor(x))
         route = wp.vec2(box0[0] + frac * (goal[0] - box0[0]), box0[1] + frac * (goal[1] - box0[1]))
         pelvis_c = route - offset
         ok = clear_of_furniture(pelvis_c, held_radius, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
-        ext = box_extent[kind]
-        bottom = qpos[w, 2] + centre[2] - ext[1]  # m, the held box's underside
         ok = ok and clear_of_furniture(route, ext[0], bottom, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if f == 0 or (ok and not found):  # argmax: the first clear spot, else the first spot
             pelvis = pelvis_c
