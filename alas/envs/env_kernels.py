@@ -12,7 +12,8 @@ Per control step, each a ``Replay`` (one captured graph when ``sim.use_cuda_grap
 - ``reset``: the masked reset maths (``kernels.reset``: draws, placement, plan restart, sizes, start state, Carry
   starts) then the simulator's masked reset (``BatchedSim.launch_reset``) from the staging rows it wrote (two
   sequences with torch in between where the motion prior's reference starts change the drawn start states);
-- ``observe``: ray origins (``kernels.height``) -> ``mjw.rays`` -> the observation windows (``kernels.obs``).
+- ``observe``: ray origins (``kernels.height``) -> the ray cast (``HeightScan.cast``) -> the observation windows
+  (``kernels.obs``).
 
 The kernels read and write the env's per-world state through ``Bindings``; while the switch is on nothing re-binds
 those tensors (the torch reset, subtask start and window shift are not run). Per-step inputs that torch code creates

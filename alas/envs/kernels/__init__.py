@@ -3,7 +3,8 @@ code that stays the reference:
 
 - ``obs``: the self / env observation windows (history shift with refill, current heading frame) and the critic
   (``obs_builder``, ``observations.History``);
-- ``height``: the height map's ray origins and surface-minus-pelvis heights around ``mjw.rays`` (``height_scan``);
+- ``height``: the height map's ray origins, its ray cast in primitive-only scenes and the surface-minus-pelvis
+  heights (``height_scan``);
 - ``reset`` with ``sizing`` and ``carry_start``: the masked reset maths (``HSIEnv._reset_worlds``, ``resets``,
   ``sizing``, ``carry_start``);
 - ``plan``: the plan state machine and its reward (``longhorizon.Plan.advance``, ``StepOutcome.reward``);
