@@ -760,12 +760,17 @@ def test_standing_on_the_platform_passes_the_climb_test():
 
 
 def test_a_box_set_down_on_a_raised_destination_completes_carry():
-    """Hand-built: every Carry destination raised (``task.layout.carry_raised=1``), the box (grasped) let go 5 cm
-    above its resting spot there and the humanoid standing where it started. The box lands on the platform's top
-    and the subtask succeeds in every world; the same box let go 0.35 m beside the target (beyond ``tol``) never
-    does."""
+    """Hand-built: every Carry destination raised (``task.layout.carry_raised=1``, platforms 0.3-1 m high), the box
+    (grasped) let go 5 cm above its resting spot there and the humanoid standing where it started. The box lands on
+    the platform's top and the subtask succeeds in every world; the same box let go 0.35 m beside the target (beyond
+    ``tol``) never does."""
     n = 6
-    cfg = compose_cfg("task=carry", "task.layout.carry_raised=1", *carry_phases(approach=1.0))
+    cfg = compose_cfg(
+        "task=carry",
+        "task.layout.carry_raised=1",
+        "task.layout.carry_raised_height=[0.3,1.0]",
+        *carry_phases(approach=1.0),
+    )
     results = []
     for offset in (0.0, 0.35):
         env = alas.envs.make_env(cfg, n, "cpu", seed=0)

@@ -117,11 +117,11 @@ def test_switching_rules():
     far, near = torch.tensor([5.0, 0.0, 0.0]).expand(N, 3), torch.tensor([0.1, 0.1, 0.2]).expand(N, 3)
     high, beside = torch.tensor([0.1, 0.1, 0.3]).expand(N, 3), torch.tensor([0.2, 0.1, 0.0]).expand(N, 3)
 
-    g.update(no, yes, no, far, no, no)  # leaving the Carry subtask lets go
+    g.update(no, yes, far, no, no)  # leaving the Carry subtask lets go
     assert not g.engaged.any() and not g.eq_active.any()
-    g.update(yes, yes, yes, far, no, no)  # the box still on its support: no grasp
+    g.update(yes, no, far, no, no)  # one hand or none on the box: no grasp
     assert not g.engaged.any()
-    g.update(yes, yes, no, far, no, no)  # both hands on the lifted box: welded at the current relative pose
+    g.update(yes, yes, far, no, no)  # both hands on the box (resting or not): welded at the current relative pose
     assert g.engaged.all() and g.eq_active.all()
     rel_pos, rel_quat = g.relative_pose()
     data = g.eq_data[:, g.eq_ids]
@@ -129,29 +129,29 @@ def test_switching_rules():
     torch.testing.assert_close(data[..., 6:10], rel_quat)
     assert not data[..., 0:3].any()
     torch.testing.assert_close(g.gap0, g._hand_gap())
-    g.update(yes, no, no, far, no, no)  # losing contact alone does not let go
+    g.update(yes, no, far, no, no)  # losing contact alone does not let go
     assert g.engaged.all()
     assert (g.tol, g.release) == (pytest.approx(0.2), pytest.approx(0.25))
-    g.update(yes, yes, no, high, no, no)  # over the target but 0.3 m above its resting height: held
-    g.update(yes, yes, no, beside, no, no)  # low but 0.22 m (XY) off the target: held
+    g.update(yes, yes, high, no, no)  # over the target but 0.3 m above its resting height: held
+    g.update(yes, yes, beside, no, no)  # low but 0.22 m (XY) off the target: held
     assert g.engaged.all()
-    g.update(yes, yes, no, near, no, no)  # within tol of the target, 0.2 m above its rest: let go, no new grasp
+    g.update(yes, yes, near, no, no)  # within tol of the target, 0.2 m above its rest: let go, no new grasp
     assert not g.engaged.any()
-    g.update(yes, yes, no, near, no, no)
+    g.update(yes, yes, near, no, no)
     assert not g.engaged.any()
-    g.update(yes, yes, no, far, no, no)
+    g.update(yes, yes, far, no, no)
     assert g.engaged.all()
     g.gap0 -= g.open_dist + 0.01  # the hands spread beyond the grasp: let go, and no grasp while spread
-    g.update(yes, yes, no, far, no, no)
+    g.update(yes, yes, far, no, no)
     assert not g.engaged.any()
-    g.update(yes, yes, no, far, no, no)
+    g.update(yes, yes, far, no, no)
     assert not g.engaged.any()
-    g.update(yes, yes, no, far, yes, no)  # a reset forgets the last grasp's spread
+    g.update(yes, yes, far, yes, no)  # a reset forgets the last grasp's spread
     assert g.engaged.all()
-    g.update(no, yes, no, far, no, no)
-    g.update(yes, no, yes, far, no, yes)  # a held episode that is not starting now does not grasp again
+    g.update(no, yes, far, no, no)
+    g.update(yes, no, far, no, yes)  # a held episode that is not starting now does not grasp again
     assert not g.engaged.any()
-    g.update(yes, no, yes, far, yes, yes)  # a held start grasps whatever the contacts say
+    g.update(yes, no, far, yes, yes)  # a held start grasps whatever the contacts say
     assert g.engaged.all()
     torch.testing.assert_close(g.gap0, g._hand_gap())
 

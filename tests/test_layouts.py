@@ -51,12 +51,6 @@ def placed(p, i):
     return out
 
 
-def on_pedestal(p, i) -> bool:
-    """Carry curriculum: the box starts on the pedestal (by design its footprint lies on the pedestal's)."""
-    ped = p.slot_pos[i, SLOT_ID["pedestal"]]
-    return bool(ped[0] < 20.0)
-
-
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("seed", SEEDS)
 def test_placements_never_overlap_and_stay_in_the_room(task, seed):
@@ -80,8 +74,13 @@ def test_placements_never_overlap_and_stay_in_the_room(task, seed):
             cfp = footprint("chair", p.slot_pos[i, chair], p.slot_yaw[i, chair], p.slot_dims[i, chair])
             pfp = footprint("platform", p.slot_pos[i, plat], p.slot_yaw[i, plat], p.slot_dims[i, plat])
             assert rect_dist(cfp, pfp).max() <= TOL, (seed, i)
-        if task == "carry" and not on_pedestal(p, i):
+        if task == "carry" and not on_pedestal(p)[i]:
             assert p.slot_pos[i, SLOT_ID["box"], 2] == pytest.approx(p.slot_dims[i, SLOT_ID["box"], 2] / 2)
+
+
+def on_pedestal(p) -> np.ndarray:
+    """(L,) bool: the Carry box starts on the pedestal (placed slots stand inside the room; unused ones far out)."""
+    return p.slot_pos[:, SLOT_ID["pedestal"], 0] < 20.0
 
 
 def raised_destination(p, i) -> bool:
@@ -211,23 +210,32 @@ def test_pools_are_deterministic_and_sorted(task):
         assert np.all(np.isfinite(getattr(a, name))), name
 
 
-def test_carry_destinations_are_raised_as_configured():
-    """About ``carry_raised`` of a large pool's destinations stand on a platform; heights follow
-    ``carry_raised_height`` and the resting box's top stays below ``carry_raised_top``; 0 and 1 give all-floor and
-    all-raised pools (but for platforms too low to keep)."""
+def test_carry_boxes_and_destinations_are_raised_as_configured():
+    """About ``carry_raised`` of a large pool's destinations stand on a platform and, drawn apart, of its boxes on a
+    pedestal; heights follow ``carry_raised_height`` and the box's top stays below ``carry_raised_top``; the box
+    rests on the pedestal's top, which lies inside the box's footprint; 0 and 1 give all-floor and all-raised pools
+    (but for supports too low to keep)."""
     n = 400
     p = build_pool("carry", layout_cfg(pool_size=n), 3)
-    plat, b = SLOT_ID["platform"], SLOT_ID["box"]
-    raised = np.array([raised_destination(p, i) for i in range(n)])
-    h = p.slot_dims[raised, plat, 2]
-    top = h + p.slot_dims[raised, b, 2]
-    assert abs(raised.mean() - CFG.carry_raised) < 4 * np.sqrt(0.25 / n)  # binomial, 4 sigma
-    assert h.min() > 0.05 - TOL and h.max() <= CFG.carry_raised_height[1] + TOL and top.max() <= 1.2 + TOL
-    assert h.max() > 0.8  # the whole range is used
+    plat, ped, b = SLOT_ID["platform"], SLOT_ID["pedestal"], SLOT_ID["box"]
+    for support, slot in ((np.array([raised_destination(p, i) for i in range(n)]), plat), (on_pedestal(p), ped)):
+        h = p.slot_dims[support, slot, 2]
+        top = h + p.slot_dims[support, b, 2]
+        assert abs(support.mean() - CFG.carry_raised) < 4 * np.sqrt(0.25 / n)  # binomial, 4 sigma
+        assert h.min() > 0.05 - TOL and h.max() <= CFG.carry_raised_height[1] + TOL and top.max() <= 1.2 + TOL
+        assert h.max() > 0.8  # the whole range is used
+    on = on_pedestal(p)
+    assert abs(np.mean(on & np.array([raised_destination(p, i) for i in range(n)])) - 0.25) < 0.1  # independent
+    np.testing.assert_allclose(p.slot_pos[on, b, 2], p.slot_dims[on, ped, 2] + p.slot_dims[on, b, 2] / 2, atol=TOL)
+    assert np.all(p.slot_dims[on, ped, :2] < p.slot_dims[on, b, :2])
     for share, want in ((0.0, 0.0), (1.0, 0.9)):
         q = build_pool("carry", layout_cfg(pool_size=60, carry_raised=share), 3)
         got = np.mean([raised_destination(q, i) for i in range(60)])
-        assert (got == 0.0) if want == 0.0 else got >= want
+        assert (
+            (got == 0.0 and not on_pedestal(q).any())
+            if want == 0.0
+            else (got >= want and on_pedestal(q).mean() >= want)
+        )
 
 
 def test_curriculum_difficulty_means_something():
@@ -236,7 +244,11 @@ def test_curriculum_difficulty_means_something():
     h = c.slot_dims[:, SLOT_ID["platform"], 2]
     assert np.all(np.diff(h) >= -1e-6) and h.min() >= 0.1 - 1e-6 and h.max() <= 0.5 + 1e-6
     c = pool("carry", 0)
-    assert np.all(np.diff(c.box_density) >= -1e-4)
+    assert np.all(np.diff(c.difficulty) >= 0.0)
+    h = np.where(c.slot_pos[:, SLOT_ID["pedestal"], 0] < 20.0, c.slot_dims[:, SLOT_ID["pedestal"], 2], 0.0)
+    first, last = slice(0, len(c) // 4), slice(-(len(c) // 4), None)
+    assert c.box_density[first].mean() < c.box_density[last].mean()  # light boxes first
+    assert h[first].mean() > h[last].mean() + 0.2  # boxes near hand height first, on the floor later
 
 
 def test_geometry_helpers():

@@ -2,15 +2,15 @@
 the box, switched on and off per world.
 
 ``add_grasp_welds`` adds two inactive welds (``L_Hand`` - box, ``R_Hand`` - box) to the scene spec. ``WeldGrasp``
-switches both on in a world when, in its Carry subtask, both hands touch the box while it is off every support (the
-physical lift that the grasp test also needs), or when the episode starts with the box held; each weld then keeps
-the box at the pose relative to its hand that it had at that moment (written into the world's ``eq_data``: the
-relative position in the hand's frame and the relative quaternion, anchor at the box origin). Both switch off when
-the box is over its target (within ``tol`` m, XY) and at most ``weld_release`` m above its resting height there
-(the target is the centre of the box resting there: the box is set down, or let go just above it), when the hands
-spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its hands), or when the world
-leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start switches them on again. No
-new grasp starts there or while the hands are still spread from the last one.
+switches both on in a world when, in its Carry subtask, both hands touch the box (wherever it rests: the policy
+still has to lift it off its support, which the grasp test needs), or when the episode starts with the box held;
+each weld then keeps the box at the pose relative to its hand that it had at that moment (written into the world's
+``eq_data``: the relative position in the hand's frame and the relative quaternion, anchor at the box origin).
+Both switch off when the box is over its target (within ``tol`` m, XY) and at most ``weld_release`` m above its
+resting height there (the target is the centre of the box resting there: the box is set down, or let go just above
+it), when the hands spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its
+hands), or when the world leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start
+switches them on again. No new grasp starts there or while the hands are still spread from the last one.
 
 ``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field
 (``sim.per_world_fields``); every update is masked torch maths on their views, with no host synchronisation.
@@ -89,23 +89,21 @@ class WeldGrasp:
         self,
         in_carry: torch.Tensor,
         both_hands: torch.Tensor,
-        box_supported: torch.Tensor,
         box_offset: torch.Tensor,
         reset: torch.Tensor,
         held_start: torch.Tensor,
     ) -> None:
         """After a control step and its resets: ``in_carry`` (N,) the world's current subtask is Carry,
-        ``both_hands`` / ``box_supported`` (N,) this step's contacts (both hands on the box, the box on a support),
-        ``box_offset`` (N, 3) m the box centre minus its target's, ``reset`` (N,) the worlds this step reset
-        (their welds are already off) and ``held_start`` (N,) the episodes that started with the box held. Switches
-        the welds on and off as the module docstring says."""
+        ``both_hands`` (N,) both hands touch the box this step, ``box_offset`` (N, 3) m the box centre minus its
+        target's, ``reset`` (N,) the worlds this step reset (their welds are already off) and ``held_start`` (N,)
+        the episodes that started with the box held. Switches the welds on and off as the module docstring says."""
         self.gap0 = torch.where(reset, torch.full_like(self.gap0, float("inf")), self.gap0)
         on = self.engaged
         gap = self._hand_gap()
         over = torch.linalg.norm(box_offset[:, :2], dim=-1) <= self.tol
         near, opened = over & (box_offset[:, 2] <= self.release), gap - self.gap0 > self.open_dist
         # no new grasp at the target or with the hands still spread from the last one; a held start always grasps
-        start = in_carry & ~on & ~near & ((both_hands & ~box_supported & ~opened) | (reset & held_start))
+        start = in_carry & ~on & ~near & ((both_hands & ~opened) | (reset & held_start))
         off = ~in_carry | near | opened
         rel_pos, rel_quat = self.relative_pose()
         ids = self.eq_ids

@@ -298,7 +298,6 @@ class HSIEnv(VecEnv):
         self.grasp.update(
             self.plan.current_skill(self.state) == SKILL_ID["carry"],
             flags.hand_box.all(-1) & ~reset,
-            flags.box_support,
             box - self.w_target_pos[self._world, k],
             reset,
             self.held_start,

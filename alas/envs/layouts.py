@@ -13,9 +13,8 @@ the matching start state used when a world is reset *into* subtask ``k``
 Layouts (the room is the square ``|x|, |y| < ROOM_HALF``):
 - ``follow``: two or three pieces of furniture as obstacles; one smooth path
   that avoids them (inflated by ``clearance``) from the humanoid's start.
-- ``carry``: humanoid 1-3 m from the box; box on the floor or on the pedestal
-  (higher for easier layouts); destination 2-4.5 m from the box, on the floor or, for half of the layouts
-  (``carry_raised``), on a platform 0-1 m high (TokenHSI's Carry targets).
+- ``carry``: humanoid 1-3 m from the box; box and destination (2-4.5 m from the box) each on the floor or, for
+  half of the layouts (``carry_raised``), on a support 0-1 m high (the pedestal, the platform; TokenHSI's Carry).
 - ``climb``: the platform 1.2-2 m ahead (its centre), facing it; its height 0.1 m (easy) to 0.5 m (hard).
 - ``sit``: one of chair / armchair / sofa / bed, 1-3 m ahead.
 - ``lh1``: path to the box; carry it next to a platform (0.3-0.5 m high) so it
@@ -60,7 +59,7 @@ BOX_SIDES = np.array(
         [0.3, 0.3, 0.5],
     ]
 )  # the 9 carry boxes, m
-MIN_RAISED = 0.05  # m, a lower Carry destination platform is left out: the box goes on the floor
+MIN_RAISED = 0.05  # m, a lower Carry pedestal or platform is left out: the box stands on the floor
 
 
 @dataclass
@@ -77,8 +76,8 @@ class LayoutCfg:
     ramp_s: float  # s over which a path's speed ramps up from rest at its start and down at its end
     clearance: float  # m, path-to-furniture clearance (humanoid half-width + margin)
     wall_margin: float  # m, keep-out band along the walls
-    carry_raised: float  # share of single-skill Carry destinations on a platform's top
-    carry_raised_height: tuple[float, float]  # m, the destination platform's height range
+    carry_raised: float  # share of single-skill Carry boxes (and, drawn apart, destinations) on a raised support
+    carry_raised_height: tuple[float, float]  # m, that support's height range
     carry_raised_top: float  # m, highest top of the box resting on it
 
 
@@ -282,9 +281,11 @@ def follow_walk(lay: LayoutBuilder, rng, cfg: LayoutCfg, sample_start, start_ok,
 
 
 def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
-    """Carry in an empty room (single skill); difficulty lowers the pedestal and raises the box mass. A share
-    ``cfg.carry_raised`` of the destinations is the top of a platform (the ``platform`` slot) of uniform height in
-    ``cfg.carry_raised_height``, lowered so that the resting box's top stays below ``cfg.carry_raised_top``."""
+    """Carry in an empty room (single skill). As in TokenHSI, a share ``cfg.carry_raised`` of the boxes starts on a
+    pedestal and a share of the destinations is the top of a platform (the ``platform`` slot), each of uniform
+    height in ``cfg.carry_raised_height`` and lowered so that the box's top stays below ``cfg.carry_raised_top``;
+    the rest are on the floor. Difficulty grows with the box mass and with how low the box starts (a box at hand
+    height is picked up without a squat)."""
     lay = lay or LayoutBuilder(k, cfg)
     u = rng.uniform()
     box = sample_box(rng)
@@ -293,30 +294,36 @@ def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
     if got is None:
         return None
     bxy = got[0]
-    ped_h = 0.4 * (1.0 - u) if u < 0.7 else 0.0  # pedestal early in the curriculum, then the floor
-    if ped_h > 0.05:
-        lay.add("pedestal", bxy, got[1], np.array([0.55, 0.55, ped_h]))
+    ped_h = _raised_height(rng, cfg, box)
+    if ped_h > 0.0:  # a top 5 cm inside the box's footprint on each side: the hands reach the box's sides
+        lay.add("pedestal", bxy, got[1], np.array([max(box[0] - 0.1, 0.15), max(box[1] - 0.1, 0.15), ped_h]))
     dest = _free_xy(rng, lay, "box", box + 0.6, near=bxy, dist=(2.0, 4.5))
     if dest is None or not _human_ok(lay, start):
         return None
-    lay.add("box", bxy, got[1], box, z=ped_h if ped_h > 0.05 else 0.0)
+    lay.add("box", bxy, got[1], box, z=ped_h)
     lay.rects.append(footprint("box", np.array(dest[0]), 0.0, box + 0.4))
-    raised = rng.uniform() < cfg.carry_raised
-    dest_h = min(rng.uniform(*cfg.carry_raised_height), cfg.carry_raised_top - box[2])
-    if raised and dest_h > MIN_RAISED:  # a square top that holds the box centred at any yaw, 5 cm to spare
+    dest_h = _raised_height(rng, cfg, box)
+    if dest_h > 0.0:  # a square top that holds the box centred at any yaw, 5 cm to spare
         side = float(np.hypot(box[0], box[1])) + 0.1
         lay.add("platform", dest[0], 0.0, np.array([side, side, dest_h]))
         if not _human_ok(lay, start):
             return None
-    else:
-        dest_h = 0.0
     lay.start_xy[kidx], lay.start_yaw[kidx] = start, yaw_to(start, bxy) + rng.normal(0, 0.3)
     lay.box_pos[kidx] = lay.pos[SLOT_ID["box"]]
     lay.target_slot[kidx] = SLOT_ID["box"]
     lay.target_pos[kidx] = (dest[0][0], dest[0][1], dest_h + box[2] / 2)
     lay.density = 100.0 * (0.5 + 0.5 * u)
-    lay.difficulty = u
+    lay.difficulty = 0.5 * u + 0.5 * (1.0 - ped_h / max(cfg.carry_raised_height[1], 1e-9))
     return lay
+
+
+def _raised_height(rng, cfg, box) -> float:
+    """m, the height of a Carry support under ``box`` (dims (3,)): with probability ``cfg.carry_raised`` uniform in
+    ``cfg.carry_raised_height`` and at most ``cfg.carry_raised_top`` less the box's height, else 0 (the floor; also
+    for a support lower than ``MIN_RAISED``)."""
+    raised = rng.uniform() < cfg.carry_raised
+    h = min(rng.uniform(*cfg.carry_raised_height), cfg.carry_raised_top - box[2])
+    return float(h) if raised and h > MIN_RAISED else 0.0
 
 
 def _layout_climb(rng, cfg, k):

@@ -28,9 +28,9 @@ layout:
   ramp_s: 1.0            # s of speed ramp from and to rest: an instant start at 1.5 m/s leaves the 0.30 m tube
   clearance: 0.45        # m, paths keep this far from furniture
   wall_margin: 0.6       # m, paths keep this far from the walls
-  carry_raised: 0.5      # share of Carry destinations on a platform's top instead of the floor (TokenHSI)
-  carry_raised_height: [0.0, 1.0]  # m, that platform's height range (TokenHSI)
-  carry_raised_top: 1.2  # m, highest top of a box put down there (TokenHSI's maxTopSurfaceHeight)
+  carry_raised: 0.5      # share of Carry box starts, and apart of destinations, on a support above the floor (TokenHSI)
+  carry_raised_height: [0.0, 1.0]  # m, that support's height range (TokenHSI)
+  carry_raised_top: 1.2  # m, highest top of a box resting on such a support (TokenHSI's maxTopSurfaceHeight)
 subtask_time_s:          # s, time limit per subtask (Follow: path duration + skills.follow.slack_s)
   follow: 20.0
   carry: 20.0            # TokenHSI's carry episode length
