@@ -295,7 +295,7 @@ def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
         return None
     bxy = got[0]
     ped_h = _raised_height(rng, cfg, box)
-    if ped_h > 0.0:  # a top 5 cm inside the box's footprint on each side: the hands reach the box's sides
+    if ped_h > 0.0:  # a top 5 cm inside the box's footprint on each side (0.15 m at least): hands reach its sides
         lay.add("pedestal", bxy, got[1], np.array([max(box[0] - 0.1, 0.15), max(box[1] - 0.1, 0.15), ped_h]))
     dest = _free_xy(rng, lay, "box", box + 0.6, near=bxy, dist=(2.0, 4.5))
     if dest is None or not _human_ok(lay, start):
