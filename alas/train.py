@@ -365,6 +365,7 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
     )
     if source is None and cfg.init_from is not None:
         reset = warm_start(runner.alg.actor, cfg.init_from)
+        runner.alg.start_from_floor()  # a trained actor: PPO's first update starts at the adaptive floor rate
         print(f"[alas] actor from {cfg.init_from} ({reset} normaliser features it never saw vary reset to 0 / 1)")
     compile_trunk(cfg, runner.alg.actor)
     runner.add_git_repo_to_log(str(REPO_DIR))  # rsl_rl writes <run_dir>/git/<repo>.diff (commit, status, diff)

@@ -1,7 +1,8 @@
 """Bootstrapping from an exported teacher (alas.algos.teacher, algo.teacher): the kickstart and distill weight
 schedules, the loss against a hand computation, a student that moves towards its teacher (and one without a teacher
 that does not), distillation updates that leave the action std and the learning rate alone, the term ending after
-its iterations, the count surviving a resume, ALAS's stage-2 distillation, and clear errors."""
+its iterations, the count surviving a resume, PPO taking over a trained actor at the floor rate, ALAS's stage-2
+distillation, and clear errors."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import alas.envs
 import alas.train
 from alas.algos.checkpoint import load_checkpoint
 from alas.algos.export import load_inference
+from alas.algos.ppo import LR_FLOOR
 from alas.algos.teacher import Teacher
 
 pytestmark = pytest.mark.usefixtures("fake_make_env")
@@ -160,6 +162,25 @@ def test_distillation_moves_the_mean_only_then_ppo_takes_over(tmp_path, teacher_
     )
     assert not torch.equal(std_and_lr(tmp_path / "with" / "model_5.pt")[0], std)
     assert len(scalars(tmp_path / "with")["Loss/teacher"]) == 4
+
+
+def test_ppo_starts_a_trained_actor_at_the_floor_rate(tmp_path, teacher_export):
+    """With k = epochs x mini-batches KL-adaptive steps per update, each multiplying the rate by at most 1.5: a fresh
+    actor's first PPO update ends at algo.learning_rate / 1.5^k or above; a warm-started one's (init_from), and the
+    first PPO update after the teacher's distillation, end at LR_FLOOR x 1.5^k or below; the distillation update
+    itself keeps algo.learning_rate."""
+    few, k = ("algo.num_learning_epochs=1", "algo.num_mini_batches=2", "save_interval=1"), 2
+
+    def lr(run: str, it: int) -> float:
+        return load_checkpoint(tmp_path / run / f"model_{it}.pt")["optimizer_state_dict"]["param_groups"][0]["lr"]
+
+    alas.train.train(train_cfg(tmp_path / "fresh", "max_iterations=1", *few))
+    alas.train.train(train_cfg(tmp_path / "warm", "max_iterations=1", f"init_from={teacher_export}", *few))
+    distill = (f"algo.teacher.path={teacher_export}", "algo.teacher.mode=distill", "algo.teacher.iterations=1")
+    alas.train.train(train_cfg(tmp_path / "handover", "max_iterations=2", *distill, *few))
+    assert lr("fresh", 1) >= 1.0e-3 / 1.5**k
+    assert lr("warm", 1) <= LR_FLOOR * 1.5**k
+    assert lr("handover", 1) == 1.0e-3 and lr("handover", 2) <= LR_FLOOR * 1.5**k
 
 
 @pytest.mark.slow

@@ -19,6 +19,12 @@ the floating-point operations of ``rsl_rl.algorithms.PPO.update`` in the same
 order (tested in ``tests/test_train.py``), so adaptive learning rate, symmetry
 augmentation / mirror loss, RND, mixed precision and multi-GPU gradient
 reduction behave as upstream.
+
+A trained actor starts PPO at the adaptive schedule's floor rate (``LR_FLOOR``), and the schedule raises it while the
+policy's KL stays below half of ``desired_kl``: when the actor is warm-started (:meth:`start_from_floor`, called for
+``init_from``) and when PPO takes over from the teacher's distillation updates. Starting a converged actor at
+``algo.learning_rate`` instead lets the first mini-batches, before the schedule has cut the rate, take steps far
+beyond the trust region.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ from tensordict import TensorDict
 
 from alas.algos.amp import AMP
 from alas.algos.teacher import Teacher
+
+LR_FLOOR, LR_CEIL = 1e-5, 1e-2  # the KL-adaptive learning rate's bounds (rsl_rl's)
 
 
 class PPO(RslPPO):
@@ -67,6 +75,18 @@ class PPO(RslPPO):
         if teacher_cfg is not None:
             obs = storage.observations[0]  # (N, ...) per group: the shapes the teacher must read
             self.teacher = Teacher(**teacher_cfg, obs=obs, num_actions=storage.actions.shape[-1], device=self.device)
+        self._from_floor = False  # the next PPO update starts at LR_FLOOR (start_from_floor)
+
+    def start_from_floor(self) -> None:
+        """The next PPO update (not a distillation update) starts at ``LR_FLOOR``; only with the adaptive schedule,
+        which then raises it (module docstring)."""
+        self._from_floor = self.schedule == "adaptive" and self.desired_kl is not None
+
+    def _handing_over(self) -> bool:
+        """This update is PPO's first after the teacher's distillation updates (derived from the teacher's count, so
+        a run resumed between the two still hands over at the floor)."""
+        t = self.teacher
+        return t is not None and t.mode == "distill" and t.active and t.iterations > 0 and t.updates == t.iterations
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
@@ -138,9 +158,9 @@ class PPO(RslPPO):
                 kl_mean /= self.gpu_world_size
             if self.gpu_global_rank == 0:
                 if kl_mean > self.desired_kl * 2.0:
-                    self.learning_rate = max(1e-5, self.learning_rate / 1.5)
+                    self.learning_rate = max(LR_FLOOR, self.learning_rate / 1.5)
                 elif kl_mean < self.desired_kl / 2.0 and kl_mean > 0.0:
-                    self.learning_rate = min(1e-2, self.learning_rate * 1.5)
+                    self.learning_rate = min(LR_CEIL, self.learning_rate * 1.5)
             if self.is_multi_gpu:
                 lr_tensor = torch.tensor(self.learning_rate, device=self.device)
                 torch.distributed.broadcast(lr_tensor, src=0)
@@ -222,6 +242,11 @@ class PPO(RslPPO):
         else:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
 
+        if self._handing_over():
+            self.start_from_floor()
+        if self._from_floor and not (self.teacher is not None and self.teacher.distilling()):
+            self.learning_rate, self._from_floor = LR_FLOOR, False
+            self.apply_learning_rate()
         sums: dict[str, torch.Tensor] = {}
         amp_batch = self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches
         if self.amp is not None:
