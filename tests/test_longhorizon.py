@@ -306,13 +306,16 @@ def test_bad_train_subtasks_raise(trained):
         Plan(("follow", "carry", "climb", "sit"), trained=trained)
 
 
-def test_success_ema_skips_each_worlds_first_attempt():
-    """EnvLog: the first attempts (all worlds start them together, and only failures can end them early) leave the
-    success EMA alone; from a world's second attempt on every ended subtask moves it by 5 % towards the step's rate."""
+@pytest.mark.parametrize("warmup", [1, 3])
+def test_success_ema_skips_the_attempts_of_the_warm_up(warmup):
+    """EnvLog: attempts that start within the first ``warmup_steps`` control steps (all worlds start together, and
+    only failures can end attempts early) leave the success EMA alone; from then on every ended subtask moves it by
+    5 % towards the step's rate. With a warm-up of 1 only the first attempts are skipped; with 3, the retries that
+    start after steps 1 and 2 too."""
     from alas.envs.env_log import EnvLog
 
     plan = Plan(("follow",))
-    log = EnvLog(plan, None, 1.0, 0.0, 2, "cpu")
+    log = EnvLog(plan, None, 1.0, 0.0, 2, "cpu", warmup_steps=warmup)
     st = plan.new_state(2, "cpu")
     z = torch.zeros(2, dtype=torch.bool)
 
@@ -324,9 +327,10 @@ def test_success_ema_skips_each_worlds_first_attempt():
         reg = {"energy": torch.zeros(2)}
         return log.record({}, torch.zeros(2, dtype=torch.long), reg, out, z, z, out.done)
 
-    step([True, False], [False, True])  # first attempts: one success, one failure -> not counted
-    assert log.success_ema[0].item() == 0.0
-    step([True, False], [False, True])  # second attempts: one success, one failure -> rate 0.5
+    for _ in range(warmup):  # attempts that start at steps 0 .. warmup - 1: one success, one failure, not counted
+        step([True, False], [False, True])
+        assert log.success_ema[0].item() == 0.0
+    step([True, False], [False, True])  # the first counted attempts: one success, one failure -> rate 0.5
     assert log.success_ema[0].item() == pytest.approx(0.05 * 0.5)
     step([True, True], [False, False])
     assert log.success_ema[0].item() == pytest.approx(0.95 * 0.025 + 0.05)

@@ -18,17 +18,22 @@ class EnvLog:
     """State: ``success_ema`` (len(SKILLS),) per-skill success among finished subtasks (it also weighs the mid-plan
     starts) and ``curriculum`` () the open fraction of the difficulty-sorted layout pool.
 
-    A world's first attempt after the env starts (or a run resumes) is not counted: all worlds start it together,
-    and failures end it before any success can (a Follow path takes 8 s), so counting it pulls the EMA towards 0
-    for the first seconds of every chunk.
+    An attempt (episode) that starts within the first ``warmup_steps`` control steps after the env starts (or a run
+    resumes) is not counted: all worlds start together, and failures end attempts before any success can (a Follow
+    path takes 8 s), so the attempts of that synchronised start, the first and the quick retries after early
+    failures alike, would pull the EMA towards 0 for the first seconds of every chunk. One episode length of
+    warm-up covers them.
 
     ``curriculum``: the ``task.curriculum`` config (None: a fixed fraction ``curriculum_start``); ``alive``: the
     per-step survival reward (logged as is)."""
 
-    def __init__(self, plan: Plan, curriculum, curriculum_start: float, alive: float, num_envs: int, device):
+    def __init__(
+        self, plan: Plan, curriculum, curriculum_start: float, alive: float, num_envs: int, device, warmup_steps: int
+    ):
         self.curriculum = torch.tensor(float(curriculum_start), device=device)
         self.success_ema = torch.zeros(len(SKILLS), device=device)
-        self._counted = torch.zeros(num_envs, dtype=torch.bool, device=device)  # (N,) past its first attempt
+        self._counted = torch.zeros(num_envs, dtype=torch.bool, device=device)  # (N,) its attempt started after warm-up
+        self._warmup, self._steps = int(warmup_steps), 0  # host ints: no device read per step
         self._step = None if curriculum is None else float(curriculum.step)
         self._success_up = None if curriculum is None else float(curriculum.success_up)
         self._first_skill = int(plan.skill_ids[0])  # host int: reading the device tensor per step would sync
@@ -61,7 +66,9 @@ class EnvLog:
         log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
         log["/reward/alive"] = self._alive
         ended = out.subtask_ended & self._counted
-        self._counted = self._counted | dones
+        self._steps += 1  # the attempts that start after this step (the worlds that are done) start at this count
+        if self._steps >= self._warmup:
+            self._counted = self._counted | dones
         sel = ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
         rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)
         # EMA decay 0.95 per control step that ends a subtask of the skill

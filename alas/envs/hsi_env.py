@@ -191,7 +191,9 @@ class HSIEnv(VecEnv):
             self.critic_fields,
         )
         self.mirror = Mirror(self.env_fields, self.grid, dev, self.critic_fields)
-        self.logs = EnvLog(self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev)
+        self.logs = EnvLog(
+            self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev, warmup_steps=self.max_episode_length
+        )
         self.log_buf: dict[str, torch.Tensor] = {}
 
         # per-world episode state
