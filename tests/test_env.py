@@ -627,9 +627,11 @@ def test_training_step_has_no_host_syncing_ops(tmp_path, task, model, extra):
 @pytest.mark.parametrize("k", [2, 3])
 def test_placed_box_starts_clear_of_the_platform(k):
     """LH1 started inside climb / sit: the box lies where the carry put it, turned as its destination was
-    checked, so it does not intersect the platform (with its start yaw it would, up to 16 cm deep)."""
+    checked, so it does not intersect the platform (with its start yaw it would, up to 16 cm deep). The torch path:
+    its ``plan.sample_start`` is the hook that picks the subtask (the reset kernel draws it itself; its starts equal
+    these, tests/test_env_kernels.py)."""
     n = 32
-    env = alas.envs.make_env(compose_cfg("task=lh1"), n, "cpu", seed=0)
+    env = alas.envs.make_env(compose_cfg("task=lh1", "sim.env_kernels=false"), n, "cpu", seed=0)
     env.plan.sample_start = lambda u, w: torch.full_like(u, k, dtype=torch.long)
     everyone = torch.ones(n, dtype=torch.bool)
     env._reset_worlds(everyone)

@@ -8,7 +8,7 @@ compiled scene with the same worlds, without the env's torch work.
 
     python tools/bench_env.py --worlds 4096 8192 16384 --out bench_env.json
     python tools/bench_env.py --worlds 4096 --variant ref --variant it5 sim.iterations=5   # same run, two settings
-    python tools/bench_env.py --worlds 4096 8192 16384 --variant torch --variant kernels sim.env_kernels=true
+    python tools/bench_env.py --worlds 4096 8192 16384 --variant torch sim.env_kernels=false --variant kernels
     python tools/bench_env.py --worlds 4096 --policy data/checkpoints/follow_mlp/policy_inference.pt
 
 Actions: random (Gaussian, std 0.3, the default), or with ``--policy`` an inference export's deterministic action.

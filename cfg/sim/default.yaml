@@ -22,4 +22,4 @@ joint_damping_frac: null  # passive hinge damping / its PD group's kd; null: the
 unstable_qvel: 500.0   # |qvel| above this (rad/s, m/s) marks a diverged world: reset and counted
 use_cuda_graph: true   # one CUDA graph per control step on GPU
 compile_env: null      # null: eager | a torch.compile backend (inductor) for the env's torch work after the physics
-env_kernels: false     # Warp kernels for the env's maths after the physics (env_kernels.py): torch reference by default
+env_kernels: true      # Warp kernels for the env's maths after the physics (env_kernels.py); false: the torch reference
