@@ -15,6 +15,7 @@ from conftest import compose_cfg
 import alas.envs
 from alas.envs.height_scan import RAY_TOP, HeightScan
 from alas.envs.humanoid import HUMANOID_GEOM_GROUP
+from alas.envs.kernels.height import cast_rays
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import ROOM_HALF, SLOT_ID, SLOTS
 from alas.envs.sim import BatchedSim, SimCfg
@@ -180,3 +181,36 @@ def test_a_mesh_geom_keeps_mjw_rays():
     assert scan.ray_geoms is None
     hit = check_same(scan, _origins(sim.num_envs, 49, 2))
     assert (hit == sim.mj_model.ngeom - 1).any()  # the mesh was hit
+
+
+def test_rotation_matrices_give_the_same_hits_as_quaternions():
+    """mujoco_warp 4.0 keeps a geom's orientation as ``geom_xmat``, 4.1 as ``geom_xquat``: the cast takes either."""
+    sim = _sim(_primitives())
+    scan = HeightScan(sim, 7, 0.1)
+    scan._pnt_t.copy_(_origins(sim.num_envs, 49, 3))
+    xquat = sim.d.geom_xquat.numpy()  # (N, ngeom, 4)
+    xmat = np.zeros((*xquat.shape[:2], 9))
+    for idx in np.ndindex(xquat.shape[:2]):
+        mujoco.mju_quat2Mat(xmat[idx], xquat[idx].astype(np.float64))
+    out = []
+    for rot in (sim.d.geom_xquat, wp.array(xmat.reshape(*xquat.shape[:2], 3, 3), dtype=wp.mat33)):
+        dist, geom, normal = (wp.zeros_like(a) for a in (scan._dist, scan._geom, scan._normal))
+        wp.launch(
+            cast_rays,
+            dim=dist.shape,
+            inputs=[
+                sim.m.geom_type,
+                sim.m.geom_size,
+                sim.d.geom_xpos,
+                rot,
+                scan._pnt,
+                wp.vec3(0, 0, -1),
+                scan._ray_geoms,
+            ],  # fmt: skip
+            outputs=[dist, geom, normal],
+        )
+        out.append((dist.numpy(), geom.numpy(), normal.numpy()))
+    assert (out[0][0] >= 0).sum() > 20  # the rays hit the bodies and the floor
+    np.testing.assert_allclose(out[1][0], out[0][0], atol=1e-5)
+    np.testing.assert_array_equal(out[1][1], out[0][1])
+    np.testing.assert_allclose(out[1][2], out[0][2], atol=1e-5)

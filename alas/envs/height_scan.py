@@ -117,7 +117,7 @@ class HeightScan:
                         s.m.geom_type,
                         s.m.geom_size,
                         s.d.geom_xpos,
-                        s.d.geom_xquat,
+                        s.d.geom_xquat if hasattr(s.d, "geom_xquat") else s.d.geom_xmat,  # mujoco_warp 4.1 | 4.0
                         self._pnt,
                         wp.vec3(0.0, 0.0, -1.0),
                         self._ray_geoms,

@@ -6,6 +6,8 @@ surface height minus pelvis z after it (read by the observation kernel, ``kernel
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 from mujoco_warp._src.math import quat_to_mat
 from mujoco_warp._src.ray import ray_geom
@@ -42,6 +44,18 @@ def ray_origins(
     pnt_out[w, i] = wp.vec3(c * g[0] - s * g[1] + qpos_in[w, 0], s * g[0] + c * g[1] + qpos_in[w, 1], ray_top)
 
 
+@wp.func
+def geom_mat(quat: wp.quat) -> wp.mat33:
+    """A geom's world rotation from mujoco_warp >= 4.1's ``geom_xquat`` (w, x, y, z)."""
+    return quat_to_mat(quat)
+
+
+@wp.func
+def geom_mat(mat: wp.mat33) -> wp.mat33:  # noqa: F811  (a warp overload)
+    """A geom's world rotation from mujoco_warp 4.0's ``geom_xmat``."""
+    return mat
+
+
 @wp.kernel
 def cast_rays(
     # Model:
@@ -49,7 +63,7 @@ def cast_rays(
     geom_size: wp.array2d[wp.vec3],  # (1 or N, ngeom) m
     # Data in:
     geom_xpos_in: wp.array2d[wp.vec3],  # (N, ngeom) world frame
-    geom_xquat_in: wp.array2d[wp.quat],  # (N, ngeom) (w, x, y, z)
+    geom_xrot_in: wp.array2d[Any],  # (N, ngeom) world rotation: geom_xquat (wp.quat) or geom_xmat (wp.mat33)
     # In:
     pnt_in: wp.array2d[wp.vec3],  # (N, R) ray origins, world frame
     vec: wp.vec3,  # the rays' direction, world frame
@@ -68,7 +82,7 @@ def cast_rays(
     best_normal = wp.vec3()
     for k in range(geoms_in.shape[0]):
         g = geoms_in[k]
-        mat = quat_to_mat(geom_xquat_in[w, g])
+        mat = geom_mat(geom_xrot_in[w, g])
         dist, normal = ray_geom(geom_xpos_in[w, g], mat, geom_size[w % geom_size.shape[0], g], pnt, vec, geom_type[g])
         if dist >= 0.0 and dist < best:  # strict: an equal later geom keeps the earlier (lower id) one
             best = dist
@@ -77,3 +91,8 @@ def cast_rays(
     dist_out[w, r] = wp.where(best_geom < 0, -1.0, best)
     geomid_out[w, r] = best_geom
     normal_out[w, r] = best_normal
+
+
+# one compiled instance per mujoco_warp orientation field, both built before any graph capture
+wp.overload(cast_rays, {"geom_xrot_in": wp.array2d[wp.quat]})
+wp.overload(cast_rays, {"geom_xrot_in": wp.array2d[wp.mat33]})
