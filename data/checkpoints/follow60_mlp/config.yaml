@@ -18,6 +18,7 @@ task:
     waypoint_spacing: 0.5
     height_grid: 7
     height_spacing: 0.25
+    plan_progress: false
   layout:
     pool_size: 512
     path_dt: 0.1
@@ -30,6 +31,11 @@ task:
     ramp_s: 1.0
     clearance: 0.45
     wall_margin: 0.6
+    carry_raised: 0.5
+    carry_raised_height:
+    - 0.0
+    - 1.0
+    carry_raised_top: 1.2
   subtask_time_s:
     follow: 20.0
     carry: 20.0
@@ -50,23 +56,25 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      max_kick: 1.0
       drop_radius: 0.5
       carry_height: 0.1
       carry_speed: 1.0
       near_box: 0.7
       approach_speed: 1.0
       hands_k: 5.0
+      place_k: 2.0
       grasp: physical
-      weld_release: 0.1
+      weld_release: 0.25
       weld_open: 0.1
       weights:
-        walk: 0.1
-        approach: 0.1
-        hands: 0.2
-        lift: 0.1
-        carry: 0.1
-        progress: 0.1
-        place: 0.3
+        walk: 0.05
+        approach: 0.05
+        hands: 0.1
+        lift: 0.05
+        carry: 0.2
+        progress: 0.3
+        place: 0.25
     climb:
       height_frac: 0.75
       hold_s: 0.5
@@ -151,6 +159,7 @@ algo:
   normalize_advantage_per_mini_batch: false
   use_mixed_precision: false
   teacher:
+    mode: kickstart
     path: null
     skills:
       follow: null
@@ -169,6 +178,7 @@ stages:
   - 1000
   - 3000
   - 6000
+  policy_init: ppo
   freeze_normalizers:
   - 2
   - 3
@@ -216,7 +226,7 @@ sim:
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
-  env_kernels: false
+  env_kernels: true
 scene:
   name: procedural
 prior:
@@ -225,13 +235,13 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 460.0
+time_limit_s: 370.0
 train_budget_s: null
-run_dir: /tmp/runs/follow60
+run_dir: runs/follow60
 resume: null
 init_from: null
 run: follow60
-resume_dir: /tmp/ck
+resume_dir: /root/out
 save_interval: 50
 log_interval: 1
 symmetry: false
