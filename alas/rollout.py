@@ -13,8 +13,9 @@ import time
 
 import torch
 
+from alas.envs import humanoid_cfg
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
-from alas.envs.sim import BatchedSim, SimCfg
+from alas.envs.sim import BatchedSim, SimCfg, yaml_defaults
 from alas.runinfo import resolve_device
 
 
@@ -29,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     gpu = device.startswith("cuda")
     n = a.num_envs or (4096 if gpu else 8)
     steps = a.steps or (600 if gpu else 60)
-    mjm = add_floor_and_options(build_humanoid_spec()).compile()
+    mjm = add_floor_and_options(build_humanoid_spec(humanoid_cfg(yaml_defaults()))).compile()
     t0 = time.perf_counter()
     sim = BatchedSim(mjm, SimCfg(num_envs=n, device=device))
     print(

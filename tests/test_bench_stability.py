@@ -113,6 +113,7 @@ def test_run_cell_rates_and_cli_json(tmp_path):
             "--variant",
             "f5",
             "sim.pd_natural_freq=5",
+            "sim.decimation=3",
             "--out",
             str(out),
         ]
@@ -120,7 +121,7 @@ def test_run_cell_rates_and_cli_json(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [r["actions"] for r in rows] == ["std1", "uniform"]
     for r in rows:
-        assert r["world_steps"] == 6 and r["substeps_per_control_step"] == 4
+        assert r["world_steps"] == 6 and r["substeps_per_control_step"] == 3  # the override, not the default
         assert r["unstable_per_M"] == 1e6 * r["unstable"] / 6
         lo, hi = bench.binomial_interval(r["unstable"], 6)
         assert (r["unstable_per_M_lo"], r["unstable_per_M_hi"]) == (1e6 * lo, 1e6 * hi)

@@ -415,7 +415,7 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
     s.qvel[:, bv : bv + 3] = 0.0
     s.qvel[:, bv + 3 : bv + 6] = torch.tensor([10.0, -8.0, 6.0])
     start_q, start_v = s.qpos.clone(), s.qvel.clone()
-    steps = 60
+    steps = round(0.5 / s.cfg.timestep)
     for _ in range(steps):
         mjw.step(s.m, s.d)
     for w in range(env.num_envs):

@@ -6,16 +6,17 @@ import pytest
 import torch
 import warp as wp
 
+from alas.envs import humanoid_cfg
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
 from alas.envs.rng import normal, uniform
 from alas.envs.rotations import quat_to_mat
-from alas.envs.sim import BatchedSim, SimCfg, apply_options
+from alas.envs.sim import BatchedSim, SimCfg, apply_options, yaml_defaults
 
 N = 4
 
 
 def _model(contacts: bool = True) -> mujoco.MjModel:
-    m = add_floor_and_options(build_humanoid_spec()).compile()
+    m = add_floor_and_options(build_humanoid_spec(humanoid_cfg(yaml_defaults()))).compile()  # drives for the defaults
     if not contacts:
         m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     return m

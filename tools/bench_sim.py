@@ -20,12 +20,13 @@ import numpy as np
 import torch
 import warp as wp
 
+from alas.envs import humanoid_cfg
 from alas.envs.humanoid import ActionMap, HumanoidCfg, add_floor_and_options, build_humanoid_spec
-from alas.envs.sim import BatchedSim, SimCfg, apply_options, put_model
+from alas.envs.sim import BatchedSim, SimCfg, apply_options, put_model, yaml_defaults
 
 
 def _model(cfg: SimCfg) -> mujoco.MjModel:
-    mjm = add_floor_and_options(build_humanoid_spec()).compile()
+    mjm = add_floor_and_options(build_humanoid_spec(humanoid_cfg(yaml_defaults()))).compile()
     apply_options(mjm, cfg)
     return mjm
 

@@ -121,7 +121,7 @@ class HumanoidCfg:
     height: float = 1.72  # m, overall standing height
     mass: float = 70.0  # kg, total mass
     # armature per hinge = kp / (2 pi f)^2, whatever the link's inertia (docs/design/physics_rate.md)
-    pd_natural_freq: float = 10.0  # Hz, stable explicit PD at 120 Hz physics
+    pd_natural_freq: float = 10.0  # Hz, stable explicit PD at 120 Hz physics; the 60 Hz default env sets 5
     joint_damping_frac: float = 0.0  # passive hinge damping / its PD group's kd; 0: none
     friction: float = 1.0  # sliding friction of every humanoid geom
     hand_friction: float = 1.5  # hands grip boxes harder (carry)
