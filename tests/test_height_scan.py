@@ -188,12 +188,19 @@ def test_rotation_matrices_give_the_same_hits_as_quaternions():
     sim = _sim(_primitives())
     scan = HeightScan(sim, 7, 0.1)
     scan._pnt_t.copy_(_origins(sim.num_envs, 49, 3))
-    xquat = sim.d.geom_xquat.numpy()  # (N, ngeom, 4)
-    xmat = np.zeros((*xquat.shape[:2], 9))
-    for idx in np.ndindex(xquat.shape[:2]):
-        mujoco.mju_quat2Mat(xmat[idx], xquat[idx].astype(np.float64))
+    shape = sim.d.geom_xpos.shape  # (N, ngeom)
+    xquat, xmat = np.zeros((*shape, 4)), np.zeros((*shape, 9))
+    if hasattr(sim.d, "geom_xquat"):
+        xquat[:] = sim.d.geom_xquat.numpy()
+        for idx in np.ndindex(shape):
+            mujoco.mju_quat2Mat(xmat[idx], xquat[idx])
+    else:
+        xmat[:] = sim.d.geom_xmat.numpy().reshape(*shape, 9)
+        for idx in np.ndindex(shape):
+            mujoco.mju_mat2Quat(xquat[idx], xmat[idx])
+    rotations = (wp.array(xquat, dtype=wp.quat), wp.array(xmat.reshape(*shape, 3, 3), dtype=wp.mat33))
     out = []
-    for rot in (sim.d.geom_xquat, wp.array(xmat.reshape(*xquat.shape[:2], 3, 3), dtype=wp.mat33)):
+    for rot in rotations:
         dist, geom, normal = (wp.zeros_like(a) for a in (scan._dist, scan._geom, scan._normal))
         wp.launch(
             cast_rays,
@@ -213,4 +220,4 @@ def test_rotation_matrices_give_the_same_hits_as_quaternions():
     assert (out[0][0] >= 0).sum() > 20  # the rays hit the bodies and the floor
     np.testing.assert_allclose(out[1][0], out[0][0], atol=1e-5)
     np.testing.assert_array_equal(out[1][1], out[0][1])
-    np.testing.assert_allclose(out[1][2], out[0][2], atol=1e-5)
+    np.testing.assert_allclose(out[1][2], out[0][2], atol=1e-4)  # float32 rotations converted one way
