@@ -245,6 +245,7 @@ class RewardConfig:
     joint_limit: float = MISSING
     joint_limit_frac: float = MISSING
     upright: float = MISSING
+    only_positive: bool = MISSING
 
 
 @dataclass

@@ -489,7 +489,7 @@ def plan_and_regularisers(env, results: dict, fall: torch.Tensor, a: torch.Tenso
     ep_time = env.episode_steps.float() * env.dt
     skill, out, reward, dones, time_outs = env._plan_step(results, env._context(env._last_flags), fall, ep_time)
     reg = env._regularisers(a)
-    return skill, out, reward + sum(reg.values()), reg, dones, time_outs
+    return skill, out, env._total_reward(reward, reg), reg, dones, time_outs
 
 
 def _compare_plan_steps(ref, ker, seed: int) -> torch.Tensor:
@@ -563,6 +563,25 @@ def test_plan_step_of_hand_built_states(lh1):
     ] + [rew.task * 0.25 / 4 + rew.alive] * 3
     torch.testing.assert_close(ker.kernels.plan_reward, torch.tensor(expect))
     torch.testing.assert_close(reward, ker.kernels.plan_reward + sum(reg.values()))
+
+
+def test_only_positive_clips_the_step_reward_at_zero(carry):
+    """Carry's ``task.reward.only_positive``: the step's reward is max(plan reward + regularisers, 0), in the kernel
+    and in the reference; jumps of 3 rad-units in the actions make the total negative except where a subtask pays."""
+    ref, ker = carry
+    assert ker.cfg.reward.only_positive and ref.cfg.reward.only_positive
+    sync(ref, ker)
+    outs = []
+    for env in (ref, ker):
+        random_plan_state(env, 7)
+        results, fall = _random_results(env, torch.Generator().manual_seed(107))
+        a = 3 * torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(207))
+        outs.append(plan_and_regularisers(env, results, fall, a))
+    reward_r, (_, _, reward_k, reg_k, _, _) = outs[0][2], outs[1]
+    total = ker.kernels.plan_reward + sum(reg_k.values())  # (N,) before the clip
+    assert (total < 0).any() and (total > 0).any(), total
+    close(reward_k, total.clamp_min(0.0), "reward", rtol=1e-5)
+    close(reward_r, reward_k, "reward (reference)", rtol=1e-5)
 
 
 # ---------------------------------------------------------------------------------- resets

@@ -448,6 +448,7 @@ class EnvKernels:
                 float(rew.joint_limit),
                 float(rew.joint_limit_frac),
                 float(rew.upright),
+                bool(rew.only_positive),
                 c["kp"],
                 c["kd"],
                 c["joint_mid"],

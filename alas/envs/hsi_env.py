@@ -274,7 +274,7 @@ class HSIEnv(VecEnv):
         else:
             skill, out, reward, dones, time_outs = self._plan_step(results, ctx, fall, ep_time)
             reg = self._regularisers(a)
-            reward = reward + sum(reg.values())
+            reward = self._total_reward(reward, reg)
         self.prev_action = a
         extras = {
             "time_outs": time_outs,
@@ -442,6 +442,12 @@ class HSIEnv(VecEnv):
             "joint_limit": -float(c.joint_limit) * excess.sum(-1),
             "upright": float(c.upright) * (up - 1.0),
         }
+
+    def _total_reward(self, plan_reward: torch.Tensor, reg: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(N,) the step's reward: the plan's ``plan_reward`` (N,) plus the regularisers ``reg`` (name -> (N,)),
+        clipped at 0 with ``task.reward.only_positive``. The reference of ``kernels.regularisers``' sum."""
+        total = plan_reward + sum(reg.values())
+        return total.clamp_min(0.0) if bool(self.cfg.reward.only_positive) else total
 
     def _log(self, results, skill, reg, out, flags: ContactFlags, unstable, dones) -> None:
         """This step's scalar logs (``env_log.EnvLog.record``) into ``log_buf``."""

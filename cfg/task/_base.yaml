@@ -87,6 +87,7 @@ reward:
   joint_limit: 0.1       # x sum of normalised excess beyond joint_limit_frac of each range
   joint_limit_frac: 0.9  # start penalising at 90 % of the range
   upright: 0.2           # x (pelvis up . world up - 1): keep the trunk upright
+  only_positive: false   # true: a step's total reward is clipped at 0, so an early fall never pays (legged_gym)
 reset:
   joint_noise: 0.05      # rad std of joint-angle noise around the standing pose
   yaw_noise: 0.3         # rad std of heading noise

@@ -1,5 +1,6 @@
 """The reward's regularisers in one Warp kernel: the counterpart of ``HSIEnv._regularisers`` (torch, the reference),
-same terms and weights (``task.reward``), added to the plan reward as the env's step adds them.
+same terms and weights (``task.reward``), added to the plan reward as the env's step adds them
+(``HSIEnv._total_reward``: clipped at 0 with ``task.reward.only_positive``).
 
 One thread per world, a loop over the 69 actuated hinges (qpos 7:, qvel 6:, ctrl and the actions share their order).
 """
@@ -19,6 +20,7 @@ def regularisers(
     joint_limit: float,  # weight of the summed normalised excess
     joint_limit_frac: float,  # fraction of each joint's half range where the excess starts
     upright: float,  # weight of (pelvis up . world up - 1)
+    only_positive: bool,  # clip the total at 0
     # Constants:
     kp: wp.array[float],  # (69,) N m/rad, PD stiffness
     kd: wp.array[float],  # (69,) N m s/rad, PD damping
@@ -39,7 +41,7 @@ def regularisers(
     action_rate_out: wp.array[float],  # (N,) -action_rate sum_j (a_j - a_prev_j)^2
     joint_limit_out: wp.array[float],  # (N,) -joint_limit sum_j max(|q_j - mid_j| / half_j - frac, 0)
     upright_out: wp.array[float],  # (N,) upright (1 - 2 (x^2 + y^2) - 1) of the pelvis quaternion
-    reward_out: wp.array[float],  # (N,) the plan reward plus the four terms
+    reward_out: wp.array[float],  # (N,) the plan reward plus the four terms (at least 0 with only_positive)
 ):
     """Launch dim N: see the module docstring."""
     w = wp.tid()
@@ -64,4 +66,5 @@ def regularisers(
     action_rate_out[w] = ar
     joint_limit_out[w] = jl
     upright_out[w] = u
-    reward_out[w] = plan_reward_in[w] + (((e + ar) + jl) + u)
+    total = plan_reward_in[w] + (((e + ar) + jl) + u)
+    reward_out[w] = wp.where(only_positive, wp.max(total, 0.0), total)
