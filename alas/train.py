@@ -309,6 +309,56 @@ def resume_source(cfg: DictConfig, run_dir: Path) -> tuple[str | None, str | Non
     return str(path), str(resume_file)
 
 
+PHYSICS_KEYS = ("timestep", "decimation", "pd_natural_freq", "joint_damping_frac")  # what a policy is bound to
+
+
+def _physics(sim: dict) -> dict:
+    """The :data:`PHYSICS_KEYS` of a ``cfg.sim`` mapping, null drive fields as the humanoid's own values."""
+    from alas.envs import humanoid_cfg
+
+    humanoid = humanoid_cfg(sim)
+    own = {"pd_natural_freq": humanoid.pd_natural_freq, "joint_damping_frac": humanoid.joint_damping_frac}
+    return {k: float(sim[k]) if sim.get(k) is not None else own[k] for k in PHYSICS_KEYS}
+
+
+def source_physics(path: str | os.PathLike) -> dict | None:
+    """The physics (:func:`_physics`) a policy file was trained at: a training checkpoint's saved config, or the
+    ``config.yaml`` beside an inference export; None when an export has no config beside it."""
+    from alas.algos.checkpoint import MAGIC
+
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) == MAGIC:
+            return _physics(load_checkpoint(path)["config"]["sim"])
+    beside = Path(path).parent / "config.yaml"
+    return _physics(OmegaConf.to_container(OmegaConf.load(beside)).get("sim", {})) if beside.is_file() else None
+
+
+def check_source_physics(cfg: DictConfig) -> None:
+    """``init_from`` and the teachers (``algo.teacher.path``, ``algo.teacher.skills.*``) must have been trained at
+    this run's physics: a policy does not transfer between rates (docs/design/physics_rate.md).
+
+    Raises:
+        ValueError: naming the override, the file and the keys that differ, with the overrides that match it.
+    """
+    teacher = cfg.algo.teacher
+    sources = [("init_from", cfg.init_from), ("algo.teacher.path", teacher.path)]
+    sources += [(f"algo.teacher.skills.{k}", v) for k, v in (teacher.skills or {}).items()]
+    run = _physics(OmegaConf.to_container(cfg.sim, resolve=True))
+    for key, path in sources:
+        if path is None or not os.path.isfile(path):
+            continue  # a missing file fails where it is loaded, with its own message
+        trained = source_physics(path)
+        if trained is None or trained == run:
+            continue
+        differ = [k for k in PHYSICS_KEYS if trained[k] != run[k]]
+        diffs = ", ".join(f"sim.{k}: {trained[k]!r} there, {run[k]!r} here" for k in differ)
+        match = " ".join(f"sim.{k}={trained[k]!r}" for k in PHYSICS_KEYS)
+        raise ValueError(
+            f"{key}={path} was trained at other physics than this run ({diffs}); train at its physics "
+            f"({match}) or start from a policy trained at this run's"
+        )
+
+
 def train(cfg: DictConfig, start_time: float | None = None) -> dict:
     """Build env and runner, optionally resume, train, export; return the summary (also in summary.json).
 
@@ -349,6 +399,7 @@ def _train(cfg: DictConfig, start_time: float, received: list[str]) -> dict:
 
     run_dir = Path(default_run_dir(cfg))
     source, resume_file = resume_source(cfg, run_dir)
+    check_source_physics(cfg)
     main_process = rank == 0
     if main_process:
         write_run_metadata(run_dir, cfg, device)

@@ -6,6 +6,7 @@ distillation, and clear errors."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -240,3 +241,25 @@ def test_every_model_can_learn_from_the_teacher(tmp_path, teacher_export, overri
     )
     curve = scalars(tmp_path)["Loss/teacher"]
     assert len(curve) == 3 and all(v > 0 for v in curve)
+
+
+@pytest.mark.parametrize("key", ["init_from", "algo.teacher.path", "algo.teacher.skills.follow"])
+def test_sources_trained_at_other_physics_fail_clearly(tmp_path, teacher_export, key):
+    """A warm start or teacher trained at the default 60 Hz cannot start a 120 Hz run: the error names the override,
+    the file and the differing keys, before any iteration."""
+    at_120 = ("sim.timestep=0.008333333333333333", "sim.decimation=4", "sim.pd_natural_freq=null")
+    pattern = rf"{re.escape(key)}={re.escape(teacher_export)} was trained at other physics .*sim\.timestep: 0\.0166"
+    with pytest.raises(ValueError, match=pattern):
+        alas.train.train(train_cfg(tmp_path, "max_iterations=1", f"{key}={teacher_export}", *at_120))
+    assert not list(tmp_path.glob("model_*.pt"))
+
+
+def test_null_drive_fields_are_the_humanoids_own():
+    from alas.envs.humanoid import HumanoidCfg
+    from alas.train import _physics
+
+    own = HumanoidCfg()
+    null = {"timestep": 1 / 120, "decimation": 4, "pd_natural_freq": None, "joint_damping_frac": None}
+    explicit = {**null, "pd_natural_freq": own.pd_natural_freq, "joint_damping_frac": own.joint_damping_frac}
+    assert _physics(null) == _physics(explicit) == {**explicit, "timestep": 1 / 120, "decimation": 4.0}
+    assert _physics(null) != _physics({**null, "pd_natural_freq": 5.0})
