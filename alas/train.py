@@ -318,7 +318,8 @@ def _physics(sim: dict) -> dict:
 
     humanoid = humanoid_cfg(sim)
     own = {"pd_natural_freq": humanoid.pd_natural_freq, "joint_damping_frac": humanoid.joint_damping_frac}
-    return {k: float(sim[k]) if sim.get(k) is not None else own[k] for k in PHYSICS_KEYS}
+    phys = {k: float(sim[k]) if sim.get(k) is not None else own[k] for k in PHYSICS_KEYS}
+    return {**phys, "decimation": int(phys["decimation"])}  # as an override spells it
 
 
 def source_physics(path: str | os.PathLike) -> dict | None:
