@@ -203,6 +203,7 @@ class CarrySkillConfig:
     grasp: str = MISSING
     weld_release: float = MISSING
     weld_open: float = MISSING
+    weld_reach: float = MISSING
     weights: dict[str, float] = MISSING
 
 

@@ -361,15 +361,18 @@ def test_eval_keeps_the_policys_action_interface():
 
 
 def test_eval_keeps_the_grasp_mode_a_policy_was_trained_with():
-    """A Carry policy trained with the weld grasp is evaluated with it (LH1 here); an override sets another."""
+    """A Carry policy trained with the weld grasp (and its reach) is evaluated with it (LH1 here); an override sets
+    another."""
     from omegaconf import OmegaConf
 
     train = OmegaConf.to_container(
-        alas.config.compose_config(["task=carry", "task.skills.carry.grasp=weld"]), resolve=True
+        alas.config.compose_config(["task=carry", "task.skills.carry.grasp=weld", "task.skills.carry.weld_reach=0.1"]),
+        resolve=True,
     )
     with initialize_config_dir(config_dir=alas.config.CFG_DIR, version_base="1.3"):
         node = run.task_config("lh1")
-    assert node.skills.carry.grasp == "physical"
-    assert run.env_config(train, node, {}, seed=3, device="cpu", num_envs=2).task.skills.carry.grasp == "weld"
+    assert node.skills.carry.grasp == "physical" and node.skills.carry.weld_reach == 0.0
+    kept = run.env_config(train, node, {}, seed=3, device="cpu", num_envs=2).task.skills.carry
+    assert kept.grasp == "weld" and kept.weld_reach == 0.1
     over = {"task": {"skills": {"carry": {"grasp": "physical"}}}}
     assert run.env_config(train, node, over, seed=3, device="cpu", num_envs=2).task.skills.carry.grasp == "physical"

@@ -170,3 +170,28 @@ def test_a_held_box_stays_welded_in_the_holding_pose():
     assert torch.equal(env.episode, episode) and g.engaged.all()
     rel_pos, _ = g.relative_pose()
     assert (rel_pos - g.eq_data[:, g.eq_ids, 3:6]).norm(dim=-1).max() < 0.04
+
+
+def test_box_surface_distance_against_hand_computed_points():
+    """A 0.4 x 0.6 x 0.2 m box at (1, 2, 0.5) turned 90 deg about z (its x axis along world y): the centre and a
+    point inside are 0 from it; 0.5 m along world x is 0.5 m along the box's -y, 0.2 beyond its 0.3 half extent;
+    a point off an edge is the norm of the two excesses."""
+    from alas.envs.grasp import box_surface_distance
+    from alas.envs.rotations import yaw_quat
+
+    pos, quat = torch.tensor([[1.0, 2.0, 0.5]]), yaw_quat(torch.tensor([torch.pi / 2]))
+    half = torch.tensor([[0.2, 0.3, 0.1]])
+    points = torch.tensor([[[1.0, 2.0, 0.5], [1.25, 2.1, 0.55], [1.5, 2.0, 0.5], [1.0, 2.5, 0.8]]])
+    expect = torch.tensor([[0.0, 0.0, 0.2, (0.3**2 + 0.2**2) ** 0.5]])
+    torch.testing.assert_close(box_surface_distance(points, pos, quat, half), expect)
+
+
+@pytest.mark.parametrize("reach", [0.0, 3.0])
+def test_weld_reach_starts_the_weld_without_contact(reach):
+    """At-box starts, one step of the standing pose: no hand touches the box, so only a reach that covers both
+    wrists (3 m: every world) starts the welds; without it none does."""
+    env = weld_env(*carry_phases(at_box=1.0), f"task.skills.carry.weld_reach={reach}")
+    assert not env.grasp.engaged.any()
+    env.step(torch.zeros(N, env.num_actions))
+    assert not env._last_flags.hand_box.any()  # no contact: the reach alone decides
+    assert bool(env.grasp.engaged.all()) == (reach > 0) and bool(env.grasp.engaged.any()) == (reach > 0)

@@ -3,7 +3,9 @@ the box, switched on and off per world.
 
 ``add_grasp_welds`` adds two inactive welds (``L_Hand`` - box, ``R_Hand`` - box) to the scene spec. ``WeldGrasp``
 switches both on in a world when, in its Carry subtask, both hands touch the box (wherever it rests: the policy
-still has to lift it off its support, which the grasp test needs), or when the episode starts with the box held;
+still has to lift it off its support, which the grasp test needs), or, with ``weld_reach`` > 0, both hand bodies'
+origins (the wrists) come within ``weld_reach`` m of its surface (:func:`box_surface_distance`; the box is then held
+where it was, off the hands by up to that distance), or when the episode starts with the box held;
 each weld then keeps the box at the pose relative to its hand that it had at that moment (written into the world's
 ``eq_data``: the relative position in the hand's frame and the relative quaternion, anchor at the box origin).
 Both switch off when the box is over its target (within ``tol`` m, XY) and at most ``weld_release`` m above its
@@ -35,6 +37,15 @@ def check_grasp_mode(mode: str) -> bool:
     if mode not in GRASP_MODES:
         raise ValueError(f"task.skills.carry.grasp={mode!r}: expected one of {' | '.join(GRASP_MODES)}")
     return mode == "weld"
+
+
+def box_surface_distance(
+    points: torch.Tensor, box_pos: torch.Tensor, box_quat: torch.Tensor, half: torch.Tensor
+) -> torch.Tensor:
+    """(N, K) m from each of ``points`` (N, K, 3) to the surface of a box at ``box_pos`` (N, 3), ``box_quat`` (N, 4)
+    (w, x, y, z) with half extents ``half`` (N, 3), all in the world frame; 0 inside the box."""
+    local = ((points - box_pos[:, None])[..., None, :] @ quat_to_mat(box_quat)[:, None]).squeeze(-2)  # (N, K, 3)
+    return torch.linalg.norm((local.abs() - half[:, None]).clamp_min(0.0), dim=-1)
 
 
 def add_grasp_welds(spec: mujoco.MjSpec) -> None:

@@ -34,11 +34,12 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from alas.envs import humanoid_cfg
 from alas.envs.carry_start import CarryStart
 from alas.envs.contacts import ContactClassifier, ContactFlags
 from alas.envs.env_kernels import EnvKernels
 from alas.envs.env_log import EnvLog
-from alas.envs.grasp import WeldGrasp, check_grasp_mode
+from alas.envs.grasp import WeldGrasp, box_surface_distance, check_grasp_mode
 from alas.envs.height_scan import HeightScan
 from alas.envs.house_layouts import front3d_candidates
 from alas.envs.humanoid import ACTUATED_BODIES, BODY_NAMES, ActionMap, HumanoidCfg, stand_pose
@@ -51,7 +52,7 @@ from alas.envs.observations import SELF_FIELDS, critic_fields, env_fields
 from alas.envs.resets import DeviceLayouts, Resets, layout_pool
 from alas.envs.rotations import yaw_quat
 from alas.envs.scene import SLOTS, build_scene_spec, scene_ids
-from alas.envs.sim import BatchedSim, SimCfg
+from alas.envs.sim import BatchedSim, SimCfg, yaml_defaults
 from alas.envs.sizing import PER_WORLD_FIELDS, WorldSizer
 from alas.envs.tasks import SKILL_ID, SKILLS, TRACKERS, carry, climb, follow, sit
 from alas.envs.tasks.context import SkillContext
@@ -95,7 +96,7 @@ class HSIEnv(VecEnv):
         if self.imported is not None:  # fail fast, before compiling anything, when the house lacks a target
             max_climb = float(scene.max_climb_height)
             front3d_candidates(self.task_name, self.imported, max_climb)
-        humanoid = humanoid or HumanoidCfg()
+        humanoid = humanoid or humanoid_cfg(yaml_defaults())  # the drives of the default physics
         weld = "carry" in tuple(c.plan) and check_grasp_mode(str(c.skills.carry.grasp))
         spec = build_scene_spec(humanoid, self.imported, self_collision=sim_cfg.self_collision, grasp_welds=weld)
         self.mj_model = mjm = spec.compile()
@@ -229,6 +230,7 @@ class HSIEnv(VecEnv):
         self._follow_slack = float(c.skills.follow.slack_s)
         carry = c.skills.carry
         self.grasp = WeldGrasp(self.sim, mjm, carry.weld_release, carry.weld_open, carry.tol) if weld else None
+        self._weld_reach = float(carry.weld_reach)  # m, 0: a weld starts on contact only
         # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
         self.kernels = EnvKernels(self) if sim_cfg.env_kernels else None
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
@@ -295,11 +297,15 @@ class HSIEnv(VecEnv):
         if self.grasp is None:
             return
         k = self.state.k.clamp(max=self.plan.num_subtasks - 1)
-        box = self.sim.qpos[:, self.ids.box_qpos : self.ids.box_qpos + 3]
-        flags = self._last_flags
+        qpos = self.sim.qpos[:, self.ids.box_qpos : self.ids.box_qpos + 7]
+        box = qpos[:, :3]
+        hands = self._last_flags.hand_box.all(-1)  # (N,) both hands touch the box
+        if self._weld_reach > 0:
+            near = box_surface_distance(self.sim.xpos[:, self.hand_ids], box, qpos[:, 3:7], self.box_half)
+            hands = hands | (near <= self._weld_reach).all(-1)
         self.grasp.update(
             self.plan.current_skill(self.state) == SKILL_ID["carry"],
-            flags.hand_box.all(-1) & ~reset,
+            hands & ~reset,
             box - self.w_target_pos[self._world, k],
             reset,
             self.held_start,

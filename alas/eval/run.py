@@ -191,7 +191,7 @@ def task_config(task: str, searchpath: Sequence[str] = ()) -> DictConfig:
 
 
 # task keys a trained policy fixes: its action and observation interface, and the grasp assist it learned with
-_POLICY_INTERFACE = ("action_scale", "action_clip", "obs", "skills.carry.grasp")
+_POLICY_INTERFACE = ("action_scale", "action_clip", "obs", "skills.carry.grasp", "skills.carry.weld_reach")
 
 
 def env_config(
@@ -201,7 +201,7 @@ def env_config(
 
     The policy's interface stays the training run's: ``task.action_scale``, ``task.action_clip`` and ``task.obs``
     (a policy trained at one action clip or observation window is evaluated at it, whatever the eval task's default),
-    and so does Carry's grasp mode (``task.skills.carry.grasp``; an override may change it).
+    and so does Carry's grasp assist (``task.skills.carry.grasp``, ``weld_reach``; an override may change them).
     """
     cfg = OmegaConf.create(dict(train_cfg))
     trained = OmegaConf.create(dict(train_cfg).get("task") or {})

@@ -59,9 +59,10 @@ skills:
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
     place_k: 2.0         # 1/m^2, put-down kernel exp(-k d^2), box centre to its resting spot: pays from chest height
-    grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands lift it)
+    grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands touch it)
     weld_release: 0.25   # m above its resting spot, within tol of the target (XY), at which a welded box is let go
     weld_open: 0.1       # m the hands may spread beyond their grasp distance before a welded box is let go
+    weld_reach: 0.0      # m, both wrists this close to the box's surface also start the weld; 0: touch only
     weights: {walk: 0.05, approach: 0.05, hands: 0.1, lift: 0.05, carry: 0.2, progress: 0.3, place: 0.25}  # rewards.md
   climb:
     height_frac: 0.75    # pelvis at top + 0.75 x standing pelvis height for success
