@@ -6,9 +6,9 @@ ends its episode. This tool drives W worlds for S control steps with random acti
 and counts those resets and the falls (``/termination/fall``) for every (variant, layout, action) cell:
 
     python tools/bench_stability.py --device cpu --worlds 64 --steps 800 --std 1 3 --uniform \\
-        --variant hz120 \\
-        --variant hz60 sim.timestep=0.016666666666666666 sim.decimation=2 \\
-        --variant hz60_f5 sim.timestep=0.016666666666666666 sim.decimation=2 sim.pd_natural_freq=5
+        --variant hz60_f5 \\
+        --variant hz60 sim.pd_natural_freq=null \\
+        --variant hz120 sim.timestep=0.008333333333333333 sim.decimation=4 sim.pd_natural_freq=null
 
 Variants are Hydra overrides of ``cfg/`` (``sim.iterations=5``, ``sim.pd_natural_freq=5``,
 ``sim.joint_damping_frac=0.5``, ``task.action_clip=3``, ...); ``make_env`` builds every env, exactly as training
