@@ -316,22 +316,13 @@ def _physics(sim: dict) -> dict:
     """The :data:`PHYSICS_KEYS` of a ``cfg.sim`` mapping, null drive fields as the humanoid's own values."""
     from alas.envs import humanoid_cfg
 
-    humanoid = humanoid_cfg(sim)
-    own = {"pd_natural_freq": humanoid.pd_natural_freq, "joint_damping_frac": humanoid.joint_damping_frac}
-    phys = {k: float(sim[k]) if sim.get(k) is not None else own[k] for k in PHYSICS_KEYS}
-    return {**phys, "decimation": int(phys["decimation"])}  # as an override spells it
-
-
-def source_physics(path: str | os.PathLike) -> dict | None:
-    """The physics (:func:`_physics`) a policy file was trained at: a training checkpoint's saved config, or the
-    ``config.yaml`` beside an inference export; None when an export has no config beside it."""
-    from alas.algos.checkpoint import MAGIC
-
-    with open(path, "rb") as f:
-        if f.read(len(MAGIC)) == MAGIC:
-            return _physics(load_checkpoint(path)["config"]["sim"])
-    beside = Path(path).parent / "config.yaml"
-    return _physics(OmegaConf.to_container(OmegaConf.load(beside)).get("sim", {})) if beside.is_file() else None
+    humanoid = humanoid_cfg(sim)  # its drive fields: the config's, or the humanoid's own where null
+    return {
+        "timestep": float(sim["timestep"]),
+        "decimation": int(sim["decimation"]),  # as an override spells it
+        "pd_natural_freq": humanoid.pd_natural_freq,
+        "joint_damping_frac": humanoid.joint_damping_frac,
+    }
 
 
 def check_source_physics(cfg: DictConfig) -> None:
@@ -341,6 +332,8 @@ def check_source_physics(cfg: DictConfig) -> None:
     Raises:
         ValueError: naming the override, the file and the keys that differ, with the overrides that match it.
     """
+    from alas.eval.run import inspect_policy
+
     teacher = cfg.algo.teacher
     sources = [("init_from", cfg.init_from), ("algo.teacher.path", teacher.path)]
     sources += [(f"algo.teacher.skills.{k}", v) for k, v in (teacher.skills or {}).items()]
@@ -348,8 +341,11 @@ def check_source_physics(cfg: DictConfig) -> None:
     for key, path in sources:
         if path is None or not os.path.isfile(path):
             continue  # a missing file fails where it is loaded, with its own message
-        trained = source_physics(path)
-        if trained is None or trained == run:
+        try:
+            trained = _physics(inspect_policy(path).config["sim"])
+        except CheckpointError:
+            continue  # no training config to compare (an export without its config.yaml): loading decides
+        if trained == run:
             continue
         differ = [k for k in PHYSICS_KEYS if trained[k] != run[k]]
         diffs = ", ".join(f"sim.{k}: {trained[k]!r} there, {run[k]!r} here" for k in differ)
