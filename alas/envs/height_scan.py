@@ -87,6 +87,8 @@ class HeightScan:
         self.ray_geoms = ray_candidates(sim.m, n, mask)
         if self.ray_geoms is not None:
             self._ray_geoms = wp.array(self.ray_geoms.astype(np.int32), dtype=int, device=sim.wp_device)
+            # the geoms' world rotations: mujoco_warp 4.1's geom_xquat or 4.0's geom_xmat (cast_rays takes either)
+            self._geom_rot = sim.d.geom_xquat if hasattr(sim.d, "geom_xquat") else sim.d.geom_xmat
         self._pnt_t = wp.to_torch(self._pnt)  # (N, G^2, 3) ray origins
         self._dist_t = wp.to_torch(self._dist)  # (N, G^2) m to the hit, -1: none
         self.grid = wp.from_torch(self._grid_l, dtype=wp.vec2)  # (G^2,) m, heading-frame grid points
@@ -117,7 +119,7 @@ class HeightScan:
                         s.m.geom_type,
                         s.m.geom_size,
                         s.d.geom_xpos,
-                        s.d.geom_xquat if hasattr(s.d, "geom_xquat") else s.d.geom_xmat,  # mujoco_warp 4.1 | 4.0
+                        self._geom_rot,
                         self._pnt,
                         wp.vec3(0.0, 0.0, -1.0),
                         self._ray_geoms,
