@@ -231,6 +231,7 @@ class HSIEnv(VecEnv):
         carry = c.skills.carry
         self.grasp = WeldGrasp(self.sim, mjm, carry.weld_release, carry.weld_open, carry.tol) if weld else None
         self._weld_reach = float(carry.weld_reach)  # m, 0: a weld starts on contact only
+        self._only_positive = bool(c.reward.only_positive)  # a step's total reward clipped at 0
         # sim.env_kernels: the stable maths below in Warp kernels bound to this env's state
         self.kernels = EnvKernels(self) if sim_cfg.env_kernels else None
         everyone = torch.ones(n, dtype=torch.bool, device=dev)
@@ -453,7 +454,7 @@ class HSIEnv(VecEnv):
         """(N,) the step's reward: the plan's ``plan_reward`` (N,) plus the regularisers ``reg`` (name -> (N,)),
         clipped at 0 with ``task.reward.only_positive``. The reference of ``kernels.regularisers``' sum."""
         total = plan_reward + sum(reg.values())
-        return total.clamp_min(0.0) if bool(self.cfg.reward.only_positive) else total
+        return total.clamp_min(0.0) if self._only_positive else total
 
     def _log(self, results, skill, reg, out, flags: ContactFlags, unstable, dones) -> None:
         """This step's scalar logs (``env_log.EnvLog.record``) into ``log_buf``."""
