@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 
 import mujoco
+import mujoco_warp as mjw
 import numpy as np
 import pytest
 import torch
@@ -158,8 +159,8 @@ def test_switching_rules():
 
 def test_a_held_box_stays_welded_in_the_holding_pose():
     """1.5 s of the holding pose from held starts: the welds stay on, the episodes go on, and the box stays within
-    6 cm of its welded pose in each hand's frame (the hands' contacts push it off before it settles: at most 3.7 cm
-    with mujoco_warp 4.1, 5.1 cm with 4.0 at the default physics)."""
+    4 cm of its welded pose in each hand's frame with mujoco_warp 4.1 (the hands' contacts push it off before it
+    settles: at most 3.7 cm at the default physics), 6 cm with 4.0 (5.1 cm)."""
     env = weld_env(*carry_phases(held=1.0))
     g = env.grasp
     assert g.engaged.all()
@@ -170,7 +171,8 @@ def test_a_held_box_stays_welded_in_the_holding_pose():
         env.step(hold)
     assert torch.equal(env.episode, episode) and g.engaged.all()
     rel_pos, _ = g.relative_pose()
-    assert (rel_pos - g.eq_data[:, g.eq_ids, 3:6]).norm(dim=-1).max() < 0.06
+    bound = 0.06 if mjw.__version__.startswith("4.0.") else 0.04
+    assert (rel_pos - g.eq_data[:, g.eq_ids, 3:6]).norm(dim=-1).max() < bound
 
 
 def test_box_surface_distance_against_hand_computed_points():
