@@ -28,6 +28,7 @@ import contextlib
 import json
 import time
 import traceback
+from pathlib import Path
 
 import torch
 
@@ -156,22 +157,30 @@ def _solver_iterations(env, a, steps: int) -> dict[str, float]:
 
 
 def _sync_points(env, a) -> dict[str, int]:
-    """Python sites (file:line) of host-synchronising CUDA ops during 3 env steps."""
+    """Host-synchronising CUDA ops during 3 env steps, keyed by the innermost frame in this project (the caller)
+    and the line that synchronised (often inside torch, warp or mujoco_warp)."""
     import warnings
 
-    with warnings.catch_warnings(record=True) as caught:
+    root = str(Path(__file__).resolve().parents[1])
+    sites: dict[str, int] = {}
+
+    def record(message, category, filename, lineno, file=None, line=None):
+        if "synchroniz" not in str(message):
+            return
+        own = [f for f in traceback.extract_stack()[:-1] if f.filename.startswith(root)]
+        caller = f"{own[-1].filename}:{own[-1].lineno}" if own else "?"
+        key = f"{caller} via {filename}:{lineno}"
+        sites[key] = sites.get(key, 0) + 1
+
+    with warnings.catch_warnings():
         warnings.simplefilter("always")
+        warnings.showwarning = record
         torch.cuda.set_sync_debug_mode("warn")
         try:
             for _ in range(3):
                 env.step(a.normal_(0.0, 0.3))
         finally:
             torch.cuda.set_sync_debug_mode(0)
-    sites: dict[str, int] = {}
-    for w in caught:
-        if "synchroniz" in str(w.message):
-            key = f"{w.filename}:{w.lineno}"
-            sites[key] = sites.get(key, 0) + 1
     return sites
 
 
