@@ -199,6 +199,7 @@ class CarrySkillConfig:
     near_box: float = MISSING
     approach_speed: float = MISSING
     hands_k: float = MISSING
+    aim_k: float = MISSING
     place_k: float = MISSING
     grasp: str = MISSING
     weld_release: float = MISSING

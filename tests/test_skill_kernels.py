@@ -435,10 +435,11 @@ def test_carry_of_hand_built_states(lh1):
     nothing), pelvis 0.3 m behind it. World 1 kicked the box 1.05 m from its start (-0.7, 0, 0.3) without a
     grasp (fails), standing still 0.85 m from it: walk exp(-0.5 x 0.85^2), approach exp(-2), no hands term.
     World 2 let the grasped box down 0.7 m from the target, sliding at 0.3 m/s (dropped: fails, pushed 0.1 m +
-    0.3 m/s dt). World 3 holds the grasped box resting 0.14 m from the target (succeeds; lift and carry full
-    near the target). World 4 slides the grasped box on its support with one hand at 0.6 m/s, 0.2 m from the
-    target, pushed 0.29 m before (fails: 0.29 + 0.6 dt >= 0.3). World 5 carries it 0.2 m up, 0.6 m from the
-    target, 2 cm closer than its best: progress 0.02 / (carry_speed dt). Both envs give these answers."""
+    0.3 m/s dt). World 3 holds the grasped box resting 0.14 m from the target (succeeds; lift full near the
+    target, carry the kernel of 0.14 m: paid while lowered there). World 4 slides the grasped box on its support
+    with one hand at 0.6 m/s, 0.2 m from the target, pushed 0.29 m before (fails: 0.29 + 0.6 dt >= 0.3). World 5
+    carries it 0.2 m up, 0.6 m from the target, 2 cm closer than its best: progress 0.02 / (carry_speed dt). Both
+    envs give these answers."""
     sync(*lh1)
     pelvis = torch.tensor(
         [[-0.3, 0.0, 0.9], [-0.5, 0.0, 0.9], [-0.5, 0.0, 0.9], [0.5, 0.1, 0.9], [0.2, 0.0, 0.9], [0.0, 0.0, 0.9]]
@@ -471,7 +472,7 @@ def test_carry_of_hand_built_states(lh1):
     cfg, dt = env.cfg.skills.carry, env.dt
     assert (cfg.lift, cfg.lift_target, cfg.carry_height, cfg.rest_speed, cfg.tol) == (0.05, 0.25, 0.1, 0.1, 0.2)
     assert (cfg.max_push, cfg.max_kick, cfg.drop_radius, cfg.near_box) == (0.3, 1.0, 0.5, 0.7)
-    assert cfg.approach_speed == 1.0
+    assert (cfg.approach_speed, cfg.aim_k) == (1.0, 10.0)
     total = sum(cfg.weights.values())
     w = {t: cfg.weights[t] / total for t in cfg.weights}
     target = torch.tensor([1.0, 0.0, 0.3])
@@ -480,12 +481,13 @@ def test_carry_of_hand_built_states(lh1):
     hands[[1, 2]] = 0.0  # pelvis farther than near_box from the box
     place = torch.exp(-cfg.place_k * ((box - target) ** 2).sum(-1))
     place[1] = 0.0  # no grasp
+    aim = lambda d: 0.5 * math.exp(-0.5 * d * d) + 0.5 * math.exp(-cfg.aim_k * d * d)  # noqa: E731
     expect = {
         "walk": torch.tensor([1.0, math.exp(-0.5 * 0.85**2), 1.0, 1.0, 1.0, 1.0]),
         "approach": torch.tensor([1.0, math.exp(-2.0), 1.0, 1.0, 1.0, 1.0]),
         "hands": hands,
         "lift": torch.tensor([0.15 / 0.25, 0.0, 0.0, 1.0, 1.0, 0.2 / 0.25]),
-        "carry": torch.tensor([math.exp(-0.5), 0.0, 0.0, 1.0, 1.0, math.exp(-0.5 * 0.6**2)]),
+        "carry": torch.tensor([aim(1.0), 0.0, 0.0, aim(math.hypot(0.1, 0.1)), aim(0.2), aim(0.6)]),
         "progress": torch.tensor([0.0] * 5 + [0.02 / (cfg.carry_speed * dt)]),
         "place": place,
     }

@@ -515,7 +515,7 @@ def test_carry_reward(skills):
         + w["approach"]
         + w["hands"]
         + w["lift"]
-        + w["carry"] * math.exp(-0.5 * 4.0)
+        + w["carry"] * (0.5 * math.exp(-0.5 * 4.0) + 0.5 * math.exp(-cfg.aim_k * 4.0))
         + w["place"] * math.exp(-cfg.place_k * (4.0 + 0.25**2))
     ) / tot  # no progress on the first carried step
     # world 2: hands' midpoint 0.2 m beside the centre (exp(-k 0.04)); no lift yet (box on the floor)
@@ -533,8 +533,10 @@ def test_carry_reward(skills):
     ctx.box[1] = torch.tensor([3.1, 0.0, 0.2])
     ctx.contacts.box_support[1] = True
     out = run(carry, ctx, cfg)
-    for k in ("walk", "approach", "lift", "carry"):
+    for k in ("walk", "approach", "lift"):
         assert out.terms[k][1].item() == pytest.approx(w[k] / tot, abs=1e-6), k
+    aimed = 0.5 * math.exp(-0.5 * 0.01) + 0.5 * math.exp(-cfg.aim_k * 0.01)  # set down 0.1 m (XY) off the target
+    assert out.terms["carry"][1].item() == pytest.approx(w["carry"] * aimed / tot, abs=1e-6)
     assert out.terms["place"][1].item() == pytest.approx(w["place"] * math.exp(-cfg.place_k * 0.01) / tot, abs=1e-6)
 
 
@@ -552,6 +554,24 @@ def test_carry_hands_kernel_is_the_configured_one(skills):
     w = dict(cfg.weights)
     got = run(carry, ctx, cfg).terms["hands"]
     assert got.tolist() == pytest.approx([w["hands"] / sum(w.values()) * math.exp(-k * 0.25), 0.0], rel=1e-5)
+
+
+def test_carry_kernel_aims_with_aim_k(skills):
+    """The carry term is (exp(-0.5 d^2) + exp(-aim_k d^2)) / 2 of the box's XY distance d to the target: a carried box
+    2 m off, a box lowered onto a support 0.3 m off (grasped, within 0.5 m: still paid), the same lowered box 0.6 m
+    off (no longer paid) and one on the target; the sharp half is worth more the closer the box gets."""
+    from omegaconf import OmegaConf
+
+    for k in (10.0, 40.0):
+        cfg = OmegaConf.merge(skills.carry, {"aim_k": k})
+        ctx = carry_ctx(4)
+        ctx.tr["grasped"] = torch.tensor([True] * 4)
+        box = [[1.0, 0.0, 0.6], [2.7, 0.0, 0.2], [2.4, 0.0, 0.2], [3.0, 0.0, 0.2]]
+        out = _carry_step(ctx, cfg, box, [[0.0] * 3] * 4, [[True, True]] * 4, [False, True, True, True])
+        w = dict(cfg.weights)
+        kern = lambda d: 0.5 * math.exp(-0.5 * d * d) + 0.5 * math.exp(-k * d * d)  # noqa: E731
+        want = [w["carry"] / sum(w.values()) * v for v in (kern(2.0), kern(0.3), 0.0, 1.0)]
+        assert out.terms["carry"].tolist() == pytest.approx(want, rel=1e-5, abs=1e-7), k
 
 
 def test_carry_place_kernel_is_the_configured_one(skills):

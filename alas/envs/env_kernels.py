@@ -329,6 +329,7 @@ class EnvKernels:
                     float(cfg.near_box),
                     float(cfg.approach_speed),
                     float(cfg.hands_k),
+                    float(cfg.aim_k),
                     float(cfg.place_k),
                     *self._weights("carry"),
                     dt,

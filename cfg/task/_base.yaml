@@ -58,6 +58,7 @@ skills:
     near_box: 0.7        # m (XY, pelvis to box) within which the hands term pays (TokenHSI)
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
+    aim_k: 10.0          # 1/m^2, the sharp half of the carry kernel (XY): aiming the box at the target pays
     place_k: 2.0         # 1/m^2, put-down kernel exp(-k d^2), box centre to its resting spot: pays from chest height
     grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands touch it)
     weld_release: 0.25   # m above its resting spot, within tol of the target (XY), at which a welded box is let go

@@ -276,6 +276,7 @@ def carry_step(
     near_box: float,  # m (XY, pelvis to box) within which the hands term pays
     approach_speed: float,  # m/s
     hands_k: float,  # 1/m^2 of the hands kernel
+    aim_k: float,  # 1/m^2 of the sharp half of the carry kernel
     place_k: float,  # 1/m^2 of the put-down kernel
     w_walk: float,  # term weights over their total
     w_approach: float,
@@ -308,7 +309,7 @@ def carry_step(
     approach_out: wp.array[float],  # (N,) weighted approach kernel towards the box, 1 once grasped
     hands_out: wp.array[float],  # (N,) weighted exp(-hands_k d^2) hands' midpoint to box centre, pelvis near the box
     lift_out: wp.array[float],  # (N,) weighted rise over lift_target while held or carried, 1 grasped near the target
-    carry_out: wp.array[float],  # (N,) weighted exp(-0.5 d^2) box to target (XY) while carried, 1 grasped near it
+    carry_out: wp.array[float],  # (N,) weighted two-scale kernel box to target (XY) while carried or grasped near it
     progress_out: wp.array[float],  # (N,) weighted new box ground (the ratchet) while carried
     place_out: wp.array[float],  # (N,) weighted exp(-place_k |box - target|^2) (3D) once grasped
     success_out: wp.array[wp.bool],  # (N,) grasped, resting within tol of the target, not failed
@@ -351,7 +352,8 @@ def carry_step(
     t_approach = w_approach * wp.where(grasped, 1.0, appr)
     t_hands = w_hands * wp.where(to_box <= near_box, wp.exp(-hands_k * (mid * mid)), 0.0)
     t_lift = w_lift * wp.where(near_target, 1.0, rise)
-    t_carry = w_carry * wp.where(near_target, 1.0, wp.where(carried, wp.exp(-0.5 * (to_target * to_target)), 0.0))
+    d2 = to_target * to_target
+    t_carry = w_carry * wp.where(carried or near_target, 0.5 * wp.exp(-0.5 * d2) + 0.5 * wp.exp(-aim_k * d2), 0.0)
     t_progress = w_progress * wp.where(carried, gain_best[0], 0.0)
     t_place = w_place * wp.where(grasped, wp.exp(-place_k * wp.dot(off, off)), 0.0)
     reward_out[w] = t_walk + t_approach + t_hands + t_lift + t_carry + t_progress + t_place

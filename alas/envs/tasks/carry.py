@@ -15,10 +15,11 @@ Reward terms, each in [0, 1], phase-gated (see ``docs/design/rewards.md``):
 ``walk`` exp(-0.5 d^2) pelvis to box and ``approach`` (pelvis speed towards the box): 1 once grasped;
 ``hands`` exp(-k d^2) of the hands' midpoint to the box centre, only while the pelvis is within
 ``near_box`` m (XY) of the box; ``lift`` the box's rise over ``lift_target`` while both hands touch it
-or it is carried, 1 once grasped near the target; ``carry`` exp(-0.5 d^2) box to target (XY) and
-``progress`` (a best-so-far ratchet on that distance, 1 for ``carry_speed`` m/s of new ground), only
-while the box is carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` 1 once
-grasped within 0.5 m of the target; ``place`` exp(-place_k |box - target|^2) in 3D (the target is the box
+or it is carried, 1 once grasped near the target; ``carry`` (exp(-0.5 d^2) + exp(-aim_k d^2)) / 2 box to
+target (XY), the wide half leading the box there and the sharp half aiming it, and ``progress`` (a
+best-so-far ratchet on that distance, 1 for ``carry_speed`` m/s of new ground), only while the box is
+carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` also while it is lowered
+within 0.5 m of the target; ``place`` exp(-place_k |box - target|^2) in 3D (the target is the box
 centre resting there), once grasped: it pays for lowering the box onto the target.
 
 With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.carry_step`` instead; ``step`` is its reference.
@@ -56,6 +57,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     to_box = torch.linalg.norm(ctx.pelvis[:, :2] - ctx.box[:, :2], dim=-1)
     mid = torch.linalg.norm(ctx.hands.mean(1) - ctx.box, dim=-1)  # hands' midpoint to the box centre
     one = torch.ones_like(zero)
+    aimed = 0.5 * torch.exp(-0.5 * to_target**2) + 0.5 * torch.exp(-cfg.aim_k * to_target**2)  # two-scale XY kernel
     terms = {
         "walk": torch.where(grasped, one, torch.exp(-0.5 * to_box**2)),
         "approach": torch.where(grasped, one, approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
@@ -63,7 +65,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
         "lift": torch.where(
             near_target, one, torch.where(both | carried, (lifted / cfg.lift_target).clamp(0, 1), zero)
         ),
-        "carry": torch.where(near_target, one, torch.where(carried, torch.exp(-0.5 * to_target**2), zero)),
+        "carry": torch.where(carried | near_target, aimed, zero),
         "progress": torch.where(carried, gain, zero),
         "place": torch.where(grasped, torch.exp(-cfg.place_k * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
     }
