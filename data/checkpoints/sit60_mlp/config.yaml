@@ -1,23 +1,22 @@
 task:
-  name: climb
+  name: sit
   plan:
-  - climb
+  - sit
   episode_s: 10.0
   iterations: 3000
   action_scale: 0.3
   action_clip: 9.0
   mid_plan_resets: true
   train_subtasks: null
-  curriculum_start: 0.2
-  curriculum:
-    success_up: 0.6
-    step: 0.002
+  curriculum_start: 1.0
+  curriculum: null
   obs:
     history: 8
     waypoints: 10
     waypoint_spacing: 0.5
     height_grid: 7
     height_spacing: 0.25
+    plan_progress: false
   layout:
     pool_size: 512
     path_dt: 0.1
@@ -30,6 +29,11 @@ task:
     ramp_s: 1.0
     clearance: 0.45
     wall_margin: 0.6
+    carry_raised: 0.5
+    carry_raised_height:
+    - 0.0
+    - 1.0
+    carry_raised_top: 1.2
   subtask_time_s:
     follow: 20.0
     carry: 20.0
@@ -50,23 +54,26 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      max_kick: 1.0
       drop_radius: 0.5
       carry_height: 0.1
       carry_speed: 1.0
       near_box: 0.7
       approach_speed: 1.0
       hands_k: 5.0
+      place_k: 2.0
       grasp: physical
-      weld_release: 0.1
+      weld_release: 0.25
       weld_open: 0.1
+      weld_reach: 0.0
       weights:
-        walk: 0.1
-        approach: 0.1
-        hands: 0.2
-        lift: 0.1
-        carry: 0.1
-        progress: 0.1
-        place: 0.3
+        walk: 0.05
+        approach: 0.05
+        hands: 0.1
+        lift: 0.05
+        carry: 0.2
+        progress: 0.3
+        place: 0.25
     climb:
       height_frac: 0.75
       hold_s: 0.5
@@ -100,6 +107,7 @@ task:
     joint_limit: 0.1
     joint_limit_frac: 0.9
     upright: 0.2
+    only_positive: false
   reset:
     joint_noise: 0.05
     yaw_noise: 0.3
@@ -202,8 +210,8 @@ sim:
   num_envs_gpu: 4096
   num_envs_cpu: 4
   iterations_cpu: 5
-  timestep: 0.008333333333333333
-  decimation: 4
+  timestep: 0.016666666666666666
+  decimation: 2
   nconmax: 48
   njmax: 256
   cone: elliptic
@@ -213,12 +221,12 @@ sim:
   qacc_smooth: false
   contact_forces: false
   self_collision: true
-  pd_natural_freq: null
+  pd_natural_freq: 5.0
   joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
   compile_env: null
-  env_kernels: false
+  env_kernels: true
 scene:
   name: procedural
 prior:
@@ -227,13 +235,13 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 435.0
+time_limit_s: 455.0
 train_budget_s: null
-run_dir: /tmp/runs/climb
+run_dir: runs/sit60
 resume: null
 init_from: null
-run: climb
-resume_dir: /tmp/ck
+run: sit60
+resume_dir: /root/out
 save_interval: 50
 log_interval: 1
 symmetry: false

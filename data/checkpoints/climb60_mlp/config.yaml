@@ -1,15 +1,17 @@
 task:
-  name: sit
+  name: climb
   plan:
-  - sit
+  - climb
   episode_s: 10.0
   iterations: 3000
   action_scale: 0.3
   action_clip: 9.0
   mid_plan_resets: true
   train_subtasks: null
-  curriculum_start: 1.0
-  curriculum: null
+  curriculum_start: 0.2
+  curriculum:
+    success_up: 0.6
+    step: 0.002
   obs:
     history: 8
     waypoints: 10
@@ -29,6 +31,11 @@ task:
     ramp_s: 1.0
     clearance: 0.45
     wall_margin: 0.6
+    carry_raised: 0.5
+    carry_raised_height:
+    - 0.0
+    - 1.0
+    carry_raised_top: 1.2
   subtask_time_s:
     follow: 20.0
     carry: 20.0
@@ -60,6 +67,7 @@ task:
       grasp: physical
       weld_release: 0.25
       weld_open: 0.1
+      weld_reach: 0.0
       weights:
         walk: 0.05
         approach: 0.05
@@ -101,6 +109,7 @@ task:
     joint_limit: 0.1
     joint_limit_frac: 0.9
     upright: 0.2
+    only_positive: false
   reset:
     joint_noise: 0.05
     yaw_noise: 0.3
@@ -203,8 +212,8 @@ sim:
   num_envs_gpu: 4096
   num_envs_cpu: 4
   iterations_cpu: 5
-  timestep: 0.008333333333333333
-  decimation: 4
+  timestep: 0.016666666666666666
+  decimation: 2
   nconmax: 48
   njmax: 256
   cone: elliptic
@@ -214,7 +223,7 @@ sim:
   qacc_smooth: false
   contact_forces: false
   self_collision: true
-  pd_natural_freq: null
+  pd_natural_freq: 5.0
   joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
@@ -228,12 +237,12 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 530.0
+time_limit_s: 455.0
 train_budget_s: null
-run_dir: runs/sit_b
+run_dir: runs/climb60
 resume: null
-init_from: data/checkpoints/sit_mlp/policy_inference.pt
-run: sit_b
+init_from: data/checkpoints/follow60_mlp/policy_inference.pt
+run: climb60
 resume_dir: /root/out
 save_interval: 50
 log_interval: 1

@@ -31,6 +31,11 @@ task:
     ramp_s: 1.0
     clearance: 0.45
     wall_margin: 0.6
+    carry_raised: 0.5
+    carry_raised_height:
+    - 0.0
+    - 1.0
+    carry_raised_top: 1.2
   subtask_time_s:
     follow: 20.0
     carry: 20.0
@@ -51,6 +56,7 @@ task:
       rest_speed: 0.1
       tol: 0.2
       max_push: 0.3
+      max_kick: 1.0
       drop_radius: 0.5
       carry_height: 0.1
       carry_speed: 1.0
@@ -59,8 +65,9 @@ task:
       hands_k: 5.0
       place_k: 2.0
       grasp: weld
-      weld_release: 0.1
+      weld_release: 0.25
       weld_open: 0.1
+      weld_reach: 0.0
       weights:
         walk: 0.05
         approach: 0.05
@@ -102,6 +109,7 @@ task:
     joint_limit: 0.1
     joint_limit_frac: 0.9
     upright: 0.2
+    only_positive: true
   reset:
     joint_noise: 0.05
     yaw_noise: 0.3
@@ -204,8 +212,8 @@ sim:
   num_envs_gpu: 4096
   num_envs_cpu: 4
   iterations_cpu: 5
-  timestep: 0.008333333333333333
-  decimation: 4
+  timestep: 0.016666666666666666
+  decimation: 2
   nconmax: 48
   njmax: 256
   cone: elliptic
@@ -215,7 +223,7 @@ sim:
   qacc_smooth: false
   contact_forces: false
   self_collision: true
-  pd_natural_freq: null
+  pd_natural_freq: 5.0
   joint_damping_frac: null
   unstable_qvel: 500.0
   use_cuda_graph: true
@@ -229,12 +237,12 @@ seed: 0
 num_envs: null
 device: auto
 max_iterations: null
-time_limit_s: 530.0
+time_limit_s: 455.0
 train_budget_s: null
-run_dir: runs/carry_d
+run_dir: runs/carry60
 resume: null
-init_from: data/checkpoints/follow_mlp/policy_inference.pt
-run: carry_d
+init_from: data/checkpoints/follow60_mlp/policy_inference.pt
+run: carry60
 resume_dir: /root/out
 save_interval: 50
 log_interval: 1
