@@ -256,6 +256,7 @@ class CarryPhasesConfig:
     at_box: float = MISSING
     held: float = MISSING
     at_target: float = MISSING
+    reach: float = MISSING
 
 
 @dataclass

@@ -430,11 +430,11 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
         )
 
 
-def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0) -> list[str]:
+def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0, reach=0.0) -> list[str]:
     """Overrides of ``task.reset.carry_phases``."""
     return [
         f"task.reset.carry_phases.{k}={v}"
-        for k, v in dict(approach=approach, at_box=at_box, held=held, at_target=at_target).items()
+        for k, v in dict(approach=approach, at_box=at_box, held=held, at_target=at_target, reach=reach).items()
     ]
 
 
@@ -471,6 +471,43 @@ def test_carry_can_start_with_the_box_in_the_hands():
     # held-out trials (evaluation) start every carry with the box on its support, whatever the training phases
     held_out = alas.envs.make_env(compose_cfg("task=carry", *carry_phases(held=1.0)), N, "cpu", seed=0, held_out=True)
     assert not held_out.held_start.any() and not held_out.trackers["grasped"].any()
+
+
+def test_carry_reach_starts_put_the_hands_around_the_box():
+    """reach: where the reach table has a pose for the box's height and width, the humanoid faces the box along its
+    x axis with the two hand geoms (MuJoCo's C engine on the start state) just off its y faces around its centre,
+    the box where the layout put it and not held; the other worlds start at the box with their arms hanging (or at
+    the layout's start where that spot is blocked as well)."""
+    import mujoco
+
+    from alas.envs.grasp import box_surface_distance
+
+    n, pool = 32, ("task.layout.pool_size=64", "task.curriculum_start=1.0")  # boxes of every height
+    fresh = alas.envs.make_env(compose_cfg("task=carry", *pool, *carry_phases(approach=1.0)), n, "cpu", seed=0)
+    env = alas.envs.make_env(compose_cfg("task=carry", *pool, *carry_phases(reach=1.0)), n, "cpu", seed=0)
+    b = env.ids.box_qpos
+    box, box_quat = env.sim.qpos[:, b : b + 3], env.sim.qpos[:, b + 3 : b + 7]
+    torch.testing.assert_close(box, fresh.sim.qpos[:, b : b + 3])
+    assert not env.held_start.any() and not env.trackers["grasped"].any()
+    m, d = env.mj_model, mujoco.MjData(env.mj_model)
+    hand_geoms = [m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id]
+    arms = (env.sim.qpos[:, 7 : 7 + 69] - fresh.sim.qpos[:, 7 : 7 + 69]).abs().amax(-1) > 0.2  # posed, not noise
+    assert 4 <= int(arms.sum()) < n  # both kinds of world occur
+    for w in range(n):
+        dist = torch.linalg.norm(box[w, :2] - env.sim.qpos[w, :2])
+        if not arms[w]:  # the at-box fallback, or the layout's start where that spot is blocked too
+            at_start = torch.allclose(env.sim.qpos[w, :2], fresh.sim.qpos[w, :2])
+            assert at_start or 0.45 - 1e-5 <= dist <= 0.6 + 1e-5, w
+            continue
+        d.qpos[:] = env.sim.qpos[w].double().numpy()
+        mujoco.mj_kinematics(m, d)
+        hands = torch.tensor(d.geom_xpos[hand_geoms], dtype=torch.float32)  # (2, 3)
+        mid = hands.mean(0)
+        assert torch.linalg.norm(mid[:2] - box[w, :2]) < 0.04, w
+        assert abs(float(mid[2] - box[w, 2])) < 0.06, w  # table rows are 5 cm apart
+        half = env.box_half[w]
+        gap = box_surface_distance(hands[None], box[w : w + 1], box_quat[w : w + 1], half[None])[0]  # (2,)
+        assert (gap > 0.0).all() and (gap < 0.08).all(), (w, gap)  # off the box, next to it
 
 
 def test_carry_starts_at_the_box_and_next_to_the_target():

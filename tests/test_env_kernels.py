@@ -80,13 +80,14 @@ def lh1():
 
 @pytest.fixture(scope="module")
 def carry():
-    return make_pair("carry", "task.reset.carry_phases={approach: 0.25, at_box: 0.25, held: 0.25, at_target: 0.25}")
+    phases = "task.reset.carry_phases={approach: 0.2, at_box: 0.2, reach: 0.2, held: 0.2, at_target: 0.2}"
+    return make_pair("carry", phases, "task.layout.pool_size=64")  # boxes the reach table has poses for
 
 
 @pytest.fixture(scope="module")
 def carry_raised():
     """Every destination on a platform, every start near it with the box in the hands."""
-    phases = "task.reset.carry_phases={approach: 0.0, at_box: 0.0, held: 0.0, at_target: 1.0}"
+    phases = "task.reset.carry_phases={approach: 0.0, at_box: 0.0, reach: 0.0, held: 0.0, at_target: 1.0}"
     return make_pair("carry", "task.layout.carry_raised=1", phases)
 
 
@@ -607,7 +608,7 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
     layouts, plan restarts, sizes and model fields, start states, held starts and clocks agree, round after round."""
     ref, ker = request.getfixturevalue(pair)
     sync(ref, ker)
-    held = at_box = resets = 0
+    held = at_box = reach = resets = 0
     for seed in range(6):
         for env in (ref, ker):
             mask = random_reset_state(env, seed)
@@ -621,8 +622,10 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
             b = ker.ids.box_qpos
             dist = torch.linalg.norm(ker.sim.qpos[:, b : b + 2] - ker.sim.qpos[:, :2], dim=-1)
             at_box += int(((dist > 0.44) & (dist < 0.61) & ~ker.held_start & mask).sum())
+            posed = (ker.sim.qpos[:, 7 : 7 + 69] - ker.resets.stand_q).abs().amax(-1) > 0.3  # beyond the joint noise
+            reach += int((posed & ~ker.held_start & mask).sum())
     if pair == "carry":
-        assert held > 0 and at_box > 0  # the Carry phases were exercised
+        assert held > 0 and at_box > 0 and reach > 0  # the Carry phases were exercised
     if pair == "carry_raised":  # the held box may pass over the destination's platform: no start falls back
         assert held == resets
 

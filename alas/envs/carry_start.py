@@ -1,14 +1,17 @@
 """Carry starts spread over the phases of a carry, so that training visits every phase from the first iteration.
 
 ``reset.carry_phases`` gives the probabilities of ``approach`` (the layout's start), ``at_box`` (standing 0.45-0.6 m
-before the box, on the line from the layout's start, facing it), ``held`` (the box in the hands 20-70 % of the way
-to its destination) and ``at_target`` (in the hands, 80-95 % of the way). Held-out trials always start with
+before the box, on the line from the layout's start, facing it), ``reach`` (at the box, facing one of its faces
+across the box's y extent, the hands 1 cm off its two y faces: ``tasks.carry.reaching_poses``; the box stays on its
+support, so the pick-up starts there), ``held`` (the box in the hands 20-70 % of the way to its destination) and
+``at_target`` (in the hands, 80-95 % of the way). Held-out trials always start with
 ``approach``, as an evaluation does.
 
 A held start faces the destination with the arms in the holding pose of that box's width
 (``tasks.carry.holding_poses``) and the box between the hands; the humanoid's footprint must clear the furniture,
 the box only the furniture it does not pass over (a destination platform lower than its underside). A phase whose
-spot is blocked falls back to ``approach``. All positions are world frame, metres.
+spot is blocked falls back to ``approach``; a ``reach`` start whose box is too low, too high or too narrow for the
+reach table, or whose spot is blocked, falls back to ``at_box``. All positions are world frame, metres.
 ``alas.envs.kernels.carry_start`` is the Warp counterpart (``sim.env_kernels``); this module is its reference.
 """
 
@@ -27,6 +30,7 @@ from alas.envs.tasks import SKILL_ID, carry
 
 HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
 HELD_TRIES = 8  # spots along the route tried per held start (fractions of the phase's stretch)
+PHASES = ("approach", "at_box", "held", "at_target", "reach")  # the phase ids, in this order
 
 
 def clear_of_furniture(
@@ -73,12 +77,17 @@ class CarryStart:
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=dev)  # noqa: E731
         hold_q, hold_c = carry.holding_poses(mjm, stand_q, BOX_SIDES[:, 1])
         self.hold_q, self.hold_centre = t(hold_q), t(hold_c)  # (B, 69) arm poses, (B, 3) box centre, pelvis frame
+        reach_q, reach_c, reach_ok = carry.reaching_poses(mjm, stand_q, BOX_SIDES)
+        self.reach_q, self.reach_centre = t(reach_q), t(reach_c)  # (B, R, 69), (B, R, 3) pelvis heading frame
+        self.reach_ok = torch.as_tensor(reach_ok, device=dev)  # (B, R) the table has a pose there
+        self.reach_rise0 = float(carry.REACH_RISES[0])  # m, the table's first row
+        self.reach_step = float(carry.REACH_RISES[1] - carry.REACH_RISES[0])  # m between rows
         self.enabled = "carry" in plan.skills  # static: plans without Carry skip this work every step
         self.plan, self.box_kind, self.seed, self.held_out = plan, box_kind, seed, held_out
         self.lo, self.hi, self.box_qpos = joint_lo, joint_hi, box_qpos
         self._fracs = t(np.arange(HELD_TRIES) / HELD_TRIES)[None]  # (1, F) offsets tried along the phase's stretch
-        w = t([float(getattr(phases, k)) for k in ("approach", "at_box", "held", "at_target")])
-        self._cdf = (w.cumsum(0) / w.sum())[:3]  # (3,) upper bounds of the first three phases
+        w = t([float(getattr(phases, k)) for k in PHASES])
+        self._cdf = (w.cumsum(0) / w.sum())[:-1]  # (4,) upper bounds of the phases but the last
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
         self._rise = t(SLOT_RISE[1:])  # (S - 1,) m each furniture slot reaches above its height
@@ -104,12 +113,25 @@ class CarryStart:
         idx = torch.arange(n, device=qpos.device)
         u = rng.uniform(self.seed, idx, episode, rng.STREAM_HELD, 3)
         is_carry = self.plan.skill_ids[start] == SKILL_ID["carry"]
-        phase = (u[:, 0:1] >= self._cdf).sum(-1)  # (N,) 0 approach, 1 at_box, 2 held, 3 at_target
+        phase = (u[:, 0:1] >= self._cdf).sum(-1)  # (N,) the index in PHASES
         phase = torch.where(is_carry & (not self.held_out), phase, torch.zeros_like(phase))
         b = self.box_qpos
         box0 = qpos[:, b : b + 3]
         goal = target_pos[idx, start]
+        kind = self.box_kind[layout]  # (N,) which of the carry boxes
         clear = lambda xy, r, ignore=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, ignore)  # noqa: E731
+        # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
+        rise = box0[:, 2] - qpos[:, 2]
+        row = torch.round((rise - self.reach_rise0) / self.reach_step).long()
+        in_table = (row >= 0) & (row < self.reach_ok.shape[1])
+        row = row.clamp(0, self.reach_ok.shape[1] - 1)
+        box_yaw = 2.0 * torch.atan2(qpos[:, b + 6], qpos[:, b + 3])  # the box's quaternion turns about z only
+        facing = torch.stack([torch.cos(box_yaw), torch.sin(box_yaw)], -1)
+        from_start = box0[:, :2] - qpos[:, :2]
+        yaw_reach = box_yaw + torch.pi * ((facing * from_start).sum(-1) < 0).float()
+        reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
+        reach = (phase == 4) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
+        phase = torch.where((phase == 4) & ~reach, torch.ones_like(phase), phase)  # else at the box
         # at the box: on the line from the layout's start to the box, facing it
         to_box = box0[:, :2] - qpos[:, :2]
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
@@ -120,9 +142,8 @@ class CarryStart:
         qpos[:, 3:7] = torch.where(at_box[:, None], yaw_quat(yaw_box), qpos[:, 3:7])
         # in the hands: candidate spots along the route (the box, not the pelvis, sits on it); the first whose
         # humanoid footprint and box clear every furniture slot is used
-        held = phase >= 2
+        held = (phase == 2) | (phase == 3)
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
-        kind = self.box_kind[layout]  # (N,) which of the carry boxes
         centre = self.hold_centre[kind]
         lo = torch.where(phase == 3, 0.8, 0.2)[:, None]
         width = torch.where(phase == 3, 0.15, 0.5)[:, None]
@@ -144,4 +165,9 @@ class CarryStart:
         qpos[:, 7 : 7 + na] = torch.where(h, joints, qpos[:, 7 : 7 + na])
         qpos[:, b : b + 3] = torch.where(h, box, qpos[:, b : b + 3])
         qpos[:, b + 3 : b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3 : b + 7])
+        r = reach[:, None]
+        qpos[:, 0:2] = torch.where(r, reach_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(r, yaw_quat(yaw_reach), qpos[:, 3:7])
+        reach_joints = torch.clamp(self.reach_q[kind, row], self.lo, self.hi)
+        qpos[:, 7 : 7 + na] = torch.where(r, reach_joints, qpos[:, 7 : 7 + na])
         return held

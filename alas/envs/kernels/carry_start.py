@@ -55,10 +55,15 @@ def carry_start(
     seed: wp.uint64,
     held_out: bool,  # held-out trials always start at the layout's start (approach)
     is_carry: bool,  # the start subtask is a Carry
-    phase_cdf: wp.array[float],  # (3,) upper bounds of the approach, at_box and held phases
+    phase_cdf: wp.array[float],  # (4,) upper bounds of the phases of carry_start.PHASES but the last
     box_kind: wp.array[wp.int64],  # (L,) which carry box each layout's box is
     hold_q: wp.array2d[float],  # (B, 69) rad, the arms' holding pose per box
     hold_centre: wp.array[wp.vec3],  # (B,) m, the held box's centre, pelvis heading frame
+    reach_q: wp.array2d[float],  # (B R, 69) rad, the reaching pose per box and table row (row-major)
+    reach_centre: wp.array[wp.vec3],  # (B R,) m, the box centre in the pelvis heading frame
+    reach_ok: wp.array[wp.bool],  # (B R,) the table has a pose there
+    reach_rise0: float,  # m, the box centre above the root of the table's first row
+    reach_step: float,  # m between rows
     box_extent: wp.array[wp.vec2],  # (B,) m, the box's footprint radius and half height
     joint_lo: wp.array[float],  # (69,) rad
     joint_hi: wp.array[float],
@@ -78,13 +83,33 @@ def carry_start(
     key = rng.stream_key(seed, wp.uint64(rng.STREAM_HELD), wp.int64(w), episode)
     u0, u1, u2 = rng.uniform_at(key, 0), rng.uniform_at(key, 1), rng.uniform_at(key, 2)
     phase = int(0)
-    for i in range(3):
+    for i in range(phase_cdf.shape[0]):
         if u0 >= phase_cdf[i]:
             phase += 1
     if not (is_carry and not held_out):
         phase = 0
     box0 = wp.vec3(qpos[w, box_qpos], qpos[w, box_qpos + 1], qpos[w, box_qpos + 2])
     goal = target_pos[w, start]
+    kind = int(box_kind[layout])
+    # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
+    rows = reach_ok.shape[0] // hold_q.shape[0]
+    row = int(wp.round((box0[2] - qpos[w, 2] - reach_rise0) / reach_step))
+    in_table = row >= 0 and row < rows
+    row = wp.clamp(row, 0, rows - 1)
+    cell = kind * rows + row
+    box_yaw = 2.0 * wp.atan2(qpos[w, box_qpos + 6], qpos[w, box_qpos + 3])  # the box turns about z only
+    yaw_reach = box_yaw
+    if wp.cos(box_yaw) * (box0[0] - qpos[w, 0]) + wp.sin(box_yaw) * (box0[1] - qpos[w, 1]) < 0.0:
+        yaw_reach = box_yaw + wp.pi
+    rc = reach_centre[cell]
+    cr, sr = wp.cos(yaw_reach), wp.sin(yaw_reach)
+    reach_xy = wp.vec2(box0[0] - (cr * rc[0] - sr * rc[1]), box0[1] - (sr * rc[0] + cr * rc[1]))
+    reach = bool(False)
+    if phase == 4:
+        if in_table and reach_ok[cell]:
+            reach = clear_of_furniture(reach_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
+        if not reach:
+            phase = 1  # else at the box
     # at the box: on the line from the layout's start to the box, facing it
     to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])
     yaw_box = wp.atan2(to_box[1], to_box[0])
@@ -97,7 +122,6 @@ def carry_start(
     # in the hands: the first spot along the route whose footprint clears every furniture slot and whose box clears
     # every slot it does not pass over
     yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
-    kind = int(box_kind[layout])
     centre = hold_centre[kind]
     c, s = wp.cos(yaw), wp.sin(yaw)
     offset = wp.vec2(c * centre[0] - s * centre[1], s * centre[0] + c * centre[1])  # centre turned by yaw
@@ -120,7 +144,7 @@ def carry_start(
             pelvis = pelvis_c
         if ok:
             found = True
-    held = phase >= 2 and found
+    held = (phase == 2 or phase == 3) and found
     if held:
         box = wp.vec3(pelvis[0] + offset[0], pelvis[1] + offset[1], qpos[w, 2] + centre[2])
         q = yaw_quat(yaw)
@@ -131,4 +155,8 @@ def carry_start(
             qpos[w, box_qpos + i] = box[i]
         for i in range(4):
             qpos[w, box_qpos + 3 + i] = q[i]
+    if reach:
+        _set_pose(qpos, w, reach_xy, yaw_quat(yaw_reach))
+        for j in range(reach_q.shape[1]):
+            qpos[w, 7 + j] = wp.clamp(reach_q[cell, j], joint_lo[j], joint_hi[j])
     return held

@@ -103,10 +103,15 @@ def reset_worlds(
     # Carry starts:
     carry_enabled: bool,
     carry_skill: int,
-    phase_cdf: wp.array[float],  # (3,)
+    phase_cdf: wp.array[float],  # (4,)
     box_kind: wp.array[wp.int64],  # (L,)
     hold_q: wp.array2d[float],  # (B, 69)
     hold_centre: wp.array[wp.vec3],  # (B,)
+    reach_q: wp.array2d[float],  # (B R, 69)
+    reach_centre: wp.array[wp.vec3],  # (B R,)
+    reach_ok: wp.array[wp.bool],  # (B R,)
+    reach_rise0: float,  # m
+    reach_step: float,  # m
     box_extent: wp.array[wp.vec2],  # (B,) footprint radius, half height
     held_tries: int,
     held_radius: float,
@@ -290,6 +295,11 @@ def reset_worlds(
             box_kind,
             hold_q,
             hold_centre,
+            reach_q,
+            reach_centre,
+            reach_ok,
+            reach_rise0,
+            reach_step,
             box_extent,
             joint_lo,
             joint_hi,

@@ -74,6 +74,35 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     return SkillStep(reward, terms, success, fail, trackers, {"box_to_target": to_target})
 
 
+def _arm_fk(m: mujoco.MjModel, stand_q: np.ndarray):
+    """FK of symmetric arm poses on the humanoid at the origin facing +x (MuJoCo's C engine): ``fk(lower, swing,
+    elbow)`` (rad) returns the joint angles (69,), the hand geoms' midpoint relative to the pelvis (3,) m and the gap
+    between their inner faces (m). ``lower`` turns both shoulders' x joints, ``swing`` their z joints (forward),
+    ``elbow`` bends both elbows."""
+    d = mujoco.MjData(m)
+    adr = {
+        n: m.jnt_qposadr[m.joint(n).id] - 7
+        for n in ("L_Shoulder_x", "R_Shoulder_x", "L_Shoulder_z", "R_Shoulder_z", "L_Elbow_z", "R_Elbow_z")
+    }
+    gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
+    pelvis_z = m.body("Pelvis").pos[2]
+
+    def fk(lower, swing, elbow):
+        q = stand_q.copy()
+        q[adr["L_Shoulder_x"]], q[adr["R_Shoulder_x"]] = -lower, lower
+        q[adr["L_Elbow_z"]], q[adr["R_Elbow_z"]] = -elbow, elbow
+        q[adr["L_Shoulder_z"]], q[adr["R_Shoulder_z"]] = -swing, swing
+        d.qpos[:] = 0.0
+        d.qpos[2], d.qpos[3] = pelvis_z, 1.0
+        d.qpos[7 : 7 + len(q)] = q
+        mujoco.mj_kinematics(m, d)
+        half_y = [np.abs(d.geom_xmat[g].reshape(3, 3)[1]) @ m.geom_size[g] for g in (gl, gr)]
+        gap = (d.geom_xpos[gl, 1] - half_y[0]) - (d.geom_xpos[gr, 1] + half_y[1])
+        return q, 0.5 * (d.geom_xpos[gl] + d.geom_xpos[gr]) - np.array([0.0, 0.0, pelvis_z]), gap
+
+    return fk
+
+
 def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, squeeze: float = 0.08):
     """Arm poses that hold boxes of the given widths (y extent, m) in front of the chest, by bisection on FK.
 
@@ -84,34 +113,58 @@ def holding_poses(m: mujoco.MjModel, stand_q: np.ndarray, widths: np.ndarray, sq
     with MuJoCo's C engine on the humanoid at the origin facing +x. Returns joint angles (B, 69) and the box
     centre (the midpoint of the hand geoms) relative to the pelvis in its heading frame (B, 3).
     """
-    d = mujoco.MjData(m)
-    adr = {
-        n: m.jnt_qposadr[m.joint(n).id] - 7
-        for n in ("L_Shoulder_x", "R_Shoulder_x", "L_Shoulder_z", "R_Shoulder_z", "L_Elbow_z", "R_Elbow_z")
-    }
-    gl, gr = m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id
-    pelvis_z = m.body("Pelvis").pos[2]
-
-    def fk(swing):
-        q = stand_q.copy()
-        q[adr["L_Shoulder_x"]], q[adr["R_Shoulder_x"]] = -np.deg2rad(60), np.deg2rad(60)
-        q[adr["L_Elbow_z"]], q[adr["R_Elbow_z"]] = -np.deg2rad(30), np.deg2rad(30)
-        q[adr["L_Shoulder_z"]], q[adr["R_Shoulder_z"]] = -swing, swing
-        d.qpos[:] = 0.0
-        d.qpos[2], d.qpos[3] = pelvis_z, 1.0
-        d.qpos[7 : 7 + len(q)] = q
-        mujoco.mj_kinematics(m, d)
-        half_y = [np.abs(d.geom_xmat[g].reshape(3, 3)[1]) @ m.geom_size[g] for g in (gl, gr)]
-        gap = (d.geom_xpos[gl, 1] - half_y[0]) - (d.geom_xpos[gr, 1] + half_y[1])
-        return q, gap, 0.5 * (d.geom_xpos[gl] + d.geom_xpos[gr])
-
+    fk = _arm_fk(m, stand_q)
+    lower, elbow = np.deg2rad(60.0), np.deg2rad(30.0)
     poses, centres = [], []
     for w in np.asarray(widths, dtype=np.float64):
         lo, hi = np.deg2rad(20.0), np.deg2rad(110.0)  # the gap shrinks as the swing grows
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if fk(mid)[1] > w - squeeze else (lo, mid)
-        q, _, centre = fk(0.5 * (lo + hi))
+            lo, hi = (mid, hi) if fk(lower, mid, elbow)[2] > w - squeeze else (lo, mid)
+        q, centre, _ = fk(lower, 0.5 * (lo + hi), elbow)
         poses.append(q)
-        centres.append(centre - np.array([0.0, 0.0, pelvis_z]))
+        centres.append(centre)
     return np.stack(poses), np.stack(centres)
+
+
+REACH_RISES = np.round(np.arange(-0.15, 0.501, 0.05), 3)  # m, box centre above the standing root: the reach table
+
+
+def reaching_poses(
+    m: mujoco.MjModel,
+    stand_q: np.ndarray,
+    sides: np.ndarray,
+    rises: np.ndarray = REACH_RISES,
+    clearance: float = 0.02,
+    torso: float = 0.12,
+    tol: float = 0.03,
+):
+    """Arm poses with the hands just off two opposite faces of a box resting in front of the humanoid: the start of
+    a pick-up, one per box (``sides`` (B, 3) m, x the depth in front of the humanoid, y the width between the hands)
+    and box centre height ``rises`` (R,) m above the pelvis. Picked from a grid of symmetric poses (shoulders
+    lowered 0-90 deg, swung forward 0-110 deg in steps of 2.5 deg, elbows bent 10 / 30 / 60 deg; ``_arm_fk``) as
+    the one closest to the hands' midpoint at that height with their inner faces ``width + clearance`` apart;
+    usable where both are within ``tol`` m in sum and the box's near face is at least ``torso`` m in front of the
+    pelvis. Returns joint angles (B, R, 69), the box centre relative to the pelvis in its heading frame (B, R, 3)
+    and usable (B, R) bool."""
+    fk = _arm_fk(m, stand_q)
+    grid = [
+        fk(lo, sw, el)
+        for el in np.deg2rad([10.0, 30.0, 60.0])
+        for lo in np.deg2rad(np.arange(0.0, 90.01, 2.5))
+        for sw in np.deg2rad(np.arange(0.0, 110.01, 2.5))
+    ]
+    qs = np.stack([g[0] for g in grid])  # (P, 69)
+    centre = np.stack([g[1] for g in grid])  # (P, 3)
+    gap = np.array([g[2] for g in grid])  # (P,)
+    sides, rises = np.asarray(sides, dtype=np.float64), np.asarray(rises, dtype=np.float64)
+    err = np.abs(centre[None, None, :, 2] - rises[None, :, None]) + np.abs(
+        gap[None, None] - (sides[:, 1, None, None] + clearance)
+    )  # (B, R, P)
+    fits = centre[None, None, :, 0] - sides[:, 0, None, None] / 2 >= torso  # (B, 1, P) the box clears the trunk
+    err = np.where(fits, err, np.inf)
+    best = err.argmin(-1)  # (B, R)
+    usable = np.take_along_axis(err, best[..., None], -1)[..., 0] <= tol
+    out = centre[best].copy()
+    out[..., 2] = rises[None]  # the table's height: the box stands there
+    return qs[best], out, usable
