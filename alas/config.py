@@ -284,6 +284,7 @@ class TaskConfig:
     plan: list[str] = MISSING
     episode_s: float = MISSING
     iterations: int = MISSING
+    log_every: int = MISSING
     action_scale: float = MISSING
     action_clip: float = MISSING
     mid_plan_resets: bool = MISSING

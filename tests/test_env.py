@@ -76,10 +76,11 @@ def test_observations_finite_after_reset_and_random_steps(name, request):
         rec = extras["records"]
         assert set(rec) == set(EPISODE_KEYS)
         assert rec["outcome"].shape == (N, env.plan.num_subtasks) and rec["done"].tolist() == dones.tolist()
-        assert all(bool(torch.isfinite(v).all()) for k, v in extras["log"].items()), extras["log"]
+        assert ("log" in extras) == (i % env.cfg.log_every == 0)  # every log_every-th step logs
+        assert all(bool(torch.isfinite(v).all()) for k, v in extras.get("log", {}).items()), extras["log"]
         assert env.episode_length_buf.max().item() <= i + 1
     assert obs["self"].dtype == torch.float32
-    assert "/reward/follow_pos" in extras["log"] and "/success/follow" in extras["log"]
+    assert "/reward/follow_pos" in env.log_buf and "/success/follow" in env.log_buf
     # the window is shifting: not every world's oldest frame equals its newest after 10 steps
     assert not torch.equal(obs["self"][:, 0], obs["self"][:, -1])
 

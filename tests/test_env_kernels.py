@@ -695,7 +695,8 @@ def test_env_steps_alike_with_the_switch_off_and_on(task, held_out, graph):
         close(x_r["time_outs"], x_k["time_outs"], f"{step} time_outs")
         for name, v in x_r["records"].items():
             close(v, x_k["records"][name], f"{step} records.{name}")
-        for name, v in x_r["log"].items():
+        assert ("log" in x_r) == ("log" in x_k) == (step % ref.cfg.log_every == 0)
+        for name, v in x_r.get("log", {}).items():
             close(v, x_k["log"][name], f"{step} log {name}", rtol=1e-5)
         assert_obs_close(o_r, o_k, ref, atol=2e-5, height_flips=8 * 8)
         assert_states_close(ref, ker, sim_atol=2e-5)

@@ -324,8 +324,7 @@ def test_success_ema_skips_the_attempts_of_the_warm_up(warmup):
         out = plan.advance(
             st, torch.tensor(success), torch.tensor(fail), z, torch.zeros(2), torch.zeros(2), torch.ones(2), 12.0
         )
-        reg = {"energy": torch.zeros(2)}
-        return log.record({}, torch.zeros(2, dtype=torch.long), reg, out, z, z, out.done)
+        log.update(out, out.done)
 
     for _ in range(warmup):  # attempts that start at steps 0 .. warmup - 1: one success, one failure, not counted
         step([True, False], [False, True])

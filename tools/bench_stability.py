@@ -101,7 +101,10 @@ def build_env(layout: str, overrides, num_envs: int, device: str, seed: int = 0,
 
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: expected one of {sorted(LAYOUTS)}")
-    cfg = alas.config.compose_config([*LAYOUTS[layout], f"task.layout.pool_size={pool_size}", *overrides])
+    # every step's /termination/fall log is counted
+    cfg = alas.config.compose_config(
+        [*LAYOUTS[layout], f"task.layout.pool_size={pool_size}", "task.log_every=1", *overrides]
+    )
     return make_env(cfg, num_envs, device, seed=seed)
 
 

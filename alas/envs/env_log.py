@@ -1,7 +1,8 @@
 """The env's per-step logs for rsl_rl, the per-skill success EMA and the layout curriculum it drives.
 
-Every log value is a scalar tensor on the env's device (rsl_rl's logger averages them; nothing is read on the host
-here): ``/reward/<skill>_<term>`` (mean over the worlds in that skill), ``/reward/<regulariser>``,
+Every log value is a scalar tensor on the env's device (rsl_rl's logger averages those of an iteration; nothing is
+read on the host here), written every ``task.log_every`` control steps while the success EMA and the curriculum
+advance at every step: ``/reward/<skill>_<term>`` (mean over the worlds in that skill), ``/reward/<regulariser>``,
 ``/reward/alive``, ``/success/<skill>`` (EMA over finished subtasks), ``/success/plan``, ``/follow/tracking_error``,
 ``/termination/fall``, ``/termination/unstable`` and ``/curriculum``.
 """
@@ -40,7 +41,20 @@ class EnvLog:
         self._skill_range = torch.arange(len(SKILLS), device=device)
         self._alive = torch.tensor(float(alive), device=device)
 
-    def record(
+    def update(self, out: StepOutcome, dones: torch.Tensor) -> None:
+        """Advance the success EMA and the curriculum by one control step: ``out`` the plan's step, ``dones`` (N,)
+        bool."""
+        ended = out.subtask_ended & self._counted
+        self._steps += 1  # the attempts that start after this step (the worlds that are done) start at this count
+        if self._steps >= self._warmup:
+            self._counted = self._counted | dones
+        sel = ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
+        rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)
+        # EMA decay 0.95 per control step that ends a subtask of the skill
+        self.success_ema = torch.where(sel.any(0), 0.95 * self.success_ema + 0.05 * rate, self.success_ema)
+        self._update_curriculum()
+
+    def scalars(
         self,
         results: dict,
         skill: torch.Tensor,
@@ -50,9 +64,9 @@ class EnvLog:
         unstable: torch.Tensor,
         dones: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
-        """The logs of one control step, updating the success EMA and the curriculum: ``results`` skill name ->
-        ``SkillStep``, ``skill`` (N,) the active skill, ``reg`` regulariser -> (N,) reward, ``out`` the plan's step,
-        ``fall`` / ``unstable`` / ``dones`` (N,) bool."""
+        """The logs of one control step (after :meth:`update`): ``results`` skill name -> ``SkillStep``, ``skill``
+        (N,) the active skill, ``reg`` regulariser -> (N,) reward, ``out`` the plan's step, ``fall`` / ``unstable`` /
+        ``dones`` (N,) bool."""
         log = {}
         active = torch.nn.functional.one_hot(skill, len(SKILLS)).float()  # (N, S)
         count = active.sum(0).clamp_min(1)
@@ -65,14 +79,6 @@ class EnvLog:
         regs = torch.stack(list(reg.values()), 1).mean(0)
         log.update({f"/reward/{t}": v for t, v in zip(reg, regs.unbind())})
         log["/reward/alive"] = self._alive
-        ended = out.subtask_ended & self._counted
-        self._steps += 1  # the attempts that start after this step (the worlds that are done) start at this count
-        if self._steps >= self._warmup:
-            self._counted = self._counted | dones
-        sel = ended[:, None] & (out.ended_skill[:, None] == self._skill_range)  # (N, S)
-        rate = (sel & out.subtask_succeeded[:, None]).float().sum(0) / sel.float().sum(0).clamp_min(1)
-        # EMA decay 0.95 per control step that ends a subtask of the skill
-        self.success_ema = torch.where(sel.any(0), 0.95 * self.success_ema + 0.05 * rate, self.success_ema)
         log.update({f"/success/{name}": v for name, v in zip(SKILLS, self.success_ema.unbind())})
         log["/success/plan"] = out.completed.float().sum() / dones.float().sum().clamp_min(1)
         if "follow" in results:
@@ -82,7 +88,6 @@ class EnvLog:
         log["/termination/fall"] = fall.float().mean()
         log["/termination/unstable"] = unstable.float().mean()
         log["/curriculum"] = self.curriculum
-        self._update_curriculum()
         return log
 
     def _update_curriculum(self) -> None:

@@ -195,7 +195,11 @@ class HSIEnv(VecEnv):
         self.logs = EnvLog(
             self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev, warmup_steps=self.max_episode_length
         )
-        self.log_buf: dict[str, torch.Tensor] = {}
+        self.log_buf: dict[str, torch.Tensor] = {}  # the last logged step's scalars (env_log)
+        self._log_every = int(c.log_every)
+        if self._log_every < 1:
+            raise ValueError(f"task.log_every={c.log_every}: expected an integer >= 1 (control steps between logs)")
+        self._log_step = 0  # control steps since construction (host int)
 
         # per-world episode state
         lay = self.layouts
@@ -285,8 +289,7 @@ class HSIEnv(VecEnv):
                 self.state, out, dones, fall, self.layout, self.trial, self.episode, ep_time
             ),
         }
-        self._log(results, skill, reg, out, flags, sim.unstable, dones)
-        extras["log"] = self.log_buf
+        self._log(results, skill, reg, out, flags, sim.unstable, dones, extras)
         self._reset_worlds(dones)
         self._update_grasp(dones)
         self._obs = self._observe(dones)
@@ -456,9 +459,14 @@ class HSIEnv(VecEnv):
         total = plan_reward + sum(reg.values())
         return total.clamp_min(0.0) if self._only_positive else total
 
-    def _log(self, results, skill, reg, out, flags: ContactFlags, unstable, dones) -> None:
-        """This step's scalar logs (``env_log.EnvLog.record``) into ``log_buf``."""
-        self.log_buf = self.logs.record(results, skill, reg, out, flags.fall, unstable, dones)
+    def _log(self, results, skill, reg, out, flags: ContactFlags, unstable, dones, extras: dict) -> None:
+        """Advance the success EMA and the curriculum (``env_log.EnvLog``); every ``task.log_every`` control steps
+        also this step's scalar logs into ``log_buf`` and ``extras["log"]``."""
+        self.logs.update(out, dones)
+        if self._log_step % self._log_every == 0:  # a host counter: no device read
+            self.log_buf = self.logs.scalars(results, skill, reg, out, flags.fall, unstable, dones)
+            extras["log"] = self.log_buf
+        self._log_step += 1
 
     # ------------------------------------------------------------------ subtasks and resets
     def _reset_trackers(self, mask: torch.Tensor) -> None:

@@ -5,6 +5,7 @@ defaults:
 
 episode_s: 120.0         # s, the paper's overall limit; reaching it is a time-out (bootstrapped)
 iterations: 3000         # PPO iterations of a run (max_iterations caps it)
+log_every: 4             # control steps between the env's scalar logs (rsl_rl averages those of an iteration)
 action_scale: 0.3        # rad per unit action around the standing pose: zero action stands, exploration stays sane
 action_clip: 9.0         # |action| clip before scaling: 9 x 0.3 rad reaches every joint limit from the standing pose
 curriculum_start: 1.0    # fraction of the difficulty-sorted layout pool open at the start: all (the skills set less)
