@@ -31,6 +31,7 @@ from alas.envs.tasks import SKILL_ID, carry
 HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
 HELD_TRIES = 8  # spots along the route tried per held start (fractions of the phase's stretch)
 PHASES = ("approach", "at_box", "held", "at_target", "reach")  # the phase ids, in this order
+AT_BOX, HELD, AT_TARGET, REACH = (PHASES.index(k) for k in ("at_box", "held", "at_target", "reach"))
 
 
 def clear_of_furniture(
@@ -130,23 +131,23 @@ class CarryStart:
         from_start = box0[:, :2] - qpos[:, :2]
         yaw_reach = box_yaw + torch.pi * ((facing * from_start).sum(-1) < 0).float()
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
-        reach = (phase == 4) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
-        phase = torch.where((phase == 4) & ~reach, torch.ones_like(phase), phase)  # else at the box
+        reach = (phase == REACH) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
+        phase = torch.where((phase == REACH) & ~reach, torch.full_like(phase, AT_BOX), phase)  # else at the box
         # at the box: on the line from the layout's start to the box, facing it
         to_box = box0[:, :2] - qpos[:, :2]
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
         standoff = 0.45 + 0.15 * u[:, 2:3]
         near_xy = box0[:, :2] - standoff * to_box / torch.linalg.norm(to_box, dim=-1, keepdim=True).clamp_min(1e-6)
-        at_box = (phase == 1) & clear(near_xy[:, None], 0.15)[:, 0]  # feet clear a pedestal
+        at_box = (phase == AT_BOX) & clear(near_xy[:, None], 0.15)[:, 0]  # feet clear a pedestal
         qpos[:, 0:2] = torch.where(at_box[:, None], near_xy, qpos[:, 0:2])
         qpos[:, 3:7] = torch.where(at_box[:, None], yaw_quat(yaw_box), qpos[:, 3:7])
         # in the hands: candidate spots along the route (the box, not the pelvis, sits on it); the first whose
         # humanoid footprint and box clear every furniture slot is used
-        held = (phase == 2) | (phase == 3)
+        held = (phase == HELD) | (phase == AT_TARGET)
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         centre = self.hold_centre[kind]
-        lo = torch.where(phase == 3, 0.8, 0.2)[:, None]
-        width = torch.where(phase == 3, 0.15, 0.5)[:, None]
+        lo = torch.where(phase == AT_TARGET, 0.8, 0.2)[:, None]
+        width = torch.where(phase == AT_TARGET, 0.15, 0.5)[:, None]
         frac = lo + width * torch.remainder(u[:, 1:2] + self._fracs, 1.0)  # (N, F)
         route = box0[:, None, :2] + frac[..., None] * (goal[:, None, :2] - box0[:, None, :2])  # (N, F, 2)
         pelvis_c = route - rotate_z(centre[:, :2], yaw)[:, None]

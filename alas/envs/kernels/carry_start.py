@@ -7,6 +7,7 @@ from __future__ import annotations
 import warp as wp
 
 from alas.envs import rng
+from alas.envs.carry_start import AT_BOX, AT_TARGET, HELD, REACH
 from alas.envs.kernels.rotations import yaw_quat
 
 
@@ -105,18 +106,18 @@ def carry_start(
     cr, sr = wp.cos(yaw_reach), wp.sin(yaw_reach)
     reach_xy = wp.vec2(box0[0] - (cr * rc[0] - sr * rc[1]), box0[1] - (sr * rc[0] + cr * rc[1]))
     reach = bool(False)
-    if phase == 4:
+    if phase == REACH:
         if in_table and reach_ok[cell]:
             reach = clear_of_furniture(reach_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if not reach:
-            phase = 1  # else at the box
+            phase = AT_BOX  # else at the box
     # at the box: on the line from the layout's start to the box, facing it
     to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])
     yaw_box = wp.atan2(to_box[1], to_box[0])
     standoff = 0.45 + 0.15 * u2
     norm = wp.max(wp.sqrt(to_box[0] * to_box[0] + to_box[1] * to_box[1]), 1e-6)
     near = wp.vec2(box0[0] - standoff * to_box[0] / norm, box0[1] - standoff * to_box[1] / norm)
-    if phase == 1:  # the feet clear a pedestal
+    if phase == AT_BOX:  # the feet clear a pedestal
         if clear_of_furniture(near, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots):
             _set_pose(qpos, w, near, yaw_quat(yaw_box))
     # in the hands: the first spot along the route whose footprint clears every furniture slot and whose box clears
@@ -126,7 +127,7 @@ def carry_start(
     c, s = wp.cos(yaw), wp.sin(yaw)
     offset = wp.vec2(c * centre[0] - s * centre[1], s * centre[0] + c * centre[1])  # centre turned by yaw
     lo, width = 0.2, 0.5
-    if phase == 3:
+    if phase == AT_TARGET:
         lo, width = 0.8, 0.15
     held = bool(False)
     pelvis = wp.vec2(0.0, 0.0)
@@ -144,7 +145,7 @@ def carry_start(
             pelvis = pelvis_c
         if ok:
             found = True
-    held = (phase == 2 or phase == 3) and found
+    held = (phase == HELD or phase == AT_TARGET) and found
     if held:
         box = wp.vec3(pelvis[0] + offset[0], pelvis[1] + offset[1], qpos[w, 2] + centre[2])
         q = yaw_quat(yaw)
