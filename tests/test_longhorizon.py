@@ -315,7 +315,7 @@ def test_success_ema_skips_the_attempts_of_the_warm_up(warmup):
     from alas.envs.env_log import EnvLog
 
     plan = Plan(("follow",))
-    log = EnvLog(plan, None, 1.0, 0.0, 2, "cpu", warmup_steps=warmup)
+    log = EnvLog(plan, None, 1.0, 0.0, 2, "cpu", warmup_steps=warmup, log_every=1)
     st = plan.new_state(2, "cpu")
     z = torch.zeros(2, dtype=torch.bool)
 

@@ -101,17 +101,14 @@ def build_env(layout: str, overrides, num_envs: int, device: str, seed: int = 0,
 
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: expected one of {sorted(LAYOUTS)}")
-    # every step's /termination/fall log is counted
-    cfg = alas.config.compose_config(
-        [*LAYOUTS[layout], f"task.layout.pool_size={pool_size}", "task.log_every=1", *overrides]
-    )
+    cfg = alas.config.compose_config([*LAYOUTS[layout], f"task.layout.pool_size={pool_size}", *overrides])
     return make_env(cfg, num_envs, device, seed=seed)
 
 
 class StabilityCounter:
-    """Steps an env and accumulates, on its device, the unstable resets (``sim.unstable``), the falls
-    (``/termination/fall`` x N), the episodes ended, those of them restarted with the box held, and the Newton
-    iterations of the last physics substep. :meth:`totals` synchronises once."""
+    """Steps an env and accumulates, on its device, the unstable resets (``sim.unstable``), the falls (the
+    contact falls that ``/termination/fall`` averages), the episodes ended, those of them restarted with the box
+    held, and the Newton iterations of the last physics substep. :meth:`totals` synchronises once."""
 
     def __init__(self, env):
         self.env = env
@@ -127,9 +124,8 @@ class StabilityCounter:
         env = self.env
         out = env.step(actions)
         dones = out[2]
-        n = env.num_envs
         self.unstable += env.sim.unstable.sum()
-        self.falls += (env.log_buf["/termination/fall"].double() * n).round().long()
+        self.falls += env._last_flags.fall.sum()  # the step's contact falls, what /termination/fall averages
         self.episodes += dones.sum()
         self.held += (dones & env.held_start).sum()
         it = wp.to_torch(env.sim.d.solver_niter).double()

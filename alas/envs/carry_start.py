@@ -121,6 +121,7 @@ class CarryStart:
         goal = target_pos[idx, start]
         kind = self.box_kind[layout]  # (N,) which of the carry boxes
         clear = lambda xy, r, ignore=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, ignore)  # noqa: E731
+        to_box = box0[:, :2] - qpos[:, :2]  # from the layout's start
         # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
         rise = box0[:, 2] - qpos[:, 2]
         row = torch.round((rise - self.reach_rise0) / self.reach_step).long()
@@ -128,13 +129,11 @@ class CarryStart:
         row = row.clamp(0, self.reach_ok.shape[1] - 1)
         box_yaw = 2.0 * torch.atan2(qpos[:, b + 6], qpos[:, b + 3])  # the box's quaternion turns about z only
         facing = torch.stack([torch.cos(box_yaw), torch.sin(box_yaw)], -1)
-        from_start = box0[:, :2] - qpos[:, :2]
-        yaw_reach = box_yaw + torch.pi * ((facing * from_start).sum(-1) < 0).float()
+        yaw_reach = box_yaw + torch.pi * ((facing * to_box).sum(-1) < 0).float()
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
         reach = (phase == REACH) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == REACH) & ~reach, torch.full_like(phase, AT_BOX), phase)  # else at the box
         # at the box: on the line from the layout's start to the box, facing it
-        to_box = box0[:, :2] - qpos[:, :2]
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
         standoff = 0.45 + 0.15 * u[:, 2:3]
         near_xy = box0[:, :2] - standoff * to_box / torch.linalg.norm(to_box, dim=-1, keepdim=True).clamp_min(1e-6)

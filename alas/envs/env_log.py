@@ -26,15 +26,25 @@ class EnvLog:
     warm-up covers them.
 
     ``curriculum``: the ``task.curriculum`` config (None: a fixed fraction ``curriculum_start``); ``alive``: the
-    per-step survival reward (logged as is)."""
+    per-step survival reward (logged as is); ``log_every``: control steps between two steps whose scalars are due
+    (:attr:`due`)."""
 
     def __init__(
-        self, plan: Plan, curriculum, curriculum_start: float, alive: float, num_envs: int, device, warmup_steps: int
+        self,
+        plan: Plan,
+        curriculum,
+        curriculum_start: float,
+        alive: float,
+        num_envs: int,
+        device,
+        warmup_steps: int,
+        log_every: int,
     ):
         self.curriculum = torch.tensor(float(curriculum_start), device=device)
         self.success_ema = torch.zeros(len(SKILLS), device=device)
         self._counted = torch.zeros(num_envs, dtype=torch.bool, device=device)  # (N,) its attempt started after warm-up
         self._warmup, self._steps = int(warmup_steps), 0  # host ints: no device read per step
+        self._log_every = int(log_every)
         self._step = None if curriculum is None else float(curriculum.step)
         self._success_up = None if curriculum is None else float(curriculum.success_up)
         self._first_skill = int(plan.skill_ids[0])  # host int: reading the device tensor per step would sync
@@ -53,6 +63,12 @@ class EnvLog:
         # EMA decay 0.95 per control step that ends a subtask of the skill
         self.success_ema = torch.where(sel.any(0), 0.95 * self.success_ema + 0.05 * rate, self.success_ema)
         self._update_curriculum()
+
+    @property
+    def due(self) -> bool:
+        """After :meth:`update`: this control step's scalars are logged (the first step, then every ``log_every``-th);
+        a host count, no device read."""
+        return (self._steps - 1) % self._log_every == 0
 
     def scalars(
         self,

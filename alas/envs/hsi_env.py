@@ -192,14 +192,19 @@ class HSIEnv(VecEnv):
             self.critic_fields,
         )
         self.mirror = Mirror(self.env_fields, self.grid, dev, self.critic_fields)
+        if int(c.log_every) < 1:
+            raise ValueError(f"task.log_every={c.log_every}: expected an integer >= 1 (control steps between logs)")
         self.logs = EnvLog(
-            self.plan, c.curriculum, c.curriculum_start, c.reward.alive, n, dev, warmup_steps=self.max_episode_length
+            self.plan,
+            c.curriculum,
+            c.curriculum_start,
+            c.reward.alive,
+            n,
+            dev,
+            warmup_steps=self.max_episode_length,
+            log_every=int(c.log_every),
         )
         self.log_buf: dict[str, torch.Tensor] = {}  # the last logged step's scalars (env_log)
-        self._log_every = int(c.log_every)
-        if self._log_every < 1:
-            raise ValueError(f"task.log_every={c.log_every}: expected an integer >= 1 (control steps between logs)")
-        self._log_step = 0  # control steps since construction (host int)
 
         # per-world episode state
         lay = self.layouts
@@ -463,10 +468,9 @@ class HSIEnv(VecEnv):
         """Advance the success EMA and the curriculum (``env_log.EnvLog``); every ``task.log_every`` control steps
         also this step's scalar logs into ``log_buf`` and ``extras["log"]``."""
         self.logs.update(out, dones)
-        if self._log_step % self._log_every == 0:  # a host counter: no device read
+        if self.logs.due:
             self.log_buf = self.logs.scalars(results, skill, reg, out, flags.fall, unstable, dones)
             extras["log"] = self.log_buf
-        self._log_step += 1
 
     # ------------------------------------------------------------------ subtasks and resets
     def _reset_trackers(self, mask: torch.Tensor) -> None:

@@ -92,6 +92,7 @@ def carry_start(
     box0 = wp.vec3(qpos[w, box_qpos], qpos[w, box_qpos + 1], qpos[w, box_qpos + 2])
     goal = target_pos[w, start]
     kind = int(box_kind[layout])
+    to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])  # from the layout's start
     # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
     rows = reach_ok.shape[0] // hold_q.shape[0]
     row = int(wp.round((box0[2] - qpos[w, 2] - reach_rise0) / reach_step))
@@ -100,7 +101,7 @@ def carry_start(
     cell = kind * rows + row
     box_yaw = 2.0 * wp.atan2(qpos[w, box_qpos + 6], qpos[w, box_qpos + 3])  # the box turns about z only
     yaw_reach = box_yaw
-    if wp.cos(box_yaw) * (box0[0] - qpos[w, 0]) + wp.sin(box_yaw) * (box0[1] - qpos[w, 1]) < 0.0:
+    if wp.cos(box_yaw) * to_box[0] + wp.sin(box_yaw) * to_box[1] < 0.0:
         yaw_reach = box_yaw + wp.pi
     rc = reach_centre[cell]
     cr, sr = wp.cos(yaw_reach), wp.sin(yaw_reach)
@@ -112,7 +113,6 @@ def carry_start(
         if not reach:
             phase = AT_BOX  # else at the box
     # at the box: on the line from the layout's start to the box, facing it
-    to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])
     yaw_box = wp.atan2(to_box[1], to_box[0])
     standoff = 0.45 + 0.15 * u2
     norm = wp.max(wp.sqrt(to_box[0] * to_box[0] + to_box[1] * to_box[1]), 1e-6)
