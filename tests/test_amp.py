@@ -19,7 +19,15 @@ from alas.algos.amp import AMP, ExpertWindows, ReplayBuffer, gradient_penalty, l
 from alas.algos.checkpoint import load_checkpoint, slim_checkpoint
 from alas.envs.humanoid import BODY_NAMES, NUM_DOF
 from alas.motion import reference_starts
-from alas.motion.amp_obs import FIELDS, FRAME_DIM, KEY_BODIES, FrameWindow, clip_features, frame_from_sim
+from alas.motion.amp_obs import (
+    FIELDS,
+    FRAME_DIM,
+    KEY_BODIES,
+    FrameWindow,
+    clip_features,
+    frame_from_sim,
+    moving_features,
+)
 from alas.motion.clips import bundled_clips, humanoid_model
 from alas.motion.retarget import mat_to_quat, quat_conj, quat_mul, quat_to_axis_angle
 
@@ -157,6 +165,54 @@ def test_windows_stack_oldest_first_and_restart_at_resets():
     assert out[:, :, 0].tolist() == [[1, 2, 3], [30, 30, 30]]
 
 
+def _feature_names() -> list[str]:
+    from alas.envs.humanoid import JOINT_NAMES
+
+    names = []
+    for field, dim in FIELDS:
+        names += [f"{field}:{JOINT_NAMES[i] if field.startswith('dof') else i}" for i in range(dim)]
+    return names
+
+
+# DeepMimic's humanoid3d has spherical hips, ankles, shoulders, chest and neck, hinge knees and elbows, and no toes,
+# thorax, wrists or hands; the heading frame zeroes the root tangent's y. Those features never move in the clips.
+_STILL_JOINTS = [f"{s}_{b}_{a}" for s in "LR" for b in ("Toe", "Thorax", "Wrist", "Hand") for a in "xyz"] + [
+    f"{s}_{j}" for s in "LR" for j in ("Knee_x", "Knee_z", "Elbow_x", "Elbow_y")
+]
+BUNDLED_STILL = {"root_rot:1"} | {f"{f}:{j}" for f in ("dof_pos", "dof_vel") for j in _STILL_JOINTS}
+BUNDLED_MOVING = [n for n in _feature_names() if n not in BUNDLED_STILL]
+
+
+def test_moving_features_leave_out_what_no_clip_moves():
+    frames = torch.zeros(6, FRAME_DIM)
+    frames[:3, 0] = torch.tensor([0.9, 0.8, 0.7])  # moves in the first clip only
+    frames[:, 5] = 0.3  # constant, not zero
+    frames[4, 100] = 1e-7  # below the tolerance
+    frames[2, 165] = -0.2
+    assert moving_features(frames).tolist() == [0, 165]
+    names = _feature_names()
+    frames = torch.cat([clip_features(c) for c in bundled_clips()])
+    assert [names[i] for i in moving_features(frames)] == BUNDLED_MOVING  # 101 features
+
+
+def test_the_discriminator_ignores_features_no_clip_moves():
+    """Windows that differ only in features the clips never move (toes, wrists, a knee's side axes) score the same;
+    one moved feature changes the score."""
+    torch.manual_seed(0)
+    amp = small_amp(2, 3, window=2, hidden_dims=[16])
+    names = _feature_names()
+    assert [names[i] for i in amp.features] == BUNDLED_MOVING
+    frame = clip_features(bundled_clips()[0])[:2]  # (2, FRAME_DIM)
+    still = torch.tensor([n in BUNDLED_STILL for n in names])
+    other = frame.clone()
+    other[:, still] += torch.randn(2, int(still.sum()))
+    moved = frame.clone()
+    moved[:, names.index("dof_pos:L_Knee_y")] += 0.5
+    d = [amp.discriminate(amp.window.reset(f[:, amp.features]).flatten(1).clone()) for f in (frame, other, moved)]
+    torch.testing.assert_close(d[0], d[1])
+    assert (d[0] - d[2]).abs().min() > 1e-4
+
+
 # --------------------------------------------------------------------------- discriminator terms
 
 
@@ -200,7 +256,7 @@ def test_a_discriminator_step_is_the_gradient_of_the_documented_loss():
         replay_size=8,
         replay_keep=0.5,
     )
-    dim = 2 * FRAME_DIM
+    dim = amp.rollout.shape[-1]  # 2 frames of the features the clips move
     amp.discriminator = torch.nn.Sequential(torch.nn.Linear(dim, 1))
     amp.optimizer = torch.optim.SGD(amp.discriminator.parameters(), lr=0.01)
     amp.eval()  # the normaliser does not update: mean 0, std 1
@@ -344,7 +400,8 @@ def test_one_training_iteration_on_the_real_env_with_the_prior(tmp_path):
         assert len(tags.get(tag, [])) == 1 and np.isfinite(tags[tag][0]), tag
     assert 0.0 <= tags["Reward/style"][0] <= 1.0
     state = load_checkpoint(tmp_path / "model_1.pt")
-    assert state["amp_state_dict"]["discriminator.0.weight"].shape == (1024, 10 * FRAME_DIM)
+    amp_state = state["amp_state_dict"]
+    assert amp_state["discriminator.0.weight"].shape == (1024, 10 * amp_state["features"].numel())
 
 
 @pytest.mark.usefixtures("fake_make_env")
@@ -430,7 +487,7 @@ def test_a_resumed_run_with_the_prior_is_bit_identical_with_exact_resume(tmp_pat
     straight = _amp_weights(tmp_path / "straight" / "model_4.pt")
     exact = resumed("exact", "prior.exact_resume=true")
     state = load_checkpoint(tmp_path / "exact" / "model_2.pt")["amp_runtime"]
-    assert state["windows"].shape == (16, 10, FRAME_DIM)  # one window per world
+    assert state["windows"].shape == (16, 10, len(BUNDLED_MOVING))  # one window per world
     assert state["replay"].shape[0] == 2 * 13  # ceil(0.1 x 16 worlds x 8 steps) kept per update
     assert_same(_amp_weights(exact), straight)
     refilled = _amp_weights(resumed("refilled"))

@@ -5,7 +5,8 @@ Built the way rsl_rl 5.5.1 builds its RND extension (``rsl_rl.extensions.rnd``):
 ``process_env_step`` adds its reward, every mini-batch of ``update`` takes one step of its own optimiser, and the
 update returns the means of its terms.
 
-- **Observations.** After each env step the env's ``amp_frame()`` (N, d) (:mod:`alas.motion.amp_obs`) is appended
+- **Observations.** After each env step the features of the env's ``amp_frame()`` (:mod:`alas.motion.amp_obs`)
+  that some clip moves (``features``, :func:`~alas.motion.amp_obs.moving_features`: d of the 166) are appended
   to every world's window of the last K frames (:class:`~alas.motion.amp_obs.FrameWindow`, oldest first; a world
   reset by that step restarts its window from its new start frame). A window is one discriminator sample (K d,).
 - **Discriminator.** An MLP D (``hidden_dims``, ``activation``, one linear output) on windows normalised by an
@@ -27,7 +28,7 @@ update returns the means of its terms.
   the env by :meth:`AMP.attach`.
 
 Windows are float32 on the algorithm's device: the rollout keeps S x N of them and the replay ``replay_size``, each
-K x 166 floats (6.6 KB at K = 10). Nothing in a rollout step syncs with the host.
+K x d floats (4.0 KB at K = 10 with the bundled clips' d = 101). Nothing in a rollout step syncs with the host.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import torch
 import torch.nn as nn
 from rsl_rl.modules import MLP, EmpiricalNormalization
 
-from alas.motion.amp_obs import FRAME_DIM, FrameWindow, clip_features
+from alas.motion.amp_obs import FrameWindow, clip_features, moving_features
 
 PRIOR_NAMES = ("none", "amp")
 """Values of the ``prior`` config group (``cfg/prior/<name>.yaml``)."""
@@ -140,10 +141,11 @@ class AMP(nn.Module):
 
     Constructed by :class:`alas.algos.ppo.PPO` from ``amp_cfg`` plus the rollout size (``num_envs`` worlds x
     ``num_steps`` steps); :meth:`attach` binds the env (frame source, expert clips at the env's rate, reference
-    starts) before the first step. State dict: the discriminator (``discriminator.*``) and the normaliser
-    (``normalizer.*``); the Adam state is :attr:`optimizer`'s. The windows, the last style rewards and the replay
-    buffer are :meth:`runtime_state`, which full checkpoints keep with ``exact_resume`` (then a resumed run is
-    bit-identical to one that never stopped); otherwise a resumed run refills them.
+    starts) before the first step. State dict: the discriminator (``discriminator.*``), the normaliser
+    (``normalizer.*``) and the indices of the frame features it sees (``features``, set by the clips); the Adam
+    state is :attr:`optimizer`'s. The windows, the last style rewards and the replay buffer are
+    :meth:`runtime_state`, which full checkpoints keep with ``exact_resume`` (then a resumed run is bit-identical to
+    one that never stopped); otherwise a resumed run refills them.
     """
 
     def __init__(
@@ -180,11 +182,16 @@ class AMP(nn.Module):
         self.grad_penalty, self.logit_reg, self.weight_decay = grad_penalty, logit_reg, weight_decay
         self.task_weight, self.style_weight = task_weight, style_weight
         self.exact_resume = bool(exact_resume)
-        dim = window * FRAME_DIM
+        from alas.motion.clips import DEFAULT_FPS, load_clips
+
+        self._clips = (DEFAULT_FPS, load_clips(clips, DEFAULT_FPS))  # (fps, clips): attach reuses them at that rate
+        frames = torch.cat([clip_features(c) for c in self._clips[1]])  # (F, FRAME_DIM)
+        self.register_buffer("features", moving_features(frames).to(device))  # (d',) frame features a clip moves
+        dim = window * self.features.numel()
         self.discriminator = MLP(dim, 1, hidden_dims, activation).to(device)
         self.normalizer = EmpiricalNormalization(shape=[dim], until=int(1.0e8)).to(device)
         self.optimizer = torch.optim.Adam(self.discriminator.parameters(), lr=learning_rate)
-        self.window = FrameWindow(num_envs, window, FRAME_DIM, device)
+        self.window = FrameWindow(num_envs, window, self.features.numel(), device)
         self.rollout = torch.zeros(num_steps, num_envs, dim, device=device)  # (S, N, K d) this rollout's windows
         self.replay = ReplayBuffer(replay_size, dim, device)
         self.expert: ExpertWindows | None = None
@@ -205,12 +212,15 @@ class AMP(nn.Module):
                 f"prior=amp needs an env with amp_frame() (alas.envs.hsi_env.HSIEnv); {type(env).__name__} has none"
             )
         dt = getattr(env, "dt", None)
-        clips = load_clips(self.clip_source, DEFAULT_FPS if dt is None else 1.0 / float(dt))
+        fps = DEFAULT_FPS if dt is None else 1.0 / float(dt)
+        clips = self._clips[1] if abs(fps - self._clips[0]) < 1e-9 else load_clips(self.clip_source, fps)
         self.expert = ExpertWindows(
-            [clip_features(c, device=self.device) for c in clips], self.window_size, [c.name for c in clips]
+            [clip_features(c, device=self.device)[:, self.features] for c in clips],
+            self.window_size,
+            [c.name for c in clips],
         )
-        self.frame_source = env.amp_frame
-        self.window.reset(env.amp_frame().to(self.device))
+        self.frame_source = lambda: env.amp_frame()[:, self.features]
+        self.window.reset(self.frame_source().to(self.device))
         if self.reference_fraction > 0:
             from alas.motion import reference_starts
 

@@ -17,8 +17,9 @@ about +z by minus the root's heading: the yaw of the pelvis x axis projected on 
   ``qvel[6:]``);
 - ``key_pos`` (15) m: ``KEY_BODIES`` (hands, feet, head) relative to the pelvis, in the heading frame.
 
-A window (:class:`FrameWindow`) stacks the last K frames of each world oldest first, (N, K, 166); a world that was
-just reset has K copies of its current frame.
+A window (:class:`FrameWindow`) stacks the last K frames of each world oldest first, (N, K, d); a world that was
+just reset has K copies of its current frame. The discriminator's frames keep only the features some clip moves
+(:func:`moving_features`: 101 of the 166 with the bundled clips).
 """
 
 from __future__ import annotations
@@ -104,6 +105,15 @@ def clip_features(clip, model=None, device: str | torch.device = "cpu") -> torch
         t(clip.dof_vel),
         t(bodies),
     )
+
+
+def moving_features(frames: torch.Tensor, tol: float = 1.0e-6) -> torch.Tensor:
+    """(d',) int64 indices, ascending, of the features that vary over ``frames`` (F, FRAME_DIM): all frames of a
+    clip set. A feature that no clip moves (a joint its source skeleton lacks, held at 0 with rate 0; the heading
+    frame's zero tangent y) carries no style, and a PD-driven body never holds it exactly, so it alone would let
+    a discriminator tell every policy window from the clips: the discriminator sees only these features."""
+    spread = frames.amax(0) - frames.amin(0)  # (FRAME_DIM,)
+    return torch.nonzero(spread > tol).flatten()
 
 
 class FrameWindow:
