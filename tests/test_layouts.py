@@ -239,7 +239,8 @@ def test_carry_boxes_and_destinations_are_raised_as_configured():
 
 
 def test_curriculum_difficulty_means_something():
-    """Climb: harder layouts have higher platforms; carry: harder layouts have heavier boxes."""
+    """Climb: harder layouts have higher platforms; carry: harder layouts have heavier boxes, starting and ending
+    lower; a carry layout's difficulty is the mean of its mass fraction, start lowness and destination lowness."""
     c = pool("climb", 0)
     h = c.slot_dims[:, SLOT_ID["platform"], 2]
     assert np.all(np.diff(h) >= -1e-6) and h.min() >= 0.1 - 1e-6 and h.max() <= 0.5 + 1e-6
@@ -249,6 +250,12 @@ def test_curriculum_difficulty_means_something():
     first, last = slice(0, len(c) // 4), slice(-(len(c) // 4), None)
     assert c.box_density[first].mean() < c.box_density[last].mean()  # light boxes first
     assert h[first].mean() > h[last].mean() + 0.2  # boxes near hand height first, on the floor later
+    plat = c.slot_dims[:, SLOT_ID["platform"], 2]
+    dest = np.array([plat[i] if raised_destination(c, i) else 0.0 for i in range(len(c))])
+    assert dest[first].mean() > dest[last].mean() + 0.2  # destinations near hand height first
+    u = c.box_density / 50.0 - 1.0  # density = 100 (0.5 + 0.5 u), u the mass fraction
+    top = CFG.carry_raised_height[1]
+    np.testing.assert_allclose(c.difficulty, (u + (1 - h / top) + (1 - dest / top)) / 3, atol=1e-6)
 
 
 def test_geometry_helpers():

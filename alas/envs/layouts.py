@@ -284,8 +284,8 @@ def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
     """Carry in an empty room (single skill). As in TokenHSI, a share ``cfg.carry_raised`` of the boxes starts on a
     pedestal and a share of the destinations is the top of a platform (the ``platform`` slot), each of uniform
     height in ``cfg.carry_raised_height`` and lowered so that the box's top stays below ``cfg.carry_raised_top``;
-    the rest are on the floor. Difficulty grows with the box mass and with how low the box starts (a box at hand
-    height is picked up without a squat)."""
+    the rest are on the floor. Difficulty grows, in equal thirds, with the box mass, with how low the box starts
+    and with how low its destination is (a box at hand height is picked up, and put down, without a squat)."""
     lay = lay or LayoutBuilder(k, cfg)
     u = rng.uniform()
     box = sample_box(rng)
@@ -313,7 +313,8 @@ def _layout_carry(rng, cfg, k, kidx=0, lay=None, start=None):
     lay.target_slot[kidx] = SLOT_ID["box"]
     lay.target_pos[kidx] = (dest[0][0], dest[0][1], dest_h + box[2] / 2)
     lay.density = 100.0 * (0.5 + 0.5 * u)
-    lay.difficulty = 0.5 * u + 0.5 * (1.0 - ped_h / max(cfg.carry_raised_height[1], 1e-9))
+    low = lambda h: 1.0 - h / max(cfg.carry_raised_height[1], 1e-9)  # noqa: E731  0 at the highest support, 1 on the floor
+    lay.difficulty = (u + low(ped_h) + low(dest_h)) / 3.0
     return lay
 
 
