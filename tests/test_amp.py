@@ -402,6 +402,8 @@ def test_one_training_iteration_on_the_real_env_with_the_prior(tmp_path):
     state = load_checkpoint(tmp_path / "model_1.pt")
     amp_state = state["amp_state_dict"]
     assert amp_state["discriminator.0.weight"].shape == (1024, 10 * amp_state["features"].numel())
+    size = slim_checkpoint(tmp_path / "model_1.pt", tmp_path / "slim.pt")  # the default discriminator and MLP
+    assert size <= 3 * 2**20, size / 2**20
 
 
 @pytest.mark.usefixtures("fake_make_env")
@@ -445,15 +447,29 @@ def test_checkpoints_restore_the_discriminator(tmp_path):
     assert "amp_optimizer_state_dict" not in small
     params = set(full["parameter_keys"]["amp_state_dict"])
     assert params == {k for k in full["amp_state_dict"] if k.startswith("discriminator.")}
+
+    def rows8(w):  # int8 rows, one fp16 scale per row: the row's largest |w| / 127
+        scale = (w.abs().amax(1, keepdim=True) / 127).half().float()
+        return torch.round(w / scale).clamp(-127, 127) * scale
+
+    widened = {}
     for k, v in full["amp_state_dict"].items():
-        want = v.half() if k in params else v
-        assert small["amp_state_dict"][k].dtype == want.dtype and torch.equal(small["amp_state_dict"][k], want), k
+        got = small["amp_state_dict"][k]
+        if k in params and v.ndim == 2:  # a weight matrix: int8 rows, each off by at most half its row's step
+            assert got["rows8"].dtype == torch.int8 and got["scale"].dtype == torch.float16, k
+            widened[k] = rows8(v)
+            assert (widened[k] - v).abs().max() <= 0.5 * v.abs().max() / 127 * 1.01, k
+        else:
+            want = v.half() if k in params else v
+            assert got.dtype == want.dtype and torch.equal(got, want), k
+            widened[k] = want.float() if k in params else want
     runner = fresh()
     runner.load(str(slim))
     assert runner.alg.amp.optimizer.state_dict()["state"] == {}
     for k, v in runner.alg.amp.state_dict().items():
-        want = full["amp_state_dict"][k]
-        assert v.dtype == want.dtype and torch.equal(v, want.half().float() if k in params else want), k
+        want = widened[k]
+        assert v.dtype == full["amp_state_dict"][k].dtype, k
+        torch.testing.assert_close(v, want, rtol=0, atol=1e-7, msg=k)
 
 
 def _amp_weights(path: Path) -> dict[str, torch.Tensor]:

@@ -7,7 +7,7 @@ instead of surfacing as an unpickling error deep inside torch.
 
 Two kinds, one layout: a full checkpoint (``model_<it>.pt``: everything a run needs to continue bit-identically,
 Adam's moments included) and a slim resume file (:func:`slim_state`: no optimizer state, fp16 weights; 1.2 MiB for
-the MLP and 2.8 MiB for ALAS at the default sizes, against 7 and 15 MiB), which continues the run with Adam's
+the MLP, 2.7 MiB for the MLP with the AMP prior and 2.8 MiB for ALAS at the default sizes, against 7 and 15 MiB), which continues the run with Adam's
 moments restarting at zero.
 
 Invariants:
@@ -82,8 +82,10 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     Dropped: the optimizers' state (Adam's moments: two thirds of a full checkpoint; the RND predictor's and the AMP
     discriminator's too) and AMP's windows and replay buffer. Stored in fp16: the parameters of the actor, the critic
     and the AMP discriminator (those ``state["parameter_keys"]`` lists; a state without that list keeps fp32
-    weights), theta* of the stage protocol and its EMA target. Everything else stays as it was: observation normalisers
-    (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state (the curriculum), config.
+    weights), theta* of the stage protocol and its EMA target. In 8 bits: the AMP discriminator's weight matrices
+    (:func:`_rows8`; in fp16 they would be 3.1 of a slim AMP file's 4.4 MB). Everything else stays as it was:
+    observation normalisers (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state
+    (the curriculum), config.
     ``"learning_rate"`` keeps the adaptive schedule's current rate (PPO's, parameter group 0).
 
     fp16 rounds each weight to 11 significant bits (relative error <= 2**-11); a run resumed from a slim state
@@ -97,7 +99,8 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     state.pop("amp_runtime", None)  # AMP's windows and replay buffer (prior.exact_resume): refilled on resume
     params = {entry: set(keys) for entry, keys in state.get("parameter_keys", {}).items()}
     for entry, keys in params.items():
-        state[entry] = {k: _half(v) if k in keys else v for k, v in state[entry].items()}
+        small = _rows8 if entry == "amp_state_dict" else _half  # the discriminator: retrained at every update
+        state[entry] = {k: (small(v) if v.ndim == 2 else _half(v)) if k in keys else v for k, v in state[entry].items()}
     stages = state.get("stages")
     if stages is not None and params:  # theta* holds encoder parameters; the EMA target, the self encoder's state
         actor = params.get("actor_state_dict", set())
@@ -113,8 +116,11 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
 
 
 def widen(obj: Any) -> Any:
-    """``obj`` (a loaded checkpoint's state, or any part of it) with every fp16 tensor as fp32: a slim state's
-    weights back in the dtype training uses. Dicts are copied; other values pass through."""
+    """``obj`` (a loaded checkpoint's state, or any part of it) with every fp16 tensor, and every 8-bit matrix of
+    :func:`_rows8`, as fp32: a slim state's weights back in the dtype training uses. Dicts are copied; other values
+    pass through."""
+    if isinstance(obj, dict) and set(obj) == _ROWS8_KEYS:
+        return obj["rows8"].float() * obj["scale"].float()
     if isinstance(obj, dict):
         return {k: widen(v) for k, v in obj.items()}
     if isinstance(obj, torch.Tensor) and obj.dtype == torch.float16:
@@ -124,6 +130,17 @@ def widen(obj: Any) -> Any:
 
 def _half(t: torch.Tensor) -> torch.Tensor:
     return t.half() if t.is_floating_point() else t
+
+
+_ROWS8_KEYS = {"rows8", "scale"}
+
+
+def _rows8(w: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A weight matrix (out, in) as int8 rows and one fp16 scale per row (its largest |w| / 127): each weight off
+    by at most half its row's step. Measured on a trained discriminator (TokenHSI's widths, 1,660 inputs): outputs
+    within 0.011 of the fp16 weights' (mean 0.0025) on clip windows and noisy ones, which span -0.9 to 1.0."""
+    scale = (w.float().abs().amax(1, keepdim=True) / 127.0).clamp_min(1e-12).half()  # (out, 1)
+    return {"rows8": torch.round(w.float() / scale.float()).clamp(-127, 127).to(torch.int8), "scale": scale}
 
 
 def is_slim(state: dict[str, Any]) -> bool:
