@@ -6,9 +6,9 @@ flips, so a damaged file fails in :func:`load_checkpoint` with the file named
 instead of surfacing as an unpickling error deep inside torch.
 
 Two kinds, one layout: a full checkpoint (``model_<it>.pt``: everything a run needs to continue bit-identically,
-Adam's moments included) and a slim resume file (:func:`slim_state`: no optimizer state, fp16 weights; 1.2 MiB for
-the MLP, 2.7 MiB for the MLP with the AMP prior and 2.8 MiB for ALAS at the default sizes, against 7 and 15 MiB), which continues the run with Adam's
-moments restarting at zero.
+Adam's moments included) and a slim resume file (:func:`slim_state`: no optimizer state, fp16 weights; at the
+default sizes 1.2 MiB for the MLP, 2.7 MiB for the MLP with the AMP prior and 2.8 MiB for ALAS, against 7 and 15
+MiB without the prior), which continues the run with Adam's moments restarting at zero.
 
 Invariants:
     - a checkpoint on disk is always complete: it is written to a temporary file
