@@ -201,6 +201,7 @@ class CarrySkillConfig:
     hands_k: float = MISSING
     aim_k: float = MISSING
     place_k: float = MISSING
+    settle_k: float = MISSING
     grasp: str = MISSING
     weld_release: float = MISSING
     weld_open: float = MISSING

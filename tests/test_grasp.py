@@ -140,6 +140,10 @@ def test_switching_rules():
     assert not g.engaged.any()
     g.update(yes, yes, near, no, no)
     assert not g.engaged.any()
+    g.update(yes, yes, high, no, no)  # lifted again over the target (hands on it): still no new grasp
+    assert not g.engaged.any()
+    g.update(yes, yes, beside, no, no)  # off the target by more than tol: the hands grasp it again
+    assert g.engaged.all()
     g.update(yes, yes, far, no, no)
     assert g.engaged.all()
     g.gap0 -= g.open_dist + 0.01  # the hands spread beyond the grasp: let go, and no grasp while spread

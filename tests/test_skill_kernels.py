@@ -472,14 +472,15 @@ def test_carry_of_hand_built_states(lh1):
     cfg, dt = env.cfg.skills.carry, env.dt
     assert (cfg.lift, cfg.lift_target, cfg.carry_height, cfg.rest_speed, cfg.tol) == (0.05, 0.25, 0.1, 0.1, 0.2)
     assert (cfg.max_push, cfg.max_kick, cfg.drop_radius, cfg.near_box) == (0.3, 1.0, 0.5, 0.7)
-    assert (cfg.approach_speed, cfg.aim_k) == (1.0, 10.0)
+    assert (cfg.approach_speed, cfg.aim_k, cfg.place_k, cfg.settle_k) == (1.0, 10.0, 2.0, 10.0)
     total = sum(cfg.weights.values())
     w = {t: cfg.weights[t] / total for t in cfg.weights}
     target = torch.tensor([1.0, 0.0, 0.3])
     mid = env.sim.xpos[:, env.hand_ids].mean(1)  # (N, 3) the hands' midpoint
     hands = torch.exp(-cfg.hands_k * ((mid - box) ** 2).sum(-1))
     hands[[1, 2]] = 0.0  # pelvis farther than near_box from the box
-    place = torch.exp(-cfg.place_k * ((box - target) ** 2).sum(-1))
+    d3 = ((box - target) ** 2).sum(-1)
+    place = 0.5 * torch.exp(-cfg.place_k * d3) + 0.5 * torch.exp(-cfg.settle_k * d3)
     place[1] = 0.0  # no grasp
     aim = lambda d: 0.5 * math.exp(-0.5 * d * d) + 0.5 * math.exp(-cfg.aim_k * d * d)  # noqa: E731
     expect = {

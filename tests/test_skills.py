@@ -516,7 +516,7 @@ def test_carry_reward(skills):
         + w["hands"]
         + w["lift"]
         + w["carry"] * (0.5 * math.exp(-0.5 * 4.0) + 0.5 * math.exp(-cfg.aim_k * 4.0))
-        + w["place"] * math.exp(-cfg.place_k * (4.0 + 0.25**2))
+        + w["place"] * (0.5 * math.exp(-cfg.place_k * 4.0625) + 0.5 * math.exp(-cfg.settle_k * 4.0625))  # 2 m, 0.25 up
     ) / tot  # no progress on the first carried step
     # world 2: hands' midpoint 0.2 m beside the centre (exp(-k 0.04)); no lift yet (box on the floor)
     r2 = (w["walk"] * math.exp(-0.5 * 0.45**2) + w["approach"] + w["hands"] * math.exp(-cfg.hands_k * 0.04)) / tot
@@ -537,7 +537,8 @@ def test_carry_reward(skills):
         assert out.terms[k][1].item() == pytest.approx(w[k] / tot, abs=1e-6), k
     aimed = 0.5 * math.exp(-0.5 * 0.01) + 0.5 * math.exp(-cfg.aim_k * 0.01)  # set down 0.1 m (XY) off the target
     assert out.terms["carry"][1].item() == pytest.approx(w["carry"] * aimed / tot, abs=1e-6)
-    assert out.terms["place"][1].item() == pytest.approx(w["place"] * math.exp(-cfg.place_k * 0.01) / tot, abs=1e-6)
+    placed = 0.5 * math.exp(-cfg.place_k * 0.01) + 0.5 * math.exp(-cfg.settle_k * 0.01)
+    assert out.terms["place"][1].item() == pytest.approx(w["place"] * placed / tot, abs=1e-6)
 
 
 def test_carry_hands_kernel_is_the_configured_one(skills):
@@ -575,16 +576,18 @@ def test_carry_kernel_aims_with_aim_k(skills):
 
 
 def test_carry_place_kernel_is_the_configured_one(skills):
-    """``place_k`` sets the put-down kernel: a grasped box held 0.6 m above its resting spot at the target and 0.3 m
-    beside it earns exp(-k 0.45) of the term; the same box in a world without a grasp (no hand on it) earns nothing."""
+    """``place_k`` and ``settle_k`` set the two halves of the put-down kernel: a grasped box held 0.6 m above its
+    resting spot at the target and 0.3 m beside it earns (exp(-place_k 0.45) + exp(-settle_k 0.45)) / 2 of the term;
+    the same box in a world without a grasp (no hand on it) earns nothing."""
     from omegaconf import OmegaConf
 
-    for k in (2.0, 10.0):
-        cfg = OmegaConf.merge(skills.carry, {"place_k": k})
+    for wide, sharp in ((2.0, 10.0), (1.0, 40.0)):
+        cfg = OmegaConf.merge(skills.carry, {"place_k": wide, "settle_k": sharp})
         ctx = carry_ctx(2)
         ctx.tr["grasped"] = torch.tensor([True, False])
         box = [[3.3, 0.0, 0.8], [3.3, 0.0, 0.8]]
         out = _carry_step(ctx, cfg, box, [[0.0] * 3] * 2, [[True, True], [False, False]], [False, False])
         w = dict(cfg.weights)
-        want = w["place"] / sum(w.values()) * math.exp(-k * (0.3**2 + 0.6**2))
-        assert out.terms["place"].tolist() == pytest.approx([want, 0.0], rel=1e-5), k
+        d2 = 0.3**2 + 0.6**2
+        want = w["place"] / sum(w.values()) * (0.5 * math.exp(-wide * d2) + 0.5 * math.exp(-sharp * d2))
+        assert out.terms["place"].tolist() == pytest.approx([want, 0.0], rel=1e-5), (wide, sharp)

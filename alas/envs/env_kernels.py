@@ -334,6 +334,7 @@ class EnvKernels:
                     float(cfg.hands_k),
                     float(cfg.aim_k),
                     float(cfg.place_k),
+                    float(cfg.settle_k),
                     *self._weights("carry"),
                     dt,
                     int(env.ids.box_qpos),

@@ -12,7 +12,9 @@ Both switch off when the box is over its target (within ``tol`` m, XY) and at mo
 resting height there (the target is the centre of the box resting there: the box is set down, or let go just above
 it), when the hands spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its
 hands), or when the world leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start
-switches them on again. No new grasp starts there or while the hands are still spread from the last one.
+switches them on again. No new grasp starts while the box is over its target (within ``tol``, XY, at any height:
+a box let go just above its rest stays held by the hands' friction, and a weld that came back as it rose over
+``weld_release`` would never let it fall) or while the hands are still spread from the last one.
 
 ``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field
 (``sim.per_world_fields``); every update is masked torch maths on their views, with no host synchronisation.
@@ -113,8 +115,8 @@ class WeldGrasp:
         gap = self._hand_gap()
         over = torch.linalg.norm(box_offset[:, :2], dim=-1) <= self.tol
         near, opened = over & (box_offset[:, 2] <= self.release), gap - self.gap0 > self.open_dist
-        # no new grasp at the target or with the hands still spread from the last one; a held start always grasps
-        start = in_carry & ~on & ~near & ((both_hands & ~opened) | (reset & held_start))
+        # no new grasp over the target or with the hands still spread from the last one; a held start always grasps
+        start = in_carry & ~on & ~near & ((both_hands & ~opened & ~over) | (reset & held_start))
         off = ~in_carry | near | opened
         rel_pos, rel_quat = self.relative_pose()
         ids = self.eq_ids

@@ -60,7 +60,8 @@ skills:
     approach_speed: 1.0  # m/s, approach-speed kernel target towards the box
     hands_k: 5.0         # 1/m^2, hands kernel exp(-k d^2) on the hands' midpoint to the box centre (TokenHSI)
     aim_k: 10.0          # 1/m^2, the sharp half of the carry kernel (XY): aiming the box at the target pays
-    place_k: 2.0         # 1/m^2, put-down kernel exp(-k d^2), box centre to its resting spot: pays from chest height
+    place_k: 2.0         # 1/m^2, the wide half of the put-down kernel (3D, box centre to its resting spot): pays from chest height
+    settle_k: 10.0       # 1/m^2, its sharp half (TokenHSI's near-target kernel): the last decimetres of the lowering pay
     grasp: physical      # physical (friction holds the box) | weld (hand-box welds once both hands touch it)
     weld_release: 0.25   # m above its resting spot, within tol of the target (XY), at which a welded box is let go
     weld_open: 0.1       # m the hands may spread beyond their grasp distance before a welded box is let go

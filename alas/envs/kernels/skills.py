@@ -277,7 +277,8 @@ def carry_step(
     approach_speed: float,  # m/s
     hands_k: float,  # 1/m^2 of the hands kernel
     aim_k: float,  # 1/m^2 of the sharp half of the carry kernel
-    place_k: float,  # 1/m^2 of the put-down kernel
+    place_k: float,  # 1/m^2 of the wide half of the put-down kernel
+    settle_k: float,  # 1/m^2 of its sharp half
     w_walk: float,  # term weights over their total
     w_approach: float,
     w_hands: float,
@@ -311,7 +312,7 @@ def carry_step(
     lift_out: wp.array[float],  # (N,) weighted rise over lift_target while held or carried, 1 grasped near the target
     carry_out: wp.array[float],  # (N,) weighted two-scale kernel box to target (XY) while carried or grasped near it
     progress_out: wp.array[float],  # (N,) weighted new box ground (the ratchet) while carried
-    place_out: wp.array[float],  # (N,) weighted exp(-place_k |box - target|^2) (3D) once grasped
+    place_out: wp.array[float],  # (N,) weighted two-scale kernel of |box - target| (3D) once grasped
     success_out: wp.array[wp.bool],  # (N,) grasped, resting within tol of the target, not failed
     fail_out: wp.array[wp.bool],  # (N,) kicked, dropped or pushed
     grasped_out: wp.array[wp.bool],  # (N,) the trackers after the step
@@ -355,7 +356,8 @@ def carry_step(
     d2 = to_target * to_target
     t_carry = w_carry * wp.where(carried or near_target, 0.5 * wp.exp(-0.5 * d2) + 0.5 * wp.exp(-aim_k * d2), 0.0)
     t_progress = w_progress * wp.where(carried, gain_best[0], 0.0)
-    t_place = w_place * wp.where(grasped, wp.exp(-place_k * wp.dot(off, off)), 0.0)
+    d3 = wp.dot(off, off)
+    t_place = w_place * wp.where(grasped, 0.5 * wp.exp(-place_k * d3) + 0.5 * wp.exp(-settle_k * d3), 0.0)
     reward_out[w] = t_walk + t_approach + t_hands + t_lift + t_carry + t_progress + t_place
     walk_out[w] = t_walk
     approach_out[w] = t_approach

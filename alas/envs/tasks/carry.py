@@ -19,8 +19,9 @@ or it is carried, 1 once grasped near the target; ``carry`` (exp(-0.5 d^2) + exp
 target (XY), the wide half leading the box there and the sharp half aiming it, and ``progress`` (a
 best-so-far ratchet on that distance, 1 for ``carry_speed`` m/s of new ground), only while the box is
 carried (grasped, off every support) at least ``carry_height`` m up, ``carry`` also while it is lowered
-within 0.5 m of the target; ``place`` exp(-place_k |box - target|^2) in 3D (the target is the box
-centre resting there), once grasped: it pays for lowering the box onto the target.
+within 0.5 m of the target; ``place`` (exp(-place_k d^2) + exp(-settle_k d^2)) / 2 of the 3D distance d to the
+target (the box centre resting there), once grasped: the wide half pays for bringing the box down from chest
+height, the sharp half for the last decimetres onto the target.
 
 With ``sim.env_kernels`` the env runs ``alas.envs.kernels.skills.carry_step`` instead; ``step`` is its reference.
 """
@@ -58,6 +59,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
     mid = torch.linalg.norm(ctx.hands.mean(1) - ctx.box, dim=-1)  # hands' midpoint to the box centre
     one = torch.ones_like(zero)
     aimed = 0.5 * torch.exp(-0.5 * to_target**2) + 0.5 * torch.exp(-cfg.aim_k * to_target**2)  # two-scale XY kernel
+    d3 = (ctx.box - ctx.target_pos).pow(2).sum(-1)  # (N,) m^2, box centre to its resting spot at the target
     terms = {
         "walk": torch.where(grasped, one, torch.exp(-0.5 * to_box**2)),
         "approach": torch.where(grasped, one, approach(ctx, ctx.box[:, :2], cfg.approach_speed)),
@@ -67,7 +69,7 @@ def step(ctx: SkillContext, cfg) -> SkillStep:
         ),
         "carry": torch.where(carried | near_target, aimed, zero),
         "progress": torch.where(carried, gain, zero),
-        "place": torch.where(grasped, torch.exp(-cfg.place_k * (ctx.box - ctx.target_pos).pow(2).sum(-1)), zero),
+        "place": torch.where(grasped, 0.5 * torch.exp(-cfg.place_k * d3) + 0.5 * torch.exp(-cfg.settle_k * d3), zero),
     }
     reward, terms = weighted(terms, dict(cfg.weights))
     trackers = {"grasped": grasped, "pushed": pushed, "carry_best": torch.where(carried, best, ctx.tr["carry_best"])}
