@@ -13,8 +13,8 @@ resting height there (the target is the centre of the box resting there: the box
 it), when the hands spread more than ``weld_open`` m beyond their distance at the grasp (the policy opens its
 hands), or when the world leaves its Carry subtask; a reset switches them off (``eq_active0``) before a held start
 switches them on again. No new grasp starts while the box is over its target (within ``tol``, XY, at any height:
-a box let go just above its rest stays held by the hands' friction, and a weld that came back as it rose over
-``weld_release`` would never let it fall) or while the hands are still spread from the last one.
+a box let go just above its rest stays where the arms hug it, and a weld that came back as it rose over
+``weld_release`` would never let it go) or while the hands are still spread from the last one.
 
 ``eq_active`` is per world in mujoco_warp's data and ``eq_data`` a per-world model field
 (``sim.per_world_fields``); every update is masked torch maths on their views, with no host synchronisation.
