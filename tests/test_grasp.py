@@ -81,7 +81,8 @@ def test_held_starts_weld_at_a_pose_mujocos_constraint_finds_satisfied(env_weld)
 
 def test_a_welded_control_step_matches_the_c_engine(env_weld):
     """One control step (4 physics substeps) of every world, welded or not, against mj_step from the same state with
-    the same welds on: box and hand positions within 3 mm (float32 against float64, hands squeezing the box). The
+    the same welds on: box and hand positions within 3 mm (float32 against float64, hands squeezing the box; with
+    mujoco_warp 4.0, 1 cm: one held start of the fixture ends 7.7 mm from the C engine there, 2.3 mm with 4.1). The
     same step in the C engine with the welds off puts the box more than 3 cm elsewhere relative to the left hand,
     so the comparison sees the welds."""
     env = env_weld
@@ -101,10 +102,11 @@ def test_a_welded_control_step_matches_the_c_engine(env_weld):
         mujoco.mj_kinematics(m, d)  # mj_step leaves xpos at the start of its last substep
         return d.qpos[box : box + 3], d.xpos[hands]
 
+    atol = 1e-2 if mjw.__version__.startswith("4.0.") else 3e-3
     for w in range(N):
         box_c, hands_c = control_step(*refs[w])
-        np.testing.assert_allclose(s.qpos[w, box : box + 3].numpy(), box_c, atol=3e-3)
-        np.testing.assert_allclose(s.xpos[w, hands].numpy(), hands_c, atol=3e-3)
+        np.testing.assert_allclose(s.qpos[w, box : box + 3].numpy(), box_c, atol=atol)
+        np.testing.assert_allclose(s.xpos[w, hands].numpy(), hands_c, atol=atol)
         if welded[w]:
             box_f, hands_f = control_step(*free[w])
             rel_warp = s.qpos[w, box : box + 3].numpy() - s.xpos[w, hands[0]].numpy()
