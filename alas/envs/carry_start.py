@@ -24,7 +24,7 @@ import torch
 from alas.envs import rng
 from alas.envs.layouts import BOX_SIDES
 from alas.envs.longhorizon import Plan
-from alas.envs.rotations import rotate_z, yaw_quat
+from alas.envs.rotations import mat_heading, quat_to_mat, rotate_z, yaw_quat
 from alas.envs.scene import SLOT_RISE, SLOTS
 from alas.envs.tasks import SKILL_ID, carry
 
@@ -127,7 +127,7 @@ class CarryStart:
         row = torch.round((rise - self.reach_rise0) / self.reach_step).long()
         in_table = (row >= 0) & (row < self.reach_ok.shape[1])
         row = row.clamp(0, self.reach_ok.shape[1] - 1)
-        box_yaw = 2.0 * torch.atan2(qpos[:, b + 6], qpos[:, b + 3])  # the box's quaternion turns about z only
+        box_yaw = mat_heading(quat_to_mat(qpos[:, b + 3 : b + 7]))  # the box turns about z only
         facing = torch.stack([torch.cos(box_yaw), torch.sin(box_yaw)], -1)
         yaw_reach = box_yaw + torch.pi * ((facing * to_box).sum(-1) < 0).float()
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)

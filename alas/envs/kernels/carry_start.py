@@ -8,7 +8,7 @@ import warp as wp
 
 from alas.envs import rng
 from alas.envs.carry_start import AT_BOX, AT_TARGET, HELD, REACH
-from alas.envs.kernels.rotations import yaw_quat
+from alas.envs.kernels.rotations import heading, rotate_z2, yaw_quat
 
 
 @wp.func
@@ -99,13 +99,13 @@ def carry_start(
     in_table = row >= 0 and row < rows
     row = wp.clamp(row, 0, rows - 1)
     cell = kind * rows + row
-    box_yaw = 2.0 * wp.atan2(qpos[w, box_qpos + 6], qpos[w, box_qpos + 3])  # the box turns about z only
+    box_q = wp.quat(qpos[w, box_qpos + 3], qpos[w, box_qpos + 4], qpos[w, box_qpos + 5], qpos[w, box_qpos + 6])
+    box_yaw = heading(box_q)  # the box turns about z only
     yaw_reach = box_yaw
     if wp.cos(box_yaw) * to_box[0] + wp.sin(box_yaw) * to_box[1] < 0.0:
         yaw_reach = box_yaw + wp.pi
     rc = reach_centre[cell]
-    cr, sr = wp.cos(yaw_reach), wp.sin(yaw_reach)
-    reach_xy = wp.vec2(box0[0] - (cr * rc[0] - sr * rc[1]), box0[1] - (sr * rc[0] + cr * rc[1]))
+    reach_xy = wp.vec2(box0[0], box0[1]) - rotate_z2(wp.vec2(rc[0], rc[1]), wp.cos(yaw_reach), wp.sin(yaw_reach))
     reach = bool(False)
     if phase == REACH:
         if in_table and reach_ok[cell]:
@@ -124,8 +124,7 @@ def carry_start(
     # every slot it does not pass over
     yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
     centre = hold_centre[kind]
-    c, s = wp.cos(yaw), wp.sin(yaw)
-    offset = wp.vec2(c * centre[0] - s * centre[1], s * centre[0] + c * centre[1])  # centre turned by yaw
+    offset = rotate_z2(wp.vec2(centre[0], centre[1]), wp.cos(yaw), wp.sin(yaw))  # centre turned by yaw
     lo, width = 0.2, 0.5
     if phase == AT_TARGET:
         lo, width = 0.8, 0.15
