@@ -164,10 +164,8 @@ def _sync_points(env, a) -> dict[str, int]:
     root = str(Path(__file__).resolve().parents[1])
     sites: dict[str, int] = {}
 
-    stepping = [False]  # the mode switch itself may warn once per process (torch 2.11): not a step's sync
-
     def record(message, category, filename, lineno, file=None, line=None):
-        if not stepping[0] or "synchroniz" not in str(message):
+        if "synchroniz" not in str(message):
             return
         own = [f for f in traceback.extract_stack()[:-1] if f.filename.startswith(root)]
         caller = f"{own[-1].filename}:{own[-1].lineno}" if own else "?"
@@ -176,14 +174,12 @@ def _sync_points(env, a) -> dict[str, int]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("always")
-        warnings.showwarning = record
         torch.cuda.set_sync_debug_mode("warn")
-        stepping[0] = True
+        warnings.showwarning = record  # from here: the switch above may warn once per process (torch 2.11), no step
         try:
             for _ in range(3):
                 env.step(a.normal_(0.0, 0.3))
         finally:
-            stepping[0] = False
             torch.cuda.set_sync_debug_mode(0)
     return sites
 
