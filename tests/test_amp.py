@@ -196,8 +196,8 @@ def test_moving_features_leave_out_what_no_clip_moves():
 
 
 def test_the_discriminator_ignores_features_no_clip_moves():
-    """Windows that differ only in features the clips never move (toes, wrists, a knee's side axes) score the same;
-    one moved feature changes the score."""
+    """Env frames (all 166 features, through ``attach`` and ``observe``) that differ only in features the clips never
+    move (toes, wrists, a knee's side axes) get the same style reward; one moved feature changes it."""
     torch.manual_seed(0)
     amp = small_amp(2, 3, window=2, hidden_dims=[16])
     names = _feature_names()
@@ -208,9 +208,17 @@ def test_the_discriminator_ignores_features_no_clip_moves():
     other[:, still] += torch.randn(2, int(still.sum()))
     moved = frame.clone()
     moved[:, names.index("dof_pos:L_Knee_y")] += 0.5
-    d = [amp.discriminate(amp.window.reset(f[:, amp.features]).flatten(1).clone()) for f in (frame, other, moved)]
-    torch.testing.assert_close(d[0], d[1])
-    assert (d[0] - d[2]).abs().min() > 1e-4
+    no = torch.zeros(2, dtype=torch.bool)
+
+    def style(f):  # the style part of observe's reward after two steps of the env frame f
+        env = type("FrameEnv", (), {"dt": 1.0 / 30.0, "amp_frame": lambda self: f})()
+        amp.attach(env)
+        amp.observe(torch.zeros(2), no)
+        return amp.observe(torch.zeros(2), no) / amp.style_weight
+
+    s = [style(f) for f in (frame, other, moved)]
+    torch.testing.assert_close(s[0], s[1])
+    assert (s[0] - s[2]).abs().min() > 1e-4
 
 
 # --------------------------------------------------------------------------- discriminator terms
