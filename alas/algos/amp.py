@@ -184,8 +184,8 @@ class AMP(nn.Module):
         self.exact_resume = bool(exact_resume)
         from alas.motion.clips import DEFAULT_FPS, load_clips
 
-        self._clips = (DEFAULT_FPS, load_clips(clips, DEFAULT_FPS))  # (fps, clips): attach reuses them at that rate
-        frames = torch.cat([clip_features(c) for c in self._clips[1]])  # (F, FRAME_DIM)
+        self._clips = load_clips(clips, DEFAULT_FPS)  # attach reuses them for an env at that rate
+        frames = torch.cat([clip_features(c) for c in self._clips])  # (F, FRAME_DIM)
         self.register_buffer("features", moving_features(frames).to(device))  # (d',) frame features a clip moves
         dim = window * self.features.numel()
         self.discriminator = MLP(dim, 1, hidden_dims, activation).to(device)
@@ -213,7 +213,7 @@ class AMP(nn.Module):
             )
         dt = getattr(env, "dt", None)
         fps = DEFAULT_FPS if dt is None else 1.0 / float(dt)
-        clips = self._clips[1] if abs(fps - self._clips[0]) < 1e-9 else load_clips(self.clip_source, fps)
+        clips = self._clips if math.isclose(fps, DEFAULT_FPS) else load_clips(self.clip_source, fps)
         self.expert = ExpertWindows(
             [clip_features(c, device=self.device)[:, self.features] for c in clips],
             self.window_size,

@@ -83,7 +83,7 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     discriminator's too) and AMP's windows and replay buffer. Stored in fp16: the parameters of the actor, the critic
     and the AMP discriminator (those ``state["parameter_keys"]`` lists; a state without that list keeps fp32
     weights), theta* of the stage protocol and its EMA target. In 8 bits: the AMP discriminator's weight matrices
-    (:func:`_rows8`; in fp16 they would be 3.1 of a slim AMP file's 4.4 MB). Everything else stays as it was:
+    (:func:`_rows8`; in fp16 they are 3.1 MB, and a slim AMP file with them 4.0 MB). Everything else stays as it was:
     observation normalisers (fp32 mean / var / std, int64 counts), iteration, stage, logger clock, RNG, env state
     (the curriculum), config.
     ``"learning_rate"`` keeps the adaptive schedule's current rate (PPO's, parameter group 0).
