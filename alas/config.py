@@ -258,6 +258,7 @@ class CarryPhasesConfig:
     held: float = MISSING
     at_target: float = MISSING
     reach: float = MISSING
+    put_down: float = MISSING
 
 
 @dataclass

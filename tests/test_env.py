@@ -431,12 +431,10 @@ def test_box_in_free_flight_matches_the_c_engine(env_carry):
         )
 
 
-def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0, reach=0.0) -> list[str]:
+def carry_phases(approach=0.0, at_box=0.0, held=0.0, at_target=0.0, reach=0.0, put_down=0.0) -> list[str]:
     """Overrides of ``task.reset.carry_phases``."""
-    return [
-        f"task.reset.carry_phases.{k}={v}"
-        for k, v in dict(approach=approach, at_box=at_box, held=held, at_target=at_target, reach=reach).items()
-    ]
+    weights = dict(approach=approach, at_box=at_box, held=held, at_target=at_target, reach=reach, put_down=put_down)
+    return [f"task.reset.carry_phases.{k}={v}" for k, v in weights.items()]
 
 
 def test_carry_can_start_with_the_box_in_the_hands():
@@ -509,6 +507,56 @@ def test_carry_reach_starts_put_the_hands_around_the_box():
         half = env.box_half[w]
         gap = box_surface_distance(hands[None], box[w : w + 1], box_quat[w : w + 1], half[None])[0]  # (2,)
         assert (gap > 0.0).all() and (gap < 0.08).all(), (w, gap)  # off the box, next to it
+
+
+def test_put_down_starts_hold_the_box_over_its_target_above_the_weld_release():
+    """put_down (weld grasp): the box over its resting spot at the target, 0.05-0.35 m above the release height, the
+    hand geoms at its two y faces (MuJoCo's C kinematics), welded and counted as grasped; holding the pose keeps it
+    off every support until the sagging arms bring it within the release height. Starts the reach table has no pose
+    for, or whose spot is blocked, stand 80-95 % of the way instead (at_target), and with the physical grasp every
+    start does; a start whose spot is blocked for that too is the layout's own (approach)."""
+    import mujoco
+
+    n = 64  # a destination platform often reaches under the humanoid's feet: those start at_target
+    pool = ("task.layout.pool_size=64", "task.curriculum_start=1.0", "task.layout.carry_raised=1")
+    weld = ("task.skills.carry.grasp=weld",)
+    env = alas.envs.make_env(compose_cfg("task=carry", *pool, *weld, *carry_phases(put_down=1.0)), n, "cpu", seed=0)
+    b, release = env.ids.box_qpos, float(env.cfg.skills.carry.weld_release)
+    box, goal = env.sim.qpos[:, b : b + 3].clone(), env.w_target_pos[:, 0]
+    over = torch.linalg.norm(box[:, :2] - goal[:, :2], dim=-1) < 1e-4
+    held = env.held_start
+    assert torch.equal(env.trackers["grasped"], held) and held[over].all()
+    assert 3 <= int(over.sum()) < int(held.sum())  # both kinds of held start occur
+    lift = box[over, 2] - goal[over, 2]
+    assert ((lift >= release + 0.05 - 1e-4) & (lift <= release + 0.35 + 1e-4)).all(), lift
+    assert env.grasp.engaged[over].all()
+    m, d = env.mj_model, mujoco.MjData(env.mj_model)
+    hand_geoms = [m.geom("L_Hand_geom").id, m.geom("R_Hand_geom").id]
+    for w in over.nonzero()[:, 0].tolist():
+        d.qpos[:] = env.sim.qpos[w].double().numpy()
+        mujoco.mj_kinematics(m, d)
+        mid = torch.tensor(d.geom_xpos[hand_geoms], dtype=torch.float32).mean(0)
+        assert torch.linalg.norm(mid[:2] - box[w, :2]) < 0.04, w
+        assert abs(float(mid[2] - box[w, 2])) < 0.06, w  # table rows are 5 cm apart
+    fresh = alas.envs.make_env(compose_cfg("task=carry", *pool, *weld, *carry_phases(approach=1.0)), n, "cpu", seed=0)
+    origin = fresh.sim.qpos[:, b : b + 2]  # where the layout put the box
+    frac = torch.linalg.norm(box[:, :2] - origin, dim=-1) / torch.linalg.norm(goal[:, :2] - origin, dim=-1)
+    near = held & ~over
+    assert ((frac[near] >= 0.8 - 1e-4) & (frac[near] <= 0.95 + 1e-4)).all()
+    torch.testing.assert_close(box[~held, :2], origin[~held])
+    pose = (env.sim.qpos[:, 7 : 7 + 69] - env.resets.stand_q) / env.action_map.scale  # actions that hold the pose
+    episode0 = env.episode.clone()
+    for _ in range(10):  # the arms sag under the box: a weld let go was lowered into weld_release by them
+        env.step(pose)
+        kept = (env.episode == episode0) & over
+        welded = env.grasp.engaged
+        assert not (env._last_flags.box_support & kept & welded).any()  # welded: still off its support
+        lift = env.sim.qpos[:, b + 2] - goal[:, 2]
+        assert (lift[kept & ~welded] <= release + 0.03).all()  # let go only near its rest (one step's sag above)
+    assert (kept & welded).any()
+    physical = alas.envs.make_env(compose_cfg("task=carry", *pool, *carry_phases(put_down=1.0)), n, "cpu", seed=0)
+    to_goal = torch.linalg.norm(physical.sim.qpos[:, b : b + 2] - physical.w_target_pos[:, 0, :2], dim=-1)
+    assert physical.held_start.sum() >= held.sum() - 2 and (to_goal > 1e-3).all()
 
 
 def test_carry_starts_at_the_box_and_next_to_the_target():

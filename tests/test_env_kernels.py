@@ -92,6 +92,13 @@ def carry_raised():
 
 
 @pytest.fixture(scope="module")
+def carry_put_down():
+    """The weld grasp, most starts with the box held over its target (the rest, and the fallbacks, near it)."""
+    phases = "task.reset.carry_phases={approach: 0, at_box: 0, reach: 0, held: 0, at_target: 0.3, put_down: 0.7}"
+    return make_pair("carry", phases, "task.skills.carry.grasp=weld", "task.layout.pool_size=64")
+
+
+@pytest.fixture(scope="module")
 def lh1_held_out():
     return make_pair("lh1", held_out=True)
 
@@ -602,13 +609,13 @@ def random_reset_state(env, seed: int) -> torch.Tensor:
     return mask
 
 
-@pytest.mark.parametrize("pair", ["lh1", "lh1_held_out", "carry", "carry_raised"])
+@pytest.mark.parametrize("pair", ["lh1", "lh1_held_out", "carry", "carry_raised", "carry_put_down"])
 def test_resets_match_the_reference_on_random_masks(pair, request):
     """Random masks, episode counts, curricula and success EMAs (mid-plan starts, every Carry phase): the placed
     layouts, plan restarts, sizes and model fields, start states, held starts and clocks agree, round after round."""
     ref, ker = request.getfixturevalue(pair)
     sync(ref, ker)
-    held = at_box = reach = resets = 0
+    held = at_box = reach = resets = over = 0
     for seed in range(6):
         for env in (ref, ker):
             mask = random_reset_state(env, seed)
@@ -624,10 +631,14 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
             at_box += int(((dist > 0.44) & (dist < 0.61) & ~ker.held_start & mask).sum())
             posed = (ker.sim.qpos[:, 7 : 7 + 69] - ker.resets.stand_q).abs().amax(-1) > 0.3  # beyond the joint noise
             reach += int((posed & ~ker.held_start & mask).sum())
+            to_goal = torch.linalg.norm(ker.sim.qpos[:, b : b + 2] - ker.w_target_pos[:, 0, :2], dim=-1)
+            over += int((ker.held_start & mask & (to_goal < 1e-4)).sum())  # put_down: the box over its target
     if pair == "carry":
         assert held > 0 and at_box > 0 and reach > 0  # the Carry phases were exercised
     if pair == "carry_raised":  # the held box may pass over the destination's platform: no start falls back
         assert held == resets
+    if pair == "carry_put_down":
+        assert 0 < over < held  # put_down starts, and at_target ones
 
 
 def test_held_out_resets_place_known_layouts(lh1_held_out):

@@ -3,15 +3,19 @@
 ``reset.carry_phases`` gives the probabilities of ``approach`` (the layout's start), ``at_box`` (standing 0.45-0.6 m
 before the box, on the line from the layout's start, facing it), ``reach`` (at the box, facing one of its faces
 across the box's y extent, the hands 1 cm off its two y faces: ``tasks.carry.reaching_poses``; the box stays on its
-support, so the pick-up starts there), ``held`` (the box in the hands 20-70 % of the way to its destination) and
-``at_target`` (in the hands, 80-95 % of the way). Held-out trials always start with
+support, so the pick-up starts there), ``held`` (the box in the hands 20-70 % of the way to its destination),
+``at_target`` (in the hands, 80-95 % of the way) and ``put_down`` (the box over its resting spot at the target,
+0.05-0.35 m above the height at which the weld grasp lets it go, in the hands of the reach table's pose for that
+height: only the lowering is left; weld grasp only, the hands do not squeeze). Held-out trials always start with
 ``approach``, as an evaluation does.
 
 A held start faces the destination with the arms in the holding pose of that box's width
 (``tasks.carry.holding_poses``) and the box between the hands; the humanoid's footprint must clear the furniture,
 the box only the furniture it does not pass over (a destination platform lower than its underside). A phase whose
 spot is blocked falls back to ``approach``; a ``reach`` start whose box is too low, too high or too narrow for the
-reach table, or whose spot is blocked, falls back to ``at_box``. All positions are world frame, metres.
+reach table, or whose spot is blocked, falls back to ``at_box``; a ``put_down`` start the table has no pose for, or
+whose spot is blocked, falls back to ``at_target`` (so does every ``put_down`` start of the physical grasp, whose
+weight joins ``at_target``'s). All positions are world frame, metres.
 ``alas.envs.kernels.carry_start`` is the Warp counterpart (``sim.env_kernels``); this module is its reference.
 """
 
@@ -30,8 +34,9 @@ from alas.envs.tasks import SKILL_ID, carry
 
 HELD_RADIUS = 0.35  # m, humanoid footprint (feet apart, elbows out) that must clear furniture
 HELD_TRIES = 8  # spots along the route tried per held start (fractions of the phase's stretch)
-PHASES = ("approach", "at_box", "held", "at_target", "reach")  # the phase ids, in this order
-AT_BOX, HELD, AT_TARGET, REACH = (PHASES.index(k) for k in ("at_box", "held", "at_target", "reach"))
+PHASES = ("approach", "at_box", "held", "at_target", "reach", "put_down")  # the phase ids, in this order
+AT_BOX, HELD, AT_TARGET, REACH, PUT_DOWN = (PHASES.index(k) for k in PHASES[1:])
+PUT_DOWN_LIFT = (0.05, 0.35)  # m above the weld's release height: the range a put_down start holds the box at
 
 
 def clear_of_furniture(
@@ -71,9 +76,11 @@ class CarryStart:
         box_qpos: int,
         seed: int,
         held_out: bool,
+        weld_release: float | None,
     ):
         """``phases``: ``reset.carry_phases``; ``box_kind`` (L,) which of ``BOX_SIDES`` each layout's box is;
-        ``joint_lo`` / ``joint_hi`` (69,) rad joint limits; ``box_qpos`` the box's qpos address."""
+        ``joint_lo`` / ``joint_hi`` (69,) rad joint limits; ``box_qpos`` the box's qpos address; ``weld_release``
+        m, ``task.skills.carry.weld_release`` of the weld grasp (None: the physical grasp, no ``put_down`` start)."""
         dev = box_kind.device
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=dev)  # noqa: E731
         hold_q, hold_c = carry.holding_poses(mjm, stand_q, BOX_SIDES[:, 1])
@@ -88,7 +95,11 @@ class CarryStart:
         self.lo, self.hi, self.box_qpos = joint_lo, joint_hi, box_qpos
         self._fracs = t(np.arange(HELD_TRIES) / HELD_TRIES)[None]  # (1, F) offsets tried along the phase's stretch
         w = t([float(getattr(phases, k)) for k in PHASES])
-        self._cdf = (w.cumsum(0) / w.sum())[:-1]  # (4,) upper bounds of the phases but the last
+        if weld_release is None:  # without the weld nothing holds a put_down start's box: at_target instead
+            w[AT_TARGET], w[PUT_DOWN] = w[AT_TARGET] + w[PUT_DOWN], 0.0
+        self._cdf = (w.cumsum(0) / w.sum())[:-1]  # (5,) upper bounds of the phases but the last
+        rel = 0.0 if weld_release is None else float(weld_release)
+        self.put_down_lift = (rel + PUT_DOWN_LIFT[0], rel + PUT_DOWN_LIFT[1])  # m over its rest: lowest, highest
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
         self._rise = t(SLOT_RISE[1:])  # (S - 1,) m each furniture slot reaches above its height
@@ -133,6 +144,16 @@ class CarryStart:
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
         reach = (phase == REACH) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == REACH) & ~reach, torch.full_like(phase, AT_BOX), phase)  # else at the box
+        # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
+        yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
+        lo_lift, hi_lift = self.put_down_lift
+        box_pd = torch.cat([goal[:, :2], (goal[:, 2] + lo_lift + (hi_lift - lo_lift) * u[:, 2])[:, None]], -1)
+        row_pd = torch.round((box_pd[:, 2] - qpos[:, 2] - self.reach_rise0) / self.reach_step).long()
+        in_table_pd = (row_pd >= 0) & (row_pd < self.reach_ok.shape[1])
+        row_pd = row_pd.clamp(0, self.reach_ok.shape[1] - 1)
+        pd_xy = goal[:, :2] - rotate_z(self.reach_centre[kind, row_pd][:, :2], yaw)
+        put_down = (phase == PUT_DOWN) & in_table_pd & self.reach_ok[kind, row_pd] & clear(pd_xy[:, None], 0.15)[:, 0]
+        phase = torch.where((phase == PUT_DOWN) & ~put_down, torch.full_like(phase, AT_TARGET), phase)
         # at the box: on the line from the layout's start to the box, facing it
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])
         standoff = 0.45 + 0.15 * u[:, 2:3]
@@ -143,7 +164,6 @@ class CarryStart:
         # in the hands: candidate spots along the route (the box, not the pelvis, sits on it); the first whose
         # humanoid footprint and box clear every furniture slot is used
         held = (phase == HELD) | (phase == AT_TARGET)
-        yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         centre = self.hold_centre[kind]
         lo = torch.where(phase == AT_TARGET, 0.8, 0.2)[:, None]
         width = torch.where(phase == AT_TARGET, 0.15, 0.5)[:, None]
@@ -170,4 +190,11 @@ class CarryStart:
         qpos[:, 3:7] = torch.where(r, yaw_quat(yaw_reach), qpos[:, 3:7])
         reach_joints = torch.clamp(self.reach_q[kind, row], self.lo, self.hi)
         qpos[:, 7 : 7 + na] = torch.where(r, reach_joints, qpos[:, 7 : 7 + na])
-        return held
+        p = put_down[:, None]
+        qpos[:, 0:2] = torch.where(p, pd_xy, qpos[:, 0:2])
+        qpos[:, 3:7] = torch.where(p, yaw_quat(yaw), qpos[:, 3:7])
+        pd_joints = torch.clamp(self.reach_q[kind, row_pd], self.lo, self.hi)
+        qpos[:, 7 : 7 + na] = torch.where(p, pd_joints, qpos[:, 7 : 7 + na])
+        qpos[:, b : b + 3] = torch.where(p, box_pd, qpos[:, b : b + 3])
+        qpos[:, b + 3 : b + 7] = torch.where(p, yaw_quat(yaw), qpos[:, b + 3 : b + 7])
+        return held | put_down

@@ -554,6 +554,7 @@ class EnvKernels:
                 c["reach_ok"],
                 float(cs.reach_rise0),
                 float(cs.reach_step),
+                *cs.put_down_lift,
                 c["box_extent"],
                 int(carry_start_ref.HELD_TRIES),
                 float(carry_start_ref.HELD_RADIUS),

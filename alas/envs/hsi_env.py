@@ -167,6 +167,7 @@ class HSIEnv(VecEnv):
             int(self.ids.box_qpos),
             self.seed,
             held_out,
+            float(c.skills.carry.weld_release) if weld else None,
         )
 
         # observations

@@ -99,4 +99,4 @@ reset:
   lift: 0.02             # m the root starts above its standing height: nothing starts inside the floor
   start_weight_floor: 0.1     # every subtask keeps some probability of being the start
   first_subtask_bonus: 0.5    # extra weight on starting at the beginning of the plan
-  carry_phases: {approach: 0.3, at_box: 0.2, reach: 0.1, held: 0.25, at_target: 0.15}  # where Carry starts (training only)
+  carry_phases: {approach: 0.3, at_box: 0.2, reach: 0.1, held: 0.25, at_target: 0.15, put_down: 0.0}  # where Carry starts (training only)

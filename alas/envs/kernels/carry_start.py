@@ -7,7 +7,7 @@ from __future__ import annotations
 import warp as wp
 
 from alas.envs import rng
-from alas.envs.carry_start import AT_BOX, AT_TARGET, HELD, REACH
+from alas.envs.carry_start import AT_BOX, AT_TARGET, HELD, PUT_DOWN, REACH
 from alas.envs.kernels.rotations import heading, rotate_z2, yaw_quat
 
 
@@ -56,7 +56,7 @@ def carry_start(
     seed: wp.uint64,
     held_out: bool,  # held-out trials always start at the layout's start (approach)
     is_carry: bool,  # the start subtask is a Carry
-    phase_cdf: wp.array[float],  # (4,) upper bounds of the phases of carry_start.PHASES but the last
+    phase_cdf: wp.array[float],  # (5,) upper bounds of the phases of carry_start.PHASES but the last
     box_kind: wp.array[wp.int64],  # (L,) which carry box each layout's box is
     hold_q: wp.array2d[float],  # (B, 69) rad, the arms' holding pose per box
     hold_centre: wp.array[wp.vec3],  # (B,) m, the held box's centre, pelvis heading frame
@@ -65,6 +65,8 @@ def carry_start(
     reach_ok: wp.array[wp.bool],  # (B R,) the table has a pose there
     reach_rise0: float,  # m, the box centre above the root of the table's first row
     reach_step: float,  # m between rows
+    put_down_lo: float,  # m, the lowest a put_down start holds the box above its resting spot
+    put_down_hi: float,  # m, the highest
     box_extent: wp.array[wp.vec2],  # (B,) m, the box's footprint radius and half height
     joint_lo: wp.array[float],  # (69,) rad
     joint_hi: wp.array[float],
@@ -112,6 +114,21 @@ def carry_start(
             reach = clear_of_furniture(reach_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if not reach:
             phase = AT_BOX  # else at the box
+    # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
+    yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
+    cy, sy = wp.cos(yaw), wp.sin(yaw)
+    box_pd = wp.vec3(goal[0], goal[1], goal[2] + put_down_lo + (put_down_hi - put_down_lo) * u2)
+    row_pd = int(wp.round((box_pd[2] - qpos[w, 2] - reach_rise0) / reach_step))
+    in_table_pd = row_pd >= 0 and row_pd < rows
+    cell_pd = kind * rows + wp.clamp(row_pd, 0, rows - 1)
+    rc_pd = reach_centre[cell_pd]
+    pd_xy = wp.vec2(goal[0], goal[1]) - rotate_z2(wp.vec2(rc_pd[0], rc_pd[1]), cy, sy)
+    put_down = bool(False)
+    if phase == PUT_DOWN:
+        if in_table_pd and reach_ok[cell_pd]:
+            put_down = clear_of_furniture(pd_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
+        if not put_down:
+            phase = AT_TARGET  # else in the hands near the target
     # at the box: on the line from the layout's start to the box, facing it
     yaw_box = wp.atan2(to_box[1], to_box[0])
     standoff = 0.45 + 0.15 * u2
@@ -122,9 +139,8 @@ def carry_start(
             _set_pose(qpos, w, near, yaw_quat(yaw_box))
     # in the hands: the first spot along the route whose footprint clears every furniture slot and whose box clears
     # every slot it does not pass over
-    yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
     centre = hold_centre[kind]
-    offset = rotate_z2(wp.vec2(centre[0], centre[1]), wp.cos(yaw), wp.sin(yaw))  # centre turned by yaw
+    offset = rotate_z2(wp.vec2(centre[0], centre[1]), cy, sy)  # centre turned by yaw
     lo, width = 0.2, 0.5
     if phase == AT_TARGET:
         lo, width = 0.8, 0.15
@@ -159,4 +175,13 @@ def carry_start(
         _set_pose(qpos, w, reach_xy, yaw_quat(yaw_reach))
         for j in range(reach_q.shape[1]):
             qpos[w, 7 + j] = wp.clamp(reach_q[cell, j], joint_lo[j], joint_hi[j])
-    return held
+    if put_down:
+        q = yaw_quat(yaw)
+        _set_pose(qpos, w, pd_xy, q)
+        for j in range(reach_q.shape[1]):
+            qpos[w, 7 + j] = wp.clamp(reach_q[cell_pd, j], joint_lo[j], joint_hi[j])
+        for i in range(3):
+            qpos[w, box_qpos + i] = box_pd[i]
+        for i in range(4):
+            qpos[w, box_qpos + 3 + i] = q[i]
+    return held or put_down

@@ -112,6 +112,8 @@ def reset_worlds(
     reach_ok: wp.array[wp.bool],  # (B R,)
     reach_rise0: float,  # m
     reach_step: float,  # m
+    put_down_lo: float,  # m, a put_down start's box above its resting spot: lowest
+    put_down_hi: float,  # m, highest
     box_extent: wp.array[wp.vec2],  # (B,) footprint radius, half height
     held_tries: int,
     held_radius: float,
@@ -300,6 +302,8 @@ def reset_worlds(
             reach_ok,
             reach_rise0,
             reach_step,
+            put_down_lo,
+            put_down_hi,
             box_extent,
             joint_lo,
             joint_hi,
