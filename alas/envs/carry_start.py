@@ -177,24 +177,18 @@ class CarryStart:
         held = held & ok.any(1)
         pelvis_xy = pelvis_c[idx, ok.float().argmax(1)]  # argmax: the first clear spot
         box = torch.cat([pelvis_xy + rotate_z(centre[:, :2], yaw), (qpos[:, 2] + centre[:, 2])[:, None]], -1)
-        h = held[:, None]
         na = self.hold_q.shape[1]
-        qpos[:, 0:2] = torch.where(h, pelvis_xy, qpos[:, 0:2])
-        qpos[:, 3:7] = torch.where(h, yaw_quat(yaw), qpos[:, 3:7])
-        joints = torch.clamp(self.hold_q[kind], self.lo, self.hi)
-        qpos[:, 7 : 7 + na] = torch.where(h, joints, qpos[:, 7 : 7 + na])
-        qpos[:, b : b + 3] = torch.where(h, box, qpos[:, b : b + 3])
-        qpos[:, b + 3 : b + 7] = torch.where(h, yaw_quat(yaw), qpos[:, b + 3 : b + 7])
-        r = reach[:, None]
-        qpos[:, 0:2] = torch.where(r, reach_xy, qpos[:, 0:2])
-        qpos[:, 3:7] = torch.where(r, yaw_quat(yaw_reach), qpos[:, 3:7])
-        reach_joints = torch.clamp(self.reach_q[kind, row], self.lo, self.hi)
-        qpos[:, 7 : 7 + na] = torch.where(r, reach_joints, qpos[:, 7 : 7 + na])
-        p = put_down[:, None]
-        qpos[:, 0:2] = torch.where(p, pd_xy, qpos[:, 0:2])
-        qpos[:, 3:7] = torch.where(p, yaw_quat(yaw), qpos[:, 3:7])
-        pd_joints = torch.clamp(self.reach_q[kind, row_pd], self.lo, self.hi)
-        qpos[:, 7 : 7 + na] = torch.where(p, pd_joints, qpos[:, 7 : 7 + na])
-        qpos[:, b : b + 3] = torch.where(p, box_pd, qpos[:, b : b + 3])
-        qpos[:, b + 3 : b + 7] = torch.where(p, yaw_quat(yaw), qpos[:, b + 3 : b + 7])
+
+        def pose(mask, xy, q, joints, box=None):  # the worlds of mask (N,) at xy turned by q, joints (N, 69)
+            m = mask[:, None]
+            qpos[:, 0:2] = torch.where(m, xy, qpos[:, 0:2])
+            qpos[:, 3:7] = torch.where(m, q, qpos[:, 3:7])
+            qpos[:, 7 : 7 + na] = torch.where(m, torch.clamp(joints, self.lo, self.hi), qpos[:, 7 : 7 + na])
+            if box is not None:  # the box there too, turned like the humanoid
+                qpos[:, b : b + 3] = torch.where(m, box, qpos[:, b : b + 3])
+                qpos[:, b + 3 : b + 7] = torch.where(m, q, qpos[:, b + 3 : b + 7])
+
+        pose(held, pelvis_xy, yaw_quat(yaw), self.hold_q[kind], box)
+        pose(reach, reach_xy, yaw_quat(yaw_reach), self.reach_q[kind, row])
+        pose(put_down, pd_xy, yaw_quat(yaw), self.reach_q[kind, row_pd], box_pd)
         return held | put_down

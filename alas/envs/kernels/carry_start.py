@@ -48,6 +48,31 @@ def _set_pose(qpos: wp.array2d[float], w: int, xy: wp.vec2, q: wp.quat):
 
 
 @wp.func
+def _pose(
+    qpos: wp.array2d[float],
+    w: int,
+    xy: wp.vec2,
+    q: wp.quat,
+    poses: wp.array2d[float],  # (P, 69) rad joint poses
+    row: int,  # the pose of world w
+    joint_lo: wp.array[float],
+    joint_hi: wp.array[float],
+):
+    """World ``w``'s root at ``xy`` turned by ``q``, its joints at ``poses[row]`` within their limits."""
+    _set_pose(qpos, w, xy, q)
+    for j in range(poses.shape[1]):
+        qpos[w, 7 + j] = wp.clamp(poses[row, j], joint_lo[j], joint_hi[j])
+
+
+@wp.func
+def _place_box(qpos: wp.array2d[float], w: int, box_qpos: int, pos: wp.vec3, q: wp.quat):
+    for i in range(3):
+        qpos[w, box_qpos + i] = pos[i]
+    for i in range(4):
+        qpos[w, box_qpos + 3 + i] = q[i]
+
+
+@wp.func
 def carry_start(
     w: int,
     start: int,  # the world's start subtask
@@ -161,27 +186,13 @@ def carry_start(
         if ok:
             found = True
     held = (phase == HELD or phase == AT_TARGET) and found
+    q = yaw_quat(yaw)
     if held:
-        box = wp.vec3(pelvis[0] + offset[0], pelvis[1] + offset[1], qpos[w, 2] + centre[2])
-        q = yaw_quat(yaw)
-        _set_pose(qpos, w, pelvis, q)
-        for j in range(hold_q.shape[1]):
-            qpos[w, 7 + j] = wp.clamp(hold_q[kind, j], joint_lo[j], joint_hi[j])
-        for i in range(3):
-            qpos[w, box_qpos + i] = box[i]
-        for i in range(4):
-            qpos[w, box_qpos + 3 + i] = q[i]
+        _pose(qpos, w, pelvis, q, hold_q, kind, joint_lo, joint_hi)
+        _place_box(qpos, w, box_qpos, wp.vec3(pelvis[0] + offset[0], pelvis[1] + offset[1], qpos[w, 2] + centre[2]), q)
     if reach:
-        _set_pose(qpos, w, reach_xy, yaw_quat(yaw_reach))
-        for j in range(reach_q.shape[1]):
-            qpos[w, 7 + j] = wp.clamp(reach_q[cell, j], joint_lo[j], joint_hi[j])
+        _pose(qpos, w, reach_xy, yaw_quat(yaw_reach), reach_q, cell, joint_lo, joint_hi)
     if put_down:
-        q = yaw_quat(yaw)
-        _set_pose(qpos, w, pd_xy, q)
-        for j in range(reach_q.shape[1]):
-            qpos[w, 7 + j] = wp.clamp(reach_q[cell_pd, j], joint_lo[j], joint_hi[j])
-        for i in range(3):
-            qpos[w, box_qpos + i] = box_pd[i]
-        for i in range(4):
-            qpos[w, box_qpos + 3 + i] = q[i]
+        _pose(qpos, w, pd_xy, q, reach_q, cell_pd, joint_lo, joint_hi)
+        _place_box(qpos, w, box_qpos, box_pd, q)
     return held or put_down
