@@ -510,7 +510,8 @@ def test_carry_reach_starts_put_the_hands_around_the_box():
 
 
 def test_put_down_starts_hold_the_box_over_its_target_above_the_weld_release():
-    """put_down (weld grasp): the box over its resting spot at the target, 0.05-0.35 m above the release height, the
+    """put_down (weld grasp): the box over the target, half the success radius short of it on the line from the box's
+    start, 0.05-0.35 m above its resting height there plus the release height, the
     hand geoms at its two y faces (MuJoCo's C kinematics), welded and counted as grasped; holding the pose keeps it
     off every support until the sagging arms bring it within the release height. Starts the reach table has no pose
     for, or whose spot is blocked, stand 80-95 % of the way instead (at_target), and with the physical grasp every
@@ -521,9 +522,12 @@ def test_put_down_starts_hold_the_box_over_its_target_above_the_weld_release():
     pool = ("task.layout.pool_size=64", "task.curriculum_start=1.0", "task.layout.carry_raised=1")
     weld = ("task.skills.carry.grasp=weld",)
     env = alas.envs.make_env(compose_cfg("task=carry", *pool, *weld, *carry_phases(put_down=1.0)), n, "cpu", seed=0)
-    b, release = env.ids.box_qpos, float(env.cfg.skills.carry.weld_release)
+    b, release, tol = env.ids.box_qpos, float(env.cfg.skills.carry.weld_release), float(env.cfg.skills.carry.tol)
     box, goal = env.sim.qpos[:, b : b + 3].clone(), env.w_target_pos[:, 0]
-    over = torch.linalg.norm(box[:, :2] - goal[:, :2], dim=-1) < 1e-4
+    fresh = alas.envs.make_env(compose_cfg("task=carry", *pool, *weld, *carry_phases(approach=1.0)), n, "cpu", seed=0)
+    origin = fresh.sim.qpos[:, b : b + 2]  # where the layout put the box
+    route = (goal[:, :2] - origin) / torch.linalg.norm(goal[:, :2] - origin, dim=-1, keepdim=True)
+    over = torch.linalg.norm(box[:, :2] - (goal[:, :2] - 0.5 * tol * route), dim=-1) < 1e-4
     held = env.held_start
     assert torch.equal(env.trackers["grasped"], held) and held[over].all()
     assert 3 <= int(over.sum()) < int(held.sum())  # both kinds of held start occur
@@ -538,8 +542,6 @@ def test_put_down_starts_hold_the_box_over_its_target_above_the_weld_release():
         mid = torch.tensor(d.geom_xpos[hand_geoms], dtype=torch.float32).mean(0)
         assert torch.linalg.norm(mid[:2] - box[w, :2]) < 0.04, w
         assert abs(float(mid[2] - box[w, 2])) < 0.06, w  # table rows are 5 cm apart
-    fresh = alas.envs.make_env(compose_cfg("task=carry", *pool, *weld, *carry_phases(approach=1.0)), n, "cpu", seed=0)
-    origin = fresh.sim.qpos[:, b : b + 2]  # where the layout put the box
     frac = torch.linalg.norm(box[:, :2] - origin, dim=-1) / torch.linalg.norm(goal[:, :2] - origin, dim=-1)
     near = held & ~over
     assert ((frac[near] >= 0.8 - 1e-4) & (frac[near] <= 0.95 + 1e-4)).all()

@@ -632,7 +632,8 @@ def test_resets_match_the_reference_on_random_masks(pair, request):
             posed = (ker.sim.qpos[:, 7 : 7 + 69] - ker.resets.stand_q).abs().amax(-1) > 0.3  # beyond the joint noise
             reach += int((posed & ~ker.held_start & mask).sum())
             to_goal = torch.linalg.norm(ker.sim.qpos[:, b : b + 2] - ker.w_target_pos[:, 0, :2], dim=-1)
-            over += int((ker.held_start & mask & (to_goal < 1e-4)).sum())  # put_down: the box over its target
+            short = (to_goal - ker.carry_start.put_down_back).abs() < 1e-4
+            over += int((ker.held_start & mask & short).sum())  # put_down: the box just short of its target
     if pair == "carry":
         assert held > 0 and at_box > 0 and reach > 0  # the Carry phases were exercised
     if pair == "carry_raised":  # the held box may pass over the destination's platform: no start falls back

@@ -4,10 +4,10 @@
 before the box, on the line from the layout's start, facing it), ``reach`` (at the box, facing one of its faces
 across the box's y extent, the hands 1 cm off its two y faces: ``tasks.carry.reaching_poses``; the box stays on its
 support, so the pick-up starts there), ``held`` (the box in the hands 20-70 % of the way to its destination),
-``at_target`` (in the hands, 80-95 % of the way) and ``put_down`` (the box over its resting spot at the target,
-0.05-0.35 m above the height at which the weld grasp lets it go, in the hands of the reach table's pose for that
-height: only the lowering is left; weld grasp only, the hands do not squeeze). Held-out trials always start with
-``approach``, as an evaluation does.
+``at_target`` (in the hands, 80-95 % of the way) and ``put_down`` (the box over the target, half the success radius
+short of it along the route, 0.05-0.35 m above the height at which the weld grasp lets it go, in the hands of the
+reach table's pose for that height: only the lowering is left; weld grasp only, the hands do not squeeze).
+Held-out trials always start with ``approach``, as an evaluation does.
 
 A held start faces the destination with the arms in the holding pose of that box's width
 (``tasks.carry.holding_poses``) and the box between the hands; the humanoid's footprint must clear the furniture,
@@ -37,6 +37,7 @@ HELD_TRIES = 8  # spots along the route tried per held start (fractions of the p
 PHASES = ("approach", "at_box", "held", "at_target", "reach", "put_down")  # the phase ids, in this order
 AT_BOX, HELD, AT_TARGET, REACH, PUT_DOWN = (PHASES.index(k) for k in PHASES[1:])
 PUT_DOWN_LIFT = (0.05, 0.35)  # m above the weld's release height: the range a put_down start holds the box at
+PUT_DOWN_BACK = 0.5  # of the success radius: a put_down box stands short of its target, the feet off its support
 
 
 def clear_of_furniture(
@@ -77,10 +78,12 @@ class CarryStart:
         seed: int,
         held_out: bool,
         weld_release: float | None,
+        tol: float,
     ):
         """``phases``: ``reset.carry_phases``; ``box_kind`` (L,) which of ``BOX_SIDES`` each layout's box is;
         ``joint_lo`` / ``joint_hi`` (69,) rad joint limits; ``box_qpos`` the box's qpos address; ``weld_release``
-        m, ``task.skills.carry.weld_release`` of the weld grasp (None: the physical grasp, no ``put_down`` start)."""
+        m, ``task.skills.carry.weld_release`` of the weld grasp (None: the physical grasp, no ``put_down`` start);
+        ``tol`` m, the transport success radius (``task.skills.carry.tol``)."""
         dev = box_kind.device
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=dev)  # noqa: E731
         hold_q, hold_c = carry.holding_poses(mjm, stand_q, BOX_SIDES[:, 1])
@@ -100,6 +103,7 @@ class CarryStart:
         self._cdf = (w.cumsum(0) / w.sum())[:-1]  # (5,) upper bounds of the phases but the last
         rel = 0.0 if weld_release is None else float(weld_release)
         self.put_down_lift = (rel + PUT_DOWN_LIFT[0], rel + PUT_DOWN_LIFT[1])  # m over its rest: lowest, highest
+        self.put_down_back = PUT_DOWN_BACK * float(tol)  # m short of the target along the route (XY)
         self._box_r = t(np.linalg.norm(BOX_SIDES[:, :2], axis=1) / 2)  # (B,) m, the box's footprint radius
         self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
         self._rise = t(SLOT_RISE[1:])  # (S - 1,) m each furniture slot reaches above its height
@@ -147,11 +151,13 @@ class CarryStart:
         # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         lo_lift, hi_lift = self.put_down_lift
-        box_pd = torch.cat([goal[:, :2], (goal[:, 2] + lo_lift + (hi_lift - lo_lift) * u[:, 2])[:, None]], -1)
+        heading = torch.stack([torch.cos(yaw), torch.sin(yaw)], -1)  # (N, 2) along the route
+        pd_box_xy = goal[:, :2] - self.put_down_back * heading
+        box_pd = torch.cat([pd_box_xy, (goal[:, 2] + lo_lift + (hi_lift - lo_lift) * u[:, 2])[:, None]], -1)
         row_pd = torch.round((box_pd[:, 2] - qpos[:, 2] - self.reach_rise0) / self.reach_step).long()
         in_table_pd = (row_pd >= 0) & (row_pd < self.reach_ok.shape[1])
         row_pd = row_pd.clamp(0, self.reach_ok.shape[1] - 1)
-        pd_xy = goal[:, :2] - rotate_z(self.reach_centre[kind, row_pd][:, :2], yaw)
+        pd_xy = pd_box_xy - rotate_z(self.reach_centre[kind, row_pd][:, :2], yaw)
         put_down = (phase == PUT_DOWN) & in_table_pd & self.reach_ok[kind, row_pd] & clear(pd_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == PUT_DOWN) & ~put_down, torch.full_like(phase, AT_TARGET), phase)
         # at the box: on the line from the layout's start to the box, facing it

@@ -555,6 +555,7 @@ class EnvKernels:
                 float(cs.reach_rise0),
                 float(cs.reach_step),
                 *cs.put_down_lift,
+                float(cs.put_down_back),
                 c["box_extent"],
                 int(carry_start_ref.HELD_TRIES),
                 float(carry_start_ref.HELD_RADIUS),

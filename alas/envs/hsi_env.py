@@ -168,6 +168,7 @@ class HSIEnv(VecEnv):
             self.seed,
             held_out,
             float(c.skills.carry.weld_release) if weld else None,
+            float(c.skills.carry.tol),
         )
 
         # observations

@@ -92,6 +92,7 @@ def carry_start(
     reach_step: float,  # m between rows
     put_down_lo: float,  # m, the lowest a put_down start holds the box above its resting spot
     put_down_hi: float,  # m, the highest
+    put_down_back: float,  # m (XY) the box stands short of the target along the route
     box_extent: wp.array[wp.vec2],  # (B,) m, the box's footprint radius and half height
     joint_lo: wp.array[float],  # (69,) rad
     joint_hi: wp.array[float],
@@ -142,12 +143,13 @@ def carry_start(
     # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
     yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
     cy, sy = wp.cos(yaw), wp.sin(yaw)
-    box_pd = wp.vec3(goal[0], goal[1], goal[2] + put_down_lo + (put_down_hi - put_down_lo) * u2)
+    pd_box_xy = wp.vec2(goal[0] - put_down_back * cy, goal[1] - put_down_back * sy)
+    box_pd = wp.vec3(pd_box_xy[0], pd_box_xy[1], goal[2] + put_down_lo + (put_down_hi - put_down_lo) * u2)
     row_pd = int(wp.round((box_pd[2] - qpos[w, 2] - reach_rise0) / reach_step))
     in_table_pd = row_pd >= 0 and row_pd < rows
     cell_pd = kind * rows + wp.clamp(row_pd, 0, rows - 1)
     rc_pd = reach_centre[cell_pd]
-    pd_xy = wp.vec2(goal[0], goal[1]) - rotate_z2(wp.vec2(rc_pd[0], rc_pd[1]), cy, sy)
+    pd_xy = pd_box_xy - rotate_z2(wp.vec2(rc_pd[0], rc_pd[1]), cy, sy)
     put_down = bool(False)
     if phase == PUT_DOWN:
         if in_table_pd and reach_ok[cell_pd]:

@@ -114,6 +114,7 @@ def reset_worlds(
     reach_step: float,  # m
     put_down_lo: float,  # m, a put_down start's box above its resting spot: lowest
     put_down_hi: float,  # m, highest
+    put_down_back: float,  # m short of the target
     box_extent: wp.array[wp.vec2],  # (B,) footprint radius, half height
     held_tries: int,
     held_radius: float,
@@ -304,6 +305,7 @@ def reset_worlds(
             reach_step,
             put_down_lo,
             put_down_hi,
+            put_down_back,
             box_extent,
             joint_lo,
             joint_hi,
