@@ -148,7 +148,7 @@ class CarryStart:
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
         reach = (phase == REACH) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == REACH) & ~reach, torch.full_like(phase, AT_BOX), phase)  # else at the box
-        # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
+        # put down: the box over the target (short of its centre), lifted, in the reaching pose of its height
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
         lo_lift, hi_lift = self.put_down_lift
         heading = torch.stack([torch.cos(yaw), torch.sin(yaw)], -1)  # (N, 2) along the route

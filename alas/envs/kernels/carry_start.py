@@ -140,7 +140,7 @@ def carry_start(
             reach = clear_of_furniture(reach_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if not reach:
             phase = AT_BOX  # else at the box
-    # put down: the box over its resting spot, lifted, in the reaching pose of its height, facing along the route
+    # put down: the box over the target (short of its centre), lifted, in the reaching pose of its height
     yaw = wp.atan2(goal[1] - box0[1], goal[0] - box0[0])
     cy, sy = wp.cos(yaw), wp.sin(yaw)
     pd_box_xy = wp.vec2(goal[0] - put_down_back * cy, goal[1] - put_down_back * sy)
