@@ -108,6 +108,14 @@ class CarryStart:
         self._box_half_z = t(BOX_SIDES[:, 2] / 2)  # (B,) m, half the box's height
         self._rise = t(SLOT_RISE[1:])  # (S - 1,) m each furniture slot reaches above its height
 
+    def _table_row(self, rise: torch.Tensor, kind: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The reach table's row (N,) for a box centre ``rise`` (N,) m above the root, clamped into the table, and
+        whether the table has a pose there for box ``kind`` (N,)."""
+        row = torch.round((rise - self.reach_rise0) / self.reach_step).long()
+        inside = (row >= 0) & (row < self.reach_ok.shape[1])
+        row = row.clamp(0, self.reach_ok.shape[1] - 1)
+        return row, inside & self.reach_ok[kind, row]
+
     def __call__(
         self,
         qpos: torch.Tensor,
@@ -138,15 +146,12 @@ class CarryStart:
         clear = lambda xy, r, ignore=None: clear_of_furniture(xy, r, slot_pos, slot_yaw, slot_dims, ignore)  # noqa: E731
         to_box = box0[:, :2] - qpos[:, :2]  # from the layout's start
         # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
-        rise = box0[:, 2] - qpos[:, 2]
-        row = torch.round((rise - self.reach_rise0) / self.reach_step).long()
-        in_table = (row >= 0) & (row < self.reach_ok.shape[1])
-        row = row.clamp(0, self.reach_ok.shape[1] - 1)
+        row, in_table = self._table_row(box0[:, 2] - qpos[:, 2], kind)
         box_yaw = mat_heading(quat_to_mat(qpos[:, b + 3 : b + 7]))  # the box turns about z only
         facing = torch.stack([torch.cos(box_yaw), torch.sin(box_yaw)], -1)
         yaw_reach = box_yaw + torch.pi * ((facing * to_box).sum(-1) < 0).float()
         reach_xy = box0[:, :2] - rotate_z(self.reach_centre[kind, row][:, :2], yaw_reach)
-        reach = (phase == REACH) & in_table & self.reach_ok[kind, row] & clear(reach_xy[:, None], 0.15)[:, 0]
+        reach = (phase == REACH) & in_table & clear(reach_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == REACH) & ~reach, torch.full_like(phase, AT_BOX), phase)  # else at the box
         # put down: the box over the target (short of its centre), lifted, in the reaching pose of its height
         yaw = torch.atan2(goal[:, 1] - box0[:, 1], goal[:, 0] - box0[:, 0])
@@ -154,11 +159,9 @@ class CarryStart:
         heading = torch.stack([torch.cos(yaw), torch.sin(yaw)], -1)  # (N, 2) along the route
         pd_box_xy = goal[:, :2] - self.put_down_back * heading
         box_pd = torch.cat([pd_box_xy, (goal[:, 2] + lo_lift + (hi_lift - lo_lift) * u[:, 2])[:, None]], -1)
-        row_pd = torch.round((box_pd[:, 2] - qpos[:, 2] - self.reach_rise0) / self.reach_step).long()
-        in_table_pd = (row_pd >= 0) & (row_pd < self.reach_ok.shape[1])
-        row_pd = row_pd.clamp(0, self.reach_ok.shape[1] - 1)
+        row_pd, in_table_pd = self._table_row(box_pd[:, 2] - qpos[:, 2], kind)
         pd_xy = pd_box_xy - rotate_z(self.reach_centre[kind, row_pd][:, :2], yaw)
-        put_down = (phase == PUT_DOWN) & in_table_pd & self.reach_ok[kind, row_pd] & clear(pd_xy[:, None], 0.15)[:, 0]
+        put_down = (phase == PUT_DOWN) & in_table_pd & clear(pd_xy[:, None], 0.15)[:, 0]
         phase = torch.where((phase == PUT_DOWN) & ~put_down, torch.full_like(phase, AT_TARGET), phase)
         # at the box: on the line from the layout's start to the box, facing it
         yaw_box = torch.atan2(to_box[:, 1], to_box[:, 0])

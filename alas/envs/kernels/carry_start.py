@@ -73,6 +73,22 @@ def _place_box(qpos: wp.array2d[float], w: int, box_qpos: int, pos: wp.vec3, q: 
 
 
 @wp.func
+def _table_cell(
+    rise: float,  # m, the box centre above the root
+    kind: int,
+    rows: int,
+    reach_rise0: float,
+    reach_step: float,
+    reach_ok: wp.array[wp.bool],  # (B R,)
+):
+    """The reach table's cell (row clamped into the table) for box ``kind`` at ``rise``, and whether the table has a
+    pose there."""
+    row = int(wp.round((rise - reach_rise0) / reach_step))
+    cell = kind * rows + wp.clamp(row, 0, rows - 1)
+    return cell, row >= 0 and row < rows and reach_ok[cell]
+
+
+@wp.func
 def carry_start(
     w: int,
     start: int,  # the world's start subtask
@@ -123,10 +139,7 @@ def carry_start(
     to_box = wp.vec2(box0[0] - qpos[w, 0], box0[1] - qpos[w, 1])  # from the layout's start
     # reach: facing the box along its x axis (the side nearer the layout's start), the hands around its y faces
     rows = reach_ok.shape[0] // hold_q.shape[0]
-    row = int(wp.round((box0[2] - qpos[w, 2] - reach_rise0) / reach_step))
-    in_table = row >= 0 and row < rows
-    row = wp.clamp(row, 0, rows - 1)
-    cell = kind * rows + row
+    cell, in_table = _table_cell(box0[2] - qpos[w, 2], kind, rows, reach_rise0, reach_step, reach_ok)
     box_q = wp.quat(qpos[w, box_qpos + 3], qpos[w, box_qpos + 4], qpos[w, box_qpos + 5], qpos[w, box_qpos + 6])
     box_yaw = heading(box_q)  # the box turns about z only
     yaw_reach = box_yaw
@@ -136,7 +149,7 @@ def carry_start(
     reach_xy = wp.vec2(box0[0], box0[1]) - rotate_z2(wp.vec2(rc[0], rc[1]), wp.cos(yaw_reach), wp.sin(yaw_reach))
     reach = bool(False)
     if phase == REACH:
-        if in_table and reach_ok[cell]:
+        if in_table:
             reach = clear_of_furniture(reach_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if not reach:
             phase = AT_BOX  # else at the box
@@ -145,14 +158,12 @@ def carry_start(
     cy, sy = wp.cos(yaw), wp.sin(yaw)
     pd_box_xy = wp.vec2(goal[0] - put_down_back * cy, goal[1] - put_down_back * sy)
     box_pd = wp.vec3(pd_box_xy[0], pd_box_xy[1], goal[2] + put_down_lo + (put_down_hi - put_down_lo) * u2)
-    row_pd = int(wp.round((box_pd[2] - qpos[w, 2] - reach_rise0) / reach_step))
-    in_table_pd = row_pd >= 0 and row_pd < rows
-    cell_pd = kind * rows + wp.clamp(row_pd, 0, rows - 1)
+    cell_pd, in_table_pd = _table_cell(box_pd[2] - qpos[w, 2], kind, rows, reach_rise0, reach_step, reach_ok)
     rc_pd = reach_centre[cell_pd]
     pd_xy = pd_box_xy - rotate_z2(wp.vec2(rc_pd[0], rc_pd[1]), cy, sy)
     put_down = bool(False)
     if phase == PUT_DOWN:
-        if in_table_pd and reach_ok[cell_pd]:
+        if in_table_pd:
             put_down = clear_of_furniture(pd_xy, 0.15, -1.0e9, w, slot_pos, slot_yaw, slot_dims, slot_rise, num_slots)
         if not put_down:
             phase = AT_TARGET  # else in the hands near the target
