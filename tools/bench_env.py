@@ -16,7 +16,10 @@ Random actions load the solver and reset far more than a trained policy does. Wi
 timed between device syncs (the policy's own inference is outside the timer) and physics is ``BatchedSim.step``
 inside those same steps, also between syncs: both see the policy's states and resets.
 
-Every row times the env and its own physics in the same process, so ``env/physics`` is a ratio of the same run. The
+Every row times the env and its own physics in the same process, so ``env/physics`` is a ratio of the same run.
+Physics alone continues the env's worlds without resets, so its states drift from the env's (fallen humanoids
+stay down); the ``in env`` overhead compares instead the env step's GPU time with that of the physics inside the
+same steps (CUDA events at the phases' boundaries, no sync: ``phase_gpu_times``; random actions only). The
 closing table puts them side by side per world count: physics alone, then each variant's env (env ctrl/s, its ratio
 to that row's physics, and its speed relative to the first variant's env at that world count).
 """
@@ -63,10 +66,13 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
         sim.step()
     sync()
     phys_sps = n * steps / (time.perf_counter() - t0)
+    gpu_ms = phase_gpu_times(env, a, steps)
     niter = _solver_iterations(env, a, 5)
     if profile:
         lines = [f"GPU: {gpu}; task {task}; {n} worlds", "", "ms per env step by phase (synced):"]
         lines += [f"  {k:<24}{v:9.2f}" for k, v in phase_times(env, a, 20).items()]
+        lines += ["", "GPU ms per env step by phase (CUDA events, unsynced):"]
+        lines += [f"  {k:<24}{v:9.2f}" for k, v in gpu_ms.items()]
         lines += ["", "torch ops per env step by phase (views excluded; each launches >= 1 kernel):"]
         lines += [f"  {k:<44}{v:8.0f}" for k, v in phase_ops(env, a, 5).items()]
         if device.startswith("cuda"):
@@ -80,6 +86,9 @@ def bench(task: str, n: int, steps: int, device: str, profile: str | None = None
         env_control_sps=env_sps,
         physics_control_sps=phys_sps,
         overhead=phys_sps / env_sps - 1.0,
+        physics_in_env_control_sps=1e3 * n / gpu_ms["physics"],
+        overhead_in_env=gpu_ms["step"] / gpu_ms["physics"] - 1.0,
+        gpu_ms_by_phase=gpu_ms,
         resets_per_step=float(dones) / steps,
         host_syncs_per_step=sum(syncs.values()) / 3,
         sync_sites=syncs,
@@ -138,6 +147,52 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
         constraint_rows_mean=rows,
         actions=f"policy {policy_path}",
     )
+
+
+def phase_gpu_times(env, a, steps: int) -> dict[str, float]:
+    """Mean GPU ms per env step of each phase, exclusive of the phases nested in it, from CUDA events recorded at
+    the phases' boundaries without a sync in between (so CPU and GPU overlap as in training). ``physics`` is then
+    the solver's time inside the env's own steps (the same states and resets), and the rest is the env's work; a
+    phase whose kernels wait on the CPU's launches also counts that wait. On CPU: host times, unsynced."""
+    cuda = str(env.device).startswith("cuda")
+    mark = (lambda: torch.cuda.Event(enable_timing=True)) if cuda else (lambda: time.perf_counter())
+    spans: list[tuple[str, int, object, object]] = []  # (label, index of the enclosing span or -1, start, end)
+    open_spans: list[int] = []
+
+    def enter(label: str) -> None:
+        e = mark()
+        if cuda:
+            e.record()
+        spans.append((label, open_spans[-1] if open_spans else -1, e, None))
+        open_spans.append(len(spans) - 1)
+
+    def leave(label: str) -> None:
+        i = open_spans.pop()
+        e = mark()
+        if cuda:
+            e.record()
+        spans[i] = (*spans[i][:3], e)
+
+    with _phases_wrapped(env, enter, leave):
+        start = mark()
+        if cuda:
+            start.record()
+        for _ in range(steps):
+            env.step(a.normal_(0.0, 0.3))
+        end = mark()
+        if cuda:
+            end.record()
+            torch.cuda.synchronize()
+    ms = (lambda e0, e1: e0.elapsed_time(e1)) if cuda else (lambda e0, e1: 1e3 * (e1 - e0))
+    acc: dict[str, float] = {}
+    for label, parent, e0, e1 in spans:
+        spent = ms(e0, e1)
+        acc[label] = acc.get(label, 0.0) + spent
+        if parent >= 0:  # the enclosing phase does not count it again
+            acc[spans[parent][0]] = acc.get(spans[parent][0], 0.0) - spent
+    out = {k: v / steps for k, v in acc.items()}
+    out["step"] = ms(start, end) / steps
+    return out
 
 
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
@@ -363,7 +418,7 @@ def main() -> None:
     gpu = torch.cuda.get_device_name(0) if a.device.startswith("cuda") else "cpu"
     variants = [(v[0], v[1:]) for v in a.variant] if a.variant else [("default", [])]
     header = (
-        f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} "
+        f"{'variant':<12} {'worlds':>7} {'env ctrl/s':>12} {'physics ctrl/s':>15} {'overhead':>9} {'in env':>7} "
         f"{'resets/step':>12} {'syncs/step':>11} {'solver its mean/max':>20}"
     )
     rows = []
@@ -425,7 +480,8 @@ def _line(r: dict) -> str:
         return f"{r['variant']:<12} {r['worlds']:>7} failed: {r['error']}"
     return (
         f"{r['variant']:<12} {r['worlds']:>7} {r['env_control_sps']:>12,.0f} {r['physics_control_sps']:>15,.0f} "
-        f"{r['overhead']:>8.1%} {r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
+        f"{r['overhead']:>8.1%} {r.get('overhead_in_env', float('nan')):>7.1%} "
+        f"{r['resets_per_step']:>12.1f} {r['host_syncs_per_step']:>11.1f} "
         f"{r['solver_iterations_mean']:>13.1f} / {r['solver_iterations_max']:>4.1f}"
     )
 
