@@ -153,7 +153,8 @@ def phase_gpu_times(env, a, steps: int) -> dict[str, float]:
     """Mean GPU ms per env step of each phase, exclusive of the phases nested in it, from CUDA events recorded at
     the phases' boundaries without a sync in between (so CPU and GPU overlap as in training). ``physics`` is then
     the solver's time inside the env's own steps (the same states and resets), and the rest is the env's work; a
-    phase whose kernels wait on the CPU's launches also counts that wait. On CPU: host times, unsynced."""
+    phase whose kernels wait on the CPU's launches also counts that wait. The events go on torch's default stream,
+    which Warp's blocking streams order against, so they bracket the Warp launches too. On CPU: host times."""
     cuda = str(env.device).startswith("cuda")
     mark = (lambda: torch.cuda.Event(enable_timing=True)) if cuda else (lambda: time.perf_counter())
     spans: list[tuple[str, int, object, object]] = []  # (label, index of the enclosing span or -1, start, end)
