@@ -149,53 +149,6 @@ def bench_policy(task: str, n: int, steps: int, device: str, policy_path: str, o
     )
 
 
-def phase_gpu_times(env, a, steps: int) -> dict[str, float]:
-    """Mean GPU ms per env step of each phase, exclusive of the phases nested in it, from CUDA events recorded at
-    the phases' boundaries without a sync in between (so CPU and GPU overlap as in training). ``physics`` is then
-    the solver's time inside the env's own steps (the same states and resets), and the rest is the env's work; a
-    phase whose kernels wait on the CPU's launches also counts that wait. The events go on torch's default stream,
-    which Warp's blocking streams order against, so they bracket the Warp launches too. On CPU: host times."""
-    cuda = str(env.device).startswith("cuda")
-    mark = (lambda: torch.cuda.Event(enable_timing=True)) if cuda else (lambda: time.perf_counter())
-    spans: list[tuple[str, int, object, object]] = []  # (label, index of the enclosing span or -1, start, end)
-    open_spans: list[int] = []
-
-    def enter(label: str) -> None:
-        e = mark()
-        if cuda:
-            e.record()
-        spans.append((label, open_spans[-1] if open_spans else -1, e, None))
-        open_spans.append(len(spans) - 1)
-
-    def leave(label: str) -> None:
-        i = open_spans.pop()
-        e = mark()
-        if cuda:
-            e.record()
-        spans[i] = (*spans[i][:3], e)
-
-    with _phases_wrapped(env, enter, leave):
-        start = mark()
-        if cuda:
-            start.record()
-        for _ in range(steps):
-            env.step(a.normal_(0.0, 0.3))
-        end = mark()
-        if cuda:
-            end.record()
-            torch.cuda.synchronize()
-    ms = (lambda e0, e1: e0.elapsed_time(e1)) if cuda else (lambda e0, e1: 1e3 * (e1 - e0))
-    acc: dict[str, float] = {}
-    for label, parent, e0, e1 in spans:
-        spent = ms(e0, e1)
-        acc[label] = acc.get(label, 0.0) + spent
-        if parent >= 0:  # the enclosing phase does not count it again
-            acc[spans[parent][0]] = acc.get(spans[parent][0], 0.0) - spent
-    out = {k: v / steps for k, v in acc.items()}
-    out["step"] = ms(start, end) / steps
-    return out
-
-
 def _solver_iterations(env, a, steps: int) -> dict[str, float]:
     """Newton iterations of the last physics substep over ``steps`` env steps (untimed): the mean over worlds and
     the mean of the per-step maximum. On a GPU the solver loops until every world has converged (a graph-conditional
@@ -293,37 +246,73 @@ def _phases_wrapped(env, enter, leave, labels=None):
                 setattr(obj, name, before)
 
 
-def phase_times(env, a, steps: int) -> dict[str, float]:
-    """Mean ms per env step spent in each phase, exclusive of the phases nested in it (observe calls context and
-    rays; each counts once, under its own name), with a device sync around every phase (diagnostic only: the syncs
-    remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step)."""
-    sync = torch.cuda.synchronize if str(env.device).startswith("cuda") else (lambda: None)
-    acc: dict[str, float] = {}
-    open_phases: list[tuple[str, float]] = []  # (label, start) of the phases entered and not yet left
+def _phase_ms(env, a, steps: int, mark, elapsed) -> dict[str, float]:
+    """Mean ms per env step of each phase, exclusive of the phases nested in it (observe calls context and rays;
+    each counts once, under its own name), and of the whole ``step``: ``mark()`` stamps a phase boundary, and
+    ``elapsed(m0, m1)`` is the ms between two stamps once the steps have run."""
+    spans: list[list] = []  # [label, index of the enclosing span or -1, start stamp, end stamp]
+    open_spans: list[int] = []
 
     def enter(label: str) -> None:
-        sync()
-        open_phases.append((label, time.perf_counter()))
+        spans.append([label, open_spans[-1] if open_spans else -1, mark(), None])
+        open_spans.append(len(spans) - 1)
 
     def leave(label: str) -> None:
-        sync()
-        _, start = open_phases.pop()
-        spent = time.perf_counter() - start
-        acc[label] = acc.get(label, 0.0) + spent
-        if open_phases:  # the enclosing phase does not count it again
-            parent = open_phases[-1][0]
-            acc[parent] = acc.get(parent, 0.0) - spent
+        spans[open_spans.pop()][3] = mark()
 
     with _phases_wrapped(env, enter, leave):
-        sync()
-        t0 = time.perf_counter()
+        start = mark()
         for _ in range(steps):
             env.step(a.normal_(0.0, 0.3))
-        sync()
-        total = time.perf_counter() - t0
-    out = {k: 1e3 * v / steps for k, v in acc.items()}
-    out["step (synced)"] = 1e3 * total / steps
+        end = mark()
+    acc: dict[str, float] = {}
+    for label, parent, m0, m1 in spans:
+        spent = elapsed(m0, m1)
+        acc[label] = acc.get(label, 0.0) + spent
+        if parent >= 0:  # the enclosing phase does not count it again
+            acc[spans[parent][0]] = acc.get(spans[parent][0], 0.0) - spent
+    out = {k: v / steps for k, v in acc.items()}
+    out["step"] = elapsed(start, end) / steps
     return out
+
+
+def _host_ms(m0: float, m1: float) -> float:
+    return 1e3 * (m1 - m0)
+
+
+def phase_times(env, a, steps: int) -> dict[str, float]:
+    """:func:`_phase_ms` on the host clock with a device sync at every phase boundary (diagnostic only: the syncs
+    remove CPU/GPU overlap, so the phases sum to more than an unsynchronised step)."""
+    sync = torch.cuda.synchronize if str(env.device).startswith("cuda") else (lambda: None)
+
+    def mark() -> float:
+        sync()
+        return time.perf_counter()
+
+    out = _phase_ms(env, a, steps, mark, _host_ms)
+    out["step (synced)"] = out.pop("step")
+    return out
+
+
+def phase_gpu_times(env, a, steps: int) -> dict[str, float]:
+    """:func:`_phase_ms` from CUDA events recorded at the phase boundaries without a sync in between (so CPU and
+    GPU overlap as in training). ``physics`` is then the solver's time inside the env's own steps (the same states
+    and resets), and the rest is the env's work; a phase whose kernels wait on the CPU's launches also counts that
+    wait. The events go on torch's default stream, which Warp's blocking streams order against, so they bracket the
+    Warp launches too. On CPU: host times, unsynced."""
+    if not str(env.device).startswith("cuda"):
+        return _phase_ms(env, a, steps, time.perf_counter, _host_ms)
+
+    def mark() -> torch.cuda.Event:
+        e = torch.cuda.Event(enable_timing=True)
+        e.record()
+        return e
+
+    def elapsed(e0: torch.cuda.Event, e1: torch.cuda.Event) -> float:
+        e1.synchronize()  # after the steps: every stamp is recorded by then
+        return e0.elapsed_time(e1)
+
+    return _phase_ms(env, a, steps, mark, elapsed)
 
 
 _VIEW_OPS = {
