@@ -511,9 +511,9 @@ def test_carry_reach_starts_put_the_hands_around_the_box():
 
 def test_put_down_starts_hold_the_box_over_its_target_above_the_weld_release():
     """put_down (weld grasp): the box over the target, half the success radius short of it on the line from the box's
-    start, 0.05-0.35 m above its resting height there plus the release height, the
-    hand geoms at its two y faces (MuJoCo's C kinematics), welded and counted as grasped; holding the pose keeps it
-    off every support until the sagging arms bring it within the release height. Starts the reach table has no pose
+    start, 0.05-0.35 m above its resting height there plus the release height, the hand geoms at its two y faces
+    (MuJoCo's C kinematics), welded and counted as grasped; holding the pose keeps it off every support until the
+    sagging arms bring it within the release height. Starts the reach table has no pose
     for, or whose spot is blocked, stand 80-95 % of the way instead (at_target), and with the physical grasp every
     start does; a start whose spot is blocked for that too is the layout's own (approach)."""
     import mujoco
